@@ -1,0 +1,93 @@
+//! Identification speed: a random 6R robot (27 parameters, rank 21) from 500 distances.
+use calib::synthetic::{perturbed, random_config, random_robot};
+use calib::{analyze, identify, pairs, IdentifyOptions, Measurement, Method, Pair, Robot};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn main() {
+    divan::main();
+}
+
+fn problem(n_distances: usize) -> (Robot, Vec<Measurement>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let nominal = random_robot(&mut rng, 6);
+    let truth = perturbed(&mut rng, &nominal, 0.5f64.to_radians(), 1.0);
+    let offsets: Vec<f64> = (0..6)
+        .map(|i| (0.3f64 * (i as f64 - 2.5) / 2.5).to_radians())
+        .collect();
+    let truth = truth.with_home_offsets(&offsets);
+    let data = (0..n_distances)
+        .map(|_| {
+            let a = random_config(&mut rng, &nominal);
+            let b = random_config(&mut rng, &nominal);
+            let distance = calib::predicted_distance(&truth, &a, &b);
+            Measurement {
+                theta_a: a,
+                theta_b: b,
+                distance,
+                sigma: None,
+            }
+        })
+        .collect();
+    (nominal, data)
+}
+
+/// Full identification (Gauss–Newton/LM to convergence, final SVD, covariance, null-space words).
+#[divan::bench(args = [100, 500, 2000])]
+fn identify_6r(bencher: divan::Bencher, n: usize) {
+    let (nominal, data) = problem(n);
+    let opts = IdentifyOptions::default();
+    bencher.bench(|| identify(divan::black_box(&nominal), divan::black_box(&data), &opts).unwrap());
+}
+
+/// Identifiability analysis of 500 random pairs (Jacobian, SVD, null-space words).
+#[divan::bench]
+fn analyze_6r_500(bencher: divan::Bencher) {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let robot = random_robot(&mut rng, 6);
+    let ps: Vec<Pair> = pairs::generate(&robot, Method::Random, 500, &mut rng);
+    bencher.bench(|| analyze(divan::black_box(&robot), divan::black_box(&ps)));
+}
+
+/// One Jacobian of eq. (21): 500 rows × 27 columns, sines and cosines cached (as in `identify`).
+#[divan::bench]
+fn jacobian_6r_500(bencher: divan::Bencher) {
+    let (nominal, data) = problem(500);
+    let mut m = calib::model::DistanceModel::new(&nominal);
+    type SinCos = Vec<(f64, f64)>;
+    let sc: Vec<(SinCos, SinCos)> = data
+        .iter()
+        .map(|d| {
+            (
+                calib::model::sin_cos(&d.theta_a),
+                calib::model::sin_cos(&d.theta_b),
+            )
+        })
+        .collect();
+    let mut jac = nalgebra::DMatrix::zeros(500, 27);
+    let mut row = vec![0.0; 27];
+    bencher.bench_local(|| {
+        for (r, (a, b)) in sc.iter().enumerate() {
+            m.distance_and_row_sc(a, b, &mut row);
+            for c in 0..27 {
+                jac[(r, c)] = row[c];
+            }
+        }
+        divan::black_box(&jac);
+    });
+}
+
+/// QR + SVD of a 500 × 27 Jacobian (one Gauss–Newton iteration's factorization).
+#[divan::bench]
+fn spectrum_500x27(bencher: divan::Bencher) {
+    let (nominal, data) = problem(500);
+    let ps: Vec<Pair> = data
+        .iter()
+        .map(|d| Pair {
+            a: d.theta_a.clone(),
+            b: d.theta_b.clone(),
+        })
+        .collect();
+    let jac = calib::identifiability::scaled_jacobian(&nominal, &ps);
+    bencher.bench(|| calib::identifiability::Spectrum::new(divan::black_box(jac.clone())));
+}

@@ -1,0 +1,604 @@
+//! The adjoint error model and the distance-error Jacobian, eq. (6)–(21).
+//!
+//! Parameters (the paper's `K`, eq. 10 and 16–17): 4 per joint and 3 for the marker point,
+//! ordered `[K₁ … Kₙ, K_st]`, `Kᵢ = (tε, tσ, rε, rσ)`:
+//! - `tε`, `tσ` (mm): translation of joint i's axis along `εᵢ`, `σᵢ`;
+//! - `rε`, `rσ` (rad): rotation of joint i's axis about `εᵢ`, `σᵢ` through its foot point `cᵢ`;
+//! - `K_st = (δx, δy, δz)` (mm): displacement of the marker point at home, base frame.
+//!
+//! `εᵢ`, `σᵢ` are unit vectors perpendicular to `wᵢ` and to each other ([`perpendicular_basis`]),
+//! `cᵢ = wᵢ × vᵢ` is the point of the axis closest to the origin (the paper's `qⁿ`, eq. 9). The
+//! screw moved by `Kᵢ` is `ξᵢ' = Ad(exp η̂ᵢ) ξᵢ` with `ηᵢ = BᵢKᵢ` (eq. 6, 9, 10): the axis line
+//! is carried by the rigid motion `exp η̂ᵢ`, so `|w'| = 1` and `w'·v' = 0` hold exactly.
+
+use nalgebra::{DMatrix, DVector, Vector3};
+
+use crate::robot::Robot;
+use crate::se3;
+
+/// Parameters per joint.
+pub const PER_JOINT: usize = 4;
+/// Parameters of the marker point.
+pub const TOOL_PARAMS: usize = 3;
+
+/// Number of parameters of a robot: `4n + 3`.
+pub fn n_params(robot: &Robot) -> usize {
+    PER_JOINT * robot.dof() + TOOL_PARAMS
+}
+
+/// Kind of one parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ParamKind {
+    TranslationEps,
+    TranslationSigma,
+    RotationEps,
+    RotationSigma,
+    Tool(usize),
+}
+
+impl ParamKind {
+    pub fn of_index(k: usize, dof: usize) -> (Option<usize>, ParamKind) {
+        if k < PER_JOINT * dof {
+            let kind = match k % PER_JOINT {
+                0 => ParamKind::TranslationEps,
+                1 => ParamKind::TranslationSigma,
+                2 => ParamKind::RotationEps,
+                _ => ParamKind::RotationSigma,
+            };
+            (Some(k / PER_JOINT), kind)
+        } else {
+            (None, ParamKind::Tool(k - PER_JOINT * dof))
+        }
+    }
+    /// A rotation parameter (rad); all others are in mm.
+    pub fn is_rotation(&self) -> bool {
+        matches!(self, ParamKind::RotationEps | ParamKind::RotationSigma)
+    }
+}
+
+fn subscript(n: usize) -> String {
+    const D: [char; 10] = ['₀', '₁', '₂', '₃', '₄', '₅', '₆', '₇', '₈', '₉'];
+    n.to_string()
+        .chars()
+        .map(|c| D[c.to_digit(10).unwrap() as usize])
+        .collect()
+}
+
+/// Short parameter names, e.g. `"a3 translation along ε"`, `"marker x"`.
+pub fn parameter_names(robot: &Robot) -> Vec<String> {
+    (0..n_params(robot))
+        .map(|k| match ParamKind::of_index(k, robot.dof()) {
+            (Some(i), kind) => {
+                let n = &robot.joints[i].name;
+                match kind {
+                    ParamKind::TranslationEps => format!("{n} translation along ε"),
+                    ParamKind::TranslationSigma => format!("{n} translation along σ"),
+                    ParamKind::RotationEps => format!("{n} rotation about ε"),
+                    _ => format!("{n} rotation about σ"),
+                }
+            }
+            (None, ParamKind::Tool(c)) => format!("marker {}", ["x", "y", "z"][c]),
+            _ => unreachable!(),
+        })
+        .collect()
+}
+
+/// Parameter names in words for null-space descriptions, e.g.
+/// `"rotation of joint 3's axis (a3) about σ₃"`, `"displacement of the marker along x"`.
+pub fn parameter_words(robot: &Robot) -> Vec<String> {
+    (0..n_params(robot))
+        .map(|k| match ParamKind::of_index(k, robot.dof()) {
+            (Some(i), kind) => {
+                let (n, s) = (&robot.joints[i].name, subscript(i + 1));
+                let j = i + 1;
+                match kind {
+                    ParamKind::TranslationEps => {
+                        format!("translation of joint {j}'s axis ({n}) along ε{s}")
+                    }
+                    ParamKind::TranslationSigma => {
+                        format!("translation of joint {j}'s axis ({n}) along σ{s}")
+                    }
+                    ParamKind::RotationEps => {
+                        format!("rotation of joint {j}'s axis ({n}) about ε{s}")
+                    }
+                    _ => format!("rotation of joint {j}'s axis ({n}) about σ{s}"),
+                }
+            }
+            (None, ParamKind::Tool(c)) => {
+                format!("displacement of the marker along {}", ["x", "y", "z"][c])
+            }
+            _ => unreachable!(),
+        })
+        .collect()
+}
+
+/// Deterministic unit vectors `(ε, σ)` perpendicular to the unit `w` and to each other, right-handed
+/// (`ε × σ = w`): `ε` is the coordinate axis least aligned with `w`, made perpendicular to it;
+/// `σ = w × ε`.
+pub fn perpendicular_basis(w: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let a = w.abs();
+    let k = if a.x <= a.y && a.x <= a.z {
+        0
+    } else if a.y <= a.z {
+        1
+    } else {
+        2
+    };
+    let mut e = Vector3::zeros();
+    e[k] = 1.0;
+    let eps = (e - w * w.dot(&e)).normalize();
+    let sigma = w.cross(&eps);
+    (eps, sigma)
+}
+
+/// The local frame of one joint used by the parametrization.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxisFrame {
+    /// unit axis direction
+    pub w: Vector3<f64>,
+    /// foot point: the point of the axis closest to the origin
+    pub foot: Vector3<f64>,
+    pub eps: Vector3<f64>,
+    pub sigma: Vector3<f64>,
+}
+
+impl AxisFrame {
+    pub fn of(joint: &crate::robot::Joint) -> AxisFrame {
+        let w = joint.axis;
+        let (eps, sigma) = perpendicular_basis(&w);
+        AxisFrame {
+            w,
+            foot: joint.foot_point(),
+            eps,
+            sigma,
+        }
+    }
+
+    /// The compensation twist `η = B K` of eq. (9)–(10), `B = [[ε, σ, c×ε, c×σ], [0, 0, ε, σ]]`.
+    pub fn eta(&self, k: &[f64]) -> nalgebra::Vector6<f64> {
+        let v = self.eps * k[0]
+            + self.sigma * k[1]
+            + self.foot.cross(&(self.eps * k[2] + self.sigma * k[3]));
+        let w = self.eps * k[2] + self.sigma * k[3];
+        se3::twist(&v, &w)
+    }
+
+    /// Coordinates `K` of the first-order motion of this axis under a spatial twist `(v, w)`
+    /// (components along the axis itself are dropped: they do not move the line).
+    pub fn coordinates_of_twist(&self, v: &Vector3<f64>, w: &Vector3<f64>) -> [f64; 4] {
+        let t = v + w.cross(&self.foot); // velocity of the foot point
+        [
+            t.dot(&self.eps),
+            t.dot(&self.sigma),
+            w.dot(&self.eps),
+            w.dot(&self.sigma),
+        ]
+    }
+}
+
+/// The robot with parameters `k` (natural units: mm, rad) applied exactly: joint i's axis is
+/// moved by `exp(η̂ᵢ)`, `ηᵢ = BᵢKᵢ` (eq. 6), the marker point by `K_st`.
+pub fn perturb(robot: &Robot, k: &[f64]) -> Robot {
+    assert_eq!(k.len(), n_params(robot));
+    let mut out = robot.clone();
+    for (i, j) in out.joints.iter_mut().enumerate() {
+        let f = AxisFrame::of(j);
+        let g = se3::exp(&f.eta(&k[PER_JOINT * i..PER_JOINT * i + PER_JOINT]));
+        let moved = j.moved_by(&g);
+        j.axis = moved.axis;
+        // keep the stored point the foot point of the moved axis
+        j.point = moved.point - moved.axis * moved.axis.dot(&moved.point);
+    }
+    let t = PER_JOINT * robot.dof();
+    out.tool += Vector3::new(k[t], k[t + 1], k[t + 2]);
+    out
+}
+
+/// Characteristic length `L` of a robot (mm): the RMS distance of the marker at home from the
+/// foot points of the axes, at least 1 mm. Rotation parameters are multiplied by `L` to compare
+/// them with translations ("scaled" coordinates, all in mm).
+pub fn characteristic_length(robot: &Robot) -> f64 {
+    let n = robot.dof().max(1) as f64;
+    let s: f64 = robot
+        .joints
+        .iter()
+        .map(|j| (robot.tool - j.foot_point()).norm_squared())
+        .sum();
+    (s / n).sqrt().max(1.0)
+}
+
+/// Column scale from natural to scaled coordinates: `k_scaled = k / scale` ⇒ `J_scaled = J · scale`,
+/// i.e. `1/L` for rotations and 1 for translations.
+pub fn column_scales(robot: &Robot) -> Vec<f64> {
+    let l = characteristic_length(robot);
+    (0..n_params(robot))
+        .map(|k| {
+            if ParamKind::of_index(k, robot.dof()).1.is_rotation() {
+                1.0 / l
+            } else {
+                1.0
+            }
+        })
+        .collect()
+}
+
+/// Parameter vectors (natural units) of the 6 rigid motions of the whole robot: translations
+/// along x, y, z, and rotations about the x, y, z axes through the marker at home. Distances
+/// cannot see any of them.
+pub fn rigid_motion_directions(robot: &Robot) -> [DVector<f64>; 6] {
+    let p = robot.tool;
+    let frames: Vec<AxisFrame> = robot.joints.iter().map(AxisFrame::of).collect();
+    let one = |v: Vector3<f64>, w: Vector3<f64>| {
+        let mut k = DVector::zeros(n_params(robot));
+        for (i, f) in frames.iter().enumerate() {
+            let c = f.coordinates_of_twist(&v, &w);
+            k.as_mut_slice()[PER_JOINT * i..PER_JOINT * i + PER_JOINT].copy_from_slice(&c);
+        }
+        let t = PER_JOINT * robot.dof();
+        let dp = v + w.cross(&p);
+        k[t] = dp.x;
+        k[t + 1] = dp.y;
+        k[t + 2] = dp.z;
+        k
+    };
+    let e = [Vector3::x(), Vector3::y(), Vector3::z()];
+    [
+        one(e[0], Vector3::zeros()),
+        one(e[1], Vector3::zeros()),
+        one(e[2], Vector3::zeros()),
+        one(p.cross(&e[0]), e[0]),
+        one(p.cross(&e[1]), e[1]),
+        one(p.cross(&e[2]), e[2]),
+    ]
+}
+
+/// Words for [`rigid_motion_directions`].
+pub const RIGID_MOTION_WORDS: [&str; 6] = [
+    "all axes and the marker translated together along x (rigid motion of the whole robot)",
+    "all axes and the marker translated together along y (rigid motion of the whole robot)",
+    "all axes and the marker translated together along z (rigid motion of the whole robot)",
+    "all axes rotated together about the marker, about x (rigid motion of the whole robot)",
+    "all axes rotated together about the marker, about y (rigid motion of the whole robot)",
+    "all axes rotated together about the marker, about z (rigid motion of the whole robot)",
+];
+
+#[inline]
+fn rotate(w: &Vector3<f64>, s: f64, c: f64, x: &Vector3<f64>) -> Vector3<f64> {
+    // Rodrigues: rotation by θ (sin s, cos c) about the unit w
+    x * c + w.cross(x) * s + w * (w.dot(x) * (1.0 - c))
+}
+
+/// `(sin θ, cos θ)` of every joint angle of a configuration (cached by callers that evaluate the
+/// same configurations many times).
+pub fn sin_cos(theta: &[f64]) -> Vec<(f64, f64)> {
+    theta.iter().map(|t| t.sin_cos()).collect()
+}
+
+/// `y_k = G_k⁻¹ x` for k = 0..n by the backward recursion `y_{k−1} = exp(ξ̂ₖθₖ) y_k`, `yₙ = p₀`;
+/// `y₀` is the tool point (eq. 3).
+#[inline]
+fn fill(frames: &[AxisFrame], tool: &Vector3<f64>, sc: &[(f64, f64)], ys: &mut [Vector3<f64>]) {
+    let n = frames.len();
+    assert!(sc.len() == n && ys.len() == n + 1, "one angle per joint");
+    ys[n] = *tool;
+    for k in (0..n).rev() {
+        let f = &frames[k];
+        let (s, c) = sc[k];
+        ys[k] = f.foot + rotate(&f.w, s, c, &(ys[k + 1] - f.foot));
+    }
+}
+
+/// Adds `sign · uᵀ ∂x(θ)/∂K` to `row` for one configuration, eq. (18): joint i contributes
+/// `R_{i−1} (I − Rotᵢ) b` for its four basis motions `b` (the `(Ad_{i−1} − Ad_i) Bᵢ` of
+/// eq. (16)–(17)), the marker point `Rₙ`.
+#[inline]
+fn accumulate(
+    frames: &[AxisFrame],
+    ys: &[Vector3<f64>],
+    sc: &[(f64, f64)],
+    u: &Vector3<f64>,
+    sign: f64,
+    row: &mut [f64],
+) {
+    // ut = R_{i−1}ᵀ u, updated joint by joint: R_iᵀ u = Rotᵢᵀ R_{i−1}ᵀ u
+    let mut ut = *u * sign;
+    for (i, f) in frames.iter().enumerate() {
+        let (s, c) = sc[i];
+        // ε − Rot ε = (1 − c) ε − s σ ;  σ − Rot σ = (1 − c) σ + s ε
+        let de = f.eps * (1.0 - c) - f.sigma * s;
+        let ds = f.sigma * (1.0 - c) + f.eps * s;
+        let z = ys[i] - f.foot; // y_{i−1} − cᵢ in the paper's 1-based numbering
+        let zu = z.cross(&ut); // ut·(d × z) = d·(z × ut)
+        let r = &mut row[PER_JOINT * i..PER_JOINT * i + PER_JOINT];
+        r[0] += ut.dot(&de);
+        r[1] += ut.dot(&ds);
+        r[2] += de.dot(&zu);
+        r[3] += ds.dot(&zu);
+        ut = rotate(&f.w, -s, c, &ut);
+    }
+    let t = PER_JOINT * frames.len();
+    row[t] += ut.x;
+    row[t + 1] += ut.y;
+    row[t + 2] += ut.z;
+}
+
+/// Precomputed per-robot data for fast evaluation of distances and of the Jacobian of eq. (21).
+#[derive(Clone, Debug)]
+pub struct DistanceModel {
+    frames: Vec<AxisFrame>,
+    tool: Vector3<f64>,
+    // scratch for the two configurations of a pair
+    ys_a: Vec<Vector3<f64>>,
+    ys_b: Vec<Vector3<f64>>,
+    sc_a: Vec<(f64, f64)>,
+    sc_b: Vec<(f64, f64)>,
+}
+
+impl DistanceModel {
+    pub fn new(robot: &Robot) -> DistanceModel {
+        let n = robot.dof();
+        DistanceModel {
+            frames: robot.joints.iter().map(AxisFrame::of).collect(),
+            tool: robot.tool,
+            ys_a: vec![Vector3::zeros(); n + 1],
+            ys_b: vec![Vector3::zeros(); n + 1],
+            sc_a: vec![(0.0, 1.0); n],
+            sc_b: vec![(0.0, 1.0); n],
+        }
+    }
+
+    pub fn dof(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn n_params(&self) -> usize {
+        PER_JOINT * self.frames.len() + TOOL_PARAMS
+    }
+
+    pub fn frames(&self) -> &[AxisFrame] {
+        &self.frames
+    }
+
+    /// Tool point at `theta` (eq. 3).
+    pub fn tool_point(&self, theta: &[f64]) -> Vector3<f64> {
+        self.tool_point_sc(&sin_cos(theta))
+    }
+
+    /// Tool point from cached `(sin θ, cos θ)`.
+    pub fn tool_point_sc(&self, sc: &[(f64, f64)]) -> Vector3<f64> {
+        let mut y = self.tool;
+        for (f, &(s, c)) in self.frames.iter().zip(sc).rev() {
+            y = f.foot + rotate(&f.w, s, c, &(y - f.foot));
+        }
+        y
+    }
+
+    /// Distance between the tool points of two configurations given by cached sines and cosines.
+    pub fn distance_sc(&self, sca: &[(f64, f64)], scb: &[(f64, f64)]) -> f64 {
+        (self.tool_point_sc(scb) - self.tool_point_sc(sca)).norm()
+    }
+
+    /// Distance `|x(b) − x(a)|` and its gradient with respect to the parameters (eq. 19–21), written
+    /// to `row` (natural units). Returns the distance; the row is zero when the distance is 0.
+    pub fn distance_and_row(&mut self, a: &[f64], b: &[f64], row: &mut [f64]) -> f64 {
+        assert!(
+            a.len() == self.frames.len() && b.len() == self.frames.len(),
+            "one angle per joint"
+        );
+        for (o, t) in self.sc_a.iter_mut().zip(a) {
+            *o = t.sin_cos();
+        }
+        for (o, t) in self.sc_b.iter_mut().zip(b) {
+            *o = t.sin_cos();
+        }
+        let (sca, scb) = (
+            std::mem::take(&mut self.sc_a),
+            std::mem::take(&mut self.sc_b),
+        );
+        let d = self.distance_and_row_sc(&sca, &scb, row);
+        self.sc_a = sca;
+        self.sc_b = scb;
+        d
+    }
+
+    /// [`Self::distance_and_row`] from cached `(sin θ, cos θ)` of both configurations.
+    pub fn distance_and_row_sc(
+        &mut self,
+        sca: &[(f64, f64)],
+        scb: &[(f64, f64)],
+        row: &mut [f64],
+    ) -> f64 {
+        row.iter_mut().for_each(|x| *x = 0.0);
+        fill(&self.frames, &self.tool, sca, &mut self.ys_a);
+        fill(&self.frames, &self.tool, scb, &mut self.ys_b);
+        let d = self.ys_b[0] - self.ys_a[0];
+        let dist = d.norm();
+        if dist == 0.0 {
+            return 0.0;
+        }
+        let u = d / dist; // eq. (19)
+        accumulate(&self.frames, &self.ys_a, sca, &u, -1.0, row);
+        accumulate(&self.frames, &self.ys_b, scb, &u, 1.0, row);
+        dist
+    }
+
+    /// Jacobian rows and distances for many pairs into preallocated storage (no allocation once
+    /// `row_buf` has grown). `jac` must be `pairs × n_params`; column `c` is multiplied by
+    /// `col_scale[c]`.
+    pub fn jacobian_into<'a>(
+        &mut self,
+        pairs: impl Iterator<Item = (&'a [f64], &'a [f64])>,
+        col_scale: &[f64],
+        jac: &mut DMatrix<f64>,
+        dist: &mut [f64],
+        row_buf: &mut Vec<f64>,
+    ) {
+        let p = self.n_params();
+        row_buf.resize(p, 0.0);
+        for (r, (a, b)) in pairs.enumerate() {
+            dist[r] = self.distance_and_row(a, b, row_buf);
+            for c in 0..p {
+                jac[(r, c)] = row_buf[c] * col_scale[c];
+            }
+        }
+    }
+}
+
+/// The rigid motion that carries joint `nominal`'s axis onto `actual`'s (for reporting): the
+/// smallest rotation taking `w` to `w'` about the nominal foot point, then the translation
+/// perpendicular to `w'` to the actual line. Returns `K = (tε, tσ, rε, rσ)` in the nominal frame.
+pub fn axis_offset(nominal: &AxisFrame, actual: &crate::robot::Joint) -> [f64; 4] {
+    let w0 = nominal.w;
+    let w1 = actual.axis;
+    let cross = w0.cross(&w1);
+    let ang = cross.norm().atan2(w0.dot(&w1));
+    let rotvec = if cross.norm() > 0.0 {
+        cross * (ang / cross.norm())
+    } else {
+        Vector3::zeros()
+    };
+    // point of the actual axis closest to the nominal foot point
+    let q = actual.point + w1 * w1.dot(&(nominal.foot - actual.point));
+    let t = q - nominal.foot;
+    [
+        t.dot(&nominal.eps),
+        t.dot(&nominal.sigma),
+        rotvec.dot(&nominal.eps),
+        rotvec.dot(&nominal.sigma),
+    ]
+}
+
+/// Rigid motion of a pair of configurations' tool points is what distances see; this helper gives
+/// the exact distance for a robot (reference for tests and predictions).
+pub fn exact_distance(robot: &Robot, a: &[f64], b: &[f64]) -> f64 {
+    (robot.tool_point(b) - robot.tool_point(a)).norm()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{random_config, random_robot};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn basis_is_orthonormal_and_right_handed() {
+        for w in [
+            Vector3::x(),
+            Vector3::y(),
+            -Vector3::z(),
+            Vector3::new(1.0, 1.0, 1.0).normalize(),
+            Vector3::new(0.3, -0.2, 0.9).normalize(),
+        ] {
+            let (e, s) = perpendicular_basis(&w);
+            assert!(e.dot(&w).abs() < 1e-15 && s.dot(&w).abs() < 1e-15 && e.dot(&s).abs() < 1e-15);
+            assert!((e.norm() - 1.0).abs() < 1e-15 && (s.norm() - 1.0).abs() < 1e-15);
+            assert!((e.cross(&s) - w).norm() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn perturbed_screws_keep_constraints_and_move_the_right_way() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let r = random_robot(&mut rng, 4);
+        let np = n_params(&r);
+        // tε only: the line is translated along ε by exactly the amount
+        let f = AxisFrame::of(&r.joints[1]);
+        let mut k = vec![0.0; np];
+        k[4] = 2.5;
+        let r2 = perturb(&r, &k);
+        assert!((r2.joints[1].axis - r.joints[1].axis).norm() < 1e-15);
+        let off = axis_offset(&f, &r2.joints[1]);
+        assert!(
+            (off[0] - 2.5).abs() < 1e-12
+                && off[1].abs() < 1e-12
+                && off[2].abs() < 1e-15
+                && off[3].abs() < 1e-15
+        );
+        // rσ only: the axis turns about σ by the angle, through the foot point
+        let mut k = vec![0.0; np];
+        k[7] = 0.01;
+        let r3 = perturb(&r, &k);
+        let j = &r3.joints[1];
+        assert!((j.axis.norm() - 1.0).abs() < 1e-15);
+        let xi = j.screw();
+        assert!(xi.fixed_rows::<3>(0).dot(&j.axis).abs() < 1e-12); // w·v = 0
+        assert!((j.axis.dot(&f.w) - 0.01f64.cos()).abs() < 1e-14);
+        let off = axis_offset(&f, j);
+        assert!(
+            (off[3] - 0.01).abs() < 1e-12 && off[0].abs() < 1e-10 && off[1].abs() < 1e-10,
+            "{off:?}"
+        );
+        // other joints untouched
+        assert_eq!(r3.joints[0], r.joints[0]);
+    }
+
+    #[test]
+    fn fast_tool_point_matches_robot_fk() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for n in 1..8 {
+            let r = random_robot(&mut rng, n);
+            let m = DistanceModel::new(&r);
+            for _ in 0..5 {
+                let t = random_config(&mut rng, &r);
+                assert!((m.tool_point(&t) - r.tool_point(&t)).norm() < 1e-9);
+            }
+        }
+    }
+
+    /// eq. (21) against central finite differences of exact FK in the same parametrization.
+    #[test]
+    fn analytic_jacobian_matches_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut worst: f64 = 0.0;
+        for n in 1..=7 {
+            let r = random_robot(&mut rng, n);
+            let np = n_params(&r);
+            let mut m = DistanceModel::new(&r);
+            let mut row = vec![0.0; np];
+            for _ in 0..4 {
+                let a = random_config(&mut rng, &r);
+                let b = random_config(&mut rng, &r);
+                let d = m.distance_and_row(&a, &b, &mut row);
+                assert!((d - exact_distance(&r, &a, &b)).abs() < 1e-9);
+                let scale = row.iter().fold(0.0f64, |s, x| s.max(x.abs()));
+                for c in 0..np {
+                    let h = if ParamKind::of_index(c, n).1.is_rotation() {
+                        1e-6
+                    } else {
+                        1e-4
+                    };
+                    let mut k = vec![0.0; np];
+                    k[c] = h;
+                    let dp = exact_distance(&perturb(&r, &k), &a, &b);
+                    k[c] = -h;
+                    let dm = exact_distance(&perturb(&r, &k), &a, &b);
+                    let fd = (dp - dm) / (2.0 * h);
+                    let err = (fd - row[c]).abs() / scale;
+                    worst = worst.max(err);
+                    assert!(err < 1e-6, "n={n} param {c}: analytic {} fd {fd}", row[c]);
+                }
+            }
+        }
+        assert!(worst > 0.0);
+    }
+
+    #[test]
+    fn rigid_motions_are_null_directions_of_exact_distances() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let r = random_robot(&mut rng, 5);
+        let mut m = DistanceModel::new(&r);
+        let np = n_params(&r);
+        let mut row = vec![0.0; np];
+        for dir in rigid_motion_directions(&r) {
+            for _ in 0..5 {
+                let a = random_config(&mut rng, &r);
+                let b = random_config(&mut rng, &r);
+                m.distance_and_row(&a, &b, &mut row);
+                let dot: f64 = row.iter().zip(dir.iter()).map(|(x, y)| x * y).sum();
+                let mag = row.iter().map(|x| x * x).sum::<f64>().sqrt() * dir.norm();
+                assert!(dot.abs() < 1e-10 * mag, "{dot} vs {mag}");
+            }
+        }
+    }
+}

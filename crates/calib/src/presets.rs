@@ -1,0 +1,97 @@
+//! Built-in robots.
+
+use nalgebra::Vector3;
+
+use crate::robot::{Joint, JointKind, Robot};
+
+/// The KUKA youBot arm (5R) with the nominal joint screws `ξⁿ` of Table 1 of Shen et al. (2018),
+/// in mm as printed there (columns `(v, w)`; the point on each axis is `q = w × v`, the point of
+/// the axis closest to the base origin):
+///
+/// | joint | v (mm)            | w          | q = w × v (mm)  |
+/// |-------|-------------------|------------|-----------------|
+/// | a1    | (0, 167, 0)       | (0, 0, −1) | (167, 0, 0)     |
+/// | a2    | (−161, 0, 200)    | (0, 1, 0)  | (200, 0, 161)   |
+/// | a3    | (−316, 0, 200)    | (0, 1, 0)  | (200, 0, 316)   |
+/// | a4    | (−451, 0, 200)    | (0, 1, 0)  | (200, 0, 451)   |
+/// | a5    | (0, 198, 0)       | (0, 0, −1) | (198, 0, 0)     |
+///
+/// Joints 2–4 are parallel at home, and joints 1 and 5 are parallel (both vertical) at home.
+///
+/// **Marker point (our choice, not the paper's):** the paper does not give the tool point. We put
+/// the marker centre at `(238, 0, 640)` mm, i.e. 189 mm above joint 4's axis and 40 mm off joint
+/// 5's axis (the vertical line x = 198, y = 0), so that rotating joint 5 moves the marker (a marker
+/// on the last axis would make joint 5 invisible to any measurement). This is also the tool point
+/// of the example in SESSION_FORMAT.md.
+///
+/// **Limits (approximate):** the paper gives none; we use the joint ranges of the KUKA youBot arm
+/// data sheet as commonly quoted (a1 ±169°, a2 −65°…+90°, a3 −151°…+146°, a4 ±102.5°,
+/// a5 ±167.5°). The data sheet measures the angles from its own mechanical zero and with its own
+/// signs, not from Table 1's home (arm stretched upwards), so treat them as approximate ranges
+/// around this model's home; all of them contain 0.
+pub fn youbot() -> Robot {
+    let deg = std::f64::consts::PI / 180.0;
+    // (name, v, w, limits in degrees) from Table 1
+    type Row = (&'static str, [f64; 3], [f64; 3], (f64, f64));
+    let table: [Row; 5] = [
+        ("a1", [0.0, 167.0, 0.0], [0.0, 0.0, -1.0], (-169.0, 169.0)),
+        ("a2", [-161.0, 0.0, 200.0], [0.0, 1.0, 0.0], (-65.0, 90.0)),
+        ("a3", [-316.0, 0.0, 200.0], [0.0, 1.0, 0.0], (-151.0, 146.0)),
+        ("a4", [-451.0, 0.0, 200.0], [0.0, 1.0, 0.0], (-102.5, 102.5)),
+        ("a5", [0.0, 198.0, 0.0], [0.0, 0.0, -1.0], (-167.5, 167.5)),
+    ];
+    let joints = table
+        .iter()
+        .map(|(name, v, w, (lo, hi))| {
+            let v = Vector3::from(*v);
+            let w = Vector3::from(*w);
+            Joint {
+                name: name.to_string(),
+                kind: JointKind::Revolute,
+                axis: w,
+                point: w.cross(&v),
+                limits: Some((lo * deg, hi * deg)),
+            }
+        })
+        .collect();
+    Robot {
+        name: "KUKA youBot arm".to_string(),
+        joints,
+        tool: Vector3::new(238.0, 0.0, 640.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn youbot_screws_reproduce_table_1() {
+        let r = youbot();
+        let v_printed = [
+            [0.0, 167.0, 0.0],
+            [-161.0, 0.0, 200.0],
+            [-316.0, 0.0, 200.0],
+            [-451.0, 0.0, 200.0],
+            [0.0, 198.0, 0.0],
+        ];
+        for (j, v) in r.joints.iter().zip(v_printed) {
+            let xi = j.screw();
+            assert!(
+                (xi.fixed_rows::<3>(0) - Vector3::from(v)).norm() < 1e-12,
+                "{}",
+                j.name
+            );
+            assert!((j.axis.norm() - 1.0).abs() < 1e-15);
+            assert!(j.axis.dot(&xi.fixed_rows::<3>(0)).abs() < 1e-12); // w·v = 0, eq. (2)
+        }
+        // marker off the last axis: joint 5 moves it
+        let mut t = [0.0; 5];
+        t[4] = 0.5;
+        assert!((r.tool_point(&t) - r.tool).norm() > 10.0);
+        // round trip through robot.toml
+        let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
+        assert_eq!(back.tool, r.tool);
+        assert_eq!(back.joints.len(), 5);
+    }
+}

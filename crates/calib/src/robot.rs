@@ -1,0 +1,619 @@
+//! The robot model: revolute joint screws at home, the marker point, forward kinematics (eq. 3),
+//! and the `robot.toml` format of `SESSION_FORMAT.md`.
+
+use std::fmt;
+
+use nalgebra::{Vector3, Vector6};
+
+use crate::se3::{self, Rigid};
+
+/// Joint type. Only revolute joints exist today; the enum leaves room for prismatic ones.
+#[non_exhaustive]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JointKind {
+    Revolute,
+}
+
+impl JointKind {
+    pub fn name(&self) -> &'static str {
+        match self {
+            JointKind::Revolute => "revolute",
+        }
+    }
+}
+
+/// One joint at the home configuration: a unit axis direction `w` and any point `q` on the axis
+/// (the screw is `ξ = (v, w)` with `v = −w × q`, eq. (1)–(2)).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Joint {
+    pub name: String,
+    pub kind: JointKind,
+    /// unit direction of the axis at home
+    pub axis: Vector3<f64>,
+    /// a point on the axis, mm
+    pub point: Vector3<f64>,
+    /// (lower, upper), rad
+    pub limits: Option<(f64, f64)>,
+}
+
+impl Joint {
+    /// The unit screw `ξ = (v, w)`, `v = −w × q` (eq. 1).
+    pub fn screw(&self) -> Vector6<f64> {
+        se3::twist(&(-self.axis.cross(&self.point)), &self.axis)
+    }
+
+    /// The point on the axis closest to the origin, `q = w × v` (the paper's `qⁿ`, eq. 9).
+    pub fn foot_point(&self) -> Vector3<f64> {
+        self.point - self.axis * self.axis.dot(&self.point)
+    }
+
+    /// `exp(ξ̂ θ)`.
+    #[inline]
+    pub fn motion(&self, theta: f64) -> Rigid {
+        se3::exp_revolute(&self.axis, &self.point, theta)
+    }
+
+    /// The joint moved by the rigid motion `g` (its screw becomes `Ad_g ξ`, eq. (6)).
+    pub fn moved_by(&self, g: &Rigid) -> Joint {
+        let axis = g.transform_vector(&self.axis);
+        let axis = axis / axis.norm();
+        let point = g.transform_point(&self.point);
+        Joint {
+            axis,
+            point,
+            ..self.clone()
+        }
+    }
+}
+
+/// A serial robot: joints base to tip, and the marker centre (tool point) at home, mm.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Robot {
+    pub name: String,
+    pub joints: Vec<Joint>,
+    /// marker centre at the home configuration, mm
+    pub tool: Vector3<f64>,
+}
+
+/// Where in robot.toml a problem is.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Location {
+    /// a top-level key
+    Top,
+    /// `[[joints]]` number `index` (1-based) and its name if known
+    Joint { index: usize, name: Option<String> },
+    /// the `[tool]` table
+    Tool,
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Location::Top => write!(f, "robot"),
+            Location::Joint {
+                index,
+                name: Some(n),
+            } => write!(f, "joint {index} ({n:?})"),
+            Location::Joint { index, name: None } => write!(f, "joint {index}"),
+            Location::Tool => write!(f, "tool"),
+        }
+    }
+}
+
+/// A robot.toml that cannot be used. `Display` names the joint (index and name) and the field.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum RobotError {
+    #[error("not valid TOML: {0}")]
+    Syntax(String),
+    #[error("{location}: {field}: {message}")]
+    Field {
+        location: Location,
+        field: String,
+        message: String,
+    },
+}
+
+fn ferr(location: &Location, field: &str, message: impl Into<String>) -> RobotError {
+    RobotError::Field {
+        location: location.clone(),
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+/// Factor from a length unit to mm.
+fn length_factor(unit: &str) -> Option<f64> {
+    match unit {
+        "mm" => Some(1.0),
+        "cm" => Some(10.0),
+        "m" => Some(1000.0),
+        "in" => Some(25.4),
+        _ => None,
+    }
+}
+
+/// Factor from an angle unit to rad.
+fn angle_factor(unit: &str) -> Option<f64> {
+    match unit {
+        "rad" => Some(1.0),
+        "deg" => Some(std::f64::consts::PI / 180.0),
+        _ => None,
+    }
+}
+
+fn number(v: &toml::Value) -> Option<f64> {
+    match v {
+        toml::Value::Float(x) => Some(*x),
+        toml::Value::Integer(i) => Some(*i as f64),
+        _ => None,
+    }
+}
+
+fn numbers<const N: usize>(
+    table: &toml::Table,
+    key: &str,
+    loc: &Location,
+    what: &str,
+) -> Result<Option<[f64; N]>, RobotError> {
+    let Some(v) = table.get(key) else {
+        return Ok(None);
+    };
+    let toml::Value::Array(items) = v else {
+        return Err(ferr(
+            loc,
+            key,
+            format!("expected an array of {N} numbers ({what})"),
+        ));
+    };
+    if items.len() != N {
+        return Err(ferr(
+            loc,
+            key,
+            format!("expected {N} numbers ({what}), found {}", items.len()),
+        ));
+    }
+    let mut out = [0.0; N];
+    for (o, it) in out.iter_mut().zip(items) {
+        let Some(x) = number(it) else {
+            return Err(ferr(
+                loc,
+                key,
+                format!("expected numbers ({what}), found {}", it.type_str()),
+            ));
+        };
+        if !x.is_finite() {
+            return Err(ferr(loc, key, format!("{x} is not a finite number")));
+        }
+        *o = x;
+    }
+    Ok(Some(out))
+}
+
+fn string<'a>(
+    table: &'a toml::Table,
+    key: &str,
+    loc: &Location,
+) -> Result<Option<&'a str>, RobotError> {
+    match table.get(key) {
+        None => Ok(None),
+        Some(toml::Value::String(s)) => Ok(Some(s.as_str())),
+        Some(other) => Err(ferr(
+            loc,
+            key,
+            format!("expected a string, found {}", other.type_str()),
+        )),
+    }
+}
+
+/// Tolerance on `|axis| − 1` within which an axis is silently normalized.
+pub const AXIS_UNIT_TOLERANCE: f64 = 1e-6;
+
+/// Shortest text that reads back to the same f64, always with a decimal point or exponent (TOML float).
+fn fmt_f64(x: f64) -> String {
+    let x = if x == 0.0 { 0.0 } else { x }; // no "-0.0"
+    format!("{x:?}")
+}
+
+fn fmt_vec(v: &[f64]) -> String {
+    let items: Vec<String> = v.iter().map(|&x| fmt_f64(x)).collect();
+    format!("[{}]", items.join(", "))
+}
+
+fn toml_string(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
+impl Robot {
+    /// Parse the robot.toml schema of SESSION_FORMAT.md; lengths are converted to mm and angles
+    /// to rad. Unknown keys are ignored (the format may be extended).
+    pub fn from_toml_str(text: &str) -> Result<Robot, RobotError> {
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| RobotError::Syntax(e.to_string()))?;
+        let top = Location::Top;
+        let name = string(&table, "name", &top)?.unwrap_or("robot").to_string();
+        let lunit = string(&table, "length_unit", &top)?.ok_or_else(|| {
+            ferr(
+                &top,
+                "length_unit",
+                "missing; give \"mm\", \"cm\", \"m\" or \"in\"",
+            )
+        })?;
+        let lf = length_factor(lunit).ok_or_else(|| {
+            ferr(
+                &top,
+                "length_unit",
+                format!("unknown unit {lunit:?}; give \"mm\", \"cm\", \"m\" or \"in\""),
+            )
+        })?;
+        let aunit = string(&table, "angle_unit", &top)?
+            .ok_or_else(|| ferr(&top, "angle_unit", "missing; give \"deg\" or \"rad\""))?;
+        let af = angle_factor(aunit).ok_or_else(|| {
+            ferr(
+                &top,
+                "angle_unit",
+                format!("unknown unit {aunit:?}; give \"deg\" or \"rad\""),
+            )
+        })?;
+
+        let joints_v = table.get("joints").ok_or_else(|| {
+            ferr(
+                &top,
+                "joints",
+                "missing; give one [[joints]] table per joint",
+            )
+        })?;
+        let toml::Value::Array(jarr) = joints_v else {
+            return Err(ferr(&top, "joints", "expected [[joints]] tables"));
+        };
+        if jarr.is_empty() {
+            return Err(ferr(&top, "joints", "no joints"));
+        }
+        let mut joints: Vec<Joint> = Vec::with_capacity(jarr.len());
+        for (k, jv) in jarr.iter().enumerate() {
+            let mut loc = Location::Joint {
+                index: k + 1,
+                name: None,
+            };
+            let toml::Value::Table(jt) = jv else {
+                return Err(ferr(&loc, "joints", "expected a table"));
+            };
+            let jname = string(jt, "name", &loc)?
+                .ok_or_else(|| ferr(&loc, "name", "missing"))?
+                .to_string();
+            loc = Location::Joint {
+                index: k + 1,
+                name: Some(jname.clone()),
+            };
+            if joints.iter().any(|j| j.name == jname) {
+                return Err(ferr(
+                    &loc,
+                    "name",
+                    "used by an earlier joint; joint names must be unique",
+                ));
+            }
+            let kind = match string(jt, "type", &loc)? {
+                None => return Err(ferr(&loc, "type", "missing; give \"revolute\"")),
+                Some("revolute") => JointKind::Revolute,
+                Some(other) => {
+                    return Err(ferr(
+                        &loc,
+                        "type",
+                        format!("unknown joint type {other:?}; only \"revolute\" is supported"),
+                    ))
+                }
+            };
+            let axis = numbers::<3>(jt, "axis", &loc, "unit direction")?
+                .ok_or_else(|| ferr(&loc, "axis", "missing; give a unit vector [x, y, z]"))?;
+            let axis = Vector3::from(axis);
+            let norm = axis.norm();
+            if norm < 1e-12 {
+                return Err(ferr(&loc, "axis", "zero vector; give a unit vector"));
+            }
+            if (norm - 1.0).abs() > AXIS_UNIT_TOLERANCE {
+                return Err(ferr(
+                    &loc,
+                    "axis",
+                    format!("not a unit vector (norm {norm}); give a unit vector"),
+                ));
+            }
+            let axis = axis / norm;
+            let point =
+                numbers::<3>(jt, "point", &loc, "a point on the axis")?.ok_or_else(|| {
+                    ferr(&loc, "point", "missing; give a point [x, y, z] on the axis")
+                })?;
+            let point = Vector3::from(point) * lf;
+            let limits = match numbers::<2>(jt, "limits", &loc, "[lower, upper]")? {
+                None => None,
+                Some([lo, hi]) => {
+                    if lo >= hi {
+                        return Err(ferr(
+                            &loc,
+                            "limits",
+                            format!("lower limit {lo} is not below upper limit {hi}"),
+                        ));
+                    }
+                    Some((lo * af, hi * af))
+                }
+            };
+            joints.push(Joint {
+                name: jname,
+                kind,
+                axis,
+                point,
+                limits,
+            });
+        }
+        let tool_loc = Location::Tool;
+        let tool = match table.get("tool") {
+            None => {
+                return Err(ferr(
+                    &tool_loc,
+                    "point",
+                    "missing [tool] table with point = [x, y, z] (the marker centre at home)",
+                ))
+            }
+            Some(toml::Value::Table(t)) => {
+                numbers::<3>(t, "point", &tool_loc, "marker centre at home")?.ok_or_else(|| {
+                    ferr(
+                        &tool_loc,
+                        "point",
+                        "missing; give the marker centre [x, y, z] at home",
+                    )
+                })?
+            }
+            Some(_) => return Err(ferr(&tool_loc, "tool", "expected a [tool] table")),
+        };
+        Ok(Robot {
+            name,
+            joints,
+            tool: Vector3::from(tool) * lf,
+        })
+    }
+
+    /// The same schema with `length_unit = "mm"`, `angle_unit = "deg"`; deterministic bytes
+    /// (shortest round-trip decimal of every number).
+    pub fn to_toml_string(&self) -> String {
+        let mut s = String::new();
+        s.push_str(&format!("name = {}\n", toml_string(&self.name)));
+        s.push_str("length_unit = \"mm\"\nangle_unit = \"deg\"\n");
+        for j in &self.joints {
+            s.push_str("\n[[joints]]\n");
+            s.push_str(&format!("name = {}\n", toml_string(&j.name)));
+            s.push_str(&format!("type = \"{}\"\n", j.kind.name()));
+            s.push_str(&format!("axis = {}\n", fmt_vec(j.axis.as_slice())));
+            s.push_str(&format!("point = {}\n", fmt_vec(j.point.as_slice())));
+            if let Some((lo, hi)) = j.limits {
+                s.push_str(&format!(
+                    "limits = {}\n",
+                    fmt_vec(&[lo.to_degrees(), hi.to_degrees()])
+                ));
+            }
+        }
+        s.push_str("\n[tool]\n");
+        s.push_str(&format!("point = {}\n", fmt_vec(self.tool.as_slice())));
+        s
+    }
+
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    pub fn joint_names(&self) -> Vec<String> {
+        self.joints.iter().map(|j| j.name.clone()).collect()
+    }
+
+    /// `exp(ξ̂₁θ₁)⋯exp(ξ̂ₙθₙ)` (eq. 3 without the tool).
+    pub fn pose(&self, theta: &[f64]) -> Rigid {
+        assert_eq!(theta.len(), self.joints.len(), "one angle per joint");
+        let mut g = Rigid::identity();
+        for (j, &t) in self.joints.iter().zip(theta) {
+            g = g.compose(&j.motion(t));
+        }
+        g
+    }
+
+    /// Marker centre at configuration `theta` (rad), eq. (3): `exp(ξ̂₁θ₁)⋯exp(ξ̂ₙθₙ)·p₀`.
+    pub fn tool_point(&self, theta: &[f64]) -> Vector3<f64> {
+        self.pose(theta).transform_point(&self.tool)
+    }
+
+    /// The robot whose home is this robot's configuration `offsets`:
+    /// `r2.tool_point(θ) == self.tool_point(θ + offsets)`. Exact: joint `i` becomes
+    /// `Ad(G_{i−1}) ξ_i` with `G_k = exp(ξ̂₁δ₁)⋯exp(ξ̂ₖδₖ)`, and the tool `G_n p₀`.
+    pub fn with_home_offsets(&self, offsets: &[f64]) -> Robot {
+        assert_eq!(offsets.len(), self.joints.len(), "one offset per joint");
+        let mut g = Rigid::identity();
+        let mut joints = Vec::with_capacity(self.joints.len());
+        for (j, &d) in self.joints.iter().zip(offsets) {
+            joints.push(j.moved_by(&g));
+            g = g.compose(&j.motion(d));
+        }
+        Robot {
+            name: self.name.clone(),
+            joints,
+            tool: g.transform_point(&self.tool),
+        }
+    }
+
+    /// The whole robot (all axes and the marker) moved by the rigid motion `g`.
+    pub fn moved_by(&self, g: &Rigid) -> Robot {
+        Robot {
+            name: self.name.clone(),
+            joints: self.joints.iter().map(|j| j.moved_by(g)).collect(),
+            tool: g.transform_point(&self.tool),
+        }
+    }
+
+    /// Joint limits, or `[−π, π]` where none are given.
+    pub fn limits_or_default(&self, i: usize) -> (f64, f64) {
+        self.joints[i]
+            .limits
+            .unwrap_or((-std::f64::consts::PI, std::f64::consts::PI))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "test arm"
+length_unit = "mm"
+angle_unit = "deg"
+
+[[joints]]
+name = "a1"
+type = "revolute"
+axis = [0.0, 0.0, -1.0]
+point = [167.0, 0.0, 0.0]
+limits = [-169.0, 169.0]
+
+[[joints]]
+name = "a2"
+type = "revolute"
+axis = [0, 1, 0]
+point = [200.0, 0.0, 161.0]
+
+[tool]
+point = [238.0, 0.0, 640.0]
+"#;
+
+    fn err_of(text: &str) -> String {
+        Robot::from_toml_str(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn parses_and_converts_units() {
+        let r = Robot::from_toml_str(GOOD).unwrap();
+        assert_eq!(r.dof(), 2);
+        assert_eq!(r.joint_names(), vec!["a1", "a2"]);
+        let (lo, hi) = r.joints[0].limits.unwrap();
+        assert!(
+            (lo + 169f64.to_radians()).abs() < 1e-15 && (hi - 169f64.to_radians()).abs() < 1e-15
+        );
+        assert_eq!(r.joints[1].limits, None);
+        let m = Robot::from_toml_str(&GOOD.replace("\"mm\"", "\"m\"")).unwrap();
+        assert_eq!(m.tool, Vector3::new(238000.0, 0.0, 640000.0));
+        let rad = Robot::from_toml_str(&GOOD.replace("\"deg\"", "\"rad\"")).unwrap();
+        assert_eq!(rad.joints[0].limits, Some((-169.0, 169.0)));
+    }
+
+    #[test]
+    fn axis_normalized_within_tolerance() {
+        let r = Robot::from_toml_str(&GOOD.replace("[0.0, 0.0, -1.0]", "[0.0, 0.0, -1.0000005]"))
+            .unwrap();
+        assert!((r.joints[0].axis.norm() - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn errors_name_joint_and_field() {
+        let e = err_of(&GOOD.replace("axis = [0, 1, 0]", "axis = [0, 1.2, 0]"));
+        assert_eq!(
+            e,
+            "joint 2 (\"a2\"): axis: not a unit vector (norm 1.2); give a unit vector"
+        );
+        let e = err_of(&GOOD.replace("axis = [0, 1, 0]", "axis = [0, 0, 0]"));
+        assert!(e.starts_with("joint 2 (\"a2\"): axis: zero vector"), "{e}");
+        let e = err_of(&GOOD.replace("[-169.0, 169.0]", "[169.0, -169.0]"));
+        assert!(
+            e.starts_with("joint 1 (\"a1\"): limits: lower limit 169 is not below"),
+            "{e}"
+        );
+        let e = err_of(&GOOD.replace("point = [200.0, 0.0, 161.0]", "point = [200.0, nan, 161.0]"));
+        assert!(
+            e.starts_with("joint 2 (\"a2\"): point: NaN is not a finite number"),
+            "{e}"
+        );
+        let e = err_of(&GOOD.replace(
+            "type = \"revolute\"\naxis = [0, 1, 0]",
+            "type = \"prismatic\"\naxis = [0, 1, 0]",
+        ));
+        assert!(
+            e.starts_with("joint 2 (\"a2\"): type: unknown joint type \"prismatic\""),
+            "{e}"
+        );
+        let cut = GOOD.find("[tool]").unwrap();
+        let e = err_of(&GOOD[..cut]);
+        assert!(e.starts_with("tool: point: missing [tool] table"), "{e}");
+        let e = err_of(&GOOD.replace("length_unit = \"mm\"", "length_unit = \"furlong\""));
+        assert!(
+            e.starts_with("robot: length_unit: unknown unit \"furlong\""),
+            "{e}"
+        );
+        let e = err_of(&GOOD.replace("angle_unit = \"deg\"\n", ""));
+        assert!(e.starts_with("robot: angle_unit: missing"), "{e}");
+        let e = err_of(&GOOD.replace("name = \"a2\"", "name = \"a1\""));
+        assert!(
+            e.starts_with("joint 2 (\"a1\"): name: used by an earlier joint"),
+            "{e}"
+        );
+        let e = err_of(&GOOD.replace("point = [167.0, 0.0, 0.0]", "point = [167.0, 0.0]"));
+        assert!(
+            e.starts_with("joint 1 (\"a1\"): point: expected 3 numbers"),
+            "{e}"
+        );
+        let e = err_of("name = [");
+        assert!(e.starts_with("not valid TOML"), "{e}");
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        let r = Robot::from_toml_str(GOOD).unwrap();
+        let text = r.to_toml_string();
+        let r2 = Robot::from_toml_str(&text).unwrap();
+        assert_eq!(r.name, r2.name);
+        assert_eq!(r.joint_names(), r2.joint_names());
+        assert_eq!(r.tool, r2.tool);
+        for (a, b) in r.joints.iter().zip(&r2.joints) {
+            assert_eq!(a.axis, b.axis);
+            assert_eq!(a.point, b.point);
+            match (a.limits, b.limits) {
+                (None, None) => {}
+                (Some(x), Some(y)) => {
+                    assert!((x.0 - y.0).abs() < 1e-14 && (x.1 - y.1).abs() < 1e-14)
+                }
+                _ => panic!("limits lost"),
+            }
+        }
+        // deterministic bytes
+        assert_eq!(text, r2.to_toml_string());
+        assert_eq!(text, r.clone().to_toml_string());
+        // awkward numbers survive exactly
+        let mut r3 = r.clone();
+        r3.tool = Vector3::new(1.0 / 3.0, -1e-300, 12345678.901234567);
+        r3.joints[1].axis = Vector3::new(1.0, 2.0, 3.0).normalize();
+        let r4 = Robot::from_toml_str(&r3.to_toml_string()).unwrap();
+        assert_eq!(r3.tool, r4.tool);
+        assert!((r3.joints[1].axis - r4.joints[1].axis).norm() < 1e-16);
+    }
+
+    #[test]
+    fn forward_kinematics_and_home_offsets() {
+        let r = Robot::from_toml_str(GOOD).unwrap();
+        assert_eq!(r.tool_point(&[0.0, 0.0]), r.tool);
+        // a1 is about -z through (167, 0, 0): +90° takes (238,0,640) to (167, -71, 640)
+        let p = r.tool_point(&[std::f64::consts::FRAC_PI_2, 0.0]);
+        assert!(
+            (p - Vector3::new(167.0, -71.0, 640.0)).norm() < 1e-12,
+            "{p}"
+        );
+        let off = [0.1, -0.3];
+        let r2 = r.with_home_offsets(&off);
+        for t in [[0.0, 0.0], [0.5, 1.0], [-1.0, 2.0]] {
+            let a = r2.tool_point(&t);
+            let b = r.tool_point(&[t[0] + off[0], t[1] + off[1]]);
+            assert!((a - b).norm() < 1e-10);
+        }
+        // the distance between two points is invariant to moving the whole robot
+        let g = se3::exp(&se3::twist(
+            &Vector3::new(10.0, -5.0, 3.0),
+            &Vector3::new(0.3, 0.2, -0.1),
+        ));
+        let rm = r.moved_by(&g);
+        let (a, b) = ([0.2, 0.4], [-0.7, 1.1]);
+        let d0 = (r.tool_point(&a) - r.tool_point(&b)).norm();
+        let d1 = (rm.tool_point(&a) - rm.tool_point(&b)).norm();
+        assert!((d0 - d1).abs() < 1e-10);
+    }
+}

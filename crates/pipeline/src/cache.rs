@@ -1,0 +1,205 @@
+//! The output folder's cache: atomic writes, the run lock, file fingerprints and a content-keyed
+//! store of stage results under `OUT/.pipeline/`.
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::UNIX_EPOCH;
+
+use anyhow::{Context, Result};
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so that a
+/// reader (or a run killed half-way) sees either the old or the new complete file. Leaves the file
+/// untouched, and returns false, when it already holds exactly these bytes.
+pub fn write_if_changed(path: &Path, bytes: &[u8]) -> Result<bool> {
+    if let Ok(old) = fs::read(path) {
+        if old == bytes {
+            return Ok(false);
+        }
+    }
+    write_atomic(path, bytes)?;
+    Ok(true)
+}
+
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| -> std::io::Result<()> {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// An exclusive lock on the output folder for the whole run. A second run on the same folder
+/// says so and waits; the lock goes with the process, so a killed run leaves no stale lock.
+pub struct RunLock {
+    _file: File,
+}
+
+impl RunLock {
+    pub fn acquire(cache_dir: &Path, quiet: bool) -> Result<RunLock> {
+        fs::create_dir_all(cache_dir).with_context(|| format!("{}: cannot create the cache folder", cache_dir.display()))?;
+        let path = cache_dir.join("lock");
+        let file = File::options()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("{}: cannot open the lock file", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                if !quiet {
+                    eprintln!("another `pipeline run` is writing to {} (lock {}); waiting for it to finish…", cache_dir.parent().unwrap_or(cache_dir).display(), path.display());
+                }
+                file.lock().with_context(|| format!("{}: cannot lock", path.display()))?;
+            }
+            Err(fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("{}: cannot lock", path.display())),
+        }
+        Ok(RunLock { _file: file })
+    }
+}
+
+/// What a file looked like when its content hash was computed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fingerprint {
+    pub size: u64,
+    pub mtime_ns: u128,
+    pub hash: String,
+}
+
+pub fn stat(path: &Path) -> Result<(u64, u128)> {
+    let meta = fs::metadata(path).with_context(|| format!("{}: cannot stat", path.display()))?;
+    let mtime = meta.modified().ok().and_then(|t| t.duration_since(UNIX_EPOCH).ok()).map(|d| d.as_nanos()).unwrap_or(0);
+    Ok((meta.len(), mtime))
+}
+
+pub fn hash_bytes(bytes: &[u8]) -> String {
+    blake3::hash(bytes).to_hex().to_string()
+}
+
+/// A key over several labelled parts (a stage version first), so that any change of any part
+/// gives another key.
+pub struct KeyBuilder(blake3::Hasher);
+
+impl KeyBuilder {
+    pub fn new(stage: &str, version: u32) -> Self {
+        let mut h = blake3::Hasher::new();
+        h.update(stage.as_bytes());
+        h.update(&version.to_le_bytes());
+        KeyBuilder(h)
+    }
+    pub fn part(mut self, label: &str, bytes: &[u8]) -> Self {
+        self.0.update(&(label.len() as u64).to_le_bytes());
+        self.0.update(label.as_bytes());
+        self.0.update(&(bytes.len() as u64).to_le_bytes());
+        self.0.update(bytes);
+        self
+    }
+    pub fn finish(self) -> String {
+        self.0.finalize().to_hex().to_string()
+    }
+}
+
+/// The manifest: fingerprints of the inputs seen last time and the keys of the outputs written.
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+pub struct Manifest {
+    pub version: u32,
+    /// input file (relative to the session folder) → fingerprint
+    pub files: BTreeMap<String, Fingerprint>,
+    /// output file name → key of everything it was made from, and the fingerprint it was left with
+    pub outputs: BTreeMap<String, OutputRecord>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OutputRecord {
+    pub key: String,
+    pub size: u64,
+    pub mtime_ns: u128,
+}
+
+pub const MANIFEST_VERSION: u32 = 1;
+
+/// `OUT/.pipeline/`: manifest, lock and the store of stage results.
+pub struct Cache {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+    pub force: bool,
+}
+
+impl Cache {
+    pub fn open(out_dir: &Path, force: bool) -> Cache {
+        let dir = out_dir.join(".pipeline");
+        let manifest = fs::read(dir.join("manifest.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+            .filter(|m| m.version == MANIFEST_VERSION && !force)
+            .unwrap_or(Manifest { version: MANIFEST_VERSION, ..Default::default() });
+        Cache { dir, manifest, force }
+    }
+
+    /// Content hash of an input file; reads the file only when its size or modification time
+    /// differ from the manifest's. Returns the bytes when it had to read them.
+    /// `key` names the file in the manifest (its path relative to the session folder).
+    pub fn fingerprint(&self, path: &Path, key: &str) -> Result<(Fingerprint, Option<Vec<u8>>)> {
+        let (size, mtime_ns) = stat(path)?;
+        if let Some(fp) = self.manifest.files.get(key) {
+            if fp.size == size && fp.mtime_ns == mtime_ns && !self.force {
+                return Ok((fp.clone(), None));
+            }
+        }
+        let bytes = fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let fp = Fingerprint { size: bytes.len() as u64, mtime_ns, hash: hash_bytes(&bytes) };
+        Ok((fp, Some(bytes)))
+    }
+
+    fn entry_path(&self, stage: &str, key: &str) -> PathBuf {
+        self.dir.join(stage).join(format!("{key}.json"))
+    }
+
+    pub fn get<T: DeserializeOwned>(&self, stage: &str, key: &str) -> Option<T> {
+        if self.force {
+            return None;
+        }
+        let bytes = fs::read(self.entry_path(stage, key)).ok()?;
+        serde_json::from_slice(&bytes).ok()
+    }
+
+    pub fn put<T: Serialize>(&self, stage: &str, key: &str, value: &T) -> Result<()> {
+        let bytes = serde_json::to_vec(value)?;
+        write_atomic(&self.entry_path(stage, key), &bytes)
+    }
+
+    /// True when `out_dir/name` is still the file this cache wrote for `key`.
+    pub fn output_current(&self, out_dir: &Path, name: &str, key: &str) -> bool {
+        if self.force {
+            return false;
+        }
+        let Some(rec) = self.manifest.outputs.get(name) else { return false };
+        match stat(&out_dir.join(name)) {
+            Ok((size, mtime_ns)) => rec.key == key && rec.size == size && rec.mtime_ns == mtime_ns,
+            Err(_) => false,
+        }
+    }
+
+    pub fn record_output(&mut self, out_dir: &Path, name: &str, key: &str) -> Result<()> {
+        let (size, mtime_ns) = stat(&out_dir.join(name))?;
+        self.manifest.outputs.insert(name.to_string(), OutputRecord { key: key.to_string(), size, mtime_ns });
+        Ok(())
+    }
+
+    pub fn save(&self) -> Result<()> {
+        let bytes = serde_json::to_vec_pretty(&self.manifest)?;
+        write_if_changed(&self.dir.join("manifest.json"), &bytes)?;
+        Ok(())
+    }
+}

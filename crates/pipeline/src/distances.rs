@@ -1,0 +1,204 @@
+//! Stage 2: pairs of usable scans → measured and nominal distances, σ, mode, train/validation set.
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use calib::Robot;
+use nalgebra::{Matrix3, Vector3};
+
+/// Which set a scan (and every pair it is in) belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Set {
+    Train,
+    Validation,
+}
+
+impl Set {
+    pub fn name(self) -> &'static str {
+        match self {
+            Set::Train => "train",
+            Set::Validation => "validation",
+        }
+    }
+}
+
+/// A usable scan: marker centre and covariance (mm) and the commanded joint angles (rad).
+#[derive(Debug, Clone)]
+pub struct UsableScan {
+    pub scan: String,
+    pub center: Vector3<f64>,
+    pub covariance: Matrix3<f64>,
+    pub theta: Vec<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct DistanceRow {
+    pub scan_a: String,
+    pub scan_b: String,
+    pub theta_a: Vec<f64>,
+    pub theta_b: Vec<f64>,
+    pub measured: f64,
+    pub nominal: f64,
+    pub sigma: f64,
+    pub mode: String,
+    pub set: Set,
+    /// distance predicted by the calibrated robot (filled after identification)
+    pub calibrated: f64,
+}
+
+/// A deterministic fraction of the scans held out: the scans whose blake3 hash of their id ranks
+/// lowest. It depends on the ids only, so adding a scan moves at most a few others between sets.
+pub fn validation_set(scans: &[String], fraction: f64) -> BTreeSet<String> {
+    let n_val = (scans.len() as f64 * fraction).round() as usize;
+    let mut ranked: Vec<(blake3::Hash, &String)> = scans.iter().map(|s| (blake3::hash(s.as_bytes()), s)).collect();
+    ranked.sort_by(|a, b| a.0.as_bytes().cmp(b.0.as_bytes()));
+    ranked.into_iter().take(n_val).map(|(_, s)| s.clone()).collect()
+}
+
+/// Pairing rule of `[measurement] pairs`.
+#[derive(Debug, Clone)]
+pub enum Pairing {
+    All,
+    FromFirst,
+    Chain,
+    /// explicit pairs (scan_a, scan_b) from a CSV file
+    Explicit(Vec<(String, String)>),
+}
+
+impl Pairing {
+    pub fn from_config(value: &str, session_dir: &Path) -> Result<Pairing> {
+        Ok(match value {
+            "all" => Pairing::All,
+            "from-first" => Pairing::FromFirst,
+            "chain" => Pairing::Chain,
+            file => {
+                let path = session_dir.join(file);
+                if !path.is_file() {
+                    bail!(
+                        "{}: measurement.pairs: \"{file}\" is not \"all\", \"from-first\", \"chain\" or a CSV file in the session folder",
+                        session_dir.join("session.toml").display()
+                    );
+                }
+                Pairing::Explicit(read_pairs_csv(&path)?)
+            }
+        })
+    }
+
+    /// A stable text for cache keys.
+    pub fn key(&self) -> String {
+        match self {
+            Pairing::All => "all".into(),
+            Pairing::FromFirst => "from-first".into(),
+            Pairing::Chain => "chain".into(),
+            Pairing::Explicit(p) => p.iter().map(|(a, b)| format!("{a},{b}\n")).collect(),
+        }
+    }
+}
+
+fn read_pairs_csv(path: &Path) -> Result<Vec<(String, String)>> {
+    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_path(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let header: Vec<String> = reader.headers().with_context(|| format!("{}: header", path.display()))?.iter().map(String::from).collect();
+    if header != ["scan_a", "scan_b"] {
+        bail!("{}: header is `{}`: make it `scan_a,scan_b`", path.display(), header.join(","));
+    }
+    let mut pairs = Vec::new();
+    for (i, rec) in reader.records().enumerate() {
+        let rec = rec.with_context(|| format!("{}: line {}", path.display(), i + 2))?;
+        pairs.push((rec[0].to_string(), rec[1].to_string()));
+    }
+    Ok(pairs)
+}
+
+/// Index pairs of `n` scans (in scan order) under a pairing rule.
+fn index_pairs(n: usize, pairing: &Pairing) -> Vec<(usize, usize)> {
+    match pairing {
+        Pairing::All => (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))).collect(),
+        Pairing::FromFirst => (1..n).map(|j| (0, j)).collect(),
+        Pairing::Chain => (1..n).map(|j| (j - 1, j)).collect(),
+        Pairing::Explicit(_) => unreachable!("explicit pairs are named"),
+    }
+}
+
+/// What the pairing left out, for the summary.
+#[derive(Debug, Default, Clone)]
+pub struct PairNotes {
+    /// explicit pairs naming a scan that is not usable
+    pub unusable: usize,
+    /// explicit pairs joining a training scan to a validation scan
+    pub crossing: usize,
+}
+
+/// Builds the distance rows of the usable scans (sorted by scan id): training pairs among the
+/// training scans, validation pairs among the held-out ones; a pair never joins the two sets.
+pub fn build(scans: &[UsableScan], validation: &BTreeSet<String>, pairing: &Pairing, nominal: &Robot) -> (Vec<DistanceRow>, PairNotes) {
+    let mut notes = PairNotes::default();
+    let set_of = |s: &str| if validation.contains(s) { Set::Validation } else { Set::Train };
+    let mut pairs: Vec<(&UsableScan, &UsableScan)> = Vec::new();
+    match pairing {
+        Pairing::Explicit(named) => {
+            let by_id: BTreeMap<&str, &UsableScan> = scans.iter().map(|s| (s.scan.as_str(), s)).collect();
+            for (a, b) in named {
+                match (by_id.get(a.as_str()), by_id.get(b.as_str())) {
+                    (Some(sa), Some(sb)) if set_of(a) == set_of(b) => pairs.push((sa, sb)),
+                    (Some(_), Some(_)) => notes.crossing += 1,
+                    _ => notes.unusable += 1,
+                }
+            }
+        }
+        rule => {
+            for set in [Set::Train, Set::Validation] {
+                let members: Vec<&UsableScan> = scans.iter().filter(|s| set_of(&s.scan) == set).collect();
+                for (i, j) in index_pairs(members.len(), rule) {
+                    pairs.push((members[i], members[j]));
+                }
+            }
+        }
+    }
+    let mut rows: Vec<DistanceRow> = pairs
+        .into_iter()
+        .map(|(a, b)| {
+            let d = b.center - a.center;
+            let measured = d.norm();
+            let u = if measured > 0.0 { d / measured } else { Vector3::x() };
+            // σ of |c_b − c_a| to first order: uᵀ (Σ_a + Σ_b) u
+            let var = (u.transpose() * (a.covariance + b.covariance) * u)[(0, 0)];
+            let sigma = var.max(1e-12).sqrt();
+            let mode = calib::pairs::classify(&a.theta, &b.theta, 1e-6).map(|m| m.name()).unwrap_or("free").to_string();
+            DistanceRow {
+                scan_a: a.scan.clone(),
+                scan_b: b.scan.clone(),
+                theta_a: a.theta.clone(),
+                theta_b: b.theta.clone(),
+                measured,
+                nominal: calib::predicted_distance(nominal, &a.theta, &b.theta),
+                sigma,
+                mode,
+                set: set_of(&a.scan),
+                calibrated: f64::NAN,
+            }
+        })
+        .collect();
+    rows.sort_by(|x, y| (x.set, &x.scan_a, &x.scan_b).cmp(&(y.set, &y.scan_a, &y.scan_b)));
+    (rows, notes)
+}
+
+/// mean |e|, RMS and max |e| of a set of errors.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct ErrorStats {
+    pub mean: f64,
+    pub rms: f64,
+    pub max: f64,
+}
+
+impl ErrorStats {
+    pub fn of(errors: impl Iterator<Item = f64>) -> Option<ErrorStats> {
+        let (mut n, mut sum, mut sq, mut max) = (0usize, 0.0, 0.0, 0.0f64);
+        for e in errors {
+            n += 1;
+            sum += e.abs();
+            sq += e * e;
+            max = max.max(e.abs());
+        }
+        (n > 0).then(|| ErrorStats { mean: sum / n as f64, rms: (sq / n as f64).sqrt(), max })
+    }
+}

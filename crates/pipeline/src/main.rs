@@ -1,0 +1,199 @@
+//! `pipeline`: robot kinematic calibration from 3D-scanner point clouds.
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+mod align;
+mod analyze;
+mod cache;
+mod distances;
+mod markers;
+mod report;
+mod run;
+mod session;
+mod simulate;
+mod tables;
+
+#[derive(Parser)]
+#[command(name = "pipeline", version, about = "Robot kinematic calibration from 3D-scanner point clouds")]
+struct Cli {
+    /// only errors
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    /// one line per scan
+    #[arg(short, long, global = true)]
+    verbose: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Turn a session folder into a calibrated robot, tables and a report
+    Run {
+        /// session folder (session.toml, robot.toml, joints.csv, scans/)
+        session: PathBuf,
+        /// output folder [default: data/derived/<session name>]
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// parallel marker workers (each holds one point cloud)
+        #[arg(long, default_value_t = default_jobs())]
+        jobs: usize,
+        /// ignore the cache and redo every stage
+        #[arg(long)]
+        force: bool,
+    },
+    /// Write a realistic simulated session (and its truth, kept apart)
+    Simulate {
+        /// `youbot` (the paper's robot) or a robot.toml
+        #[arg(long, default_value = "youbot")]
+        robot: String,
+        #[arg(long, default_value_t = 36)]
+        scans: usize,
+        #[arg(long)]
+        out: PathBuf,
+        /// where to write the truth (true robot, scanner pose, true centres) as JSON
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// scan exactly these configurations (a joints.csv in degrees, e.g. from `pipeline plan`)
+        #[arg(long)]
+        joints: Option<PathBuf>,
+        /// sphere radius, mm
+        #[arg(long, default_value_t = 12.7)]
+        radius: f64,
+        /// scanner noise along the line of sight, mm (σ)
+        #[arg(long, default_value_t = 0.02)]
+        noise: f64,
+        /// points on the visible cap of the marker
+        #[arg(long, default_value_t = 8000)]
+        cap_points: usize,
+        /// joint repeatability, degrees (σ)
+        #[arg(long, default_value_t = 0.001)]
+        joint_noise_deg: f64,
+        /// scans with a defect (hidden marker, truncated PLY, missing PLY, in turn)
+        #[arg(long, default_value_t = 0)]
+        defects: usize,
+    },
+    /// Identifiability of a robot under each measurement method
+    Analyze {
+        /// robot.toml (or use --robot youbot)
+        robot_file: Option<PathBuf>,
+        /// built-in preset: youbot
+        #[arg(long)]
+        robot: Option<String>,
+        /// pairs per method
+        #[arg(long, default_value_t = 60)]
+        pairs: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Align SOURCE onto TARGET by ICP and print the transform (source to target)
+    Align {
+        source: PathBuf,
+        target: PathBuf,
+        /// 4×4 row-major initial transform, source to target
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// correspondence distance(s), coarse to fine, in the files' unit
+        #[arg(long = "max-distance", num_args = 1..)]
+        max_distance: Vec<f64>,
+        /// point-to-point instead of point-to-plane
+        #[arg(long)]
+        point_to_point: bool,
+        /// iterations per stage
+        #[arg(long, default_value_t = 30)]
+        max_iterations: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Regenerate report.html and summary.json of an output folder from its tables
+    Report {
+        /// output folder of `pipeline run` (holds markers.parquet, distances.parquet, identification.json)
+        out_dir: PathBuf,
+    },
+}
+
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}
+
+/// An error chain on one line: `a: b: c`.
+pub fn one_line_error(e: &anyhow::Error) -> String {
+    e.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ")
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line_error(&e));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run { session, out, jobs, force } => {
+            let opts = run::RunOptions { session, out, jobs, force, quiet: cli.quiet, verbose: cli.verbose };
+            let summary = run::run(&opts)?;
+            if !cli.quiet {
+                run::print_summary(&summary);
+            }
+            Ok(())
+        }
+        Command::Simulate { robot, scans, out, truth, seed, joints, radius, noise, cap_points, joint_noise_deg, defects } => {
+            let opts = simulate::SimulateOptions {
+                robot: simulate::RobotSource::parse(&robot),
+                scans,
+                out: out.clone(),
+                truth,
+                seed,
+                joints,
+                radius,
+                noise,
+                cap_points,
+                joint_noise_deg,
+                defects,
+            };
+            let truth = simulate::simulate(&opts)?;
+            if !cli.quiet {
+                println!("wrote {} scans to {}", truth.scans.len(), out.display());
+            }
+            Ok(())
+        }
+        Command::Analyze { robot_file, robot, pairs, seed, json } => {
+            let model = match (robot_file, robot.as_deref()) {
+                (Some(path), None) => simulate::RobotSource::File(path).load()?.0,
+                (None, Some("youbot")) => calib::presets::youbot(),
+                (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
+                (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
+                (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),
+            };
+            let report = analyze::analyze(&model, pairs, seed);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+                Ok(())
+            } else {
+                analyze::print_table(&report)
+            }
+        }
+        Command::Align { source, target, init, max_distance, point_to_point, max_iterations, json } => align::align(&align::AlignArgs {
+            source: &source,
+            target: &target,
+            init: init.as_deref(),
+            max_distances: max_distance,
+            point_to_point,
+            max_iterations,
+            json,
+        }),
+        Command::Report { out_dir } => report::write_report(&out_dir),
+    }
+}

@@ -1,0 +1,225 @@
+//! Stage 1: one marker centre per scan (cached per scan by the content of its PLY and the marker
+//! settings), in parallel with at most one cloud in memory per worker.
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use nalgebra::Point3;
+use rayon::prelude::*;
+use registration::{LengthUnit, SphereOptions};
+use serde::{Deserialize, Serialize};
+
+use crate::cache::{Cache, Fingerprint, KeyBuilder};
+use crate::session::{MarkerKind, Session};
+
+/// Bump when marker fitting changes its results.
+pub const MARKER_STAGE_VERSION: u32 = 1;
+
+/// One row of markers.parquet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MarkerRow {
+    pub scan: String,
+    /// PLY path relative to the session folder
+    pub file: Option<String>,
+    pub status: String,
+    pub center: Option<[f64; 3]>,
+    /// centre covariance, row-major 3×3, mm²
+    pub covariance: Option<[f64; 9]>,
+    pub rms: Option<f64>,
+    pub inliers: Option<i64>,
+    pub points: Option<i64>,
+    pub dropped_non_finite: Option<i64>,
+    pub free_radius: Option<f64>,
+    pub cap_half_angle_deg: Option<f64>,
+}
+
+impl MarkerRow {
+    pub fn flagged(scan: &str, file: Option<String>, status: String) -> MarkerRow {
+        MarkerRow {
+            scan: scan.to_string(),
+            file,
+            status,
+            center: None,
+            covariance: None,
+            rms: None,
+            inliers: None,
+            points: None,
+            dropped_non_finite: None,
+            free_radius: None,
+            cap_half_angle_deg: None,
+        }
+    }
+    pub fn ok(&self) -> bool {
+        self.status == "ok"
+    }
+}
+
+/// What a scan's marker row depends on besides its bytes.
+#[derive(Debug, Clone, Serialize)]
+pub struct MarkerSettings {
+    pub kind: MarkerKind,
+    pub radius_mm: Option<f64>,
+    pub length_unit: String,
+    pub origin_mm: [f64; 3],
+    /// content hash of the template PLY and the tool point, for template markers
+    pub template: Option<(String, [f64; 3])>,
+}
+
+/// A scan with a PLY file and a joints row: its marker is fitted or taken from the cache.
+pub struct ScanJob {
+    pub scan: String,
+    pub path: PathBuf,
+    /// path relative to the session folder, as written in markers.parquet
+    pub rel: String,
+}
+
+/// What became of one job.
+pub struct JobResult {
+    pub row: MarkerRow,
+    /// the PLY's fingerprint, for the manifest (None when the file could not be read)
+    pub fingerprint: Option<Fingerprint>,
+    /// true when the marker was fitted in this run (not taken from the cache)
+    pub fitted: bool,
+}
+
+pub fn settings_key_part(settings: &MarkerSettings) -> Vec<u8> {
+    serde_json::to_vec(settings).expect("settings serialize")
+}
+
+fn job_key(fp: &Fingerprint, settings_part: &[u8]) -> String {
+    KeyBuilder::new("marker", MARKER_STAGE_VERSION).part("scan", fp.hash.as_bytes()).part("settings", settings_part).finish()
+}
+
+/// Runs every job on `threads` workers. A worker recognises an unchanged file by size and
+/// modification time (no read), otherwise hashes it; a key found in the cache costs nothing more,
+/// else the bytes already read are parsed and fitted. Each worker holds one cloud at a time.
+/// Results come back in the order of `jobs`, whatever the timing.
+pub fn run_jobs(
+    jobs: Vec<ScanJob>,
+    session: &Session,
+    settings_part: &[u8],
+    template: Option<&registration::TemplateMarker>,
+    cache: &Cache,
+    threads: usize,
+    progress: &indicatif::ProgressBar,
+) -> Result<Vec<JobResult>> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+    let results: Vec<Result<JobResult>> = pool.install(|| {
+        jobs.into_par_iter()
+            .with_max_len(1)
+            .map(|job| {
+                let result = run_job(&job, session, settings_part, template, cache);
+                progress.inc(1);
+                result
+            })
+            .collect()
+    });
+    results.into_iter().collect()
+}
+
+fn run_job(job: &ScanJob, session: &Session, settings_part: &[u8], template: Option<&registration::TemplateMarker>, cache: &Cache) -> Result<JobResult> {
+    let (fingerprint, bytes) = match cache.fingerprint(&job.path, &job.rel) {
+        Ok(x) => x,
+        Err(e) => {
+            let row = MarkerRow::flagged(&job.scan, Some(job.rel.clone()), format!("unreadable: {}", crate::one_line_error(&e)));
+            return Ok(JobResult { row, fingerprint: None, fitted: false });
+        }
+    };
+    let key = job_key(&fingerprint, settings_part);
+    if let Some(row) = cache.get::<MarkerRow>("markers", &key) {
+        if row.scan == job.scan {
+            return Ok(JobResult { row, fingerprint: Some(fingerprint), fitted: false });
+        }
+    }
+    let bytes = match bytes {
+        Some(b) => b,
+        None => std::fs::read(&job.path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", job.path.display()))?,
+    };
+    let row = fit_scan(&job.scan, &job.rel, &bytes, session, template);
+    drop(bytes);
+    cache.put("markers", &key, &row)?;
+    Ok(JobResult { row, fingerprint: Some(fingerprint), fitted: true })
+}
+
+/// Reads one PLY from its bytes and finds its marker. Never fails: what goes wrong is the status.
+pub fn fit_scan(scan: &str, rel: &str, bytes: &[u8], session: &Session, template: Option<&registration::TemplateMarker>) -> MarkerRow {
+    let flagged = |status: String| MarkerRow::flagged(scan, Some(rel.to_string()), status);
+    let read = match registration::read_ply_bytes(bytes, session.length_unit) {
+        Ok(r) => r,
+        Err(e) => return flagged(format!("unreadable PLY: {e}")),
+    };
+    let points = &read.cloud.points;
+    let origin = Point3::from(session.origin_mm);
+    let mut row = match session.config.marker.kind {
+        MarkerKind::Sphere => {
+            let mut opts = SphereOptions::new(session.radius_mm.expect("sphere radius checked on load"));
+            opts.scanner_origin = origin;
+            opts.seed = seed_for(scan);
+            match registration::fit_sphere_marker(points, &opts) {
+                Ok(fit) => MarkerRow {
+                    scan: scan.to_string(),
+                    file: Some(rel.to_string()),
+                    status: "ok".into(),
+                    center: Some([fit.center.x, fit.center.y, fit.center.z]),
+                    covariance: Some(row_major(&fit.covariance)),
+                    rms: Some(fit.rms),
+                    inliers: Some(fit.inliers as i64),
+                    points: None,
+                    dropped_non_finite: None,
+                    free_radius: fit.free_radius,
+                    cap_half_angle_deg: Some(fit.cap_half_angle_deg),
+                },
+                Err(e) => flagged(format!("no marker: {e}")),
+            }
+        }
+        MarkerKind::Template => {
+            let template = template.expect("template loaded");
+            let opts = registration::TemplateOptions::for_template(template);
+            match registration::locate_template(points, template, &opts) {
+                Ok(fit) => MarkerRow {
+                    scan: scan.to_string(),
+                    file: Some(rel.to_string()),
+                    status: "ok".into(),
+                    center: Some([fit.center.x, fit.center.y, fit.center.z]),
+                    // ICP gives no covariance: isotropic σ²/N per axis from the residual (approximate)
+                    covariance: Some(row_major(&(nalgebra::Matrix3::identity() * (fit.rmse * fit.rmse / fit.inliers.max(1) as f64)))),
+                    rms: Some(fit.rmse),
+                    inliers: Some(fit.inliers as i64),
+                    points: None,
+                    dropped_non_finite: None,
+                    free_radius: None,
+                    cap_half_angle_deg: None,
+                },
+                Err(e) => flagged(format!("no marker: {e}")),
+            }
+        }
+    };
+    row.points = Some(points.len() as i64);
+    row.dropped_non_finite = Some(read.dropped_non_finite as i64);
+    row
+}
+
+fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[3 * r + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+/// A seed from the scan id, so that a scan's result depends on nothing but its own inputs.
+fn seed_for(scan: &str) -> u64 {
+    let h = blake3::hash(scan.as_bytes());
+    u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
+}
+
+/// Loads the template marker of a template session (relative path in session.toml).
+pub fn load_template(path: &Path, unit: LengthUnit, tool_point: [f64; 3]) -> Result<registration::TemplateMarker> {
+    let read = registration::read_ply(path, unit).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let s = unit.to_mm();
+    Ok(registration::TemplateMarker {
+        points: read.cloud.points,
+        tool_point: Point3::new(tool_point[0] * s, tool_point[1] * s, tool_point[2] * s),
+    })
+}

@@ -1,0 +1,45 @@
+//! report.html and summary.json, made from the output folder's tables alone (markers.parquet,
+//! distances.parquet, identification.json), so `pipeline report OUTDIR` can regenerate them.
+//!
+//! Deterministic: no timestamps or paths in the output, tables in a fixed order, numbers in fixed
+//! formats; the same inputs give the same bytes, and a file whose bytes would not change is not
+//! rewritten at all.
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+mod html;
+mod input;
+mod plots;
+mod summary;
+
+use summary::Summary;
+
+/// Reads markers.parquet, distances.parquet and identification.json in `out_dir` and writes
+/// report.html and summary.json there (atomically).
+pub fn write_report(out_dir: &Path) -> Result<()> {
+    let inputs = input::Inputs::read(out_dir)?;
+    let summary = Summary::new(&inputs);
+    let page = html::render(&inputs, &summary)?;
+    let mut json = serde_json::to_string_pretty(&summary).context("serialising summary.json")?;
+    json.push('\n');
+    write_atomic(&out_dir.join("report.html"), page.as_bytes())?;
+    write_atomic(&out_dir.join("summary.json"), json.as_bytes())?;
+    Ok(())
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so a reader
+/// never sees half a file; leaves the file (and its mtime) alone when it already holds `bytes`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if std::fs::read(path).is_ok_and(|old| old == bytes) {
+        return Ok(());
+    }
+    let name = path.file_name().context("output path has no file name")?.to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| {
+        let _ = std::fs::remove_file(&tmp);
+        format!("renaming {} to {}", tmp.display(), path.display())
+    })?;
+    Ok(())
+}

@@ -1,0 +1,228 @@
+//! The headline numbers, shared by report.html and summary.json.
+use serde::Serialize;
+
+use super::input::{ErrorStats, Inputs, Pair};
+
+/// Distance-error statistics of a set of residuals: mean of |r|, RMS, max |r| (mm).
+pub fn stats(residuals: impl IntoIterator<Item = f64>) -> Option<ErrorStats> {
+    let (mut n, mut sum_abs, mut sum_sq, mut max) = (0usize, 0.0, 0.0, 0.0f64);
+    for r in residuals {
+        n += 1;
+        sum_abs += r.abs();
+        sum_sq += r * r;
+        max = max.max(r.abs());
+    }
+    (n > 0).then(|| ErrorStats { mean: sum_abs / n as f64, rms: (sum_sq / n as f64).sqrt(), max })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SetSummary {
+    pub pairs: usize,
+    pub before: ErrorStatsOut,
+    pub after: ErrorStatsOut,
+    /// before.rms / after.rms
+    pub improvement_rms: Option<f64>,
+    /// before.max / after.max
+    pub improvement_max: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ErrorStatsOut {
+    pub mean_mm: f64,
+    pub rms_mm: f64,
+    pub max_mm: f64,
+}
+
+impl From<ErrorStats> for ErrorStatsOut {
+    fn from(s: ErrorStats) -> Self {
+        ErrorStatsOut { mean_mm: s.mean, rms_mm: s.rms, max_mm: s.max }
+    }
+}
+
+fn ratio(a: f64, b: f64) -> Option<f64> {
+    (b > 0.0 && a.is_finite() && b.is_finite()).then(|| a / b)
+}
+
+impl SetSummary {
+    fn new(pairs: usize, before: ErrorStats, after: ErrorStats) -> Self {
+        SetSummary {
+            pairs,
+            before: before.into(),
+            after: after.into(),
+            improvement_rms: ratio(before.rms, after.rms),
+            improvement_max: ratio(before.max, after.max),
+        }
+    }
+
+    /// From identification.json when it has the set, else from the pairs of distances.parquet.
+    fn from_inputs(
+        ident: Option<&super::input::SetStats>,
+        pairs: &[&Pair],
+    ) -> Option<Self> {
+        if let Some(s) = ident {
+            return Some(SetSummary::new(s.pairs, s.before, s.after));
+        }
+        let before = stats(pairs.iter().map(|p| p.residual_before))?;
+        let after = stats(pairs.iter().map(|p| p.residual_after))?;
+        Some(SetSummary::new(pairs.len(), before, after))
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ScanSummary {
+    pub total: usize,
+    pub used: usize,
+    pub flagged: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FlaggedScan {
+    pub scan: String,
+    pub status: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Level {
+    /// at the scanner's noise level
+    Good,
+    /// near it: a small model error remains
+    Fair,
+    /// well above it
+    Poor,
+    /// no noise level to compare with, or no validation pairs
+    Unknown,
+}
+
+/// summary.json: the report's headline numbers for machines (field order is the file's order).
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub robot: String,
+    pub joints: usize,
+    pub parameters: usize,
+    /// numerical rank of the identification Jacobian = identifiable parameter combinations
+    pub rank: usize,
+    pub converged: Option<bool>,
+    /// least-squares steps taken (iteration 0 is the nominal model)
+    pub iterations: usize,
+    pub scans: ScanSummary,
+    pub flagged_scans: Vec<FlaggedScan>,
+    pub training: Option<SetSummary>,
+    pub validation: Option<SetSummary>,
+    /// RMS over validation (else training) pairs of the distance σ expected from the marker fits, mm
+    pub noise_level_mm: Option<f64>,
+    pub level: Level,
+    pub verdict: String,
+    pub max_tilt_deg: Option<f64>,
+    pub max_shift_mm: Option<f64>,
+    pub null_directions: Vec<String>,
+}
+
+impl Summary {
+    pub fn new(inp: &Inputs) -> Self {
+        let id = &inp.identification;
+        let train: Vec<&Pair> = inp.pairs.iter().filter(|p| !p.is_validation()).collect();
+        let valid: Vec<&Pair> = inp.pairs.iter().filter(|p| p.is_validation()).collect();
+        let training = SetSummary::from_inputs(id.training.as_ref(), &train);
+        let validation = SetSummary::from_inputs(id.validation.as_ref(), &valid);
+
+        let flagged_scans: Vec<FlaggedScan> = inp
+            .markers
+            .iter()
+            .filter(|m| !m.is_ok())
+            .map(|m| FlaggedScan { scan: m.scan.clone(), status: m.status.clone() })
+            .collect();
+        let scans = match id.scans {
+            Some(s) => ScanSummary { total: s.total, used: s.used, flagged: s.flagged },
+            None => ScanSummary {
+                total: inp.markers.len(),
+                used: inp.markers.len() - flagged_scans.len(),
+                flagged: flagged_scans.len(),
+            },
+        };
+
+        let noise_pairs = if valid.is_empty() { &train } else { &valid };
+        let sig: Vec<f64> = noise_pairs.iter().filter_map(|p| p.sigma).collect();
+        let noise_level_mm =
+            (!sig.is_empty()).then(|| (sig.iter().map(|s| s * s).sum::<f64>() / sig.len() as f64).sqrt());
+
+        let (level, verdict) = verdict(training.as_ref(), validation.as_ref(), noise_level_mm, id.converged);
+        let max_of = |f: fn(&super::input::JointChange) -> f64| {
+            id.joint_changes.iter().map(f).fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
+        };
+        Summary {
+            robot: id.robot.clone(),
+            joints: id.joints,
+            parameters: id.parameters,
+            rank: id.rank,
+            converged: id.converged,
+            iterations: id.iterations.iter().map(|i| i.iteration).max().unwrap_or(0),
+            scans,
+            flagged_scans,
+            training,
+            validation,
+            noise_level_mm,
+            level,
+            verdict,
+            max_tilt_deg: max_of(|j| j.tilt_deg.abs()),
+            max_shift_mm: max_of(|j| j.shift_mm.abs()),
+            null_directions: id.null_directions.clone(),
+        }
+    }
+}
+
+/// A plain-language judgement of the validation error against the noise the marker fits predict.
+fn verdict(
+    training: Option<&SetSummary>,
+    validation: Option<&SetSummary>,
+    noise: Option<f64>,
+    converged: Option<bool>,
+) -> (Level, String) {
+    let mut text;
+    let level;
+    match (validation, training) {
+        (Some(v), _) => {
+            let rms = v.after.rms_mm;
+            text = format!("Validation error {} mm RMS", super::html::mm(rms));
+            match noise {
+                Some(s) if s > 0.0 => {
+                    let q = rms / s;
+                    let (l, words) = if q <= 1.5 {
+                        (Level::Good, "at the scanner's noise level")
+                    } else if q <= 3.0 {
+                        (Level::Fair, "near the scanner's noise level; a small model error remains")
+                    } else {
+                        (Level::Poor, "well above the scanner's noise level: the model or some scans leave error unexplained")
+                    };
+                    level = l;
+                    text.push_str(&format!(
+                        " against an expected {} mm from the marker fits: {words}.",
+                        super::html::mm(s)
+                    ));
+                }
+                _ => {
+                    level = Level::Unknown;
+                    text.push_str(" (no marker σ to compare it with).");
+                }
+            }
+            if let Some(f) = v.improvement_rms {
+                text.push_str(&format!(" Calibration reduced it {}×.", super::html::factor(f)));
+            }
+        }
+        (None, Some(t)) => {
+            level = Level::Unknown;
+            text = format!(
+                "No validation pairs: the training error {} mm RMS was seen by the fit and may flatter the model.",
+                super::html::mm(t.after.rms_mm)
+            );
+        }
+        (None, None) => {
+            level = Level::Unknown;
+            text = "No distance pairs: nothing to judge.".to_owned();
+        }
+    }
+    if converged == Some(false) {
+        text.push_str(" The identification did not converge.");
+    }
+    (level, text)
+}

@@ -1,0 +1,399 @@
+//! `pipeline run SESSION`: markers → distances → identification → report, cached and idempotent.
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use calib::{Identification, IdentifyOptions, Measurement, Method, Robot};
+use nalgebra::{Matrix3, Vector3};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use crate::cache::{write_if_changed, Cache, KeyBuilder, RunLock};
+use crate::distances::{self, DistanceRow, ErrorStats, Pairing, Set, UsableScan};
+use crate::markers::{self, MarkerRow, MarkerSettings, ScanJob};
+use crate::session::{MarkerKind, Session};
+use crate::tables;
+
+/// Bump when identification (or what identification.json holds) changes.
+pub const IDENTIFICATION_STAGE_VERSION: u32 = 1;
+/// Bump when the report changes.
+pub const REPORT_STAGE_VERSION: u32 = 1;
+
+pub struct RunOptions {
+    pub session: PathBuf,
+    pub out: Option<PathBuf>,
+    pub jobs: usize,
+    pub force: bool,
+    pub quiet: bool,
+    pub verbose: bool,
+}
+
+/// What a run did, for the summary and for tests.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub out_dir: PathBuf,
+    pub scans_total: usize,
+    pub scans_used: usize,
+    pub flagged: Vec<(String, String)>,
+    /// scans whose marker was fitted in this run (not from the cache)
+    pub fitted: Vec<String>,
+    pub train_pairs: usize,
+    pub validation_pairs: usize,
+    pub rank: usize,
+    pub parameters: usize,
+    pub identification_ran: bool,
+    pub written: Vec<String>,
+    pub train: (ErrorStats, ErrorStats),
+    pub validation: Option<(ErrorStats, ErrorStats)>,
+}
+
+/// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
+/// `data/derived/NAME` under the current folder.
+pub fn default_out_dir(session: &Path) -> PathBuf {
+    let abs = session.canonicalize().unwrap_or_else(|_| session.to_path_buf());
+    let name = abs.file_name().map(|n| n.to_os_string()).unwrap_or_else(|| "session".into());
+    match abs.parent() {
+        Some(parent) if parent.file_name().is_some_and(|n| n == "raw") => parent.with_file_name("derived").join(name),
+        _ => PathBuf::from("data/derived").join(name),
+    }
+}
+
+pub fn run(opts: &RunOptions) -> Result<RunSummary> {
+    let session = Session::load(&opts.session)?;
+    let out_dir = opts.out.clone().unwrap_or_else(|| default_out_dir(&opts.session));
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let mut cache = Cache::open(&out_dir, opts.force);
+    let _lock = RunLock::acquire(&cache.dir, opts.quiet)?;
+    // re-read after taking the lock: a run that held it may have just written the manifest
+    cache = Cache::open(&out_dir, opts.force);
+
+    // ---- stage 1: markers ----
+    let template = match (session.config.marker.kind, &session.template_path) {
+        (MarkerKind::Template, Some(path)) => {
+            let tp = session.config.marker.tool_point.expect("checked on load");
+            Some((markers::load_template(path, session.length_unit, tp)?, std::fs::read(path)?))
+        }
+        _ => None,
+    };
+    let settings = MarkerSettings {
+        kind: session.config.marker.kind,
+        radius_mm: session.radius_mm,
+        length_unit: session.config.scanner.length_unit.clone(),
+        origin_mm: session.origin_mm,
+        template: template.as_ref().map(|(_, bytes)| (crate::cache::hash_bytes(bytes), session.config.marker.tool_point.unwrap_or_default())),
+    };
+    let settings_part = markers::settings_key_part(&settings);
+
+    let mut rows: BTreeMap<String, MarkerRow> = BTreeMap::new();
+    let mut jobs = Vec::new();
+    let mut theta_of: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for scan in session.scan_ids() {
+        let files = session.scan_files.get(&scan).map(Vec::as_slice).unwrap_or(&[]);
+        let joint_rows = session.joints.get(&scan).map(Vec::as_slice).unwrap_or(&[]);
+        let rel = |p: &Path| p.strip_prefix(&session.dir).unwrap_or(p).to_string_lossy().replace('\\', "/");
+        let file = files.first().map(|p| rel(p));
+        let flag = |status: String| MarkerRow::flagged(&scan, file.clone(), status);
+        let row = if files.len() > 1 {
+            Some(flag(format!("duplicate scan id: {} files ({})", files.len(), files.iter().map(|p| rel(p)).collect::<Vec<_>>().join(", "))))
+        } else if joint_rows.len() > 1 {
+            let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
+            Some(flag(format!("duplicate scan id in joints.csv (lines {})", lines.join(", "))))
+        } else if joint_rows.is_empty() {
+            Some(flag("no joints row: add a row for this scan to joints.csv".into()))
+        } else if files.is_empty() {
+            Some(flag(format!("no scan file: joints.csv line {} names it but {} has no {scan}.ply", joint_rows[0].line, rel(&session.scans_dir))))
+        } else {
+            match &joint_rows[0].theta {
+                Err(why) => Some(flag(format!("bad joints row (line {}): {why}", joint_rows[0].line))),
+                Ok(theta) => {
+                    theta_of.insert(scan.clone(), theta.clone());
+                    None
+                }
+            }
+        };
+        match row {
+            Some(r) => {
+                rows.insert(scan.clone(), r);
+            }
+            None => jobs.push(ScanJob { scan: scan.clone(), path: files[0].clone(), rel: file.clone().expect("one file") }),
+        }
+    }
+
+    let progress = progress_bar(jobs.len() as u64, opts.quiet);
+    let results = markers::run_jobs(jobs, &session, &settings_part, template.as_ref().map(|(t, _)| t), &cache, opts.jobs, &progress)?;
+    progress.finish_and_clear();
+    let mut files = BTreeMap::new();
+    let mut fitted = Vec::new();
+    for r in results {
+        if let (Some(fp), Some(rel)) = (r.fingerprint, &r.row.file) {
+            files.insert(rel.clone(), fp);
+        }
+        if r.fitted {
+            fitted.push(r.row.scan.clone());
+        }
+        if opts.verbose {
+            eprintln!("{}: {}", r.row.scan, r.row.status);
+        }
+        rows.insert(r.row.scan.clone(), r.row);
+    }
+    cache.manifest.files = files;
+    let rows: Vec<MarkerRow> = rows.into_values().collect();
+
+    // ---- stage 2: distances ----
+    let usable: Vec<UsableScan> = rows
+        .iter()
+        .filter(|r| r.ok())
+        .map(|r| {
+            let c = r.center.expect("ok row has a centre");
+            let cov = r.covariance.unwrap_or([0.0; 9]);
+            UsableScan { scan: r.scan.clone(), center: Vector3::from(c), covariance: Matrix3::from_row_slice(&cov), theta: theta_of[&r.scan].clone() }
+        })
+        .collect();
+    let ids: Vec<String> = usable.iter().map(|s| s.scan.clone()).collect();
+    let validation = distances::validation_set(&ids, session.config.measurement.validation);
+    let set_of = |s: &str| -> Option<&'static str> { Some(if validation.contains(s) { "validation" } else { "train" }) };
+
+    let mut written = Vec::new();
+    let mut markers_df = tables::markers_frame(&rows, set_of)?;
+    let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
+    if write_if_changed(&out_dir.join("markers.parquet"), &markers_bytes)? {
+        written.push("markers.parquet".to_string());
+    }
+
+    let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
+    let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
+    let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
+    let flagged: Vec<(String, String)> = rows.iter().filter(|r| !r.ok()).map(|r| (r.scan.clone(), r.status.clone())).collect();
+
+    // the rank a rich set of random pairs reaches is what the data must be able to pin down
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let reference = calib::analyze(&session.robot, &calib::pairs::generate(&session.robot, Method::Random, 8 * session.robot.dof() + 20, &mut rng));
+    if n_train < reference.rank {
+        cache.save()?;
+        bail!(
+            "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
+            session.dir.display(),
+            n_train,
+            usable.len() - validation.len(),
+            flagged.len(),
+            rows.len(),
+            out_dir.join("markers.parquet").display(),
+            reference.rank,
+            min_scans(reference.rank, &pairing)
+        );
+    }
+
+    // ---- stage 3: identification ----
+    let ident_opts = IdentifyOptions {
+        max_iterations: session.config.identification.max_iterations,
+        huber: session.config.identification.huber,
+        ..IdentifyOptions::default()
+    };
+    let mut key = KeyBuilder::new("identification", IDENTIFICATION_STAGE_VERSION)
+        .part("robot", session.robot_toml.as_bytes())
+        .part("options", format!("{ident_opts:?}").as_bytes())
+        .part("pairing", pairing.key().as_bytes());
+    for p in &pairs {
+        key = key.part("pair", format!("{}|{}|{:?}|{:?}|{:e}|{:e}|{}", p.scan_a, p.scan_b, p.theta_a, p.theta_b, p.measured, p.sigma, p.set.name()).as_bytes());
+    }
+    let ident_key = key.finish();
+    let (stored, identification_ran) = match cache.get::<StoredIdentification>("identification", &ident_key) {
+        Some(s) => (s, false),
+        None => {
+            let s = identify_stage(&session, &pairs, &ident_opts)?;
+            cache.put("identification", &ident_key, &s)?;
+            (s, true)
+        }
+    };
+    let calibrated = Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
+    for p in pairs.iter_mut() {
+        p.calibrated = calib::predicted_distance(&calibrated, &p.theta_a, &p.theta_b);
+    }
+    let stats = |set: Set, f: fn(&DistanceRow) -> f64| ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f));
+    let before = |p: &DistanceRow| p.measured - p.nominal;
+    let after = |p: &DistanceRow| p.measured - p.calibrated;
+    let train_stats = (stats(Set::Train, before).expect("training pairs"), stats(Set::Train, after).expect("training pairs"));
+    let validation_stats = stats(Set::Validation, before).zip(stats(Set::Validation, after));
+
+    let mut ident_json = stored.json.clone();
+    let stat_json = |(b, a): (ErrorStats, ErrorStats), n: usize| json!({"pairs": n, "before": b, "after": a});
+    ident_json["training"] = stat_json(train_stats, n_train);
+    ident_json["validation"] = match validation_stats {
+        Some(v) => stat_json(v, pairs.len() - n_train),
+        None => Value::Null,
+    };
+    ident_json["scans"] = json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
+    ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing});
+
+    let mut distances_df = tables::distances_frame(&pairs)?;
+    let outputs: Vec<(&str, Vec<u8>)> = vec![
+        ("distances.parquet", tables::parquet_bytes(&mut distances_df)?),
+        ("calibrated_robot.toml", stored.calibrated_toml.clone().into_bytes()),
+        ("identification.json", (serde_json::to_string_pretty(&ident_json)? + "\n").into_bytes()),
+    ];
+    for (name, bytes) in &outputs {
+        if write_if_changed(&out_dir.join(name), bytes)? {
+            written.push(name.to_string());
+        }
+    }
+
+    // ---- stage 4: report ----
+    let mut report_key = KeyBuilder::new("report", REPORT_STAGE_VERSION).part("markers", &markers_bytes);
+    for (name, bytes) in &outputs {
+        report_key = report_key.part(name, bytes);
+    }
+    let report_key = report_key.finish();
+    if !(cache.output_current(&out_dir, "report.html", &report_key) && cache.output_current(&out_dir, "summary.json", &report_key)) {
+        crate::report::write_report(&out_dir)?;
+        cache.record_output(&out_dir, "report.html", &report_key)?;
+        cache.record_output(&out_dir, "summary.json", &report_key)?;
+        written.push("report.html".into());
+    }
+    cache.save()?;
+
+    Ok(RunSummary {
+        out_dir,
+        scans_total: rows.len(),
+        scans_used: usable.len(),
+        flagged,
+        fitted,
+        train_pairs: n_train,
+        validation_pairs: pairs.len() - n_train,
+        rank: stored.rank,
+        parameters: stored.parameters,
+        identification_ran,
+        written,
+        train: train_stats,
+        validation: validation_stats,
+    })
+}
+
+fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
+    match pairing {
+        Pairing::All => (1..).find(|n| n * (n - 1) / 2 >= pairs_needed).unwrap_or(2),
+        _ => pairs_needed + 1,
+    }
+}
+
+fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() || len == 0 {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("markers {bar:30} {pos}/{len} scans  {elapsed_precise} (eta {eta})").expect("template"),
+    );
+    bar
+}
+
+/// What the identification stage leaves in the cache: the calibrated model and the body of
+/// identification.json (set statistics are added from the distance rows on every run).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct StoredIdentification {
+    calibrated_toml: String,
+    rank: usize,
+    parameters: usize,
+    json: Value,
+}
+
+fn identify_stage(session: &Session, pairs: &[DistanceRow], opts: &IdentifyOptions) -> Result<StoredIdentification> {
+    let data: Vec<Measurement> = pairs
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| Measurement { theta_a: p.theta_a.clone(), theta_b: p.theta_b.clone(), distance: p.measured, sigma: Some(p.sigma) })
+        .collect();
+    let nominal = &session.robot;
+    let result: Identification = calib::identify(nominal, &data, opts).map_err(|e| anyhow::anyhow!("identification: {e}"))?;
+    let calibrated_toml = result.robot.to_toml_string();
+
+    let mut methods = serde_json::Map::new();
+    for method in Method::ALL {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
+        methods.insert(method.name().to_string(), analysis_json(&calib::analyze(nominal, &generated), generated.len()));
+    }
+    let session_pairs: Vec<calib::Pair> = data.iter().map(|m| calib::Pair { a: m.theta_a.clone(), b: m.theta_b.clone() }).collect();
+    methods.insert("session".into(), analysis_json(&calib::analyze(nominal, &session_pairs), session_pairs.len()));
+
+    let joint_changes: Vec<Value> = nominal
+        .joints
+        .iter()
+        .zip(&result.robot.joints)
+        .map(|(n, c)| {
+            let tilt = n.axis.angle(&c.axis).to_degrees();
+            // distance of the calibrated axis from the nominal foot point, perpendicular to it
+            let d = n.point - c.point;
+            let shift = (d - c.axis * c.axis.dot(&d)).norm();
+            json!({"name": n.name, "nominal": screw_json(n), "calibrated": screw_json(c), "tilt_deg": tilt, "shift_mm": shift})
+        })
+        .collect();
+    let json = json!({
+        "robot": nominal.name,
+        "joints": nominal.dof(),
+        "parameters": result.parameters,
+        "rank": result.rank,
+        "threshold": result.threshold,
+        "singular_values": result.singular_values,
+        "smallest_kept": result.singular_values.get(result.rank.wrapping_sub(1)).copied(),
+        "largest_dropped": result.singular_values.get(result.rank).copied(),
+        "converged": result.converged,
+        "iterations": result.iterations,
+        "parameter_list": result.estimates,
+        "null_directions": result.null_directions,
+        "joint_changes": joint_changes,
+        "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&result.robot.tool)},
+        "methods": methods,
+    });
+    Ok(StoredIdentification { calibrated_toml, rank: result.rank, parameters: result.parameters, json })
+}
+
+fn v3(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+fn screw_json(j: &calib::Joint) -> Value {
+    let w = j.axis;
+    let v = -w.cross(&j.point); // eq. (2): v = −w × q
+    json!({"axis": v3(&w), "point": v3(&j.point), "w": v3(&w), "v": v3(&v)})
+}
+
+pub fn analysis_json(a: &calib::Identifiability, pairs: usize) -> Value {
+    json!({
+        "pairs": pairs,
+        "parameters": a.parameters,
+        "rank": a.rank,
+        "threshold": a.threshold,
+        "singular_values": a.singular_values,
+        "smallest_kept": a.smallest_kept,
+        "largest_dropped": a.largest_dropped,
+        "null_directions": a.null_directions,
+    })
+}
+
+pub fn print_summary(s: &RunSummary) {
+    let f = |x: f64| format!("{x:.4}");
+    println!("output: {}", s.out_dir.display());
+    let fitted = match s.fitted.len() {
+        0 => "0".to_string(),
+        n if n <= 5 => format!("{n} ({})", s.fitted.join(", ")),
+        n => n.to_string(),
+    };
+    println!("scans: {} used of {} ({} flagged); markers fitted this run: {fitted}", s.scans_used, s.scans_total, s.flagged.len());
+    for (scan, why) in &s.flagged {
+        println!("  flagged {scan}: {why}");
+    }
+    println!("pairs: {} training, {} validation", s.train_pairs, s.validation_pairs);
+    println!("identifiable rank: {} of {} parameters{}", s.rank, s.parameters, if s.identification_ran { "" } else { " (cached)" });
+    println!("training distance RMS: {} mm → {} mm (max {} → {})", f(s.train.0.rms), f(s.train.1.rms), f(s.train.0.max), f(s.train.1.max));
+    match &s.validation {
+        Some((b, a)) => println!("validation distance RMS: {} mm → {} mm (max {} → {})", f(b.rms), f(a.rms), f(b.max), f(a.max)),
+        None => println!("validation: off"),
+    }
+    if s.written.is_empty() {
+        println!("nothing changed: no output rewritten");
+    } else {
+        println!("wrote: {}", s.written.join(", "));
+    }
+}

@@ -1,0 +1,322 @@
+//! A session folder: session.toml, robot.toml, joints.csv and scans/*.ply (../shared/SESSION_FORMAT.md).
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use calib::Robot;
+use serde::{Deserialize, Serialize};
+
+/// `session.toml`, as written by the technician. Unknown keys are rejected so that a typo
+/// (`raduis = 12.7`) is an error naming the key instead of a silently ignored setting.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionConfig {
+    pub robot: String,
+    pub joints: String,
+    pub scans: String,
+    pub joint_unit: AngleUnit,
+    pub marker: MarkerConfig,
+    pub scanner: ScannerConfig,
+    #[serde(default)]
+    pub measurement: MeasurementConfig,
+    #[serde(default)]
+    pub identification: IdentificationConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+pub enum AngleUnit {
+    #[serde(rename = "deg")]
+    Deg,
+    #[serde(rename = "rad")]
+    Rad,
+}
+
+impl AngleUnit {
+    pub fn to_rad(self) -> f64 {
+        match self {
+            AngleUnit::Deg => std::f64::consts::PI / 180.0,
+            AngleUnit::Rad => 1.0,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            AngleUnit::Deg => "deg",
+            AngleUnit::Rad => "rad",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MarkerKind {
+    Sphere,
+    Template,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarkerConfig {
+    pub kind: MarkerKind,
+    /// sphere radius, scanner length unit
+    pub radius: Option<f64>,
+    /// template marker: PLY of the marker, relative to the session folder
+    pub template: Option<String>,
+    /// template marker: the template's point that is the tool point (template coordinates)
+    pub tool_point: Option<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScannerConfig {
+    pub length_unit: String,
+    pub origin: Option<[f64; 3]>,
+}
+
+/// `[measurement]`: which pairs of scans make the distances, and how many scans are held out.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasurementConfig {
+    /// "all", "from-first", "chain", or a CSV file (relative to the session) with `scan_a,scan_b`
+    #[serde(default = "default_pairs")]
+    pub pairs: String,
+    /// fraction of the usable scans held out for validation (0 turns validation off)
+    #[serde(default = "default_validation")]
+    pub validation: f64,
+}
+
+fn default_pairs() -> String {
+    "all".into()
+}
+fn default_validation() -> f64 {
+    0.25
+}
+
+impl Default for MeasurementConfig {
+    fn default() -> Self {
+        Self { pairs: default_pairs(), validation: default_validation() }
+    }
+}
+
+/// `[identification]`: options of the least-squares identification.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentificationConfig {
+    #[serde(default = "default_iterations")]
+    pub max_iterations: usize,
+    /// Huber threshold in units of the distance σ (robust loss by IRLS); none = plain least squares
+    pub huber: Option<f64>,
+}
+
+fn default_iterations() -> usize {
+    20
+}
+
+impl Default for IdentificationConfig {
+    fn default() -> Self {
+        Self { max_iterations: default_iterations(), huber: None }
+    }
+}
+
+/// One row of joints.csv.
+#[derive(Debug, Clone)]
+pub struct JointsRow {
+    /// 1-based line number in joints.csv
+    pub line: usize,
+    /// joint angles in rad, or why the row cannot be used
+    pub theta: std::result::Result<Vec<f64>, String>,
+}
+
+/// A loaded session: configuration, nominal robot, joint rows and scan files.
+#[derive(Debug, Clone)]
+pub struct Session {
+    pub dir: PathBuf,
+    pub config: SessionConfig,
+    pub robot_path: PathBuf,
+    pub robot: Robot,
+    pub robot_toml: String,
+    pub joints_path: PathBuf,
+    /// scan id → every joints.csv row naming it (more than one is a duplicate)
+    pub joints: BTreeMap<String, Vec<JointsRow>>,
+    pub scans_dir: PathBuf,
+    /// scan id → PLY files with that stem (more than one is a duplicate)
+    pub scan_files: BTreeMap<String, Vec<PathBuf>>,
+    /// sphere radius in mm (sphere markers)
+    pub radius_mm: Option<f64>,
+    pub length_unit: registration::LengthUnit,
+    /// scanner optical centre in mm
+    pub origin_mm: [f64; 3],
+    pub template_path: Option<PathBuf>,
+}
+
+impl Session {
+    pub fn load(dir: &Path) -> Result<Session> {
+        let session_path = dir.join("session.toml");
+        let text = std::fs::read_to_string(&session_path).with_context(|| {
+            format!("{}: cannot read the session file (is {} a session folder?)", session_path.display(), dir.display())
+        })?;
+        let config: SessionConfig = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", session_path.display(), one_line(&e.to_string())))?;
+        let field = |f: &str, msg: String| anyhow::anyhow!("{}: {f}: {msg}", session_path.display());
+
+        let length_unit: registration::LengthUnit = config
+            .scanner
+            .length_unit
+            .parse()
+            .map_err(|_| field("scanner.length_unit", format!("\"{}\" is not \"mm\" or \"m\"", config.scanner.length_unit)))?;
+        let scale = length_unit.to_mm();
+        let radius_mm = match config.marker.kind {
+            MarkerKind::Sphere => {
+                let r = config.marker.radius.ok_or_else(|| field("marker.radius", "missing: the sphere radius in the scanner's length unit".into()))?;
+                if !(r.is_finite() && r > 0.0) {
+                    return Err(field("marker.radius", format!("{r} is not a positive length")));
+                }
+                Some(r * scale)
+            }
+            MarkerKind::Template => None,
+        };
+        let template_path = match config.marker.kind {
+            MarkerKind::Template => {
+                let t = config.marker.template.as_ref().ok_or_else(|| field("marker.template", "missing: the template PLY of the marker".into()))?;
+                if config.marker.tool_point.is_none() {
+                    return Err(field("marker.tool_point", "missing: the template point that is the tool point".into()));
+                }
+                Some(dir.join(t))
+            }
+            MarkerKind::Sphere => None,
+        };
+        let origin = config.scanner.origin.unwrap_or([0.0; 3]);
+        if origin.iter().any(|v| !v.is_finite()) {
+            return Err(field("scanner.origin", "not finite".into()));
+        }
+        let origin_mm = origin.map(|v| v * scale);
+        let v = config.measurement.validation;
+        if !(0.0..0.9).contains(&v) {
+            return Err(field("measurement.validation", format!("{v} is not a fraction in [0, 0.9)")));
+        }
+
+        let robot_path = dir.join(&config.robot);
+        let robot_toml = std::fs::read_to_string(&robot_path)
+            .with_context(|| format!("{}: cannot read the robot model named by `robot` in {}", robot_path.display(), session_path.display()))?;
+        let robot = Robot::from_toml_str(&robot_toml).map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+
+        let joints_path = dir.join(&config.joints);
+        let joints = read_joints(&joints_path, &robot, config.joint_unit)?;
+
+        let scans_dir = dir.join(&config.scans);
+        let scan_files = list_scans(&scans_dir)?;
+        Ok(Session {
+            dir: dir.to_path_buf(),
+            config,
+            robot_path,
+            robot,
+            robot_toml,
+            joints_path,
+            joints,
+            scans_dir,
+            scan_files,
+            radius_mm,
+            length_unit,
+            origin_mm,
+            template_path,
+        })
+    }
+
+    /// Every scan id the session names, from either the PLY files or joints.csv, sorted.
+    pub fn scan_ids(&self) -> Vec<String> {
+        let mut ids: Vec<String> = self.joints.keys().chain(self.scan_files.keys()).cloned().collect();
+        ids.sort();
+        ids.dedup();
+        ids
+    }
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Reads joints.csv. A header that does not match the robot is fatal (every row would be wrong);
+/// a bad row only makes its scan unusable.
+pub fn read_joints(path: &Path, robot: &Robot, unit: AngleUnit) -> Result<BTreeMap<String, Vec<JointsRow>>> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the joints table", path.display()))?;
+    parse_joints(&bytes, robot, unit).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+pub fn parse_joints(bytes: &[u8], robot: &Robot, unit: AngleUnit) -> Result<BTreeMap<String, Vec<JointsRow>>> {
+    let mut reader = csv::ReaderBuilder::new().has_headers(true).flexible(true).trim(csv::Trim::All).from_reader(bytes);
+    let header: Vec<String> = reader.headers().context("header")?.iter().map(|s| s.to_string()).collect();
+    let names = robot.joint_names();
+    let mut expected = vec!["scan".to_string()];
+    expected.extend(names.iter().cloned());
+    if header != expected {
+        bail!(
+            "header is `{}` but the robot's joints are `{}`: make the first line `{}`",
+            header.join(","),
+            names.join(","),
+            expected.join(",")
+        );
+    }
+    let mut rows: BTreeMap<String, Vec<JointsRow>> = BTreeMap::new();
+    for (i, record) in reader.records().enumerate() {
+        let line = i + 2;
+        let record = record.with_context(|| format!("line {line}"))?;
+        if record.iter().all(|f| f.is_empty()) {
+            continue;
+        }
+        let scan = record.get(0).unwrap_or("").to_string();
+        if scan.is_empty() {
+            bail!("line {line}: empty `scan` field: give the PLY file stem of the scan");
+        }
+        let theta = parse_row(&record, &names, robot, unit);
+        rows.entry(scan).or_default().push(JointsRow { line, theta });
+    }
+    Ok(rows)
+}
+
+fn parse_row(record: &csv::StringRecord, names: &[String], robot: &Robot, unit: AngleUnit) -> std::result::Result<Vec<f64>, String> {
+    if record.len() != names.len() + 1 {
+        return Err(format!("joints.csv row has {} fields, expected {}", record.len(), names.len() + 1));
+    }
+    let mut theta = Vec::with_capacity(names.len());
+    for (j, name) in names.iter().enumerate() {
+        let text = &record[j + 1];
+        let v: f64 = text.parse().map_err(|_| format!("joints.csv column {name}: \"{text}\" is not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("joints.csv column {name}: {text} is not finite"));
+        }
+        let rad = v * unit.to_rad();
+        if let Some((lo, hi)) = robot.joints[j].limits {
+            // a little slack for rounding in the table
+            let slack = 1e-6;
+            if rad < lo - slack || rad > hi + slack {
+                let f = 1.0 / unit.to_rad();
+                return Err(format!(
+                    "joints.csv column {name}: {v} {} is outside the limits [{:.3}, {:.3}]",
+                    unit.name(),
+                    lo * f,
+                    hi * f
+                ));
+            }
+        }
+        theta.push(rad);
+    }
+    Ok(theta)
+}
+
+/// PLY files in the scans folder by stem (sorted; `.ply` in any letter case).
+pub fn list_scans(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
+    let entries = std::fs::read_dir(dir).with_context(|| format!("{}: cannot read the scans folder", dir.display()))?;
+    let mut scans: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    for entry in entries {
+        let path = entry.with_context(|| format!("{}: cannot list", dir.display()))?.path();
+        let is_ply = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("ply"));
+        if !is_ply || !path.is_file() {
+            continue;
+        }
+        let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else { continue };
+        scans.entry(stem.to_string()).or_default().push(path.clone());
+    }
+    for files in scans.values_mut() {
+        files.sort();
+    }
+    Ok(scans)
+}

@@ -1,0 +1,114 @@
+//! Helpers for the end-to-end tests: run the real `pipeline` binary as a user would.
+#![allow(dead_code)]
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pipeline"))
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+}
+
+pub fn run_ok(args: &[&str]) -> String {
+    let out = bin().args(args).output().expect("spawn pipeline");
+    assert_ok(&out, args);
+    String::from_utf8(out.stdout).unwrap()
+}
+
+pub fn assert_ok(out: &Output, args: &[&str]) {
+    assert!(
+        out.status.success(),
+        "pipeline {:?} failed ({}):\nstdout:\n{}\nstderr:\n{}",
+        args,
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A small simulated session (fast to process in the dev profile).
+pub fn simulate(dir: &Path, scans: usize, seed: u64, extra: &[&str]) -> PathBuf {
+    let session = dir.join("session");
+    let truth = dir.join("truth.json");
+    let scans_s = scans.to_string();
+    let seed_s = seed.to_string();
+    let mut args = vec![
+        "simulate",
+        "--scans",
+        &scans_s,
+        "--seed",
+        &seed_s,
+        "--cap-points",
+        "1500",
+        "--out",
+        session.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+        "-q",
+    ];
+    args.extend_from_slice(extra);
+    run_ok(&args);
+    session
+}
+
+/// Every file under `dir` (relative path → bytes), without the cache folder.
+pub fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_file() {
+            out.insert(p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read(&p).unwrap());
+        }
+    }
+    out
+}
+
+pub fn mtimes(dir: &Path) -> BTreeMap<String, std::time::SystemTime> {
+    let mut out = BTreeMap::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_file() {
+            out.insert(p.file_name().unwrap().to_string_lossy().to_string(), std::fs::metadata(&p).unwrap().modified().unwrap());
+        }
+    }
+    out
+}
+
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let p = entry.unwrap().path();
+        let dest = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_dir(&p, &dest);
+        } else {
+            std::fs::copy(&p, &dest).unwrap();
+        }
+    }
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// markers.parquet as (scan → (status, centre)).
+pub fn markers(out: &Path) -> BTreeMap<String, (String, Option<[f64; 3]>)> {
+    use polars::prelude::*;
+    let file = std::fs::File::open(out.join("markers.parquet")).unwrap();
+    let df = ParquetReader::new(file).finish().unwrap();
+    let scan = df.column("scan").unwrap().str().unwrap().clone();
+    let status = df.column("status").unwrap().str().unwrap().clone();
+    let xs: Vec<_> = ["x", "y", "z"].iter().map(|c| df.column(c).unwrap().f64().unwrap().clone()).collect();
+    (0..df.height())
+        .map(|i| {
+            let c = match (xs[0].get(i), xs[1].get(i), xs[2].get(i)) {
+                (Some(x), Some(y), Some(z)) => Some([x, y, z]),
+                _ => None,
+            };
+            (scan.get(i).unwrap().to_string(), (status.get(i).unwrap().to_string(), c))
+        })
+        .collect()
+}

@@ -1,0 +1,320 @@
+//! `pipeline run` end to end, as a technician uses it: the committed sample against its truth,
+//! idempotence, adding a scan, a killed run, broken scans, cache invalidation, fatal errors.
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::*;
+
+fn run_args<'a>(session: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec!["run", session.to_str().unwrap(), "--out", out.to_str().unwrap()]
+}
+
+/// Joint angles of joints.csv (degrees in the simulated sessions), by scan.
+fn joints_deg(session: &Path) -> std::collections::BTreeMap<String, Vec<f64>> {
+    let text = std::fs::read_to_string(session.join("joints.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let mut f = l.split(',');
+            let id = f.next().unwrap().to_string();
+            (id, f.map(|v| v.trim().parse::<f64>().unwrap()).collect())
+        })
+        .collect()
+}
+
+/// Numerical rank of the distance Jacobian, by central finite differences of exact forward
+/// kinematics in a parametrization of our own (independent of calib's analytic Jacobian): per
+/// joint, two shifts of the axis point and two tilts of the axis about perpendicular directions;
+/// three shifts of the marker point.
+fn finite_difference_rank(robot: &calib::Robot, pairs: &[(Vec<f64>, Vec<f64>)]) -> usize {
+    use nalgebra::{DMatrix, Rotation3, Unit, Vector3};
+    let n = robot.joints.len();
+    let p = 4 * n + 3;
+    let length = robot.tool.norm().max(100.0);
+    let perturbed = |k: usize, h: f64| -> calib::Robot {
+        let mut r = robot.clone();
+        if k < 4 * n {
+            let j = &mut r.joints[k / 4];
+            let w = j.axis;
+            let helper = if w.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let e1 = w.cross(&helper).normalize();
+            let e2 = w.cross(&e1);
+            match k % 4 {
+                0 => j.point += e1 * h,
+                1 => j.point += e2 * h,
+                2 => j.axis = Rotation3::from_axis_angle(&Unit::new_normalize(e1), h / length) * w,
+                _ => j.axis = Rotation3::from_axis_angle(&Unit::new_normalize(e2), h / length) * w,
+            }
+        } else {
+            r.tool[k - 4 * n] += h;
+        }
+        r
+    };
+    let h = 1e-4;
+    let mut jac = DMatrix::<f64>::zeros(pairs.len(), p);
+    for k in 0..p {
+        let (plus, minus) = (perturbed(k, h), perturbed(k, -h));
+        for (i, (a, b)) in pairs.iter().enumerate() {
+            let d = |r: &calib::Robot| (r.tool_point(a) - r.tool_point(b)).norm();
+            jac[(i, k)] = (d(&plus) - d(&minus)) / (2.0 * h);
+        }
+    }
+    let sv = jac.singular_values();
+    let max = sv.max();
+    sv.iter().filter(|&&s| s > max * 1e-6).count()
+}
+
+#[test]
+fn sample_session_matches_its_truth() {
+    let root = repo_root();
+    let session = root.join("data/raw/session1");
+    let truth = read_json(&root.join("data/session1_truth.json"));
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("validation distance RMS"), "{stdout}");
+
+    // every clean scan found, near its true centre; every defective one flagged
+    let markers = markers(&out);
+    for s in truth["scans"].as_array().unwrap() {
+        let id = s["scan"].as_str().unwrap();
+        let (status, centre) = &markers[id];
+        if s["defect"].is_null() {
+            assert_eq!(status, "ok", "clean scan {id} not found");
+            let c = centre.unwrap();
+            let t: Vec<f64> = s["center_scanner"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+            let err = ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
+            assert!(err < 0.01, "scan {id}: centre {err:.4} mm from the truth");
+        } else {
+            assert_ne!(status, "ok", "defective scan {id} ({}) not flagged", s["defect"]);
+        }
+    }
+
+    // the rank is what an independent finite-difference Jacobian of the training pairs gives
+    let ident = read_json(&out.join("identification.json"));
+    let robot = calib::Robot::from_toml_str(&std::fs::read_to_string(session.join("robot.toml")).unwrap()).unwrap();
+    let joints = joints_deg(&session);
+    let df = {
+        use polars::prelude::*;
+        ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap()).finish().unwrap()
+    };
+    let (a, b, set) = (df.column("scan_a").unwrap().str().unwrap(), df.column("scan_b").unwrap().str().unwrap(), df.column("set").unwrap().str().unwrap());
+    let rad = |id: &str| joints[id].iter().map(|d| d.to_radians()).collect::<Vec<f64>>();
+    let train: Vec<(Vec<f64>, Vec<f64>)> =
+        (0..df.height()).filter(|&i| set.get(i) == Some("train")).map(|i| (rad(a.get(i).unwrap()), rad(b.get(i).unwrap()))).collect();
+    assert_eq!(ident["rank"].as_u64().unwrap() as usize, finite_difference_rank(&robot, &train));
+    assert_eq!(ident["parameters"].as_u64().unwrap() as usize, 4 * robot.joints.len() + 3);
+
+    // validation error reduced at least 50× from nominal
+    let before = ident["validation"]["before"]["rms"].as_f64().unwrap();
+    let after = ident["validation"]["after"]["rms"].as_f64().unwrap();
+    assert!(after * 50.0 <= before, "validation RMS {before:.4} → {after:.4} mm: less than 50×");
+    assert!(out.join("calibrated_robot.toml").is_file() && out.join("report.html").is_file());
+    // the calibrated model reads back as a robot.toml
+    calib::Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap();
+}
+
+#[test]
+fn second_run_does_no_work_and_changes_no_byte() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 11, &[]);
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&session, &out));
+    let (bytes, times) = (snapshot(&out), mtimes(&out));
+    for f in ["markers.parquet", "distances.parquet", "calibrated_robot.toml", "identification.json", "report.html"] {
+        assert!(bytes.contains_key(f), "{f} missing");
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("nothing changed"), "{stdout}");
+    assert!(stdout.contains("markers fitted this run: 0"), "{stdout}");
+    assert_eq!(snapshot(&out), bytes);
+    assert_eq!(mtimes(&out), times, "an unchanged output was rewritten");
+
+    // an unchanged file is recognised by size and mtime: garbage of the same size and mtime is
+    // not even read…
+    let ply = session.join("scans/0003.ply");
+    let meta = std::fs::metadata(&ply).unwrap();
+    std::fs::write(&ply, vec![b'x'; meta.len() as usize]).unwrap();
+    std::fs::File::options().write(true).open(&ply).unwrap().set_modified(meta.modified().unwrap()).unwrap();
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("nothing changed"), "{stdout}");
+    // …until --force reads everything again
+    let mut args = run_args(&session, &out);
+    args.push("--force");
+    let stdout = run_ok(&args);
+    assert!(stdout.contains("flagged 0003"), "{stdout}");
+}
+
+#[test]
+fn adding_one_scan_processes_only_that_scan() {
+    let tmp = tempfile::tempdir().unwrap();
+    let full = simulate(tmp.path(), 13, 12, &[]);
+    let partial = tmp.path().join("partial");
+    copy_dir(&full, &partial);
+    std::fs::remove_file(partial.join("scans/0013.ply")).unwrap();
+    let csv = std::fs::read_to_string(full.join("joints.csv")).unwrap();
+    let without: String = csv.lines().filter(|l| !l.starts_with("0013,")).map(|l| format!("{l}\n")).collect();
+    std::fs::write(partial.join("joints.csv"), without).unwrap();
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&partial, &out));
+    assert!(stdout.contains("markers fitted this run: 12"), "{stdout}");
+
+    std::fs::copy(full.join("scans/0013.ply"), partial.join("scans/0013.ply")).unwrap();
+    std::fs::write(partial.join("joints.csv"), &csv).unwrap();
+    let stdout = run_ok(&run_args(&partial, &out));
+    assert!(stdout.contains("markers fitted this run: 1 (0013)"), "{stdout}");
+    assert!(stdout.contains("13 used of 13"), "{stdout}");
+}
+
+#[test]
+fn killed_run_finishes_with_the_bytes_of_a_clean_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 14, 13, &["--cap-points", "6000"]);
+    let clean = tmp.path().join("clean");
+    run_ok(&run_args(&session, &clean));
+    let expected = snapshot(&clean);
+    for (k, delay_ms) in [30u64, 150, 400, 900].into_iter().enumerate() {
+        let out = tmp.path().join(format!("killed{k}"));
+        let mut child = bin().args(run_args(&session, &out)).arg("-q").spawn().unwrap();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        let _ = child.kill(); // SIGKILL
+        let _ = child.wait();
+        run_ok(&run_args(&session, &out));
+        assert_eq!(snapshot(&out), expected, "after a kill at {delay_ms} ms");
+    }
+}
+
+#[test]
+fn per_scan_problems_are_flagged_and_the_run_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 14, 14, &["--defects", "3"]);
+    // more problems a technician makes: a garbage file, a scan with no joints row, a duplicate row
+    std::fs::write(session.join("scans/0002.ply"), b"ply\nformat ascii 1.0\nelement vertex 1000\nproperty float x\nend_header\n1 2\n").unwrap();
+    std::fs::copy(session.join("scans/0004.ply"), session.join("scans/0099.ply")).unwrap();
+    let mut csv = std::fs::read_to_string(session.join("joints.csv")).unwrap();
+    let row6 = csv.lines().find(|l| l.starts_with("0006,")).unwrap().to_string();
+    csv.push_str(&row6);
+    csv.push('\n');
+    std::fs::write(session.join("joints.csv"), csv).unwrap();
+
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&session, &out));
+    let m = markers(&out);
+    let status = |id: &str| m[id].0.clone();
+    assert!(status("0002").starts_with("unreadable PLY"), "{}", status("0002"));
+    assert!(status("0099").starts_with("no joints row"), "{}", status("0099"));
+    assert!(status("0006").starts_with("duplicate scan id in joints.csv"), "{}", status("0006"));
+    let truth = read_json(&tmp.path().join("truth.json"));
+    let mut defects = 0;
+    for s in truth["scans"].as_array().unwrap() {
+        let id = s["scan"].as_str().unwrap();
+        match s["defect"].as_str() {
+            Some("marker-hidden") => assert!(status(id).starts_with("no marker"), "{id}: {}", status(id)),
+            Some("truncated") => assert!(status(id).starts_with("unreadable PLY"), "{id}: {}", status(id)),
+            Some("missing-scan") => assert!(status(id).starts_with("no scan file"), "{id}: {}", status(id)),
+            _ => continue,
+        }
+        defects += 1;
+    }
+    assert_eq!(defects, 3);
+    assert!(stdout.contains("flagged 0002"), "{stdout}");
+    assert!(out.join("calibrated_robot.toml").is_file());
+}
+
+#[test]
+fn changes_redo_exactly_the_stages_that_depend_on_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 15, &[]);
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&session, &out));
+    let toml_path = session.join("session.toml");
+    let original = std::fs::read_to_string(&toml_path).unwrap();
+
+    // identification options: no marker is refitted, identification runs again
+    std::fs::write(&toml_path, format!("{original}\n[identification]\nmax_iterations = 7\n")).unwrap();
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("markers fitted this run: 0"), "{stdout}");
+    assert!(!stdout.contains("(cached)"), "{stdout}");
+
+    // the marker radius: every marker is refitted
+    std::fs::write(&toml_path, original.replace("radius = 12.7", "radius = 12.71")).unwrap();
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("markers fitted this run: 12"), "{stdout}");
+}
+
+#[test]
+fn outputs_do_not_depend_on_the_number_of_workers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 16, &[]);
+    let (one, two) = (tmp.path().join("one"), tmp.path().join("two"));
+    let mut a = run_args(&session, &one);
+    a.extend(["--jobs", "1"]);
+    run_ok(&a);
+    let mut b = run_args(&session, &two);
+    b.extend(["--jobs", "2"]);
+    run_ok(&b);
+    assert_eq!(snapshot(&one), snapshot(&two));
+}
+
+#[test]
+fn two_runs_on_one_output_folder_do_not_interleave() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 17, &[]);
+    let clean = tmp.path().join("clean");
+    run_ok(&run_args(&session, &clean));
+    let out = tmp.path().join("out");
+    let a = bin().args(run_args(&session, &out)).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let b = bin().args(run_args(&session, &out)).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let (oa, ob) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+    assert_ok(&oa, &["run (a)"]);
+    assert_ok(&ob, &["run (b)"]);
+    assert_eq!(snapshot(&out), snapshot(&clean));
+}
+
+#[test]
+fn fatal_problems_exit_non_zero_naming_file_and_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 18, &[]);
+    let out = tmp.path().join("out");
+    let fails = |s: &Path| {
+        let o = bin().args(run_args(s, &out)).output().unwrap();
+        assert!(!o.status.success());
+        let err = String::from_utf8(o.stderr).unwrap();
+        assert_eq!(err.trim().lines().count(), 1, "not one line: {err}");
+        err
+    };
+
+    let bad_header = tmp.path().join("bad_header");
+    copy_dir(&session, &bad_header);
+    let csv = std::fs::read_to_string(bad_header.join("joints.csv")).unwrap();
+    let (header, rest) = csv.split_once('\n').unwrap();
+    let renamed = header.replacen(',', ",joint_", 1); // first joint renamed
+    std::fs::write(bad_header.join("joints.csv"), format!("{renamed}\n{rest}")).unwrap();
+    let err = fails(&bad_header);
+    assert!(err.contains("joints.csv") && err.contains("header") && err.contains("make the first line"), "{err}");
+
+    let no_robot = tmp.path().join("no_robot");
+    copy_dir(&session, &no_robot);
+    std::fs::remove_file(no_robot.join("robot.toml")).unwrap();
+    let err = fails(&no_robot);
+    assert!(err.contains("robot.toml"), "{err}");
+
+    let few = tmp.path().join("few");
+    copy_dir(&session, &few);
+    for i in 5..=12 {
+        std::fs::remove_file(few.join(format!("scans/{i:04}.ply"))).unwrap();
+    }
+    let err = fails(&few);
+    assert!(err.contains("add scans"), "{err}");
+
+    let typo = tmp.path().join("typo");
+    copy_dir(&session, &typo);
+    let t = std::fs::read_to_string(typo.join("session.toml")).unwrap();
+    std::fs::write(typo.join("session.toml"), t.replace("radius =", "raduis =")).unwrap();
+    let err = fails(&typo);
+    assert!(err.contains("session.toml") && err.contains("raduis"), "{err}");
+}

@@ -1,0 +1,54 @@
+//! Sphere marker detection + fit benchmarks (target: ≤ 10 ms on a 50k-point scan).
+//!
+//! cargo bench -p registration --bench sphere
+
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use registration::{
+    fit_sphere_marker, render_marker_scene, Background, MarkerScene, SphereOptions, Stem,
+};
+
+fn main() {
+    divan::main();
+}
+
+/// A scan of `total` points of which `sphere_fraction` on the cap (70° incidence limit),
+/// the rest stem, background plane and strays.
+fn scan(total: usize, sphere_fraction: f64) -> Vec<Point3<f64>> {
+    let center = Point3::new(30.0, -20.0, 450.0);
+    let cap = (total as f64 * sphere_fraction) as usize;
+    let clutter = total - cap;
+    let sight = center.coords.normalize();
+    let scene = MarkerScene {
+        center,
+        radius: 12.7,
+        scanner_origin: Point3::origin(),
+        cap_points: cap,
+        max_incidence_deg: 70.0,
+        noise_sigma: 0.02,
+        stem: Some(Stem {
+            direction: Vector3::new(0.3, 1.0, 0.2).normalize(),
+            length: 60.0,
+            radius: 4.0,
+            points: clutter / 5,
+        }),
+        background: Some(Background {
+            point: center + sight * 120.0,
+            normal: -sight,
+            half_size: 90.0,
+            points: clutter * 3 / 5,
+        }),
+        stray_points: clutter - clutter / 5 - clutter * 3 / 5,
+        stray_half_size: 60.0,
+    };
+    render_marker_scene(&scene, &mut ChaCha8Rng::seed_from_u64(11))
+}
+
+#[divan::bench(args = [(50_000, 0.3), (50_000, 0.1), (20_000, 0.4), (200_000, 0.3)], sample_count = 30)]
+fn detect_and_fit(b: divan::Bencher, (total, fraction): (usize, f64)) {
+    let pts = scan(total, fraction);
+    let mut opts = SphereOptions::new(12.7);
+    opts.seed = 1;
+    b.bench(|| fit_sphere_marker(&pts, &opts).unwrap().center);
+}

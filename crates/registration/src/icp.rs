@@ -1,0 +1,604 @@
+//! Iterative closest point: point-to-point (Besl & McKay 1992, closed-form Kabsch step) and
+//! point-to-plane (Chen & Medioni 1992, linearised Gauss–Newton step), with
+//!
+//! - correspondences from a *bounded* kd-tree query on the target (the nearest target point
+//!   within the stage's maximum distance; the search never leaves that ball),
+//! - a robust kernel applied as iteratively reweighted least squares,
+//! - a coarse-to-fine schedule of maximum distances (each stage starts where the last ended),
+//! - rayon over correspondences, reduced in a fixed order so results are bit-reproducible.
+//!
+//! Per stage, each iteration is one correspondence pass (which also gives RMSE and fitness at
+//! the current transform) and one solve. A stage ends when
+//! 1. the last increment is small: rotation < `rotation_tolerance` (rad) **and** translation
+//!    < `translation_tolerance` (length unit of the clouds), or
+//! 2. the correspondence set stalled: |Δfitness| < `fitness_tolerance` **and**
+//!    |ΔRMSE| < `rmse_tolerance` between successive passes (Open3D's `relative_fitness` /
+//!    `relative_rmse` test, absolute differences), or
+//! 3. `max_iterations` increments were applied.
+//!
+//! RMSE is the root mean square point-to-point distance over the correspondences and fitness is
+//! the fraction of source points that have one, both at the final transform (as Open3D reports).
+
+use std::borrow::Cow;
+
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
+use rayon::prelude::*;
+
+use crate::kdtree::KdTree;
+use crate::normals::estimate_normals_with_tree;
+
+/// Error metric minimised at each iteration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum IcpMethod {
+    /// Σ w |T·p − q|², closed-form (Kabsch) step.
+    PointToPoint,
+    /// Σ w ((T·p − q)·n_q)², target normals needed (estimated if not given).
+    PointToPlane,
+}
+
+/// Robust kernel for the residuals (IRLS weights). `k` is **relative to the stage's maximum
+/// correspondence distance** (`k = 1.0` puts the kernel scale at that distance), so one setting
+/// works across a coarse-to-fine schedule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RobustKernel {
+    /// Plain least squares (weight 1).
+    L2,
+    /// w = 1 for |r| ≤ k, k/|r| beyond.
+    Huber { k: f64 },
+    /// w = (1 − (r/k)²)² for |r| ≤ k, 0 beyond.
+    Tukey { k: f64 },
+    /// w = 1 / (1 + (r/k)²).
+    Cauchy { k: f64 },
+}
+
+impl RobustKernel {
+    #[inline]
+    fn weight(&self, r: f64, max_distance: f64) -> f64 {
+        match *self {
+            RobustKernel::L2 => 1.0,
+            RobustKernel::Huber { k } => {
+                let k = k * max_distance;
+                let a = r.abs();
+                if a <= k {
+                    1.0
+                } else {
+                    k / a
+                }
+            }
+            RobustKernel::Tukey { k } => {
+                let k = k * max_distance;
+                let u = r / k;
+                if u.abs() <= 1.0 {
+                    let v = 1.0 - u * u;
+                    v * v
+                } else {
+                    0.0
+                }
+            }
+            RobustKernel::Cauchy { k } => {
+                let u = r / (k * max_distance);
+                1.0 / (1.0 + u * u)
+            }
+        }
+    }
+}
+
+/// ICP settings. Lengths are in the clouds' unit (mm in this crate).
+#[derive(Clone, Debug)]
+pub struct IcpOptions {
+    pub method: IcpMethod,
+    /// Maximum correspondence distance per stage, coarse → fine (non-empty, positive).
+    pub max_distances: Vec<f64>,
+    /// Iteration cap per stage.
+    pub max_iterations: usize,
+    pub kernel: RobustKernel,
+    /// Convergence: increment rotation below this (rad) ...
+    pub rotation_tolerance: f64,
+    /// ... and increment translation below this (length unit).
+    pub translation_tolerance: f64,
+    /// Convergence: |Δfitness| below this ...
+    pub fitness_tolerance: f64,
+    /// ... and |ΔRMSE| below this (length unit).
+    pub rmse_tolerance: f64,
+    /// Neighbours used for target normals when point-to-plane needs them and none are given.
+    pub normal_neighbours: usize,
+    /// Fewer correspondences than this in any pass is an error.
+    pub min_correspondences: usize,
+}
+
+impl Default for IcpOptions {
+    /// Point-to-plane, stages 4 → 2 → 1 → 0.5 mm, 30 iterations per stage, Tukey kernel at the
+    /// stage distance, tolerances 1e-7 rad / 1e-5 mm / 1e-6 fitness / 1e-6 mm RMSE, 20-neighbour
+    /// normals.
+    fn default() -> Self {
+        Self {
+            method: IcpMethod::PointToPlane,
+            max_distances: vec![4.0, 2.0, 1.0, 0.5],
+            max_iterations: 30,
+            kernel: RobustKernel::Tukey { k: 1.0 },
+            rotation_tolerance: 1e-7,
+            translation_tolerance: 1e-5,
+            fitness_tolerance: 1e-6,
+            rmse_tolerance: 1e-6,
+            normal_neighbours: 20,
+            min_correspondences: 6,
+        }
+    }
+}
+
+/// Outcome of [`icp`].
+#[derive(Clone, Debug)]
+pub struct IcpResult {
+    /// Maps source points onto the target: `target_from_source`.
+    pub transform: Isometry3<f64>,
+    /// RMS point-to-point distance of the final correspondences.
+    pub rmse: f64,
+    /// Fraction of source points with a correspondence within the finest distance.
+    pub fitness: f64,
+    /// Increments applied, summed over stages.
+    pub iterations: usize,
+    /// Correspondences at the final transform.
+    pub correspondences: usize,
+    /// Whether the last stage met a convergence test before its iteration cap.
+    pub converged: bool,
+}
+
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum IcpError {
+    #[error("ICP: the source cloud is empty")]
+    EmptySource,
+    #[error("ICP: the target cloud is empty")]
+    EmptyTarget,
+    #[error("ICP: invalid options: {0}")]
+    InvalidOptions(String),
+    #[error("ICP: target normals: {given} given for {points} points")]
+    NormalsMismatch { given: usize, points: usize },
+    #[error("ICP: only {found} correspondences within {max_distance} (at least {needed} needed)")]
+    TooFewCorrespondences {
+        found: usize,
+        needed: usize,
+        max_distance: f64,
+    },
+    #[error("ICP: degenerate geometry, the update is not determined")]
+    Degenerate,
+}
+
+/// A target prepared once for many ICP runs: its kd-tree and (for point-to-plane) its normals.
+pub struct IcpTarget<'a> {
+    points: &'a [Point3<f64>],
+    tree: KdTree,
+    normals: Option<Cow<'a, [Vector3<f64>]>>,
+}
+
+impl<'a> IcpTarget<'a> {
+    /// Builds the kd-tree; normals are estimated later if point-to-plane needs them.
+    pub fn new(points: &'a [Point3<f64>]) -> Self {
+        Self {
+            points,
+            tree: KdTree::new(points),
+            normals: None,
+        }
+    }
+
+    /// Uses given normals (one per point; zero vectors are ignored by point-to-plane).
+    pub fn with_normals(
+        points: &'a [Point3<f64>],
+        normals: &'a [Vector3<f64>],
+    ) -> Result<Self, IcpError> {
+        if normals.len() != points.len() {
+            return Err(IcpError::NormalsMismatch {
+                given: normals.len(),
+                points: points.len(),
+            });
+        }
+        let mut t = Self::new(points);
+        t.normals = Some(Cow::Borrowed(normals));
+        Ok(t)
+    }
+
+    /// Estimates normals by PCA of the `k` nearest neighbours (see [`crate::normals`]).
+    pub fn estimate_normals(&mut self, k: usize) {
+        self.normals = Some(Cow::Owned(estimate_normals_with_tree(
+            self.points,
+            &self.tree,
+            k,
+        )));
+    }
+
+    pub fn points(&self) -> &[Point3<f64>] {
+        self.points
+    }
+
+    pub fn tree(&self) -> &KdTree {
+        &self.tree
+    }
+
+    pub fn normals(&self) -> Option<&[Vector3<f64>]> {
+        self.normals.as_deref()
+    }
+}
+
+/// Aligns `source` to `target` starting from `init` (`target_from_source`); see the module
+/// documentation for the algorithm and stopping rules.
+pub fn icp(
+    source: &[Point3<f64>],
+    target: &[Point3<f64>],
+    init: &Isometry3<f64>,
+    opts: &IcpOptions,
+) -> Result<IcpResult, IcpError> {
+    if target.is_empty() {
+        return Err(IcpError::EmptyTarget);
+    }
+    validate(source, opts)?;
+    let mut t = IcpTarget::new(target);
+    if opts.method == IcpMethod::PointToPlane {
+        t.estimate_normals(opts.normal_neighbours);
+    }
+    icp_to_target(source, &t, init, opts)
+}
+
+/// As [`icp`] with a prepared target (normals are taken from it; if point-to-plane is asked and
+/// the target has none, they are estimated for this call).
+pub fn icp_to_target(
+    source: &[Point3<f64>],
+    target: &IcpTarget<'_>,
+    init: &Isometry3<f64>,
+    opts: &IcpOptions,
+) -> Result<IcpResult, IcpError> {
+    if target.points.is_empty() {
+        return Err(IcpError::EmptyTarget);
+    }
+    validate(source, opts)?;
+    let estimated;
+    let normals: Option<&[Vector3<f64>]> = match (opts.method, target.normals()) {
+        (IcpMethod::PointToPoint, _) => None,
+        (IcpMethod::PointToPlane, Some(n)) => Some(n),
+        (IcpMethod::PointToPlane, None) => {
+            estimated =
+                estimate_normals_with_tree(target.points, &target.tree, opts.normal_neighbours);
+            Some(&estimated)
+        }
+    };
+    let ctx = Ctx {
+        source,
+        target: target.points,
+        tree: &target.tree,
+        normals,
+        kernel: opts.kernel,
+    };
+
+    let mut transform = *init;
+    let mut iterations = 0;
+    let mut converged = false;
+    let mut last = None;
+    let mut prev = vec![NO_MATCH; source.len()];
+    for &max_distance in &opts.max_distances {
+        let mut pass = ctx.pass(&transform, max_distance, &mut prev);
+        check_count(&pass, opts, max_distance)?;
+        converged = false;
+        for _ in 0..opts.max_iterations {
+            let delta = ctx.solve(&pass).ok_or(IcpError::Degenerate)?;
+            transform = delta * transform;
+            iterations += 1;
+            let next = ctx.pass(&transform, max_distance, &mut prev);
+            check_count(&next, opts, max_distance)?;
+            let small_step = delta.rotation.angle() < opts.rotation_tolerance
+                && step_translation(&delta, &pass.centre) < opts.translation_tolerance;
+            let stalled = (next.fitness(source.len()) - pass.fitness(source.len())).abs()
+                < opts.fitness_tolerance
+                && (next.rmse() - pass.rmse()).abs() < opts.rmse_tolerance;
+            pass = next;
+            if small_step || stalled {
+                converged = true;
+                break;
+            }
+        }
+        last = Some(pass);
+    }
+    let pass = last.expect("validated: at least one stage");
+    Ok(IcpResult {
+        transform,
+        rmse: pass.rmse(),
+        fitness: pass.fitness(source.len()),
+        iterations,
+        correspondences: pass.count,
+        converged,
+    })
+}
+
+/// Translation of the increment measured at the centre of the moved points (what the points
+/// actually move by, independent of where the origin is).
+fn step_translation(delta: &Isometry3<f64>, centre: &Point3<f64>) -> f64 {
+    (delta * centre - centre).norm()
+}
+
+fn validate(source: &[Point3<f64>], opts: &IcpOptions) -> Result<(), IcpError> {
+    if source.is_empty() {
+        return Err(IcpError::EmptySource);
+    }
+    if opts.max_distances.is_empty() {
+        return Err(IcpError::InvalidOptions(
+            "no maximum correspondence distance given".into(),
+        ));
+    }
+    if let Some(d) = opts
+        .max_distances
+        .iter()
+        .find(|d| !(d.is_finite() && **d > 0.0))
+    {
+        return Err(IcpError::InvalidOptions(format!(
+            "maximum correspondence distance {d} is not a positive number"
+        )));
+    }
+    let k = match opts.kernel {
+        RobustKernel::L2 => 1.0,
+        RobustKernel::Huber { k } | RobustKernel::Tukey { k } | RobustKernel::Cauchy { k } => k,
+    };
+    if !(k.is_finite() && k > 0.0) {
+        return Err(IcpError::InvalidOptions(format!(
+            "kernel scale {k} is not a positive number"
+        )));
+    }
+    Ok(())
+}
+
+fn check_count(pass: &Pass, opts: &IcpOptions, max_distance: f64) -> Result<(), IcpError> {
+    let needed = opts
+        .min_correspondences
+        .max(if pass.point_to_plane { 6 } else { 3 });
+    if pass.count < needed {
+        return Err(IcpError::TooFewCorrespondences {
+            found: pass.count,
+            needed,
+            max_distance,
+        });
+    }
+    Ok(())
+}
+
+struct Ctx<'a> {
+    source: &'a [Point3<f64>],
+    target: &'a [Point3<f64>],
+    tree: &'a KdTree,
+    normals: Option<&'a [Vector3<f64>]>,
+    kernel: RobustKernel,
+}
+
+/// Sums over one correspondence pass. Coordinates in the sums are relative to `centre` (the
+/// centroid of the moved source) for conditioning.
+#[derive(Clone)]
+struct Pass {
+    point_to_plane: bool,
+    centre: Point3<f64>,
+    count: usize,
+    sum_d2: f64,
+    // point-to-plane normal equations (JᵀWJ, JᵀWr), J = [(p − c) × n; n]
+    jtj: Matrix6<f64>,
+    jtr: Vector6<f64>,
+    // point-to-point weighted moments
+    w: f64,
+    sp: Vector3<f64>,
+    sq: Vector3<f64>,
+    spq: Matrix3<f64>,
+}
+
+impl Pass {
+    fn zero(point_to_plane: bool, centre: Point3<f64>) -> Self {
+        Self {
+            point_to_plane,
+            centre,
+            count: 0,
+            sum_d2: 0.0,
+            jtj: Matrix6::zeros(),
+            jtr: Vector6::zeros(),
+            w: 0.0,
+            sp: Vector3::zeros(),
+            sq: Vector3::zeros(),
+            spq: Matrix3::zeros(),
+        }
+    }
+
+    fn add(&mut self, o: &Pass) {
+        self.count += o.count;
+        self.sum_d2 += o.sum_d2;
+        self.jtj += o.jtj;
+        self.jtr += o.jtr;
+        self.w += o.w;
+        self.sp += o.sp;
+        self.sq += o.sq;
+        self.spq += o.spq;
+    }
+
+    fn rmse(&self) -> f64 {
+        if self.count == 0 {
+            0.0
+        } else {
+            (self.sum_d2 / self.count as f64).sqrt()
+        }
+    }
+
+    fn fitness(&self, n: usize) -> f64 {
+        self.count as f64 / n as f64
+    }
+}
+
+const CHUNK: usize = 2048;
+const NO_MATCH: u32 = u32::MAX;
+
+impl Ctx<'_> {
+    /// One correspondence pass at `transform` with bounded nearest-neighbour queries.
+    ///
+    /// `prev` holds each source point's correspondence from the last pass (or `NO_MATCH`).
+    /// If that target point is still within `max_distance` of the moved source point, at
+    /// distance d, the nearest target point is within d too, so the bounded query is run with
+    /// the bound d: the same exact answer from a much smaller ball.
+    fn pass(&self, transform: &Isometry3<f64>, max_distance: f64, prev: &mut [u32]) -> Pass {
+        let centre = transform * centroid(self.source);
+        let point_to_plane = self.normals.is_some();
+        let max_sq = max_distance * max_distance;
+        // Fixed chunks, collected in order, then summed serially: reproducible bit for bit.
+        let parts: Vec<Pass> = self
+            .source
+            .par_chunks(CHUNK)
+            .zip(prev.par_chunks_mut(CHUNK))
+            .map(|(chunk, prev)| {
+                let mut acc = Pass::zero(point_to_plane, centre);
+                let mut jtj = [0.0f64; 21];
+                for (s, prev) in chunk.iter().zip(prev.iter_mut()) {
+                    let p = transform * s;
+                    let mut found = None;
+                    if *prev != NO_MATCH {
+                        let d_sq = (self.target[*prev as usize] - p).norm_squared();
+                        if d_sq <= max_sq {
+                            // slack for rounding differences with the tree's distance
+                            let bound = (d_sq * (1.0 + 1e-9) + 1e-300).min(max_sq);
+                            found = self.tree.nearest_within_sq(&p, bound);
+                        }
+                    }
+                    if found.is_none() {
+                        found = self.tree.nearest_within_sq(&p, max_sq);
+                    }
+                    let Some(nb) = found else {
+                        *prev = NO_MATCH;
+                        continue;
+                    };
+                    *prev = nb.index as u32;
+                    acc.count += 1;
+                    acc.sum_d2 += nb.distance_sq;
+                    let q = self.target[nb.index];
+                    let pc = p - centre;
+                    match self.normals {
+                        Some(normals) => {
+                            let n = normals[nb.index];
+                            let r = (p - q).dot(&n);
+                            let w = self.kernel.weight(r, max_distance);
+                            if w == 0.0 {
+                                continue;
+                            }
+                            let a = pc.cross(&n);
+                            let j = [a.x, a.y, a.z, n.x, n.y, n.z];
+                            let mut k = 0;
+                            for row in 0..6 {
+                                let wj = w * j[row];
+                                for jc in &j[row..] {
+                                    jtj[k] += wj * jc;
+                                    k += 1;
+                                }
+                                acc.jtr[row] += wj * r;
+                            }
+                        }
+                        None => {
+                            let w = self.kernel.weight(nb.distance_sq.sqrt(), max_distance);
+                            if w == 0.0 {
+                                continue;
+                            }
+                            let qc = q - centre;
+                            acc.w += w;
+                            acc.sp += w * pc;
+                            acc.sq += w * qc;
+                            acc.spq += (w * pc) * qc.transpose();
+                        }
+                    }
+                }
+                let mut k = 0;
+                for row in 0..6 {
+                    for col in row..6 {
+                        acc.jtj[(row, col)] = jtj[k];
+                        acc.jtj[(col, row)] = jtj[k];
+                        k += 1;
+                    }
+                }
+                acc
+            })
+            .collect();
+        let mut total = Pass::zero(point_to_plane, centre);
+        for p in &parts {
+            total.add(p);
+        }
+        total
+    }
+
+    /// The increment (applied on the left of the current transform).
+    fn solve(&self, pass: &Pass) -> Option<Isometry3<f64>> {
+        let c = pass.centre;
+        if pass.point_to_plane {
+            // Gauss–Newton on r_i(x) = ((R(ω)(p−c) + c + t − q)·n), linearised at x = 0.
+            if pass.jtj.amax() == 0.0 {
+                return None; // no correspondence carried information (e.g. all normals zero)
+            }
+            let rhs = -pass.jtr;
+            let x = match pass.jtj.cholesky() {
+                Some(ch) => ch.solve(&rhs),
+                None => {
+                    // Rank-deficient (e.g. a plane slides on itself): minimum-norm solution.
+                    let svd = pass.jtj.svd(true, true);
+                    let tol = svd.singular_values.max() * 1e-12;
+                    svd.solve(&rhs, tol).ok()?
+                }
+            };
+            if !x.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            let rot = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
+            let t = Vector3::new(x[3], x[4], x[5]);
+            Some(about_centre(rot, t, &c))
+        } else {
+            // Weighted Kabsch (Umeyama without scale) in coordinates relative to c.
+            if pass.w.is_nan() || pass.w <= 0.0 {
+                return None;
+            }
+            let mp = pass.sp / pass.w;
+            let mq = pass.sq / pass.w;
+            let h = pass.spq - pass.w * mp * mq.transpose();
+            let svd = h.svd(true, true);
+            let (u, v_t) = (svd.u?, svd.v_t?);
+            let v = v_t.transpose();
+            let mut d = Matrix3::identity();
+            if (v * u.transpose()).determinant() < 0.0 {
+                d[(2, 2)] = -1.0;
+            }
+            let r = v * d * u.transpose();
+            if !r.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            let rot = UnitQuaternion::from_matrix(&r);
+            let t = mq - rot * mp;
+            Some(about_centre(rot, t, &c))
+        }
+    }
+}
+
+/// p ↦ rot·(p − c) + c + t as an isometry.
+fn about_centre(rot: UnitQuaternion<f64>, t: Vector3<f64>, c: &Point3<f64>) -> Isometry3<f64> {
+    let tr = c.coords + t - rot * c.coords;
+    Isometry3::from_parts(Translation3::from(tr), rot)
+}
+
+fn centroid(points: &[Point3<f64>]) -> Point3<f64> {
+    let s = points.iter().fold(Vector3::zeros(), |s, p| s + p.coords);
+    Point3::from(s / points.len() as f64)
+}
+
+/// RMSE and fitness of `source` against `target` under `transform` for one maximum distance,
+/// without moving anything (for evaluating a given alignment).
+pub fn evaluate(
+    source: &[Point3<f64>],
+    target: &IcpTarget<'_>,
+    transform: &Isometry3<f64>,
+    max_distance: f64,
+) -> (f64, f64, usize) {
+    if source.is_empty() || target.points.is_empty() {
+        return (0.0, 0.0, 0);
+    }
+    let ctx = Ctx {
+        source,
+        target: target.points,
+        tree: &target.tree,
+        normals: None,
+        kernel: RobustKernel::L2,
+    };
+    let pass = ctx.pass(transform, max_distance, &mut vec![NO_MATCH; source.len()]);
+    (pass.rmse(), pass.fitness(source.len()), pass.count)
+}
