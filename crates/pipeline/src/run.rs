@@ -103,7 +103,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         } else if joint_rows.is_empty() {
             Some(flag("no joints row: add a row for this scan to joints.csv".into()))
         } else if files.is_empty() {
-            Some(flag(format!("no scan file: joints.csv line {} names it but {} has no {scan}.ply", joint_rows[0].line, rel(&session.scans_dir))))
+            Some(flag(format!("no scan file: joints.csv line {} names it but {}/ has no {scan}.ply", joint_rows[0].line, rel(&session.scans_dir))))
         } else {
             match &joint_rows[0].theta {
                 Err(why) => Some(flag(format!("bad joints row (line {}): {why}", joint_rows[0].line))),

@@ -208,7 +208,12 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         }
     }
 
-    let defect_slots: Vec<usize> = (0..opts.defects).map(|k| (k * 7 + 5) % ids.len().max(1)).collect();
+    if opts.defects >= ids.len() {
+        bail!("--defects: {} defects need more than {} scans", opts.defects, ids.len());
+    }
+    // spread evenly, never two on one scan
+    let step = (ids.len() / (opts.defects + 1)).max(1);
+    let defect_slots: Vec<usize> = (0..opts.defects).map(|k| (k + 1) * step - 1).collect();
     let joint_noise = Normal::new(0.0, opts.joint_noise_deg.to_radians().max(1e-15)).expect("σ");
     // the stem leaves the sphere towards the last joint axis (or along it, for a marker on the axis)
     let last = nominal.joints.last().expect("a robot has joints");

@@ -173,18 +173,22 @@ fn adding_one_scan_processes_only_that_scan() {
 #[test]
 fn killed_run_finishes_with_the_bytes_of_a_clean_run() {
     let tmp = tempfile::tempdir().unwrap();
-    let session = simulate(tmp.path(), 14, 13, &["--cap-points", "6000"]);
+    let session = simulate(tmp.path(), 24, 13, &["--cap-points", "20000"]);
     let clean = tmp.path().join("clean");
+    let started = std::time::Instant::now();
     run_ok(&run_args(&session, &clean));
+    let duration = started.elapsed();
     let expected = snapshot(&clean);
-    for (k, delay_ms) in [30u64, 150, 400, 900].into_iter().enumerate() {
+    // kills spread over the length of a clean run, from the start to the last writes
+    for (k, fraction) in [0.05, 0.2, 0.4, 0.6, 0.8, 0.95].into_iter().enumerate() {
         let out = tmp.path().join(format!("killed{k}"));
         let mut child = bin().args(run_args(&session, &out)).arg("-q").spawn().unwrap();
-        std::thread::sleep(Duration::from_millis(delay_ms));
+        let delay = duration.mul_f64(fraction);
+        std::thread::sleep(delay);
         let _ = child.kill(); // SIGKILL
         let _ = child.wait();
         run_ok(&run_args(&session, &out));
-        assert_eq!(snapshot(&out), expected, "after a kill at {delay_ms} ms");
+        assert_eq!(snapshot(&out), expected, "after a kill at {delay:?} of {duration:?}");
     }
 }
 
@@ -196,8 +200,8 @@ fn per_scan_problems_are_flagged_and_the_run_goes_on() {
     std::fs::write(session.join("scans/0002.ply"), b"ply\nformat ascii 1.0\nelement vertex 1000\nproperty float x\nend_header\n1 2\n").unwrap();
     std::fs::copy(session.join("scans/0004.ply"), session.join("scans/0099.ply")).unwrap();
     let mut csv = std::fs::read_to_string(session.join("joints.csv")).unwrap();
-    let row6 = csv.lines().find(|l| l.starts_with("0006,")).unwrap().to_string();
-    csv.push_str(&row6);
+    let row7 = csv.lines().find(|l| l.starts_with("0007,")).unwrap().to_string();
+    csv.push_str(&row7);
     csv.push('\n');
     std::fs::write(session.join("joints.csv"), csv).unwrap();
 
@@ -207,7 +211,7 @@ fn per_scan_problems_are_flagged_and_the_run_goes_on() {
     let status = |id: &str| m[id].0.clone();
     assert!(status("0002").starts_with("unreadable PLY"), "{}", status("0002"));
     assert!(status("0099").starts_with("no joints row"), "{}", status("0099"));
-    assert!(status("0006").starts_with("duplicate scan id in joints.csv"), "{}", status("0006"));
+    assert!(status("0007").starts_with("duplicate scan id in joints.csv"), "{}", status("0007"));
     let truth = read_json(&tmp.path().join("truth.json"));
     let mut defects = 0;
     for s in truth["scans"].as_array().unwrap() {

@@ -172,3 +172,24 @@ fn kdtree_build(bencher: Bencher) {
     let b = &*BUNNY;
     bencher.bench(|| KdTree::new(&b.target));
 }
+
+#[path = "../tests/template_scene.rs"]
+mod scene;
+
+/// Template marker (three-sphere cluster, ~6k-point scan with background and strays, see
+/// tests/template_scene.rs): with a rough region (96 orientation hypotheses), and detected in
+/// the whole scan (point pair features, then refinement).
+#[divan::bench(args = ["region", "detect"], sample_count = 10)]
+fn template_locate(bencher: Bencher, mode: &str) {
+    let t = scene::template();
+    let truth = scene::pose();
+    let s = scene::scan(&truth, 2);
+    let mut opts = registration::TemplateOptions::for_template(&t);
+    if mode == "region" {
+        opts.region = Some(registration::SearchRegion::Ball {
+            center: truth * t.tool_point + Vector3::new(6.0, -5.0, 5.0),
+            radius: 40.0,
+        });
+    }
+    bencher.bench(|| registration::locate_template(&s, &t, &opts).unwrap());
+}

@@ -37,6 +37,9 @@ pub fn estimate_normals_towards(
 }
 
 /// As [`estimate_normals`], reusing a tree built over the same `points`.
+///
+/// # Panics
+/// If `tree` holds a different number of points than `points`.
 pub fn estimate_normals_with_tree(
     points: &[Point3<f64>],
     tree: &KdTree,

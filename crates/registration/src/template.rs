@@ -5,8 +5,16 @@
 //! hypotheses, and the best alignment gives
 //! `center = scan_from_template · tool_point`.
 //!
-//! The crop is a user-given region ([`SearchRegion`]). Without one, the whole scan is the crop,
-//! which only works when the scan holds little besides the marker.
+//! Where the marker is:
+//! - a user-given region ([`SearchRegion`]) is the crop; 96 orientation hypotheses (super-
+//!   Fibonacci) are ranked on a coarse stage and the best 4 refined; or
+//! - a prior pose ([`TemplateOptions::initial`]) is the only hypothesis; or
+//! - neither: robust detection in the whole scan by point-pair-feature voting (Drost et al.
+//!   2010, scan normals oriented towards the scanner, template normals of either sign), then the
+//!   voted pose is refined as a prior inside a ball around it.
+//!
+//! A fit is accepted when enough crop points lie on the template; two equally good fits that
+//! put the tool point in different places give [`TemplateError::Ambiguous`].
 
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
@@ -54,7 +62,8 @@ impl SearchRegion {
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {
-    /// The crop of the scan that holds the marker; `None`: the whole scan.
+    /// The crop of the scan that holds the marker; `None`: detection (or the whole scan if
+    /// `detect` is false).
     pub region: Option<SearchRegion>,
     /// A prior `scan_from_template` pose; if given, it is the only hypothesis.
     pub initial: Option<Isometry3<f64>>,
@@ -71,12 +80,24 @@ pub struct TemplateOptions {
     pub min_fitness: f64,
     /// ... with at least this many points.
     pub min_points: usize,
+    /// Two equally good alignments whose tool points differ by more than this are reported as
+    /// ambiguous instead of picking one.
+    pub ambiguity_distance: f64,
+    /// Without a region or a prior: detect the marker in the whole scan by point-pair-feature
+    /// voting (Drost et al. 2010) before aligning. If false, the whole scan is the crop.
+    pub detect: bool,
+    /// Scanner optical centre (scan frame), to orient the scan normals for detection.
+    pub scanner_origin: Point3<f64>,
+    /// Detection sampling step, as a fraction of the template diameter.
+    pub ppf_sampling: f64,
+    /// Every n-th subsampled scan point is a voting reference.
+    pub ppf_reference_step: usize,
 }
 
 impl TemplateOptions {
     /// Defaults scaled to the template: ICP stages at 30%, 10% and 3% of the template radius
     /// and a finest stage at twice the template's point spacing (at least 1% of the radius and
-    /// 0.1 mm), 96 orientations, the 4 best refined.
+    /// 0.1 mm), 96 orientations, the 4 best refined, ambiguity at 2% of the radius (≥ 0.5 mm).
     pub fn for_template(template: &TemplateMarker) -> Self {
         let (_, r) = template.extent();
         let fine = (2.0 * point_spacing(&template.points))
@@ -103,6 +124,11 @@ impl TemplateOptions {
             normal_neighbours: 15,
             min_fitness: 0.5,
             min_points: 30,
+            ambiguity_distance: (0.02 * r).max(0.5),
+            detect: true,
+            scanner_origin: Point3::origin(),
+            ppf_sampling: 0.05,
+            ppf_reference_step: 5,
         }
     }
 }
@@ -140,6 +166,10 @@ pub enum TemplateError {
         needed_pct: f64,
         crop: usize,
     },
+    #[error(
+        "template pose ambiguous: equally good fits put the tool point {distance:.2} mm apart"
+    )]
+    Ambiguous { distance: f64 },
     #[error("template alignment failed: {0}")]
     Icp(#[from] IcpError),
 }
@@ -154,6 +184,26 @@ pub fn locate_template(
 ) -> Result<TemplateFit, TemplateError> {
     if template.points.len() < 6 {
         return Err(TemplateError::EmptyTemplate(template.points.len()));
+    }
+    if opts.detect && opts.region.is_none() && opts.initial.is_none() {
+        let Some((pose, _votes)) = detect_ppf(scan, template, opts) else {
+            return Err(TemplateError::NotFound {
+                best_fitness_pct: 0.0,
+                needed_pct: 100.0 * opts.min_fitness,
+                crop: scan.len(),
+            });
+        };
+        let (tc, r) = template.extent();
+        let refine = TemplateOptions {
+            initial: Some(pose),
+            region: Some(SearchRegion::Ball {
+                center: pose * tc,
+                radius: 1.2 * r,
+            }),
+            detect: false,
+            ..opts.clone()
+        };
+        return locate_template(scan, template, &refine);
     }
     let crop: Vec<Point3<f64>> = match &opts.region {
         Some(r) => scan.iter().copied().filter(|p| r.contains(p)).collect(),
@@ -225,19 +275,35 @@ pub fn locate_template(
     });
 
     // Stage 2: the best few through the whole schedule, from where the coarse stage left them.
-    let mut best: Option<crate::icp::IcpResult> = None;
+    let mut refined: Vec<crate::icp::IcpResult> = Vec::new();
     for (_, _, _, start) in scored.iter().take(opts.refine_best.max(1)) {
         match icp_to_target(&crop, &target, start, &opts.icp) {
-            Ok(r) => {
-                let better = best.as_ref().is_none_or(|b| {
-                    r.fitness > b.fitness + 1e-12
-                        || ((r.fitness - b.fitness).abs() <= 1e-12 && r.rmse < b.rmse)
-                });
-                if better {
-                    best = Some(r);
-                }
-            }
+            Ok(r) => refined.push(r),
             Err(e) => last_err = Some(e),
+        }
+    }
+    let best = refined
+        .iter()
+        .enumerate()
+        .max_by(|(i, a), (j, b)| {
+            // higher fitness, then lower RMSE, then the earlier hypothesis
+            a.fitness
+                .total_cmp(&b.fitness)
+                .then(b.rmse.total_cmp(&a.rmse))
+                .then(j.cmp(i))
+        })
+        .map(|(_, r)| r.clone());
+    if let Some(b) = &best {
+        // Another alignment that fits as well but puts the tool point elsewhere: the template
+        // is (nearly) symmetric for this view and the centre is not determined.
+        let tool = b.transform.inverse() * template.tool_point;
+        let rival = refined
+            .iter()
+            .filter(|r| r.fitness >= b.fitness - 0.02 && r.rmse <= b.rmse * 1.05)
+            .map(|r| (r.transform.inverse() * template.tool_point - tool).norm())
+            .fold(0.0, f64::max);
+        if b.fitness >= opts.min_fitness && rival > opts.ambiguity_distance {
+            return Err(TemplateError::Ambiguous { distance: rival });
         }
     }
     let Some(best) = best else {
@@ -310,4 +376,184 @@ pub fn point_spacing(points: &[Point3<f64>]) -> f64 {
 fn centroid(points: &[Point3<f64>]) -> Point3<f64> {
     let s = points.iter().fold(Vector3::zeros(), |s, p| s + p.coords);
     Point3::from(s / points.len().max(1) as f64)
+}
+
+// ---- detection without a region: point pair features (Drost et al., CVPR 2010) ----
+
+/// Point-pair-feature voting for the template pose in the whole scan. Returns the best
+/// `scan_from_template` pose and its votes, or `None` if nothing voted.
+fn detect_ppf(
+    scan: &[Point3<f64>],
+    template: &TemplateMarker,
+    opts: &TemplateOptions,
+) -> Option<(Isometry3<f64>, usize)> {
+    let (_, radius) = template.extent();
+    let diam = 2.0 * radius;
+    let d_step = opts.ppf_sampling * diam;
+    let n_angle = 15usize; // 12° bins for the feature angles
+    let a_step = std::f64::consts::PI / n_angle as f64;
+    let n_alpha = 30usize; // 12° bins for the rotation about the normal
+    let n_dist = (1.0 / opts.ppf_sampling).ceil() as usize + 2;
+
+    // model: subsample, unoriented normals (each sign tried)
+    let m_tree = KdTree::new(&template.points);
+    let m_normals_all =
+        estimate_normals_with_tree(&template.points, &m_tree, opts.normal_neighbours);
+    let m_idx = voxel_subsample(&template.points, d_step);
+    let m_pts: Vec<Point3<f64>> = m_idx.iter().map(|&i| template.points[i]).collect();
+    let m_nrm: Vec<Vector3<f64>> = m_idx.iter().map(|&i| m_normals_all[i]).collect();
+
+    // scene: normals towards the scanner, subsample
+    let s_tree = KdTree::new(scan);
+    let mut s_normals_all = estimate_normals_with_tree(scan, &s_tree, opts.normal_neighbours);
+    crate::normals::orient_towards(scan, &mut s_normals_all, &opts.scanner_origin);
+    let s_idx = voxel_subsample(scan, d_step);
+    let s_pts: Vec<Point3<f64>> = s_idx.iter().map(|&i| scan[i]).collect();
+    let s_nrm: Vec<Vector3<f64>> = s_idx.iter().map(|&i| s_normals_all[i]).collect();
+    if m_pts.len() < 3 || s_pts.len() < 3 {
+        return None;
+    }
+
+    let key = |p1: &Point3<f64>, n1: &Vector3<f64>, p2: &Point3<f64>, n2: &Vector3<f64>| {
+        let d = p2 - p1;
+        let dist = d.norm();
+        if dist < 1e-9 || dist > diam || n1.norm_squared() < 0.5 || n2.norm_squared() < 0.5 {
+            return None;
+        }
+        let du = d / dist;
+        let q = |c: f64| ((c.clamp(-1.0, 1.0).acos() / a_step) as usize).min(n_angle - 1);
+        let k = (((dist / d_step) as usize).min(n_dist - 1) * n_angle + q(n1.dot(&du))) * n_angle
+            + q(n2.dot(&du));
+        Some(k * n_angle + q(n1.dot(n2)))
+    };
+
+    // model table: key -> (reference index with sign, φ of the pair in the reference frame)
+    let mut table: std::collections::HashMap<usize, Vec<(u32, f32)>> =
+        std::collections::HashMap::new();
+    for r in 0..m_pts.len() {
+        for sr in [1.0, -1.0] {
+            let nr = m_nrm[r] * sr;
+            let to_x = align_to_x(&nr);
+            let ref_id = (2 * r + usize::from(sr < 0.0)) as u32;
+            for i in 0..m_pts.len() {
+                if i == r {
+                    continue;
+                }
+                for si in [1.0, -1.0] {
+                    let ni = m_nrm[i] * si;
+                    if let Some(k) = key(&m_pts[r], &nr, &m_pts[i], &ni) {
+                        let v = to_x * (m_pts[i] - m_pts[r]);
+                        table
+                            .entry(k)
+                            .or_default()
+                            .push((ref_id, v.z.atan2(v.y) as f32));
+                    }
+                }
+            }
+        }
+    }
+
+    // scene voting: every `ppf_reference_step`-th subsampled point is a reference
+    let s_sub_tree = KdTree::new(&s_pts);
+    let mut acc = vec![0u32; 2 * m_pts.len() * n_alpha];
+    let mut candidates: Vec<(u32, Isometry3<f64>)> = Vec::new();
+    for r in (0..s_pts.len()).step_by(opts.ppf_reference_step.max(1)) {
+        acc.iter_mut().for_each(|a| *a = 0);
+        let to_x = align_to_x(&s_nrm[r]);
+        for nb in s_sub_tree.within(&s_pts[r], diam) {
+            let i = nb.index;
+            if i == r {
+                continue;
+            }
+            let Some(k) = key(&s_pts[r], &s_nrm[r], &s_pts[i], &s_nrm[i]) else {
+                continue;
+            };
+            let Some(entries) = table.get(&k) else {
+                continue;
+            };
+            let v = to_x * (s_pts[i] - s_pts[r]);
+            let phi_s = v.z.atan2(v.y);
+            for &(ref_id, phi_m) in entries {
+                let alpha = wrap(phi_s - phi_m as f64);
+                let bin =
+                    (((alpha + std::f64::consts::PI) / std::f64::consts::TAU * n_alpha as f64)
+                        as usize)
+                        .min(n_alpha - 1);
+                acc[ref_id as usize * n_alpha + bin] += 1;
+            }
+        }
+        let (best, &votes) = acc
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+            .expect("non-empty accumulator");
+        if votes < 3 {
+            continue;
+        }
+        let (ref_id, bin) = (best / n_alpha, best % n_alpha);
+        let (mr, sign) = (ref_id / 2, if ref_id % 2 == 0 { 1.0 } else { -1.0 });
+        let alpha =
+            -std::f64::consts::PI + (bin as f64 + 0.5) * std::f64::consts::TAU / n_alpha as f64;
+        // scan_from_template = T_s⁻¹ · R_x(α) · T_m, T = (align normal to x) ∘ (move ref to 0)
+        let t_m = align_to_x(&(m_nrm[mr] * sign))
+            * Isometry3::translation(-m_pts[mr].x, -m_pts[mr].y, -m_pts[mr].z);
+        let t_s = to_x * Isometry3::translation(-s_pts[r].x, -s_pts[r].y, -s_pts[r].z);
+        let r_x = Isometry3::rotation(Vector3::x() * alpha);
+        candidates.push((votes, t_s.inverse() * r_x * t_m));
+    }
+    // cluster the candidate poses; the cluster with the most votes wins
+    candidates.sort_by_key(|c| std::cmp::Reverse(c.0));
+    let centre_of = |t: &Isometry3<f64>| t * template.tool_point;
+    let mut best: Option<(usize, Isometry3<f64>)> = None;
+    for (i, (_, pose)) in candidates.iter().enumerate().take(50) {
+        let votes: usize = candidates
+            .iter()
+            .filter(|(_, q)| {
+                (centre_of(q) - centre_of(pose)).norm() < 0.1 * diam
+                    && (q.rotation.inverse() * pose.rotation).angle() < 0.5
+            })
+            .map(|(v, _)| *v as usize)
+            .sum();
+        if best.as_ref().is_none_or(|b| votes > b.0) {
+            best = Some((votes, candidates[i].1));
+        }
+    }
+    best.map(|(v, t)| (t, v))
+}
+
+/// Rotation taking `n` (unit) onto +x.
+fn align_to_x(n: &Vector3<f64>) -> Isometry3<f64> {
+    let rot = UnitQuaternion::rotation_between(n, &Vector3::x()).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+    });
+    Isometry3::from_parts(Translation3::identity(), rot)
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let mut a = a % t;
+    if a >= std::f64::consts::PI {
+        a -= t;
+    } else if a < -std::f64::consts::PI {
+        a += t;
+    }
+    a
+}
+
+/// Indices of the first point in each cubic voxel of side `size`, in input order.
+fn voxel_subsample(points: &[Point3<f64>], size: f64) -> Vec<usize> {
+    let mut seen = std::collections::HashSet::new();
+    points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| {
+            let k = (
+                (p.x / size).floor() as i64,
+                (p.y / size).floor() as i64,
+                (p.z / size).floor() as i64,
+            );
+            seen.insert(k)
+        })
+        .map(|(i, _)| i)
+        .collect()
 }

@@ -7,115 +7,9 @@ use rand_distr::{Distribution, Normal};
 use registration::template::orientations;
 use registration::{locate_template, SearchRegion, TemplateError, TemplateMarker, TemplateOptions};
 
-/// (centre, radius) in the template frame.
-const SPHERES: [([f64; 3], f64); 3] = [
-    ([0.0, 0.0, 0.0], 10.0),
-    ([14.0, 3.0, 0.0], 7.0),
-    ([2.0, 12.0, 6.0], 5.5),
-];
-const TOOL: [f64; 3] = [4.0, 3.0, 1.0];
-
-fn inside_other(p: &Point3<f64>, skip: usize) -> bool {
-    SPHERES
-        .iter()
-        .enumerate()
-        .any(|(j, (c, r))| j != skip && (p - Point3::from(*c)).norm() < *r - 1e-9)
-}
-
-/// Points on the union surface with their outward normals (template frame).
-fn sample_surface(n_per_sphere: usize, rng: &mut ChaCha8Rng) -> Vec<(Point3<f64>, Vector3<f64>)> {
-    let mut out = Vec::new();
-    let g = Normal::new(0.0, 1.0).unwrap();
-    for (i, (c, r)) in SPHERES.iter().enumerate() {
-        for _ in 0..n_per_sphere {
-            let d = Vector3::new(g.sample(rng), g.sample(rng), g.sample(rng)).normalize();
-            let p = Point3::from(*c) + d * *r;
-            if !inside_other(&p, i) {
-                out.push((p, d));
-            }
-        }
-    }
-    out
-}
-
-fn template() -> TemplateMarker {
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    TemplateMarker {
-        points: sample_surface(4000, &mut rng)
-            .into_iter()
-            .map(|(p, _)| p)
-            .collect(),
-        tool_point: Point3::from(TOOL),
-    }
-}
-
-fn ray_hits_sphere_before(o: &Point3<f64>, p: &Point3<f64>, c: &Point3<f64>, r: f64) -> bool {
-    let d = p - o;
-    let len = d.norm();
-    let u = d / len;
-    let oc = o - c;
-    let b = oc.dot(&u);
-    let disc = b * b - (oc.norm_squared() - r * r);
-    if disc <= 0.0 {
-        return false;
-    }
-    let t = -b - disc.sqrt();
-    t > 1e-6 && t < len - 1e-3
-}
-
-/// A scan of the marker at `scan_from_template` seen from the origin, noise along the line of
-/// sight, a background plane behind it and stray points around.
-fn scan(scan_from_template: &Isometry3<f64>, seed: u64) -> Vec<Point3<f64>> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let noise = Normal::new(0.0, 0.02).unwrap();
-    let o = Point3::origin();
-    let spheres: Vec<(Point3<f64>, f64)> = SPHERES
-        .iter()
-        .map(|(c, r)| (scan_from_template * Point3::from(*c), *r))
-        .collect();
-    let mut pts = Vec::new();
-    for (p, n) in sample_surface(2500, &mut rng) {
-        let (p, n) = (scan_from_template * p, scan_from_template * n);
-        let view = (o - p).normalize();
-        if n.dot(&view) < 0.2 {
-            continue; // back side and grazing
-        }
-        if spheres
-            .iter()
-            .any(|(c, r)| ray_hits_sphere_before(&o, &p, c, *r))
-        {
-            continue; // occluded by another sphere
-        }
-        pts.push(p - view * noise.sample(&mut rng));
-    }
-    // background plane 60 mm behind the marker, facing the scanner
-    let c = scan_from_template * Point3::from(TOOL);
-    let axis = (c - o).normalize();
-    let u = axis.cross(&Vector3::x()).normalize();
-    let v = axis.cross(&u);
-    for _ in 0..3000 {
-        let q =
-            c + axis * 60.0 + u * rng.random_range(-80.0..80.0) + v * rng.random_range(-80.0..80.0);
-        pts.push(q);
-    }
-    for _ in 0..200 {
-        pts.push(
-            c + Vector3::new(
-                rng.random_range(-50.0..50.0),
-                rng.random_range(-50.0..50.0),
-                rng.random_range(-50.0..50.0),
-            ),
-        );
-    }
-    pts
-}
-
-fn pose() -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(30.0, -20.0, 400.0),
-        UnitQuaternion::from_euler_angles(2.1, -0.7, 0.4),
-    )
-}
+#[path = "template_scene.rs"]
+mod scene;
+use scene::{pose, scan, template};
 
 #[test]
 fn located_in_a_region_without_a_prior() {
@@ -233,9 +127,86 @@ fn whole_scan_without_a_region_when_it_is_mostly_the_marker() {
     // keep the marker and the strays near it (drop the background plane): no region given
     let c = truth * t.tool_point;
     let near: Vec<Point3<f64>> = s.into_iter().filter(|p| (p - c).norm() < 45.0).collect();
-    let opts = TemplateOptions::for_template(&t);
+    let mut opts = TemplateOptions::for_template(&t);
+    opts.detect = false;
     assert!(opts.region.is_none() && opts.initial.is_none());
     let fit = locate_template(&near, &t, &opts).unwrap();
     assert!((fit.center - c).norm() < 0.05, "{fit:?}");
     assert_eq!(fit.crop_points, near.len());
+}
+
+#[test]
+fn a_symmetric_template_is_reported_ambiguous() {
+    // a lone sphere with the tool point off its centre: every rotation about the centre fits
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let g = Normal::new(0.0, 1.0).unwrap();
+    let mut on_sphere = |n: usize| -> Vec<Point3<f64>> {
+        (0..n)
+            .map(|_| {
+                Point3::from(
+                    Vector3::new(g.sample(&mut rng), g.sample(&mut rng), g.sample(&mut rng))
+                        .normalize()
+                        * 10.0,
+                )
+            })
+            .collect()
+    };
+    let t = TemplateMarker {
+        points: on_sphere(4000),
+        tool_point: Point3::new(4.0, 0.0, 0.0),
+    };
+    let truth = pose();
+    let scan: Vec<Point3<f64>> = on_sphere(6000)
+        .into_iter()
+        .map(|p| truth * p)
+        .filter(|p| (p - truth * Point3::origin()).dot(&(Point3::origin() - p)) > 0.0)
+        .collect();
+    let mut opts = TemplateOptions::for_template(&t);
+    opts.region = Some(SearchRegion::Ball {
+        center: truth * Point3::origin(),
+        radius: 20.0,
+    });
+    let r = locate_template(&scan, &t, &opts);
+    assert!(
+        matches!(r, Err(TemplateError::Ambiguous { distance }) if distance > 0.5),
+        "{r:?}"
+    );
+    // with the tool point at the centre the pose is still ambiguous but the centre is not
+    let t0 = TemplateMarker {
+        tool_point: Point3::origin(),
+        ..t
+    };
+    let fit = locate_template(&scan, &t0, &opts).unwrap();
+    assert!(
+        (fit.center - truth * Point3::origin()).norm() < 0.05,
+        "{fit:?}"
+    );
+}
+
+#[test]
+fn detected_in_clutter_without_a_region() {
+    let t = template();
+    let truth = pose();
+    let s = scan(&truth, 9);
+    let opts = TemplateOptions::for_template(&t);
+    assert!(opts.detect && opts.region.is_none());
+    let fit = locate_template(&s, &t, &opts).unwrap();
+    let err = (fit.center - truth * t.tool_point).norm();
+    eprintln!("detected: centre error {err} mm {fit:?}");
+    assert!(err < 0.05, "centre error {err} mm");
+    // the same scan without the marker: nothing to find
+    let c = truth * t.tool_point;
+    let no_marker: Vec<Point3<f64>> = s
+        .iter()
+        .copied()
+        .filter(|p| (p - c).norm() > 30.0)
+        .collect();
+    let r = locate_template(&no_marker, &t, &opts);
+    assert!(
+        matches!(
+            r,
+            Err(TemplateError::NotFound { .. }) | Err(TemplateError::TooFewPoints { .. })
+        ),
+        "{r:?}"
+    );
 }

@@ -219,29 +219,27 @@ impl Inputs {
 
 fn read_parquet(path: &Path) -> Result<DataFrame> {
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    ParquetReader::new(file)
-        .finish()
-        .with_context(|| format!("reading {}", path.display()))
+    anyhow::Context::with_context(ParquetReader::new(file).finish(), || format!("reading {}", path.display()))
 }
 
 /// A string column; `None` if the table has no such column (optional columns).
 fn opt_str(df: &DataFrame, name: &str) -> Result<Option<Vec<Option<String>>>> {
     let Ok(col) = df.column(name) else { return Ok(None) };
     let col = col.cast(&DataType::String)?;
-    Ok(Some(col.str()?.into_iter().map(|s| s.map(str::to_owned)).collect()))
+    Ok(Some(col.str()?.iter().map(|s| s.map(str::to_owned)).collect()))
 }
 
 fn opt_f64(df: &DataFrame, name: &str) -> Result<Option<Vec<Option<f64>>>> {
     let Ok(col) = df.column(name) else { return Ok(None) };
     let col = col.cast(&DataType::Float64)?;
     // NaN is treated like null: the report shows "—" for both
-    Ok(Some(col.f64()?.into_iter().map(|v| v.filter(|x| x.is_finite())).collect()))
+    Ok(Some(col.f64()?.iter().map(|v| v.filter(|x| x.is_finite())).collect()))
 }
 
 fn opt_i64(df: &DataFrame, name: &str) -> Result<Option<Vec<Option<i64>>>> {
     let Ok(col) = df.column(name) else { return Ok(None) };
     let col = col.cast(&DataType::Int64)?;
-    Ok(Some(col.i64()?.into_iter().collect()))
+    Ok(Some(col.i64()?.iter().collect()))
 }
 
 fn req<T>(v: Option<T>, table: &Path, name: &str) -> Result<T> {

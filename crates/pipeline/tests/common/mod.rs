@@ -35,20 +35,17 @@ pub fn simulate(dir: &Path, scans: usize, seed: u64, extra: &[&str]) -> PathBuf 
     let truth = dir.join("truth.json");
     let scans_s = scans.to_string();
     let seed_s = seed.to_string();
-    let mut args = vec![
-        "simulate",
-        "--scans",
-        &scans_s,
-        "--seed",
-        &seed_s,
-        "--cap-points",
-        "1500",
+    let mut args = vec!["simulate", "--scans", &scans_s, "--seed", &seed_s];
+    if !extra.contains(&"--cap-points") {
+        args.extend(["--cap-points", "1500"]);
+    }
+    args.extend([
         "--out",
         session.to_str().unwrap(),
         "--truth",
         truth.to_str().unwrap(),
         "-q",
-    ];
+    ]);
     args.extend_from_slice(extra);
     run_ok(&args);
     session
