@@ -22,7 +22,8 @@ pub fn read_matrix(path: &Path) -> Result<Isometry3<f64>> {
     if (r.transpose() * r - nalgebra::Matrix3::identity()).norm() > 1e-6 || (m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0)).norm() > 1e-9 {
         bail!("{}: not a rigid transform (rotation part not orthonormal, or last row not 0 0 0 1)", path.display());
     }
-    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    // the nearest rotation: a matrix printed with few digits is orthonormal only to ~1e-7
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
     Ok(Isometry3::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), rot))
 }
 
@@ -34,27 +35,33 @@ pub struct AlignArgs<'a> {
     pub point_to_point: bool,
     pub max_iterations: usize,
     pub json: bool,
+    /// the files' length unit; everything printed is in it too
+    pub unit: LengthUnit,
 }
 
 pub fn align(args: &AlignArgs) -> Result<()> {
-    // ICP runs in the files' own units: read them unscaled
-    let read = |p: &Path| registration::read_ply(p, LengthUnit::Millimetre).map_err(|e| anyhow::anyhow!("{e}"));
+    // mm inside, the files' unit at the edges
+    let to_mm = args.unit.to_mm();
+    let read = |p: &Path| registration::read_ply(p, args.unit).map_err(|e| anyhow::anyhow!("{e}"));
     let source = read(args.source)?.cloud.points;
     let target = read(args.target)?.cloud.points;
-    let init = match args.init {
+    let mut init = match args.init {
         Some(p) => read_matrix(p)?,
         None => Isometry3::identity(),
     };
+    init.translation.vector *= to_mm;
     let mut opts = IcpOptions::default();
     if !args.max_distances.is_empty() {
         if args.max_distances.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
             bail!("--max-distance: every distance must be positive");
         }
-        opts.max_distances = args.max_distances.clone();
+        opts.max_distances = args.max_distances.iter().map(|d| d * to_mm).collect();
     }
     opts.method = if args.point_to_point { IcpMethod::PointToPoint } else { IcpMethod::PointToPlane };
     opts.max_iterations = args.max_iterations;
-    let result = registration::icp(&source, &target, &init, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut result = registration::icp(&source, &target, &init, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    result.transform.translation.vector /= to_mm;
+    result.rmse /= to_mm;
     let m = result.transform.to_homogeneous();
     let rows: Vec<[f64; 4]> = (0..4).map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]]).collect();
     if args.json {

@@ -1,4 +1,6 @@
 //! `pipeline analyze`: identifiability of a robot under each measurement method.
+use std::io::Write;
+
 use anyhow::Result;
 use calib::{Method, Robot};
 use rand::SeedableRng;
@@ -13,18 +15,28 @@ pub fn analyze(robot: &Robot, pairs: usize, seed: u64) -> serde_json::Value {
         let a = calib::analyze(robot, &generated);
         methods.insert(method.name().to_string(), crate::run::analysis_json(&a, generated.len()));
     }
-    let parameters = methods.values().next().and_then(|m| m["parameters"].as_u64()).unwrap_or(0);
+    let parameters = calib::model::n_params(robot);
     json!({"robot": robot.name, "joints": robot.dof(), "parameters": parameters, "methods": methods})
 }
 
+const RIGID: &str = "(rigid motion of the whole robot)";
+
 pub fn print_table(report: &serde_json::Value) -> Result<()> {
-    println!("{}: {} joints, {} parameters", report["robot"].as_str().unwrap_or("robot"), report["joints"], report["parameters"]);
-    println!("{:<16} {:>6} {:>5} {:>14} {:>16}", "method", "pairs", "rank", "smallest kept", "largest dropped");
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{}: {} joints, {} parameters", report["robot"].as_str().unwrap_or("robot"), report["joints"], report["parameters"])?;
+    writeln!(out, "{:<16} {:>6} {:>5} {:>14} {:>16}", "method", "pairs", "rank", "smallest kept", "largest dropped")?;
     let fmt = |v: &serde_json::Value| v.as_f64().map(|x| format!("{x:.3e}")).unwrap_or_else(|| "-".into());
-    for (name, m) in report["methods"].as_object().into_iter().flatten() {
-        println!("{:<16} {:>6} {:>5} {:>14} {:>16}", name, m["pairs"], m["rank"], fmt(&m["smallest_kept"]), fmt(&m["largest_dropped"]));
-        for d in m["null_directions"].as_array().into_iter().flatten() {
-            println!("{:<16}   unidentifiable: {}", "", d.as_str().unwrap_or(""));
+    for method in Method::ALL {
+        let m = &report["methods"][method.name()];
+        let count = |k: &str| m[k].as_u64().unwrap_or(0);
+        writeln!(out, "{:<16} {:>6} {:>5} {:>14} {:>16}", method.name(), count("pairs"), count("rank"), fmt(&m["smallest_kept"]), fmt(&m["largest_dropped"]))?;
+        let directions: Vec<&str> = m["null_directions"].as_array().into_iter().flatten().filter_map(|d| d.as_str()).collect();
+        let rigid = directions.iter().filter(|d| d.ends_with(RIGID)).count();
+        if rigid > 0 {
+            writeln!(out, "{:<16}   unidentifiable: {rigid} rigid motions of the whole robot (no distance sees them)", "")?;
+        }
+        for d in directions.iter().filter(|d| !d.ends_with(RIGID)) {
+            writeln!(out, "{:<16}   unidentifiable: {d}", "")?;
         }
     }
     Ok(())

@@ -109,6 +109,9 @@ enum Command {
         /// iterations per stage
         #[arg(long, default_value_t = 30)]
         max_iterations: usize,
+        /// length unit of the files (mm or m); distances given and printed are in it
+        #[arg(long, default_value = "mm")]
+        unit: String,
         #[arg(long)]
         json: bool,
     },
@@ -132,6 +135,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        // `pipeline analyze | head`: a closed pipe is not an error
+        Err(e) if e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", one_line_error(&e));
             ExitCode::FAILURE
@@ -185,7 +190,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 analyze::print_table(&report)
             }
         }
-        Command::Align { source, target, init, max_distance, point_to_point, max_iterations, json } => align::align(&align::AlignArgs {
+        Command::Align { source, target, init, max_distance, point_to_point, max_iterations, unit, json } => align::align(&align::AlignArgs {
             source: &source,
             target: &target,
             init: init.as_deref(),
@@ -193,6 +198,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             point_to_point,
             max_iterations,
             json,
+            unit: unit.parse().map_err(|_| anyhow::anyhow!("--unit: \"{unit}\" is not \"mm\" or \"m\""))?,
         }),
         Command::Report { out_dir } => report::write_report(&out_dir),
     }

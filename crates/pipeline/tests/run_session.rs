@@ -25,48 +25,6 @@ fn joints_deg(session: &Path) -> std::collections::BTreeMap<String, Vec<f64>> {
         .collect()
 }
 
-/// Numerical rank of the distance Jacobian, by central finite differences of exact forward
-/// kinematics in a parametrization of our own (independent of calib's analytic Jacobian): per
-/// joint, two shifts of the axis point and two tilts of the axis about perpendicular directions;
-/// three shifts of the marker point.
-fn finite_difference_rank(robot: &calib::Robot, pairs: &[(Vec<f64>, Vec<f64>)]) -> usize {
-    use nalgebra::{DMatrix, Rotation3, Unit, Vector3};
-    let n = robot.joints.len();
-    let p = 4 * n + 3;
-    let length = robot.tool.norm().max(100.0);
-    let perturbed = |k: usize, h: f64| -> calib::Robot {
-        let mut r = robot.clone();
-        if k < 4 * n {
-            let j = &mut r.joints[k / 4];
-            let w = j.axis;
-            let helper = if w.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-            let e1 = w.cross(&helper).normalize();
-            let e2 = w.cross(&e1);
-            match k % 4 {
-                0 => j.point += e1 * h,
-                1 => j.point += e2 * h,
-                2 => j.axis = Rotation3::from_axis_angle(&Unit::new_normalize(e1), h / length) * w,
-                _ => j.axis = Rotation3::from_axis_angle(&Unit::new_normalize(e2), h / length) * w,
-            }
-        } else {
-            r.tool[k - 4 * n] += h;
-        }
-        r
-    };
-    let h = 1e-4;
-    let mut jac = DMatrix::<f64>::zeros(pairs.len(), p);
-    for k in 0..p {
-        let (plus, minus) = (perturbed(k, h), perturbed(k, -h));
-        for (i, (a, b)) in pairs.iter().enumerate() {
-            let d = |r: &calib::Robot| (r.tool_point(a) - r.tool_point(b)).norm();
-            jac[(i, k)] = (d(&plus) - d(&minus)) / (2.0 * h);
-        }
-    }
-    let sv = jac.singular_values();
-    let max = sv.max();
-    sv.iter().filter(|&&s| s > max * 1e-6).count()
-}
-
 #[test]
 fn sample_session_matches_its_truth() {
     let root = repo_root();

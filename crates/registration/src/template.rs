@@ -18,6 +18,8 @@
 
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
+use rayon::prelude::*;
+
 use crate::icp::{icp_to_target, IcpError, IcpMethod, IcpOptions, IcpTarget, RobustKernel};
 use crate::kdtree::KdTree;
 use crate::normals::estimate_normals_with_tree;
@@ -261,8 +263,13 @@ pub fn locate_template(
     };
     let mut last_err = None;
     let mut scored: Vec<(f64, f64, usize, Isometry3<f64>)> = Vec::with_capacity(n_hyp);
-    for (i, h) in hypotheses.iter().enumerate() {
-        match icp_to_target(&coarse_crop, &target, h, &coarse) {
+    // in parallel over hypotheses, collected in order (deterministic)
+    let results: Vec<_> = hypotheses
+        .par_iter()
+        .map(|h| icp_to_target(&coarse_crop, &target, h, &coarse))
+        .collect();
+    for (i, res) in results.into_iter().enumerate() {
+        match res {
             Ok(r) => scored.push((r.fitness, r.rmse, i, r.transform)),
             Err(e) => last_err = Some(e),
         }
@@ -455,52 +462,60 @@ fn detect_ppf(
 
     // scene voting: every `ppf_reference_step`-th subsampled point is a reference
     let s_sub_tree = KdTree::new(&s_pts);
-    let mut acc = vec![0u32; 2 * m_pts.len() * n_alpha];
-    let mut candidates: Vec<(u32, Isometry3<f64>)> = Vec::new();
-    for r in (0..s_pts.len()).step_by(opts.ppf_reference_step.max(1)) {
-        acc.iter_mut().for_each(|a| *a = 0);
-        let to_x = align_to_x(&s_nrm[r]);
-        for nb in s_sub_tree.within(&s_pts[r], diam) {
-            let i = nb.index;
-            if i == r {
-                continue;
-            }
-            let Some(k) = key(&s_pts[r], &s_nrm[r], &s_pts[i], &s_nrm[i]) else {
-                continue;
-            };
-            let Some(entries) = table.get(&k) else {
-                continue;
-            };
-            let v = to_x * (s_pts[i] - s_pts[r]);
-            let phi_s = v.z.atan2(v.y);
-            for &(ref_id, phi_m) in entries {
-                let alpha = wrap(phi_s - phi_m as f64);
-                let bin =
-                    (((alpha + std::f64::consts::PI) / std::f64::consts::TAU * n_alpha as f64)
-                        as usize)
-                        .min(n_alpha - 1);
-                acc[ref_id as usize * n_alpha + bin] += 1;
-            }
-        }
-        let (best, &votes) = acc
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
-            .expect("non-empty accumulator");
-        if votes < 3 {
-            continue;
-        }
-        let (ref_id, bin) = (best / n_alpha, best % n_alpha);
-        let (mr, sign) = (ref_id / 2, if ref_id % 2 == 0 { 1.0 } else { -1.0 });
-        let alpha =
-            -std::f64::consts::PI + (bin as f64 + 0.5) * std::f64::consts::TAU / n_alpha as f64;
-        // scan_from_template = T_s⁻¹ · R_x(α) · T_m, T = (align normal to x) ∘ (move ref to 0)
-        let t_m = align_to_x(&(m_nrm[mr] * sign))
-            * Isometry3::translation(-m_pts[mr].x, -m_pts[mr].y, -m_pts[mr].z);
-        let t_s = to_x * Isometry3::translation(-s_pts[r].x, -s_pts[r].y, -s_pts[r].z);
-        let r_x = Isometry3::rotation(Vector3::x() * alpha);
-        candidates.push((votes, t_s.inverse() * r_x * t_m));
-    }
+    let refs: Vec<usize> = (0..s_pts.len())
+        .step_by(opts.ppf_reference_step.max(1))
+        .collect();
+    // in parallel over reference points (one accumulator per worker), collected in order
+    let mut candidates: Vec<(u32, Isometry3<f64>)> = refs
+        .par_iter()
+        .map_init(
+            || vec![0u32; 2 * m_pts.len() * n_alpha],
+            |acc, &r| {
+                acc.iter_mut().for_each(|a| *a = 0);
+                let to_x = align_to_x(&s_nrm[r]);
+                for nb in s_sub_tree.within(&s_pts[r], diam) {
+                    let i = nb.index;
+                    if i == r {
+                        continue;
+                    }
+                    let Some(k) = key(&s_pts[r], &s_nrm[r], &s_pts[i], &s_nrm[i]) else {
+                        continue;
+                    };
+                    let Some(entries) = table.get(&k) else {
+                        continue;
+                    };
+                    let v = to_x * (s_pts[i] - s_pts[r]);
+                    let phi_s = v.z.atan2(v.y);
+                    for &(ref_id, phi_m) in entries {
+                        let alpha = wrap(phi_s - phi_m as f64);
+                        let bin = (((alpha + std::f64::consts::PI) / std::f64::consts::TAU
+                            * n_alpha as f64) as usize)
+                            .min(n_alpha - 1);
+                        acc[ref_id as usize * n_alpha + bin] += 1;
+                    }
+                }
+                let (best, &votes) = acc
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+                    .expect("non-empty accumulator");
+                if votes < 3 {
+                    return None;
+                }
+                let (ref_id, bin) = (best / n_alpha, best % n_alpha);
+                let (mr, sign) = (ref_id / 2, if ref_id % 2 == 0 { 1.0 } else { -1.0 });
+                let alpha = -std::f64::consts::PI
+                    + (bin as f64 + 0.5) * std::f64::consts::TAU / n_alpha as f64;
+                // scan_from_template = T_s⁻¹ · R_x(α) · T_m, T = (normal to x) ∘ (ref to 0)
+                let t_m = align_to_x(&(m_nrm[mr] * sign))
+                    * Isometry3::translation(-m_pts[mr].x, -m_pts[mr].y, -m_pts[mr].z);
+                let t_s = to_x * Isometry3::translation(-s_pts[r].x, -s_pts[r].y, -s_pts[r].z);
+                let r_x = Isometry3::rotation(Vector3::x() * alpha);
+                Some((votes, t_s.inverse() * r_x * t_m))
+            },
+        )
+        .flatten()
+        .collect();
     // cluster the candidate poses; the cluster with the most votes wins
     candidates.sort_by_key(|c| std::cmp::Reverse(c.0));
     let centre_of = |t: &Isometry3<f64>| t * template.tool_point;
@@ -529,15 +544,16 @@ fn align_to_x(n: &Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::identity(), rot)
 }
 
+/// Wraps a difference of two angles in [−π, π] into [−π, π).
 fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let mut a = a % t;
-    if a >= std::f64::consts::PI {
-        a -= t;
-    } else if a < -std::f64::consts::PI {
-        a += t;
+    use std::f64::consts::{PI, TAU};
+    if a >= PI {
+        a - TAU
+    } else if a < -PI {
+        a + TAU
+    } else {
+        a
     }
-    a
 }
 
 /// Indices of the first point in each cubic voxel of side `size`, in input order.
