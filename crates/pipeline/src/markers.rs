@@ -173,7 +173,8 @@ pub fn fit_scan(scan: &str, rel: &str, bytes: &[u8], session: &Session, template
         }
         MarkerKind::Template => {
             let template = template.expect("template loaded");
-            let opts = registration::TemplateOptions::for_template(template);
+            let mut opts = registration::TemplateOptions::for_template(template);
+            opts.scanner_origin = origin;
             match registration::locate_template(points, template, &opts) {
                 Ok(fit) => MarkerRow {
                     scan: scan.to_string(),

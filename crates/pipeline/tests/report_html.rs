@@ -73,7 +73,10 @@ fn report_has_every_figure_and_table_and_summary_matches_the_tables() {
     let v = &s["validation"];
     let imp = v["improvement_rms"].as_f64().unwrap();
     assert!(close(imp, v["before"]["rms_mm"].as_f64().unwrap() / v["after"]["rms_mm"].as_f64().unwrap()));
-    assert!(close(s["noise_level_mm"].as_f64().unwrap(), 0.03));
+    // the verdict's yardstick is the scanner's noise: the median sphere-fit residual
+    assert!(close(s["scanner_noise_mm"].as_f64().unwrap(), fx.scanner_noise));
+    assert!(close(s["noise_level_mm"].as_f64().unwrap(), fx.scanner_noise));
+    assert!(close(s["distance_sigma_mm"].as_f64().unwrap(), 0.03));
     // the page shows the same validation RMS as summary.json, in its fixed format
     let rms_after = format!("{:.3}", v["after"]["rms_mm"].as_f64().unwrap());
     assert!(html.contains(&format!("Validation error {rms_after} mm RMS")));
@@ -129,7 +132,7 @@ fn verdict_follows_the_validation_error_against_the_noise_level() {
         let s: Value = serde_json::from_str(&read(&fx.dir, "summary.json")).unwrap();
         let val_after: Vec<f64> = fx.pairs.iter().filter(|p| p.set == "validation").map(|p| p.after()).collect();
         let (_, rms, _) = stats(&val_after);
-        assert_eq!(s["level"], level, "validation RMS {rms} vs noise 0.03");
+        assert_eq!(s["level"], level, "validation RMS {rms} vs scanner noise {}", fx.scanner_noise);
         assert!(s["verdict"].as_str().unwrap().contains(words), "{}", s["verdict"]);
         assert!(read(&fx.dir, "report.html").contains(&format!("class=\"verdict {level}\"")));
     }

@@ -280,3 +280,89 @@ fn fatal_problems_exit_non_zero_naming_file_and_fix() {
     let err = fails(&typo);
     assert!(err.contains("session.toml") && err.contains("raduis"), "{err}");
 }
+
+#[test]
+fn pairing_rules_and_explicit_pairs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 20, 19, &[]);
+    let toml_path = session.join("session.toml");
+    let original = std::fs::read_to_string(&toml_path).unwrap();
+    let out = tmp.path().join("out");
+    let pairs_of = |out: &Path| -> Vec<(String, String, String)> {
+        use polars::prelude::*;
+        let df = ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap()).finish().unwrap();
+        let col = |n: &str| df.column(n).unwrap().str().unwrap().clone();
+        let (a, b, s) = (col("scan_a"), col("scan_b"), col("set"));
+        (0..df.height()).map(|i| (a.get(i).unwrap().into(), b.get(i).unwrap().into(), s.get(i).unwrap().into())).collect()
+    };
+
+    std::fs::write(&toml_path, format!("{original}\n[measurement]\npairs = \"from-first\"\nvalidation = 0\n")).unwrap();
+    run_ok(&run_args(&session, &out));
+    let pairs = pairs_of(&out);
+    assert_eq!(pairs.len(), 19);
+    assert!(pairs.iter().all(|(a, _, s)| a == "0001" && s == "train"), "{pairs:?}");
+
+    // explicit pairs: all pairs of the first ten scans, plus one naming a scan that does not exist
+    let mut csv = String::from("scan_a,scan_b\n");
+    for i in 1..=10 {
+        for j in i + 1..=10 {
+            csv.push_str(&format!("{i:04},{j:04}\n"));
+        }
+    }
+    csv.push_str("0001,0777\n");
+    std::fs::write(session.join("pairs.csv"), csv).unwrap();
+    std::fs::write(&toml_path, format!("{original}\n[measurement]\npairs = \"pairs.csv\"\nvalidation = 0\n")).unwrap();
+    run_ok(&run_args(&session, &out));
+    assert_eq!(pairs_of(&out).len(), 45);
+    let ident = read_json(&out.join("identification.json"));
+    assert_eq!(ident["pairing"]["explicit_unusable"], 1);
+    assert!(ident["validation"].is_null());
+
+    // a pairing value that is neither a rule nor a file names the key
+    std::fs::write(&toml_path, format!("{original}\n[measurement]\npairs = \"every\"\n")).unwrap();
+    let o = bin().args(run_args(&session, &out)).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert!(err.contains("measurement.pairs") && err.contains("every"), "{err}");
+}
+
+/// A template marker (the whole sphere as a point cloud in its own frame, tool point at its
+/// centre) located by ICP instead of the sphere fit.
+/// Ignored by default: template location takes ~1.5 s a scan in release and ~35 s in the dev
+/// profile (measured: 349 s for 10 scans); run with `cargo test -p pipeline -- --ignored`.
+#[test]
+#[ignore = "slow: template location, ~35 s per scan in the dev profile"]
+fn template_marker_sessions_run_end_to_end() {
+    use nalgebra::Point3;
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 10, 20, &["--cap-points", "1200"]);
+    let mut template = Vec::new();
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    for i in 0..2000 {
+        // Fibonacci sphere, radius 12.7
+        let z = 1.0 - 2.0 * (i as f64 + 0.5) / 2000.0;
+        let r = (1.0 - z * z).sqrt();
+        let t = golden * i as f64;
+        template.push(Point3::new(12.7 * r * t.cos(), 12.7 * r * t.sin(), 12.7 * z));
+    }
+    let mut bytes = Vec::new();
+    registration::write_ply_binary(&mut bytes, &template, None, registration::PlyScalar::F64).unwrap();
+    std::fs::write(session.join("marker.ply"), bytes).unwrap();
+    let toml_path = session.join("session.toml");
+    let text = std::fs::read_to_string(&toml_path).unwrap();
+    let text = text.replace("kind = \"sphere\"\nradius = 12.7", "kind = \"template\"\ntemplate = \"marker.ply\"\ntool_point = [0.0, 0.0, 0.0]");
+    std::fs::write(&toml_path, format!("{text}\n[measurement]\nvalidation = 0\n")).unwrap();
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&session, &out));
+    let truth = read_json(&tmp.path().join("truth.json"));
+    let m = markers(&out);
+    for s in truth["scans"].as_array().unwrap() {
+        let id = s["scan"].as_str().unwrap();
+        let (status, c) = &m[id];
+        assert_eq!(status, "ok", "{id}");
+        let t: Vec<f64> = s["center_scanner"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let c = c.unwrap();
+        let err = ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
+        assert!(err < 0.05, "scan {id}: template centre {err:.4} mm from the truth");
+    }
+}

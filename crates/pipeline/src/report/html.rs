@@ -568,14 +568,19 @@ fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
     }
     let residuals: Vec<f64> = chosen.iter().map(|x| x.residual_after).collect();
     let svg = plots::histogram(&residuals, s.noise_level_mm, set_name)?;
+    let noise = match (s.scanner_noise_mm, s.noise_level_mm) {
+        (Some(n), _) => format!("dashed lines at ± the scanner's noise, {} mm (median sphere-fit residual)", mm(n)),
+        (None, Some(n)) => format!("dashed lines at ± the distance σ expected from the marker fits, {} mm", mm(n)),
+        (None, None) => "no noise level known".to_owned(),
+    };
     p.figure(
         "fig-histogram",
         &svg,
         &format!("Histogram of {set_name} residuals after calibration"),
         &format!(
-            "{} pairs; dashed lines at ± the RMS distance σ expected from the marker fits ({} mm).",
+            "{} pairs; {noise}. The distance σ propagated from the marker fits is {} mm RMS.",
             residuals.len(),
-            opt(s.noise_level_mm, mm)
+            opt(s.distance_sigma_mm, mm)
         ),
     );
     let mut worst = chosen.clone();

@@ -114,8 +114,7 @@ pub struct Parameter {
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct Screw {
-    pub axis: [f64; 3],
-    pub point: [f64; 3],
+    // also has `axis` (= w) and `point` (q); the report shows the screw (v, w)
     pub w: [f64; 3],
     pub v: [f64; 3],
 }

@@ -419,7 +419,7 @@ pub fn histogram(residuals: &[f64], noise: Option<f64>, what: &str) -> Result<St
         let noise = noise.filter(|s| *s > 0.0 && *s < x1);
         let mut items = vec![(format!("{} {what} pairs", residuals.len()), Mark::Bar(C_VALID))];
         if noise.is_some() {
-            items.push(("± expected σ".to_owned(), Mark::Line(INK)));
+            items.push(("± noise level".to_owned(), Mark::Line(INK)));
         }
         let body = with_legend(root, &items)?;
         let top = counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.08;

@@ -109,7 +109,11 @@ pub struct Summary {
     pub flagged_scans: Vec<FlaggedScan>,
     pub training: Option<SetSummary>,
     pub validation: Option<SetSummary>,
-    /// RMS over validation (else training) pairs of the distance σ expected from the marker fits, mm
+    /// the scanner's noise: median over the used scans of the sphere-fit residual RMS, mm
+    pub scanner_noise_mm: Option<f64>,
+    /// RMS over validation (else training) pairs of the distance σ propagated from the marker fits, mm
+    pub distance_sigma_mm: Option<f64>,
+    /// what the verdict compares the validation RMS with: scanner_noise_mm, else distance_sigma_mm
     pub noise_level_mm: Option<f64>,
     pub level: Level,
     pub verdict: String,
@@ -141,12 +145,24 @@ impl Summary {
             },
         };
 
+        let mut fit_rms: Vec<f64> = inp.markers.iter().filter(|m| m.is_ok()).filter_map(|m| m.rms).collect();
+        fit_rms.sort_by(f64::total_cmp);
+        let scanner_noise_mm = match fit_rms.len() {
+            0 => None,
+            n if n % 2 == 1 => Some(fit_rms[n / 2]),
+            n => Some(0.5 * (fit_rms[n / 2 - 1] + fit_rms[n / 2])),
+        };
         let noise_pairs = if valid.is_empty() { &train } else { &valid };
         let sig: Vec<f64> = noise_pairs.iter().filter_map(|p| p.sigma).collect();
-        let noise_level_mm =
+        let distance_sigma_mm =
             (!sig.is_empty()).then(|| (sig.iter().map(|s| s * s).sum::<f64>() / sig.len() as f64).sqrt());
+        let noise = match (scanner_noise_mm, distance_sigma_mm) {
+            (Some(n), _) if n > 0.0 => Some(Noise::Scanner(n)),
+            (_, Some(s)) if s > 0.0 => Some(Noise::Fits(s)),
+            _ => None,
+        };
 
-        let (level, verdict) = verdict(training.as_ref(), validation.as_ref(), noise_level_mm, id.converged);
+        let (level, verdict) = verdict(training.as_ref(), validation.as_ref(), noise, id.converged);
         let max_of = |f: fn(&super::input::JointChange) -> f64| {
             id.joint_changes.iter().map(f).fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
         };
@@ -161,7 +177,9 @@ impl Summary {
             flagged_scans,
             training,
             validation,
-            noise_level_mm,
+            scanner_noise_mm,
+            distance_sigma_mm,
+            noise_level_mm: noise.map(Noise::mm),
             level,
             verdict,
             max_tilt_deg: max_of(|j| j.tilt_deg.abs()),
@@ -171,49 +189,74 @@ impl Summary {
     }
 }
 
-/// A plain-language judgement of the validation error against the noise the marker fits predict.
+/// The noise level the validation error is judged against.
+#[derive(Debug, Clone, Copy)]
+enum Noise {
+    /// the scanner's own noise: sphere-fit residual per point
+    Scanner(f64),
+    /// the distance σ propagated from the marker fits (when the fits have no residual column)
+    Fits(f64),
+}
+
+impl Noise {
+    fn mm(self) -> f64 {
+        match self {
+            Noise::Scanner(x) | Noise::Fits(x) => x,
+        }
+    }
+}
+
+/// A plain-language judgement of the validation error against the scanner's noise.
 fn verdict(
     training: Option<&SetSummary>,
     validation: Option<&SetSummary>,
-    noise: Option<f64>,
+    noise: Option<Noise>,
     converged: Option<bool>,
 ) -> (Level, String) {
+    use super::html::{factor, mm};
     let mut text;
     let level;
     match (validation, training) {
         (Some(v), _) => {
             let rms = v.after.rms_mm;
-            text = format!("Validation error {} mm RMS", super::html::mm(rms));
+            text = format!("Validation error {} mm RMS", mm(rms));
             match noise {
-                Some(s) if s > 0.0 => {
-                    let q = rms / s;
+                Some(n) => {
+                    let q = rms / n.mm();
                     let (l, words) = if q <= 1.5 {
                         (Level::Good, "at the scanner's noise level")
                     } else if q <= 3.0 {
-                        (Level::Fair, "near the scanner's noise level; a small model error remains")
+                        (Level::Fair, "a few times the scanner's noise level; a small model error remains")
                     } else {
                         (Level::Poor, "well above the scanner's noise level: the model or some scans leave error unexplained")
                     };
                     level = l;
-                    text.push_str(&format!(
-                        " against an expected {} mm from the marker fits: {words}.",
-                        super::html::mm(s)
-                    ));
+                    let against = match n {
+                        Noise::Scanner(x) => format!("the scanner's noise of {} mm (median sphere-fit residual)", mm(x)),
+                        Noise::Fits(x) => format!("{} mm expected from the marker fits", mm(x)),
+                    };
+                    text.push_str(&format!(" against {against}: {words}."));
                 }
-                _ => {
+                None => {
                     level = Level::Unknown;
-                    text.push_str(" (no marker σ to compare it with).");
+                    text.push_str(" (no noise level to compare it with).");
                 }
             }
             if let Some(f) = v.improvement_rms {
-                text.push_str(&format!(" Calibration reduced it {}×.", super::html::factor(f)));
+                text.push_str(&format!(" Calibration reduced it {}×.", factor(f)));
+            }
+            if let Some(t) = training.filter(|t| t.after.rms_mm > 0.0 && rms > 2.0 * t.after.rms_mm) {
+                text.push_str(&format!(
+                    " It is {}× the training error: the fit does not fully carry over to new poses.",
+                    factor(rms / t.after.rms_mm)
+                ));
             }
         }
         (None, Some(t)) => {
             level = Level::Unknown;
             text = format!(
                 "No validation pairs: the training error {} mm RMS was seen by the fit and may flatter the model.",
-                super::html::mm(t.after.rms_mm)
+                mm(t.after.rms_mm)
             );
         }
         (None, None) => {
