@@ -9,6 +9,7 @@ pub mod identify;
 pub mod linalg;
 pub mod model;
 pub mod pairs;
+pub mod planning;
 pub mod presets;
 pub mod robot;
 pub mod se3;

@@ -8,23 +8,39 @@ use serde_json::json;
 
 /// Reads a 4×4 row-major matrix (16 numbers, any white space or commas) mapping source to target.
 pub fn read_matrix(path: &Path) -> Result<Isometry3<f64>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the initial transform", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read the initial transform", path.display()))?;
     let values: Vec<f64> = text
         .split(|c: char| c.is_whitespace() || c == ',' || c == '[' || c == ']')
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<f64>().with_context(|| format!("{}: \"{s}\" is not a number", path.display())))
+        .map(|s| {
+            s.parse::<f64>()
+                .with_context(|| format!("{}: \"{s}\" is not a number", path.display()))
+        })
         .collect::<Result<_>>()?;
     if values.len() != 16 {
-        bail!("{}: {} numbers, expected 16 (a 4×4 row-major matrix)", path.display(), values.len());
+        bail!(
+            "{}: {} numbers, expected 16 (a 4×4 row-major matrix)",
+            path.display(),
+            values.len()
+        );
     }
     let m = Matrix4::from_row_slice(&values);
     let r = m.fixed_view::<3, 3>(0, 0).into_owned();
-    if (r.transpose() * r - nalgebra::Matrix3::identity()).norm() > 1e-6 || (m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0)).norm() > 1e-9 {
-        bail!("{}: not a rigid transform (rotation part not orthonormal, or last row not 0 0 0 1)", path.display());
+    if (r.transpose() * r - nalgebra::Matrix3::identity()).norm() > 1e-6
+        || (m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0)).norm() > 1e-9
+    {
+        bail!(
+            "{}: not a rigid transform (rotation part not orthonormal, or last row not 0 0 0 1)",
+            path.display()
+        );
     }
     // the nearest rotation: a matrix printed with few digits is orthonormal only to ~1e-7
     let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
-    Ok(Isometry3::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), rot))
+    Ok(Isometry3::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        rot,
+    ))
 }
 
 pub struct AlignArgs<'a> {
@@ -52,25 +68,42 @@ pub fn align(args: &AlignArgs) -> Result<()> {
     init.translation.vector *= to_mm;
     let mut opts = IcpOptions::default();
     if !args.max_distances.is_empty() {
-        if args.max_distances.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
+        if args
+            .max_distances
+            .iter()
+            .any(|d| !(d.is_finite() && *d > 0.0))
+        {
             bail!("--max-distance: every distance must be positive");
         }
         opts.max_distances = args.max_distances.iter().map(|d| d * to_mm).collect();
     }
-    opts.method = if args.point_to_point { IcpMethod::PointToPoint } else { IcpMethod::PointToPlane };
+    opts.method = if args.point_to_point {
+        IcpMethod::PointToPoint
+    } else {
+        IcpMethod::PointToPlane
+    };
     opts.max_iterations = args.max_iterations;
-    let mut result = registration::icp(&source, &target, &init, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut result =
+        registration::icp(&source, &target, &init, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
     result.transform.translation.vector /= to_mm;
     result.rmse /= to_mm;
     let m = result.transform.to_homogeneous();
-    let rows: Vec<[f64; 4]> = (0..4).map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]]).collect();
+    let rows: Vec<[f64; 4]> = (0..4)
+        .map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]])
+        .collect();
     if args.json {
-        println!("{}", json!({"transform": rows, "rmse": result.rmse, "fitness": result.fitness, "iterations": result.iterations}));
+        println!(
+            "{}",
+            json!({"transform": rows, "rmse": result.rmse, "fitness": result.fitness, "iterations": result.iterations})
+        );
     } else {
         for r in &rows {
             println!("{:.9} {:.9} {:.9} {:.9}", r[0], r[1], r[2], r[3]);
         }
-        println!("rmse {:.6}\nfitness {:.6}\niterations {}", result.rmse, result.fitness, result.iterations);
+        println!(
+            "rmse {:.6}\nfitness {:.6}\niterations {}",
+            result.rmse, result.fitness, result.iterations
+        );
     }
     Ok(())
 }

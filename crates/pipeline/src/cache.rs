@@ -24,7 +24,8 @@ pub fn write_if_changed(path: &Path, bytes: &[u8]) -> Result<bool> {
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
-    fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+    fs::create_dir_all(dir)
+        .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
     let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
     let result = (|| -> std::io::Result<()> {
@@ -47,7 +48,8 @@ pub struct RunLock {
 
 impl RunLock {
     pub fn acquire(cache_dir: &Path, quiet: bool) -> Result<RunLock> {
-        fs::create_dir_all(cache_dir).with_context(|| format!("{}: cannot create the cache folder", cache_dir.display()))?;
+        fs::create_dir_all(cache_dir)
+            .with_context(|| format!("{}: cannot create the cache folder", cache_dir.display()))?;
         let path = cache_dir.join("lock");
         let file = File::options()
             .create(true)
@@ -61,9 +63,12 @@ impl RunLock {
                 if !quiet {
                     eprintln!("another `pipeline run` is writing to {} (lock {}); waiting for it to finish…", cache_dir.parent().unwrap_or(cache_dir).display(), path.display());
                 }
-                file.lock().with_context(|| format!("{}: cannot lock", path.display()))?;
+                file.lock()
+                    .with_context(|| format!("{}: cannot lock", path.display()))?;
             }
-            Err(fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("{}: cannot lock", path.display())),
+            Err(fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("{}: cannot lock", path.display()))
+            }
         }
         Ok(RunLock { _file: file })
     }
@@ -79,7 +84,12 @@ pub struct Fingerprint {
 
 pub fn stat(path: &Path) -> Result<(u64, u128)> {
     let meta = fs::metadata(path).with_context(|| format!("{}: cannot stat", path.display()))?;
-    let mtime = meta.modified().ok().and_then(|t| t.duration_since(UNIX_EPOCH).ok()).map(|d| d.as_nanos()).unwrap_or(0);
+    let mtime = meta
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
     Ok((meta.len(), mtime))
 }
 
@@ -143,8 +153,15 @@ impl Cache {
             .ok()
             .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
             .filter(|m| m.version == MANIFEST_VERSION && !force)
-            .unwrap_or(Manifest { version: MANIFEST_VERSION, ..Default::default() });
-        Cache { dir, manifest, force }
+            .unwrap_or(Manifest {
+                version: MANIFEST_VERSION,
+                ..Default::default()
+            });
+        Cache {
+            dir,
+            manifest,
+            force,
+        }
     }
 
     /// Content hash of an input file; reads the file only when its size or modification time
@@ -158,7 +175,11 @@ impl Cache {
             }
         }
         let bytes = fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let fp = Fingerprint { size: bytes.len() as u64, mtime_ns, hash: hash_bytes(&bytes) };
+        let fp = Fingerprint {
+            size: bytes.len() as u64,
+            mtime_ns,
+            hash: hash_bytes(&bytes),
+        };
         Ok((fp, Some(bytes)))
     }
 
@@ -184,7 +205,9 @@ impl Cache {
         if self.force {
             return false;
         }
-        let Some(rec) = self.manifest.outputs.get(name) else { return false };
+        let Some(rec) = self.manifest.outputs.get(name) else {
+            return false;
+        };
         match stat(&out_dir.join(name)) {
             Ok((size, mtime_ns)) => rec.key == key && rec.size == size && rec.mtime_ns == mtime_ns,
             Err(_) => false,
@@ -193,7 +216,14 @@ impl Cache {
 
     pub fn record_output(&mut self, out_dir: &Path, name: &str, key: &str) -> Result<()> {
         let (size, mtime_ns) = stat(&out_dir.join(name))?;
-        self.manifest.outputs.insert(name.to_string(), OutputRecord { key: key.to_string(), size, mtime_ns });
+        self.manifest.outputs.insert(
+            name.to_string(),
+            OutputRecord {
+                key: key.to_string(),
+                size,
+                mtime_ns,
+            },
+        );
         Ok(())
     }
 

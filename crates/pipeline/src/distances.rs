@@ -50,9 +50,16 @@ pub struct DistanceRow {
 /// lowest. It depends on the ids only, so adding a scan moves at most a few others between sets.
 pub fn validation_set(scans: &[String], fraction: f64) -> BTreeSet<String> {
     let n_val = (scans.len() as f64 * fraction).round() as usize;
-    let mut ranked: Vec<(blake3::Hash, &String)> = scans.iter().map(|s| (blake3::hash(s.as_bytes()), s)).collect();
+    let mut ranked: Vec<(blake3::Hash, &String)> = scans
+        .iter()
+        .map(|s| (blake3::hash(s.as_bytes()), s))
+        .collect();
     ranked.sort_by(|a, b| a.0.as_bytes().cmp(b.0.as_bytes()));
-    ranked.into_iter().take(n_val).map(|(_, s)| s.clone()).collect()
+    ranked
+        .into_iter()
+        .take(n_val)
+        .map(|(_, s)| s.clone())
+        .collect()
 }
 
 /// Pairing rule of `[measurement] pairs`.
@@ -96,10 +103,22 @@ impl Pairing {
 }
 
 fn read_pairs_csv(path: &Path) -> Result<Vec<(String, String)>> {
-    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_path(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let header: Vec<String> = reader.headers().with_context(|| format!("{}: header", path.display()))?.iter().map(String::from).collect();
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let header: Vec<String> = reader
+        .headers()
+        .with_context(|| format!("{}: header", path.display()))?
+        .iter()
+        .map(String::from)
+        .collect();
     if header != ["scan_a", "scan_b"] {
-        bail!("{}: header is `{}`: make it `scan_a,scan_b`", path.display(), header.join(","));
+        bail!(
+            "{}: header is `{}`: make it `scan_a,scan_b`",
+            path.display(),
+            header.join(",")
+        );
     }
     let mut pairs = Vec::new();
     for (i, rec) in reader.records().enumerate() {
@@ -112,7 +131,9 @@ fn read_pairs_csv(path: &Path) -> Result<Vec<(String, String)>> {
 /// Index pairs of `n` scans (in scan order) under a pairing rule.
 fn index_pairs(n: usize, pairing: &Pairing) -> Vec<(usize, usize)> {
     match pairing {
-        Pairing::All => (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))).collect(),
+        Pairing::All => (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+            .collect(),
         Pairing::FromFirst => (1..n).map(|j| (0, j)).collect(),
         Pairing::Chain => (1..n).map(|j| (j - 1, j)).collect(),
         Pairing::Explicit(_) => unreachable!("explicit pairs are named"),
@@ -130,13 +151,25 @@ pub struct PairNotes {
 
 /// Builds the distance rows of the usable scans (sorted by scan id): training pairs among the
 /// training scans, validation pairs among the held-out ones; a pair never joins the two sets.
-pub fn build(scans: &[UsableScan], validation: &BTreeSet<String>, pairing: &Pairing, nominal: &Robot) -> (Vec<DistanceRow>, PairNotes) {
+pub fn build(
+    scans: &[UsableScan],
+    validation: &BTreeSet<String>,
+    pairing: &Pairing,
+    nominal: &Robot,
+) -> (Vec<DistanceRow>, PairNotes) {
     let mut notes = PairNotes::default();
-    let set_of = |s: &str| if validation.contains(s) { Set::Validation } else { Set::Train };
+    let set_of = |s: &str| {
+        if validation.contains(s) {
+            Set::Validation
+        } else {
+            Set::Train
+        }
+    };
     let mut pairs: Vec<(&UsableScan, &UsableScan)> = Vec::new();
     match pairing {
         Pairing::Explicit(named) => {
-            let by_id: BTreeMap<&str, &UsableScan> = scans.iter().map(|s| (s.scan.as_str(), s)).collect();
+            let by_id: BTreeMap<&str, &UsableScan> =
+                scans.iter().map(|s| (s.scan.as_str(), s)).collect();
             for (a, b) in named {
                 match (by_id.get(a.as_str()), by_id.get(b.as_str())) {
                     (Some(sa), Some(sb)) if set_of(a) == set_of(b) => pairs.push((sa, sb)),
@@ -147,7 +180,8 @@ pub fn build(scans: &[UsableScan], validation: &BTreeSet<String>, pairing: &Pair
         }
         rule => {
             for set in [Set::Train, Set::Validation] {
-                let members: Vec<&UsableScan> = scans.iter().filter(|s| set_of(&s.scan) == set).collect();
+                let members: Vec<&UsableScan> =
+                    scans.iter().filter(|s| set_of(&s.scan) == set).collect();
                 for (i, j) in index_pairs(members.len(), rule) {
                     pairs.push((members[i], members[j]));
                 }
@@ -159,11 +193,18 @@ pub fn build(scans: &[UsableScan], validation: &BTreeSet<String>, pairing: &Pair
         .map(|(a, b)| {
             let d = b.center - a.center;
             let measured = d.norm();
-            let u = if measured > 0.0 { d / measured } else { Vector3::x() };
+            let u = if measured > 0.0 {
+                d / measured
+            } else {
+                Vector3::x()
+            };
             // σ of |c_b − c_a| to first order: uᵀ (Σ_a + Σ_b) u
             let var = (u.transpose() * (a.covariance + b.covariance) * u)[(0, 0)];
             let sigma = var.max(1e-12).sqrt();
-            let mode = calib::pairs::classify(&a.theta, &b.theta, 1e-6).map(|m| m.name()).unwrap_or("free").to_string();
+            let mode = calib::pairs::classify(&a.theta, &b.theta, 1e-6)
+                .map(|m| m.name())
+                .unwrap_or("free")
+                .to_string();
             DistanceRow {
                 scan_a: a.scan.clone(),
                 scan_b: b.scan.clone(),
@@ -199,6 +240,10 @@ impl ErrorStats {
             sq += e * e;
             max = max.max(e.abs());
         }
-        (n > 0).then(|| ErrorStats { mean: sum / n as f64, rms: (sq / n as f64).sqrt(), max })
+        (n > 0).then(|| ErrorStats {
+            mean: sum / n as f64,
+            rms: (sq / n as f64).sqrt(),
+            max,
+        })
     }
 }

@@ -10,6 +10,7 @@ mod analyze;
 mod cache;
 mod distances;
 mod markers;
+mod plan;
 mod report;
 mod run;
 mod session;
@@ -17,7 +18,11 @@ mod simulate;
 mod tables;
 
 #[derive(Parser)]
-#[command(name = "pipeline", version, about = "Robot kinematic calibration from 3D-scanner point clouds")]
+#[command(
+    name = "pipeline",
+    version,
+    about = "Robot kinematic calibration from 3D-scanner point clouds"
+)]
 struct Cli {
     /// only errors
     #[arg(short, long, global = true)]
@@ -115,6 +120,47 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Choose the joint configurations to scan, and predict the accuracy they give
+    Plan {
+        /// robot.toml (or use --robot youbot)
+        robot_file: Option<PathBuf>,
+        /// built-in preset: youbot
+        #[arg(long)]
+        robot: Option<String>,
+        /// configurations to choose
+        #[arg(long, default_value_t = 32)]
+        scans: usize,
+        /// candidate configurations to choose from
+        #[arg(long, default_value_t = 100)]
+        candidates: usize,
+        /// observability index to maximise: o1, o3, o4 or o5
+        #[arg(long, default_value = "o1")]
+        criterion: String,
+        /// candidates: random, paper (the paper's measurement scheme) or mixed
+        #[arg(long, default_value = "random")]
+        method: String,
+        /// kept off every joint limit, degrees
+        #[arg(long, default_value_t = 5.0)]
+        margin: f64,
+        /// pairs the run will use: all, from-first or chain
+        #[arg(long, default_value = "all")]
+        pairs: String,
+        /// σ of each coordinate of a fitted marker centre, mm (a 12.7 mm sphere fitted to ~5000
+        /// points with 0.02 mm scanner noise gives about 0.002 mm)
+        #[arg(long, default_value_t = 0.002)]
+        noise: f64,
+        /// joint repeatability, degrees (σ)
+        #[arg(long, default_value_t = 0.001)]
+        joint_noise_deg: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// unit of the angles written: deg or rad
+        #[arg(long, default_value = "deg")]
+        joint_unit: String,
+        /// the joints.csv to write
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Regenerate report.html and summary.json of an output folder from its tables
     Report {
         /// output folder of `pipeline run` (holds markers.parquet, distances.parquet, identification.json)
@@ -123,12 +169,17 @@ enum Command {
 }
 
 fn default_jobs() -> usize {
-    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
 }
 
 /// An error chain on one line: `a: b: c`.
 pub fn one_line_error(e: &anyhow::Error) -> String {
-    e.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ")
+    e.chain()
+        .map(|c| c.to_string())
+        .collect::<Vec<_>>()
+        .join(": ")
 }
 
 fn main() -> ExitCode {
@@ -136,7 +187,12 @@ fn main() -> ExitCode {
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
         // `pipeline analyze | head`: a closed pipe is not an error
-        Err(e) if e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) => ExitCode::SUCCESS,
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("error: {}", one_line_error(&e));
             ExitCode::FAILURE
@@ -146,15 +202,39 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { session, out, jobs, force } => {
-            let opts = run::RunOptions { session, out, jobs, force, quiet: cli.quiet, verbose: cli.verbose };
+        Command::Run {
+            session,
+            out,
+            jobs,
+            force,
+        } => {
+            let opts = run::RunOptions {
+                session,
+                out,
+                jobs,
+                force,
+                quiet: cli.quiet,
+                verbose: cli.verbose,
+            };
             let summary = run::run(&opts)?;
             if !cli.quiet {
                 run::print_summary(&summary);
             }
             Ok(())
         }
-        Command::Simulate { robot, scans, out, truth, seed, joints, radius, noise, cap_points, joint_noise_deg, defects } => {
+        Command::Simulate {
+            robot,
+            scans,
+            out,
+            truth,
+            seed,
+            joints,
+            radius,
+            noise,
+            cap_points,
+            joint_noise_deg,
+            defects,
+        } => {
             let opts = simulate::SimulateOptions {
                 robot: simulate::RobotSource::parse(&robot),
                 scans,
@@ -174,11 +254,19 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Analyze { robot_file, robot, pairs, seed, json } => {
+        Command::Analyze {
+            robot_file,
+            robot,
+            pairs,
+            seed,
+            json,
+        } => {
             let model = match (robot_file, robot.as_deref()) {
                 (Some(path), None) => simulate::RobotSource::File(path).load()?.0,
                 (None, Some("youbot")) => calib::presets::youbot(),
-                (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
+                (None, Some(other)) => {
+                    anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)")
+                }
                 (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
                 (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),
             };
@@ -190,7 +278,16 @@ fn dispatch(cli: Cli) -> Result<()> {
                 analyze::print_table(&report)
             }
         }
-        Command::Align { source, target, init, max_distance, point_to_point, max_iterations, unit, json } => align::align(&align::AlignArgs {
+        Command::Align {
+            source,
+            target,
+            init,
+            max_distance,
+            point_to_point,
+            max_iterations,
+            unit,
+            json,
+        } => align::align(&align::AlignArgs {
             source: &source,
             target: &target,
             init: init.as_deref(),
@@ -198,8 +295,65 @@ fn dispatch(cli: Cli) -> Result<()> {
             point_to_point,
             max_iterations,
             json,
-            unit: unit.parse().map_err(|_| anyhow::anyhow!("--unit: \"{unit}\" is not \"mm\" or \"m\""))?,
+            unit: unit
+                .parse()
+                .map_err(|_| anyhow::anyhow!("--unit: \"{unit}\" is not \"mm\" or \"m\""))?,
         }),
+        Command::Plan {
+            robot_file,
+            robot,
+            scans,
+            candidates,
+            criterion,
+            method,
+            margin,
+            pairs,
+            noise,
+            joint_noise_deg,
+            seed,
+            joint_unit,
+            out,
+        } => {
+            let unit = match joint_unit.as_str() {
+                "deg" => session::AngleUnit::Deg,
+                "rad" => session::AngleUnit::Rad,
+                other => anyhow::bail!("--joint-unit: \"{other}\" is not deg or rad"),
+            };
+            let args = plan::PlanArgs {
+                robot: robot_model(robot_file, robot.as_deref())?,
+                options: calib::planning::PlanOptions {
+                    scans,
+                    candidates,
+                    criterion: plan::parse_criterion(&criterion)?,
+                    method: plan::parse_method(&method)?,
+                    margin: margin.to_radians(),
+                    seed,
+                    pairing: pairs.parse().map_err(|_| {
+                        anyhow::anyhow!("--pairs: \"{pairs}\" is not all, from-first or chain")
+                    })?,
+                    noise_sigma: noise,
+                    joint_sigma: joint_noise_deg.to_radians(),
+                },
+                out,
+                unit,
+            };
+            let result = plan::plan(&args)?;
+            if !cli.quiet {
+                plan::print(&result, &args);
+            }
+            Ok(())
+        }
         Command::Report { out_dir } => report::write_report(&out_dir),
+    }
+}
+
+/// A robot from a robot.toml or a built-in preset.
+fn robot_model(file: Option<PathBuf>, preset: Option<&str>) -> Result<calib::Robot> {
+    match (file, preset) {
+        (Some(path), None) => Ok(simulate::RobotSource::File(path).load()?.0),
+        (None, Some("youbot")) => Ok(calib::presets::youbot()),
+        (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
+        (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
+        (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),
     }
 }

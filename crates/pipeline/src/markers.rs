@@ -86,7 +86,10 @@ pub fn settings_key_part(settings: &MarkerSettings) -> Vec<u8> {
 }
 
 fn job_key(fp: &Fingerprint, settings_part: &[u8]) -> String {
-    KeyBuilder::new("marker", MARKER_STAGE_VERSION).part("scan", fp.hash.as_bytes()).part("settings", settings_part).finish()
+    KeyBuilder::new("marker", MARKER_STAGE_VERSION)
+        .part("scan", fp.hash.as_bytes())
+        .part("settings", settings_part)
+        .finish()
 }
 
 /// Runs every job on `threads` workers. A worker recognises an unchanged file by size and
@@ -102,7 +105,9 @@ pub fn run_jobs(
     threads: usize,
     progress: &indicatif::ProgressBar,
 ) -> Result<Vec<JobResult>> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()?;
     let results: Vec<Result<JobResult>> = pool.install(|| {
         jobs.into_par_iter()
             .with_max_len(1)
@@ -116,32 +121,61 @@ pub fn run_jobs(
     results.into_iter().collect()
 }
 
-fn run_job(job: &ScanJob, session: &Session, settings_part: &[u8], template: Option<&registration::TemplateMarker>, cache: &Cache) -> Result<JobResult> {
+fn run_job(
+    job: &ScanJob,
+    session: &Session,
+    settings_part: &[u8],
+    template: Option<&registration::TemplateMarker>,
+    cache: &Cache,
+) -> Result<JobResult> {
     let (fingerprint, bytes) = match cache.fingerprint(&job.path, &job.rel) {
         Ok(x) => x,
         Err(e) => {
-            let row = MarkerRow::flagged(&job.scan, Some(job.rel.clone()), format!("unreadable: {}", crate::one_line_error(&e)));
-            return Ok(JobResult { row, fingerprint: None, fitted: false });
+            let row = MarkerRow::flagged(
+                &job.scan,
+                Some(job.rel.clone()),
+                format!("unreadable: {}", crate::one_line_error(&e)),
+            );
+            return Ok(JobResult {
+                row,
+                fingerprint: None,
+                fitted: false,
+            });
         }
     };
     let key = job_key(&fingerprint, settings_part);
     if let Some(row) = cache.get::<MarkerRow>("markers", &key) {
         if row.scan == job.scan {
-            return Ok(JobResult { row, fingerprint: Some(fingerprint), fitted: false });
+            return Ok(JobResult {
+                row,
+                fingerprint: Some(fingerprint),
+                fitted: false,
+            });
         }
     }
     let bytes = match bytes {
         Some(b) => b,
-        None => std::fs::read(&job.path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", job.path.display()))?,
+        None => std::fs::read(&job.path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", job.path.display()))?,
     };
     let row = fit_scan(&job.scan, &job.rel, &bytes, session, template);
     drop(bytes);
     cache.put("markers", &key, &row)?;
-    Ok(JobResult { row, fingerprint: Some(fingerprint), fitted: true })
+    Ok(JobResult {
+        row,
+        fingerprint: Some(fingerprint),
+        fitted: true,
+    })
 }
 
 /// Reads one PLY from its bytes and finds its marker. Never fails: what goes wrong is the status.
-pub fn fit_scan(scan: &str, rel: &str, bytes: &[u8], session: &Session, template: Option<&registration::TemplateMarker>) -> MarkerRow {
+pub fn fit_scan(
+    scan: &str,
+    rel: &str,
+    bytes: &[u8],
+    session: &Session,
+    template: Option<&registration::TemplateMarker>,
+) -> MarkerRow {
     let flagged = |status: String| MarkerRow::flagged(scan, Some(rel.to_string()), status);
     let read = match registration::read_ply_bytes(bytes, session.length_unit) {
         Ok(r) => r,
@@ -151,7 +185,8 @@ pub fn fit_scan(scan: &str, rel: &str, bytes: &[u8], session: &Session, template
     let origin = Point3::from(session.origin_mm);
     let mut row = match session.config.marker.kind {
         MarkerKind::Sphere => {
-            let mut opts = SphereOptions::new(session.radius_mm.expect("sphere radius checked on load"));
+            let mut opts =
+                SphereOptions::new(session.radius_mm.expect("sphere radius checked on load"));
             opts.scanner_origin = origin;
             opts.seed = seed_for(scan);
             match registration::fit_sphere_marker(points, &opts) {
@@ -182,7 +217,10 @@ pub fn fit_scan(scan: &str, rel: &str, bytes: &[u8], session: &Session, template
                     status: "ok".into(),
                     center: Some([fit.center.x, fit.center.y, fit.center.z]),
                     // ICP gives no covariance: isotropic σ²/N per axis from the residual (approximate)
-                    covariance: Some(row_major(&(nalgebra::Matrix3::identity() * (fit.rmse * fit.rmse / fit.inliers.max(1) as f64)))),
+                    covariance: Some(row_major(
+                        &(nalgebra::Matrix3::identity()
+                            * (fit.rmse * fit.rmse / fit.inliers.max(1) as f64)),
+                    )),
                     rms: Some(fit.rmse),
                     inliers: Some(fit.inliers as i64),
                     points: None,
@@ -216,7 +254,11 @@ fn seed_for(scan: &str) -> u64 {
 }
 
 /// Loads the template marker of a template session (relative path in session.toml).
-pub fn load_template(path: &Path, unit: LengthUnit, tool_point: [f64; 3]) -> Result<registration::TemplateMarker> {
+pub fn load_template(
+    path: &Path,
+    unit: LengthUnit,
+    tool_point: [f64; 3],
+) -> Result<registration::TemplateMarker> {
     let read = registration::read_ply(path, unit).map_err(|e| anyhow::anyhow!("{e}"))?;
     let s = unit.to_mm();
     Ok(registration::TemplateMarker {

@@ -20,6 +20,14 @@ use crate::tables;
 pub const IDENTIFICATION_STAGE_VERSION: u32 = 1;
 /// Bump when the report changes.
 pub const REPORT_STAGE_VERSION: u32 = 1;
+/// The report's own code is part of its key, so a changed report is never left stale.
+const REPORT_SOURCES: &[&str] = &[
+    include_str!("report/html.rs"),
+    include_str!("report/input.rs"),
+    include_str!("report/mod.rs"),
+    include_str!("report/plots.rs"),
+    include_str!("report/summary.rs"),
+];
 
 pub struct RunOptions {
     pub session: PathBuf,
@@ -47,23 +55,36 @@ pub struct RunSummary {
     pub written: Vec<String>,
     pub train: (ErrorStats, ErrorStats),
     pub validation: Option<(ErrorStats, ErrorStats)>,
+    /// validation RMS the planning model predicts for these scans
+    pub predicted_validation_rms: Option<f64>,
 }
 
 /// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
 /// `data/derived/NAME` under the current folder.
 pub fn default_out_dir(session: &Path) -> PathBuf {
-    let abs = session.canonicalize().unwrap_or_else(|_| session.to_path_buf());
-    let name = abs.file_name().map(|n| n.to_os_string()).unwrap_or_else(|| "session".into());
+    let abs = session
+        .canonicalize()
+        .unwrap_or_else(|_| session.to_path_buf());
+    let name = abs
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_else(|| "session".into());
     match abs.parent() {
-        Some(parent) if parent.file_name().is_some_and(|n| n == "raw") => parent.with_file_name("derived").join(name),
+        Some(parent) if parent.file_name().is_some_and(|n| n == "raw") => {
+            parent.with_file_name("derived").join(name)
+        }
         _ => PathBuf::from("data/derived").join(name),
     }
 }
 
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let session = Session::load(&opts.session)?;
-    let out_dir = opts.out.clone().unwrap_or_else(|| default_out_dir(&opts.session));
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let out_dir = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out_dir(&opts.session));
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
     let mut cache = Cache::open(&out_dir, opts.force);
     let _lock = RunLock::acquire(&cache.dir, opts.quiet)?;
     // re-read after taking the lock: a run that held it may have just written the manifest
@@ -73,7 +94,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let template = match (session.config.marker.kind, &session.template_path) {
         (MarkerKind::Template, Some(path)) => {
             let tp = session.config.marker.tool_point.expect("checked on load");
-            Some((markers::load_template(path, session.length_unit, tp)?, std::fs::read(path)?))
+            Some((
+                markers::load_template(path, session.length_unit, tp)?,
+                std::fs::read(path)?,
+            ))
         }
         _ => None,
     };
@@ -82,7 +106,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         radius_mm: session.radius_mm,
         length_unit: session.config.scanner.length_unit.clone(),
         origin_mm: session.origin_mm,
-        template: template.as_ref().map(|(_, bytes)| (crate::cache::hash_bytes(bytes), session.config.marker.tool_point.unwrap_or_default())),
+        template: template.as_ref().map(|(_, bytes)| {
+            (
+                crate::cache::hash_bytes(bytes),
+                session.config.marker.tool_point.unwrap_or_default(),
+            )
+        }),
     };
     let settings_part = markers::settings_key_part(&settings);
 
@@ -90,23 +119,48 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let mut jobs = Vec::new();
     let mut theta_of: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for scan in session.scan_ids() {
-        let files = session.scan_files.get(&scan).map(Vec::as_slice).unwrap_or(&[]);
+        let files = session
+            .scan_files
+            .get(&scan)
+            .map(Vec::as_slice)
+            .unwrap_or(&[]);
         let joint_rows = session.joints.get(&scan).map(Vec::as_slice).unwrap_or(&[]);
-        let rel = |p: &Path| p.strip_prefix(&session.dir).unwrap_or(p).to_string_lossy().replace('\\', "/");
+        let rel = |p: &Path| {
+            p.strip_prefix(&session.dir)
+                .unwrap_or(p)
+                .to_string_lossy()
+                .replace('\\', "/")
+        };
         let file = files.first().map(|p| rel(p));
         let flag = |status: String| MarkerRow::flagged(&scan, file.clone(), status);
         let row = if files.len() > 1 {
-            Some(flag(format!("duplicate scan id: {} files ({})", files.len(), files.iter().map(|p| rel(p)).collect::<Vec<_>>().join(", "))))
+            Some(flag(format!(
+                "duplicate scan id: {} files ({})",
+                files.len(),
+                files.iter().map(|p| rel(p)).collect::<Vec<_>>().join(", ")
+            )))
         } else if joint_rows.len() > 1 {
             let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
-            Some(flag(format!("duplicate scan id in joints.csv (lines {})", lines.join(", "))))
+            Some(flag(format!(
+                "duplicate scan id in joints.csv (lines {})",
+                lines.join(", ")
+            )))
         } else if joint_rows.is_empty() {
-            Some(flag("no joints row: add a row for this scan to joints.csv".into()))
+            Some(flag(
+                "no joints row: add a row for this scan to joints.csv".into(),
+            ))
         } else if files.is_empty() {
-            Some(flag(format!("no scan file: joints.csv line {} names it but {}/ has no {scan}.ply", joint_rows[0].line, rel(&session.scans_dir))))
+            Some(flag(format!(
+                "no scan file: joints.csv line {} names it but {}/ has no {scan}.ply",
+                joint_rows[0].line,
+                rel(&session.scans_dir)
+            )))
         } else {
             match &joint_rows[0].theta {
-                Err(why) => Some(flag(format!("bad joints row (line {}): {why}", joint_rows[0].line))),
+                Err(why) => Some(flag(format!(
+                    "bad joints row (line {}): {why}",
+                    joint_rows[0].line
+                ))),
                 Ok(theta) => {
                     theta_of.insert(scan.clone(), theta.clone());
                     None
@@ -117,12 +171,24 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             Some(r) => {
                 rows.insert(scan.clone(), r);
             }
-            None => jobs.push(ScanJob { scan: scan.clone(), path: files[0].clone(), rel: file.clone().expect("one file") }),
+            None => jobs.push(ScanJob {
+                scan: scan.clone(),
+                path: files[0].clone(),
+                rel: file.clone().expect("one file"),
+            }),
         }
     }
 
     let progress = progress_bar(jobs.len() as u64, opts.quiet);
-    let results = markers::run_jobs(jobs, &session, &settings_part, template.as_ref().map(|(t, _)| t), &cache, opts.jobs, &progress)?;
+    let results = markers::run_jobs(
+        jobs,
+        &session,
+        &settings_part,
+        template.as_ref().map(|(t, _)| t),
+        &cache,
+        opts.jobs,
+        &progress,
+    )?;
     progress.finish_and_clear();
     let mut files = BTreeMap::new();
     let mut fitted = Vec::new();
@@ -148,12 +214,23 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .map(|r| {
             let c = r.center.expect("ok row has a centre");
             let cov = r.covariance.unwrap_or([0.0; 9]);
-            UsableScan { scan: r.scan.clone(), center: Vector3::from(c), covariance: Matrix3::from_row_slice(&cov), theta: theta_of[&r.scan].clone() }
+            UsableScan {
+                scan: r.scan.clone(),
+                center: Vector3::from(c),
+                covariance: Matrix3::from_row_slice(&cov),
+                theta: theta_of[&r.scan].clone(),
+            }
         })
         .collect();
     let ids: Vec<String> = usable.iter().map(|s| s.scan.clone()).collect();
     let validation = distances::validation_set(&ids, session.config.measurement.validation);
-    let set_of = |s: &str| -> Option<&'static str> { Some(if validation.contains(s) { "validation" } else { "train" }) };
+    let set_of = |s: &str| -> Option<&'static str> {
+        Some(if validation.contains(s) {
+            "validation"
+        } else {
+            "train"
+        })
+    };
 
     let mut written = Vec::new();
     let mut markers_df = tables::markers_frame(&rows, set_of)?;
@@ -165,11 +242,23 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
     let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
     let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
-    let flagged: Vec<(String, String)> = rows.iter().filter(|r| !r.ok()).map(|r| (r.scan.clone(), r.status.clone())).collect();
+    let flagged: Vec<(String, String)> = rows
+        .iter()
+        .filter(|r| !r.ok())
+        .map(|r| (r.scan.clone(), r.status.clone()))
+        .collect();
 
     // the rank a rich set of random pairs reaches is what the data must be able to pin down
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let reference = calib::analyze(&session.robot, &calib::pairs::generate(&session.robot, Method::Random, 8 * session.robot.dof() + 20, &mut rng));
+    let reference = calib::analyze(
+        &session.robot,
+        &calib::pairs::generate(
+            &session.robot,
+            Method::Random,
+            8 * session.robot.dof() + 20,
+            &mut rng,
+        ),
+    );
     if n_train < reference.rank {
         cache.save()?;
         bail!(
@@ -196,42 +285,115 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .part("options", format!("{ident_opts:?}").as_bytes())
         .part("pairing", pairing.key().as_bytes());
     for p in &pairs {
-        key = key.part("pair", format!("{}|{}|{:?}|{:?}|{:e}|{:e}|{}", p.scan_a, p.scan_b, p.theta_a, p.theta_b, p.measured, p.sigma, p.set.name()).as_bytes());
+        key = key.part(
+            "pair",
+            format!(
+                "{}|{}|{:?}|{:?}|{:e}|{:e}|{}",
+                p.scan_a,
+                p.scan_b,
+                p.theta_a,
+                p.theta_b,
+                p.measured,
+                p.sigma,
+                p.set.name()
+            )
+            .as_bytes(),
+        );
     }
     let ident_key = key.finish();
-    let (stored, identification_ran) = match cache.get::<StoredIdentification>("identification", &ident_key) {
-        Some(s) => (s, false),
-        None => {
-            let s = identify_stage(&session, &pairs, &ident_opts)?;
-            cache.put("identification", &ident_key, &s)?;
-            (s, true)
-        }
-    };
-    let calibrated = Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
+    let (stored, identification_ran) =
+        match cache.get::<StoredIdentification>("identification", &ident_key) {
+            Some(s) => (s, false),
+            None => {
+                let s = identify_stage(&session, &pairs, &ident_opts)?;
+                cache.put("identification", &ident_key, &s)?;
+                (s, true)
+            }
+        };
+    let calibrated =
+        Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
     for p in pairs.iter_mut() {
         p.calibrated = calib::predicted_distance(&calibrated, &p.theta_a, &p.theta_b);
     }
-    let stats = |set: Set, f: fn(&DistanceRow) -> f64| ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f));
+    let stats = |set: Set, f: fn(&DistanceRow) -> f64| {
+        ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f))
+    };
     let before = |p: &DistanceRow| p.measured - p.nominal;
     let after = |p: &DistanceRow| p.measured - p.calibrated;
-    let train_stats = (stats(Set::Train, before).expect("training pairs"), stats(Set::Train, after).expect("training pairs"));
+    let train_stats = (
+        stats(Set::Train, before).expect("training pairs"),
+        stats(Set::Train, after).expect("training pairs"),
+    );
     let validation_stats = stats(Set::Validation, before).zip(stats(Set::Validation, after));
 
     let mut ident_json = stored.json.clone();
-    let stat_json = |(b, a): (ErrorStats, ErrorStats), n: usize| json!({"pairs": n, "before": b, "after": a});
+    let stat_json =
+        |(b, a): (ErrorStats, ErrorStats), n: usize| json!({"pairs": n, "before": b, "after": a});
     ident_json["training"] = stat_json(train_stats, n_train);
     ident_json["validation"] = match validation_stats {
         Some(v) => stat_json(v, pairs.len() - n_train),
         None => Value::Null,
     };
-    ident_json["scans"] = json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
+    ident_json["scans"] =
+        json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
     ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing});
+
+    // what the planning model predicts for these scans, beside what was achieved (issue: planning)
+    let plan_pairing = match pairing {
+        Pairing::All => Some(calib::planning::Pairing::All),
+        Pairing::FromFirst => Some(calib::planning::Pairing::FromFirst),
+        Pairing::Chain => Some(calib::planning::Pairing::Chain),
+        Pairing::Explicit(_) => None,
+    };
+    let mut predicted = None;
+    if let Some(pp) = plan_pairing {
+        let configs = |set: bool| -> Vec<Vec<f64>> {
+            usable
+                .iter()
+                .filter(|s| validation.contains(&s.scan) == set)
+                .map(|s| s.theta.clone())
+                .collect()
+        };
+        let (train_cfg, val_cfg) = (configs(false), configs(true));
+        let sigmas: Vec<f64> = usable
+            .iter()
+            .filter(|s| !validation.contains(&s.scan))
+            .map(|s| (s.covariance.trace() / 3.0).max(0.0))
+            .collect();
+        let marker_sigma = (sigmas.iter().sum::<f64>() / sigmas.len().max(1) as f64).sqrt();
+        let joint_sigma_deg = session.config.measurement.joint_repeatability_deg;
+        let prediction = calib::planning::predict(
+            &session.robot,
+            &train_cfg,
+            pp,
+            marker_sigma,
+            joint_sigma_deg.to_radians(),
+            &val_cfg,
+        );
+        let indices = calib::planning::indices(&session.robot, &train_cfg, pp);
+        let rms = prediction
+            .validation_rms
+            .is_finite()
+            .then_some(prediction.validation_rms);
+        predicted = rms;
+        ident_json["observability"] = serde_json::to_value(&indices)?;
+        ident_json["prediction"] = json!({"validation_rms": rms, "marker_sigma": marker_sigma, "joint_repeatability_deg": joint_sigma_deg});
+    }
 
     let mut distances_df = tables::distances_frame(&pairs)?;
     let outputs: Vec<(&str, Vec<u8>)> = vec![
-        ("distances.parquet", tables::parquet_bytes(&mut distances_df)?),
-        ("calibrated_robot.toml", stored.calibrated_toml.clone().into_bytes()),
-        ("identification.json", (serde_json::to_string_pretty(&ident_json)? + "\n").into_bytes()),
+        (
+            "distances.parquet",
+            tables::parquet_bytes(&mut distances_df)?,
+        ),
+        (
+            "calibrated_robot.toml",
+            stored.calibrated_toml.clone().into_bytes(),
+        ),
+        (
+            "identification.json",
+            (serde_json::to_string_pretty(&ident_json)? + "\n").into_bytes(),
+        ),
     ];
     for (name, bytes) in &outputs {
         if write_if_changed(&out_dir.join(name), bytes)? {
@@ -240,12 +402,18 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     }
 
     // ---- stage 4: report ----
-    let mut report_key = KeyBuilder::new("report", REPORT_STAGE_VERSION).part("markers", &markers_bytes);
+    let mut report_key =
+        KeyBuilder::new("report", REPORT_STAGE_VERSION).part("markers", &markers_bytes);
     for (name, bytes) in &outputs {
         report_key = report_key.part(name, bytes);
     }
+    for source in REPORT_SOURCES {
+        report_key = report_key.part("code", source.as_bytes());
+    }
     let report_key = report_key.finish();
-    if !(cache.output_current(&out_dir, "report.html", &report_key) && cache.output_current(&out_dir, "summary.json", &report_key)) {
+    if !(cache.output_current(&out_dir, "report.html", &report_key)
+        && cache.output_current(&out_dir, "summary.json", &report_key))
+    {
         crate::report::write_report(&out_dir)?;
         cache.record_output(&out_dir, "report.html", &report_key)?;
         cache.record_output(&out_dir, "summary.json", &report_key)?;
@@ -267,6 +435,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         written,
         train: train_stats,
         validation: validation_stats,
+        predicted_validation_rms: predicted,
     })
 }
 
@@ -283,7 +452,10 @@ fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
     }
     let bar = indicatif::ProgressBar::new(len);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("markers {bar:30} {pos}/{len} scans  {elapsed_precise} (eta {eta})").expect("template"),
+        indicatif::ProgressStyle::with_template(
+            "markers {bar:30} {pos}/{len} scans  {elapsed_precise} (eta {eta})",
+        )
+        .expect("template"),
     );
     bar
 }
@@ -298,24 +470,49 @@ struct StoredIdentification {
     json: Value,
 }
 
-fn identify_stage(session: &Session, pairs: &[DistanceRow], opts: &IdentifyOptions) -> Result<StoredIdentification> {
+fn identify_stage(
+    session: &Session,
+    pairs: &[DistanceRow],
+    opts: &IdentifyOptions,
+) -> Result<StoredIdentification> {
     let data: Vec<Measurement> = pairs
         .iter()
         .filter(|p| p.set == Set::Train)
-        .map(|p| Measurement { theta_a: p.theta_a.clone(), theta_b: p.theta_b.clone(), distance: p.measured, sigma: Some(p.sigma) })
+        .map(|p| Measurement {
+            theta_a: p.theta_a.clone(),
+            theta_b: p.theta_b.clone(),
+            distance: p.measured,
+            sigma: Some(p.sigma),
+        })
         .collect();
     let nominal = &session.robot;
-    let result: Identification = calib::identify(nominal, &data, opts).map_err(|e| anyhow::anyhow!("identification: {e}"))?;
+    let result: Identification = calib::identify(nominal, &data, opts)
+        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
     let calibrated_toml = result.robot.to_toml_string();
 
     let mut methods = serde_json::Map::new();
     for method in Method::ALL {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
-        methods.insert(method.name().to_string(), analysis_json(&calib::analyze(nominal, &generated), generated.len()));
+        methods.insert(
+            method.name().to_string(),
+            analysis_json(&calib::analyze(nominal, &generated), generated.len()),
+        );
     }
-    let session_pairs: Vec<calib::Pair> = data.iter().map(|m| calib::Pair { a: m.theta_a.clone(), b: m.theta_b.clone() }).collect();
-    methods.insert("session".into(), analysis_json(&calib::analyze(nominal, &session_pairs), session_pairs.len()));
+    let session_pairs: Vec<calib::Pair> = data
+        .iter()
+        .map(|m| calib::Pair {
+            a: m.theta_a.clone(),
+            b: m.theta_b.clone(),
+        })
+        .collect();
+    methods.insert(
+        "session".into(),
+        analysis_json(
+            &calib::analyze(nominal, &session_pairs),
+            session_pairs.len(),
+        ),
+    );
 
     let joint_changes: Vec<Value> = nominal
         .joints
@@ -346,7 +543,12 @@ fn identify_stage(session: &Session, pairs: &[DistanceRow], opts: &IdentifyOptio
         "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&result.robot.tool)},
         "methods": methods,
     });
-    Ok(StoredIdentification { calibrated_toml, rank: result.rank, parameters: result.parameters, json })
+    Ok(StoredIdentification {
+        calibrated_toml,
+        rank: result.rank,
+        parameters: result.parameters,
+        json,
+    })
 }
 
 fn v3(v: &Vector3<f64>) -> [f64; 3] {
@@ -380,16 +582,52 @@ pub fn print_summary(s: &RunSummary) {
         n if n <= 5 => format!("{n} ({})", s.fitted.join(", ")),
         n => n.to_string(),
     };
-    println!("scans: {} used of {} ({} flagged); markers fitted this run: {fitted}", s.scans_used, s.scans_total, s.flagged.len());
+    println!(
+        "scans: {} used of {} ({} flagged); markers fitted this run: {fitted}",
+        s.scans_used,
+        s.scans_total,
+        s.flagged.len()
+    );
     for (scan, why) in &s.flagged {
         println!("  flagged {scan}: {why}");
     }
-    println!("pairs: {} training, {} validation", s.train_pairs, s.validation_pairs);
-    println!("identifiable rank: {} of {} parameters{}", s.rank, s.parameters, if s.identification_ran { "" } else { " (cached)" });
-    println!("training distance RMS: {} mm → {} mm (max {} → {})", f(s.train.0.rms), f(s.train.1.rms), f(s.train.0.max), f(s.train.1.max));
+    println!(
+        "pairs: {} training, {} validation",
+        s.train_pairs, s.validation_pairs
+    );
+    println!(
+        "identifiable rank: {} of {} parameters{}",
+        s.rank,
+        s.parameters,
+        if s.identification_ran {
+            ""
+        } else {
+            " (cached)"
+        }
+    );
+    println!(
+        "training distance RMS: {} mm → {} mm (max {} → {})",
+        f(s.train.0.rms),
+        f(s.train.1.rms),
+        f(s.train.0.max),
+        f(s.train.1.max)
+    );
     match &s.validation {
-        Some((b, a)) => println!("validation distance RMS: {} mm → {} mm (max {} → {})", f(b.rms), f(a.rms), f(b.max), f(a.max)),
+        Some((b, a)) => println!(
+            "validation distance RMS: {} mm → {} mm (max {} → {})",
+            f(b.rms),
+            f(a.rms),
+            f(b.max),
+            f(a.max)
+        ),
         None => println!("validation: off"),
+    }
+    if let (Some(p), Some((_, a))) = (s.predicted_validation_rms, &s.validation) {
+        println!(
+            "validation distance RMS predicted from the scans used: {} mm (achieved {} mm)",
+            f(p),
+            f(a.rms)
+        );
     }
     if s.written.is_empty() {
         println!("nothing changed: no output rewritten");

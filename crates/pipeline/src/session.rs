@@ -82,6 +82,9 @@ pub struct MeasurementConfig {
     /// fraction of the usable scans held out for validation (0 turns validation off)
     #[serde(default = "default_validation")]
     pub validation: f64,
+    /// joint repeatability (σ, degrees), used only for the predicted accuracy
+    #[serde(default)]
+    pub joint_repeatability_deg: f64,
 }
 
 fn default_pairs() -> String {
@@ -93,7 +96,11 @@ fn default_validation() -> f64 {
 
 impl Default for MeasurementConfig {
     fn default() -> Self {
-        Self { pairs: default_pairs(), validation: default_validation() }
+        Self {
+            pairs: default_pairs(),
+            validation: default_validation(),
+            joint_repeatability_deg: 0.0,
+        }
     }
 }
 
@@ -113,7 +120,10 @@ fn default_iterations() -> usize {
 
 impl Default for IdentificationConfig {
     fn default() -> Self {
-        Self { max_iterations: default_iterations(), huber: None }
+        Self {
+            max_iterations: default_iterations(),
+            huber: None,
+        }
     }
 }
 
@@ -131,10 +141,8 @@ pub struct JointsRow {
 pub struct Session {
     pub dir: PathBuf,
     pub config: SessionConfig,
-    pub robot_path: PathBuf,
     pub robot: Robot,
     pub robot_toml: String,
-    pub joints_path: PathBuf,
     /// scan id → every joints.csv row naming it (more than one is a duplicate)
     pub joints: BTreeMap<String, Vec<JointsRow>>,
     pub scans_dir: PathBuf,
@@ -152,23 +160,39 @@ impl Session {
     pub fn load(dir: &Path) -> Result<Session> {
         let session_path = dir.join("session.toml");
         let text = std::fs::read_to_string(&session_path).with_context(|| {
-            format!("{}: cannot read the session file (is {} a session folder?)", session_path.display(), dir.display())
+            format!(
+                "{}: cannot read the session file (is {} a session folder?)",
+                session_path.display(),
+                dir.display()
+            )
         })?;
-        let config: SessionConfig = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}: {}", session_path.display(), one_line(&e.to_string())))?;
-        let field = |f: &str, msg: String| anyhow::anyhow!("{}: {f}: {msg}", session_path.display());
+        let config: SessionConfig = toml::from_str(&text).map_err(|e| {
+            anyhow::anyhow!("{}: {}", session_path.display(), one_line(&e.to_string()))
+        })?;
+        let field =
+            |f: &str, msg: String| anyhow::anyhow!("{}: {f}: {msg}", session_path.display());
 
-        let length_unit: registration::LengthUnit = config
-            .scanner
-            .length_unit
-            .parse()
-            .map_err(|_| field("scanner.length_unit", format!("\"{}\" is not \"mm\" or \"m\"", config.scanner.length_unit)))?;
+        let length_unit: registration::LengthUnit =
+            config.scanner.length_unit.parse().map_err(|_| {
+                field(
+                    "scanner.length_unit",
+                    format!("\"{}\" is not \"mm\" or \"m\"", config.scanner.length_unit),
+                )
+            })?;
         let scale = length_unit.to_mm();
         let radius_mm = match config.marker.kind {
             MarkerKind::Sphere => {
-                let r = config.marker.radius.ok_or_else(|| field("marker.radius", "missing: the sphere radius in the scanner's length unit".into()))?;
+                let r = config.marker.radius.ok_or_else(|| {
+                    field(
+                        "marker.radius",
+                        "missing: the sphere radius in the scanner's length unit".into(),
+                    )
+                })?;
                 if !(r.is_finite() && r > 0.0) {
-                    return Err(field("marker.radius", format!("{r} is not a positive length")));
+                    return Err(field(
+                        "marker.radius",
+                        format!("{r} is not a positive length"),
+                    ));
                 }
                 Some(r * scale)
             }
@@ -176,9 +200,17 @@ impl Session {
         };
         let template_path = match config.marker.kind {
             MarkerKind::Template => {
-                let t = config.marker.template.as_ref().ok_or_else(|| field("marker.template", "missing: the template PLY of the marker".into()))?;
+                let t = config.marker.template.as_ref().ok_or_else(|| {
+                    field(
+                        "marker.template",
+                        "missing: the template PLY of the marker".into(),
+                    )
+                })?;
                 if config.marker.tool_point.is_none() {
-                    return Err(field("marker.tool_point", "missing: the template point that is the tool point".into()));
+                    return Err(field(
+                        "marker.tool_point",
+                        "missing: the template point that is the tool point".into(),
+                    ));
                 }
                 Some(dir.join(t))
             }
@@ -191,13 +223,22 @@ impl Session {
         let origin_mm = origin.map(|v| v * scale);
         let v = config.measurement.validation;
         if !(0.0..0.9).contains(&v) {
-            return Err(field("measurement.validation", format!("{v} is not a fraction in [0, 0.9)")));
+            return Err(field(
+                "measurement.validation",
+                format!("{v} is not a fraction in [0, 0.9)"),
+            ));
         }
 
         let robot_path = dir.join(&config.robot);
-        let robot_toml = std::fs::read_to_string(&robot_path)
-            .with_context(|| format!("{}: cannot read the robot model named by `robot` in {}", robot_path.display(), session_path.display()))?;
-        let robot = Robot::from_toml_str(&robot_toml).map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+        let robot_toml = std::fs::read_to_string(&robot_path).with_context(|| {
+            format!(
+                "{}: cannot read the robot model named by `robot` in {}",
+                robot_path.display(),
+                session_path.display()
+            )
+        })?;
+        let robot = Robot::from_toml_str(&robot_toml)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
 
         let joints_path = dir.join(&config.joints);
         let joints = read_joints(&joints_path, &robot, config.joint_unit)?;
@@ -207,10 +248,8 @@ impl Session {
         Ok(Session {
             dir: dir.to_path_buf(),
             config,
-            robot_path,
             robot,
             robot_toml,
-            joints_path,
             joints,
             scans_dir,
             scan_files,
@@ -223,7 +262,12 @@ impl Session {
 
     /// Every scan id the session names, from either the PLY files or joints.csv, sorted.
     pub fn scan_ids(&self) -> Vec<String> {
-        let mut ids: Vec<String> = self.joints.keys().chain(self.scan_files.keys()).cloned().collect();
+        let mut ids: Vec<String> = self
+            .joints
+            .keys()
+            .chain(self.scan_files.keys())
+            .cloned()
+            .collect();
         ids.sort();
         ids.dedup();
         ids
@@ -236,14 +280,32 @@ fn one_line(s: &str) -> String {
 
 /// Reads joints.csv. A header that does not match the robot is fatal (every row would be wrong);
 /// a bad row only makes its scan unusable.
-pub fn read_joints(path: &Path, robot: &Robot, unit: AngleUnit) -> Result<BTreeMap<String, Vec<JointsRow>>> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the joints table", path.display()))?;
+pub fn read_joints(
+    path: &Path,
+    robot: &Robot,
+    unit: AngleUnit,
+) -> Result<BTreeMap<String, Vec<JointsRow>>> {
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
     parse_joints(&bytes, robot, unit).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-pub fn parse_joints(bytes: &[u8], robot: &Robot, unit: AngleUnit) -> Result<BTreeMap<String, Vec<JointsRow>>> {
-    let mut reader = csv::ReaderBuilder::new().has_headers(true).flexible(true).trim(csv::Trim::All).from_reader(bytes);
-    let header: Vec<String> = reader.headers().context("header")?.iter().map(|s| s.to_string()).collect();
+pub fn parse_joints(
+    bytes: &[u8],
+    robot: &Robot,
+    unit: AngleUnit,
+) -> Result<BTreeMap<String, Vec<JointsRow>>> {
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(bytes);
+    let header: Vec<String> = reader
+        .headers()
+        .context("header")?
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let names = robot.joint_names();
     let mut expected = vec!["scan".to_string()];
     expected.extend(names.iter().cloned());
@@ -267,19 +329,32 @@ pub fn parse_joints(bytes: &[u8], robot: &Robot, unit: AngleUnit) -> Result<BTre
             bail!("line {line}: empty `scan` field: give the PLY file stem of the scan");
         }
         let theta = parse_row(&record, &names, robot, unit);
-        rows.entry(scan).or_default().push(JointsRow { line, theta });
+        rows.entry(scan)
+            .or_default()
+            .push(JointsRow { line, theta });
     }
     Ok(rows)
 }
 
-fn parse_row(record: &csv::StringRecord, names: &[String], robot: &Robot, unit: AngleUnit) -> std::result::Result<Vec<f64>, String> {
+fn parse_row(
+    record: &csv::StringRecord,
+    names: &[String],
+    robot: &Robot,
+    unit: AngleUnit,
+) -> std::result::Result<Vec<f64>, String> {
     if record.len() != names.len() + 1 {
-        return Err(format!("joints.csv row has {} fields, expected {}", record.len(), names.len() + 1));
+        return Err(format!(
+            "joints.csv row has {} fields, expected {}",
+            record.len(),
+            names.len() + 1
+        ));
     }
     let mut theta = Vec::with_capacity(names.len());
     for (j, name) in names.iter().enumerate() {
         let text = &record[j + 1];
-        let v: f64 = text.parse().map_err(|_| format!("joints.csv column {name}: \"{text}\" is not a number"))?;
+        let v: f64 = text
+            .parse()
+            .map_err(|_| format!("joints.csv column {name}: \"{text}\" is not a number"))?;
         if !v.is_finite() {
             return Err(format!("joints.csv column {name}: {text} is not finite"));
         }
@@ -304,16 +379,27 @@ fn parse_row(record: &csv::StringRecord, names: &[String], robot: &Robot, unit: 
 
 /// PLY files in the scans folder by stem (sorted; `.ply` in any letter case).
 pub fn list_scans(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
-    let entries = std::fs::read_dir(dir).with_context(|| format!("{}: cannot read the scans folder", dir.display()))?;
+    let entries = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot read the scans folder", dir.display()))?;
     let mut scans: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
     for entry in entries {
-        let path = entry.with_context(|| format!("{}: cannot list", dir.display()))?.path();
-        let is_ply = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("ply"));
+        let path = entry
+            .with_context(|| format!("{}: cannot list", dir.display()))?
+            .path();
+        let is_ply = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("ply"));
         if !is_ply || !path.is_file() {
             continue;
         }
-        let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else { continue };
-        scans.entry(stem.to_string()).or_default().push(path.clone());
+        let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else {
+            continue;
+        };
+        scans
+            .entry(stem.to_string())
+            .or_default()
+            .push(path.clone());
     }
     for files in scans.values_mut() {
         files.sort();

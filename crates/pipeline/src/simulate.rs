@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use calib::Robot;
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Unit, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -50,8 +50,10 @@ impl RobotSource {
                 Ok((r, text))
             }
             RobotSource::File(path) => {
-                let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the robot model", path.display()))?;
-                let r = Robot::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("{}: cannot read the robot model", path.display()))?;
+                let r = Robot::from_toml_str(&text)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
                 Ok((r, text))
             }
         }
@@ -116,7 +118,11 @@ pub fn perturb(nominal: &Robot, rng: &mut impl Rng) -> (Robot, Vec<f64>) {
 
 fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
     loop {
-        let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let v = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
         let n = v.norm();
         if n > 0.1 && n <= 1.0 {
             return v / n;
@@ -142,7 +148,9 @@ fn random_configurations(robot: &Robot, n: usize, rng: &mut impl Rng) -> Vec<Vec
                 .joints
                 .iter()
                 .map(|j| {
-                    let (lo, hi) = j.limits.unwrap_or((-std::f64::consts::PI, std::f64::consts::PI));
+                    let (lo, hi) = j
+                        .limits
+                        .unwrap_or((-std::f64::consts::PI, std::f64::consts::PI));
                     let m = 0.1 * (hi - lo);
                     let deg = rng.random_range(lo + m..hi - m).to_degrees();
                     ((deg * 1000.0).round() / 1000.0).to_radians()
@@ -155,17 +163,29 @@ fn random_configurations(robot: &Robot, n: usize, rng: &mut impl Rng) -> Vec<Vec
 /// The scanner 900 mm in front of the middle of the marker's workspace, looking at it.
 fn place_scanner(robot: &Robot, configs: &[Vec<f64>], rng: &mut impl Rng) -> Isometry3<f64> {
     let n = configs.len().max(1) as f64;
-    let centre = configs.iter().map(|t| robot.tool_point(t)).fold(Vector3::zeros(), |a, b| a + b) / n;
+    let centre = configs
+        .iter()
+        .map(|t| robot.tool_point(t))
+        .fold(Vector3::zeros(), |a, b| a + b)
+        / n;
     let azimuth = rng.random_range(-0.6..0.6f64);
     let elevation = rng.random_range(0.2..0.5f64);
-    let dir = Vector3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin());
+    let dir = Vector3::new(
+        elevation.cos() * azimuth.cos(),
+        elevation.cos() * azimuth.sin(),
+        elevation.sin(),
+    );
     let eye = centre + dir * 900.0;
     // scanner frame: z along the line of sight, x roughly horizontal
     let z = (centre - eye).normalize();
     let x = z.cross(&Vector3::z()).normalize();
     let y = z.cross(&x);
-    let base_from_scanner_rot = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
-    let base_from_scanner = Isometry3::from_parts(Translation3::from(eye), UnitQuaternion::from_rotation_matrix(&base_from_scanner_rot));
+    let base_from_scanner_rot =
+        Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+    let base_from_scanner = Isometry3::from_parts(
+        Translation3::from(eye),
+        UnitQuaternion::from_rotation_matrix(&base_from_scanner_rot),
+    );
     base_from_scanner.inverse()
 }
 
@@ -175,7 +195,10 @@ fn read_planned(path: &Path, robot: &Robot) -> Result<(Vec<String>, Vec<Vec<f64>
     let mut configs = Vec::new();
     for (id, rows) in rows {
         let row = &rows[0];
-        let theta = row.theta.clone().map_err(|e| anyhow::anyhow!("{}: line {}: {e}", path.display(), row.line))?;
+        let theta = row
+            .theta
+            .clone()
+            .map_err(|e| anyhow::anyhow!("{}: line {}: {e}", path.display(), row.line))?;
         ids.push(id);
         configs.push(theta);
     }
@@ -190,16 +213,23 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         Some(path) => read_planned(path, &nominal)?,
         None => {
             if opts.scans < 2 {
-                bail!("--scans: {} is too few: a distance needs two scans", opts.scans);
+                bail!(
+                    "--scans: {} is too few: a distance needs two scans",
+                    opts.scans
+                );
             }
             let configs = random_configurations(&nominal, opts.scans, &mut rng);
-            ((1..=opts.scans).map(|i| format!("{i:04}")).collect(), configs)
+            (
+                (1..=opts.scans).map(|i| format!("{i:04}")).collect(),
+                configs,
+            )
         }
     };
     let scanner_from_base = place_scanner(&truth_robot, &configs, &mut rng);
 
     let scans_dir = opts.out.join("scans");
-    std::fs::create_dir_all(&scans_dir).with_context(|| format!("{}: cannot create", scans_dir.display()))?;
+    std::fs::create_dir_all(&scans_dir)
+        .with_context(|| format!("{}: cannot create", scans_dir.display()))?;
     // a simulated session replaces the old one completely
     for entry in std::fs::read_dir(&scans_dir)? {
         let p = entry?.path();
@@ -209,7 +239,11 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     }
 
     if opts.defects >= ids.len() {
-        bail!("--defects: {} defects need more than {} scans", opts.defects, ids.len());
+        bail!(
+            "--defects: {} defects need more than {} scans",
+            opts.defects,
+            ids.len()
+        );
     }
     // spread evenly, never two on one scan
     let step = (ids.len() / (opts.defects + 1)).max(1);
@@ -220,15 +254,28 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let to_axis = {
         let d = last.point - truth_robot.tool;
         let perp = d - last.axis * last.axis.dot(&d);
-        if perp.norm() > 1.0 { perp.normalize() } else { -last.axis }
+        if perp.norm() > 1.0 {
+            perp.normalize()
+        } else {
+            -last.axis
+        }
     };
-    let stem_robot = Robot { tool: truth_robot.tool + to_axis * 40.0, ..truth_robot.clone() };
+    let stem_robot = Robot {
+        tool: truth_robot.tool + to_axis * 40.0,
+        ..truth_robot.clone()
+    };
 
     let mut truth_scans = Vec::new();
     let mut joints_csv = format!("scan,{}\n", nominal.joint_names().join(","));
     for (i, (id, theta)) in ids.iter().zip(&configs).enumerate() {
-        let defect = defect_slots.iter().position(|&s| s == i).map(|k| [Defect::MarkerHidden, Defect::Truncated, Defect::MissingScan][k % 3]);
-        let theta_true: Vec<f64> = theta.iter().map(|t| t + joint_noise.sample(&mut rng)).collect();
+        let defect = defect_slots
+            .iter()
+            .position(|&s| s == i)
+            .map(|k| [Defect::MarkerHidden, Defect::Truncated, Defect::MissingScan][k % 3]);
+        let theta_true: Vec<f64> = theta
+            .iter()
+            .map(|t| t + joint_noise.sample(&mut rng))
+            .collect();
         let centre_base = truth_robot.tool_point(&theta_true);
         let centre = scanner_from_base * Point3::from(centre_base);
         let stem_tip = scanner_from_base * Point3::from(stem_robot.tool_point(&theta_true));
@@ -237,10 +284,19 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             center: centre,
             radius: opts.radius,
             scanner_origin: Point3::origin(),
-            cap_points: if defect == Some(Defect::MarkerHidden) { 0 } else { opts.cap_points },
+            cap_points: if defect == Some(Defect::MarkerHidden) {
+                0
+            } else {
+                opts.cap_points
+            },
             max_incidence_deg: 75.0,
             noise_sigma: opts.noise,
-            stem: Some(Stem { direction: (stem_tip - centre).normalize(), length: 60.0, radius: 4.0, points: opts.cap_points / 5 }),
+            stem: Some(Stem {
+                direction: (stem_tip - centre).normalize(),
+                length: 60.0,
+                radius: 4.0,
+                points: opts.cap_points / 5,
+            }),
             background: Some(Background {
                 point: centre + sight * 150.0,
                 normal: -sight,
@@ -261,7 +317,10 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         if defect != Some(Defect::MissingScan) {
             write_atomic(&scans_dir.join(format!("{id}.ply")), &bytes)?;
         }
-        let degs: Vec<String> = theta.iter().map(|t| format!("{:.3}", t.to_degrees())).collect();
+        let degs: Vec<String> = theta
+            .iter()
+            .map(|t| format!("{:.3}", t.to_degrees()))
+            .collect();
         joints_csv.push_str(&format!("{id},{}\n", degs.join(",")));
         truth_scans.push(TruthScan {
             scan: id.clone(),
@@ -272,9 +331,10 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         });
     }
     let session_toml = format!(
-        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"deg\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n",
+        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"deg\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ), for the predicted accuracy only\njoint_repeatability_deg = {joint}\n",
         seed = opts.seed,
-        radius = opts.radius
+        radius = opts.radius,
+        joint = opts.joint_noise_deg
     );
     write_atomic(&opts.out.join("session.toml"), session_toml.as_bytes())?;
     write_atomic(&opts.out.join("robot.toml"), nominal_text.as_bytes())?;
@@ -292,7 +352,10 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         scans: truth_scans,
     };
     if let Some(path) = &opts.truth {
-        write_atomic(path, (serde_json::to_string_pretty(&truth)? + "\n").as_bytes())?;
+        write_atomic(
+            path,
+            (serde_json::to_string_pretty(&truth)? + "\n").as_bytes(),
+        )?;
     }
     Ok(truth)
 }

@@ -6,16 +6,47 @@ use polars::prelude::{Column, DataFrame, ParquetCompression, ParquetWriter};
 use crate::distances::DistanceRow;
 use crate::markers::MarkerRow;
 
-pub fn markers_frame(rows: &[MarkerRow], set_of: impl Fn(&str) -> Option<&'static str>) -> Result<DataFrame> {
+pub fn markers_frame(
+    rows: &[MarkerRow],
+    set_of: impl Fn(&str) -> Option<&'static str>,
+) -> Result<DataFrame> {
     let n = rows.len();
-    let coord = |i: usize| rows.iter().map(|r| r.center.map(|c| c[i])).collect::<Vec<_>>();
-    let sd = |i: usize| rows.iter().map(|r| r.covariance.map(|c| c[4 * i].max(0.0).sqrt())).collect::<Vec<_>>();
-    let sigma: Vec<Option<f64>> = rows.iter().map(|r| r.covariance.map(|c| ((c[0] + c[4] + c[8]).max(0.0) / 3.0).sqrt())).collect();
+    let coord = |i: usize| {
+        rows.iter()
+            .map(|r| r.center.map(|c| c[i]))
+            .collect::<Vec<_>>()
+    };
+    let sd = |i: usize| {
+        rows.iter()
+            .map(|r| r.covariance.map(|c| c[4 * i].max(0.0).sqrt()))
+            .collect::<Vec<_>>()
+    };
+    let sigma: Vec<Option<f64>> = rows
+        .iter()
+        .map(|r| {
+            r.covariance
+                .map(|c| ((c[0] + c[4] + c[8]).max(0.0) / 3.0).sqrt())
+        })
+        .collect();
     let columns = vec![
-        Column::new("scan".into(), rows.iter().map(|r| r.scan.as_str()).collect::<Vec<_>>()),
-        Column::new("file".into(), rows.iter().map(|r| r.file.as_deref()).collect::<Vec<_>>()),
-        Column::new("status".into(), rows.iter().map(|r| r.status.as_str()).collect::<Vec<_>>()),
-        Column::new("set".into(), rows.iter().map(|r| if r.ok() { set_of(&r.scan) } else { None }).collect::<Vec<_>>()),
+        Column::new(
+            "scan".into(),
+            rows.iter().map(|r| r.scan.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "file".into(),
+            rows.iter().map(|r| r.file.as_deref()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "status".into(),
+            rows.iter().map(|r| r.status.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "set".into(),
+            rows.iter()
+                .map(|r| if r.ok() { set_of(&r.scan) } else { None })
+                .collect::<Vec<_>>(),
+        ),
         Column::new("x".into(), coord(0)),
         Column::new("y".into(), coord(1)),
         Column::new("z".into(), coord(2)),
@@ -24,11 +55,30 @@ pub fn markers_frame(rows: &[MarkerRow], set_of: impl Fn(&str) -> Option<&'stati
         Column::new("sigma_z".into(), sd(2)),
         Column::new("sigma".into(), sigma),
         Column::new("rms".into(), rows.iter().map(|r| r.rms).collect::<Vec<_>>()),
-        Column::new("inliers".into(), rows.iter().map(|r| r.inliers).collect::<Vec<_>>()),
-        Column::new("points".into(), rows.iter().map(|r| r.points).collect::<Vec<_>>()),
-        Column::new("dropped_non_finite".into(), rows.iter().map(|r| r.dropped_non_finite).collect::<Vec<_>>()),
-        Column::new("free_radius".into(), rows.iter().map(|r| r.free_radius).collect::<Vec<_>>()),
-        Column::new("cap_half_angle_deg".into(), rows.iter().map(|r| r.cap_half_angle_deg).collect::<Vec<_>>()),
+        Column::new(
+            "inliers".into(),
+            rows.iter().map(|r| r.inliers).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "points".into(),
+            rows.iter().map(|r| r.points).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "dropped_non_finite".into(),
+            rows.iter()
+                .map(|r| r.dropped_non_finite)
+                .collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "free_radius".into(),
+            rows.iter().map(|r| r.free_radius).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "cap_half_angle_deg".into(),
+            rows.iter()
+                .map(|r| r.cap_half_angle_deg)
+                .collect::<Vec<_>>(),
+        ),
     ];
     DataFrame::new(n, columns).context("markers table")
 }
@@ -37,14 +87,26 @@ pub fn distances_frame(rows: &[DistanceRow]) -> Result<DataFrame> {
     let n = rows.len();
     let f = |g: fn(&DistanceRow) -> f64| rows.iter().map(g).collect::<Vec<f64>>();
     let columns = vec![
-        Column::new("scan_a".into(), rows.iter().map(|r| r.scan_a.as_str()).collect::<Vec<_>>()),
-        Column::new("scan_b".into(), rows.iter().map(|r| r.scan_b.as_str()).collect::<Vec<_>>()),
+        Column::new(
+            "scan_a".into(),
+            rows.iter().map(|r| r.scan_a.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "scan_b".into(),
+            rows.iter().map(|r| r.scan_b.as_str()).collect::<Vec<_>>(),
+        ),
         Column::new("measured".into(), f(|r| r.measured)),
         Column::new("nominal".into(), f(|r| r.nominal)),
         Column::new("sigma".into(), f(|r| r.sigma)),
         Column::new("weight".into(), f(|r| 1.0 / (r.sigma * r.sigma))),
-        Column::new("mode".into(), rows.iter().map(|r| r.mode.as_str()).collect::<Vec<_>>()),
-        Column::new("set".into(), rows.iter().map(|r| r.set.name()).collect::<Vec<_>>()),
+        Column::new(
+            "mode".into(),
+            rows.iter().map(|r| r.mode.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "set".into(),
+            rows.iter().map(|r| r.set.name()).collect::<Vec<_>>(),
+        ),
         Column::new("calibrated".into(), f(|r| r.calibrated)),
         Column::new("residual_before".into(), f(|r| r.measured - r.nominal)),
         Column::new("residual_after".into(), f(|r| r.measured - r.calibrated)),

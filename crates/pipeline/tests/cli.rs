@@ -10,26 +10,53 @@ fn analyze_json_ranks_agree_with_finite_differences() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let robot = calib::presets::youbot();
     assert_eq!(v["joints"].as_u64().unwrap() as usize, robot.dof());
-    assert_eq!(v["parameters"].as_u64().unwrap() as usize, 4 * robot.dof() + 3);
+    assert_eq!(
+        v["parameters"].as_u64().unwrap() as usize,
+        4 * robot.dof() + 3
+    );
     for method in calib::Method::ALL {
         let m = &v["methods"][method.name()];
-        assert!(m["rank"].as_u64().is_some() && m["singular_values"].as_array().is_some(), "{}: {m}", method.name());
+        assert!(
+            m["rank"].as_u64().is_some() && m["singular_values"].as_array().is_some(),
+            "{}: {m}",
+            method.name()
+        );
     }
     // random pairs are generic: any other draw of them has the same rank
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
-    let pairs: Vec<(Vec<f64>, Vec<f64>)> = calib::pairs::generate(&robot, calib::Method::Random, 40, &mut rng).into_iter().map(|p| (p.a, p.b)).collect();
-    assert_eq!(v["methods"]["random"]["rank"].as_u64().unwrap() as usize, finite_difference_rank(&robot, &pairs));
+    let pairs: Vec<(Vec<f64>, Vec<f64>)> =
+        calib::pairs::generate(&robot, calib::Method::Random, 40, &mut rng)
+            .into_iter()
+            .map(|p| (p.a, p.b))
+            .collect();
+    assert_eq!(
+        v["methods"]["random"]["rank"].as_u64().unwrap() as usize,
+        finite_difference_rank(&robot, &pairs)
+    );
     // the table form names the unidentifiable directions
     let table = run_ok(&["analyze", "--robot", "youbot"]);
-    assert!(table.contains("rigid motions of the whole robot"), "{table}");
+    assert!(
+        table.contains("rigid motions of the whole robot"),
+        "{table}"
+    );
 }
 
 #[test]
 fn analyze_reads_a_robot_file_and_reports_its_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("robot.toml");
-    std::fs::write(&path, calib::presets::youbot().to_toml_string().replacen("axis = [", "axis = [2.0, ", 1).replacen(", 0.0]", "]", 0)).unwrap();
-    let out = bin().args(["analyze", path.to_str().unwrap()]).output().unwrap();
+    std::fs::write(
+        &path,
+        calib::presets::youbot()
+            .to_toml_string()
+            .replacen("axis = [", "axis = [2.0, ", 1)
+            .replacen(", 0.0]", "]", 0),
+    )
+    .unwrap();
+    let out = bin()
+        .args(["analyze", path.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("robot.toml") && err.contains("axis"), "{err}");
@@ -42,22 +69,53 @@ fn align_recovers_a_known_offset_of_a_real_scan_in_its_unit() {
     let init = tmp.path().join("init.txt");
     // 2° about z and (2, −1, 1.5) mm, written in metres like the file
     let (c, s) = (2f64.to_radians().cos(), 2f64.to_radians().sin());
-    std::fs::write(&init, format!("{c} {} 0 0.002\n{s} {c} 0 -0.001\n0 0 1 0.0015\n0 0 0 1\n", -s)).unwrap();
-    let out = run_ok(&["align", bunny.to_str().unwrap(), bunny.to_str().unwrap(), "--init", init.to_str().unwrap(), "--unit", "m", "--max-distance", "0.004", "0.001", "--json"]);
+    std::fs::write(
+        &init,
+        format!(
+            "{c} {} 0 0.002\n{s} {c} 0 -0.001\n0 0 1 0.0015\n0 0 0 1\n",
+            -s
+        ),
+    )
+    .unwrap();
+    let out = run_ok(&[
+        "align",
+        bunny.to_str().unwrap(),
+        bunny.to_str().unwrap(),
+        "--init",
+        init.to_str().unwrap(),
+        "--unit",
+        "m",
+        "--max-distance",
+        "0.004",
+        "0.001",
+        "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let t = v["transform"].as_array().unwrap();
     for (r, row) in t.iter().enumerate() {
         for (col, x) in row.as_array().unwrap().iter().enumerate() {
             let expected = if r == col { 1.0 } else { 0.0 };
             // translations in metres: 1e-6 m = 1 µm
-            assert!((x.as_f64().unwrap() - expected).abs() < 1e-6, "transform[{r}][{col}] = {x}");
+            assert!(
+                (x.as_f64().unwrap() - expected).abs() < 1e-6,
+                "transform[{r}][{col}] = {x}"
+            );
         }
     }
     assert!(v["fitness"].as_f64().unwrap() > 0.99);
     assert!(v["iterations"].as_u64().unwrap() >= 1);
 
     std::fs::write(&init, "1 0 0\n0 1 0\n").unwrap();
-    let bad = bin().args(["align", bunny.to_str().unwrap(), bunny.to_str().unwrap(), "--init", init.to_str().unwrap()]).output().unwrap();
+    let bad = bin()
+        .args([
+            "align",
+            bunny.to_str().unwrap(),
+            bunny.to_str().unwrap(),
+            "--init",
+            init.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(!bad.status.success());
     let err = String::from_utf8(bad.stderr).unwrap();
     assert!(err.contains("init.txt") && err.contains("16"), "{err}");

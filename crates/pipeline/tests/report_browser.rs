@@ -14,7 +14,13 @@ use std::time::{Duration, Instant};
 use fixture::{run_report, temp_dir, Options};
 use serde_json::Value;
 
-const FIGURES: [&str; 5] = ["fig-iterations", "fig-pairs", "fig-singular", "fig-methods", "fig-histogram"];
+const FIGURES: [&str; 5] = [
+    "fig-iterations",
+    "fig-pairs",
+    "fig-singular",
+    "fig-methods",
+    "fig-histogram",
+];
 
 /// Measures the page after load and writes the result as JSON into <pre id="report-check">.
 const CHECK_JS: &str = r#"
@@ -47,7 +53,9 @@ window.addEventListener('load', function () {
 "#;
 
 fn chromium() -> Option<PathBuf> {
-    let path = std::env::var_os("CHROMIUM").map(PathBuf::from).unwrap_or_else(|| "/usr/bin/chromium".into());
+    let path = std::env::var_os("CHROMIUM")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| "/usr/bin/chromium".into());
     path.exists().then_some(path)
 }
 
@@ -57,7 +65,14 @@ struct Run {
 }
 
 /// Runs headless Chromium with a fresh profile on `url` plus `extra` arguments.
-fn chromium_run(exe: &Path, profile: &Path, width: u32, height: u32, extra: &[String], url: &str) -> Run {
+fn chromium_run(
+    exe: &Path,
+    profile: &Path,
+    width: u32,
+    height: u32,
+    extra: &[String],
+    url: &str,
+) -> Run {
     let _ = std::fs::remove_dir_all(profile);
     std::fs::create_dir_all(profile).unwrap();
     let mut child = Command::new(exe)
@@ -106,8 +121,15 @@ fn chromium_run(exe: &Path, profile: &Path, width: u32, height: u32, extra: &[St
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    let run = Run { stdout: t_out.join().unwrap(), stderr: t_err.join().unwrap() };
-    assert!(status.success(), "chromium failed ({status}) on {url}:\n{}", run.stderr);
+    let run = Run {
+        stdout: t_out.join().unwrap(),
+        stderr: t_err.join().unwrap(),
+    };
+    assert!(
+        status.success(),
+        "chromium failed ({status}) on {url}:\n{}",
+        run.stderr
+    );
     run
 }
 
@@ -116,14 +138,20 @@ fn console_lines(stderr: &str) -> Vec<&str> {
 }
 
 fn unescape(s: &str) -> String {
-    s.replace("&lt;", "<").replace("&gt;", ">").replace("&quot;", "\"").replace("&amp;", "&")
+    s.replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&quot;", "\"")
+        .replace("&amp;", "&")
 }
 
 /// Loads the injected-check copy of the page at `width` and returns the measurements.
 fn measure(exe: &Path, dir: &Path, width: u32) -> Value {
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
     let csp = "<meta http-equiv=\"Content-Security-Policy\" content=\"";
-    assert!(html.contains(csp), "report.html has no Content-Security-Policy");
+    assert!(
+        html.contains(csp),
+        "report.html has no Content-Security-Policy"
+    );
     let check = html
         .replacen(csp, &format!("{csp}script-src 'unsafe-inline'; "), 1)
         .replacen("<head>", &format!("<head>\n<script>{CHECK_JS}</script>"), 1);
@@ -137,10 +165,21 @@ fn measure(exe: &Path, dir: &Path, width: u32) -> Value {
         &["--dump-dom".into()],
         &format!("file://{}", check_path.display()),
     );
-    assert!(console_lines(&run.stderr).is_empty(), "console messages:\n{}", console_lines(&run.stderr).join("\n"));
-    let start = run.stdout.find("<pre id=\"report-check\">").unwrap_or_else(|| {
-        panic!("the page's load event never ran (no check output); stderr:\n{}", run.stderr)
-    }) + "<pre id=\"report-check\">".len();
+    assert!(
+        console_lines(&run.stderr).is_empty(),
+        "console messages:\n{}",
+        console_lines(&run.stderr).join("\n")
+    );
+    let start = run
+        .stdout
+        .find("<pre id=\"report-check\">")
+        .unwrap_or_else(|| {
+            panic!(
+                "the page's load event never ran (no check output); stderr:\n{}",
+                run.stderr
+            )
+        })
+        + "<pre id=\"report-check\">".len();
     let end = start + run.stdout[start..].find("</pre>").unwrap();
     serde_json::from_str(&unescape(&run.stdout[start..end])).unwrap()
 }
@@ -150,11 +189,25 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
 
     // 1. the report itself: loads with no console message at all (CSP violations, SVG attribute
     //    errors and failed loads are console messages), and the DOM has every figure
-    let run = chromium_run(exe, &dir.join("profile-plain"), 1280, 900, &["--dump-dom".into()], &url);
+    let run = chromium_run(
+        exe,
+        &dir.join("profile-plain"),
+        1280,
+        900,
+        &["--dump-dom".into()],
+        &url,
+    );
     let console = console_lines(&run.stderr);
-    assert!(console.is_empty(), "{what}: console messages on load:\n{}", console.join("\n"));
+    assert!(
+        console.is_empty(),
+        "{what}: console messages on load:\n{}",
+        console.join("\n")
+    );
     for id in FIGURES {
-        assert!(run.stdout.contains(&format!("<figure id=\"{id}\">")), "{what}: loaded DOM lacks {id}");
+        assert!(
+            run.stdout.contains(&format!("<figure id=\"{id}\">")),
+            "{what}: loaded DOM lacks {id}"
+        );
     }
 
     // 2. measurements at desktop and at phone width (Chromium's headless minimum is 500 px)
@@ -162,8 +215,18 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
     for width in [1280u32, 500] {
         let m = measure(exe, dir, width);
         assert_eq!(m["ready"], "complete", "{what}@{width}: {m}");
-        assert_eq!(m["errors"].as_array().unwrap().len(), 0, "{what}@{width}: errors {}", m["errors"]);
-        assert_eq!(m["resources"].as_array().unwrap().len(), 0, "{what}@{width}: fetched {}", m["resources"]);
+        assert_eq!(
+            m["errors"].as_array().unwrap().len(),
+            0,
+            "{what}@{width}: errors {}",
+            m["errors"]
+        );
+        assert_eq!(
+            m["resources"].as_array().unwrap().len(),
+            0,
+            "{what}@{width}: fetched {}",
+            m["resources"]
+        );
         assert_eq!(m["scripts"], 1, "{what}: the page has scripts of its own");
         let inner = m["innerWidth"].as_f64().unwrap();
         assert!(
@@ -178,18 +241,33 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
             let id = &f["id"];
             assert_eq!(f["svgs"], 1, "{what}@{width}: {id} has no svg");
             let (w, h) = (f["width"].as_f64().unwrap(), f["height"].as_f64().unwrap());
-            assert!(w >= 0.8 * inner.min(760.0) - 40.0 && h >= 0.3 * w, "{what}@{width}: {id} drawn at {w}×{h}");
+            assert!(
+                w >= 0.8 * inner.min(760.0) - 40.0 && h >= 0.3 * w,
+                "{what}@{width}: {id} drawn at {w}×{h}"
+            );
             assert!(w <= inner, "{what}@{width}: {id} wider than the page");
             // the drawing itself fills the plot, not just a corner of it (user units: 760 × 360)
             assert!(
-                f["bboxWidth"].as_f64().unwrap() >= 400.0 && f["bboxHeight"].as_f64().unwrap() >= 200.0,
+                f["bboxWidth"].as_f64().unwrap() >= 400.0
+                    && f["bboxHeight"].as_f64().unwrap() >= 200.0,
                 "{what}@{width}: {id} content bbox {}×{}",
                 f["bboxWidth"],
                 f["bboxHeight"]
             );
-            assert!(f["shapes"].as_u64().unwrap() >= 10, "{what}@{width}: {id} has {} shapes", f["shapes"]);
-            assert!(f["texts"].as_u64().unwrap() >= 5, "{what}@{width}: {id} has {} labels", f["texts"]);
-            assert!(f["textWidth"].as_f64().unwrap() > 1.0, "{what}@{width}: {id}'s text did not render");
+            assert!(
+                f["shapes"].as_u64().unwrap() >= 10,
+                "{what}@{width}: {id} has {} shapes",
+                f["shapes"]
+            );
+            assert!(
+                f["texts"].as_u64().unwrap() >= 5,
+                "{what}@{width}: {id} has {} labels",
+                f["texts"]
+            );
+            assert!(
+                f["textWidth"].as_f64().unwrap() > 1.0,
+                "{what}@{width}: {id}'s text did not render"
+            );
         }
         if width == 1280 {
             page_height = m["height"].as_f64().unwrap();
@@ -200,15 +278,34 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
     let png = dir.join("report.png");
     let _ = std::fs::remove_file(&png);
     let height = (page_height.ceil() as u32).clamp(900, 16000);
-    chromium_run(exe, &dir.join("profile-shot"), 1280, height, &[format!("--screenshot={}", png.display())], &url);
+    chromium_run(
+        exe,
+        &dir.join("profile-shot"),
+        1280,
+        height,
+        &[format!("--screenshot={}", png.display())],
+        &url,
+    );
     let bytes = std::fs::read(&png).unwrap_or_else(|e| panic!("{what}: no screenshot: {e}"));
-    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{what}: screenshot is not a PNG");
+    assert_eq!(
+        &bytes[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "{what}: screenshot is not a PNG"
+    );
     let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
     let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
     assert_eq!((w, h), (1280, height), "{what}: screenshot size");
     // a blank page of this size compresses to a few kB; a drawn report does not
-    assert!(bytes.len() > 40_000, "{what}: screenshot is only {} bytes: blank?", bytes.len());
-    println!("{what}: screenshot {} ({w}×{h}, {} bytes)", png.display(), bytes.len());
+    assert!(
+        bytes.len() > 40_000,
+        "{what}: screenshot is only {} bytes: blank?",
+        bytes.len()
+    );
+    println!(
+        "{what}: screenshot {} ({w}×{h}, {} bytes)",
+        png.display(),
+        bytes.len()
+    );
 
     // 4. it prints on A4 (the page's @page rule): every page of Chromium's PDF is 595 × 842 pt
     let pdf = dir.join("report.pdf");
@@ -218,16 +315,25 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
         &dir.join("profile-pdf"),
         1280,
         900,
-        &["--no-pdf-header-footer".into(), format!("--print-to-pdf={}", pdf.display())],
+        &[
+            "--no-pdf-header-footer".into(),
+            format!("--print-to-pdf={}", pdf.display()),
+        ],
         &url,
     );
     let bytes = std::fs::read(&pdf).unwrap_or_else(|e| panic!("{what}: no PDF: {e}"));
     let text = String::from_utf8_lossy(&bytes);
-    let boxes: Vec<&str> = text.match_indices("/MediaBox [").map(|(i, _)| &text[i + 11..i + 11 + text[i + 11..].find(']').unwrap()]).collect();
+    let boxes: Vec<&str> = text
+        .match_indices("/MediaBox [")
+        .map(|(i, _)| &text[i + 11..i + 11 + text[i + 11..].find(']').unwrap()])
+        .collect();
     assert!(!boxes.is_empty(), "{what}: PDF has no pages");
     for b in &boxes {
         let v: Vec<f64> = b.split_whitespace().map(|x| x.parse().unwrap()).collect();
-        assert!((v[2] - 595.0).abs() < 1.5 && (v[3] - 842.0).abs() < 1.5, "{what}: page is not A4: [{b}]");
+        assert!(
+            (v[2] - 595.0).abs() < 1.5 && (v[3] - 842.0).abs() < 1.5,
+            "{what}: page is not A4: [{b}]"
+        );
     }
     println!("{what}: prints on {} A4 pages", boxes.len());
     if let Some(out) = std::env::var_os("REPORT_SCREENSHOT_OUT").filter(|_| what == "sample") {
@@ -253,14 +359,24 @@ fn fixture_report_renders_in_chromium() {
     let Some(exe) = browser_or_skip() else { return };
     let fx = fixture::write(
         &temp_dir("browser-fixture"),
-        &Options { odd_scan: Some("<script>alert(1)</script>".into()), ..Options::default() },
+        &Options {
+            odd_scan: Some("<script>alert(1)</script>".into()),
+            ..Options::default()
+        },
     );
     let (ok, err) = run_report(&fx.dir);
     assert!(ok, "{err}");
     check_page(&exe, &fx.dir, "fixture");
     // the markup in the scan name was shown as text: the page's text has it, the DOM has no such element
     let url = format!("file://{}", fx.dir.join("report.html").display());
-    let run = chromium_run(&exe, &fx.dir.join("profile-dom"), 1280, 900, &["--dump-dom".into()], &url);
+    let run = chromium_run(
+        &exe,
+        &fx.dir.join("profile-dom"),
+        1280,
+        900,
+        &["--dump-dom".into()],
+        &url,
+    );
     assert!(!run.stdout.contains("<script>alert(1)</script>"));
     assert!(run.stdout.contains("&lt;script&gt;alert(1)&lt;/script&gt;"));
 }
@@ -274,7 +390,10 @@ fn sample_report_renders_in_chromium() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("data/derived/session1"));
     if !sample.join("identification.json").exists() {
-        eprintln!("SKIPPED: no sample output at {} (run `pipeline run data/raw/session1` first)", sample.display());
+        eprintln!(
+            "SKIPPED: no sample output at {} (run `pipeline run data/raw/session1` first)",
+            sample.display()
+        );
         return;
     }
     let Some(exe) = browser_or_skip() else { return };
@@ -282,7 +401,11 @@ fn sample_report_renders_in_chromium() {
     let dir = temp_dir("browser-sample");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    for f in ["markers.parquet", "distances.parquet", "identification.json"] {
+    for f in [
+        "markers.parquet",
+        "distances.parquet",
+        "identification.json",
+    ] {
         std::fs::copy(sample.join(f), dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
     }
     let (ok, err) = run_report(&dir);

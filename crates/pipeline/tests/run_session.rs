@@ -8,7 +8,12 @@ use std::time::Duration;
 use common::*;
 
 fn run_args<'a>(session: &'a Path, out: &'a Path) -> Vec<&'a str> {
-    vec!["run", session.to_str().unwrap(), "--out", out.to_str().unwrap()]
+    vec![
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]
 }
 
 /// Joint angles of joints.csv (degrees in the simulated sessions), by scan.
@@ -43,36 +48,73 @@ fn sample_session_matches_its_truth() {
         if s["defect"].is_null() {
             assert_eq!(status, "ok", "clean scan {id} not found");
             let c = centre.unwrap();
-            let t: Vec<f64> = s["center_scanner"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
-            let err = ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
+            let t: Vec<f64> = s["center_scanner"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            let err =
+                ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
             assert!(err < 0.01, "scan {id}: centre {err:.4} mm from the truth");
         } else {
-            assert_ne!(status, "ok", "defective scan {id} ({}) not flagged", s["defect"]);
+            assert_ne!(
+                status, "ok",
+                "defective scan {id} ({}) not flagged",
+                s["defect"]
+            );
         }
     }
 
     // the rank is what an independent finite-difference Jacobian of the training pairs gives
     let ident = read_json(&out.join("identification.json"));
-    let robot = calib::Robot::from_toml_str(&std::fs::read_to_string(session.join("robot.toml")).unwrap()).unwrap();
+    let robot =
+        calib::Robot::from_toml_str(&std::fs::read_to_string(session.join("robot.toml")).unwrap())
+            .unwrap();
     let joints = joints_deg(&session);
     let df = {
         use polars::prelude::*;
-        ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap()).finish().unwrap()
+        ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap())
+            .finish()
+            .unwrap()
     };
-    let (a, b, set) = (df.column("scan_a").unwrap().str().unwrap(), df.column("scan_b").unwrap().str().unwrap(), df.column("set").unwrap().str().unwrap());
-    let rad = |id: &str| joints[id].iter().map(|d| d.to_radians()).collect::<Vec<f64>>();
-    let train: Vec<(Vec<f64>, Vec<f64>)> =
-        (0..df.height()).filter(|&i| set.get(i) == Some("train")).map(|i| (rad(a.get(i).unwrap()), rad(b.get(i).unwrap()))).collect();
-    assert_eq!(ident["rank"].as_u64().unwrap() as usize, finite_difference_rank(&robot, &train));
-    assert_eq!(ident["parameters"].as_u64().unwrap() as usize, 4 * robot.joints.len() + 3);
+    let (a, b, set) = (
+        df.column("scan_a").unwrap().str().unwrap(),
+        df.column("scan_b").unwrap().str().unwrap(),
+        df.column("set").unwrap().str().unwrap(),
+    );
+    let rad = |id: &str| {
+        joints[id]
+            .iter()
+            .map(|d| d.to_radians())
+            .collect::<Vec<f64>>()
+    };
+    let train: Vec<(Vec<f64>, Vec<f64>)> = (0..df.height())
+        .filter(|&i| set.get(i) == Some("train"))
+        .map(|i| (rad(a.get(i).unwrap()), rad(b.get(i).unwrap())))
+        .collect();
+    assert_eq!(
+        ident["rank"].as_u64().unwrap() as usize,
+        finite_difference_rank(&robot, &train)
+    );
+    assert_eq!(
+        ident["parameters"].as_u64().unwrap() as usize,
+        4 * robot.joints.len() + 3
+    );
 
     // validation error reduced at least 50× from nominal
     let before = ident["validation"]["before"]["rms"].as_f64().unwrap();
     let after = ident["validation"]["after"]["rms"].as_f64().unwrap();
-    assert!(after * 50.0 <= before, "validation RMS {before:.4} → {after:.4} mm: less than 50×");
+    assert!(
+        after * 50.0 <= before,
+        "validation RMS {before:.4} → {after:.4} mm: less than 50×"
+    );
     assert!(out.join("calibrated_robot.toml").is_file() && out.join("report.html").is_file());
     // the calibrated model reads back as a robot.toml
-    calib::Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap();
+    calib::Robot::from_toml_str(
+        &std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -82,7 +124,13 @@ fn second_run_does_no_work_and_changes_no_byte() {
     let out = tmp.path().join("out");
     run_ok(&run_args(&session, &out));
     let (bytes, times) = (snapshot(&out), mtimes(&out));
-    for f in ["markers.parquet", "distances.parquet", "calibrated_robot.toml", "identification.json", "report.html"] {
+    for f in [
+        "markers.parquet",
+        "distances.parquet",
+        "calibrated_robot.toml",
+        "identification.json",
+        "report.html",
+    ] {
         assert!(bytes.contains_key(f), "{f} missing");
     }
     std::thread::sleep(Duration::from_millis(20));
@@ -97,7 +145,12 @@ fn second_run_does_no_work_and_changes_no_byte() {
     let ply = session.join("scans/0003.ply");
     let meta = std::fs::metadata(&ply).unwrap();
     std::fs::write(&ply, vec![b'x'; meta.len() as usize]).unwrap();
-    std::fs::File::options().write(true).open(&ply).unwrap().set_modified(meta.modified().unwrap()).unwrap();
+    std::fs::File::options()
+        .write(true)
+        .open(&ply)
+        .unwrap()
+        .set_modified(meta.modified().unwrap())
+        .unwrap();
     let stdout = run_ok(&run_args(&session, &out));
     assert!(stdout.contains("nothing changed"), "{stdout}");
     // …until --force reads everything again
@@ -115,7 +168,11 @@ fn adding_one_scan_processes_only_that_scan() {
     copy_dir(&full, &partial);
     std::fs::remove_file(partial.join("scans/0013.ply")).unwrap();
     let csv = std::fs::read_to_string(full.join("joints.csv")).unwrap();
-    let without: String = csv.lines().filter(|l| !l.starts_with("0013,")).map(|l| format!("{l}\n")).collect();
+    let without: String = csv
+        .lines()
+        .filter(|l| !l.starts_with("0013,"))
+        .map(|l| format!("{l}\n"))
+        .collect();
     std::fs::write(partial.join("joints.csv"), without).unwrap();
     let out = tmp.path().join("out");
     let stdout = run_ok(&run_args(&partial, &out));
@@ -124,7 +181,10 @@ fn adding_one_scan_processes_only_that_scan() {
     std::fs::copy(full.join("scans/0013.ply"), partial.join("scans/0013.ply")).unwrap();
     std::fs::write(partial.join("joints.csv"), &csv).unwrap();
     let stdout = run_ok(&run_args(&partial, &out));
-    assert!(stdout.contains("markers fitted this run: 1 (0013)"), "{stdout}");
+    assert!(
+        stdout.contains("markers fitted this run: 1 (0013)"),
+        "{stdout}"
+    );
     assert!(stdout.contains("13 used of 13"), "{stdout}");
 }
 
@@ -140,13 +200,21 @@ fn killed_run_finishes_with_the_bytes_of_a_clean_run() {
     // kills spread over the length of a clean run, from the start to the last writes
     for (k, fraction) in [0.05, 0.2, 0.4, 0.6, 0.8, 0.95].into_iter().enumerate() {
         let out = tmp.path().join(format!("killed{k}"));
-        let mut child = bin().args(run_args(&session, &out)).arg("-q").spawn().unwrap();
+        let mut child = bin()
+            .args(run_args(&session, &out))
+            .arg("-q")
+            .spawn()
+            .unwrap();
         let delay = duration.mul_f64(fraction);
         std::thread::sleep(delay);
         let _ = child.kill(); // SIGKILL
         let _ = child.wait();
         run_ok(&run_args(&session, &out));
-        assert_eq!(snapshot(&out), expected, "after a kill at {delay:?} of {duration:?}");
+        assert_eq!(
+            snapshot(&out),
+            expected,
+            "after a kill at {delay:?} of {duration:?}"
+        );
     }
 }
 
@@ -155,10 +223,22 @@ fn per_scan_problems_are_flagged_and_the_run_goes_on() {
     let tmp = tempfile::tempdir().unwrap();
     let session = simulate(tmp.path(), 14, 14, &["--defects", "3"]);
     // more problems a technician makes: a garbage file, a scan with no joints row, a duplicate row
-    std::fs::write(session.join("scans/0002.ply"), b"ply\nformat ascii 1.0\nelement vertex 1000\nproperty float x\nend_header\n1 2\n").unwrap();
-    std::fs::copy(session.join("scans/0004.ply"), session.join("scans/0099.ply")).unwrap();
+    std::fs::write(
+        session.join("scans/0002.ply"),
+        b"ply\nformat ascii 1.0\nelement vertex 1000\nproperty float x\nend_header\n1 2\n",
+    )
+    .unwrap();
+    std::fs::copy(
+        session.join("scans/0004.ply"),
+        session.join("scans/0099.ply"),
+    )
+    .unwrap();
     let mut csv = std::fs::read_to_string(session.join("joints.csv")).unwrap();
-    let row7 = csv.lines().find(|l| l.starts_with("0007,")).unwrap().to_string();
+    let row7 = csv
+        .lines()
+        .find(|l| l.starts_with("0007,"))
+        .unwrap()
+        .to_string();
     csv.push_str(&row7);
     csv.push('\n');
     std::fs::write(session.join("joints.csv"), csv).unwrap();
@@ -167,17 +247,39 @@ fn per_scan_problems_are_flagged_and_the_run_goes_on() {
     let stdout = run_ok(&run_args(&session, &out));
     let m = markers(&out);
     let status = |id: &str| m[id].0.clone();
-    assert!(status("0002").starts_with("unreadable PLY"), "{}", status("0002"));
-    assert!(status("0099").starts_with("no joints row"), "{}", status("0099"));
-    assert!(status("0007").starts_with("duplicate scan id in joints.csv"), "{}", status("0007"));
+    assert!(
+        status("0002").starts_with("unreadable PLY"),
+        "{}",
+        status("0002")
+    );
+    assert!(
+        status("0099").starts_with("no joints row"),
+        "{}",
+        status("0099")
+    );
+    assert!(
+        status("0007").starts_with("duplicate scan id in joints.csv"),
+        "{}",
+        status("0007")
+    );
     let truth = read_json(&tmp.path().join("truth.json"));
     let mut defects = 0;
     for s in truth["scans"].as_array().unwrap() {
         let id = s["scan"].as_str().unwrap();
         match s["defect"].as_str() {
-            Some("marker-hidden") => assert!(status(id).starts_with("no marker"), "{id}: {}", status(id)),
-            Some("truncated") => assert!(status(id).starts_with("unreadable PLY"), "{id}: {}", status(id)),
-            Some("missing-scan") => assert!(status(id).starts_with("no scan file"), "{id}: {}", status(id)),
+            Some("marker-hidden") => {
+                assert!(status(id).starts_with("no marker"), "{id}: {}", status(id))
+            }
+            Some("truncated") => assert!(
+                status(id).starts_with("unreadable PLY"),
+                "{id}: {}",
+                status(id)
+            ),
+            Some("missing-scan") => assert!(
+                status(id).starts_with("no scan file"),
+                "{id}: {}",
+                status(id)
+            ),
             _ => continue,
         }
         defects += 1;
@@ -197,13 +299,21 @@ fn changes_redo_exactly_the_stages_that_depend_on_them() {
     let original = std::fs::read_to_string(&toml_path).unwrap();
 
     // identification options: no marker is refitted, identification runs again
-    std::fs::write(&toml_path, format!("{original}\n[identification]\nmax_iterations = 7\n")).unwrap();
+    std::fs::write(
+        &toml_path,
+        format!("{original}\n[identification]\nmax_iterations = 7\n"),
+    )
+    .unwrap();
     let stdout = run_ok(&run_args(&session, &out));
     assert!(stdout.contains("markers fitted this run: 0"), "{stdout}");
     assert!(!stdout.contains("(cached)"), "{stdout}");
 
     // the marker radius: every marker is refitted
-    std::fs::write(&toml_path, original.replace("radius = 12.7", "radius = 12.71")).unwrap();
+    std::fs::write(
+        &toml_path,
+        original.replace("radius = 12.7", "radius = 12.71"),
+    )
+    .unwrap();
     let stdout = run_ok(&run_args(&session, &out));
     assert!(stdout.contains("markers fitted this run: 12"), "{stdout}");
 }
@@ -229,8 +339,18 @@ fn two_runs_on_one_output_folder_do_not_interleave() {
     let clean = tmp.path().join("clean");
     run_ok(&run_args(&session, &clean));
     let out = tmp.path().join("out");
-    let a = bin().args(run_args(&session, &out)).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
-    let b = bin().args(run_args(&session, &out)).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let a = bin()
+        .args(run_args(&session, &out))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let b = bin()
+        .args(run_args(&session, &out))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     let (oa, ob) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
     assert_ok(&oa, &["run (a)"]);
     assert_ok(&ob, &["run (b)"]);
@@ -257,7 +377,10 @@ fn fatal_problems_exit_non_zero_naming_file_and_fix() {
     let renamed = header.replacen(',', ",joint_", 1); // first joint renamed
     std::fs::write(bad_header.join("joints.csv"), format!("{renamed}\n{rest}")).unwrap();
     let err = fails(&bad_header);
-    assert!(err.contains("joints.csv") && err.contains("header") && err.contains("make the first line"), "{err}");
+    assert!(
+        err.contains("joints.csv") && err.contains("header") && err.contains("make the first line"),
+        "{err}"
+    );
 
     let no_robot = tmp.path().join("no_robot");
     copy_dir(&session, &no_robot);
@@ -278,7 +401,10 @@ fn fatal_problems_exit_non_zero_naming_file_and_fix() {
     let t = std::fs::read_to_string(typo.join("session.toml")).unwrap();
     std::fs::write(typo.join("session.toml"), t.replace("radius =", "raduis =")).unwrap();
     let err = fails(&typo);
-    assert!(err.contains("session.toml") && err.contains("raduis"), "{err}");
+    assert!(
+        err.contains("session.toml") && err.contains("raduis"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -290,17 +416,34 @@ fn pairing_rules_and_explicit_pairs() {
     let out = tmp.path().join("out");
     let pairs_of = |out: &Path| -> Vec<(String, String, String)> {
         use polars::prelude::*;
-        let df = ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap()).finish().unwrap();
+        let df = ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap())
+            .finish()
+            .unwrap();
         let col = |n: &str| df.column(n).unwrap().str().unwrap().clone();
         let (a, b, s) = (col("scan_a"), col("scan_b"), col("set"));
-        (0..df.height()).map(|i| (a.get(i).unwrap().into(), b.get(i).unwrap().into(), s.get(i).unwrap().into())).collect()
+        (0..df.height())
+            .map(|i| {
+                (
+                    a.get(i).unwrap().into(),
+                    b.get(i).unwrap().into(),
+                    s.get(i).unwrap().into(),
+                )
+            })
+            .collect()
     };
 
-    std::fs::write(&toml_path, format!("{original}\n[measurement]\npairs = \"from-first\"\nvalidation = 0\n")).unwrap();
+    std::fs::write(
+        &toml_path,
+        format!("{original}\n[measurement]\npairs = \"from-first\"\nvalidation = 0\n"),
+    )
+    .unwrap();
     run_ok(&run_args(&session, &out));
     let pairs = pairs_of(&out);
     assert_eq!(pairs.len(), 19);
-    assert!(pairs.iter().all(|(a, _, s)| a == "0001" && s == "train"), "{pairs:?}");
+    assert!(
+        pairs.iter().all(|(a, _, s)| a == "0001" && s == "train"),
+        "{pairs:?}"
+    );
 
     // explicit pairs: all pairs of the first ten scans, plus one naming a scan that does not exist
     let mut csv = String::from("scan_a,scan_b\n");
@@ -311,7 +454,11 @@ fn pairing_rules_and_explicit_pairs() {
     }
     csv.push_str("0001,0777\n");
     std::fs::write(session.join("pairs.csv"), csv).unwrap();
-    std::fs::write(&toml_path, format!("{original}\n[measurement]\npairs = \"pairs.csv\"\nvalidation = 0\n")).unwrap();
+    std::fs::write(
+        &toml_path,
+        format!("{original}\n[measurement]\npairs = \"pairs.csv\"\nvalidation = 0\n"),
+    )
+    .unwrap();
     run_ok(&run_args(&session, &out));
     assert_eq!(pairs_of(&out).len(), 45);
     let ident = read_json(&out.join("identification.json"));
@@ -319,11 +466,18 @@ fn pairing_rules_and_explicit_pairs() {
     assert!(ident["validation"].is_null());
 
     // a pairing value that is neither a rule nor a file names the key
-    std::fs::write(&toml_path, format!("{original}\n[measurement]\npairs = \"every\"\n")).unwrap();
+    std::fs::write(
+        &toml_path,
+        format!("{original}\n[measurement]\npairs = \"every\"\n"),
+    )
+    .unwrap();
     let o = bin().args(run_args(&session, &out)).output().unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8(o.stderr).unwrap();
-    assert!(err.contains("measurement.pairs") && err.contains("every"), "{err}");
+    assert!(
+        err.contains("measurement.pairs") && err.contains("every"),
+        "{err}"
+    );
 }
 
 /// A template marker (the whole sphere as a point cloud in its own frame, tool point at its
@@ -343,15 +497,27 @@ fn template_marker_sessions_run_end_to_end() {
         let z = 1.0 - 2.0 * (i as f64 + 0.5) / 2000.0;
         let r = (1.0 - z * z).sqrt();
         let t = golden * i as f64;
-        template.push(Point3::new(12.7 * r * t.cos(), 12.7 * r * t.sin(), 12.7 * z));
+        template.push(Point3::new(
+            12.7 * r * t.cos(),
+            12.7 * r * t.sin(),
+            12.7 * z,
+        ));
     }
     let mut bytes = Vec::new();
-    registration::write_ply_binary(&mut bytes, &template, None, registration::PlyScalar::F64).unwrap();
+    registration::write_ply_binary(&mut bytes, &template, None, registration::PlyScalar::F64)
+        .unwrap();
     std::fs::write(session.join("marker.ply"), bytes).unwrap();
     let toml_path = session.join("session.toml");
     let text = std::fs::read_to_string(&toml_path).unwrap();
-    let text = text.replace("kind = \"sphere\"\nradius = 12.7", "kind = \"template\"\ntemplate = \"marker.ply\"\ntool_point = [0.0, 0.0, 0.0]");
-    std::fs::write(&toml_path, format!("{text}\n[measurement]\nvalidation = 0\n")).unwrap();
+    let text = text.replace(
+        "kind = \"sphere\"\nradius = 12.7",
+        "kind = \"template\"\ntemplate = \"marker.ply\"\ntool_point = [0.0, 0.0, 0.0]",
+    );
+    std::fs::write(
+        &toml_path,
+        format!("{text}\n[measurement]\nvalidation = 0\n"),
+    )
+    .unwrap();
     let out = tmp.path().join("out");
     run_ok(&run_args(&session, &out));
     let truth = read_json(&tmp.path().join("truth.json"));
@@ -360,9 +526,17 @@ fn template_marker_sessions_run_end_to_end() {
         let id = s["scan"].as_str().unwrap();
         let (status, c) = &m[id];
         assert_eq!(status, "ok", "{id}");
-        let t: Vec<f64> = s["center_scanner"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let t: Vec<f64> = s["center_scanner"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         let c = c.unwrap();
         let err = ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
-        assert!(err < 0.05, "scan {id}: template centre {err:.4} mm from the truth");
+        assert!(
+            err < 0.05,
+            "scan {id}: template centre {err:.4} mm from the truth"
+        );
     }
 }

@@ -9,7 +9,9 @@ pub use ply::{
     read_ply, read_ply_bytes, read_ply_bytes_with, write_ply_binary, LengthUnit, PlyError,
     PlyErrorKind, PlyRead, PlyScalar, PointCloud, ReadPath, UnknownLengthUnit,
 };
-pub use sphere::{fit_center_known_radius, fit_sphere_marker, SphereError, SphereFit, SphereOptions};
+pub use sphere::{
+    fit_center_known_radius, fit_sphere_marker, SphereError, SphereFit, SphereOptions,
+};
 pub use synthetic::{
     render_marker_scene, render_marker_scene_labelled, Background, MarkerScene, PointSource, Stem,
 };
@@ -19,10 +21,11 @@ pub mod icp;
 pub mod kdtree;
 pub mod normals;
 pub mod template;
+pub use icp::{
+    icp, icp_to_target, IcpError, IcpMethod, IcpOptions, IcpResult, IcpTarget, RobustKernel,
+};
 pub use kdtree::{KdTree, Neighbour};
 pub use normals::{estimate_normals, estimate_normals_towards, orient_towards};
-pub use icp::{icp, icp_to_target, IcpError, IcpMethod, IcpOptions, IcpResult, IcpTarget, RobustKernel};
 pub use template::{
     locate_template, SearchRegion, TemplateError, TemplateFit, TemplateMarker, TemplateOptions,
 };
-

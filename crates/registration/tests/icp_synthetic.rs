@@ -339,5 +339,8 @@ fn prepared_target_with_given_normals() {
     // update to compute
     let zeros = vec![Vector3::zeros(); target.len()];
     let z = IcpTarget::with_normals(&target, &zeros).unwrap();
-    assert_eq!(icp_to_target(&source, &z, &init, &opts).unwrap_err(), IcpError::Degenerate);
+    assert_eq!(
+        icp_to_target(&source, &z, &init, &opts).unwrap_err(),
+        IcpError::Degenerate
+    );
 }

@@ -317,7 +317,7 @@ fn accuracy_within_1_5x_of_the_known_radius_reference() {
     }
 }
 
-/// The table of docs/benchmarks-registration-ply-sphere.md:
+/// The table of docs/benchmarks.md (sphere accuracy):
 /// `cargo test --release -p registration --test sphere -- --ignored --nocapture accuracy_table`
 #[test]
 #[ignore = "prints the accuracy table (slow in the dev profile)"]

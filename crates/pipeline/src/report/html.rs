@@ -56,7 +56,13 @@ pub fn deg(x: f64) -> String {
 
 /// Scientific notation, 3 significant decimals.
 pub fn sci(x: f64) -> String {
-    if x.is_finite() { format!("{:.3e}", x) } else { "—".to_owned() }
+    if !x.is_finite() {
+        "—".to_owned()
+    } else if x == 0.0 {
+        "0".to_owned()
+    } else {
+        format!("{:.3e}", x)
+    }
 }
 
 /// 4 significant digits: plain notation in [1e-3, 1e5), scientific outside.
@@ -109,13 +115,17 @@ nav.toc a { color: var(--accent); text-decoration: none; margin-right: 14px; whi
 .caveat { color: var(--muted); font-size: .92rem; }
 .scroll { overflow-x: auto; -webkit-overflow-scrolling: touch; margin: 8px 0 14px; }
 table { border-collapse: collapse; width: 100%; font-size: .88rem; font-variant-numeric: tabular-nums; }
-caption { text-align: left; font-weight: 600; padding: 4px 0 6px; caption-side: top; }
+.tcap { font-weight: 600; font-size: .88rem; margin: 14px 0 4px; }
 th, td { padding: 4px 9px; border-bottom: 1px solid var(--line); vertical-align: top; }
-th { background: var(--soft); text-align: left; font-weight: 600; white-space: nowrap; }
-td.num, th.num { text-align: right; white-space: nowrap; }
+th { background: var(--soft); text-align: left; font-weight: 600; vertical-align: bottom; }
+td.num { text-align: right; white-space: nowrap; }
+th.num { text-align: right; }
 td.code { font-family: ui-monospace, "DejaVu Sans Mono", "Liberation Mono", monospace; font-size: .84rem; }
 tr.flag td { background: #fdf1ef; }
-tr.flag td.status { color: var(--poor); font-weight: 600; min-width: 16em; }
+tr.flag td.status { color: var(--poor); font-weight: 600; min-width: 12em; }
+tbody th { vertical-align: top; white-space: nowrap; }
+.nw { white-space: nowrap; }
+ul.dirs.small { font-size: .84rem; margin: 2px 0; padding-left: 16px; }
 tr.ident td { border-bottom: 2px solid var(--line); }
 .muted { color: var(--muted); }
 figure { margin: 14px 0 18px; border: 1px solid var(--line); border-radius: 4px; padding: 8px; }
@@ -140,6 +150,7 @@ footer { margin-top: 36px; padding-top: 8px; border-top: 1px solid var(--line); 
   nav.toc { display: none; }
   h2 { break-after: avoid; page-break-after: avoid; margin-top: 18px; }
   figure, .kpis, .verdict, tr { break-inside: avoid; page-break-inside: avoid; }
+  .tcap { break-after: avoid; page-break-after: avoid; }
   figure svg { max-width: 165mm; }
   .scroll { overflow: visible; }
   table { font-size: 7.5pt; }
@@ -150,13 +161,27 @@ footer { margin-top: 36px; padding-top: 8px; border-top: 1px solid var(--line); 
 "#;
 
 /// The order in which methods are shown: the contract's order, then any others by name.
-const METHOD_ORDER: [&str; 6] = ["rotate-joint", "from-initial", "adjacent-locked", "combined", "random", "session"];
+const METHOD_ORDER: [&str; 6] = [
+    "rotate-joint",
+    "from-initial",
+    "adjacent-locked",
+    "combined",
+    "random",
+    "session",
+];
 
 fn ordered_methods(inp: &Inputs) -> Vec<(&str, &Method)> {
     let methods = &inp.identification.methods;
-    let mut out: Vec<(&str, &Method)> =
-        METHOD_ORDER.iter().filter_map(|k| methods.get_key_value(*k).map(|(k, m)| (k.as_str(), m))).collect();
-    out.extend(methods.iter().filter(|(k, _)| !METHOD_ORDER.contains(&k.as_str())).map(|(k, m)| (k.as_str(), m)));
+    let mut out: Vec<(&str, &Method)> = METHOD_ORDER
+        .iter()
+        .filter_map(|k| methods.get_key_value(*k).map(|(k, m)| (k.as_str(), m)))
+        .collect();
+    out.extend(
+        methods
+            .iter()
+            .filter(|(k, _)| !METHOD_ORDER.contains(&k.as_str()))
+            .map(|(k, m)| (k.as_str(), m)),
+    );
     out
 }
 
@@ -187,7 +212,7 @@ impl Page {
 
     fn table_caption(&mut self, title: &str) -> String {
         self.table += 1;
-        format!("<caption>Table {}. {}</caption>", self.table, title)
+        format!("<p class=\"tcap\">Table {}. {}</p>\n", self.table, title)
     }
 }
 
@@ -231,7 +256,11 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         Level::Poor => "poor",
         Level::Unknown => "unknown",
     };
-    let _ = write!(p.html, "<div class=\"verdict {level}\" role=\"status\">{}</div>\n", esc(&s.verdict));
+    let _ = write!(
+        p.html,
+        "<div class=\"verdict {level}\" role=\"status\">{}</div>\n",
+        esc(&s.verdict)
+    );
 
     p.push("<div class=\"kpis\">\n");
     match (&s.validation, &s.training) {
@@ -239,7 +268,11 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
             p,
             "validation RMS",
             &format!("{} mm", mm(v.after.rms_mm)),
-            &format!("before {} mm; max {} mm", mm(v.before.rms_mm), mm(v.after.max_mm)),
+            &format!(
+                "before {} mm; max {} mm",
+                mm(v.before.rms_mm),
+                mm(v.after.max_mm)
+            ),
         ),
         (None, Some(t)) => kpi(
             p,
@@ -249,12 +282,20 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         ),
         (None, None) => kpi(p, "distance error", "—", "no pairs"),
     }
-    let imp = s.validation.as_ref().or(s.training.as_ref()).and_then(|x| x.improvement_rms);
+    let imp = s
+        .validation
+        .as_ref()
+        .or(s.training.as_ref())
+        .and_then(|x| x.improvement_rms);
     kpi(
         p,
         "improvement",
         &opt(imp, |f| format!("{}×", factor(f))),
-        if s.validation.is_some() { "validation RMS, before / after" } else { "training RMS, before / after" },
+        if s.validation.is_some() {
+            "validation RMS, before / after"
+        } else {
+            "training RMS, before / after"
+        },
     );
     kpi(
         p,
@@ -286,10 +327,12 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     kpi(p, "solver", conv, &format!("{} iterations", s.iterations));
     p.push("</div>\n");
 
-    let cap = p.table_caption("Distance error before (nominal model) and after calibration, mm. Mean is of |error|.");
+    let cap = p.table_caption(
+        "Distance error before (nominal model) and after calibration, mm. Mean is of |error|.",
+    );
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th>set</th><th class=\"num\">pairs</th><th>model</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>set</th><th class=\"num\">pairs</th><th>model</th>\
          <th class=\"num\">mean</th><th class=\"num\">RMS</th><th class=\"num\">max</th><th class=\"num\">improvement</th></tr></thead>\n<tbody>\n"
     );
     stats_rows(p, "training", s.training.as_ref());
@@ -299,13 +342,25 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     // pairs per measurement mode and set
     let mut modes: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
     for pair in &inp.pairs {
-        let e = modes.entry(pair.mode.as_deref().unwrap_or("—")).or_default();
-        if pair.is_validation() { e.1 += 1 } else { e.0 += 1 }
+        let e = modes
+            .entry(pair.mode.as_deref().unwrap_or("—"))
+            .or_default();
+        if pair.is_validation() {
+            e.1 += 1
+        } else {
+            e.0 += 1
+        }
     }
     if !modes.is_empty() {
-        let list: Vec<String> =
-            modes.iter().map(|(m, (t, v))| format!("{} {t} + {v}", esc(m))).collect();
-        let _ = write!(p.html, "<p class=\"muted\">Pairs by measurement mode (training + validation): {}.</p>\n", list.join("; "));
+        let list: Vec<String> = modes
+            .iter()
+            .map(|(m, (t, v))| format!("{} {t} + {v}", esc(m)))
+            .collect();
+        let _ = write!(
+            p.html,
+            "<p class=\"muted\">Pairs by measurement mode (training + validation): {}.</p>\n",
+            list.join("; ")
+        );
     }
 
     let _ = write!(
@@ -332,13 +387,14 @@ fn convergence_section(p: &mut Page, inp: &Inputs) -> Result<()> {
         "Distance error over the iterations",
         &format!(
             "Maximum, mean and RMS distance error on the training pairs after each least-squares step \
-             (cf. Fig. 3 of Shen et al. 2018); iteration 0 is the nominal model, {steps} steps were taken."
+             (cf. Fig. 3 of Shen et al. 2018; log scale when the error falls by more than 30×); \
+             iteration 0 is the nominal model, {steps} steps were taken."
         ),
     );
     let cap = p.table_caption("Iterations (training pairs, mm).");
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th class=\"num\">iteration</th><th class=\"num\">max</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th class=\"num\">iteration</th><th class=\"num\">max</th>\
          <th class=\"num\">mean</th><th class=\"num\">RMS</th><th class=\"num\">step norm</th><th class=\"num\">λ</th></tr></thead>\n<tbody>\n"
     );
     for it in iters {
@@ -368,7 +424,7 @@ fn pairs_section(p: &mut Page, inp: &Inputs) -> Result<()> {
         "Distance error of every pair before and after calibration",
         &format!(
             "Measured minus model distance for the {n_train} training pairs (left) and the {} validation pairs \
-             (right, not used by the fit): hollow orange = nominal model, filled = calibrated model \
+             (right, not used by the fit). Top: nominal model; bottom: calibrated model, on its own scale \
              (cf. Fig. 4 of Shen et al. 2018).",
             inp.pairs.len() - n_train
         ),
@@ -388,7 +444,7 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
     let cap = p.table_caption("Nominal and identified joint screws (cf. Table 1 of Shen et al. 2018), with each joint's parameter corrections (identified − nominal) and their σ.");
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th>joint</th><th>model</th><th class=\"num\">w<sub>x</sub></th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>joint</th><th>model</th><th class=\"num\">w<sub>x</sub></th>\
          <th class=\"num\">w<sub>y</sub></th><th class=\"num\">w<sub>z</sub></th><th class=\"num\">v<sub>x</sub> mm</th>\
          <th class=\"num\">v<sub>y</sub> mm</th><th class=\"num\">v<sub>z</sub> mm</th><th class=\"num\">tilt °</th>\
          <th class=\"num\">shift mm</th><th>corrections ± σ</th></tr></thead>\n<tbody>\n"
@@ -399,8 +455,17 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
             .iter()
             .filter(|q| q.joint == Some(j))
             .map(|q| {
-                let mark = if q.identifiable == Some(false) { " <span class=\"muted\">(fixed)</span>" } else { "" };
-                format!("{} = {} ± {}{mark}", esc(&q.name), sig(q.value), opt(q.std, sig))
+                // the row names the joint already
+                let name = q
+                    .name
+                    .strip_prefix(&format!("{} ", jc.name))
+                    .unwrap_or(&q.name);
+                format!(
+                    "<span class=\"nw\">{} {} ± {}</span>",
+                    esc(name),
+                    sig(q.value),
+                    opt(q.std, sig)
+                )
             })
             .collect();
         let row = |model: &str, s: &super::input::Screw| {
@@ -489,6 +554,36 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
         }
         p.push("</ul>\n");
     }
+    if let Some(o) = &id.observability {
+        p.push("<h3>Observability of the scans used</h3>\n");
+        let _ = write!(
+            p.html,
+            "<div class=\"scroll\"><table><thead><tr><th>O1 (σ₁…σₖ)^(1/k)/√L</th><th>O3 σ_min</th><th>O4 σ_min²/σ_max</th><th>O5 1/Σ(1/σᵢ)</th><th>rank</th></tr></thead>\n\
+             <tbody><tr><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr></tbody></table></div>\n",
+            sci(o.o1),
+            sci(o.o3),
+            sci(o.o4),
+            sci(o.o5),
+            o.rank
+        );
+        if let (Some(pr), Some(rms)) = (
+            &id.prediction,
+            id.prediction.as_ref().and_then(|p| p.validation_rms),
+        ) {
+            let achieved = id
+                .validation
+                .as_ref()
+                .map(|v| format!("; achieved {} mm", mm(v.after.rms)))
+                .unwrap_or_default();
+            let _ = write!(
+                p.html,
+                "<p>Predicted validation distance RMS for these scans (linearised model, marker σ {} mm, joint repeatability {}°): {} mm{achieved}. See docs/planning.md.</p>\n",
+                mm(pr.marker_sigma),
+                sig(pr.joint_repeatability_deg),
+                mm(rms)
+            );
+        }
+    }
 
     let methods = ordered_methods(inp);
     let svg = plots::methods(&methods)?;
@@ -497,21 +592,38 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
         &svg,
         "Identifiability per measurement method",
         "Singular values of each method's Jacobian relative to its largest, on the nominal model: \
-         filled points are kept by the rank cut, hollow ones dropped. \
-         Rotating one joint identifies 2 parameters per joint, from-initial 3r−1, combined at most 4r−2 (Shen et al. 2018).",
+         filled points are kept by the rank cut, hollow ones dropped; the legend gives each method's rank. \
+         For r joints, Shen et al. (2018) find rank 2r when one joint rotates, 3r−1 from the initial configuration \
+         and at most 4r−2 in all.",
     );
     let cap = p.table_caption("Identifiability per measurement method.");
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th>method</th><th class=\"num\">pairs</th><th class=\"num\">parameters</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>method</th><th class=\"num\">pairs</th><th class=\"num\">parameters</th>\
          <th class=\"num\">rank</th><th class=\"num\">smallest kept</th><th class=\"num\">largest dropped</th>\
          <th>unidentifiable directions</th></tr></thead>\n<tbody>\n"
     );
     for (name, m) in &methods {
-        let dirs = if m.null_directions.is_empty() {
-            "none".to_owned()
-        } else {
-            m.null_directions.iter().map(|d| esc(d)).collect::<Vec<_>>().join("<br>")
+        // the session's own null directions are listed above; name only the others here
+        let shared = m
+            .null_directions
+            .iter()
+            .filter(|d| id.null_directions.contains(d))
+            .count();
+        let own: Vec<String> = m
+            .null_directions
+            .iter()
+            .filter(|d| !id.null_directions.contains(d))
+            .map(|d| format!("<li>{}</li>", esc(d)))
+            .collect();
+        let dirs = match (shared, own.len()) {
+            (0, 0) => "none".to_owned(),
+            (k, 0) => format!("the {k} of this session (above)"),
+            (0, _) => format!("<ul class=\"dirs small\">{}</ul>", own.concat()),
+            (k, j) => format!(
+                "the {k} of this session (above), and {j} more:<ul class=\"dirs small\">{}</ul>",
+                own.concat()
+            ),
         };
         let _ = write!(
             p.html,
@@ -533,12 +645,15 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
     let cap = p.table_caption("All parameters: correction identified − nominal and its σ (mm for translations and the marker point, rad for rotations).");
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th>joint</th><th>parameter</th><th class=\"num\">correction</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>joint</th><th>parameter</th><th class=\"num\">correction</th>\
          <th class=\"num\">σ</th><th>identifiable</th></tr></thead>\n<tbody>\n"
     );
     for q in &id.parameter_list {
         let joint = match q.joint {
-            Some(j) => id.joint_changes.get(j).map_or_else(|| format!("{}", j + 1), |c| esc(&c.name)),
+            Some(j) => id
+                .joint_changes
+                .get(j)
+                .map_or_else(|| format!("{}", j + 1), |c| esc(&c.name)),
             None => "marker".to_owned(),
         };
         let ident = match q.identifiable {
@@ -560,8 +675,11 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
 
 fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
     let valid: Vec<&Pair> = inp.pairs.iter().filter(|x| x.is_validation()).collect();
-    let (set_name, chosen): (&str, Vec<&Pair>) =
-        if valid.is_empty() { ("training", inp.pairs.iter().collect()) } else { ("validation", valid) };
+    let (set_name, chosen): (&str, Vec<&Pair>) = if valid.is_empty() {
+        ("training", inp.pairs.iter().collect())
+    } else {
+        ("validation", valid)
+    };
     p.push("<section id=\"residuals\">\n<h2>Validation residuals</h2>\n");
     if set_name == "training" {
         p.push("<p>No validation pairs: the training residuals are shown instead; they were fitted and so look better than new data would.</p>\n");
@@ -569,8 +687,14 @@ fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
     let residuals: Vec<f64> = chosen.iter().map(|x| x.residual_after).collect();
     let svg = plots::histogram(&residuals, s.noise_level_mm, set_name)?;
     let noise = match (s.scanner_noise_mm, s.noise_level_mm) {
-        (Some(n), _) => format!("dashed lines at ± the scanner's noise, {} mm (median sphere-fit residual)", mm(n)),
-        (None, Some(n)) => format!("dashed lines at ± the distance σ expected from the marker fits, {} mm", mm(n)),
+        (Some(n), _) => format!(
+            "dashed lines at ± the scanner's noise, {} mm (median sphere-fit residual)",
+            mm(n)
+        ),
+        (None, Some(n)) => format!(
+            "dashed lines at ± the distance σ expected from the marker fits, {} mm",
+            mm(n)
+        ),
         (None, None) => "no noise level known".to_owned(),
     };
     p.figure(
@@ -592,10 +716,13 @@ fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
             .then_with(|| a.scan_b.cmp(&b.scan_b))
     });
     worst.truncate(10);
-    let cap = p.table_caption(&format!("The {} largest {set_name} residuals after calibration (mm).", worst.len()));
+    let cap = p.table_caption(&format!(
+        "The {} largest {set_name} residuals after calibration (mm).",
+        worst.len()
+    ));
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th>scan a</th><th>scan b</th><th>mode</th><th class=\"num\">measured</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>scan a</th><th>scan b</th><th>mode</th><th class=\"num\">measured</th>\
          <th class=\"num\">nominal</th><th class=\"num\">calibrated</th><th class=\"num\">before</th><th class=\"num\">after</th>\
          <th class=\"num\">σ</th><th class=\"num\">|after| / σ</th></tr></thead>\n<tbody>\n"
     );
@@ -612,8 +739,8 @@ fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
             opt(x.calibrated, mm),
             mm(x.residual_before),
             mm(x.residual_after),
-            opt(x.sigma, mm),
-            opt(x.sigma.filter(|s| *s > 0.0), |s| fixed(x.residual_after.abs() / s, 1)),
+            opt(x.sigma, sig),
+            opt(x.sigma.filter(|s| *s > 0.0), |s| sig(x.residual_after.abs() / s)),
         );
     }
     if worst.is_empty() {
@@ -637,10 +764,11 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         "<p>{} scans, {} used, {} flagged. A flagged scan is not used; its status says why.</p>\n",
         s.scans.total, s.scans.used, s.scans.flagged
     );
-    let cap = p.table_caption("Marker fit per scan, flagged first. Centre in the scanner frame (mm).");
+    let cap =
+        p.table_caption("Marker fit per scan, flagged first. Centre in the scanner frame (mm).");
     let _ = write!(
         p.html,
-        "<div class=\"scroll\"><table>{cap}\n<thead><tr><th>scan</th><th>status</th><th>set</th><th class=\"num\">x</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>scan</th><th>status</th><th>set</th><th class=\"num\">x</th>\
          <th class=\"num\">y</th><th class=\"num\">z</th><th class=\"num\">σ centre</th><th class=\"num\">fit RMS</th>\
          <th class=\"num\">inliers / points</th><th class=\"num\">cap half-angle °</th><th class=\"num\">free radius</th></tr></thead>\n<tbody>\n"
     );
@@ -664,7 +792,7 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
             x = opt(c.map(|c| c[0]), mm),
             y = opt(c.map(|c| c[1]), mm),
             z = opt(c.map(|c| c[2]), mm),
-            sigma = opt(m.sigma, mm),
+            sigma = opt(m.sigma, sig),
             rms = opt(m.rms, mm),
             cap = opt(m.cap_half_angle_deg, |a| fixed(a, 1)),
             free = opt(m.free_radius, mm),
@@ -678,7 +806,11 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
 
 /// The whole page.
 pub fn render(inp: &Inputs, s: &Summary) -> Result<String> {
-    let mut p = Page { html: String::with_capacity(256 * 1024), figure: 0, table: 0 };
+    let mut p = Page {
+        html: String::with_capacity(256 * 1024),
+        figure: 0,
+        table: 0,
+    };
     let robot = esc(&inp.identification.robot);
     let _ = write!(
         p.html,
@@ -715,7 +847,10 @@ mod tests {
 
     #[test]
     fn escapes_markup_and_quotes() {
-        assert_eq!(esc("<script>alert('x')</script> & \"q\""), "&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt; &amp; &quot;q&quot;");
+        assert_eq!(
+            esc("<script>alert('x')</script> & \"q\""),
+            "&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt; &amp; &quot;q&quot;"
+        );
     }
 
     #[test]

@@ -193,6 +193,27 @@ pub struct Identification {
     pub methods: BTreeMap<String, Method>,
     #[serde(default)]
     pub scans: Option<ScanCounts>,
+    /// observability indices of the training scans (planning model)
+    #[serde(default)]
+    pub observability: Option<Observability>,
+    #[serde(default)]
+    pub prediction: Option<Prediction>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Observability {
+    pub o1: f64,
+    pub o3: f64,
+    pub o4: f64,
+    pub o5: f64,
+    pub rank: usize,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Prediction {
+    pub validation_rms: Option<f64>,
+    pub marker_sigma: f64,
+    pub joint_repeatability_deg: f64,
 }
 
 /// Everything the report is made from.
@@ -212,31 +233,50 @@ impl Inputs {
             .with_context(|| format!("parsing {}", ident_path.display()))?;
         let markers = read_markers(&out_dir.join("markers.parquet"))?;
         let pairs = read_pairs(&out_dir.join("distances.parquet"))?;
-        Ok(Inputs { markers, pairs, identification })
+        Ok(Inputs {
+            markers,
+            pairs,
+            identification,
+        })
     }
 }
 
 fn read_parquet(path: &Path) -> Result<DataFrame> {
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    anyhow::Context::with_context(ParquetReader::new(file).finish(), || format!("reading {}", path.display()))
+    anyhow::Context::with_context(ParquetReader::new(file).finish(), || {
+        format!("reading {}", path.display())
+    })
 }
 
 /// A string column; `None` if the table has no such column (optional columns).
 fn opt_str(df: &DataFrame, name: &str) -> Result<Option<Vec<Option<String>>>> {
-    let Ok(col) = df.column(name) else { return Ok(None) };
+    let Ok(col) = df.column(name) else {
+        return Ok(None);
+    };
     let col = col.cast(&DataType::String)?;
-    Ok(Some(col.str()?.iter().map(|s| s.map(str::to_owned)).collect()))
+    Ok(Some(
+        col.str()?.iter().map(|s| s.map(str::to_owned)).collect(),
+    ))
 }
 
 fn opt_f64(df: &DataFrame, name: &str) -> Result<Option<Vec<Option<f64>>>> {
-    let Ok(col) = df.column(name) else { return Ok(None) };
+    let Ok(col) = df.column(name) else {
+        return Ok(None);
+    };
     let col = col.cast(&DataType::Float64)?;
     // NaN is treated like null: the report shows "—" for both
-    Ok(Some(col.f64()?.iter().map(|v| v.filter(|x| x.is_finite())).collect()))
+    Ok(Some(
+        col.f64()?
+            .iter()
+            .map(|v| v.filter(|x| x.is_finite()))
+            .collect(),
+    ))
 }
 
 fn opt_i64(df: &DataFrame, name: &str) -> Result<Option<Vec<Option<i64>>>> {
-    let Ok(col) = df.column(name) else { return Ok(None) };
+    let Ok(col) = df.column(name) else {
+        return Ok(None);
+    };
     let col = col.cast(&DataType::Int64)?;
     Ok(Some(col.i64()?.iter().collect()))
 }
@@ -307,11 +347,17 @@ pub fn read_pairs(path: &Path) -> Result<Vec<Pair>> {
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let (Some(m), Some(nom)) = (measured[i], nominal[i]) else {
-            anyhow::bail!("{}: row {i} has no measured or nominal distance", path.display());
+            anyhow::bail!(
+                "{}: row {i} has no measured or nominal distance",
+                path.display()
+            );
         };
-        let residual_after = after[i]
-            .or(calibrated[i].map(|c| m - c))
-            .with_context(|| format!("{}: row {i} has neither residual_after nor calibrated", path.display()))?;
+        let residual_after = after[i].or(calibrated[i].map(|c| m - c)).with_context(|| {
+            format!(
+                "{}: row {i} has neither residual_after nor calibrated",
+                path.display()
+            )
+        })?;
         out.push(Pair {
             scan_a: scan_a[i].clone().unwrap_or_default(),
             scan_b: scan_b[i].clone().unwrap_or_default(),

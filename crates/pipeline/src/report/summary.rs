@@ -12,7 +12,11 @@ pub fn stats(residuals: impl IntoIterator<Item = f64>) -> Option<ErrorStats> {
         sum_sq += r * r;
         max = max.max(r.abs());
     }
-    (n > 0).then(|| ErrorStats { mean: sum_abs / n as f64, rms: (sum_sq / n as f64).sqrt(), max })
+    (n > 0).then(|| ErrorStats {
+        mean: sum_abs / n as f64,
+        rms: (sum_sq / n as f64).sqrt(),
+        max,
+    })
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -35,7 +39,11 @@ pub struct ErrorStatsOut {
 
 impl From<ErrorStats> for ErrorStatsOut {
     fn from(s: ErrorStats) -> Self {
-        ErrorStatsOut { mean_mm: s.mean, rms_mm: s.rms, max_mm: s.max }
+        ErrorStatsOut {
+            mean_mm: s.mean,
+            rms_mm: s.rms,
+            max_mm: s.max,
+        }
     }
 }
 
@@ -55,10 +63,7 @@ impl SetSummary {
     }
 
     /// From identification.json when it has the set, else from the pairs of distances.parquet.
-    fn from_inputs(
-        ident: Option<&super::input::SetStats>,
-        pairs: &[&Pair],
-    ) -> Option<Self> {
+    fn from_inputs(ident: Option<&super::input::SetStats>, pairs: &[&Pair]) -> Option<Self> {
         if let Some(s) = ident {
             return Some(SetSummary::new(s.pairs, s.before, s.after));
         }
@@ -134,10 +139,17 @@ impl Summary {
             .markers
             .iter()
             .filter(|m| !m.is_ok())
-            .map(|m| FlaggedScan { scan: m.scan.clone(), status: m.status.clone() })
+            .map(|m| FlaggedScan {
+                scan: m.scan.clone(),
+                status: m.status.clone(),
+            })
             .collect();
         let scans = match id.scans {
-            Some(s) => ScanSummary { total: s.total, used: s.used, flagged: s.flagged },
+            Some(s) => ScanSummary {
+                total: s.total,
+                used: s.used,
+                flagged: s.flagged,
+            },
             None => ScanSummary {
                 total: inp.markers.len(),
                 used: inp.markers.len() - flagged_scans.len(),
@@ -145,7 +157,12 @@ impl Summary {
             },
         };
 
-        let mut fit_rms: Vec<f64> = inp.markers.iter().filter(|m| m.is_ok()).filter_map(|m| m.rms).collect();
+        let mut fit_rms: Vec<f64> = inp
+            .markers
+            .iter()
+            .filter(|m| m.is_ok())
+            .filter_map(|m| m.rms)
+            .collect();
         fit_rms.sort_by(f64::total_cmp);
         let scanner_noise_mm = match fit_rms.len() {
             0 => None,
@@ -154,8 +171,8 @@ impl Summary {
         };
         let noise_pairs = if valid.is_empty() { &train } else { &valid };
         let sig: Vec<f64> = noise_pairs.iter().filter_map(|p| p.sigma).collect();
-        let distance_sigma_mm =
-            (!sig.is_empty()).then(|| (sig.iter().map(|s| s * s).sum::<f64>() / sig.len() as f64).sqrt());
+        let distance_sigma_mm = (!sig.is_empty())
+            .then(|| (sig.iter().map(|s| s * s).sum::<f64>() / sig.len() as f64).sqrt());
         let noise = match (scanner_noise_mm, distance_sigma_mm) {
             (Some(n), _) if n > 0.0 => Some(Noise::Scanner(n)),
             (_, Some(s)) if s > 0.0 => Some(Noise::Fits(s)),
@@ -164,7 +181,10 @@ impl Summary {
 
         let (level, verdict) = verdict(training.as_ref(), validation.as_ref(), noise, id.converged);
         let max_of = |f: fn(&super::input::JointChange) -> f64| {
-            id.joint_changes.iter().map(f).fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
+            id.joint_changes
+                .iter()
+                .map(f)
+                .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
         };
         Summary {
             robot: id.robot.clone(),
@@ -226,13 +246,19 @@ fn verdict(
                     let (l, words) = if q <= 1.5 {
                         (Level::Good, "at the scanner's noise level")
                     } else if q <= 3.0 {
-                        (Level::Fair, "a few times the scanner's noise level; a small model error remains")
+                        (
+                            Level::Fair,
+                            "a few times the scanner's noise level; a small model error remains",
+                        )
                     } else {
                         (Level::Poor, "well above the scanner's noise level: the model or some scans leave error unexplained")
                     };
                     level = l;
                     let against = match n {
-                        Noise::Scanner(x) => format!("the scanner's noise of {} mm (median sphere-fit residual)", mm(x)),
+                        Noise::Scanner(x) => format!(
+                            "the scanner's noise of {} mm (median sphere-fit residual)",
+                            mm(x)
+                        ),
                         Noise::Fits(x) => format!("{} mm expected from the marker fits", mm(x)),
                     };
                     text.push_str(&format!(" against {against}: {words}."));
@@ -245,7 +271,8 @@ fn verdict(
             if let Some(f) = v.improvement_rms {
                 text.push_str(&format!(" Calibration reduced it {}×.", factor(f)));
             }
-            if let Some(t) = training.filter(|t| t.after.rms_mm > 0.0 && rms > 2.0 * t.after.rms_mm) {
+            if let Some(t) = training.filter(|t| t.after.rms_mm > 0.0 && rms > 2.0 * t.after.rms_mm)
+            {
                 text.push_str(&format!(
                     " It is {}× the training error: the fit does not fully carry over to new poses.",
                     factor(rms / t.after.rms_mm)

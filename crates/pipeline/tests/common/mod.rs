@@ -9,7 +9,10 @@ pub fn bin() -> Command {
 }
 
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()
+        .unwrap()
 }
 
 pub fn run_ok(args: &[&str]) -> String {
@@ -57,7 +60,10 @@ pub fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     for entry in std::fs::read_dir(dir).unwrap() {
         let p = entry.unwrap().path();
         if p.is_file() {
-            out.insert(p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read(&p).unwrap());
+            out.insert(
+                p.file_name().unwrap().to_string_lossy().to_string(),
+                std::fs::read(&p).unwrap(),
+            );
         }
     }
     out
@@ -68,7 +74,10 @@ pub fn mtimes(dir: &Path) -> BTreeMap<String, std::time::SystemTime> {
     for entry in std::fs::read_dir(dir).unwrap() {
         let p = entry.unwrap().path();
         if p.is_file() {
-            out.insert(p.file_name().unwrap().to_string_lossy().to_string(), std::fs::metadata(&p).unwrap().modified().unwrap());
+            out.insert(
+                p.file_name().unwrap().to_string_lossy().to_string(),
+                std::fs::metadata(&p).unwrap().modified().unwrap(),
+            );
         }
     }
     out
@@ -88,7 +97,10 @@ pub fn copy_dir(from: &Path, to: &Path) {
 }
 
 pub fn read_json(path: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
 }
 
 /// markers.parquet as (scan → (status, centre)).
@@ -98,14 +110,20 @@ pub fn markers(out: &Path) -> BTreeMap<String, (String, Option<[f64; 3]>)> {
     let df = ParquetReader::new(file).finish().unwrap();
     let scan = df.column("scan").unwrap().str().unwrap().clone();
     let status = df.column("status").unwrap().str().unwrap().clone();
-    let xs: Vec<_> = ["x", "y", "z"].iter().map(|c| df.column(c).unwrap().f64().unwrap().clone()).collect();
+    let xs: Vec<_> = ["x", "y", "z"]
+        .iter()
+        .map(|c| df.column(c).unwrap().f64().unwrap().clone())
+        .collect();
     (0..df.height())
         .map(|i| {
             let c = match (xs[0].get(i), xs[1].get(i), xs[2].get(i)) {
                 (Some(x), Some(y), Some(z)) => Some([x, y, z]),
                 _ => None,
             };
-            (scan.get(i).unwrap().to_string(), (status.get(i).unwrap().to_string(), c))
+            (
+                scan.get(i).unwrap().to_string(),
+                (status.get(i).unwrap().to_string(), c),
+            )
         })
         .collect()
 }
@@ -124,7 +142,11 @@ pub fn finite_difference_rank(robot: &calib::Robot, pairs: &[(Vec<f64>, Vec<f64>
         if k < 4 * n {
             let j = &mut r.joints[k / 4];
             let w = j.axis;
-            let helper = if w.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let helper = if w.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            };
             let e1 = w.cross(&helper).normalize();
             let e2 = w.cross(&e1);
             match k % 4 {
@@ -151,4 +173,3 @@ pub fn finite_difference_rank(robot: &calib::Robot, pairs: &[(Vec<f64>, Vec<f64>
     let max = sv.max();
     sv.iter().filter(|&&s| s > max * 1e-6).count()
 }
-
