@@ -413,6 +413,8 @@ fn pairing_rules_and_explicit_pairs() {
     let session = simulate(tmp.path(), 20, 19, &[]);
     let toml_path = session.join("session.toml");
     let original = std::fs::read_to_string(&toml_path).unwrap();
+    // keys appended below land in the [measurement] table that ends the simulated session.toml
+    assert!(original.contains("[measurement]") && !original[original.find("[measurement]").unwrap()..].contains("\n["));
     let out = tmp.path().join("out");
     let pairs_of = |out: &Path| -> Vec<(String, String, String)> {
         use polars::prelude::*;
@@ -434,7 +436,7 @@ fn pairing_rules_and_explicit_pairs() {
 
     std::fs::write(
         &toml_path,
-        format!("{original}\n[measurement]\npairs = \"from-first\"\nvalidation = 0\n"),
+        format!("{original}pairs = \"from-first\"\nvalidation = 0\n"),
     )
     .unwrap();
     run_ok(&run_args(&session, &out));
@@ -456,7 +458,7 @@ fn pairing_rules_and_explicit_pairs() {
     std::fs::write(session.join("pairs.csv"), csv).unwrap();
     std::fs::write(
         &toml_path,
-        format!("{original}\n[measurement]\npairs = \"pairs.csv\"\nvalidation = 0\n"),
+        format!("{original}pairs = \"pairs.csv\"\nvalidation = 0\n"),
     )
     .unwrap();
     run_ok(&run_args(&session, &out));
@@ -468,7 +470,7 @@ fn pairing_rules_and_explicit_pairs() {
     // a pairing value that is neither a rule nor a file names the key
     std::fs::write(
         &toml_path,
-        format!("{original}\n[measurement]\npairs = \"every\"\n"),
+        format!("{original}pairs = \"every\"\n"),
     )
     .unwrap();
     let o = bin().args(run_args(&session, &out)).output().unwrap();
@@ -515,7 +517,7 @@ fn template_marker_sessions_run_end_to_end() {
     );
     std::fs::write(
         &toml_path,
-        format!("{text}\n[measurement]\nvalidation = 0\n"),
+        format!("{text}validation = 0\n"),
     )
     .unwrap();
     let out = tmp.path().join("out");
