@@ -6,7 +6,8 @@ use rand::Rng;
 use crate::model::{n_params, perturb, ParamKind};
 use crate::robot::{Joint, JointKind, Robot};
 
-fn unit(rng: &mut impl Rng) -> Vector3<f64> {
+/// A random unit vector, uniform on the sphere (rejection sampling in the unit ball).
+pub fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
     loop {
         let v = Vector3::new(
             rng.random_range(-1.0..1.0),
@@ -27,7 +28,7 @@ pub fn random_robot(rng: &mut impl Rng, n: usize) -> Robot {
     let mut p = Vector3::zeros();
     let mut joints = Vec::with_capacity(n);
     for i in 0..n {
-        let axis = unit(rng);
+        let axis = random_unit(rng);
         let point = p;
         joints.push(Joint {
             name: format!("j{}", i + 1),
@@ -36,9 +37,9 @@ pub fn random_robot(rng: &mut impl Rng, n: usize) -> Robot {
             point,
             limits: Some((-170f64.to_radians(), 170f64.to_radians())),
         });
-        p += unit(rng) * rng.random_range(80.0..250.0);
+        p += random_unit(rng) * rng.random_range(80.0..250.0);
     }
-    let tool = p + unit(rng) * rng.random_range(100.0..200.0);
+    let tool = p + random_unit(rng) * rng.random_range(100.0..200.0);
     Robot {
         name: format!("random {n}R"),
         joints,

@@ -2,6 +2,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use calib::synthetic::random_unit;
 use calib::Robot;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -114,20 +115,6 @@ pub fn perturb(nominal: &Robot, rng: &mut impl Rng) -> (Robot, Vec<f64>) {
     let normal = Normal::new(0.0, 0.2f64.to_radians()).expect("σ > 0");
     let offsets: Vec<f64> = (0..r.dof()).map(|_| normal.sample(rng)).collect();
     (r.with_home_offsets(&offsets), offsets)
-}
-
-fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
-    loop {
-        let v = Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        );
-        let n = v.norm();
-        if n > 0.1 && n <= 1.0 {
-            return v / n;
-        }
-    }
 }
 
 fn random_perpendicular(axis: &Vector3<f64>, rng: &mut impl Rng) -> Vector3<f64> {

@@ -54,33 +54,25 @@ pub fn simulate(dir: &Path, scans: usize, seed: u64, extra: &[&str]) -> PathBuf 
     session
 }
 
-/// Every file under `dir` (relative path → bytes), without the cache folder.
-pub fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+/// The files directly in `dir` (not the cache folder), name → f(path).
+fn files_in<T>(dir: &Path, f: impl Fn(&Path) -> T) -> BTreeMap<String, T> {
     let mut out = BTreeMap::new();
     for entry in std::fs::read_dir(dir).unwrap() {
         let p = entry.unwrap().path();
         if p.is_file() {
-            out.insert(
-                p.file_name().unwrap().to_string_lossy().to_string(),
-                std::fs::read(&p).unwrap(),
-            );
+            out.insert(p.file_name().unwrap().to_string_lossy().to_string(), f(&p));
         }
     }
     out
 }
 
+/// Every output file (name → bytes).
+pub fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    files_in(dir, |p| std::fs::read(p).unwrap())
+}
+
 pub fn mtimes(dir: &Path) -> BTreeMap<String, std::time::SystemTime> {
-    let mut out = BTreeMap::new();
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let p = entry.unwrap().path();
-        if p.is_file() {
-            out.insert(
-                p.file_name().unwrap().to_string_lossy().to_string(),
-                std::fs::metadata(&p).unwrap().modified().unwrap(),
-            );
-        }
-    }
-    out
+    files_in(dir, |p| std::fs::metadata(p).unwrap().modified().unwrap())
 }
 
 pub fn copy_dir(from: &Path, to: &Path) {
