@@ -40,6 +40,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     result.with_context(|| format!("{}: cannot write", path.display()))
 }
 
+/// Removes temporary files (`.NAME.PID.tmp`) that a killed run left in `dir`. Call it while
+/// holding the run lock.
+pub fn remove_stale_temps(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        if name.starts_with('.') && name.ends_with(".tmp") && entry.path().is_file() {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
+}
+
 /// An exclusive lock on the output folder for the whole run. A second run on the same folder
 /// says so and waits; the lock goes with the process, so a killed run leaves no stale lock.
 pub struct RunLock {

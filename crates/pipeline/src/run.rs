@@ -85,10 +85,17 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .unwrap_or_else(|| default_out_dir(&opts.session));
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let _lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
+    // opened under the lock: a run that held it may have just written the manifest
     let mut cache = Cache::open(&out_dir, opts.force);
-    let _lock = RunLock::acquire(&cache.dir, opts.quiet)?;
-    // re-read after taking the lock: a run that held it may have just written the manifest
-    cache = Cache::open(&out_dir, opts.force);
+    for dir in [
+        out_dir.clone(),
+        cache.dir.clone(),
+        cache.dir.join("markers"),
+        cache.dir.join("identification"),
+    ] {
+        crate::cache::remove_stale_temps(&dir);
+    }
 
     // ---- stage 1: markers ----
     let template = match (session.config.marker.kind, &session.template_path) {

@@ -414,7 +414,10 @@ fn pairing_rules_and_explicit_pairs() {
     let toml_path = session.join("session.toml");
     let original = std::fs::read_to_string(&toml_path).unwrap();
     // keys appended below land in the [measurement] table that ends the simulated session.toml
-    assert!(original.contains("[measurement]") && !original[original.find("[measurement]").unwrap()..].contains("\n["));
+    assert!(
+        original.contains("[measurement]")
+            && !original[original.find("[measurement]").unwrap()..].contains("\n[")
+    );
     let out = tmp.path().join("out");
     let pairs_of = |out: &Path| -> Vec<(String, String, String)> {
         use polars::prelude::*;
@@ -468,11 +471,7 @@ fn pairing_rules_and_explicit_pairs() {
     assert!(ident["validation"].is_null());
 
     // a pairing value that is neither a rule nor a file names the key
-    std::fs::write(
-        &toml_path,
-        format!("{original}pairs = \"every\"\n"),
-    )
-    .unwrap();
+    std::fs::write(&toml_path, format!("{original}pairs = \"every\"\n")).unwrap();
     let o = bin().args(run_args(&session, &out)).output().unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8(o.stderr).unwrap();
@@ -515,11 +514,7 @@ fn template_marker_sessions_run_end_to_end() {
         "kind = \"sphere\"\nradius = 12.7",
         "kind = \"template\"\ntemplate = \"marker.ply\"\ntool_point = [0.0, 0.0, 0.0]",
     );
-    std::fs::write(
-        &toml_path,
-        format!("{text}validation = 0\n"),
-    )
-    .unwrap();
+    std::fs::write(&toml_path, format!("{text}validation = 0\n")).unwrap();
     let out = tmp.path().join("out");
     run_ok(&run_args(&session, &out));
     let truth = read_json(&tmp.path().join("truth.json"));
