@@ -120,3 +120,37 @@ fn align_recovers_a_known_offset_of_a_real_scan_in_its_unit() {
     let err = String::from_utf8(bad.stderr).unwrap();
     assert!(err.contains("init.txt") && err.contains("16"), "{err}");
 }
+
+/// plan → simulate at exactly the planned configurations → run: the achieved validation RMS lies
+/// in the band the planning model predicts for the scans used.
+#[test]
+fn plan_simulate_run_closes_the_loop() {
+    let tmp = tempfile::tempdir().unwrap();
+    let joints = tmp.path().join("joints.csv");
+    let out = run_ok(&["plan", "--robot", "youbot", "--scans", "24", "--seed", "3", "--out", joints.to_str().unwrap()]);
+    assert!(out.contains("expected validation distance RMS"), "{out}");
+    let robot = calib::presets::youbot();
+    let text = std::fs::read_to_string(&joints).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), format!("scan,{}", robot.joint_names().join(",")));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 24);
+    for row in &rows {
+        for (j, v) in row.split(',').skip(1).enumerate() {
+            let (lo, hi) = robot.joints[j].limits.unwrap();
+            let rad = v.parse::<f64>().unwrap().to_radians();
+            assert!(rad >= lo + 5f64.to_radians() - 1e-9 && rad <= hi - 5f64.to_radians() + 1e-9, "{row}: joint {j} outside the limits minus the margin");
+        }
+    }
+
+    let session = tmp.path().join("session");
+    run_ok(&["simulate", "--joints", joints.to_str().unwrap(), "--cap-points", "3000", "--out", session.to_str().unwrap(), "-q"]);
+    let out_dir = tmp.path().join("out");
+    run_ok(&["run", session.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "-q"]);
+    let ident = read_json(&out_dir.join("identification.json"));
+    let predicted = ident["prediction"]["validation_rms"].as_f64().unwrap();
+    let achieved = ident["validation"]["after"]["rms"].as_f64().unwrap();
+    // few held-out pairs (15 here): their RMS scatters by tens of percent around the expectation
+    assert!(achieved > 0.5 * predicted && achieved < 2.0 * predicted, "achieved {achieved:.5} mm, predicted {predicted:.5} mm");
+    assert!(ident["observability"]["o1"].as_f64().unwrap() > 0.0);
+}
