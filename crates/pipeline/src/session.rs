@@ -417,14 +417,24 @@ mod tests {
     fn joints_csv_from_a_spreadsheet_reads_and_bad_fields_name_their_column() {
         let robot = calib::presets::youbot();
         let names = robot.joint_names().join(",");
-        let text = format!("\u{feff}scan,{names}\r\n0001,1,2,3,4,5\r\n0002,1,x,3,4,5\r\n0003,1,2,3,4,500\r\n");
+        let text = format!(
+            "\u{feff}scan,{names}\r\n0001,1,2,3,4,5\r\n0002,1,x,3,4,5\r\n0003,1,2,3,4,500\r\n"
+        );
         let rows = parse_joints(text.as_bytes(), &robot, AngleUnit::Deg).unwrap();
-        assert_eq!(rows["0001"][0].theta.as_ref().unwrap()[1], 2f64.to_radians());
+        assert_eq!(
+            rows["0001"][0].theta.as_ref().unwrap()[1],
+            2f64.to_radians()
+        );
         let bad = rows["0002"][0].theta.as_ref().unwrap_err();
-        assert!(bad.contains(&robot.joints[1].name) && bad.contains("\"x\""), "{bad}");
+        assert!(
+            bad.contains(&robot.joints[1].name) && bad.contains("\"x\""),
+            "{bad}"
+        );
         let outside = rows["0003"][0].theta.as_ref().unwrap_err();
         assert!(outside.contains("outside the limits"), "{outside}");
-        let wrong = parse_joints(b"scan,j1\n", &robot, AngleUnit::Deg).unwrap_err().to_string();
+        let wrong = parse_joints(b"scan,j1\n", &robot, AngleUnit::Deg)
+            .unwrap_err()
+            .to_string();
         assert!(wrong.contains("make the first line"), "{wrong}");
     }
 }

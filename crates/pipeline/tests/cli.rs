@@ -45,12 +45,16 @@ fn analyze_json_ranks_agree_with_finite_differences() {
 fn analyze_reads_a_robot_file_and_reports_its_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("robot.toml");
+    // the first joint's axis, 2 long: not a unit vector beyond the 1e-6 the loader normalises
+    let text = calib::presets::youbot().to_toml_string();
+    let first_axis = text
+        .lines()
+        .find(|l| l.starts_with("axis = "))
+        .unwrap()
+        .to_string();
     std::fs::write(
         &path,
-        calib::presets::youbot()
-            .to_toml_string()
-            .replacen("axis = [", "axis = [2.0, ", 1)
-            .replacen(", 0.0]", "]", 0),
+        text.replacen(&first_axis, "axis = [0.0, 0.0, 2.0]", 1),
     )
     .unwrap();
     let out = bin()
@@ -59,7 +63,10 @@ fn analyze_reads_a_robot_file_and_reports_its_errors() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("robot.toml") && err.contains("axis"), "{err}");
+    assert!(
+        err.contains("robot.toml") && err.contains("axis") && err.contains("unit"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -127,30 +134,64 @@ fn align_recovers_a_known_offset_of_a_real_scan_in_its_unit() {
 fn plan_simulate_run_closes_the_loop() {
     let tmp = tempfile::tempdir().unwrap();
     let joints = tmp.path().join("joints.csv");
-    let out = run_ok(&["plan", "--robot", "youbot", "--scans", "24", "--seed", "3", "--out", joints.to_str().unwrap()]);
+    let out = run_ok(&[
+        "plan",
+        "--robot",
+        "youbot",
+        "--scans",
+        "24",
+        "--seed",
+        "3",
+        "--out",
+        joints.to_str().unwrap(),
+    ]);
     assert!(out.contains("expected validation distance RMS"), "{out}");
     let robot = calib::presets::youbot();
     let text = std::fs::read_to_string(&joints).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next().unwrap(), format!("scan,{}", robot.joint_names().join(",")));
+    assert_eq!(
+        lines.next().unwrap(),
+        format!("scan,{}", robot.joint_names().join(","))
+    );
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 24);
     for row in &rows {
         for (j, v) in row.split(',').skip(1).enumerate() {
             let (lo, hi) = robot.joints[j].limits.unwrap();
             let rad = v.parse::<f64>().unwrap().to_radians();
-            assert!(rad >= lo + 5f64.to_radians() - 1e-9 && rad <= hi - 5f64.to_radians() + 1e-9, "{row}: joint {j} outside the limits minus the margin");
+            assert!(
+                rad >= lo + 5f64.to_radians() - 1e-9 && rad <= hi - 5f64.to_radians() + 1e-9,
+                "{row}: joint {j} outside the limits minus the margin"
+            );
         }
     }
 
     let session = tmp.path().join("session");
-    run_ok(&["simulate", "--joints", joints.to_str().unwrap(), "--cap-points", "3000", "--out", session.to_str().unwrap(), "-q"]);
+    run_ok(&[
+        "simulate",
+        "--joints",
+        joints.to_str().unwrap(),
+        "--cap-points",
+        "3000",
+        "--out",
+        session.to_str().unwrap(),
+        "-q",
+    ]);
     let out_dir = tmp.path().join("out");
-    run_ok(&["run", session.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "-q"]);
+    run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "-q",
+    ]);
     let ident = read_json(&out_dir.join("identification.json"));
     let predicted = ident["prediction"]["validation_rms"].as_f64().unwrap();
     let achieved = ident["validation"]["after"]["rms"].as_f64().unwrap();
     // few held-out pairs (15 here): their RMS scatters by tens of percent around the expectation
-    assert!(achieved > 0.5 * predicted && achieved < 2.0 * predicted, "achieved {achieved:.5} mm, predicted {predicted:.5} mm");
+    assert!(
+        achieved > 0.5 * predicted && achieved < 2.0 * predicted,
+        "achieved {achieved:.5} mm, predicted {predicted:.5} mm"
+    );
     assert!(ident["observability"]["o1"].as_f64().unwrap() > 0.0);
 }

@@ -47,15 +47,7 @@ fn sample_session_matches_its_truth() {
         let (status, centre) = &markers[id];
         if s["defect"].is_null() {
             assert_eq!(status, "ok", "clean scan {id} not found");
-            let c = centre.unwrap();
-            let t: Vec<f64> = s["center_scanner"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            let err =
-                ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
+            let err = centre_error(s, centre.unwrap());
             assert!(err < 0.01, "scan {id}: centre {err:.4} mm from the truth");
         } else {
             assert_ne!(
@@ -523,14 +515,7 @@ fn template_marker_sessions_run_end_to_end() {
         let id = s["scan"].as_str().unwrap();
         let (status, c) = &m[id];
         assert_eq!(status, "ok", "{id}");
-        let t: Vec<f64> = s["center_scanner"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        let c = c.unwrap();
-        let err = ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt();
+        let err = centre_error(s, c.unwrap());
         assert!(
             err < 0.05,
             "scan {id}: template centre {err:.4} mm from the truth"

@@ -165,3 +165,14 @@ pub fn finite_difference_rank(robot: &calib::Robot, pairs: &[(Vec<f64>, Vec<f64>
     let max = sv.max();
     sv.iter().filter(|&&s| s > max * 1e-6).count()
 }
+
+/// Distance (mm) of a fitted centre from a truth file's `center_scanner` of that scan.
+pub fn centre_error(truth_scan: &serde_json::Value, c: [f64; 3]) -> f64 {
+    let t: Vec<f64> = truth_scan["center_scanner"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt()
+}
