@@ -1,6 +1,6 @@
 //! Stage 1: one marker centre per scan (cached per scan by the content of its PLY and the marker
 //! settings), in parallel with at most one cloud in memory per worker.
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Result;
 use nalgebra::Point3;
@@ -253,13 +253,13 @@ fn seed_for(scan: &str) -> u64 {
     u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
-/// Loads the template marker of a template session (relative path in session.toml).
+/// The template marker of a template session, from its PLY bytes (scanner length unit).
 pub fn load_template(
-    path: &Path,
+    bytes: &[u8],
     unit: LengthUnit,
     tool_point: [f64; 3],
 ) -> Result<registration::TemplateMarker> {
-    let read = registration::read_ply(path, unit).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let read = registration::read_ply_bytes(bytes, unit).map_err(|e| anyhow::anyhow!("{e}"))?;
     let s = unit.to_mm();
     Ok(registration::TemplateMarker {
         points: read.cloud.points,

@@ -101,10 +101,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let template = match (session.config.marker.kind, &session.template_path) {
         (MarkerKind::Template, Some(path)) => {
             let tp = session.config.marker.tool_point.expect("checked on load");
-            Some((
-                markers::load_template(path, session.length_unit, tp)?,
-                std::fs::read(path)?,
-            ))
+            let bytes = std::fs::read(path)
+                .with_context(|| format!("{}: cannot read the template marker", path.display()))?;
+            let template = markers::load_template(&bytes, session.length_unit, tp)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            Some((template, bytes))
         }
         _ => None,
     };
