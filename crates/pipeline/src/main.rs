@@ -51,38 +51,7 @@ enum Command {
         force: bool,
     },
     /// Write a realistic simulated session (and its truth, kept apart)
-    Simulate {
-        /// `youbot` (the paper's robot) or a robot.toml
-        #[arg(long, default_value = "youbot")]
-        robot: String,
-        #[arg(long, default_value_t = 36)]
-        scans: usize,
-        #[arg(long)]
-        out: PathBuf,
-        /// where to write the truth (true robot, scanner pose, true centres) as JSON
-        #[arg(long)]
-        truth: Option<PathBuf>,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// scan exactly these configurations (a joints.csv in degrees, e.g. from `pipeline plan`)
-        #[arg(long)]
-        joints: Option<PathBuf>,
-        /// sphere radius, mm
-        #[arg(long, default_value_t = 12.7)]
-        radius: f64,
-        /// scanner noise along the line of sight, mm (σ)
-        #[arg(long, default_value_t = 0.02)]
-        noise: f64,
-        /// points on the visible cap of the marker
-        #[arg(long, default_value_t = 8000)]
-        cap_points: usize,
-        /// joint repeatability, degrees (σ)
-        #[arg(long, default_value_t = 0.001)]
-        joint_noise_deg: f64,
-        /// scans with a defect (hidden marker, truncated PLY, missing PLY, in turn)
-        #[arg(long, default_value_t = 0)]
-        defects: usize,
-    },
+    Simulate(simulate::SimulateOptions),
     /// Identifiability of a robot under each measurement method
     Analyze {
         /// robot.toml (or use --robot youbot)
@@ -222,35 +191,14 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Simulate {
-            robot,
-            scans,
-            out,
-            truth,
-            seed,
-            joints,
-            radius,
-            noise,
-            cap_points,
-            joint_noise_deg,
-            defects,
-        } => {
-            let opts = simulate::SimulateOptions {
-                robot: simulate::RobotSource::parse(&robot),
-                scans,
-                out: out.clone(),
-                truth,
-                seed,
-                joints,
-                radius,
-                noise,
-                cap_points,
-                joint_noise_deg,
-                defects,
-            };
+        Command::Simulate(opts) => {
             let truth = simulate::simulate(&opts)?;
             if !cli.quiet {
-                println!("wrote {} scans to {}", truth.scans.len(), out.display());
+                println!(
+                    "wrote {} scans to {}",
+                    truth.scans.len(),
+                    opts.out.display()
+                );
             }
             Ok(())
         }

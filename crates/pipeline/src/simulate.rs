@@ -13,22 +13,41 @@ use serde::Serialize;
 
 use crate::cache::write_atomic;
 
+#[derive(clap::Args)]
 pub struct SimulateOptions {
+    /// `youbot` (the paper's robot) or a robot.toml
+    #[arg(long, default_value = "youbot", value_parser = |s: &str| Ok::<_, String>(RobotSource::parse(s)))]
     pub robot: RobotSource,
+    #[arg(long, default_value_t = 36)]
     pub scans: usize,
+    #[arg(long)]
     pub out: PathBuf,
+    /// where to write the truth (true robot, scanner pose, true centres) as JSON
+    #[arg(long)]
     pub truth: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// planned configurations (a joints.csv in `joint_unit`) instead of random ones
+    /// scan exactly these configurations (a joints.csv in degrees, e.g. from `pipeline plan`)
+    #[arg(long)]
     pub joints: Option<PathBuf>,
+    /// sphere radius, mm
+    #[arg(long, default_value_t = 12.7)]
     pub radius: f64,
+    /// scanner noise along the line of sight, mm (σ)
+    #[arg(long, default_value_t = 0.02)]
     pub noise: f64,
+    /// points on the visible cap of the marker
+    #[arg(long, default_value_t = 8000)]
     pub cap_points: usize,
+    /// joint repeatability, degrees (σ)
+    #[arg(long, default_value_t = 0.001)]
     pub joint_noise_deg: f64,
-    /// how many scans get a defect (cycling: marker hidden, truncated PLY, PLY missing)
+    /// scans with a defect (hidden marker, truncated PLY, missing PLY, in turn)
+    #[arg(long, default_value_t = 0)]
     pub defects: usize,
 }
 
+#[derive(Clone)]
 pub enum RobotSource {
     Youbot,
     File(PathBuf),
