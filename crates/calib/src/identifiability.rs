@@ -243,6 +243,27 @@ pub fn describe_null_space(robot: &Robot, null: &DMatrix<f64>) -> Vec<String> {
 
 /// [`describe_null_space`] with the parameter vector (natural units: mm, rad) of each description.
 pub fn null_space_in_words(robot: &Robot, null: &DMatrix<f64>) -> Vec<(String, Vec<f64>)> {
+    null_space_in_words_in(robot, None, null)
+}
+
+/// [`describe_null_space`] of a null space in the frames that follow `reference`
+/// ([`model::AxisFrame::all`]), as [`crate::identify`] reports it at an identified robot.
+pub fn describe_null_space_in(
+    robot: &Robot,
+    reference: &[model::AxisFrame],
+    null: &DMatrix<f64>,
+) -> Vec<String> {
+    null_space_in_words_in(robot, Some(reference), null)
+        .into_iter()
+        .map(|(w, _)| w)
+        .collect()
+}
+
+fn null_space_in_words_in(
+    robot: &Robot,
+    reference: Option<&[model::AxisFrame]>,
+    null: &DMatrix<f64>,
+) -> Vec<(String, Vec<f64>)> {
     let (p, d) = null.shape();
     if d == 0 {
         return Vec::new();
@@ -250,7 +271,7 @@ pub fn null_space_in_words(robot: &Robot, null: &DMatrix<f64>) -> Vec<(String, V
     let scales = model::column_scales(robot);
     let mut out = Vec::new();
     // rigid motions, in scaled coordinates (k_scaled = k / scale)
-    let rigid = model::rigid_motion_directions(robot);
+    let rigid = model::rigid_motion_directions_in(robot, reference);
     let mut rigid_scaled = DMatrix::zeros(p, 6);
     for (c, r) in rigid.iter().enumerate() {
         let v = DVector::from_iterator(p, r.iter().zip(&scales).map(|(x, s)| x / s));

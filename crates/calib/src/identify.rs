@@ -4,8 +4,8 @@
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use crate::identifiability::{describe_null_space, Spectrum};
-use crate::model::{self, AxisFrame, DistanceModel, ParamKind, PER_JOINT};
+use crate::identifiability::{describe_null_space_in, Spectrum};
+use crate::model::{self, AxisFrame, DistanceModel, ParamKind};
 use crate::robot::Robot;
 
 /// One measured distance between the marker centres at two configurations.
@@ -31,8 +31,12 @@ pub struct IdentifyOptions {
     pub huber: Option<f64>,
     /// initial Levenberg–Marquardt damping, relative to σ₁²
     pub initial_lambda: f64,
-    /// use this rank instead of the threshold rule
+    /// use this rank (truncated-SVD order) instead of the threshold rule at each iteration
     pub fixed_rank: Option<usize>,
+    /// Tikhonov strength `μ` toward the nominal: the objective is `Σ ρ(rᵢ/σᵢ) + μ ‖x‖²` with `x`
+    /// the deviation from the nominal in scaled coordinates (mm; rotations × L). `μ = 1/τ²`
+    /// says each scaled parameter is a priori within about `τ` mm of its nominal value; 0 = none.
+    pub ridge: f64,
 }
 
 impl Default for IdentifyOptions {
@@ -43,6 +47,7 @@ impl Default for IdentifyOptions {
             huber: None,
             initial_lambda: 1e-9,
             fixed_rank: None,
+            ridge: 0.0,
         }
     }
 }
@@ -94,10 +99,14 @@ pub struct Identification {
     pub converged: bool,
     /// measured − predicted by the identified robot, per measurement, mm
     pub residuals: Vec<f64>,
-    /// parameter covariance inside the identifiable subspace, natural units (mm, rad), in the
-    /// parametrization at the identified robot (its axes' frames): the variance of any
-    /// prediction `f` is `∇fᵀ C ∇f` with `∇f` from [`model::DistanceModel`] of `robot`
+    /// parameter covariance inside the identifiable subspace, natural units (mm, rad), with
+    /// distances independent (each of variance σ²·s², s² the reduced χ²), in the
+    /// parametrization at the identified robot in the frames that follow the nominal's
+    /// (`reference`): the variance of any prediction `f` is `∇fᵀ C ∇f` with `∇f` from
+    /// `DistanceModel::new_in(&robot, Some(&reference))`
     pub covariance: DMatrix<f64>,
+    /// the nominal's axis frames, which the parameters, `covariance` and null space follow
+    pub reference: Vec<AxisFrame>,
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -117,7 +126,7 @@ pub enum IdentifyError {
     NotFinite { index: usize, field: &'static str },
     #[error("measurement {index}: sigma must be positive (got {sigma})")]
     BadSigma { index: usize, sigma: f64 },
-    #[error("measurement {index}: both configurations put the marker at the same place in the nominal model; the pair carries no information")]
+    #[error("every measurement (the first is {index}) pairs two configurations that put the marker at the same place in the nominal model: no distance information")]
     ZeroDistance { index: usize },
     #[error("the identification diverged (non-finite residuals)")]
     Diverged,
@@ -128,7 +137,10 @@ pub fn predicted_distance(robot: &Robot, a: &[f64], b: &[f64]) -> f64 {
     model::exact_distance(robot, a, b)
 }
 
-fn validate(nominal: &Robot, data: &[Measurement]) -> Result<(), IdentifyError> {
+/// Checks the data; returns which measurements carry distance information (a pair whose two
+/// configurations put the nominal marker at one place, a repeated pose, has none: it is kept
+/// out of the fit, and its residual still reported).
+fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool>, IdentifyError> {
     if data.is_empty() {
         return Err(IdentifyError::NoData);
     }
@@ -162,12 +174,23 @@ fn validate(nominal: &Robot, data: &[Measurement]) -> Result<(), IdentifyError> 
                 return Err(IdentifyError::BadSigma { index, sigma: s });
             }
         }
-        if (m.tool_point(&d.theta_a) - m.tool_point(&d.theta_b)).norm() < 1e-9 {
-            return Err(IdentifyError::ZeroDistance { index });
-        }
     }
-    Ok(())
+    let informative: Vec<bool> = data
+        .iter()
+        .map(|d| (m.tool_point(&d.theta_a) - m.tool_point(&d.theta_b)).norm() >= ZERO_DISTANCE)
+        .collect();
+    if !informative.iter().any(|&x| x) {
+        return Err(IdentifyError::ZeroDistance { index: 0 });
+    }
+    Ok(informative)
 }
+
+/// Relative gain `Σ gⱼ²/(sⱼ² + μ)` of a full Gauss–Newton step below which the estimate is a
+/// minimum (first-order optimality in the kept span).
+pub const GAIN_TOLERANCE: f64 = 1e-12;
+
+/// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.
+pub const ZERO_DISTANCE: f64 = 1e-6;
 
 /// `(sin θ, cos θ)` of both configurations of every measurement, computed once: measurement `r`
 /// uses `sc[2 r n .. (2 r + 1) n]` (a) and `sc[(2 r + 1) n .. (2 r + 2) n]` (b).
@@ -181,6 +204,7 @@ fn cache_sin_cos(data: &[Measurement], n: usize) -> Vec<(f64, f64)> {
 }
 
 fn residuals(robot: &Robot, data: &[Measurement], sc: &[(f64, f64)], out: &mut [f64]) {
+    // (frames do not change the distances: the plain model is exact here)
     let m = DistanceModel::new(robot);
     let n = robot.dof();
     for (r, (o, d)) in out.iter_mut().zip(data).enumerate() {
@@ -189,7 +213,9 @@ fn residuals(robot: &Robot, data: &[Measurement], sc: &[(f64, f64)], out: &mut [
     }
 }
 
-fn stats(iteration: usize, r: &[f64], step_norm: f64, lambda: f64) -> IterationStats {
+/// Statistics over the measurements that are fitted (`used`).
+fn stats(iteration: usize, r: &[f64], used: &[bool], step_norm: f64, lambda: f64) -> IterationStats {
+    let r: Vec<f64> = r.iter().zip(used).filter(|(_, &u)| u).map(|(x, _)| *x).collect();
     let n = r.len() as f64;
     let max = r.iter().fold(0.0f64, |s, x| s.max(x.abs()));
     let mean = r.iter().map(|x| x.abs()).sum::<f64>() / n;
@@ -222,21 +248,26 @@ fn objective(r: &[f64], bw: &[f64], huber: Option<f64>, row_scale: Option<&mut [
     f
 }
 
-/// Jacobian rows scaled by `row_scale`, columns by `col_scale`.
+/// Jacobian rows scaled by `row_scale`, columns by `col_scale`, in the frames that follow
+/// `reference`.
 fn weighted_jacobian(
     robot: &Robot,
+    reference: &[AxisFrame],
     sc: &[(f64, f64)],
     col_scale: &[f64],
     row_scale: &[f64],
     row: &mut Vec<f64>,
 ) -> DMatrix<f64> {
-    let mut dm = DistanceModel::new(robot);
+    let mut dm = DistanceModel::new_in(robot, Some(reference));
     let n = robot.dof();
     let p = dm.n_params();
     let m = row_scale.len();
     row.resize(p, 0.0);
     let mut jac = DMatrix::zeros(m, p);
     for (r, &w) in row_scale.iter().enumerate() {
+        if w == 0.0 {
+            continue;
+        }
         let base = 2 * r * n;
         dm.distance_and_row_sc(&sc[base..base + n], &sc[base + n..base + 2 * n], row);
         for c in 0..p {
@@ -246,85 +277,142 @@ fn weighted_jacobian(
     jac
 }
 
+/// Deviation of `robot` from `nominal` (natural units: mm, rad), in the nominal's frames: per
+/// joint the [`model::axis_offset`] of its axis, then the marker displacement.
+pub fn deviation(nominal: &Robot, robot: &Robot) -> Vec<f64> {
+    let mut out = Vec::with_capacity(model::n_params(nominal));
+    for (n, j) in nominal.joints.iter().zip(&robot.joints) {
+        out.extend(model::axis_offset(&AxisFrame::of(n), j));
+    }
+    out.extend((robot.tool - nominal.tool).iter());
+    out
+}
+
+/// `μ ‖x‖²` of the Tikhonov term, `x` the scaled deviation from the nominal.
+fn penalty(nominal: &Robot, robot: &Robot, scales: &[f64], ridge: f64) -> (f64, DVector<f64>) {
+    let x = DVector::from_iterator(
+        scales.len(),
+        deviation(nominal, robot).iter().zip(scales).map(|(d, s)| d / s),
+    );
+    (ridge * x.norm_squared(), x)
+}
+
 /// Identify the robot's joint screws and marker point from measured distances, starting at
-/// `nominal`. The rank (number of identifiable combinations) is fixed at the first iteration from
-/// the Jacobian at the nominal ([`crate::identifiability::rank_threshold`]); every step lies in
-/// the span of the `rank` leading right singular vectors (minimum norm: nothing moves along the
-/// null directions, so they keep their nominal values).
+/// `nominal`. At every iteration the spectrum of the Jacobian is evaluated at the current
+/// estimate and the rank (number of identifiable combinations) re-chosen by
+/// [`crate::identifiability::rank_threshold`] (or `fixed_rank`): a robot whose axes are parallel
+/// at the nominal is never exactly parallel, and the directions that become determined away
+/// from the special geometry are estimated. Every step lies in the span of the `rank` leading
+/// right singular vectors (nothing moves along the null directions), damped toward the nominal
+/// by `ridge`. Parameters, σ and null directions are in the nominal's frames
+/// ([`AxisFrame::aligned`]). Pairs with zero nominal distance (repeated poses) are not fitted.
 pub fn identify(
     nominal: &Robot,
     data: &[Measurement],
     opts: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
-    validate(nominal, data)?;
+    identify_from(nominal, nominal, data, opts)
+}
+
+/// [`identify`] starting the iteration at `start` (a robot of the same joints, e.g. the
+/// solution of a neighbouring problem) instead of at the nominal; the parametrization, the
+/// Tikhonov term and the reported values stay relative to `nominal`.
+pub fn identify_from(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Measurement],
+    opts: &IdentifyOptions,
+) -> Result<Identification, IdentifyError> {
+    let informative = validate(nominal, data)?;
     let m = data.len();
     let p = model::n_params(nominal);
     let scales = model::column_scales(nominal);
+    let reference: Vec<AxisFrame> = nominal.joints.iter().map(AxisFrame::of).collect();
+    let ridge = opts.ridge.max(0.0);
     let base_w: Vec<f64> = data
         .iter()
-        .map(|d| d.sigma.map_or(1.0, |s| 1.0 / s))
+        .zip(&informative)
+        .map(|(d, &i)| if i { d.sigma.map_or(1.0, |s| 1.0 / s) } else { 0.0 })
         .collect();
     let mut row_scale = vec![1.0; m];
     let mut row_buf = Vec::with_capacity(p);
-    let sc = cache_sin_cos(data, nominal.dof());
+    let sin_cos = cache_sin_cos(data, nominal.dof());
 
-    let mut current = nominal.clone();
+    let mut current = start.clone();
     let mut r = vec![0.0; m];
-    residuals(&current, data, &sc, &mut r);
-    let mut iterations = vec![stats(0, &r, 0.0, 0.0)];
-    let mut rank: Option<usize> = opts.fixed_rank.map(|k| k.min(p));
-    let mut threshold = 0.0;
+    residuals(&current, data, &sin_cos, &mut r);
+    let mut iterations = vec![stats(0, &r, &informative, 0.0, 0.0)];
     let mut lambda = opts.initial_lambda;
     let mut converged = false;
-    let mut cand_r = vec![0.0; m];
+    let mut candidate_r = vec![0.0; m];
     let mut prev_v: Option<DMatrix<f64>> = None;
 
     for it in 1..=opts.max_iterations {
-        let f0 = objective(&r, &base_w, opts.huber, Some(&mut row_scale));
+        let (pen0, x) = penalty(nominal, &current, &scales, ridge);
+        let f0 = objective(&r, &base_w, opts.huber, Some(&mut row_scale)) + pen0;
         if !f0.is_finite() {
             return Err(IdentifyError::Diverged);
         }
-        let jac = weighted_jacobian(&current, &sc, &scales, &row_scale, &mut row_buf);
+        let jac = weighted_jacobian(
+            &current,
+            &reference,
+            &sin_cos,
+            &scales,
+            &row_scale,
+            &mut row_buf,
+        );
         // SVD at the current estimate, warm-started from the previous iteration's V
         let spec = Spectrum::new_warm(jac, prev_v.as_ref());
-        if threshold == 0.0 {
-            let (k, tau) = spec.rank();
-            threshold = tau;
-            rank.get_or_insert(k);
-        }
-        let k = rank.unwrap();
-        let rw = DVector::from_iterator(m, r.iter().zip(&row_scale).map(|(a, b)| a * b));
-        let c = spec.left_coordinates(&rw);
+        let k_rule = spec.rank().0;
+        let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
+        let weighted_r = DVector::from_iterator(m, r.iter().zip(&row_scale).map(|(a, b)| a * b));
+        let c = spec.left_coordinates(&weighted_r);
+        // gradient of the objective along each kept direction (the Tikhonov term pulls toward 0)
+        let g: Vec<f64> = (0..k)
+            .map(|j| spec.sigma[j] * c[j] - ridge * spec.v.column(j).dot(&x))
+            .collect();
         let s1sq = spec.sigma[0] * spec.sigma[0];
+        // what a full Gauss–Newton step would gain: ~0 at a minimum (Jᵀr ⟂ the kept span)
+        let gain: f64 = (0..k)
+            .map(|j| g[j] * g[j] / (spec.sigma[j] * spec.sigma[j] + ridge).max(1e-300))
+            .sum();
+        // first-order optimality: the best step along the kept span gains nothing
+        if gain <= GAIN_TOLERANCE * f0.max(1e-300) {
+            converged = true;
+            break;
+        }
         let mut accepted = None;
         for _ in 0..16 {
             // minimum-norm LM step in the span of the k leading right singular vectors
             let mut step = DVector::zeros(p);
-            for j in 0..k {
+            for (j, gj) in g.iter().enumerate() {
                 let s = spec.sigma[j];
-                step.axpy(s / (s * s + lambda * s1sq) * c[j], &spec.v.column(j), 1.0);
+                step.axpy(gj / (s * s + ridge + lambda * s1sq), &spec.v.column(j), 1.0);
             }
             let natural: Vec<f64> = step.iter().zip(&scales).map(|(x, s)| x * s).collect();
-            let cand = model::perturb(&current, &natural);
-            residuals(&cand, data, &sc, &mut cand_r);
-            let f1 = objective(&cand_r, &base_w, opts.huber, None);
+            let candidate = model::perturb_in(&current, &natural, Some(&reference));
+            residuals(&candidate, data, &sin_cos, &mut candidate_r);
+            let f1 = objective(&candidate_r, &base_w, opts.huber, None)
+                + penalty(nominal, &candidate, &scales, ridge).0;
             if f1.is_finite() && f1 <= f0 {
-                accepted = Some((cand, step.norm(), lambda));
+                accepted = Some((candidate, step.norm(), lambda));
                 lambda = (lambda / 10.0).max(1e-15);
                 break;
             }
             lambda = (lambda * 10.0).max(1e-12);
         }
-        let Some((cand, step_norm, used_lambda)) = accepted else {
-            // no step lowers the objective: we are at its minimum to rounding
-            converged = true;
+        let Some((candidate, step_norm, used_lambda)) = accepted else {
+            // no step lowers the objective: a minimum to rounding only if the gradient says
+            // so (a step that fails for another reason is not convergence)
+            converged = gain <= 1e3 * GAIN_TOLERANCE * f0.max(1e-300);
             break;
         };
-        current = cand;
+        current = candidate;
         prev_v = Some(spec.v);
-        std::mem::swap(&mut r, &mut cand_r);
-        iterations.push(stats(it, &r, step_norm, used_lambda));
-        if step_norm < opts.tolerance {
+        std::mem::swap(&mut r, &mut candidate_r);
+        iterations.push(stats(it, &r, &informative, step_norm, used_lambda));
+        // a short step is convergence only when the damping did not make it short
+        if step_norm < opts.tolerance && used_lambda <= 1e-6 {
             converged = true;
             break;
         }
@@ -332,28 +420,39 @@ pub fn identify(
 
     // final analysis at the solution
     objective(&r, &base_w, opts.huber, Some(&mut row_scale));
-    let jac = weighted_jacobian(&current, &sc, &scales, &row_scale, &mut row_buf);
+    let jac = weighted_jacobian(
+        &current,
+        &reference,
+        &sin_cos,
+        &scales,
+        &row_scale,
+        &mut row_buf,
+    );
     let spec = Spectrum::new_warm(jac, prev_v.as_ref());
-    if threshold == 0.0 {
-        let (k, tau) = spec.rank();
-        threshold = tau;
-        rank.get_or_insert(k);
-    }
-    let k = rank.unwrap();
+    let (k_rule, threshold) = spec.rank();
+    let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
+    let fitted = informative.iter().filter(|&&i| i).count();
     let chi2: f64 = r
         .iter()
         .zip(&row_scale)
         .map(|(a, b)| (a * b) * (a * b))
         .sum();
-    let s2 = if m > k {
-        chi2 / (m - k) as f64
+    let s2 = if fitted > k {
+        chi2 / (fitted - k) as f64
     } else {
         f64::NAN
     };
-    // covariance in scaled coordinates: s² V_k Σ_k⁻² V_kᵀ, then natural units D C D
+    // covariance in scaled coordinates: s² V_k diag(s²/(s² + μ)²) V_kᵀ (the Tikhonov estimate's
+    // sandwich with independent distances), then natural units D C D
     let vk = spec.v.columns(0, k);
-    let inv_s2 = DVector::from_iterator(k, (0..k).map(|j| 1.0 / (spec.sigma[j] * spec.sigma[j])));
-    let mut cov = vk * DMatrix::from_diagonal(&inv_s2) * vk.transpose();
+    let gains = DVector::from_iterator(
+        k,
+        (0..k).map(|j| {
+            let sj = spec.sigma[j] * spec.sigma[j];
+            sj / ((sj + ridge) * (sj + ridge))
+        }),
+    );
+    let mut cov = vk * DMatrix::from_diagonal(&gains) * vk.transpose();
     for a in 0..p {
         for b in 0..p {
             cov[(a, b)] *= s2 * scales[a] * scales[b];
@@ -362,20 +461,11 @@ pub fn identify(
     let var: Vec<f64> = (0..p).map(|q| cov[(q, q)]).collect();
     let null = spec.null_basis(k);
     let names = model::parameter_names(nominal);
-    let nominal_frames: Vec<AxisFrame> = nominal.joints.iter().map(AxisFrame::of).collect();
-    let offsets: Vec<[f64; 4]> = nominal_frames
-        .iter()
-        .zip(&current.joints)
-        .map(|(f, j)| model::axis_offset(f, j))
-        .collect();
+    let values = deviation(nominal, &current);
     let estimates = (0..p)
         .map(|q| {
-            let (joint, kind) = ParamKind::of_index(q, nominal.dof());
-            let value = match (joint, kind) {
-                (Some(i), _) => offsets[i][q % PER_JOINT],
-                (None, ParamKind::Tool(c)) => current.tool[c] - nominal.tool[c],
-                _ => unreachable!(),
-            };
+            let (joint, _) = ParamKind::of_index(q, nominal.dof());
+            let value = values[q];
             let in_null = null.row(q).norm_squared();
             ParameterEstimate {
                 joint,
@@ -386,7 +476,8 @@ pub fn identify(
             }
         })
         .collect();
-    let null_directions = describe_null_space(&current, &null);
+    // the null vectors are in the frames that follow the nominal's
+    let null_directions = describe_null_space_in(&current, &reference, &null);
 
     // export: the identified axis through the point nearest the nominal point
     let mut robot = current.clone();
@@ -408,5 +499,6 @@ pub fn identify(
         converged,
         residuals: r,
         covariance: cov,
+        reference,
     })
 }

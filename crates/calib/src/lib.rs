@@ -4,6 +4,7 @@
 //! All lengths are millimetres and all angles radians; conversions happen in
 //! [`Robot::from_toml_str`] / [`Robot::to_toml_string`]. See `docs/model.md`.
 
+pub mod calibrate;
 pub mod identifiability;
 pub mod identify;
 pub mod linalg;
@@ -15,6 +16,7 @@ pub mod robot;
 pub mod se3;
 pub mod synthetic;
 
+pub use calibrate::{calibrate, Accuracy, CalibrateOptions, Calibration, NoiseModel, ScanCentre};
 pub use identifiability::{analyze, Identifiability};
 pub use identify::{
     identify, predicted_distance, Identification, IdentifyError, IdentifyOptions, IterationStats,

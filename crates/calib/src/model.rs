@@ -154,6 +154,43 @@ impl AxisFrame {
         }
     }
 
+    /// The frame of `joint` whose `ε` follows `reference`'s: `ε` is `reference.ε` made
+    /// perpendicular to the joint's axis, `σ = w × ε`. The parametrization at an identified
+    /// robot then reads in the nominal's basis (a tilted axis never turns `ε` by 90°, as
+    /// [`perpendicular_basis`]'s choice of coordinate axis can).
+    pub fn aligned(joint: &crate::robot::Joint, reference: &AxisFrame) -> AxisFrame {
+        let w = joint.axis;
+        let e = reference.eps - w * w.dot(&reference.eps);
+        if e.norm() < 1e-6 {
+            // the axis turned onto the reference ε (never in practice): the deterministic basis
+            return AxisFrame::of(joint);
+        }
+        let eps = e.normalize();
+        AxisFrame {
+            w,
+            foot: joint.foot_point(),
+            eps,
+            sigma: w.cross(&eps),
+        }
+    }
+
+    /// The frames of every joint of `robot`: [`AxisFrame::aligned`] to `reference` when given
+    /// (one per joint), else [`AxisFrame::of`].
+    pub fn all(robot: &Robot, reference: Option<&[AxisFrame]>) -> Vec<AxisFrame> {
+        match reference {
+            Some(r) => {
+                assert_eq!(r.len(), robot.dof(), "one reference frame per joint");
+                robot
+                    .joints
+                    .iter()
+                    .zip(r)
+                    .map(|(j, f)| AxisFrame::aligned(j, f))
+                    .collect()
+            }
+            None => robot.joints.iter().map(AxisFrame::of).collect(),
+        }
+    }
+
     /// The compensation twist `η = B K` of eq. (9)–(10), `B = [[ε, σ, c×ε, c×σ], [0, 0, ε, σ]]`.
     pub fn eta(&self, k: &[f64]) -> nalgebra::Vector6<f64> {
         let v = self.eps * k[0]
@@ -179,10 +216,16 @@ impl AxisFrame {
 /// The robot with parameters `k` (natural units: mm, rad) applied exactly: joint i's axis is
 /// moved by `exp(η̂ᵢ)`, `ηᵢ = BᵢKᵢ` (eq. 6), the marker point by `K_st`.
 pub fn perturb(robot: &Robot, k: &[f64]) -> Robot {
+    perturb_in(robot, k, None)
+}
+
+/// [`perturb`] with the frames of [`AxisFrame::all`]`(robot, reference)`: the parameters `k` are
+/// read in the basis that follows `reference` (the nominal's, during identification).
+pub fn perturb_in(robot: &Robot, k: &[f64], reference: Option<&[AxisFrame]>) -> Robot {
     assert_eq!(k.len(), n_params(robot));
+    let frames = AxisFrame::all(robot, reference);
     let mut out = robot.clone();
-    for (i, j) in out.joints.iter_mut().enumerate() {
-        let f = AxisFrame::of(j);
+    for (i, (j, f)) in out.joints.iter_mut().zip(&frames).enumerate() {
         let g = se3::exp(&f.eta(&k[PER_JOINT * i..PER_JOINT * i + PER_JOINT]));
         let moved = j.moved_by(&g);
         j.axis = moved.axis;
@@ -226,8 +269,16 @@ pub fn column_scales(robot: &Robot) -> Vec<f64> {
 /// along x, y, z, and rotations about the x, y, z axes through the marker at home. Distances
 /// cannot see any of them.
 pub fn rigid_motion_directions(robot: &Robot) -> [DVector<f64>; 6] {
+    rigid_motion_directions_in(robot, None)
+}
+
+/// [`rigid_motion_directions`] in the frames of [`AxisFrame::all`]`(robot, reference)`.
+pub fn rigid_motion_directions_in(
+    robot: &Robot,
+    reference: Option<&[AxisFrame]>,
+) -> [DVector<f64>; 6] {
     let p = robot.tool;
-    let frames: Vec<AxisFrame> = robot.joints.iter().map(AxisFrame::of).collect();
+    let frames = AxisFrame::all(robot, reference);
     let one = |v: Vector3<f64>, w: Vector3<f64>| {
         let mut k = DVector::zeros(n_params(robot));
         for (i, f) in frames.iter().enumerate() {
@@ -336,9 +387,15 @@ pub struct DistanceModel {
 
 impl DistanceModel {
     pub fn new(robot: &Robot) -> DistanceModel {
+        DistanceModel::new_in(robot, None)
+    }
+
+    /// The model with the frames of [`AxisFrame::all`]`(robot, reference)` (the Jacobian of
+    /// [`perturb_in`] with the same `reference`).
+    pub fn new_in(robot: &Robot, reference: Option<&[AxisFrame]>) -> DistanceModel {
         let n = robot.dof();
         DistanceModel {
-            frames: robot.joints.iter().map(AxisFrame::of).collect(),
+            frames: AxisFrame::all(robot, reference),
             tool: robot.tool,
             ys_a: vec![Vector3::zeros(); n + 1],
             ys_b: vec![Vector3::zeros(); n + 1],

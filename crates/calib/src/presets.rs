@@ -95,3 +95,36 @@ mod tests {
         assert_eq!(back.joints.len(), 5);
     }
 }
+
+/// A UR10-like 6R arm in the product-of-exponentials form of Lynch & Park, *Modern Robotics*
+/// (example 4.5, with UR10 lengths): shoulder height H1 = 127.3, upper arm L1 = 612, forearm
+/// L2 = 572.3, wrist offsets W1 = 163.9, W2 = 92.2, H2 = 115.7 (mm). Axes 2, 3, 4 and 6 are
+/// parallel at home, as on every UR arm (and axes 2–3 on most industrial arms): the special
+/// geometry where the rank at the nominal is lower than at any real robot. The marker sits 50 mm
+/// beyond the flange along its axis. Limits ±180°.
+pub fn ur_like() -> Robot {
+    let (h1, l1, l2, w1, w2, h2) = (127.3, 612.0, 572.3, 163.9, 92.2, 115.7);
+    let deg = std::f64::consts::PI / 180.0;
+    let rows: [(&str, [f64; 3], [f64; 3]); 6] = [
+        ("shoulder_pan", [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]),
+        ("shoulder_lift", [0.0, 1.0, 0.0], [0.0, 0.0, h1]),
+        ("elbow", [0.0, 1.0, 0.0], [l1, 0.0, h1]),
+        ("wrist_1", [0.0, 1.0, 0.0], [l1 + l2, 0.0, h1]),
+        ("wrist_2", [0.0, 0.0, -1.0], [l1 + l2, w1, 0.0]),
+        ("wrist_3", [0.0, 1.0, 0.0], [l1 + l2, 0.0, h1 - h2]),
+    ];
+    Robot {
+        name: "UR10-like arm".to_string(),
+        joints: rows
+            .iter()
+            .map(|(name, w, q)| Joint {
+                name: name.to_string(),
+                kind: JointKind::Revolute,
+                axis: Vector3::from(*w),
+                point: Vector3::from(*q),
+                limits: Some((-180.0 * deg, 180.0 * deg)),
+            })
+            .collect(),
+        tool: Vector3::new(l1 + l2, w1 + w2 + 50.0, h1 - h2),
+    }
+}

@@ -479,7 +479,15 @@ fn bad_measurements_are_rejected() {
     )
     .unwrap_err();
     assert_eq!(e, IdentifyError::ZeroDistance { index: 0 });
-    assert!(e.to_string().starts_with("measurement 0:"));
+    assert!(e.to_string().starts_with("every measurement"), "{e}");
+    // beside informative data a repeated pose is not an error: it is not fitted
+    let repeat = Measurement {
+        theta_b: vec![0.0; 5],
+        distance: 0.02,
+        ..ok.clone()
+    };
+    let id = identify(&r, &[ok.clone(), repeat], &opts).unwrap();
+    assert_eq!(id.residuals.len(), 2);
 }
 
 /// The covariance predicts the scatter of held-out predictions over repeated noisy experiments
@@ -508,7 +516,7 @@ fn covariance_predicts_monte_carlo_scatter() {
             .collect();
         let id = identify(&nominal, &data, &IdentifyOptions::default()).unwrap();
         predictions.push(predicted_distance(&id.robot, &probe.0, &probe.1));
-        let mut dm = calib::model::DistanceModel::new(&id.robot);
+        let mut dm = calib::model::DistanceModel::new_in(&id.robot, Some(&id.reference));
         let mut g = vec![0.0; 19];
         dm.distance_and_row(&probe.0, &probe.1, &mut g);
         let g = DVector::from_vec(g);

@@ -1,0 +1,663 @@
+//! Calibration from measured marker centres, with honest accuracy:
+//!
+//! - the final model is fitted on every scan given;
+//! - its accuracy comes from k-fold cross-validation grouped by scan: a fold's scans are left
+//!   out of the fit entirely (pairs joining a left-out scan to a kept one are neither fitted nor
+//!   scored) and the fitted model is scored on every pair of left-out scans;
+//! - how much of the model to estimate (the Tikhonov strength toward the nominal, eq. (21) with a
+//!   prior) is chosen by that cross-validation, and the nominal is one of the candidates: when no
+//!   candidate beats it on left-out scans, `improved` is false and the nominal is the result;
+//! - the noise model is estimated from the residuals: each scan's centre is off by its own
+//!   measurement covariance plus an isotropic positioning error of variance `s²` (joint
+//!   repeatability, unmodelled errors), `s²` found by the moment (MINQUE-type) estimator with the
+//!   exact degrees-of-freedom correction of the fit; it sets the weights, the parameter
+//!   covariance (sandwich form, with the correlation of distances that share a scan), and the
+//!   predicted accuracy;
+//! - repeated poses (pairs with zero nominal distance) are not fitted; they give the ISO 9283
+//!   positional repeatability `RP = l̄ + 3 S_l`.
+//!
+//! See `docs/model.md` ("Accuracy, model choice and noise").
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use serde::Serialize;
+
+use crate::identify::{
+    deviation, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
+    ZERO_DISTANCE,
+};
+use crate::model::{self, DistanceModel};
+use crate::robot::Robot;
+
+/// One scan: the commanded joint angles and the measured marker centre.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScanCentre {
+    /// joint angles, rad
+    pub theta: Vec<f64>,
+    /// marker centre in the instrument frame, mm
+    pub centre: Vector3<f64>,
+    /// covariance of the centre measurement, mm² (zeros: unknown, the noise model estimates it)
+    pub covariance: Matrix3<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct CalibrateOptions {
+    /// iteration options of each fit (`ridge` is set by the model choice)
+    pub identify: IdentifyOptions,
+    /// number of cross-validation folds (at most the number of scans; at least 2)
+    pub folds: usize,
+    /// a priori positioning noise per coordinate (mm), e.g. from the joint repeatability: the
+    /// start of the noise estimate, and its value when the data have too few degrees of freedom
+    pub positioning_prior: Option<f64>,
+    /// Tikhonov candidates `τ` (mm, scaled coordinates; `f64::INFINITY` = no Tikhonov term):
+    /// the prior spread of each parameter around its nominal value
+    pub tau_grid: Vec<f64>,
+}
+
+impl Default for CalibrateOptions {
+    fn default() -> Self {
+        CalibrateOptions {
+            identify: IdentifyOptions::default(),
+            folds: 5,
+            positioning_prior: None,
+            tau_grid: DEFAULT_TAU_GRID.to_vec(),
+        }
+    }
+}
+
+/// Tikhonov candidates (mm): half-decades from 10 µm to 10 mm, and none.
+pub const DEFAULT_TAU_GRID: [f64; 8] = [0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, f64::INFINITY];
+
+/// Fewest degrees of freedom for the noise estimate to stand on its own (else the prior is used
+/// when there is one).
+pub const MIN_NOISE_DOF: f64 = 5.0;
+
+/// Cross-validated accuracy (the `accuracy` object of identification.json).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Accuracy {
+    /// distance RMS (mm) of the nominal on pairs of left-out scans
+    pub nominal_rms: f64,
+    /// distance RMS (mm) of the model chosen, fitted without them, on the same pairs
+    pub calibrated_rms: f64,
+    /// what the noise model predicts for `calibrated_rms`
+    pub predicted_rms: f64,
+    pub folds: usize,
+    /// left-out pairs scored over all folds
+    pub pairs: usize,
+    /// the chosen model beats the nominal on left-out scans
+    pub improved: bool,
+}
+
+/// The noise model estimated from the data.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NoiseModel {
+    /// positioning error per coordinate of each scan's marker (mm): joint repeatability and
+    /// everything the model does not describe
+    pub positioning_sigma: f64,
+    /// RMS over scans of the centre measurement σ per coordinate (mm), from the centre fits
+    pub measurement_sigma: f64,
+    /// effective degrees of freedom of the estimate (0: not estimated)
+    pub dof: f64,
+    /// `residuals` or `prior` (too few degrees of freedom)
+    pub source: String,
+    /// the prior given, mm per coordinate
+    pub prior: Option<f64>,
+}
+
+/// One candidate of the model choice.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Candidate {
+    /// Tikhonov τ (mm); `None` = no Tikhonov term
+    pub tau: Option<f64>,
+    /// cross-validated distance RMS (mm)
+    pub cv_rms: f64,
+}
+
+/// A repeated pose (ISO 9283 positional repeatability).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RepeatGroup {
+    /// indices of the scans at this pose
+    pub scans: Vec<usize>,
+    /// mean distance of the centres from their barycentre, mm
+    pub mean_l: f64,
+    /// standard deviation of those distances, mm
+    pub s_l: f64,
+    /// `RP = l̄ + 3 S_l`, mm
+    pub rp: f64,
+}
+
+/// An identifiable combination of parameters: a right singular vector of the final weighted
+/// Jacobian (scaled coordinates, mm), its value and σ.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Combination {
+    pub singular_value: f64,
+    /// `vᵀ x`, x the scaled deviation from the nominal, mm
+    pub value: f64,
+    pub std: f64,
+    /// the largest components: (parameter name, weight)
+    pub terms: Vec<(String, f64)>,
+    /// the unit vector itself (scaled coordinates, order of [`model::parameter_names`])
+    #[serde(skip)]
+    pub vector: Vec<f64>,
+}
+
+/// One left-out pair of the cross-validation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HeldOutPair {
+    pub a: usize,
+    pub b: usize,
+    pub fold: usize,
+    /// measured − nominal, mm
+    pub nominal_residual: f64,
+    /// measured − predicted by the chosen model fitted without the fold, mm
+    pub calibrated_residual: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Calibration {
+    /// the fit of the chosen model on every scan (covariance: the sandwich of the noise model)
+    pub identification: Identification,
+    /// the result: `identification.robot` when `improved`, else the nominal
+    pub robot: Robot,
+    pub accuracy: Accuracy,
+    pub noise: NoiseModel,
+    /// the chosen Tikhonov τ (mm; `None`: none)
+    pub tau: Option<f64>,
+    pub candidates: Vec<Candidate>,
+    /// fold of each scan
+    pub fold_of: Vec<usize>,
+    pub held_out: Vec<HeldOutPair>,
+    pub repeats: Vec<RepeatGroup>,
+    pub combinations: Vec<Combination>,
+    /// σ (mm) of each fitted pair's distance under the noise model, in the order of `pairs`
+    pub pair_sigma: Vec<f64>,
+    /// the fitted pairs (repeats removed)
+    pub pairs: Vec<(usize, usize)>,
+}
+
+/// Scans whose joint values are the same pose: equal within 1e-9 rad after wrapping to (−π, π].
+pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
+    let wrap = |t: f64| {
+        let w = t.rem_euclid(std::f64::consts::TAU);
+        if w > std::f64::consts::PI {
+            w - std::f64::consts::TAU
+        } else {
+            w
+        }
+    };
+    let same = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .all(|(x, y)| (wrap(x - y)).abs() < 1e-9)
+    };
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for (i, s) in scans.iter().enumerate() {
+        match groups.iter_mut().find(|g| same(&scans[g[0]].theta, &s.theta)) {
+            Some(g) => g.push(i),
+            None => groups.push(vec![i]),
+        }
+    }
+    groups.retain(|g| g.len() > 1);
+    groups
+}
+
+fn repeatability(scans: &[ScanCentre], group: &[usize]) -> RepeatGroup {
+    let n = group.len() as f64;
+    let bary = group.iter().map(|&i| scans[i].centre).sum::<Vector3<f64>>() / n;
+    let l: Vec<f64> = group.iter().map(|&i| (scans[i].centre - bary).norm()).collect();
+    let mean_l = l.iter().sum::<f64>() / n;
+    let s_l = (l.iter().map(|x| (x - mean_l).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    RepeatGroup {
+        scans: group.to_vec(),
+        mean_l,
+        s_l,
+        rp: mean_l + 3.0 * s_l,
+    }
+}
+
+/// Variance (mm²) of the measured distance of pair (a, b) under the noise model.
+fn pair_variance(scans: &[ScanCentre], a: usize, b: usize, s2: f64) -> f64 {
+    let d = scans[b].centre - scans[a].centre;
+    let u = d / d.norm().max(1e-300);
+    let c = scans[a].covariance + scans[b].covariance;
+    (u.transpose() * c * u)[(0, 0)].max(0.0) + 2.0 * s2
+}
+
+fn measurements(
+    scans: &[ScanCentre],
+    pairs: &[(usize, usize)],
+    s2: f64,
+    floor: f64,
+) -> Vec<Measurement> {
+    pairs
+        .iter()
+        .map(|&(a, b)| Measurement {
+            theta_a: scans[a].theta.clone(),
+            theta_b: scans[b].theta.clone(),
+            distance: (scans[b].centre - scans[a].centre).norm(),
+            sigma: Some(pair_variance(scans, a, b, s2).max(floor).sqrt()),
+        })
+        .collect()
+}
+
+/// What the noise model needs of a fit: `H = P Jᵀ W^½ A` (p × 3n, scaled coordinates), so that
+/// the parameter error is `H e` for scan errors `e`, and the diagonal 3×3 blocks of `GᵀG`,
+/// `G = (I − J_w P J_wᵀ) W^½ A` (the weighted residual of scan errors).
+struct Sensitivity {
+    h: DMatrix<f64>,
+    /// `GᵀG` (3n × 3n)
+    gtg: DMatrix<f64>,
+    /// Σ weighted squared residuals
+    chi2: f64,
+    /// the scaled, weighted Jacobian's right singular vectors and values (rank kept)
+    v: DMatrix<f64>,
+    sigma: Vec<f64>,
+}
+
+fn sensitivity(
+    nominal: &Robot,
+    fit: &Identification,
+    scans: &[ScanCentre],
+    pairs: &[(usize, usize)],
+    data: &[Measurement],
+    ridge: f64,
+) -> Sensitivity {
+    let scales = model::column_scales(nominal);
+    let p = scales.len();
+    let n = scans.len();
+    let mut dm = DistanceModel::new_in(&fit.robot, Some(&fit.reference));
+    let mut row = vec![0.0; p];
+    let m = pairs.len();
+    let mut jw = DMatrix::<f64>::zeros(m, p);
+    // K = J_wᵀ W^½ A, accumulated row by row (A has ±uᵀ at the pair's two scans)
+    let mut k = DMatrix::<f64>::zeros(p, 3 * n);
+    let mut gtg = DMatrix::<f64>::zeros(3 * n, 3 * n); // starts as BᵀB
+    let mut chi2 = 0.0;
+    for (r, (&(a, b), d)) in pairs.iter().zip(data).enumerate() {
+        let w = 1.0 / d.sigma.expect("calibrate sets σ");
+        let dist = dm.distance_and_row(&d.theta_a, &d.theta_b, &mut row);
+        chi2 += ((d.distance - dist) * w).powi(2);
+        let u = (scans[b].centre - scans[a].centre) / (scans[b].centre - scans[a].centre).norm();
+        let uu = u * u.transpose() * (w * w);
+        for x in 0..3 {
+            for y in 0..3 {
+                gtg[(3 * a + x, 3 * a + y)] += uu[(x, y)];
+                gtg[(3 * b + x, 3 * b + y)] += uu[(x, y)];
+                gtg[(3 * a + x, 3 * b + y)] -= uu[(x, y)];
+                gtg[(3 * b + x, 3 * a + y)] -= uu[(x, y)];
+            }
+        }
+        for c in 0..p {
+            let g = row[c] * scales[c] * w;
+            jw[(r, c)] = g;
+            for q in 0..3 {
+                k[(c, 3 * b + q)] += g * w * u[q];
+                k[(c, 3 * a + q)] -= g * w * u[q];
+            }
+        }
+    }
+    let spec = crate::identifiability::Spectrum::new(jw);
+    let rank = fit.rank.min(p);
+    let vk = spec.v.columns(0, rank).into_owned();
+    let s: Vec<f64> = (0..rank).map(|j| spec.sigma[j]).collect();
+    // P = V_k (S² + μ)⁻¹ V_kᵀ, S_J = J_wᵀ J_w = V S² Vᵀ
+    let pinv = DMatrix::from_diagonal(&DVector::from_iterator(
+        rank,
+        s.iter().map(|x| 1.0 / (x * x + ridge)),
+    ));
+    let vtk = vk.transpose() * &k; // rank × 3n
+    let h = &vk * (&pinv * &vtk);
+    // GᵀG = BᵀB − KᵀH − HᵀK + Hᵀ S_J H; in the V_k basis KᵀH = (V_kᵀK)ᵀ P (V_kᵀK) and
+    // Hᵀ S_J H = (V_kᵀK)ᵀ P S² P (V_kᵀK)
+    let s2d = DVector::from_iterator(rank, s.iter().map(|x| x * x));
+    let hv = &pinv * &vtk; // coordinates of H in V_k
+    let cross = vtk.transpose() * &hv;
+    let quad = hv.transpose() * DMatrix::from_diagonal(&s2d) * &hv;
+    gtg -= &cross + cross.transpose();
+    gtg += quad;
+    Sensitivity {
+        h,
+        gtg,
+        chi2,
+        v: vk,
+        sigma: s,
+    }
+}
+
+/// Moment estimate of the positioning variance `s²` (mm²): the weighted residuals are
+/// `G e` for scan errors `e`, so `E[χ²] = Σᵢ tr(Σᵢ (GᵀG)ᵢᵢ) + s² tr(GᵀG)` whatever the weights;
+/// also returns the effective degrees of freedom `tr(GᵀG)² / ‖GᵀG‖²_F` (the count of residual
+/// directions when the weights are right).
+fn estimate_s2(sens: &Sensitivity, scans: &[ScanCentre]) -> (f64, f64) {
+    let mut t_m = 0.0;
+    for (i, s) in scans.iter().enumerate() {
+        let b = sens.gtg.fixed_view::<3, 3>(3 * i, 3 * i);
+        t_m += (s.covariance * b).trace();
+    }
+    let t_p = sens.gtg.trace();
+    let f2 = sens.gtg.norm_squared();
+    let dof = if f2 > 0.0 { t_p * t_p / f2 } else { 0.0 };
+    ((sens.chi2 - t_m) / t_p.max(1e-300), dof)
+}
+
+/// Parameter covariance (scaled coordinates): `H Σ_e Hᵀ`, Σ_e block-diagonal `Σᵢ + s² I`.
+fn sandwich(sens: &Sensitivity, scans: &[ScanCentre], s2: f64) -> DMatrix<f64> {
+    let p = sens.h.nrows();
+    let mut c = DMatrix::<f64>::zeros(p, p);
+    for (i, s) in scans.iter().enumerate() {
+        let hb = sens.h.columns(3 * i, 3);
+        let e = s.covariance + Matrix3::identity() * s2;
+        let em = DMatrix::from_fn(3, 3, |x, y| e[(x, y)]);
+        c += &hb * em * hb.transpose();
+    }
+    c
+}
+
+fn ridge_of(tau: f64) -> f64 {
+    if tau.is_finite() {
+        1.0 / (tau * tau)
+    } else {
+        0.0
+    }
+}
+
+/// The candidate chosen from the left-out squared errors `sq[t]` of each candidate `t`: the one
+/// with the least Tikhonov shrinkage whose cross-validated mean square is within one standard
+/// error (of its paired difference with the best) of the best. A flat curve (more shrinkage
+/// gains nothing the data can tell) keeps the model the data determine; shrinkage is taken when
+/// the left-out scans show it helps.
+fn choose(taus: &[f64], sq: &[Vec<f64>]) -> usize {
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let best = (0..taus.len())
+        .min_by(|&a, &b| mean(&sq[a]).total_cmp(&mean(&sq[b])))
+        .expect("at least one candidate");
+    let n = sq[best].len();
+    if n < 2 {
+        return best;
+    }
+    let within = |t: usize| {
+        let d: Vec<f64> = sq[t].iter().zip(&sq[best]).map(|(x, y)| x - y).collect();
+        let m = mean(&d);
+        let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
+        m <= (var / n as f64).sqrt()
+    };
+    (0..taus.len())
+        .filter(|&t| within(t))
+        .max_by(|&a, &b| taus[a].total_cmp(&taus[b]))
+        .unwrap_or(best)
+}
+
+/// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
+/// `scans`; pairs of a repeated pose are set aside), with cross-validated model choice and
+/// accuracy. The folds are `scan index mod folds`: give the scans in a stable order.
+pub fn calibrate(
+    nominal: &Robot,
+    scans: &[ScanCentre],
+    fit_pairs: &[(usize, usize)],
+    opts: &CalibrateOptions,
+) -> Result<Calibration, IdentifyError> {
+    let n = scans.len();
+    let dm = DistanceModel::new(nominal);
+    let points: Vec<Vector3<f64>> = scans.iter().map(|s| dm.tool_point(&s.theta)).collect();
+    let informative = |a: usize, b: usize| (points[a] - points[b]).norm() >= ZERO_DISTANCE;
+    let pairs: Vec<(usize, usize)> = fit_pairs
+        .iter()
+        .copied()
+        .filter(|&(a, b)| informative(a, b))
+        .collect();
+    if pairs.is_empty() {
+        return Err(IdentifyError::NoData);
+    }
+    let repeats: Vec<RepeatGroup> = repeat_groups(scans)
+        .iter()
+        .map(|g| repeatability(scans, g))
+        .collect();
+    let measurement_sigma = (scans.iter().map(|s| s.covariance.trace() / 3.0).sum::<f64>()
+        / n.max(1) as f64)
+        .max(0.0)
+        .sqrt();
+    let scale = model::characteristic_length(nominal);
+    // a variance floor far below any real noise, so that exact data still have finite weights
+    let floor = (1e-9 * scale).powi(2);
+    let p = model::n_params(nominal);
+    let names = model::parameter_names(nominal);
+    let scales = model::column_scales(nominal);
+
+    // ---- the noise model, at the most flexible model (no Tikhonov term) on all pairs ----
+    let prior_s2 = opts.positioning_prior.map(|x| x * x);
+    let mut s2 = prior_s2.unwrap_or(0.0);
+    let mut fit_opts = opts.identify.clone();
+    fit_opts.ridge = 0.0;
+    let mut start = nominal.clone();
+    let mut dof = 0.0;
+    let mut source = "prior".to_string();
+    for _ in 0..4 {
+        let data = measurements(scans, &pairs, s2, floor);
+        let fit = identify_from(nominal, &start, &data, &fit_opts)?;
+        let sens = sensitivity(nominal, &fit, scans, &pairs, &data, 0.0);
+        let (estimate, d) = estimate_s2(&sens, scans);
+        dof = d;
+        start = fit.robot;
+        if let (true, Some(prior)) = (dof < MIN_NOISE_DOF, prior_s2) {
+            s2 = prior;
+            source = "prior".into();
+            break;
+        }
+        source = "residuals".into();
+        let new_s2 = estimate.max(0.0);
+        let done = (new_s2 - s2).abs() <= 1e-3 * new_s2.max(floor);
+        s2 = new_s2;
+        if done {
+            break;
+        }
+    }
+    let weights_s2 = s2;
+
+    // ---- cross-validation, grouped by scan ----
+    let folds = opts.folds.clamp(2, n.max(2)).min(n);
+    let fold_of: Vec<usize> = (0..n).map(|i| i % folds).collect();
+    let taus: Vec<f64> = {
+        let mut t = opts.tau_grid.clone();
+        if t.is_empty() {
+            t.push(f64::INFINITY);
+        }
+        t
+    };
+    // squared errors of every left-out pair, per candidate (same pair order for all)
+    let mut sq: Vec<Vec<f64>> = vec![Vec::new(); taus.len()];
+    let mut sq_nominal: Vec<f64> = Vec::new();
+    let mut scored = 0usize;
+    // per fold: the held-out pairs and each candidate's robot
+    let mut fold_fits: Vec<Vec<Option<Robot>>> = Vec::with_capacity(folds);
+    let mut fold_tests: Vec<Vec<(usize, usize)>> = Vec::with_capacity(folds);
+    for f in 0..folds {
+        let kept = |i: usize| fold_of[i] != f;
+        let train: Vec<(usize, usize)> = pairs
+            .iter()
+            .copied()
+            .filter(|&(a, b)| kept(a) && kept(b))
+            .collect();
+        let left: Vec<usize> = (0..n).filter(|&i| !kept(i)).collect();
+        let mut test = Vec::new();
+        for (x, &a) in left.iter().enumerate() {
+            for &b in &left[x + 1..] {
+                if informative(a, b) {
+                    test.push((a, b));
+                }
+            }
+        }
+        let measured: Vec<f64> = test
+            .iter()
+            .map(|&(a, b)| (scans[b].centre - scans[a].centre).norm())
+            .collect();
+        for (&(a, b), d) in test.iter().zip(&measured) {
+            sq_nominal.push((d - (points[b] - points[a]).norm()).powi(2));
+        }
+        scored += test.len();
+        let data = measurements(scans, &train, weights_s2, floor);
+        let mut robots = vec![None; taus.len()];
+        let mut start = nominal.clone();
+        for (t, &tau) in taus.iter().enumerate() {
+            if train.is_empty() {
+                break;
+            }
+            let mut o = opts.identify.clone();
+            o.ridge = ridge_of(tau);
+            let Ok(fit) = identify_from(nominal, &start, &data, &o) else {
+                continue;
+            };
+            for (&(a, b), d) in test.iter().zip(&measured) {
+                let pred = (fit.robot.tool_point(&scans[b].theta)
+                    - fit.robot.tool_point(&scans[a].theta))
+                .norm();
+                sq[t].push((d - pred).powi(2));
+            }
+            start = fit.robot.clone();
+            robots[t] = Some(fit.robot);
+        }
+        // a candidate that failed in a fold scores as the nominal there
+        for (t, r) in robots.iter().enumerate() {
+            if r.is_none() {
+                for (&(a, b), d) in test.iter().zip(&measured) {
+                    sq[t].push((d - (points[b] - points[a]).norm()).powi(2));
+                }
+            }
+        }
+        fold_fits.push(robots);
+        fold_tests.push(test);
+    }
+    let rms = |s: f64| (s / scored.max(1) as f64).sqrt();
+    let ss: Vec<f64> = sq.iter().map(|v| v.iter().sum()).collect();
+    let candidates: Vec<Candidate> = taus
+        .iter()
+        .zip(&ss)
+        .map(|(&tau, &s)| Candidate {
+            tau: tau.is_finite().then_some(tau),
+            cv_rms: rms(s),
+        })
+        .collect();
+    let best = choose(&taus, &sq);
+    let nominal_rms = rms(sq_nominal.iter().sum());
+    let improved = scored > 0 && rms(ss[best]) < nominal_rms;
+    let tau = taus[best];
+    let ridge = ridge_of(tau);
+
+    // ---- the chosen model on every scan ----
+    let data = measurements(scans, &pairs, weights_s2, floor);
+    let mut o = opts.identify.clone();
+    o.ridge = ridge;
+    let mut final_fit = identify_from(nominal, nominal, &data, &o)?;
+    let sens = sensitivity(nominal, &final_fit, scans, &pairs, &data, ridge);
+    let cov_scaled = sandwich(&sens, scans, s2);
+    let mut cov = cov_scaled.clone();
+    for a in 0..p {
+        for b in 0..p {
+            cov[(a, b)] *= scales[a] * scales[b];
+        }
+    }
+    for (q, e) in final_fit.estimates.iter_mut().enumerate() {
+        e.std = cov[(q, q)].max(0.0).sqrt();
+    }
+    final_fit.covariance = cov;
+    let x: Vec<f64> = deviation(nominal, &final_fit.robot)
+        .iter()
+        .zip(&scales)
+        .map(|(d, s)| d / s)
+        .collect();
+    let combinations = (0..sens.v.ncols())
+        .map(|j| {
+            let v = sens.v.column(j);
+            let value = v.iter().zip(&x).map(|(a, b)| a * b).sum();
+            let std = (v.transpose() * &cov_scaled * v)[(0, 0)].max(0.0).sqrt();
+            let mut terms: Vec<(String, f64)> =
+                names.iter().cloned().zip(v.iter().copied()).collect();
+            terms.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+            terms.truncate(3);
+            Combination {
+                singular_value: sens.sigma[j],
+                value,
+                std,
+                terms,
+                vector: v.iter().copied().collect(),
+            }
+        })
+        .collect();
+
+    // ---- what the noise model predicts for the left-out pairs, fold by fold ----
+    let mut predicted_ss = 0.0;
+    let mut held_out = Vec::new();
+    for f in 0..folds {
+        let test = &fold_tests[f];
+        let Some(robot) = &fold_fits[f][best] else {
+            continue;
+        };
+        let kept = |i: usize| fold_of[i] != f;
+        let train: Vec<(usize, usize)> = pairs
+            .iter()
+            .copied()
+            .filter(|&(a, b)| kept(a) && kept(b))
+            .collect();
+        let train_data = measurements(scans, &train, weights_s2, floor);
+        // a fit object at the fold's solution for the sensitivity (no iteration: max 0)
+        let mut o0 = opts.identify.clone();
+        o0.ridge = ridge;
+        o0.max_iterations = 0;
+        let at = identify_from(nominal, robot, &train_data, &o0)?;
+        let fsens = sensitivity(nominal, &at, scans, &train, &train_data, ridge);
+        let fcov = sandwich(&fsens, scans, s2);
+        let mut fdm = DistanceModel::new_in(robot, Some(&at.reference));
+        let mut g = vec![0.0; p];
+        for &(a, b) in test {
+            let d_pred = fdm.distance_and_row(&scans[a].theta, &scans[b].theta, &mut g);
+            let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
+            predicted_ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0)
+                + pair_variance(scans, a, b, s2);
+            let measured = (scans[b].centre - scans[a].centre).norm();
+            let nominal_d = (points[b] - points[a]).norm();
+            held_out.push(HeldOutPair {
+                a,
+                b,
+                fold: f,
+                nominal_residual: measured - nominal_d,
+                calibrated_residual: measured - d_pred,
+            });
+        }
+    }
+    let accuracy = Accuracy {
+        nominal_rms,
+        calibrated_rms: rms(ss[best]),
+        predicted_rms: rms(predicted_ss),
+        folds,
+        pairs: scored,
+        improved,
+    };
+    let pair_sigma = pairs
+        .iter()
+        .map(|&(a, b)| pair_variance(scans, a, b, s2).sqrt())
+        .collect();
+    let robot = if improved {
+        final_fit.robot.clone()
+    } else {
+        nominal.clone()
+    };
+    Ok(Calibration {
+        identification: final_fit,
+        robot,
+        accuracy,
+        noise: NoiseModel {
+            positioning_sigma: s2.sqrt(),
+            measurement_sigma,
+            dof,
+            source,
+            prior: opts.positioning_prior,
+        },
+        tau: tau.is_finite().then_some(tau),
+        candidates,
+        fold_of,
+        held_out,
+        repeats,
+        combinations,
+        pair_sigma,
+        pairs,
+    })
+}
+
