@@ -29,6 +29,17 @@ fn session(
 ) -> Session {
     // a real robot: axes off by up to 1 mrad and 0.5 mm, marker by 0.5 mm
     let truth = perturbed(rng, nominal, 1e-3, 0.5);
+    session_of(truth, nominal, n, joint_sigma_deg, centre_sigma, rng)
+}
+
+fn session_of(
+    truth: Robot,
+    nominal: &Robot,
+    n: usize,
+    joint_sigma_deg: f64,
+    centre_sigma: f64,
+    rng: &mut ChaCha8Rng,
+) -> Session {
     let jn = Normal::new(0.0, joint_sigma_deg.to_radians().max(1e-300)).unwrap();
     let cn = Normal::new(0.0, centre_sigma.max(1e-300)).unwrap();
     let mut scans = Vec::new();
@@ -181,4 +192,161 @@ fn predicted_accuracy_follows_the_residuals_not_the_prior() {
         assert!((1.0 / 1.5..=1.5).contains(&ratio), "seed {seed}: ×{ratio:.2}");
         assert_eq!(cal.noise.source, "residuals");
     }
+}
+
+/// Reported σ of each identifiable combination (sandwich covariance with the estimated noise)
+/// against its Monte-Carlo scatter over repeated sessions at the same configurations: joint noise
+/// makes distances that share a scan correlated, which the covariance must carry.
+#[test]
+fn combination_sigma_matches_monte_carlo_scatter() {
+    let nominal = presets::ur_like();
+    let mut rng = ChaCha8Rng::seed_from_u64(301);
+    let base = session(&nominal, 24, 0.004, 0.002, &mut rng);
+    let pairs = all_pairs(base.scans.len());
+    let opts = CalibrateOptions {
+        folds: 2,
+        tau_grid: vec![f64::INFINITY],
+        ..CalibrateOptions::default()
+    };
+    let jn = Normal::new(0.0, 0.004f64.to_radians()).unwrap();
+    let cn = Normal::new(0.0, 0.002).unwrap();
+    let runs = 60;
+    let mut fixed: Option<Vec<Vec<f64>>> = None; // the combinations of the first run
+    let mut values: Vec<Vec<f64>> = Vec::new();
+    let mut stds: Vec<Vec<f64>> = Vec::new();
+    for _ in 0..runs {
+        let scans: Vec<ScanCentre> = base
+            .scans
+            .iter()
+            .map(|sc| {
+                let reached: Vec<f64> = sc.theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
+                let noise = Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+                ScanCentre {
+                    centre: base.truth.tool_point(&reached) + noise,
+                    ..sc.clone()
+                }
+            })
+            .collect();
+        let cal = calibrate(&nominal, &scans, &pairs, &opts).unwrap();
+        let vs = fixed.get_or_insert_with(|| {
+            cal.combinations.iter().take(12).map(|c| c.vector.clone()).collect()
+        });
+        let x = calib::identify::deviation(&nominal, &cal.identification.robot);
+        let scales = calib::model::column_scales(&nominal);
+        let xs: Vec<f64> = x.iter().zip(&scales).map(|(d, s)| d / s).collect();
+        let mut cs = cal.identification.covariance.clone();
+        for a in 0..cs.nrows() {
+            for b in 0..cs.ncols() {
+                cs[(a, b)] /= scales[a] * scales[b];
+            }
+        }
+        values.push(vs.iter().map(|v| v.iter().zip(&xs).map(|(a, b)| a * b).sum()).collect());
+        stds.push(
+            vs.iter()
+                .map(|v| {
+                    let v = nalgebra::DVector::from_column_slice(v);
+                    (v.transpose() * &cs * &v)[(0, 0)].sqrt()
+                })
+                .collect(),
+        );
+    }
+    for j in 0..values[0].len() {
+        let col: Vec<f64> = values.iter().map(|v| v[j]).collect();
+        let mean = col.iter().sum::<f64>() / runs as f64;
+        let scatter = (col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (runs - 1) as f64).sqrt();
+        let reported = stds.iter().map(|s| s[j]).sum::<f64>() / runs as f64;
+        let ratio = reported / scatter;
+        eprintln!("combination {j}: reported σ {reported:.5} mm, scatter {scatter:.5} mm (×{ratio:.2})");
+        // 60 runs: the scatter itself is known to ±9% (1σ)
+        assert!((0.7..=1.4).contains(&ratio), "combination {j}: ×{ratio:.2}");
+    }
+}
+
+/// Repeated poses (a rescan, a +360° wrap) are not an error: they are set aside from the fit,
+/// give the ISO 9283 RP, and the model is the one without them, within noise.
+#[test]
+fn repeated_poses_give_repeatability_and_the_same_model() {
+    let nominal = presets::ur_like();
+    let mut rng = ChaCha8Rng::seed_from_u64(401);
+    let s = session(&nominal, 30, 0.002, 0.002, &mut rng);
+    let without = calibrate(&nominal, &s.scans, &all_pairs(30), &CalibrateOptions::default()).unwrap();
+    // five rescans of scan 0's pose (one with joint 1 wrapped by +360°), two of scan 1's
+    let jn = Normal::new(0.0, 0.002f64.to_radians()).unwrap();
+    let cn = Normal::new(0.0, 0.002).unwrap();
+    let mut scans = s.scans.clone();
+    for (src, copies) in [(0usize, 5usize), (1, 2)] {
+        for c in 0..copies {
+            let mut theta = s.scans[src].theta.clone();
+            let reached: Vec<f64> = theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
+            if c == 0 {
+                theta[0] += std::f64::consts::TAU;
+            }
+            let noise = Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+            scans.push(ScanCentre {
+                theta,
+                centre: s.truth.tool_point(&reached) + noise,
+                covariance: s.scans[src].covariance,
+            });
+        }
+    }
+    let groups = repeat_groups(&scans);
+    assert_eq!(groups.len(), 2, "{groups:?}");
+    let n = scans.len();
+    let with = calibrate(&nominal, &scans, &all_pairs(n), &CalibrateOptions::default()).unwrap();
+    assert_eq!(with.repeats.len(), 2);
+    // RP by hand for the first group
+    let g = &with.repeats[0];
+    assert_eq!(g.scans.len(), 6);
+    let bary = g.scans.iter().map(|&i| scans[i].centre).sum::<Vector3<f64>>() / 6.0;
+    let l: Vec<f64> = g.scans.iter().map(|&i| (scans[i].centre - bary).norm()).collect();
+    let lm = l.iter().sum::<f64>() / 6.0;
+    let sl = (l.iter().map(|x| (x - lm).powi(2)).sum::<f64>() / 5.0).sqrt();
+    assert!((g.rp - (lm + 3.0 * sl)).abs() < 1e-12);
+    assert!(g.rp > 0.0 && g.rp < 0.2, "RP {} mm for ~0.04 mm of positioning noise", g.rp);
+    // same model within noise: the two differ on held-out pairs by less than either's error
+    let a = held_out_rms(&without.robot, &s);
+    let b = held_out_rms(&with.robot, &s);
+    let diff = {
+        let h = &s.held_out;
+        let mut ss = 0.0;
+        let mut k = 0;
+        for x in 0..h.len() {
+            for y in x + 1..h.len() {
+                let d = |r: &Robot| (r.tool_point(&h[y]) - r.tool_point(&h[x])).norm();
+                ss += (d(&without.robot) - d(&with.robot)).powi(2);
+                k += 1;
+            }
+        }
+        (ss / k as f64).sqrt()
+    };
+    eprintln!("held-out RMS without repeats {a:.4}, with {b:.4}, between the two {diff:.4} mm; RP {:.4} mm", g.rp);
+    assert!(diff < a.max(b), "{diff} vs {a}, {b}");
+    assert!(with.pairs.len() < n * (n - 1) / 2, "repeat pairs are not fitted");
+}
+
+/// When the nominal is already right and the data are noise, the result is never worse than the
+/// nominal on left-out scans; when nothing beats it the nominal is the result (`improved` false).
+#[test]
+fn never_worse_than_the_nominal() {
+    let nominal = presets::ur_like();
+    let mut not_improved = 0;
+    for seed in 500..506 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // the true robot is the nominal (to 1 µm, 1 µrad), 12 scans with 0.5 mm of noise
+        let truth = perturbed(&mut rng, &nominal, 1e-6, 1e-3);
+        let s = session_of(truth, &nominal, 12, 0.0, 0.5, &mut rng);
+        let cal = calibrate(&nominal, &s.scans, &all_pairs(12), &CalibrateOptions::default()).unwrap();
+        let a = &cal.accuracy;
+        eprintln!(
+            "seed {seed}: cv nominal {:.4} calibrated {:.4} improved {} τ {:?}",
+            a.nominal_rms, a.calibrated_rms, a.improved, cal.tau
+        );
+        if a.improved {
+            assert!(a.calibrated_rms < a.nominal_rms);
+        } else {
+            not_improved += 1;
+            assert_eq!(cal.robot.to_toml_string(), nominal.to_toml_string());
+        }
+    }
+    assert!(not_improved >= 3, "noise alone must not look like a calibration: {not_improved} of 6");
 }
