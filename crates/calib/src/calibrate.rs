@@ -19,7 +19,7 @@
 //! See `docs/model.md` ("Accuracy, model choice and noise").
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::identify::{
     deviation, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
@@ -72,7 +72,7 @@ pub const DEFAULT_TAU_GRID: [f64; 8] = [0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, f6
 pub const MIN_NOISE_DOF: f64 = 5.0;
 
 /// Cross-validated accuracy (the `accuracy` object of identification.json).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Accuracy {
     /// distance RMS (mm) of the nominal on pairs of left-out scans
     pub nominal_rms: f64,
@@ -88,7 +88,7 @@ pub struct Accuracy {
 }
 
 /// The noise model estimated from the data.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseModel {
     /// positioning error per coordinate of each scan's marker (mm): joint repeatability and
     /// everything the model does not describe
@@ -386,6 +386,13 @@ fn choose(taus: &[f64], sq: &[Vec<f64>]) -> usize {
         .unwrap_or(best)
 }
 
+/// The cross-validation fold of each of `n` scans (in their given order) for `folds` folds
+/// requested: `index mod k`, `k` = `folds` limited to 2..=n.
+pub fn fold_assignment(n: usize, folds: usize) -> Vec<usize> {
+    let k = folds.clamp(2, n.max(2)).min(n).max(1);
+    (0..n).map(|i| i % k).collect()
+}
+
 /// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
 /// `scans`; pairs of a repeated pose are set aside), with cross-validated model choice and
 /// accuracy. The folds are `scan index mod folds`: give the scans in a stable order.
@@ -453,8 +460,8 @@ pub fn calibrate(
     let weights_s2 = s2;
 
     // ---- cross-validation, grouped by scan ----
-    let folds = opts.folds.clamp(2, n.max(2)).min(n);
-    let fold_of: Vec<usize> = (0..n).map(|i| i % folds).collect();
+    let fold_of = fold_assignment(n, opts.folds);
+    let folds = fold_of.iter().max().map_or(0, |f| f + 1);
     let taus: Vec<f64> = {
         let mut t = opts.tau_grid.clone();
         if t.is_empty() {

@@ -44,6 +44,9 @@ pub struct DistanceRow {
     pub set: Set,
     /// distance predicted by the calibrated robot (filled after identification)
     pub calibrated: f64,
+    /// measured − predicted by the model fitted without this pair's scans (both in one
+    /// cross-validation fold), mm; `None` when the pair's scans are in different folds
+    pub cv_residual: Option<f64>,
 }
 
 /// A deterministic fraction of the scans held out: the scans whose blake3 hash of their id ranks
@@ -216,6 +219,7 @@ pub fn build(
                 mode,
                 set: set_of(&a.scan),
                 calibrated: f64::NAN,
+                cv_residual: None,
             }
         })
         .collect();

@@ -17,7 +17,14 @@ use crate::session::{MarkerKind, Session};
 use crate::tables;
 
 /// Bump when identification (or what identification.json holds) changes.
-pub const IDENTIFICATION_STAGE_VERSION: u32 = 1;
+pub const IDENTIFICATION_STAGE_VERSION: u32 = 2;
+/// The identification's own code is part of its key (as the report's is).
+const IDENTIFICATION_SOURCES: &[&str] = &[
+    include_str!("run.rs"),
+    include_str!("../../calib/src/calibrate.rs"),
+    include_str!("../../calib/src/identify.rs"),
+    include_str!("../../calib/src/model.rs"),
+];
 /// Bump when the report changes.
 pub const REPORT_STAGE_VERSION: u32 = 1;
 /// The report's own code is part of its key, so a changed report is never left stale.
@@ -55,8 +62,8 @@ pub struct RunSummary {
     pub written: Vec<String>,
     pub train: (ErrorStats, ErrorStats),
     pub validation: Option<(ErrorStats, ErrorStats)>,
-    /// validation RMS the planning model predicts for these scans
-    pub predicted_validation_rms: Option<f64>,
+    /// cross-validated accuracy of the calibration
+    pub accuracy: Option<calib::Accuracy>,
 }
 
 /// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
@@ -240,8 +247,23 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         })
     };
 
+    // cross-validation folds of the scans the calibration sees, in their order
+    let cal_ids: Vec<&str> = usable
+        .iter()
+        .map(|s| s.scan.as_str())
+        .filter(|s| !validation.contains(*s))
+        .collect();
+    let fold_of: BTreeMap<&str, i64> = cal_ids
+        .iter()
+        .zip(calib::calibrate::fold_assignment(
+            cal_ids.len(),
+            session.config.identification.folds,
+        ))
+        .map(|(s, f)| (*s, f as i64))
+        .collect();
     let mut written = Vec::new();
-    let mut markers_df = tables::markers_frame(&rows, set_of)?;
+    let mut markers_df =
+        tables::markers_frame(&rows, set_of, |s| fold_of.get(s).copied())?;
     let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
     if write_if_changed(&out_dir.join("markers.parquet"), &markers_bytes)? {
         written.push("markers.parquet".to_string());
@@ -288,10 +310,50 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         huber: session.config.identification.huber,
         ..IdentifyOptions::default()
     };
+    // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
+    let cal_scans: Vec<&UsableScan> = usable
+        .iter()
+        .filter(|s| !validation.contains(&s.scan))
+        .collect();
+    let index_of: BTreeMap<&str, usize> = cal_scans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.scan.as_str(), i))
+        .collect();
+    let fit_pairs: Vec<(usize, usize)> = pairs
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| (index_of[p.scan_a.as_str()], index_of[p.scan_b.as_str()]))
+        .collect();
+    let cal_opts = calib::CalibrateOptions {
+        identify: ident_opts.clone(),
+        folds: session.config.identification.folds,
+        positioning_prior: positioning_prior(
+            &session.robot,
+            session.config.measurement.joint_repeatability_deg,
+        ),
+        ..calib::CalibrateOptions::default()
+    };
     let mut key = KeyBuilder::new("identification", IDENTIFICATION_STAGE_VERSION)
         .part("robot", session.robot_toml.as_bytes())
-        .part("options", format!("{ident_opts:?}").as_bytes())
+        .part("options", format!("{cal_opts:?}").as_bytes())
         .part("pairing", pairing.key().as_bytes());
+    for source in IDENTIFICATION_SOURCES {
+        key = key.part("code", source.as_bytes());
+    }
+    for s in &cal_scans {
+        key = key.part(
+            "scan",
+            format!(
+                "{}|{:?}|{:?}|{:?}",
+                s.scan,
+                s.theta,
+                s.center.as_slice(),
+                s.covariance.as_slice()
+            )
+            .as_bytes(),
+        );
+    }
     for p in &pairs {
         key = key.part(
             "pair",
@@ -313,11 +375,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         match cache.get::<StoredIdentification>("identification", &ident_key) {
             Some(s) => (s, false),
             None => {
-                let s = identify_stage(&session, &pairs, &ident_opts)?;
+                let s = identify_stage(&session, &cal_scans, &fit_pairs, &pairs, &cal_opts)?;
                 cache.put("identification", &ident_key, &s)?;
                 (s, true)
             }
         };
+    // the noise model's σ of each fitted pair, and the left-out residual of pairs scored in CV
+    for p in pairs.iter_mut() {
+        if let Some(info) = stored.pair_info.get(&pair_key(&p.scan_a, &p.scan_b)) {
+            if let Some(sigma) = info.sigma {
+                p.sigma = sigma;
+            }
+            p.cv_residual = info.cv_residual;
+        }
+    }
     let calibrated =
         Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
     for p in pairs.iter_mut() {
@@ -346,47 +417,27 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
     ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing});
 
-    // what the planning model predicts for these scans, beside what was achieved (issue: planning)
+    // observability of the scans used (docs/planning.md), and the accuracy the noise model
+    // estimated from the residuals predicts (the planning model's own prediction needs the
+    // noise the user types, which real sessions do not know: issue 9)
     let plan_pairing = match pairing {
         Pairing::All => Some(calib::planning::Pairing::All),
         Pairing::FromFirst => Some(calib::planning::Pairing::FromFirst),
         Pairing::Chain => Some(calib::planning::Pairing::Chain),
         Pairing::Explicit(_) => None,
     };
-    let mut predicted = None;
     if let Some(pp) = plan_pairing {
-        let configs = |set: bool| -> Vec<Vec<f64>> {
-            usable
-                .iter()
-                .filter(|s| validation.contains(&s.scan) == set)
-                .map(|s| s.theta.clone())
-                .collect()
-        };
-        let (train_cfg, val_cfg) = (configs(false), configs(true));
-        let sigmas: Vec<f64> = usable
-            .iter()
-            .filter(|s| !validation.contains(&s.scan))
-            .map(|s| (s.covariance.trace() / 3.0).max(0.0))
-            .collect();
-        let marker_sigma = (sigmas.iter().sum::<f64>() / sigmas.len().max(1) as f64).sqrt();
-        let joint_sigma_deg = session.config.measurement.joint_repeatability_deg;
-        let prediction = calib::planning::predict(
-            &session.robot,
-            &train_cfg,
-            pp,
-            marker_sigma,
-            joint_sigma_deg.to_radians(),
-            &val_cfg,
-        );
+        let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
         let indices = calib::planning::indices(&session.robot, &train_cfg, pp);
-        let rms = prediction
-            .validation_rms
-            .is_finite()
-            .then_some(prediction.validation_rms);
-        predicted = rms;
         ident_json["observability"] = serde_json::to_value(&indices)?;
-        ident_json["prediction"] = json!({"validation_rms": rms, "marker_sigma": marker_sigma, "joint_repeatability_deg": joint_sigma_deg});
     }
+    let predicted = stored.accuracy.as_ref().map(|a| a.predicted_rms);
+    ident_json["prediction"] = json!({
+        "validation_rms": predicted,
+        "source": "noise model estimated from the residuals (cross-validated pairs)",
+        "marker_sigma": stored.json["noise"]["measurement_sigma"],
+        "joint_repeatability_deg": session.config.measurement.joint_repeatability_deg,
+    });
 
     let mut distances_df = tables::distances_frame(&pairs)?;
     let outputs: Vec<(&str, Vec<u8>)> = vec![
@@ -443,7 +494,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         written,
         train: train_stats,
         validation: validation_stats,
-        predicted_validation_rms: predicted,
+        accuracy: stored.accuracy.clone(),
     })
 }
 
@@ -476,14 +527,52 @@ struct StoredIdentification {
     rank: usize,
     parameters: usize,
     json: Value,
+    accuracy: Option<calib::Accuracy>,
+    /// per fitted pair ([`pair_key`]): the noise model's σ and the left-out residual
+    pair_info: BTreeMap<String, PairInfo>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PairInfo {
+    sigma: Option<f64>,
+    cv_residual: Option<f64>,
+}
+
+fn pair_key(a: &str, b: &str) -> String {
+    format!("{a}\u{1f}{b}")
+}
+
+/// A prior of the positioning noise per coordinate (mm) from the joint repeatability σ (deg):
+/// `σθ · L · √(n/3)`, every joint moving the marker by about the characteristic length `L`.
+fn positioning_prior(robot: &Robot, joint_repeatability_deg: f64) -> Option<f64> {
+    (joint_repeatability_deg > 0.0).then(|| {
+        joint_repeatability_deg.to_radians()
+            * calib::model::characteristic_length(robot)
+            * (robot.dof() as f64 / 3.0).sqrt()
+    })
 }
 
 fn identify_stage(
     session: &Session,
-    pairs: &[DistanceRow],
-    opts: &IdentifyOptions,
+    scans: &[&UsableScan],
+    fit_pairs: &[(usize, usize)],
+    rows: &[DistanceRow],
+    opts: &calib::CalibrateOptions,
 ) -> Result<StoredIdentification> {
-    let data: Vec<Measurement> = pairs
+    let nominal = &session.robot;
+    let centres: Vec<calib::ScanCentre> = scans
+        .iter()
+        .map(|s| calib::ScanCentre {
+            theta: s.theta.clone(),
+            centre: s.center,
+            covariance: s.covariance,
+        })
+        .collect();
+    let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
+        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
+    let result: &Identification = &cal.identification;
+    let calibrated_toml = cal.robot.to_toml_string();
+    let data: Vec<Measurement> = rows
         .iter()
         .filter(|p| p.set == Set::Train)
         .map(|p| Measurement {
@@ -493,10 +582,6 @@ fn identify_stage(
             sigma: Some(p.sigma),
         })
         .collect();
-    let nominal = &session.robot;
-    let result: Identification = calib::identify(nominal, &data, opts)
-        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
-    let calibrated_toml = result.robot.to_toml_string();
 
     let mut methods = serde_json::Map::new();
     for method in Method::ALL {
@@ -525,7 +610,7 @@ fn identify_stage(
     let joint_changes: Vec<Value> = nominal
         .joints
         .iter()
-        .zip(&result.robot.joints)
+        .zip(&cal.robot.joints)
         .map(|(n, c)| {
             let tilt = n.axis.angle(&c.axis).to_degrees();
             // distance of the calibrated axis from the nominal foot point, perpendicular to it
@@ -534,11 +619,56 @@ fn identify_stage(
             json!({"name": n.name, "nominal": screw_json(n), "calibrated": screw_json(c), "tilt_deg": tilt, "shift_mm": shift})
         })
         .collect();
+    let id_of = |i: usize| scans[i].scan.clone();
+    let mut pair_info: BTreeMap<String, PairInfo> = BTreeMap::new();
+    for (&(a, b), &sigma) in cal.pairs.iter().zip(&cal.pair_sigma) {
+        pair_info.insert(
+            pair_key(&scans[a].scan, &scans[b].scan),
+            PairInfo {
+                sigma: Some(sigma),
+                cv_residual: None,
+            },
+        );
+    }
+    for h in &cal.held_out {
+        pair_info
+            .entry(pair_key(&scans[h.a].scan, &scans[h.b].scan))
+            .or_insert(PairInfo {
+                sigma: None,
+                cv_residual: None,
+            })
+            .cv_residual = Some(h.calibrated_residual);
+    }
+    let folds: BTreeMap<String, usize> = cal
+        .fold_of
+        .iter()
+        .enumerate()
+        .map(|(i, &f)| (id_of(i), f))
+        .collect();
+    let repeats: Vec<Value> = cal
+        .repeats
+        .iter()
+        .map(|g| {
+            json!({"scans": g.scans.iter().map(|&i| id_of(i)).collect::<Vec<_>>(), "mean_l": g.mean_l, "s_l": g.s_l, "rp": g.rp})
+        })
+        .collect();
+    let estimated = result.estimates.iter().filter(|e| e.identifiable).count();
     let json = json!({
         "robot": nominal.name,
         "joints": nominal.dof(),
+        "accuracy": cal.accuracy,
+        "improved": cal.accuracy.improved,
+        "noise": cal.noise,
+        "model_choice": {
+            "tau_mm": cal.tau,
+            "candidates": cal.candidates,
+            "rule": "least Tikhonov shrinkage within one standard error of the best cross-validated candidate; the nominal wins unless a candidate beats it",
+        },
+        "repeatability": {"groups": repeats, "rp_max": cal.repeats.iter().map(|g| g.rp).fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))},
+        "folds": folds,
         "parameters": result.parameters,
         "rank": result.rank,
+        "identifiable_parameters": estimated,
         "threshold": result.threshold,
         "singular_values": result.singular_values,
         "smallest_kept": result.singular_values.get(result.rank.wrapping_sub(1)).copied(),
@@ -546,9 +676,10 @@ fn identify_stage(
         "converged": result.converged,
         "iterations": result.iterations,
         "parameter_list": result.estimates,
+        "combinations": cal.combinations,
         "null_directions": result.null_directions,
         "joint_changes": joint_changes,
-        "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&result.robot.tool)},
+        "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&cal.robot.tool)},
         "methods": methods,
     });
     Ok(StoredIdentification {
@@ -556,6 +687,8 @@ fn identify_stage(
         rank: result.rank,
         parameters: result.parameters,
         json,
+        accuracy: Some(cal.accuracy.clone()),
+        pair_info,
     })
 }
 
@@ -590,6 +723,27 @@ pub fn print_summary(s: &RunSummary) {
         n if n <= 5 => format!("{n} ({})", s.fitted.join(", ")),
         n => n.to_string(),
     };
+    if let Some(a) = &s.accuracy {
+        if a.improved {
+            println!(
+                "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
+                f(a.calibrated_rms),
+                f(a.nominal_rms),
+                format_args!("{:.1}", a.nominal_rms / a.calibrated_rms),
+                f(a.predicted_rms),
+                a.pairs,
+                a.folds
+            );
+        } else {
+            println!(
+                "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
+                f(a.nominal_rms),
+                f(a.calibrated_rms),
+                a.pairs,
+                a.folds
+            );
+        }
+    }
     println!(
         "scans: {} used of {} ({} flagged); markers fitted this run: {fitted}",
         s.scans_used,
@@ -628,15 +782,9 @@ pub fn print_summary(s: &RunSummary) {
             f(b.max),
             f(a.max)
         ),
-        None => println!("validation: off"),
+        None => println!("fixed validation set: off (accuracy is cross-validated)"),
     }
-    if let (Some(p), Some((_, a))) = (s.predicted_validation_rms, &s.validation) {
-        println!(
-            "validation distance RMS predicted from the scans used: {} mm (achieved {} mm)",
-            f(p),
-            f(a.rms)
-        );
-    }
+
     if s.written.is_empty() {
         println!("nothing changed: no output rewritten");
     } else {

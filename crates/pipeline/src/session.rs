@@ -79,10 +79,12 @@ pub struct MeasurementConfig {
     /// "all", "from-first", "chain", or a CSV file (relative to the session) with `scan_a,scan_b`
     #[serde(default = "default_pairs")]
     pub pairs: String,
-    /// fraction of the usable scans held out for validation (0 turns validation off)
+    /// fraction of the usable scans held out of everything, a fixed validation set (0, the
+    /// default: every scan is fitted and the accuracy is cross-validated)
     #[serde(default = "default_validation")]
     pub validation: f64,
-    /// joint repeatability (σ, degrees), used only for the predicted accuracy
+    /// joint repeatability (σ, degrees): an optional prior of the noise model, which is
+    /// estimated from the residuals
     #[serde(default)]
     pub joint_repeatability_deg: f64,
 }
@@ -91,7 +93,7 @@ fn default_pairs() -> String {
     "all".into()
 }
 fn default_validation() -> f64 {
-    0.25
+    0.0
 }
 
 impl Default for MeasurementConfig {
@@ -112,6 +114,13 @@ pub struct IdentificationConfig {
     pub max_iterations: usize,
     /// Huber threshold in units of the distance σ (robust loss by IRLS); none = plain least squares
     pub huber: Option<f64>,
+    /// cross-validation folds (grouped by scan), at least 2
+    #[serde(default = "default_folds")]
+    pub folds: usize,
+}
+
+fn default_folds() -> usize {
+    5
 }
 
 fn default_iterations() -> usize {
@@ -123,6 +132,7 @@ impl Default for IdentificationConfig {
         Self {
             max_iterations: default_iterations(),
             huber: None,
+            folds: default_folds(),
         }
     }
 }
@@ -221,6 +231,13 @@ impl Session {
             return Err(field("scanner.origin", "not finite".into()));
         }
         let origin_mm = origin.map(|v| v * scale);
+        let folds = config.identification.folds;
+        if !(2..=1000).contains(&folds) {
+            return Err(field(
+                "identification.folds",
+                format!("{folds} is not a number of folds in 2..=1000"),
+            ));
+        }
         let v = config.measurement.validation;
         if !(0.0..0.9).contains(&v) {
             return Err(field(

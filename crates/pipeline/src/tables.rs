@@ -9,6 +9,7 @@ use crate::markers::MarkerRow;
 pub fn markers_frame(
     rows: &[MarkerRow],
     set_of: impl Fn(&str) -> Option<&'static str>,
+    fold_of: impl Fn(&str) -> Option<i64>,
 ) -> Result<DataFrame> {
     let n = rows.len();
     let coord = |i: usize| {
@@ -45,6 +46,12 @@ pub fn markers_frame(
             "set".into(),
             rows.iter()
                 .map(|r| if r.ok() { set_of(&r.scan) } else { None })
+                .collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "fold".into(),
+            rows.iter()
+                .map(|r| if r.ok() { fold_of(&r.scan) } else { None })
                 .collect::<Vec<_>>(),
         ),
         Column::new("x".into(), coord(0)),
@@ -110,6 +117,10 @@ pub fn distances_frame(rows: &[DistanceRow]) -> Result<DataFrame> {
         Column::new("calibrated".into(), f(|r| r.calibrated)),
         Column::new("residual_before".into(), f(|r| r.measured - r.nominal)),
         Column::new("residual_after".into(), f(|r| r.measured - r.calibrated)),
+        Column::new(
+            "cv_residual".into(),
+            rows.iter().map(|r| r.cv_residual).collect::<Vec<_>>(),
+        ),
     ];
     DataFrame::new(n, columns).context("distances table")
 }

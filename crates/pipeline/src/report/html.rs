@@ -240,6 +240,77 @@ fn stats_rows(p: &mut Page, name: &str, s: Option<&SetSummary>) {
     }
 }
 
+/// How the model was chosen, the noise model and repeatability, in words.
+fn accuracy_details(p: &mut Page, inp: &Inputs) {
+    let id = &inp.identification;
+    let Some(a) = &id.accuracy else {
+        return;
+    };
+    p.push("<h3>Accuracy, model choice and noise</h3>\n");
+    let tau = id.model_choice.as_ref().and_then(|m| m.tau_mm);
+    let _ = write!(
+        p.html,
+        "<p>The final model is fitted on every usable scan. Its accuracy is measured by {}-fold \
+         cross-validation grouped by scan: each fold's scans are left out of a fit and the pairs \
+         among them ({} in all) are predicted by it. Nominal {} mm, calibrated {} mm, predicted by \
+         the noise model {} mm. Tikhonov prior toward the nominal: {} (chosen by the same \
+         cross-validation).</p>\n",
+        a.folds,
+        a.pairs,
+        mm(a.nominal_rms),
+        mm(a.calibrated_rms),
+        mm(a.predicted_rms),
+        esc(&tau.map_or("none".to_owned(), |t| format!("τ = {} mm", sig(t))))
+    );
+    if let Some(m) = &id.model_choice {
+        if !m.candidates.is_empty() {
+            let cap = p.table_caption("Cross-validated distance RMS of each candidate, mm.");
+            let _ = write!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>τ (mm)</th><th class=\"num\">RMS</th></tr></thead><tbody>\n");
+            let _ = write!(p.html, "<tr><td>nominal</td><td class=\"num\">{}</td></tr>\n", mm(a.nominal_rms));
+            for c in &m.candidates {
+                let _ = write!(
+                    p.html,
+                    "<tr><td>{}</td><td class=\"num\">{}</td></tr>\n",
+                    c.tau.map_or("∞ (none)".to_owned(), sig),
+                    mm(c.cv_rms)
+                );
+            }
+            p.push("</tbody></table></div>\n");
+        }
+    }
+    if let Some(n) = &id.noise {
+        let _ = write!(
+            p.html,
+            "<p>Noise model ({}; {} effective degrees of freedom): positioning {} mm per coordinate \
+             (joint repeatability and unmodelled errors), centre measurement {} mm.</p>\n",
+            esc(&n.source),
+            fixed(n.dof, 0),
+            mm(n.positioning_sigma),
+            mm(n.measurement_sigma)
+        );
+    }
+    if let Some(r) = &id.repeatability {
+        if let Some(rp) = r.rp_max {
+            let _ = write!(
+                p.html,
+                "<p>Repeated poses: {} groups; ISO 9283 positional repeatability RP = l̄ + 3·S_l up to {} mm.</p>\n",
+                r.groups.len(),
+                mm(rp)
+            );
+            p.push("<ul class=\"dirs small\">\n");
+            for g in &r.groups {
+                let _ = write!(
+                    p.html,
+                    "<li>scans {}: RP {} mm</li>\n",
+                    esc(&g.scans.join(", ")),
+                    mm(g.rp)
+                );
+            }
+            p.push("</ul>\n");
+        }
+    }
+}
+
 fn kpi(p: &mut Page, key: &str, value: &str, detail: &str) {
     let _ = write!(
         p.html,
@@ -263,6 +334,28 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     );
 
     p.push("<div class=\"kpis\">\n");
+    if let Some(a) = &s.accuracy {
+        kpi(
+            p,
+            "cross-validated RMS",
+            &format!("{} mm", mm(a.calibrated_rms)),
+            &format!(
+                "nominal {} mm; predicted {} mm; {} folds",
+                mm(a.nominal_rms),
+                mm(a.predicted_rms),
+                a.folds
+            ),
+        );
+        kpi(
+            p,
+            "result",
+            if a.improved { "calibrated" } else { "nominal kept" },
+            &format!(
+                "{}× on left-out scans",
+                factor(a.nominal_rms / a.calibrated_rms.max(1e-300))
+            ),
+        );
+    }
     match (&s.validation, &s.training) {
         (Some(v), _) => kpi(
             p,
@@ -566,24 +659,8 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
             sci(o.o5),
             o.rank
         );
-        if let (Some(pr), Some(rms)) = (
-            &id.prediction,
-            id.prediction.as_ref().and_then(|p| p.validation_rms),
-        ) {
-            let achieved = id
-                .validation
-                .as_ref()
-                .map(|v| format!("; achieved {} mm", mm(v.after.rms)))
-                .unwrap_or_default();
-            let _ = write!(
-                p.html,
-                "<p>Predicted validation distance RMS for these scans (linearised model, marker σ {} mm, joint repeatability {}°): {} mm{achieved}. See docs/planning.md.</p>\n",
-                mm(pr.marker_sigma),
-                sig(pr.joint_repeatability_deg),
-                mm(rms)
-            );
-        }
     }
+    accuracy_details(p, inp);
 
     let methods = ordered_methods(inp);
     let svg = plots::methods(&methods)?;

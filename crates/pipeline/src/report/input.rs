@@ -196,8 +196,41 @@ pub struct Identification {
     /// observability indices of the training scans (planning model)
     #[serde(default)]
     pub observability: Option<Observability>,
+    /// cross-validated accuracy (the contract's `accuracy`), read with calib's own type
     #[serde(default)]
-    pub prediction: Option<Prediction>,
+    pub accuracy: Option<calib::Accuracy>,
+    #[serde(default)]
+    pub noise: Option<calib::NoiseModel>,
+    #[serde(default)]
+    pub model_choice: Option<ModelChoice>,
+    #[serde(default)]
+    pub repeatability: Option<Repeatability>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct ModelChoice {
+    pub tau_mm: Option<f64>,
+    #[serde(default)]
+    pub candidates: Vec<CandidateIn>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct CandidateIn {
+    pub tau: Option<f64>,
+    pub cv_rms: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Repeatability {
+    #[serde(default)]
+    pub groups: Vec<RepeatGroupIn>,
+    pub rp_max: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct RepeatGroupIn {
+    pub scans: Vec<String>,
+    pub rp: f64,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -209,12 +242,6 @@ pub struct Observability {
     pub rank: usize,
 }
 
-#[derive(Debug, Clone, Deserialize)]
-pub struct Prediction {
-    pub validation_rms: Option<f64>,
-    pub marker_sigma: f64,
-    pub joint_repeatability_deg: f64,
-}
 
 /// Everything the report is made from.
 #[derive(Debug, Clone)]

@@ -102,6 +102,8 @@ pub enum Level {
 /// summary.json: the report's headline numbers for machines (field order is the file's order).
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// cross-validated accuracy: what the calibration achieved on scans it did not see
+    pub accuracy: Option<calib::Accuracy>,
     pub robot: String,
     pub joints: usize,
     pub parameters: usize,
@@ -179,7 +181,10 @@ impl Summary {
             _ => None,
         };
 
-        let (level, verdict) = verdict(training.as_ref(), validation.as_ref(), noise, id.converged);
+        let (level, verdict) = match &id.accuracy {
+            Some(a) => accuracy_verdict(a, id.noise.as_ref(), id.converged),
+            None => verdict(training.as_ref(), validation.as_ref(), noise, id.converged),
+        };
         let max_of = |f: fn(&super::input::JointChange) -> f64| {
             id.joint_changes
                 .iter()
@@ -187,6 +192,7 @@ impl Summary {
                 .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
         };
         Summary {
+            accuracy: id.accuracy.clone(),
             robot: id.robot.clone(),
             joints: id.joints,
             parameters: id.parameters,
@@ -224,6 +230,57 @@ impl Noise {
             Noise::Scanner(x) | Noise::Fits(x) => x,
         }
     }
+}
+
+/// The verdict from the cross-validated accuracy: the calibrated model against the nominal on
+/// the same left-out pairs, and against what the noise model predicts (like with like: all
+/// three are distance RMS on pairs of scans the fit did not see).
+fn accuracy_verdict(
+    a: &calib::Accuracy,
+    noise: Option<&calib::NoiseModel>,
+    converged: Option<bool>,
+) -> (Level, String) {
+    use super::html::{factor, mm};
+    if !a.improved {
+        return (
+            Level::Poor,
+            format!(
+                "Not improved: on scans left out of the fit, no calibrated model beat the nominal                  ({} mm against {} mm distance RMS, {} pairs in {} folds), so calibrated_robot.toml                  is the nominal robot. More scans, spread over the whole range of every joint                  (see the identifiable combinations below for the weakest ones), would help.",
+                mm(a.calibrated_rms),
+                mm(a.nominal_rms),
+                a.pairs,
+                a.folds
+            ),
+        );
+    }
+    let q = a.calibrated_rms / a.predicted_rms.max(1e-300);
+    let (level, words) = if q <= 1.5 {
+        (Level::Good, "as the noise model predicts")
+    } else if q <= 3.0 {
+        (Level::Fair, "above what the noise model predicts: some error is not explained")
+    } else {
+        (Level::Poor, "far above what the noise model predicts: the model or some scans are wrong")
+    };
+    let mut text = format!(
+        "Calibrated: {} mm distance RMS on scans left out of the fit (nominal {} mm, {}× better;          {} pairs in {} folds), {words} ({} mm).",
+        mm(a.calibrated_rms),
+        mm(a.nominal_rms),
+        factor(a.nominal_rms / a.calibrated_rms.max(1e-300)),
+        a.pairs,
+        a.folds,
+        mm(a.predicted_rms)
+    );
+    if let Some(n) = noise {
+        text.push_str(&format!(
+            " Noise estimated from the residuals: {} mm per coordinate of positioning (joint              repeatability and what the model does not describe), {} mm of centre measurement.",
+            mm(n.positioning_sigma),
+            mm(n.measurement_sigma)
+        ));
+    }
+    if converged == Some(false) {
+        text.push_str(" The identification did not converge.");
+    }
+    (level, text)
 }
 
 /// A plain-language judgement of the validation error against the scanner's noise.
