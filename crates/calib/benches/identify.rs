@@ -91,3 +91,34 @@ fn spectrum_500x27(bencher: divan::Bencher) {
     let jac = calib::identifiability::scaled_jacobian(&nominal, &ps);
     bencher.bench(|| calib::identifiability::Spectrum::new(divan::black_box(jac.clone())));
 }
+
+/// The whole calibration of a session (issue 9): a UR-like 6R (parallel axes at home), `n` scans
+/// with joint and centre noise, all n(n−1)/2 pairs: the noise model, 5-fold cross-validation of
+/// the 8 Tikhonov candidates grouped by scan, the final fit and its sandwich covariance.
+#[divan::bench(args = [36, 100], sample_count = 5)]
+fn calibrate_session(bencher: divan::Bencher, n: usize) {
+    use calib::calibrate::{calibrate, CalibrateOptions, ScanCentre};
+    use rand_distr::{Distribution, Normal};
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let nominal = calib::presets::ur_like();
+    let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
+    let jn = Normal::new(0.0, 0.002f64.to_radians()).unwrap();
+    let cn = Normal::new(0.0, 0.003).unwrap();
+    let scans: Vec<ScanCentre> = (0..n)
+        .map(|_| {
+            let theta = random_config(&mut rng, &nominal);
+            let reached: Vec<f64> = theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
+            let e = nalgebra::Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+            ScanCentre {
+                theta,
+                centre: truth.tool_point(&reached) + e,
+                covariance: nalgebra::Matrix3::identity() * 9e-6,
+            }
+        })
+        .collect();
+    let pairs: Vec<(usize, usize)> = (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .collect();
+    let opts = CalibrateOptions::default();
+    bencher.bench(|| calibrate(&nominal, divan::black_box(&scans), &pairs, &opts).unwrap());
+}

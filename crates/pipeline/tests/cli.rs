@@ -186,11 +186,12 @@ fn plan_simulate_run_closes_the_loop() {
         "-q",
     ]);
     let ident = read_json(&out_dir.join("identification.json"));
-    let predicted = ident["prediction"]["validation_rms"].as_f64().unwrap();
-    let achieved = ident["validation"]["after"]["rms"].as_f64().unwrap();
-    // few held-out pairs (15 here): their RMS scatters by tens of percent around the expectation
+    // the noise model's prediction against the cross-validated RMS it predicts (issue 9: 1.5×)
+    let predicted = ident["accuracy"]["predicted_rms"].as_f64().unwrap();
+    let achieved = ident["accuracy"]["calibrated_rms"].as_f64().unwrap();
+    assert_eq!(ident["accuracy"]["improved"], true);
     assert!(
-        achieved > 0.5 * predicted && achieved < 2.0 * predicted,
+        achieved > predicted / 1.5 && achieved < 1.5 * predicted,
         "achieved {achieved:.5} mm, predicted {predicted:.5} mm"
     );
     assert!(ident["observability"]["o1"].as_f64().unwrap() > 0.0);

@@ -38,7 +38,7 @@ fn sample_session_matches_its_truth() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
     let stdout = run_ok(&run_args(&session, &out));
-    assert!(stdout.contains("validation distance RMS"), "{stdout}");
+    assert!(stdout.contains("cross-validated distance RMS"), "{stdout}");
 
     // every clean scan found, near its true centre; every defective one flagged
     let markers = markers(&out);
@@ -94,12 +94,20 @@ fn sample_session_matches_its_truth() {
         4 * robot.joints.len() + 3
     );
 
-    // validation error reduced at least 50× from nominal
-    let before = ident["validation"]["before"]["rms"].as_f64().unwrap();
-    let after = ident["validation"]["after"]["rms"].as_f64().unwrap();
+    // cross-validated error (scans left out of the fit) reduced at least 50× from nominal, and
+    // the noise model's prediction within 1.5× of it (issue 9)
+    let acc = &ident["accuracy"];
+    let before = acc["nominal_rms"].as_f64().unwrap();
+    let after = acc["calibrated_rms"].as_f64().unwrap();
+    let predicted = acc["predicted_rms"].as_f64().unwrap();
+    assert_eq!(acc["improved"], true);
     assert!(
         after * 50.0 <= before,
-        "validation RMS {before:.4} → {after:.4} mm: less than 50×"
+        "cross-validated RMS {before:.4} → {after:.4} mm: less than 50×"
+    );
+    assert!(
+        predicted / 1.5 <= after && after <= predicted * 1.5,
+        "achieved {after:.4} mm, predicted {predicted:.4} mm"
     );
     assert!(out.join("calibrated_robot.toml").is_file() && out.join("report.html").is_file());
     // the calibrated model reads back as a robot.toml
