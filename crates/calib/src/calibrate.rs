@@ -19,10 +19,11 @@
 //! See `docs/model.md` ("Accuracy, model choice and noise").
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::identify::{
-    deviation, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
+    deviation, fit_robot, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
     ZERO_DISTANCE,
 };
 use crate::model::{self, DistanceModel};
@@ -451,7 +452,8 @@ pub fn calibrate(
         }
         source = "residuals".into();
         let new_s2 = estimate.max(0.0);
-        let done = (new_s2 - s2).abs() <= 1e-3 * new_s2.max(floor);
+        // to 1% in s² (0.5% in s): far inside the estimate's own uncertainty
+        let done = (new_s2 - s2).abs() <= 1e-2 * new_s2.max(floor);
         s2 = new_s2;
         if done {
             break;
@@ -469,14 +471,15 @@ pub fn calibrate(
         }
         t
     };
-    // squared errors of every left-out pair, per candidate (same pair order for all)
-    let mut sq: Vec<Vec<f64>> = vec![Vec::new(); taus.len()];
-    let mut sq_nominal: Vec<f64> = Vec::new();
-    let mut scored = 0usize;
-    // per fold: the held-out pairs and each candidate's robot
-    let mut fold_fits: Vec<Vec<Option<Robot>>> = Vec::with_capacity(folds);
-    let mut fold_tests: Vec<Vec<(usize, usize)>> = Vec::with_capacity(folds);
-    for f in 0..folds {
+    // one fold: its left-out pairs, the nominal's and each candidate's squared errors on them
+    // (same pair order for all), each candidate's robot
+    struct Fold {
+        test: Vec<(usize, usize)>,
+        sq_nominal: Vec<f64>,
+        sq: Vec<Vec<f64>>,
+        robots: Vec<Option<Robot>>,
+    }
+    let run_fold = |f: usize| -> Fold {
         let kept = |i: usize| fold_of[i] != f;
         let train: Vec<(usize, usize)> = pairs
             .iter()
@@ -496,12 +499,15 @@ pub fn calibrate(
             .iter()
             .map(|&(a, b)| (scans[b].centre - scans[a].centre).norm())
             .collect();
-        for (&(a, b), d) in test.iter().zip(&measured) {
-            sq_nominal.push((d - (points[b] - points[a]).norm()).powi(2));
-        }
-        scored += test.len();
+        let nominal_sq: Vec<f64> = test
+            .iter()
+            .zip(&measured)
+            .map(|(&(a, b), d)| (d - (points[b] - points[a]).norm()).powi(2))
+            .collect();
         let data = measurements(scans, &train, weights_s2, floor);
         let mut robots = vec![None; taus.len()];
+        // a candidate that cannot be fitted in a fold scores as the nominal there
+        let mut sq = vec![nominal_sq.clone(); taus.len()];
         let mut start = nominal.clone();
         for (t, &tau) in taus.iter().enumerate() {
             if train.is_empty() {
@@ -509,29 +515,44 @@ pub fn calibrate(
             }
             let mut o = opts.identify.clone();
             o.ridge = ridge_of(tau);
-            let Ok(fit) = identify_from(nominal, &start, &data, &o) else {
+            let Ok(fitted) = fit_robot(nominal, &start, &data, &o) else {
                 continue;
             };
-            for (&(a, b), d) in test.iter().zip(&measured) {
-                let pred = (fit.robot.tool_point(&scans[b].theta)
-                    - fit.robot.tool_point(&scans[a].theta))
-                .norm();
-                sq[t].push((d - pred).powi(2));
-            }
-            start = fit.robot.clone();
-            robots[t] = Some(fit.robot);
+            sq[t] = test
+                .iter()
+                .zip(&measured)
+                .map(|(&(a, b), d)| {
+                    let pred = (fitted.tool_point(&scans[b].theta)
+                        - fitted.tool_point(&scans[a].theta))
+                    .norm();
+                    (d - pred).powi(2)
+                })
+                .collect();
+            start = fitted.clone();
+            robots[t] = Some(fitted);
         }
-        // a candidate that failed in a fold scores as the nominal there
-        for (t, r) in robots.iter().enumerate() {
-            if r.is_none() {
-                for (&(a, b), d) in test.iter().zip(&measured) {
-                    sq[t].push((d - (points[b] - points[a]).norm()).powi(2));
-                }
-            }
+        Fold {
+            test,
+            sq_nominal: nominal_sq,
+            sq,
+            robots,
         }
-        fold_fits.push(robots);
-        fold_tests.push(test);
+    };
+    // the folds are independent: in parallel, gathered in fold order (deterministic)
+    let fold_results: Vec<Fold> = (0..folds).into_par_iter().map(run_fold).collect();
+    let mut sq: Vec<Vec<f64>> = vec![Vec::new(); taus.len()];
+    let mut sq_nominal: Vec<f64> = Vec::new();
+    let mut fold_fits: Vec<Vec<Option<Robot>>> = Vec::with_capacity(folds);
+    let mut fold_tests: Vec<Vec<(usize, usize)>> = Vec::with_capacity(folds);
+    for fr in fold_results {
+        sq_nominal.extend(fr.sq_nominal);
+        for (t, v) in fr.sq.into_iter().enumerate() {
+            sq[t].extend(v);
+        }
+        fold_fits.push(fr.robots);
+        fold_tests.push(fr.test);
     }
+    let scored = sq_nominal.len();
     let rms = |s: f64| (s / scored.max(1) as f64).sqrt();
     let ss: Vec<f64> = sq.iter().map(|v| v.iter().sum()).collect();
     let candidates: Vec<Candidate> = taus
@@ -590,12 +611,10 @@ pub fn calibrate(
         .collect();
 
     // ---- what the noise model predicts for the left-out pairs, fold by fold ----
-    let mut predicted_ss = 0.0;
-    let mut held_out = Vec::new();
-    for f in 0..folds {
+    let predict_fold = |f: usize| -> Result<(f64, Vec<HeldOutPair>), IdentifyError> {
         let test = &fold_tests[f];
         let Some(robot) = &fold_fits[f][best] else {
-            continue;
+            return Ok((0.0, Vec::new()));
         };
         let kept = |i: usize| fold_of[i] != f;
         let train: Vec<(usize, usize)> = pairs
@@ -604,7 +623,7 @@ pub fn calibrate(
             .filter(|&(a, b)| kept(a) && kept(b))
             .collect();
         let train_data = measurements(scans, &train, weights_s2, floor);
-        // a fit object at the fold's solution for the sensitivity (no iteration: max 0)
+        // a fit object at the fold's solution for the sensitivity (no iteration)
         let mut o0 = opts.identify.clone();
         o0.ridge = ridge;
         o0.max_iterations = 0;
@@ -613,14 +632,16 @@ pub fn calibrate(
         let fcov = sandwich(&fsens, scans, s2);
         let mut fdm = DistanceModel::new_in(robot, Some(&at.reference));
         let mut g = vec![0.0; p];
+        let mut ss = 0.0;
+        let mut out = Vec::with_capacity(test.len());
         for &(a, b) in test {
             let d_pred = fdm.distance_and_row(&scans[a].theta, &scans[b].theta, &mut g);
             let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
-            predicted_ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0)
+            ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0)
                 + pair_variance(scans, a, b, s2);
             let measured = (scans[b].centre - scans[a].centre).norm();
             let nominal_d = (points[b] - points[a]).norm();
-            held_out.push(HeldOutPair {
+            out.push(HeldOutPair {
                 a,
                 b,
                 fold: f,
@@ -628,6 +649,17 @@ pub fn calibrate(
                 calibrated_residual: measured - d_pred,
             });
         }
+        Ok((ss, out))
+    };
+    let predicted: Vec<(f64, Vec<HeldOutPair>)> = (0..folds)
+        .into_par_iter()
+        .map(predict_fold)
+        .collect::<Result<_, _>>()?;
+    let mut predicted_ss = 0.0;
+    let mut held_out = Vec::new();
+    for (ss, pairs_f) in predicted {
+        predicted_ss += ss;
+        held_out.extend(pairs_f);
     }
     let accuracy = Accuracy {
         nominal_rms,

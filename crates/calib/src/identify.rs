@@ -1,7 +1,7 @@
 //! Iterative identification: Gauss–Newton with Levenberg–Marquardt damping on the distance-error
 //! model of eq. (21), steps restricted to the identifiable subspace, exact adjoint update (eq. 6).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 
 use crate::identifiability::{describe_null_space_in, Spectrum};
@@ -192,24 +192,41 @@ pub const GAIN_TOLERANCE: f64 = 1e-12;
 /// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.
 pub const ZERO_DISTANCE: f64 = 1e-6;
 
-/// `(sin θ, cos θ)` of both configurations of every measurement, computed once: measurement `r`
-/// uses `sc[2 r n .. (2 r + 1) n]` (a) and `sc[(2 r + 1) n .. (2 r + 2) n]` (b).
-fn cache_sin_cos(data: &[Measurement], n: usize) -> Vec<(f64, f64)> {
-    let mut sc = Vec::with_capacity(2 * n * data.len());
-    for d in data {
-        sc.extend(d.theta_a.iter().map(|t| t.sin_cos()));
-        sc.extend(d.theta_b.iter().map(|t| t.sin_cos()));
-    }
-    sc
+/// The distinct configurations of the data, as `(sin θ, cos θ)`, and each measurement's two
+/// configurations as indices into them: a scan that is in many pairs is evaluated once.
+struct Configurations {
+    sin_cos: Vec<Vec<(f64, f64)>>,
+    pairs: Vec<(usize, usize)>,
 }
 
-fn residuals(robot: &Robot, data: &[Measurement], sc: &[(f64, f64)], out: &mut [f64]) {
-    // (frames do not change the distances: the plain model is exact here)
-    let m = DistanceModel::new(robot);
-    let n = robot.dof();
-    for (r, (o, d)) in out.iter_mut().zip(data).enumerate() {
-        let base = 2 * r * n;
-        *o = d.distance - m.distance_sc(&sc[base..base + n], &sc[base + n..base + 2 * n]);
+impl Configurations {
+    fn of(data: &[Measurement]) -> Configurations {
+        let mut index: std::collections::HashMap<Vec<u64>, usize> = Default::default();
+        let mut sin_cos = Vec::new();
+        let mut id = |theta: &[f64]| {
+            let key: Vec<u64> = theta.iter().map(|t| t.to_bits()).collect();
+            *index.entry(key).or_insert_with(|| {
+                sin_cos.push(model::sin_cos(theta));
+                sin_cos.len() - 1
+            })
+        };
+        let pairs = data
+            .iter()
+            .map(|d| (id(&d.theta_a), id(&d.theta_b)))
+            .collect();
+        Configurations { sin_cos, pairs }
+    }
+
+    fn points(&self, robot: &Robot) -> Vec<Vector3<f64>> {
+        let m = DistanceModel::new(robot);
+        self.sin_cos.iter().map(|sc| m.tool_point_sc(sc)).collect()
+    }
+}
+
+fn residuals(robot: &Robot, data: &[Measurement], cfg: &Configurations, out: &mut [f64]) {
+    let pts = cfg.points(robot);
+    for ((o, d), &(a, b)) in out.iter_mut().zip(data).zip(&cfg.pairs) {
+        *o = d.distance - (pts[b] - pts[a]).norm();
     }
 }
 
@@ -249,29 +266,39 @@ fn objective(r: &[f64], bw: &[f64], huber: Option<f64>, row_scale: Option<&mut [
 }
 
 /// Jacobian rows scaled by `row_scale`, columns by `col_scale`, in the frames that follow
-/// `reference`.
+/// `reference`: each configuration's point Jacobian once, then each pair's row
+/// `uᵀ (J_b − J_a)` (eq. 18–21).
 fn weighted_jacobian(
     robot: &Robot,
     reference: &[AxisFrame],
-    sc: &[(f64, f64)],
+    cfg: &Configurations,
     col_scale: &[f64],
     row_scale: &[f64],
-    row: &mut Vec<f64>,
 ) -> DMatrix<f64> {
     let mut dm = DistanceModel::new_in(robot, Some(reference));
-    let n = robot.dof();
     let p = dm.n_params();
+    let mut jacs = vec![0.0; 3 * p * cfg.sin_cos.len()];
+    let pts: Vec<Vector3<f64>> = cfg
+        .sin_cos
+        .iter()
+        .zip(jacs.chunks_mut(3 * p))
+        .map(|(sc, j)| dm.point_jacobian_sc(sc, j))
+        .collect();
     let m = row_scale.len();
-    row.resize(p, 0.0);
     let mut jac = DMatrix::zeros(m, p);
-    for (r, &w) in row_scale.iter().enumerate() {
-        if w == 0.0 {
+    for (r, (&w, &(a, b))) in row_scale.iter().zip(&cfg.pairs).enumerate() {
+        let d = pts[b] - pts[a];
+        let dist = d.norm();
+        if w == 0.0 || dist == 0.0 {
             continue;
         }
-        let base = 2 * r * n;
-        dm.distance_and_row_sc(&sc[base..base + n], &sc[base + n..base + 2 * n], row);
+        let u = d / dist; // eq. (19)
+        let (ja, jb) = (&jacs[3 * p * a..3 * p * (a + 1)], &jacs[3 * p * b..3 * p * (b + 1)]);
         for c in 0..p {
-            jac[(r, c)] = row[c] * col_scale[c] * w;
+            let g = u.x * (jb[c] - ja[c])
+                + u.y * (jb[p + c] - ja[p + c])
+                + u.z * (jb[2 * p + c] - ja[2 * p + c]);
+            jac[(r, c)] = g * col_scale[c] * w;
         }
     }
     jac
@@ -295,6 +322,19 @@ fn penalty(nominal: &Robot, robot: &Robot, scales: &[f64], ridge: f64) -> (f64, 
         deviation(nominal, robot).iter().zip(scales).map(|(d, s)| d / s),
     );
     (ridge * x.norm_squared(), x)
+}
+
+/// The identified robot as exported: each axis through the point nearest the nominal point,
+/// the nominal's names and limits.
+fn exported(current: &Robot, nominal: &Robot) -> Robot {
+    let mut robot = current.clone();
+    for (j, nj) in robot.joints.iter_mut().zip(&nominal.joints) {
+        j.point += j.axis * j.axis.dot(&(nj.point - j.point));
+        j.name = nj.name.clone();
+        j.limits = nj.limits;
+    }
+    robot.name = nominal.name.clone();
+    robot
 }
 
 /// Identify the robot's joint screws and marker point from measured distances, starting at
@@ -323,6 +363,27 @@ pub fn identify_from(
     data: &[Measurement],
     opts: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
+    identify_impl(nominal, start, data, opts, true)
+}
+
+/// The iteration of [`identify_from`] alone: the identified robot, without the final spectrum,
+/// covariance and null-space words (for the many fits of a cross-validation).
+pub(crate) fn fit_robot(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Measurement],
+    opts: &IdentifyOptions,
+) -> Result<Robot, IdentifyError> {
+    Ok(identify_impl(nominal, start, data, opts, false)?.robot)
+}
+
+fn identify_impl(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Measurement],
+    opts: &IdentifyOptions,
+    analyse: bool,
+) -> Result<Identification, IdentifyError> {
     let informative = validate(nominal, data)?;
     let m = data.len();
     let p = model::n_params(nominal);
@@ -335,13 +396,18 @@ pub fn identify_from(
         .map(|(d, &i)| if i { d.sigma.map_or(1.0, |s| 1.0 / s) } else { 0.0 })
         .collect();
     let mut row_scale = vec![1.0; m];
-    let mut row_buf = Vec::with_capacity(p);
-    let sin_cos = cache_sin_cos(data, nominal.dof());
+    let cfg = Configurations::of(data);
 
     let mut current = start.clone();
     let mut r = vec![0.0; m];
-    residuals(&current, data, &sin_cos, &mut r);
+    residuals(&current, data, &cfg, &mut r);
     let mut iterations = vec![stats(0, &r, &informative, 0.0, 0.0)];
+    // the objective's rounding level: residuals of exact data are a few ulps of the distances
+    let floor: f64 = data
+        .iter()
+        .zip(&base_w)
+        .map(|(d, w)| (8.0 * f64::EPSILON * d.distance * w).powi(2))
+        .sum();
     let mut lambda = opts.initial_lambda;
     let mut converged = false;
     let mut candidate_r = vec![0.0; m];
@@ -353,14 +419,7 @@ pub fn identify_from(
         if !f0.is_finite() {
             return Err(IdentifyError::Diverged);
         }
-        let jac = weighted_jacobian(
-            &current,
-            &reference,
-            &sin_cos,
-            &scales,
-            &row_scale,
-            &mut row_buf,
-        );
+        let jac = weighted_jacobian(&current, &reference, &cfg, &scales, &row_scale);
         // SVD at the current estimate, warm-started from the previous iteration's V
         let spec = Spectrum::new_warm(jac, prev_v.as_ref());
         let k_rule = spec.rank().0;
@@ -377,7 +436,7 @@ pub fn identify_from(
             .map(|j| g[j] * g[j] / (spec.sigma[j] * spec.sigma[j] + ridge).max(1e-300))
             .sum();
         // first-order optimality: the best step along the kept span gains nothing
-        if gain <= GAIN_TOLERANCE * f0.max(1e-300) {
+        if gain <= GAIN_TOLERANCE * f0 + floor {
             converged = true;
             break;
         }
@@ -391,7 +450,7 @@ pub fn identify_from(
             }
             let natural: Vec<f64> = step.iter().zip(&scales).map(|(x, s)| x * s).collect();
             let candidate = model::perturb_in(&current, &natural, Some(&reference));
-            residuals(&candidate, data, &sin_cos, &mut candidate_r);
+            residuals(&candidate, data, &cfg, &mut candidate_r);
             let f1 = objective(&candidate_r, &base_w, opts.huber, None)
                 + penalty(nominal, &candidate, &scales, ridge).0;
             if f1.is_finite() && f1 <= f0 {
@@ -404,7 +463,7 @@ pub fn identify_from(
         let Some((candidate, step_norm, used_lambda)) = accepted else {
             // no step lowers the objective: a minimum to rounding only if the gradient says
             // so (a step that fails for another reason is not convergence)
-            converged = gain <= 1e3 * GAIN_TOLERANCE * f0.max(1e-300);
+            converged = gain <= 1e3 * GAIN_TOLERANCE * f0 + floor;
             break;
         };
         current = candidate;
@@ -418,16 +477,25 @@ pub fn identify_from(
         }
     }
 
+    if !analyse {
+        return Ok(Identification {
+            robot: exported(&current, nominal),
+            parameters: p,
+            rank: 0,
+            singular_values: Vec::new(),
+            threshold: 0.0,
+            iterations,
+            estimates: Vec::new(),
+            null_directions: Vec::new(),
+            converged,
+            residuals: r,
+            covariance: DMatrix::zeros(0, 0),
+            reference,
+        });
+    }
     // final analysis at the solution
     objective(&r, &base_w, opts.huber, Some(&mut row_scale));
-    let jac = weighted_jacobian(
-        &current,
-        &reference,
-        &sin_cos,
-        &scales,
-        &row_scale,
-        &mut row_buf,
-    );
+    let jac = weighted_jacobian(&current, &reference, &cfg, &scales, &row_scale);
     let spec = Spectrum::new_warm(jac, prev_v.as_ref());
     let (k_rule, threshold) = spec.rank();
     let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
@@ -479,14 +547,7 @@ pub fn identify_from(
     // the null vectors are in the frames that follow the nominal's
     let null_directions = describe_null_space_in(&current, &reference, &null);
 
-    // export: the identified axis through the point nearest the nominal point
-    let mut robot = current.clone();
-    for (j, nj) in robot.joints.iter_mut().zip(&nominal.joints) {
-        j.point += j.axis * j.axis.dot(&(nj.point - j.point));
-        j.name = nj.name.clone();
-        j.limits = nj.limits;
-    }
-    robot.name = nominal.name.clone();
+    let robot = exported(&current, nominal);
     Ok(Identification {
         robot,
         parameters: p,

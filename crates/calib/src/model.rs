@@ -479,6 +479,20 @@ impl DistanceModel {
         dist
     }
 
+    /// Tool point at cached `(sin θ, cos θ)` and its 3 × p Jacobian with respect to the
+    /// parameters (natural units), row-major in `jac` (rows x, y, z): the per-configuration half
+    /// of eq. (18), from which a pair's row is `uᵀ (J_b − J_a)` (eq. 21).
+    pub fn point_jacobian_sc(&mut self, sc: &[(f64, f64)], jac: &mut [f64]) -> Vector3<f64> {
+        let p = self.n_params();
+        assert_eq!(jac.len(), 3 * p, "3 rows of n_params");
+        jac.iter_mut().for_each(|x| *x = 0.0);
+        fill(&self.frames, &self.tool, sc, &mut self.ys_a);
+        for (k, e) in [Vector3::x(), Vector3::y(), Vector3::z()].iter().enumerate() {
+            accumulate(&self.frames, &self.ys_a, sc, e, 1.0, &mut jac[k * p..(k + 1) * p]);
+        }
+        self.ys_a[0]
+    }
+
     /// Jacobian rows and distances for many pairs into preallocated storage (no allocation once
     /// `row_buf` has grown). `jac` must be `pairs × n_params`; column `c` is multiplied by
     /// `col_scale[c]`.

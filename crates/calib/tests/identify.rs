@@ -1,5 +1,7 @@
 //! Identification: the done-when checks of the issue, and its options.
 
+mod common;
+
 use calib::identify::IdentifyError;
 use calib::synthetic::{perturbed, random_config, random_robot};
 use calib::{
@@ -530,4 +532,60 @@ fn covariance_predicts_monte_carlo_scatter() {
         predicted > 0.0 && empirical / predicted > 0.6 && empirical / predicted < 1.6,
         "{empirical} vs {predicted}"
     );
+}
+
+/// Issue 12 (`converged` reported true whenever no step lowers the objective, even at iteration
+/// 1): with the damping so large that every step is ~1e-30 mm, the first step is "short" and
+/// lowers nothing; that is not convergence.
+#[test]
+fn converged_is_not_claimed_when_no_step_lowers_the_objective() {
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let nominal = random_robot(&mut rng, 4);
+    let truth = truth_of(&nominal, &mut rng);
+    let (configs, idx) = design(&nominal, 30, 120, &mut rng);
+    let data = measure(&truth, &configs, &idx, 0.0, &mut rng);
+    let stuck = identify(
+        &nominal,
+        &data,
+        &IdentifyOptions {
+            initial_lambda: 1e30,
+            max_iterations: 2,
+            ..IdentifyOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(!stuck.converged, "{:?}", stuck.iterations);
+    assert!(stuck.iterations.last().unwrap().rms > 0.1);
+    // the same data with the default damping converge, and say so
+    let ok = identify(&nominal, &data, &IdentifyOptions::default()).unwrap();
+    assert!(ok.converged && ok.iterations.last().unwrap().rms < 1e-9);
+}
+
+/// Issue 9 (rank frozen at the nominal): a UR-like arm has axes 2, 3, 4, 6 parallel at home, so
+/// the Jacobian at the nominal has a lower rank than at the identified (real) robot; the rank
+/// reported is the one at the estimate, equal to an independent finite-difference rank there.
+#[test]
+fn rank_is_re_evaluated_at_the_estimate() {
+    let nominal = presets::ur_like();
+    let mut rng = ChaCha8Rng::seed_from_u64(78);
+    let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
+    let (configs, idx) = design(&nominal, 30, 300, &mut rng);
+    let data = measure(&truth, &configs, &idx, 0.0, &mut rng);
+    let pairs: Vec<calib::Pair> = idx
+        .iter()
+        .map(|&(a, b)| calib::Pair {
+            a: configs[a].clone(),
+            b: configs[b].clone(),
+        })
+        .collect();
+    let at_nominal = common::rank_pivoted(&common::fd_jacobian(&nominal, &pairs, 1e-4), 1e-7);
+    let id = identify(&nominal, &data, &IdentifyOptions::default()).unwrap();
+    let at_estimate = common::rank_pivoted(&common::fd_jacobian(&id.robot, &pairs, 1e-4), 1e-7);
+    eprintln!("UR-like rank: {at_nominal} at the nominal (FD), {at_estimate} at the estimate (FD), reported {}", id.rank);
+    assert_eq!(at_nominal, 19);
+    assert_eq!(at_estimate, 21);
+    assert_eq!(id.rank, at_estimate);
+    assert!(id.converged);
+    let held = measure(&truth, &configs, &idx, 0.0, &mut rng);
+    assert!(max_abs(&held_out_errors(&id.robot, &held)) < 1e-6);
 }

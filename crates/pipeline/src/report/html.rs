@@ -746,7 +746,36 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
             opt(q.std, sig),
         );
     }
-    p.push("</tbody></table></div>\n</section>\n");
+    p.push("</tbody></table></div>\n");
+    if !id.combinations.is_empty() {
+        let cap = p.table_caption(
+            "Identifiable combinations (right singular vectors of the weighted Jacobian at the estimate, scaled coordinates: mm, rotations × L): value, σ from the noise model (distances that share a scan correlated), and the largest terms.",
+        );
+        let _ = write!(
+            p.html,
+            "{cap}<div class=\"scroll\"><table>\n<thead><tr><th class=\"num\">#</th><th class=\"num\">singular value</th><th class=\"num\">value (mm)</th>\
+             <th class=\"num\">σ (mm)</th><th class=\"num\">|value|/σ</th><th>largest terms</th></tr></thead>\n<tbody>\n"
+        );
+        for (i, c) in id.combinations.iter().enumerate() {
+            let terms: Vec<String> = c
+                .terms
+                .iter()
+                .map(|(n, w)| format!("{} {}", sig(*w), esc(n)))
+                .collect();
+            let _ = write!(
+                p.html,
+                "<tr><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>\n",
+                i + 1,
+                sci(c.singular_value),
+                sig(c.value),
+                sig(c.std),
+                if c.std > 0.0 { factor(c.value.abs() / c.std) } else { "—".into() },
+                terms.join("; ")
+            );
+        }
+        p.push("</tbody></table></div>\n");
+    }
+    p.push("</section>\n");
     Ok(())
 }
 

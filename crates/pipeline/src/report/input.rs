@@ -205,6 +205,40 @@ pub struct Identification {
     pub model_choice: Option<ModelChoice>,
     #[serde(default)]
     pub repeatability: Option<Repeatability>,
+    #[serde(default)]
+    pub combinations: Vec<CombinationIn>,
+}
+
+/// One identifiable combination (scaled coordinates, mm).
+#[derive(Debug, Clone, Deserialize)]
+pub struct CombinationIn {
+    pub singular_value: f64,
+    pub value: f64,
+    pub std: f64,
+    /// (parameter name, weight), largest first
+    pub terms: Vec<(String, f64)>,
+}
+
+impl Identification {
+    /// Joints named in the terms of the `k` least determined combinations, in joint order.
+    pub fn weakest_joints(&self, k: usize) -> Vec<String> {
+        let mut found = std::collections::BTreeSet::new();
+        for c in self.combinations.iter().rev().take(k) {
+            for (name, _) in &c.terms {
+                if let Some(i) = self
+                    .joint_changes
+                    .iter()
+                    .position(|j| name.starts_with(&format!("{} ", j.name)))
+                {
+                    found.insert(i);
+                }
+            }
+        }
+        found
+            .into_iter()
+            .map(|i| self.joint_changes[i].name.clone())
+            .collect()
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -182,7 +182,7 @@ impl Summary {
         };
 
         let (level, verdict) = match &id.accuracy {
-            Some(a) => accuracy_verdict(a, id.noise.as_ref(), id.converged),
+            Some(a) => accuracy_verdict(a, id.noise.as_ref(), &id.weakest_joints(3), id.converged),
             None => verdict(training.as_ref(), validation.as_ref(), noise, id.converged),
         };
         let max_of = |f: fn(&super::input::JointChange) -> f64| {
@@ -238,14 +238,35 @@ impl Noise {
 fn accuracy_verdict(
     a: &calib::Accuracy,
     noise: Option<&calib::NoiseModel>,
+    weakest: &[String],
     converged: Option<bool>,
 ) -> (Level, String) {
     use super::html::{factor, mm};
     if !a.improved {
+        let joints = if weakest.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " The least determined combinations involve {}: move {} over {} whole range.",
+                weakest.join(", "),
+                if weakest.len() == 1 { "it" } else { "them" },
+                if weakest.len() == 1 { "its" } else { "their" }
+            )
+        };
+        let noise_words = noise.map_or(String::new(), |n| {
+            format!(
+                " The residuals show {} mm of positioning noise per coordinate, against which \
+                 these scans cannot pin the model down.",
+                mm(n.positioning_sigma)
+            )
+        });
         return (
             Level::Poor,
             format!(
-                "Not improved: on scans left out of the fit, no calibrated model beat the nominal                  ({} mm against {} mm distance RMS, {} pairs in {} folds), so calibrated_robot.toml                  is the nominal robot. More scans, spread over the whole range of every joint                  (see the identifiable combinations below for the weakest ones), would help.",
+                "Not improved: on scans left out of the fit, no calibrated model beat the \
+                 nominal ({} mm against {} mm distance RMS, {} pairs in {} folds), so \
+                 calibrated_robot.toml is the nominal robot.{noise_words} More scans would help, \
+                 spread over the range of every joint.{joints}",
                 mm(a.calibrated_rms),
                 mm(a.nominal_rms),
                 a.pairs,
@@ -262,7 +283,8 @@ fn accuracy_verdict(
         (Level::Poor, "far above what the noise model predicts: the model or some scans are wrong")
     };
     let mut text = format!(
-        "Calibrated: {} mm distance RMS on scans left out of the fit (nominal {} mm, {}× better;          {} pairs in {} folds), {words} ({} mm).",
+        "Calibrated: {} mm distance RMS on scans left out of the fit (nominal {} mm, {}× \
+         better; {} pairs in {} folds), {words} ({} mm).",
         mm(a.calibrated_rms),
         mm(a.nominal_rms),
         factor(a.nominal_rms / a.calibrated_rms.max(1e-300)),
@@ -272,7 +294,8 @@ fn accuracy_verdict(
     );
     if let Some(n) = noise {
         text.push_str(&format!(
-            " Noise estimated from the residuals: {} mm per coordinate of positioning (joint              repeatability and what the model does not describe), {} mm of centre measurement.",
+            " Noise estimated from the residuals: {} mm per coordinate of positioning (joint \
+             repeatability and what the model does not describe), {} mm of centre measurement.",
             mm(n.positioning_sigma),
             mm(n.measurement_sigma)
         ));
