@@ -530,3 +530,49 @@ fn template_marker_sessions_run_end_to_end() {
         );
     }
 }
+
+/// Issue 9 (a repeated pose aborted the run): joints rows with the same angles (rescans, an
+/// ISO 9283 repeatability series) are data: the run exits 0, reports RP for the group, and the
+/// repeats' pairs are not fitted.
+#[test]
+fn repeated_poses_are_data_not_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    // a planned set of configurations with the first one repeated three more times
+    let first = simulate(tmp.path(), 16, 21, &[]);
+    let text = std::fs::read_to_string(first.join("joints.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let row1 = lines[1].clone();
+    let angles = row1.split_once(',').unwrap().1.to_string();
+    for k in 0..3 {
+        lines.push(format!("r{k},{angles}"));
+    }
+    let joints = tmp.path().join("repeats.csv");
+    std::fs::write(&joints, lines.join("\n") + "\n").unwrap();
+    let session = tmp.path().join("with_repeats");
+    run_ok(&[
+        "simulate",
+        "--joints",
+        joints.to_str().unwrap(),
+        "--seed",
+        "22",
+        "--cap-points",
+        "1500",
+        "--out",
+        session.to_str().unwrap(),
+        "-q",
+    ]);
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("calibrated:"), "{stdout}");
+    let ident = read_json(&out.join("identification.json"));
+    let groups = ident["repeatability"]["groups"].as_array().unwrap();
+    assert_eq!(groups.len(), 1, "{groups:?}");
+    let scans = groups[0]["scans"].as_array().unwrap();
+    assert_eq!(scans.len(), 4);
+    let rp = groups[0]["rp"].as_f64().unwrap();
+    assert!(rp > 0.0 && rp < 0.5, "RP {rp} mm");
+    assert_eq!(ident["accuracy"]["improved"], true);
+    // every pair of usable scans is in the table; the 6 repeat pairs carry no weight in the fit
+    let n_used = ident["scans"]["used"].as_u64().unwrap() as usize;
+    assert_eq!(ident["training"]["pairs"].as_u64().unwrap() as usize, n_used * (n_used - 1) / 2);
+}
