@@ -15,6 +15,7 @@ pub mod presets;
 pub mod robot;
 pub mod se3;
 pub mod synthetic;
+pub mod urdf;
 
 pub use calibrate::{calibrate, Accuracy, CalibrateOptions, Calibration, NoiseModel, ScanCentre};
 pub use identifiability::{analyze, Identifiability};

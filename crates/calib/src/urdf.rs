@@ -1,0 +1,220 @@
+//! A URDF kinematic chain as a product-of-exponentials robot (SESSION_FORMAT.md, "A URDF robot").
+//!
+//! The chain from `base_link` to `tip_link` is composed at q = 0 in base_link's frame: each
+//! joint's origin `T_parent_joint = Trans(xyz) · Rz(yaw) Ry(pitch) Rx(roll)`, then the joint's
+//! motion about (or along) `axis`, given in the joint frame. A movable joint becomes a POE joint
+//! with the axis and origin it has at home (eq. 1–3); fixed joints are folded in. Lengths are
+//! converted from the URDF's metres to mm. Mimic, floating and planar joints in the chain are
+//! errors that name the joint. Text only: reading the file is the caller's business.
+
+use nalgebra::{Rotation3, Vector3};
+
+use crate::robot::{Joint, JointKind, Robot};
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum UrdfError {
+    #[error("not XML: {0}")]
+    Xml(String),
+    #[error("no <robot> element at the top")]
+    NotRobot,
+    #[error("link \"{0}\" is not in the URDF")]
+    NoLink(String),
+    #[error("no chain of joints leads from \"{base}\" to \"{tip}\"")]
+    NoChain { base: String, tip: String },
+    #[error("joint \"{joint}\": {message}")]
+    Joint { joint: String, message: String },
+}
+
+/// One joint of the chain from base_link to tip_link, as the URDF gives it (for writing back).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ChainJoint {
+    pub name: String,
+    /// `revolute`, `continuous`, `prismatic` or `fixed`
+    pub kind: String,
+    /// origin in the parent link's frame: xyz (mm) and rpy (rad)
+    pub xyz: Vector3<f64>,
+    pub rpy: Vector3<f64>,
+    /// unit axis in the joint frame
+    pub axis: Vector3<f64>,
+    /// index of this joint among the chain's movable joints, `None` when fixed
+    pub movable: Option<usize>,
+}
+
+/// A URDF chain and the POE robot it makes.
+#[derive(Clone, Debug)]
+pub struct UrdfChain {
+    /// movable joints in chain order (their URDF names), home FK in base_link's frame, mm; the
+    /// tool point is the marker
+    pub robot: Robot,
+    /// every joint from base_link to tip_link, fixed ones included
+    pub chain: Vec<ChainJoint>,
+}
+
+fn triple(node: roxmltree::Node, attr: &str, default: [f64; 3], joint: &str) -> Result<Vector3<f64>, UrdfError> {
+    let Some(text) = node.attribute(attr) else {
+        return Ok(Vector3::from(default));
+    };
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|x| x.parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| UrdfError::Joint {
+            joint: joint.into(),
+            message: format!("<{} {attr}=\"{text}\">: not three numbers", node.tag_name().name()),
+        })?;
+    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+        return Err(UrdfError::Joint {
+            joint: joint.into(),
+            message: format!("<{} {attr}=\"{text}\">: not three finite numbers", node.tag_name().name()),
+        });
+    }
+    Ok(Vector3::new(v[0], v[1], v[2]))
+}
+
+/// URDF `rpy`: fixed-axis roll about x, then pitch about y, then yaw about z.
+pub fn rpy_rotation(rpy: &Vector3<f64>) -> Rotation3<f64> {
+    Rotation3::from_euler_angles(rpy.x, rpy.y, rpy.z)
+}
+
+/// The chain of `text` from `base_link` to `tip_link`, with the marker at `marker_in_tip` (mm, in
+/// tip_link's frame).
+pub fn from_urdf_str(
+    text: &str,
+    base_link: &str,
+    tip_link: &str,
+    marker_in_tip: Vector3<f64>,
+) -> Result<UrdfChain, UrdfError> {
+    let doc = roxmltree::Document::parse(text).map_err(|e| UrdfError::Xml(e.to_string()))?;
+    let root = doc.root_element();
+    if root.tag_name().name() != "robot" {
+        return Err(UrdfError::NotRobot);
+    }
+    let name = root.attribute("name").unwrap_or("URDF robot").to_string();
+    let links: Vec<&str> = root
+        .children()
+        .filter(|n| n.has_tag_name("link"))
+        .filter_map(|n| n.attribute("name"))
+        .collect();
+    for l in [base_link, tip_link] {
+        if !links.contains(&l) {
+            return Err(UrdfError::NoLink(l.into()));
+        }
+    }
+    let joints: Vec<roxmltree::Node> = root.children().filter(|n| n.has_tag_name("joint")).collect();
+    let child_link = |j: &roxmltree::Node, tag: &str| {
+        j.children()
+            .find(|c| c.has_tag_name(tag))
+            .and_then(|c| c.attribute("link"))
+            .map(String::from)
+    };
+    // walk up from the tip to the base (a tree: each link has at most one parent joint)
+    let mut path = Vec::new();
+    let mut link = tip_link.to_string();
+    while link != base_link {
+        let Some(j) = joints
+            .iter()
+            .find(|j| child_link(j, "child").as_deref() == Some(link.as_str()))
+        else {
+            return Err(UrdfError::NoChain {
+                base: base_link.into(),
+                tip: tip_link.into(),
+            });
+        };
+        path.push(*j);
+        link = child_link(j, "parent").ok_or_else(|| UrdfError::Joint {
+            joint: j.attribute("name").unwrap_or("?").into(),
+            message: "no <parent link=…>".into(),
+        })?;
+        if path.len() > joints.len() {
+            return Err(UrdfError::NoChain {
+                base: base_link.into(),
+                tip: tip_link.into(),
+            });
+        }
+    }
+    path.reverse();
+
+    let mut chain = Vec::with_capacity(path.len());
+    let mut out = Vec::new();
+    let mut rot = Rotation3::identity();
+    let mut pos = Vector3::zeros();
+    for j in path {
+        let jname = j.attribute("name").unwrap_or("?").to_string();
+        let kind = j.attribute("type").unwrap_or("").to_string();
+        let err = |message: String| UrdfError::Joint {
+            joint: jname.clone(),
+            message,
+        };
+        if j.children().any(|c| c.has_tag_name("mimic")) {
+            return Err(err("a mimic joint: its angle follows another joint's, which a calibration of independent joints cannot model".into()));
+        }
+        let origin = j.children().find(|c| c.has_tag_name("origin"));
+        let (xyz, rpy) = match origin {
+            Some(o) => (triple(o, "xyz", [0.0; 3], &jname)? * 1000.0, triple(o, "rpy", [0.0; 3], &jname)?),
+            None => (Vector3::zeros(), Vector3::zeros()),
+        };
+        let axis = match j.children().find(|c| c.has_tag_name("axis")) {
+            Some(a) => triple(a, "xyz", [1.0, 0.0, 0.0], &jname)?,
+            None => Vector3::x(),
+        };
+        pos += rot * xyz;
+        rot *= rpy_rotation(&rpy);
+        let movable = match kind.as_str() {
+            "fixed" => None,
+            "revolute" | "continuous" | "prismatic" => {
+                if axis.norm() < 1e-9 {
+                    return Err(err("<axis xyz> is zero".into()));
+                }
+                if kind == "prismatic" {
+                    return Err(err("prismatic joints are not supported by the model yet (revolute and continuous are)".into()));
+                }
+                let limits = if kind == "revolute" {
+                    let lim = j.children().find(|c| c.has_tag_name("limit"));
+                    let get = |a: &str| lim.and_then(|l| l.attribute(a)).map(|v| v.parse::<f64>());
+                    match (get("lower"), get("upper")) {
+                        (Some(Ok(lo)), Some(Ok(hi))) if lo < hi => Some((lo, hi)),
+                        (None, None) => None,
+                        _ => return Err(err("<limit lower upper>: not two numbers with lower < upper".into())),
+                    }
+                } else {
+                    None
+                };
+                out.push(Joint {
+                    name: jname.clone(),
+                    kind: JointKind::Revolute,
+                    axis: (rot * axis).normalize(),
+                    point: pos,
+                    limits,
+                });
+                Some(out.len() - 1)
+            }
+            other => {
+                return Err(err(format!(
+                    "type \"{other}\": only revolute, continuous and fixed joints can be calibrated (floating and planar joints have no single axis)"
+                )))
+            }
+        };
+        chain.push(ChainJoint {
+            name: jname.clone(),
+            kind,
+            xyz,
+            rpy,
+            axis: axis.normalize(),
+            movable,
+        });
+    }
+    if out.is_empty() {
+        return Err(UrdfError::NoChain {
+            base: base_link.into(),
+            tip: tip_link.into(),
+        });
+    }
+    Ok(UrdfChain {
+        robot: Robot {
+            name,
+            joints: out,
+            tool: pos + rot * marker_in_tip,
+        },
+        chain,
+    })
+}
