@@ -72,6 +72,14 @@ fn analyze_reads_a_robot_file_and_reports_its_errors() {
 #[test]
 fn align_recovers_a_known_offset_of_a_real_scan_in_its_unit() {
     let bunny = repo_root().join("../shared/data/stanford-bunny/bun000.ply");
+    if !bunny.is_file() {
+        // a clone of the project alone has no shared data; CI has it (.ci/run checks)
+        eprintln!(
+            "skipped: align_recovers_a_known_offset_of_a_real_scan_in_its_unit: {} absent",
+            bunny.display()
+        );
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let init = tmp.path().join("init.txt");
     // 2° about z and (2, −1, 1.5) mm, written in metres like the file

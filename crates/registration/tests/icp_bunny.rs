@@ -56,6 +56,14 @@ fn perturbed_start(truth: &Isometry3<f64>, source: &[Point3<f64>]) -> Isometry3<
 
 #[test]
 fn bun045_to_bun000_point_to_plane_coarse_to_fine() {
+    if !bunny_dir().is_dir() {
+        // a clone of the project alone has no shared data; CI has it (.ci/run checks)
+        eprintln!(
+            "skipped: bun045_to_bun000_point_to_plane_coarse_to_fine: {} absent",
+            bunny_dir().display()
+        );
+        return;
+    }
     let target = load("bun000.ply");
     let source = load("bun045.ply");
     // relative pose of bun045 in bun000: inverse(T_000) · T_045

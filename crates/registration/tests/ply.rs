@@ -15,6 +15,19 @@ fn bunny_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(BUNNY)
 }
 
+/// The shared bunny fixtures, or `None` (after saying so) when `../shared` is absent: a clone of
+/// the project alone has no shared data; CI has it and `.ci/run` fails without it.
+fn bunny_present(test: &str) -> bool {
+    let present = bunny_dir().is_dir();
+    if !present {
+        eprintln!(
+            "skipped: {test}: {} absent (the shared data beside the clone)",
+            bunny_dir().display()
+        );
+    }
+    present
+}
+
 fn bunny_files() -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(bunny_dir())
         .expect("bunny fixtures present")
@@ -50,6 +63,9 @@ fn bunny_header_facts(bytes: &[u8]) -> (usize, [f64; 3]) {
 
 #[test]
 fn bunny_fixtures_read_with_header_vertex_counts_in_mm() {
+    if !bunny_present("bunny_fixtures_read_with_header_vertex_counts_in_mm") {
+        return;
+    }
     let files = bunny_files();
     assert_eq!(files.len(), 8, "{files:?}");
     for f in &files {
@@ -82,6 +98,9 @@ fn bunny_fixtures_read_with_header_vertex_counts_in_mm() {
 
 #[test]
 fn bunny_library_path_and_binary_fast_path_agree() {
+    if !bunny_present("bunny_library_path_and_binary_fast_path_agree") {
+        return;
+    }
     let f = bunny_dir().join("bun045.ply");
     let ascii = read_ply(&f, LengthUnit::Millimetre).unwrap();
     for scalar in [PlyScalar::F32, PlyScalar::F64] {
