@@ -121,23 +121,32 @@ fn ferr(location: &Location, field: &str, message: impl Into<String>) -> RobotEr
     }
 }
 
-/// Factor from a length unit to mm.
+/// Factor from a length unit to mm (the workspace's one unit parser, `units`).
 fn length_factor(unit: &str) -> Option<f64> {
-    match unit {
-        "mm" => Some(1.0),
-        "cm" => Some(10.0),
-        "m" => Some(1000.0),
-        "in" => Some(25.4),
-        _ => None,
-    }
+    unit.parse::<units::LengthUnit>().ok().map(|u| u.to_mm())
 }
 
-/// Factor from an angle unit to rad.
+/// Factor from an angle unit to rad (the workspace's one unit parser, `units`).
 fn angle_factor(unit: &str) -> Option<f64> {
-    match unit {
-        "rad" => Some(1.0),
-        "deg" => Some(std::f64::consts::PI / 180.0),
-        _ => None,
+    unit.parse::<units::AngleUnit>().ok().map(|u| u.to_rad())
+}
+
+/// The keys robot.toml may have at the top, in a `[[joints]]` table and in `[tool]`.
+/// `markers` is the contract's optional table of further marker points (only `[tool]` is used).
+pub const TOP_KEYS: &[&str] = &["name", "length_unit", "angle_unit", "joints", "tool", "markers"];
+pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
+pub const TOOL_KEYS: &[&str] = &["point"];
+
+/// Unknown keys are an error naming the key (a typo such as `limit` for `limits` would otherwise
+/// drop the limits without a word), like session.toml's.
+fn reject_unknown(table: &toml::Table, known: &[&str], loc: &Location, what: &str) -> Result<(), RobotError> {
+    match table.keys().find(|k| !known.contains(&k.as_str())) {
+        None => Ok(()),
+        Some(key) => Err(ferr(
+            loc,
+            key,
+            format!("unknown key (a typo?); the keys of {what} are {}", known.join(", ")),
+        )),
     }
 }
 
@@ -225,34 +234,42 @@ fn toml_string(s: &str) -> String {
 
 impl Robot {
     /// Parse the robot.toml schema of SESSION_FORMAT.md; lengths are converted to mm and angles
-    /// to rad. Unknown keys are ignored (the format may be extended).
+    /// to rad. Unknown keys are an error that names the key (see [`TOP_KEYS`], [`JOINT_KEYS`],
+    /// [`TOOL_KEYS`]); a tool that extends the schema must extend these lists.
     pub fn from_toml_str(text: &str) -> Result<Robot, RobotError> {
         let table: toml::Table = text
             .parse()
             .map_err(|e: toml::de::Error| RobotError::Syntax(e.to_string()))?;
         let top = Location::Top;
+        reject_unknown(&table, TOP_KEYS, &top, "robot.toml")?;
         let name = string(&table, "name", &top)?.unwrap_or("robot").to_string();
         let lunit = string(&table, "length_unit", &top)?.ok_or_else(|| {
             ferr(
                 &top,
                 "length_unit",
-                "missing; give \"mm\", \"cm\", \"m\" or \"in\"",
+                format!("missing; give {}", units::LengthUnit::expected()),
             )
         })?;
         let lf = length_factor(lunit).ok_or_else(|| {
             ferr(
                 &top,
                 "length_unit",
-                format!("unknown unit {lunit:?}; give \"mm\", \"cm\", \"m\" or \"in\""),
+                format!("unknown unit {lunit:?}; give {}", units::LengthUnit::expected()),
             )
         })?;
         let aunit = string(&table, "angle_unit", &top)?
-            .ok_or_else(|| ferr(&top, "angle_unit", "missing; give \"deg\" or \"rad\""))?;
+            .ok_or_else(|| {
+                ferr(
+                    &top,
+                    "angle_unit",
+                    format!("missing; give {}", units::AngleUnit::expected()),
+                )
+            })?;
         let af = angle_factor(aunit).ok_or_else(|| {
             ferr(
                 &top,
                 "angle_unit",
-                format!("unknown unit {aunit:?}; give \"deg\" or \"rad\""),
+                format!("unknown unit {aunit:?}; give {}", units::AngleUnit::expected()),
             )
         })?;
 
@@ -278,6 +295,14 @@ impl Robot {
             let toml::Value::Table(jt) = jv else {
                 return Err(ferr(&loc, "joints", "expected a table"));
             };
+            // named in the error once the name is known
+            if let Some(toml::Value::String(n)) = jt.get("name") {
+                loc = Location::Joint {
+                    index: k + 1,
+                    name: Some(n.clone()),
+                };
+            }
+            reject_unknown(jt, JOINT_KEYS, &loc, "a [[joints]] table")?;
             let jname = string(jt, "name", &loc)?
                 .ok_or_else(|| ferr(&loc, "name", "missing"))?
                 .to_string();
@@ -354,6 +379,7 @@ impl Robot {
                 ))
             }
             Some(toml::Value::Table(t)) => {
+                reject_unknown(t, TOOL_KEYS, &tool_loc, "[tool]")?;
                 numbers::<3>(t, "point", &tool_loc, "marker centre at home")?.ok_or_else(|| {
                     ferr(
                         &tool_loc,
@@ -555,6 +581,32 @@ point = [238.0, 0.0, 640.0]
         );
         let e = err_of("name = [");
         assert!(e.starts_with("not valid TOML"), "{e}");
+    }
+
+    /// issue 12: `limit = [...]` for `limits` was accepted silently (no limits, planning at ±180°).
+    #[test]
+    fn robot_toml_with_a_typo_limit_for_limits_is_rejected_naming_the_key() {
+        let e = err_of(&GOOD.replace("limits = [-169.0, 169.0]", "limit = [-169.0, 169.0]"));
+        assert_eq!(
+            e,
+            "joint 1 (\"a1\"): limit: unknown key (a typo?); the keys of a [[joints]] table are name, type, axis, point, limits"
+        );
+        let e = err_of(&GOOD.replace("length_unit", "lenght_unit = \"mm\"\nlength_unit"));
+        assert!(e.starts_with("robot: lenght_unit: unknown key"), "{e}");
+        let e = err_of(&GOOD.replace("[tool]\n", "[tool]\nponit = [1, 2, 3]\n"));
+        assert!(e.starts_with("tool: ponit: unknown key"), "{e}");
+        // the contract's optional [[markers]] tables are known
+        let with_markers = format!("{GOOD}\n[[markers]]\nname = \"smr2\"\npoint = [250.0, 30.0, 640.0]\n");
+        assert!(Robot::from_toml_str(&with_markers).is_ok());
+    }
+
+    /// issue 12: one unit parser for lengths: robot.toml reads every unit the PLY reader reads
+    #[test]
+    fn robot_toml_length_units_are_the_shared_parser_s() {
+        for u in units::LengthUnit::ALL {
+            let r = Robot::from_toml_str(&GOOD.replace("\"mm\"", &format!("\"{}\"", u.name()))).unwrap();
+            assert_eq!(r.tool, Vector3::new(238.0, 0.0, 640.0) * u.to_mm());
+        }
     }
 
     #[test]

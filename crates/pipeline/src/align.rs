@@ -18,6 +18,9 @@ pub fn read_matrix(path: &Path) -> Result<Isometry3<f64>> {
                 .with_context(|| format!("{}: \"{s}\" is not a number", path.display()))
         })
         .collect::<Result<_>>()?;
+    if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+        bail!("{}: {v} is not a finite number", path.display());
+    }
     if values.len() != 16 {
         bail!(
             "{}: {} numbers, expected 16 (a 4×4 row-major matrix)",

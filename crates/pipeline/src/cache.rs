@@ -22,13 +22,50 @@ pub fn write_if_changed(path: &Path, bytes: &[u8]) -> Result<bool> {
     Ok(true)
 }
 
+/// The marker in every temporary file name this program writes: `.NAME.pipeline-PID-N.tmp`.
+const TEMP_TAG: &str = "pipeline-";
+
+/// A temporary name beside `name` that no other writer uses: the process id and a per-process
+/// counter, so that two workers (or two processes) never write one temporary file.
+pub(crate) fn temp_name(name: &str) -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    format!(".{name}.{TEMP_TAG}{}-{n}.tmp", std::process::id())
+}
+
+/// True for the names [`temp_name`] makes (and no other): `.NAME.pipeline-DIGITS-DIGITS.tmp`.
+pub fn is_own_temp(file_name: &str) -> bool {
+    let Some(inner) = file_name
+        .strip_prefix('.')
+        .and_then(|n| n.strip_suffix(".tmp"))
+    else {
+        return false;
+    };
+    let Some((name, tag)) = inner.rsplit_once('.') else {
+        return false;
+    };
+    let Some(ids) = tag.strip_prefix(TEMP_TAG) else {
+        return false;
+    };
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    !name.is_empty() && ids.split_once('-').is_some_and(|(p, n)| digits(p) && digits(n))
+}
+
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     fs::create_dir_all(dir)
         .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let tmp = dir.join(temp_name(name));
+    let step = next_step();
     let result = (|| -> std::io::Result<()> {
+        if fault() == Some(Fault::NoSpaceAt(step)) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                "no space left on device (PIPELINE_FAULT)",
+            ));
+        }
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
@@ -37,18 +74,63 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if result.is_err() {
         let _ = fs::remove_file(&tmp);
     }
-    result.with_context(|| format!("{}: cannot write", path.display()))
+    result.with_context(|| format!("{}: cannot write", path.display()))?;
+    abort_if_due(step);
+    Ok(())
 }
 
-/// Removes temporary files (`.NAME.PID.tmp`) that a killed run left in `dir`. Call it while
-/// holding the run lock.
+/// Fault injection for the kill-and-disk test (tests/kill_and_disk.rs), from the environment
+/// variable `PIPELINE_FAULT`: `abort-after:N` kills the process (abort, like SIGKILL: no unwinding,
+/// no cleanup) right after its N-th file replacement (every atomic write and every rename of the
+/// commit counts one); `enospc-at:N` makes the N-th atomic write fail as on a full disk. Unset,
+/// it costs one relaxed atomic add per write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fault {
+    AbortAfter(u64),
+    NoSpaceAt(u64),
+}
+
+fn fault() -> Option<Fault> {
+    static FAULT: std::sync::OnceLock<Option<Fault>> = std::sync::OnceLock::new();
+    *FAULT.get_or_init(|| {
+        let v = std::env::var("PIPELINE_FAULT").ok()?;
+        let (kind, n) = v.split_once(':')?;
+        let n: u64 = n.parse().ok()?;
+        match kind {
+            "abort-after" => Some(Fault::AbortAfter(n)),
+            "enospc-at" => Some(Fault::NoSpaceAt(n)),
+            _ => None,
+        }
+    })
+}
+
+fn next_step() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static STEPS: AtomicU64 = AtomicU64::new(0);
+    STEPS.fetch_add(1, Ordering::SeqCst) + 1
+}
+
+fn abort_if_due(step: u64) {
+    if fault() == Some(Fault::AbortAfter(step)) {
+        std::process::abort();
+    }
+}
+
+/// One more file replacement that is not an atomic write (a rename of the commit).
+pub fn fault_step(_path: &Path) -> Result<()> {
+    abort_if_due(next_step());
+    Ok(())
+}
+
+/// Removes the temporary files that a killed run left in `dir`: only names of this program's own
+/// pattern ([`is_own_temp`]), never another `.tmp` file. Call it while holding the run lock.
 pub fn remove_stale_temps(dir: &Path) {
     let Ok(entries) = fs::read_dir(dir) else {
         return;
     };
     for entry in entries.flatten() {
-        let name = entry.file_name().to_string_lossy().to_string();
-        if name.starts_with('.') && name.ends_with(".tmp") && entry.path().is_file() {
+        let is_file = entry.file_type().is_ok_and(|t| t.is_file());
+        if is_file && entry.file_name().to_str().is_some_and(is_own_temp) {
             let _ = fs::remove_file(entry.path());
         }
     }
@@ -61,6 +143,16 @@ pub struct RunLock {
 }
 
 impl RunLock {
+    /// Like [`RunLock::acquire`], for `pipeline report`: nothing to lock (and no cache folder
+    /// made) in a folder that no run has written to.
+    pub fn acquire_existing(cache_dir: &Path, quiet: bool) -> Result<Option<RunLock>> {
+        if cache_dir.is_dir() {
+            Self::acquire(cache_dir, quiet).map(Some)
+        } else {
+            Ok(None)
+        }
+    }
+
     pub fn acquire(cache_dir: &Path, quiet: bool) -> Result<RunLock> {
         fs::create_dir_all(cache_dir)
             .with_context(|| format!("{}: cannot create the cache folder", cache_dir.display()))?;
@@ -75,7 +167,7 @@ impl RunLock {
             Ok(()) => {}
             Err(fs::TryLockError::WouldBlock) => {
                 if !quiet {
-                    eprintln!("another `pipeline run` is writing to {} (lock {}); waiting for it to finish…", cache_dir.parent().unwrap_or(cache_dir).display(), path.display());
+                    eprintln!("another `pipeline` run is writing to {} (lock {}); waiting for it to finish…", cache_dir.parent().unwrap_or(cache_dir).display(), path.display());
                 }
                 file.lock()
                     .with_context(|| format!("{}: cannot lock", path.display()))?;
@@ -116,11 +208,23 @@ pub fn hash_bytes(bytes: &[u8]) -> String {
 pub struct KeyBuilder(blake3::Hasher);
 
 impl KeyBuilder {
+    /// A stage whose code version is its source ([`KeyBuilder::code`]), not a number.
+    pub fn for_stage(stage: &str) -> Self {
+        Self::new(stage, 0)
+    }
     pub fn new(stage: &str, version: u32) -> Self {
         let mut h = blake3::Hasher::new();
         h.update(stage.as_bytes());
         h.update(&version.to_le_bytes());
         KeyBuilder(h)
+    }
+    /// The stage's own source text (`include_str!` of its files): any change of the code that
+    /// makes a result gives another key, with no version number to forget to bump.
+    pub fn code(mut self, sources: &[&str]) -> Self {
+        for source in sources {
+            self = self.part("code", source.as_bytes());
+        }
+        self
     }
     pub fn part(mut self, label: &str, bytes: &[u8]) -> Self {
         self.0.update(&(label.len() as u64).to_le_bytes());
@@ -245,5 +349,48 @@ impl Cache {
         let bytes = serde_json::to_vec_pretty(&self.manifest)?;
         write_if_changed(&self.dir.join("manifest.json"), &bytes)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn own_temp_names_are_recognised_and_no_others() {
+        let a = temp_name("markers.parquet");
+        let b = temp_name("markers.parquet");
+        assert_ne!(a, b, "two writers, two names");
+        assert!(is_own_temp(&a), "{a}");
+        for user in [
+            ".notes.tmp",
+            ".x.123.tmp",
+            ".markers.parquet.123.tmp",
+            ".pipeline-1-2.tmp",
+            ".a.pipeline-1.tmp",
+            ".a.pipeline-x-2.tmp",
+            "a.pipeline-1-2.tmp",
+            ".a.pipeline-1-2.tmp.bak",
+        ] {
+            assert!(!is_own_temp(user), "{user}");
+        }
+        assert!(is_own_temp(".a.pipeline-1-2.tmp"));
+    }
+
+    /// A new module of `calib` must join the identification key (see run.rs).
+    #[test]
+    fn identification_key_covers_every_calib_source_file() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/src");
+        for entry in fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "rs") {
+                let text = fs::read_to_string(&path).unwrap();
+                assert!(
+                    crate::run::IDENTIFICATION_SOURCES.contains(&text.as_str()),
+                    "{} is not in IDENTIFICATION_SOURCES",
+                    path.display()
+                );
+            }
+        }
     }
 }

@@ -219,7 +219,12 @@ pub fn build(
             }
         })
         .collect();
-    rows.sort_by(|x, y| (x.set, &x.scan_a, &x.scan_b).cmp(&(y.set, &y.scan_a, &y.scan_b)));
+    rows.sort_by(|x, y| {
+        x.set
+            .cmp(&y.set)
+            .then_with(|| crate::scan_id::cmp(&x.scan_a, &y.scan_a))
+            .then_with(|| crate::scan_id::cmp(&x.scan_b, &y.scan_b))
+    });
     (rows, notes)
 }
 

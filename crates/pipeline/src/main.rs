@@ -2,17 +2,19 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 mod align;
 mod analyze;
 mod cache;
+mod commit;
 mod distances;
 mod markers;
 mod plan;
 mod report;
 mod run;
+mod scan_id;
 mod session;
 mod simulate;
 mod tables;
@@ -83,7 +85,7 @@ enum Command {
         /// iterations per stage
         #[arg(long, default_value_t = 30)]
         max_iterations: usize,
-        /// length unit of the files (mm or m); distances given and printed are in it
+        /// length unit of the files (mm, cm, m or in); distances given and printed are in it
         #[arg(long, default_value = "mm")]
         unit: String,
         #[arg(long)]
@@ -151,9 +153,51 @@ pub fn one_line_error(e: &anyhow::Error) -> String {
         .join(": ")
 }
 
+/// Exit code of an internal error (a panic): Rust's own, distinct from 1 (an input problem).
+const BUG_EXIT: u8 = 101;
+
+/// The last resort: an internal panic becomes one line on stderr that says it is a bug, with the
+/// backtrace only under `-v`. Every input problem is an `Err` well before this; the fuzz test of
+/// issue 12 checks that none reaches it.
+fn install_panic_hook(verbose: bool) {
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let msg = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "(no message)".into());
+        let place = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        eprintln!(
+            "error: internal error (a bug in pipeline {}, please report it with the command and its input): {}{place}{}",
+            env!("CARGO_PKG_VERSION"),
+            msg.split_whitespace().collect::<Vec<_>>().join(" "),
+            if verbose { "" } else { " (run with -v for a backtrace)" }
+        );
+        if verbose {
+            eprintln!("{}", std::backtrace::Backtrace::force_capture());
+        }
+    }));
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match dispatch(cli) {
+    install_panic_hook(cli.verbose);
+    // the hook has already said what happened; only the exit code is left to set
+    let result = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        // the test of the hook itself (tests/hardening.rs); see cache.rs for the other faults
+        if std::env::var_os("PIPELINE_FAULT").is_some_and(|v| v == "panic") {
+            panic!("PIPELINE_FAULT=panic: a deliberate internal error");
+        }
+        dispatch(cli)
+    })) {
+        Ok(result) => result,
+        Err(_) => return ExitCode::from(BUG_EXIT),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         // `pipeline analyze | head`: a closed pipe is not an error
         Err(e)
@@ -245,7 +289,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             json,
             unit: unit
                 .parse()
-                .map_err(|_| anyhow::anyhow!("--unit: \"{unit}\" is not \"mm\" or \"m\""))?,
+                .map_err(|e| anyhow::anyhow!("--unit: {e}"))?,
         }),
         Command::Plan {
             robot_file,
@@ -262,11 +306,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             joint_unit,
             out,
         } => {
-            let unit = match joint_unit.as_str() {
-                "deg" => session::AngleUnit::Deg,
-                "rad" => session::AngleUnit::Rad,
-                other => anyhow::bail!("--joint-unit: \"{other}\" is not deg or rad"),
-            };
+            let unit: session::AngleUnit = joint_unit
+                .parse()
+                .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
             let args = plan::PlanArgs {
                 robot: robot_model(robot_file, robot.as_deref())?,
                 options: calib::planning::PlanOptions {
@@ -291,7 +333,33 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Report { out_dir } => report::write_report(&out_dir),
+        Command::Report { out_dir } => {
+            if !out_dir.is_dir() {
+                anyhow::bail!(
+                    "{}: not a folder (give the output folder of `pipeline run`)",
+                    out_dir.display()
+                );
+            }
+            // a run writing there now would give a report of half old, half new tables
+            let _lock = cache::RunLock::acquire_existing(&out_dir.join(".pipeline"), cli.quiet)?;
+            if _lock.is_none() {
+                return report::write_report(&out_dir);
+            }
+            commit::recover(&out_dir)?;
+            // the report is made beside copies of its tables, then replaces the old one whole
+            let mut staged = commit::Commit::begin(&out_dir)?;
+            for name in ["markers.parquet", "distances.parquet", "identification.json"] {
+                let from = out_dir.join(name);
+                let to = staged.staging_dir().join(name);
+                std::fs::copy(&from, &to)
+                    .with_context(|| format!("{}: cannot read", from.display()))?;
+            }
+            report::write_report(staged.staging_dir())?;
+            staged.adopt("report.html");
+            staged.adopt("summary.json");
+            staged.finish()?;
+            Ok(())
+        }
     }
 }
 

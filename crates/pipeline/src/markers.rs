@@ -11,8 +11,20 @@ use serde::{Deserialize, Serialize};
 use crate::cache::{Cache, Fingerprint, KeyBuilder};
 use crate::session::{MarkerKind, Session};
 
-/// Bump when marker fitting changes its results.
-pub const MARKER_STAGE_VERSION: u32 = 1;
+/// The code of the marker stage (this file and the registration crate it calls): part of every
+/// marker key, so that a change of the fitting code is never answered from an old cache entry.
+/// A test checks that every source file of `registration` (but `synthetic.rs`) is listed.
+const MARKER_SOURCES: &[&str] = &[
+    include_str!("markers.rs"),
+    include_str!("../../registration/src/lib.rs"),
+    include_str!("../../registration/src/ply.rs"),
+    include_str!("../../registration/src/sphere.rs"),
+    include_str!("../../registration/src/template.rs"),
+    include_str!("../../registration/src/icp.rs"),
+    include_str!("../../registration/src/kdtree.rs"),
+    include_str!("../../registration/src/normals.rs"),
+    include_str!("../../units/src/lib.rs"),
+];
 
 /// One row of markers.parquet.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,8 +97,12 @@ pub fn settings_key_part(settings: &MarkerSettings) -> Vec<u8> {
     serde_json::to_vec(settings).expect("settings serialize")
 }
 
-fn job_key(fp: &Fingerprint, settings_part: &[u8]) -> String {
-    KeyBuilder::new("marker", MARKER_STAGE_VERSION)
+/// Everything a marker row depends on: the scan id (it seeds the RANSAC and is in the row), the
+/// PLY bytes, the fit settings and the stage's code.
+fn job_key(scan: &str, fp: &Fingerprint, settings_part: &[u8]) -> String {
+    KeyBuilder::for_stage("marker")
+        .code(MARKER_SOURCES)
+        .part("id", scan.as_bytes())
         .part("scan", fp.hash.as_bytes())
         .part("settings", settings_part)
         .finish()
@@ -143,9 +159,11 @@ fn run_job(
             });
         }
     };
-    let key = job_key(&fingerprint, settings_part);
-    if let Some(row) = cache.get::<MarkerRow>("markers", &key) {
+    let key = job_key(&job.scan, &fingerprint, settings_part);
+    if let Some(mut row) = cache.get::<MarkerRow>("markers", &key) {
         if row.scan == job.scan {
+            // the same bytes under the same id, perhaps at another path (a renamed folder)
+            row.file = Some(job.rel.clone());
             return Ok(JobResult {
                 row,
                 fingerprint: Some(fingerprint),
@@ -265,4 +283,43 @@ pub fn load_template(
         points: read.cloud.points,
         tool_point: Point3::new(tool_point[0] * s, tool_point[1] * s, tool_point[2] * s),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A new module of `registration` must join the marker key, or a change in it would leave
+    /// stale marker rows in every cache.
+    #[test]
+    fn marker_key_covers_every_registration_source_file() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../registration/src");
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "rs")
+                && path.file_name().is_some_and(|n| n != "synthetic.rs")
+            {
+                let text = std::fs::read_to_string(&path).unwrap();
+                assert!(
+                    MARKER_SOURCES.contains(&text.as_str()),
+                    "{} is not in MARKER_SOURCES",
+                    path.display()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn marker_key_changes_with_the_scan_id_the_bytes_and_the_settings() {
+        let fp = |h: &str| Fingerprint {
+            size: 1,
+            mtime_ns: 0,
+            hash: h.into(),
+        };
+        let base = job_key("0001", &fp("a"), b"s");
+        assert_ne!(base, job_key("0002", &fp("a"), b"s"));
+        assert_ne!(base, job_key("0001", &fp("b"), b"s"));
+        assert_ne!(base, job_key("0001", &fp("a"), b"t"));
+        assert_eq!(base, job_key("0001", &fp("a"), b"s"));
+    }
 }

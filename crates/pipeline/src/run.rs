@@ -20,6 +20,22 @@ use crate::tables;
 pub const IDENTIFICATION_STAGE_VERSION: u32 = 1;
 /// Bump when the report changes.
 pub const REPORT_STAGE_VERSION: u32 = 1;
+/// The identification stage's code (calib and this file, which writes identification.json's
+/// body) is part of its key, so that a fixed solver never answers from an old cache entry.
+pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
+    include_str!("run.rs"),
+    include_str!("../../calib/src/identifiability.rs"),
+    include_str!("../../calib/src/identify.rs"),
+    include_str!("../../calib/src/lib.rs"),
+    include_str!("../../calib/src/linalg.rs"),
+    include_str!("../../calib/src/model.rs"),
+    include_str!("../../calib/src/pairs.rs"),
+    include_str!("../../calib/src/planning.rs"),
+    include_str!("../../calib/src/presets.rs"),
+    include_str!("../../calib/src/robot.rs"),
+    include_str!("../../calib/src/se3.rs"),
+    include_str!("../../calib/src/synthetic.rs"),
+];
 /// The report's own code is part of its key, so a changed report is never left stale.
 const REPORT_SOURCES: &[&str] = &[
     include_str!("report/html.rs"),
@@ -57,6 +73,8 @@ pub struct RunSummary {
     pub validation: Option<(ErrorStats, ErrorStats)>,
     /// validation RMS the planning model predicts for these scans
     pub predicted_validation_rms: Option<f64>,
+    /// the anchor scan of `pairs = "from-first"`
+    pub anchor: Option<String>,
 }
 
 /// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
@@ -87,6 +105,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
     let _lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
     // opened under the lock: a run that held it may have just written the manifest
+    // a run killed in its last renames is completed before anything is read
+    crate::commit::recover(&out_dir)?;
     let mut cache = Cache::open(&out_dir, opts.force);
     for dir in [
         out_dir.clone(),
@@ -213,10 +233,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         rows.insert(r.row.scan.clone(), r.row);
     }
     cache.manifest.files = files;
-    let rows: Vec<MarkerRow> = rows.into_values().collect();
+    let rows: Vec<MarkerRow> = crate::scan_id::sorted(rows)
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect();
 
     // ---- stage 2: distances ----
-    let usable: Vec<UsableScan> = rows
+    let mut usable: Vec<UsableScan> = rows
         .iter()
         .filter(|r| r.ok())
         .map(|r| {
@@ -230,7 +253,18 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             }
         })
         .collect();
-    let ids: Vec<String> = usable.iter().map(|s| s.scan.clone()).collect();
+    // from-first: the anchor is named, never held out, and never silently another scan
+    let anchor = from_first_anchor(&session, &rows)?;
+    if let Some(a) = &anchor {
+        let k = usable.iter().position(|s| &s.scan == a).expect("anchor is usable");
+        let first = usable.remove(k);
+        usable.insert(0, first);
+    }
+    let ids: Vec<String> = usable
+        .iter()
+        .map(|s| s.scan.clone())
+        .filter(|s| Some(s) != anchor.as_ref())
+        .collect();
     let validation = distances::validation_set(&ids, session.config.measurement.validation);
     let set_of = |s: &str| -> Option<&'static str> {
         Some(if validation.contains(s) {
@@ -240,12 +274,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         })
     };
 
-    let mut written = Vec::new();
+    // every output goes to staging first and replaces the old ones all at once (commit.rs)
+    let mut commit = crate::commit::Commit::begin(&out_dir)?;
+    let failed_markers = cache.dir.join("failed-run-markers.parquet");
     let mut markers_df = tables::markers_frame(&rows, set_of)?;
     let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
-    if write_if_changed(&out_dir.join("markers.parquet"), &markers_bytes)? {
-        written.push("markers.parquet".to_string());
-    }
+    commit.stage("markers.parquet", &markers_bytes)?;
 
     let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
     let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
@@ -269,6 +303,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     );
     if n_train < reference.rank {
         cache.save()?;
+        // the outputs stay those of the last complete run; this run's markers table is kept
+        // aside so that the flagged scans can be looked at
+        write_if_changed(&failed_markers, &markers_bytes)?;
         bail!(
             "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
             session.dir.display(),
@@ -276,7 +313,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             usable.len() - validation.len(),
             flagged.len(),
             rows.len(),
-            out_dir.join("markers.parquet").display(),
+            failed_markers.display(),
             reference.rank,
             min_scans(reference.rank, &pairing)
         );
@@ -289,6 +326,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         ..IdentifyOptions::default()
     };
     let mut key = KeyBuilder::new("identification", IDENTIFICATION_STAGE_VERSION)
+        .code(IDENTIFICATION_SOURCES)
         .part("robot", session.robot_toml.as_bytes())
         .part("options", format!("{ident_opts:?}").as_bytes())
         .part("pairing", pairing.key().as_bytes());
@@ -345,6 +383,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     ident_json["scans"] =
         json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
     ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing});
+    if let Some(a) = &anchor {
+        ident_json["pairing"]["anchor"] = json!(a);
+        ident_json["pairing"]["validation_anchor"] =
+            json!(usable.iter().find(|s| validation.contains(&s.scan)).map(|s| &s.scan));
+    }
 
     // what the planning model predicts for these scans, beside what was achieved (issue: planning)
     let plan_pairing = match pairing {
@@ -404,9 +447,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         ),
     ];
     for (name, bytes) in &outputs {
-        if write_if_changed(&out_dir.join(name), bytes)? {
-            written.push(name.to_string());
-        }
+        commit.stage(name, bytes)?;
     }
 
     // ---- stage 4: report ----
@@ -419,14 +460,25 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         report_key = report_key.part("code", source.as_bytes());
     }
     let report_key = report_key.finish();
-    if !(cache.output_current(&out_dir, "report.html", &report_key)
-        && cache.output_current(&out_dir, "summary.json", &report_key))
-    {
-        crate::report::write_report(&out_dir)?;
+    let report_due = !(cache.output_current(&out_dir, "report.html", &report_key)
+        && cache.output_current(&out_dir, "summary.json", &report_key));
+    if report_due {
+        // from the staged tables: the report always describes the outputs beside it
+        crate::report::write_report(commit.staging_dir())?;
+        commit.adopt("report.html");
+        commit.adopt("summary.json");
+    }
+    let mut written = commit.finish()?;
+    if report_due {
         cache.record_output(&out_dir, "report.html", &report_key)?;
         cache.record_output(&out_dir, "summary.json", &report_key)?;
+    }
+    // "report.html" stands for the report's two files in the summary
+    written.retain(|n| n != "summary.json");
+    if report_due && !written.iter().any(|n| n == "report.html") {
         written.push("report.html".into());
     }
+    let _ = std::fs::remove_file(&failed_markers);
     cache.save()?;
 
     Ok(RunSummary {
@@ -444,7 +496,48 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         train: train_stats,
         validation: validation_stats,
         predicted_validation_rms: predicted,
+        anchor,
     })
+}
+
+/// The anchor of `pairs = "from-first"`: `[measurement] anchor`, else the first scan id of the
+/// session (natural order) whatever its status. An anchor that is not usable is an error that
+/// names it: silently pairing everything with another scan would change every distance.
+fn from_first_anchor(session: &Session, rows: &[MarkerRow]) -> Result<Option<String>> {
+    let m = &session.config.measurement;
+    let session_toml = session.dir.join("session.toml");
+    if m.pairs != "from-first" {
+        if let Some(a) = &m.anchor {
+            bail!(
+                "{}: measurement.anchor: \"{a}\" is only for pairs = \"from-first\" (pairs is \"{}\")",
+                session_toml.display(),
+                m.pairs
+            );
+        }
+        return Ok(None);
+    }
+    let (anchor, named) = match &m.anchor {
+        Some(a) => (a.clone(), true),
+        None => match rows.first() {
+            Some(r) => (r.scan.clone(), false),
+            None => return Ok(None),
+        },
+    };
+    let Some(row) = rows.iter().find(|r| r.scan == anchor) else {
+        bail!(
+            "{}: measurement.anchor: \"{anchor}\" is not a scan of the session (no {anchor}.ply in the scans folder and no joints.csv row)",
+            session_toml.display()
+        );
+    };
+    if !row.ok() {
+        bail!(
+            "{}: pairs = \"from-first\": the anchor scan {anchor}{} cannot be used ({}); name another anchor with `anchor = \"<scan id>\"` in [measurement]",
+            session_toml.display(),
+            if named { " (measurement.anchor)" } else { ", the first scan," },
+            row.status
+        );
+    }
+    Ok(Some(anchor))
 }
 
 fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
@@ -600,8 +693,13 @@ pub fn print_summary(s: &RunSummary) {
         println!("  flagged {scan}: {why}");
     }
     println!(
-        "pairs: {} training, {} validation",
-        s.train_pairs, s.validation_pairs
+        "pairs: {} training, {} validation{}",
+        s.train_pairs,
+        s.validation_pairs,
+        match &s.anchor {
+            Some(a) => format!(" (from-first, anchor {a})"),
+            None => String::new(),
+        }
     );
     println!(
         "identifiable rank: {} of {} parameters{}",

@@ -23,28 +23,8 @@ pub struct SessionConfig {
     pub identification: IdentificationConfig,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
-pub enum AngleUnit {
-    #[serde(rename = "deg")]
-    Deg,
-    #[serde(rename = "rad")]
-    Rad,
-}
-
-impl AngleUnit {
-    pub fn to_rad(self) -> f64 {
-        match self {
-            AngleUnit::Deg => std::f64::consts::PI / 180.0,
-            AngleUnit::Rad => 1.0,
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            AngleUnit::Deg => "deg",
-            AngleUnit::Rad => "rad",
-        }
-    }
-}
+/// `joint_unit`: the workspace's one angle-unit parser (the same names as robot.toml's `angle_unit`).
+pub use units::AngleUnit;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -85,6 +65,9 @@ pub struct MeasurementConfig {
     /// joint repeatability (σ, degrees), used only for the predicted accuracy
     #[serde(default)]
     pub joint_repeatability_deg: f64,
+    /// `pairs = "from-first"`: the scan every other is paired with (default: the first scan id)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor: Option<String>,
 }
 
 fn default_pairs() -> String {
@@ -100,6 +83,7 @@ impl Default for MeasurementConfig {
             pairs: default_pairs(),
             validation: default_validation(),
             joint_repeatability_deg: 0.0,
+            anchor: None,
         }
     }
 }
@@ -176,7 +160,11 @@ impl Session {
             config.scanner.length_unit.parse().map_err(|_| {
                 field(
                     "scanner.length_unit",
-                    format!("\"{}\" is not \"mm\" or \"m\"", config.scanner.length_unit),
+                    format!(
+                        "\"{}\" is not {}",
+                        config.scanner.length_unit,
+                        registration::LengthUnit::expected()
+                    ),
                 )
             })?;
         let scale = length_unit.to_mm();
@@ -188,10 +176,14 @@ impl Session {
                         "missing: the sphere radius in the scanner's length unit".into(),
                     )
                 })?;
-                if !(r.is_finite() && r > 0.0) {
+                // a marker larger than the scanner's reach is a unit mistake
+                if !(r.is_finite() && r > 0.0 && r * scale <= MAX_LENGTH_MM) {
                     return Err(field(
                         "marker.radius",
-                        format!("{r} is not a positive length"),
+                        format!(
+                            "{r} is not a length in (0, {}] {length_unit}",
+                            MAX_LENGTH_MM / scale
+                        ),
                     ));
                 }
                 Some(r * scale)
@@ -206,20 +198,19 @@ impl Session {
                         "missing: the template PLY of the marker".into(),
                     )
                 })?;
-                if config.marker.tool_point.is_none() {
+                let Some(tp) = config.marker.tool_point else {
                     return Err(field(
                         "marker.tool_point",
                         "missing: the template point that is the tool point".into(),
                     ));
-                }
+                };
+                check_point(&tp, scale).map_err(|m| field("marker.tool_point", m))?;
                 Some(dir.join(t))
             }
             MarkerKind::Sphere => None,
         };
         let origin = config.scanner.origin.unwrap_or([0.0; 3]);
-        if origin.iter().any(|v| !v.is_finite()) {
-            return Err(field("scanner.origin", "not finite".into()));
-        }
+        check_point(&origin, scale).map_err(|m| field("scanner.origin", m))?;
         let origin_mm = origin.map(|v| v * scale);
         let v = config.measurement.validation;
         if !(0.0..0.9).contains(&v) {
@@ -227,6 +218,39 @@ impl Session {
                 "measurement.validation",
                 format!("{v} is not a fraction in [0, 0.9)"),
             ));
+        }
+        let jr = config.measurement.joint_repeatability_deg;
+        if !(jr.is_finite() && (0.0..=MAX_JOINT_REPEATABILITY_DEG).contains(&jr)) {
+            return Err(field(
+                "measurement.joint_repeatability_deg",
+                format!(
+                    "{jr} is not a standard deviation in [0, {MAX_JOINT_REPEATABILITY_DEG}] degrees"
+                ),
+            ));
+        }
+        let it = config.identification.max_iterations;
+        if !(1..=MAX_ITERATIONS).contains(&it) {
+            return Err(field(
+                "identification.max_iterations",
+                format!("{it} is not a count in [1, {MAX_ITERATIONS}]"),
+            ));
+        }
+        if let Some(h) = config.identification.huber {
+            if !(h.is_finite() && h > 0.0) {
+                return Err(field(
+                    "identification.huber",
+                    format!("{h} is not a threshold > 0 (in units of each distance's σ; leave it out for plain least squares)"),
+                ));
+            }
+        }
+        for (key, value) in [
+            ("robot", &config.robot),
+            ("joints", &config.joints),
+            ("scans", &config.scans),
+        ] {
+            if value.trim().is_empty() {
+                return Err(field(key, "empty: give a path relative to the session folder".into()));
+            }
         }
 
         let robot_path = dir.join(&config.robot);
@@ -268,9 +292,29 @@ impl Session {
             .chain(self.scan_files.keys())
             .cloned()
             .collect();
-        ids.sort();
+        crate::scan_id::sort(&mut ids);
         ids.dedup();
         ids
+    }
+}
+
+/// Longest length (mm) a session value may have: 100 m, far beyond any robot cell. Larger values
+/// are unit mistakes, and beyond ~1e150 their squares overflow.
+pub const MAX_LENGTH_MM: f64 = 1e5;
+/// `[identification] max_iterations` above this is a typo (a run does 5–20).
+pub const MAX_ITERATIONS: usize = 10_000;
+/// `[measurement] joint_repeatability_deg` above this is not a repeatability.
+pub const MAX_JOINT_REPEATABILITY_DEG: f64 = 10.0;
+
+/// A point given in the scanner's unit: finite and within [`MAX_LENGTH_MM`].
+fn check_point(p: &[f64; 3], scale: f64) -> std::result::Result<(), String> {
+    if p.iter().all(|v| v.is_finite() && (v * scale).abs() <= MAX_LENGTH_MM) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{p:?} is not a point with finite coordinates within ±{} of the origin",
+            MAX_LENGTH_MM / scale
+        ))
     }
 }
 

@@ -11,7 +11,11 @@ use rand_distr::{Distribution, Normal};
 use registration::{Background, MarkerScene, PlyScalar, Stem};
 use serde::Serialize;
 
-use crate::cache::write_atomic;
+use crate::cache::{hash_bytes, write_atomic, RunLock};
+use crate::session::AngleUnit;
+
+/// simulate's own folder in the session it writes: its manifest and lock.
+pub const OWN_DIR: &str = ".pipeline-simulate";
 
 #[derive(clap::Args)]
 pub struct SimulateOptions {
@@ -45,6 +49,14 @@ pub struct SimulateOptions {
     /// scans with a defect (hidden marker, truncated PLY, missing PLY, in turn)
     #[arg(long, default_value_t = 0)]
     pub defects: usize,
+    /// unit of the angles in the --joints file (`plan --joint-unit`); the session written uses it
+    /// too. Without it, a file whose every angle lies within ±π is refused as ambiguous.
+    #[arg(long)]
+    pub joint_unit: Option<String>,
+    /// write into a folder that is not empty: replaces only the files an earlier `simulate`
+    /// wrote there (its manifest, `.pipeline-simulate/manifest.json`), never another file
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Clone)]
@@ -115,6 +127,141 @@ pub struct Truth {
     pub joint_noise_deg: f64,
     pub radius_mm: f64,
     pub scans: Vec<TruthScan>,
+}
+
+/// Every option value in its range, so that no value reaches a panic further on.
+fn check_options(o: &SimulateOptions) -> Result<()> {
+    let positive = |name: &str, v: f64| {
+        if v.is_finite() && v > 0.0 && v <= 1e4 {
+            Ok(())
+        } else {
+            Err(anyhow::anyhow!("--{name}: {v} is not in (0, 10000] mm"))
+        }
+    };
+    positive("radius", o.radius)?;
+    if !(o.noise.is_finite() && (0.0..=10.0).contains(&o.noise)) {
+        bail!("--noise: {} is not a σ in [0, 10] mm", o.noise);
+    }
+    if !(o.joint_noise_deg.is_finite() && (0.0..=10.0).contains(&o.joint_noise_deg)) {
+        bail!(
+            "--joint-noise-deg: {} is not a σ in [0, 10] degrees",
+            o.joint_noise_deg
+        );
+    }
+    if !(1..=10_000_000).contains(&o.cap_points) {
+        bail!("--cap-points: {} is not in [1, 10000000]", o.cap_points);
+    }
+    if o.joints.is_none() && o.scans > 100_000 {
+        bail!("--scans: {} is more than 100000", o.scans);
+    }
+    Ok(())
+}
+
+/// The files `simulate` wrote into an output folder, by path relative to it, with their blake3
+/// hash (`None`: being written). Only these are ever replaced or removed; a file that is not in
+/// the manifest, or whose bytes changed since, belongs to the user and is never touched.
+#[derive(serde::Serialize, serde::Deserialize, Default)]
+struct OwnManifest {
+    files: std::collections::BTreeMap<String, Option<String>>,
+}
+
+struct OwnFiles {
+    out: PathBuf,
+    manifest: OwnManifest,
+    _lock: RunLock,
+}
+
+impl OwnFiles {
+    fn manifest_path(out: &Path) -> PathBuf {
+        out.join(OWN_DIR).join("manifest.json")
+    }
+
+    /// Checks the folder and takes it over: refuses a folder with anything in it unless `force`,
+    /// then refuses any file to be written that is not simulate's own, and removes simulate's
+    /// own files of an earlier session that this one does not write again.
+    fn open(out: &Path, planned: &[String], force: bool) -> Result<OwnFiles> {
+        let lock = RunLock::acquire(&out.join(OWN_DIR), true)?;
+        let path = Self::manifest_path(out);
+        let old: OwnManifest = match std::fs::read(&path) {
+            Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| {
+                format!("{}: not a manifest of `pipeline simulate`", path.display())
+            })?,
+            Err(_) => OwnManifest::default(),
+        };
+        let others: Vec<String> = std::fs::read_dir(out)
+            .with_context(|| format!("{}: cannot list", out.display()))?
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .filter(|n| n != OWN_DIR)
+            .collect();
+        if !others.is_empty() && !force {
+            bail!(
+                "{}: the folder is not empty ({}{}): give a new or empty folder, or --force to replace the files an earlier `pipeline simulate` wrote there (no other file is touched)",
+                out.display(),
+                others.iter().take(3).cloned().collect::<Vec<_>>().join(", "),
+                if others.len() > 3 { ", …" } else { "" }
+            );
+        }
+        // which of the old files are still simulate's own (unchanged since written)
+        let mut own = std::collections::BTreeSet::new();
+        for (rel, hash) in &old.files {
+            match (std::fs::read(out.join(rel)), hash) {
+                (Ok(bytes), Some(h)) if &hash_bytes(&bytes) == h => {
+                    own.insert(rel.clone());
+                }
+                (Ok(_), None) => {
+                    own.insert(rel.clone());
+                }
+                _ => {}
+            }
+        }
+        for rel in planned {
+            let p = out.join(rel);
+            if std::fs::symlink_metadata(&p).is_ok() && !own.contains(rel) {
+                bail!(
+                    "{}: exists and is not a file an earlier `pipeline simulate` wrote (or it was changed since): not replacing it; move it away or give another --out",
+                    p.display()
+                );
+            }
+        }
+        for rel in own.iter().filter(|r| !planned.contains(r)) {
+            let p = out.join(rel);
+            std::fs::remove_file(&p)
+                .with_context(|| format!("{}: cannot remove the old simulated file", p.display()))?;
+        }
+        // the new manifest names every file before it is written: a killed simulate leaves
+        // nothing that a later --force would mistake for the user's
+        let mut manifest = OwnManifest::default();
+        for rel in planned {
+            manifest.files.insert(rel.clone(), None);
+        }
+        let files = OwnFiles {
+            out: out.to_path_buf(),
+            manifest,
+            _lock: lock,
+        };
+        files.save()?;
+        Ok(files)
+    }
+
+    fn write(&mut self, rel: &str, bytes: &[u8]) -> Result<()> {
+        write_atomic(&self.out.join(rel), bytes)?;
+        self.manifest
+            .files
+            .insert(rel.to_string(), Some(hash_bytes(bytes)));
+        Ok(())
+    }
+
+    fn save(&self) -> Result<()> {
+        write_atomic(
+            &Self::manifest_path(&self.out),
+            &serde_json::to_vec_pretty(&self.manifest)?,
+        )
+    }
+
+    fn finish(self) -> Result<()> {
+        self.save()
+    }
 }
 
 /// A robot with realistic errors: each axis tilted 0.2–0.5° about a direction perpendicular to
@@ -195,11 +342,40 @@ fn place_scanner(robot: &Robot, configs: &[Vec<f64>], rng: &mut impl Rng) -> Iso
     base_from_scanner.inverse()
 }
 
-fn read_planned(path: &Path, robot: &Robot) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
-    let rows = crate::session::read_joints(path, robot, crate::session::AngleUnit::Deg)?;
+/// The unit of a --joints file: as given, else degrees unless every angle lies within ±π (then the
+/// file may be radians, e.g. `plan --joint-unit rad`, and reading it as degrees would silently
+/// give a session at nearly the home pose).
+fn planned_unit(path: &Path, given: Option<&str>) -> Result<AngleUnit> {
+    if let Some(u) = given {
+        return u.parse().map_err(|e| anyhow::anyhow!("--joint-unit: {e}"));
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
+    let values: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .flat_map(|l| l.split(',').skip(1).map(str::to_string).collect::<Vec<_>>())
+        .filter_map(|v| v.trim().parse::<f64>().ok())
+        .collect();
+    let largest = values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if largest > 0.0 && largest <= std::f64::consts::PI + 1e-9 {
+        bail!(
+            "{}: every angle is within ±π (largest {largest}): are they radians? say --joint-unit rad or --joint-unit deg (the unit given to `pipeline plan --joint-unit`)",
+            path.display()
+        );
+    }
+    Ok(AngleUnit::Deg)
+}
+
+fn read_planned(
+    path: &Path,
+    robot: &Robot,
+    unit: AngleUnit,
+) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
+    let rows = crate::session::read_joints(path, robot, unit)?;
     let mut ids = Vec::new();
     let mut configs = Vec::new();
-    for (id, rows) in rows {
+    for (id, rows) in crate::scan_id::sorted(rows) {
         let row = &rows[0];
         let theta = row
             .theta
@@ -215,8 +391,18 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let (nominal, nominal_text) = opts.robot.load()?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let (truth_robot, offsets) = perturb(&nominal, &mut rng);
+    check_options(opts)?;
+    let unit = match &opts.joints {
+        Some(path) => planned_unit(path, opts.joint_unit.as_deref())?,
+        None => opts
+            .joint_unit
+            .as_deref()
+            .map(|u| u.parse().map_err(|e| anyhow::anyhow!("--joint-unit: {e}")))
+            .transpose()?
+            .unwrap_or(AngleUnit::Deg),
+    };
     let (ids, configs) = match &opts.joints {
-        Some(path) => read_planned(path, &nominal)?,
+        Some(path) => read_planned(path, &nominal, unit)?,
         None => {
             if opts.scans < 2 {
                 bail!(
@@ -232,17 +418,6 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         }
     };
     let scanner_from_base = place_scanner(&truth_robot, &configs, &mut rng);
-
-    let scans_dir = opts.out.join("scans");
-    std::fs::create_dir_all(&scans_dir)
-        .with_context(|| format!("{}: cannot create", scans_dir.display()))?;
-    // a simulated session replaces the old one completely
-    for entry in std::fs::read_dir(&scans_dir)? {
-        let p = entry?.path();
-        if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("ply")) {
-            std::fs::remove_file(&p)?;
-        }
-    }
 
     if opts.defects >= ids.len() {
         bail!(
@@ -270,6 +445,23 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         tool: truth_robot.tool + to_axis * 40.0,
         ..truth_robot.clone()
     };
+
+    let scans_dir = opts.out.join("scans");
+    let mut planned: Vec<String> = ids
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| {
+            defect_slots
+                .iter()
+                .position(|s| s == i)
+                .is_none_or(|k| k % 3 != 2)
+        })
+        .map(|(_, id)| format!("scans/{id}.ply"))
+        .collect();
+    planned.extend(["session.toml", "robot.toml", "joints.csv"].map(String::from));
+    let mut own = OwnFiles::open(&opts.out, &planned, opts.force)?;
+    std::fs::create_dir_all(&scans_dir)
+        .with_context(|| format!("{}: cannot create", scans_dir.display()))?;
 
     let mut truth_scans = Vec::new();
     let mut joints_csv = format!("scan,{}\n", nominal.joint_names().join(","));
@@ -321,11 +513,15 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             _ => {}
         }
         if defect != Some(Defect::MissingScan) {
-            write_atomic(&scans_dir.join(format!("{id}.ply")), &bytes)?;
+            own.write(&format!("scans/{id}.ply"), &bytes)?;
         }
+        // planned angles keep their digits (shortest round trip); random ones are 0.001° steps
         let degs: Vec<String> = theta
             .iter()
-            .map(|t| format!("{:.3}", t.to_degrees()))
+            .map(|t| match opts.joints {
+                Some(_) => format!("{:?}", t / unit.to_rad()),
+                None => format!("{:.3}", t.to_degrees()),
+            })
             .collect();
         joints_csv.push_str(&format!("{id},{}\n", degs.join(",")));
         truth_scans.push(TruthScan {
@@ -337,14 +533,16 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         });
     }
     let session_toml = format!(
-        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"deg\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ), for the predicted accuracy only\njoint_repeatability_deg = {joint}\n",
+        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"{unit}\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ), for the predicted accuracy only\njoint_repeatability_deg = {joint}\n",
         seed = opts.seed,
         radius = opts.radius,
-        joint = opts.joint_noise_deg
+        joint = opts.joint_noise_deg,
+        unit = unit.name(),
     );
-    write_atomic(&opts.out.join("session.toml"), session_toml.as_bytes())?;
-    write_atomic(&opts.out.join("robot.toml"), nominal_text.as_bytes())?;
-    write_atomic(&opts.out.join("joints.csv"), joints_csv.as_bytes())?;
+    own.write("session.toml", session_toml.as_bytes())?;
+    own.write("robot.toml", nominal_text.as_bytes())?;
+    own.write("joints.csv", joints_csv.as_bytes())?;
+    own.finish()?;
 
     let m = scanner_from_base.to_homogeneous();
     let truth = Truth {

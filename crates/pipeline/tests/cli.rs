@@ -71,7 +71,7 @@ fn analyze_reads_a_robot_file_and_reports_its_errors() {
 
 #[test]
 fn align_recovers_a_known_offset_of_a_real_scan_in_its_unit() {
-    let bunny = repo_root().join("../shared/data/stanford-bunny/bun000.ply");
+    let bunny = shared_dir().join("data/stanford-bunny/bun000.ply");
     if !bunny.is_file() {
         // a clone of the project alone has no shared data; CI has it (.ci/run checks)
         eprintln!(
@@ -134,6 +134,35 @@ fn align_recovers_a_known_offset_of_a_real_scan_in_its_unit() {
     assert!(!bad.status.success());
     let err = String::from_utf8(bad.stderr).unwrap();
     assert!(err.contains("init.txt") && err.contains("16"), "{err}");
+}
+
+/// issue 12: `cargo test` on a clone without `../shared` failed here (`bun000.ply: No such file`).
+/// Runs the test above in this same test binary with the shared folder pointed elsewhere: it must
+/// pass and say that it skipped, and why.
+#[test]
+fn readme_test_command_on_a_fresh_clone_skips_tests_needing_shared_data() {
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "align_recovers_a_known_offset_of_a_real_scan_in_its_unit",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env("ROBOT_CALIB_SHARED", "/nonexistent/shared")
+        .output()
+        .unwrap();
+    let all = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{all}");
+    assert!(all.contains("1 passed"), "the test did not run: {all}");
+    assert!(
+        all.contains("skipped: align_recovers_a_known_offset_of_a_real_scan_in_its_unit")
+            && all.contains("/nonexistent/shared/data/stanford-bunny/bun000.ply absent"),
+        "{all}"
+    );
 }
 
 /// plan → simulate at exactly the planned configurations → run: the achieved validation RMS lies

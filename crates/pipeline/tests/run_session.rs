@@ -7,15 +7,6 @@ use std::time::Duration;
 
 use common::*;
 
-fn run_args<'a>(session: &'a Path, out: &'a Path) -> Vec<&'a str> {
-    vec![
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]
-}
-
 /// Joint angles of joints.csv (degrees in the simulated sessions), by scan.
 fn joints_deg(session: &Path) -> std::collections::BTreeMap<String, Vec<f64>> {
     let text = std::fs::read_to_string(session.join("joints.csv")).unwrap();

@@ -14,7 +14,6 @@
 use std::fmt;
 use std::io::{self, ErrorKind, Write};
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
 use nalgebra::{Point3, Vector3};
 use ply_rs_bw::parser::{Parser, Reader};
@@ -22,47 +21,9 @@ use ply_rs_bw::ply::{
     ElementDef, Encoding, Header, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType,
 };
 
-/// Length unit of the coordinates in a PLY file (session `[scanner] length_unit`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum LengthUnit {
-    Millimetre,
-    Metre,
-}
-
-impl LengthUnit {
-    /// Factor that converts a length in this unit to millimetres.
-    pub fn to_mm(&self) -> f64 {
-        match self {
-            LengthUnit::Millimetre => 1.0,
-            LengthUnit::Metre => 1000.0,
-        }
-    }
-}
-
-impl fmt::Display for LengthUnit {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            LengthUnit::Millimetre => "mm",
-            LengthUnit::Metre => "m",
-        })
-    }
-}
-
-/// Error of [`LengthUnit::from_str`].
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown length unit {0:?} (expected \"mm\" or \"m\")")]
-pub struct UnknownLengthUnit(pub String);
-
-impl FromStr for LengthUnit {
-    type Err = UnknownLengthUnit;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.trim() {
-            "mm" => Ok(LengthUnit::Millimetre),
-            "m" => Ok(LengthUnit::Metre),
-            other => Err(UnknownLengthUnit(other.to_string())),
-        }
-    }
-}
+/// Length unit of the coordinates in a PLY file (session `[scanner] length_unit`): the one
+/// length-unit parser of the workspace (`units`), the same names as robot.toml's `length_unit`.
+pub use units::{LengthUnit, UnknownLengthUnit};
 
 /// Points (mm) and optional unit normals.
 #[derive(Clone, Debug, Default, PartialEq)]

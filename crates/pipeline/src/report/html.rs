@@ -753,7 +753,11 @@ fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
 /// Flagged scans first (with the reason), then the used ones; each group by scan id.
 pub fn marker_order(markers: &[Marker]) -> Vec<&Marker> {
     let mut m: Vec<&Marker> = markers.iter().collect();
-    m.sort_by(|a, b| a.is_ok().cmp(&b.is_ok()).then_with(|| a.scan.cmp(&b.scan)));
+    m.sort_by(|a, b| {
+        a.is_ok()
+            .cmp(&b.is_ok())
+            .then_with(|| crate::scan_id::cmp(&a.scan, &b.scan))
+    });
     m
 }
 

@@ -15,6 +15,67 @@ pub fn repo_root() -> PathBuf {
         .unwrap()
 }
 
+/// The shared data folder beside the clone (`../shared`), or `ROBOT_CALIB_SHARED` when set (the
+/// test of a fresh clone points it at a folder that does not exist).
+pub fn shared_dir() -> PathBuf {
+    match std::env::var_os("ROBOT_CALIB_SHARED") {
+        Some(dir) => PathBuf::from(dir),
+        None => repo_root().join("../shared"),
+    }
+}
+
+/// `pipeline run SESSION --out OUT`.
+pub fn run_args<'a>(session: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec![
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]
+}
+
+/// distances.parquet as (scan_a, scan_b, set) rows, in file order.
+pub fn pairs_of(out: &Path) -> Vec<(String, String, String)> {
+    use polars::prelude::*;
+    let df = ParquetReader::new(std::fs::File::open(out.join("distances.parquet")).unwrap())
+        .finish()
+        .unwrap();
+    let col = |n: &str| df.column(n).unwrap().str().unwrap().clone();
+    let (a, b, s) = (col("scan_a"), col("scan_b"), col("set"));
+    (0..df.height())
+        .map(|i| {
+            (
+                a.get(i).unwrap().into(),
+                b.get(i).unwrap().into(),
+                s.get(i).unwrap().into(),
+            )
+        })
+        .collect()
+}
+
+/// A string column of a parquet file in the output folder.
+pub fn str_column(path: &Path, name: &str) -> Vec<Option<String>> {
+    use polars::prelude::*;
+    let df = ParquetReader::new(std::fs::File::open(path).unwrap())
+        .finish()
+        .unwrap();
+    let c = df.column(name).unwrap().str().unwrap().clone();
+    (0..df.height()).map(|i| c.get(i).map(String::from)).collect()
+}
+
+/// Output of a failing command: asserts exit code 1 and one line of stderr; returns that line.
+pub fn run_fails(args: &[&str]) -> String {
+    let out = bin().args(args).output().expect("spawn pipeline");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "pipeline {args:?}: expected exit code 1:\n{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    err.trim_end().to_string()
+}
+
 pub fn run_ok(args: &[&str]) -> String {
     let out = bin().args(args).output().expect("spawn pipeline");
     assert_ok(&out, args);

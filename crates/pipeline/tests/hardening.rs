@@ -1,0 +1,469 @@
+//! Issue 12, one regression test per case of the issue, each named after it: inputs that crashed
+//! a run, destroyed a file or were silently misread. Every test here failed on the main branch
+//! before the fix (see docs/reliability.md).
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::Stdio;
+
+use common::*;
+
+/// session.toml with `key = value` appended to the `[measurement]` table that ends the simulated
+/// file, or put into a new `[identification]` table.
+fn with_key(session: &Path, table: &str, line: &str) {
+    let path = session.join("session.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let text = match table {
+        "measurement" => format!("{text}{line}\n"),
+        other => format!("{text}\n[{other}]\n{line}\n"),
+    };
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn huber_minus_one_and_other_out_of_range_options_name_file_key_and_range() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = simulate(tmp.path(), 12, 31, &[]);
+    let cases = [
+        ("identification", "huber = -1", "identification.huber", "> 0"),
+        ("identification", "huber = nan", "identification.huber", "> 0"),
+        ("identification", "huber = 0", "identification.huber", "> 0"),
+        (
+            "identification",
+            "max_iterations = 0",
+            "identification.max_iterations",
+            "[1, 10000]",
+        ),
+        (
+            "identification",
+            "max_iterations = 99999999999",
+            "identification.max_iterations",
+            "[1, 10000]",
+        ),
+        (
+            "measurement",
+            "joint_repeatability_deg = -1",
+            "measurement.joint_repeatability_deg",
+            "[0, 10]",
+        ),
+        (
+            "measurement",
+            "joint_repeatability_deg = inf",
+            "measurement.joint_repeatability_deg",
+            "[0, 10]",
+        ),
+        (
+            "measurement",
+            "validation = 1.0",
+            "measurement.validation",
+            "[0, 0.9)",
+        ),
+        (
+            "measurement",
+            "validation = nan",
+            "measurement.validation",
+            "[0, 0.9)",
+        ),
+    ];
+    for (k, (table, line, key, range)) in cases.iter().enumerate() {
+        let session = tmp.path().join(format!("case{k}"));
+        copy_dir(&base, &session);
+        with_key(&session, table, line);
+        let out = tmp.path().join(format!("out{k}"));
+        let err = run_fails(&run_args(&session, &out));
+        assert!(
+            err.contains("session.toml") && err.contains(key) && err.contains(range),
+            "{line}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    // the sphere radius too, in the scanner's unit
+    let session = tmp.path().join("radius");
+    copy_dir(&base, &session);
+    let t = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    std::fs::write(
+        session.join("session.toml"),
+        t.replace("radius = 12.7", "radius = 1e300"),
+    )
+    .unwrap();
+    let err = run_fails(&run_args(&session, &tmp.path().join("out_r")));
+    assert!(
+        err.contains("session.toml") && err.contains("marker.radius") && err.contains("(0, "),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_internal_panic_is_one_line_that_says_it_is_a_bug() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["analyze", "--robot", "youbot"])
+        .env("PIPELINE_FAULT", "panic")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(101), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with("error: internal error (a bug") && err.contains("-v for a backtrace"),
+        "{err}"
+    );
+    let verbose = bin()
+        .args(["analyze", "--robot", "youbot", "-v"])
+        .env("PIPELINE_FAULT", "panic")
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&verbose.stderr);
+    assert_eq!(verbose.status.code(), Some(101), "{err}");
+    assert!(err.lines().count() > 3 && err.contains("main"), "{err}");
+}
+
+#[test]
+fn simulate_into_a_folder_with_scans_keep_ply_keeps_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("session");
+    std::fs::create_dir_all(dir.join("scans")).unwrap();
+    std::fs::write(dir.join("scans/keep.ply"), b"the user's scan").unwrap();
+    let args = [
+        "simulate",
+        "--scans",
+        "4",
+        "--cap-points",
+        "200",
+        "--out",
+        dir.to_str().unwrap(),
+        "-q",
+    ];
+    let err = run_fails(&args);
+    assert!(
+        err.contains(dir.to_str().unwrap()) && err.contains("not empty") && err.contains("--force"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(dir.join("scans/keep.ply")).unwrap(),
+        b"the user's scan"
+    );
+    assert!(!dir.join("session.toml").exists());
+
+    // --force writes the session beside the user's file, which stays
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    run_ok(&forced);
+    assert_eq!(
+        std::fs::read(dir.join("scans/keep.ply")).unwrap(),
+        b"the user's scan"
+    );
+    assert!(dir.join("scans/0004.ply").is_file());
+
+    // a second --force replaces simulate's own files only: fewer scans remove the old ones
+    let mut fewer = forced.clone();
+    fewer[2] = "3";
+    run_ok(&fewer);
+    assert!(!dir.join("scans/0004.ply").exists());
+    assert!(dir.join("scans/0003.ply").is_file());
+    assert!(dir.join("scans/keep.ply").is_file());
+
+    // a file simulate wrote but the user changed is the user's now
+    std::fs::write(dir.join("joints.csv"), "edited by hand\n").unwrap();
+    let err = run_fails(&forced);
+    assert!(
+        err.contains("joints.csv") && err.contains("not replacing"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("joints.csv")).unwrap(),
+        "edited by hand\n"
+    );
+}
+
+#[test]
+fn robot_toml_with_a_typo_limit_for_limits_is_an_error_naming_file_and_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 32, &[]);
+    let path = session.join("robot.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("limits = "));
+    std::fs::write(&path, text.replacen("limits = ", "limit = ", 1)).unwrap();
+    let err = run_fails(&run_args(&session, &tmp.path().join("out")));
+    assert!(
+        err.contains(path.to_str().unwrap()) && err.contains("limit: unknown key"),
+        "{err}"
+    );
+    // and where the robot file is read by the other commands
+    let err = run_fails(&["analyze", path.to_str().unwrap()]);
+    assert!(err.contains("robot.toml") && err.contains("limit"), "{err}");
+}
+
+#[test]
+fn run_removes_only_temp_files_of_its_own_naming_pattern() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 33, &[]);
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let users = [".notes.tmp", ".draft.123.tmp", ".markers.parquet.4242.tmp"];
+    for name in users {
+        std::fs::write(out.join(name), b"mine").unwrap();
+    }
+    // what a killed run leaves behind
+    let stale = out.join(".identification.json.pipeline-999999-0.tmp");
+    std::fs::write(&stale, b"half").unwrap();
+    run_ok(&run_args(&session, &out));
+    for name in users {
+        assert_eq!(std::fs::read(out.join(name)).unwrap(), b"mine", "{name}");
+    }
+    assert!(!stale.exists());
+}
+
+#[test]
+fn report_takes_the_run_lock() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 34, &[]);
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&session, &out));
+    let before = std::fs::read(out.join("report.html")).unwrap();
+    std::fs::remove_file(out.join("report.html")).unwrap();
+
+    // hold the lock as a run does
+    let lock = std::fs::File::options()
+        .write(true)
+        .open(out.join(".pipeline/lock"))
+        .unwrap();
+    lock.lock().unwrap();
+    let mut child = bin()
+        .args(["report", out.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // it says it waits (no timing: the line comes before it could go on)
+    let mut line = String::new();
+    BufReader::new(child.stderr.as_mut().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.contains("waiting"), "report did not wait: {line:?}");
+    assert!(child.try_wait().unwrap().is_none());
+    assert!(!out.join("report.html").exists());
+    lock.unlock().unwrap();
+    assert!(child.wait().unwrap().success());
+    assert_eq!(std::fs::read(out.join("report.html")).unwrap(), before);
+}
+
+#[test]
+fn byte_identical_plys_under_two_ids_have_their_own_cache_entries() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 35, &[]);
+    std::fs::copy(session.join("scans/0001.ply"), session.join("scans/0002.ply")).unwrap();
+    let out = tmp.path().join("out");
+    let first = run_ok(&run_args(&session, &out));
+    assert!(first.contains("markers fitted this run: 12"), "{first}");
+    // a key without the id made the two scans evict each other: one refit in every run
+    let second = run_ok(&run_args(&session, &out));
+    assert!(second.contains("markers fitted this run: 0"), "{second}");
+    assert!(second.contains("nothing changed"), "{second}");
+}
+
+#[test]
+fn a_cache_hit_refreshes_the_file_path_after_renaming_the_scans_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 36, &[]);
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&session, &out));
+    std::fs::rename(session.join("scans"), session.join("scans2")).unwrap();
+    let t = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    std::fs::write(
+        session.join("session.toml"),
+        t.replace("scans = \"scans\"", "scans = \"scans2\""),
+    )
+    .unwrap();
+    let after = run_ok(&run_args(&session, &out));
+    assert!(after.contains("markers fitted this run: 0"), "{after}");
+    let files = str_column(&out.join("markers.parquet"), "file");
+    assert!(
+        files
+            .iter()
+            .all(|f| f.as_deref().is_some_and(|f| f.starts_with("scans2/"))),
+        "{files:?}"
+    );
+    // the manifest knows the new paths: the next run does not hash the scans again
+    let manifest = read_json(&out.join(".pipeline/manifest.json"));
+    let keys: Vec<&String> = manifest["files"].as_object().unwrap().keys().collect();
+    assert_eq!(keys.len(), 12);
+    assert!(keys.iter().all(|k| k.starts_with("scans2/")), "{keys:?}");
+}
+
+/// A session whose scan ids are 1…n, unpadded.
+fn unpadded(tmp: &Path, n: usize, seed: u64) -> std::path::PathBuf {
+    let session = simulate(tmp, n, seed, &[]);
+    for i in 1..=n {
+        std::fs::rename(
+            session.join(format!("scans/{i:04}.ply")),
+            session.join(format!("scans/{i}.ply")),
+        )
+        .unwrap();
+    }
+    let csv = std::fs::read_to_string(session.join("joints.csv")).unwrap();
+    let csv: String = csv
+        .lines()
+        .map(|l| match l.split_once(',') {
+            Some((id, rest)) if id != "scan" => {
+                format!("{},{rest}\n", id.parse::<u32>().unwrap())
+            }
+            _ => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(session.join("joints.csv"), csv).unwrap();
+    session
+}
+
+#[test]
+fn chain_pairing_of_unpadded_ids_joins_2_before_10() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = unpadded(tmp.path(), 24, 37);
+    with_key(&session, "measurement", "pairs = \"chain\"\nvalidation = 0");
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&session, &out));
+    let pairs = pairs_of(&out);
+    let expected: Vec<(String, String)> = (1..24)
+        .map(|i| (i.to_string(), (i + 1).to_string()))
+        .collect();
+    let got: Vec<(String, String)> = pairs.into_iter().map(|(a, b, _)| (a, b)).collect();
+    assert_eq!(got, expected);
+    // the tables list the scans as people count them
+    let scans = str_column(&out.join("markers.parquet"), "scan");
+    let expected: Vec<Option<String>> = (1..=24).map(|i| Some(i.to_string())).collect();
+    assert_eq!(scans, expected);
+}
+
+#[test]
+fn from_first_anchor_is_named_and_never_moves_silently() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 20, 38, &[]);
+    with_key(&session, "measurement", "pairs = \"from-first\"");
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("anchor 0001"), "{stdout}");
+    let ident = read_json(&out.join("identification.json"));
+    assert_eq!(ident["pairing"]["anchor"], "0001");
+    // the anchor is never held out for validation
+    assert!(pairs_of(&out)
+        .iter()
+        .filter(|(_, _, s)| s == "train")
+        .all(|(a, _, _)| a == "0001"));
+
+    // the first scan unusable: an error naming it and the key to name another
+    std::fs::write(session.join("scans/0001.ply"), b"ply\nformat ascii 1.0\n").unwrap();
+    let err = run_fails(&run_args(&session, &out));
+    assert!(
+        err.contains("session.toml") && err.contains("0001") && err.contains("anchor = "),
+        "{err}"
+    );
+    // named by the user, it is used
+    with_key(&session, "measurement", "anchor = \"0005\"");
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("anchor 0005"), "{stdout}");
+    let ident = read_json(&out.join("identification.json"));
+    assert_eq!(ident["pairing"]["anchor"], "0005");
+    assert!(pairs_of(&out)
+        .iter()
+        .filter(|(_, _, s)| s == "train")
+        .all(|(a, _, _)| a == "0005"));
+}
+
+#[test]
+fn scanner_length_unit_cm_is_read_as_robot_toml_reads_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 39, &[]);
+    let out_mm = tmp.path().join("out_mm");
+    run_ok(&run_args(&session, &out_mm));
+    // the same scans in cm
+    let cm = tmp.path().join("cm");
+    copy_dir(&session, &cm);
+    for entry in std::fs::read_dir(cm.join("scans")).unwrap() {
+        let p = entry.unwrap().path();
+        let read = registration::read_ply(&p, registration::LengthUnit::Millimetre).unwrap();
+        let points: Vec<_> = read.cloud.points.iter().map(|p| p / 10.0).collect();
+        let mut bytes = Vec::new();
+        registration::write_ply_binary(&mut bytes, &points, None, registration::PlyScalar::F64)
+            .unwrap();
+        std::fs::write(&p, bytes).unwrap();
+    }
+    let t = std::fs::read_to_string(cm.join("session.toml")).unwrap();
+    std::fs::write(
+        cm.join("session.toml"),
+        t.replace("radius = 12.7", "radius = 1.27")
+            .replace("length_unit = \"mm\"", "length_unit = \"cm\""),
+    )
+    .unwrap();
+    let out_cm = tmp.path().join("out_cm");
+    run_ok(&run_args(&cm, &out_cm));
+    let (a, b) = (markers(&out_mm), markers(&out_cm));
+    assert_eq!(a.len(), b.len());
+    for (scan, (status, c)) in &a {
+        let (status_cm, c_cm) = &b[scan];
+        assert_eq!(status, status_cm, "{scan}");
+        if let (Some(c), Some(d)) = (c, c_cm) {
+            let e = ((c[0] - d[0]).powi(2) + (c[1] - d[1]).powi(2) + (c[2] - d[2]).powi(2)).sqrt();
+            assert!(e < 1e-3, "{scan}: centres {c:?} (mm) and {d:?} (cm file) differ by {e} mm");
+        }
+    }
+}
+
+#[test]
+fn simulate_joints_honours_the_joint_unit_plan_wrote() {
+    let tmp = tempfile::tempdir().unwrap();
+    let joints = tmp.path().join("joints.csv");
+    run_ok(&[
+        "plan",
+        "--robot",
+        "youbot",
+        "--scans",
+        "6",
+        "--candidates",
+        "30",
+        "--joint-unit",
+        "rad",
+        "--out",
+        joints.to_str().unwrap(),
+        "-q",
+    ]);
+    let planned: Vec<Vec<f64>> = std::fs::read_to_string(&joints)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').skip(1).map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let session = tmp.path().join("session");
+    let base = [
+        "simulate",
+        "--joints",
+        joints.to_str().unwrap(),
+        "--cap-points",
+        "200",
+        "--out",
+        session.to_str().unwrap(),
+        "-q",
+    ];
+    // radians read as degrees would be a session near the home pose: refused, naming the option
+    let err = run_fails(&base);
+    assert!(err.contains("joints.csv") && err.contains("--joint-unit"), "{err}");
+    let truth = tmp.path().join("truth.json");
+    let mut args = base.to_vec();
+    args.extend(["--joint-unit", "rad", "--truth", truth.to_str().unwrap()]);
+    run_ok(&args);
+    let truth = read_json(&truth);
+    for (scan, row) in truth["scans"].as_array().unwrap().iter().zip(&planned) {
+        let got: Vec<f64> = scan["theta_commanded"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        for (g, p) in got.iter().zip(row) {
+            assert!((g - p).abs() < 1e-12, "{got:?} vs planned {row:?} rad");
+        }
+    }
+    let toml = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    assert!(toml.contains("joint_unit = \"rad\""), "{toml}");
+}
