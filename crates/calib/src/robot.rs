@@ -214,6 +214,21 @@ fn string<'a>(
     }
 }
 
+/// A TOML syntax error on one line: `line L, column C: message` (the library's own text spans
+/// several lines, with the source quoted).
+pub fn toml_error_line(text: &str, e: &toml::de::Error) -> String {
+    let message = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
+    match e.span() {
+        Some(span) => {
+            let before = &text.as_bytes()[..span.start.min(text.len())];
+            let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
+            let column = before.iter().rev().take_while(|&&b| b != b'\n').count() + 1;
+            format!("line {line}, column {column}: {message}")
+        }
+        None => message,
+    }
+}
+
 /// Tolerance on `|axis| − 1` within which an axis is silently normalized.
 pub const AXIS_UNIT_TOLERANCE: f64 = 1e-6;
 
@@ -239,7 +254,7 @@ impl Robot {
     pub fn from_toml_str(text: &str) -> Result<Robot, RobotError> {
         let table: toml::Table = text
             .parse()
-            .map_err(|e: toml::de::Error| RobotError::Syntax(e.to_string()))?;
+            .map_err(|e: toml::de::Error| RobotError::Syntax(toml_error_line(text, &e)))?;
         let top = Location::Top;
         reject_unknown(&table, TOP_KEYS, &top, "robot.toml")?;
         let name = string(&table, "name", &top)?.unwrap_or("robot").to_string();
@@ -580,7 +595,10 @@ point = [238.0, 0.0, 640.0]
             "{e}"
         );
         let e = err_of("name = [");
-        assert!(e.starts_with("not valid TOML"), "{e}");
+        assert!(e.starts_with("not valid TOML: line 1, column 9: "), "{e}");
+        // one line, whatever the library's message looks like
+        let e = err_of(&GOOD.replace("name = \"a2\"", "name = \"a2\"\nname = \"a3\""));
+        assert!(e.starts_with("not valid TOML: line ") && !e.contains('\n'), "{e}");
     }
 
     /// issue 12: `limit = [...]` for `limits` was accepted silently (no limits, planning at ±180°).

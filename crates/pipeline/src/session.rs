@@ -151,7 +151,11 @@ impl Session {
             )
         })?;
         let config: SessionConfig = toml::from_str(&text).map_err(|e| {
-            anyhow::anyhow!("{}: {}", session_path.display(), one_line(&e.to_string()))
+            anyhow::anyhow!(
+                "{}: {}",
+                session_path.display(),
+                calib::robot::toml_error_line(&text, &e)
+            )
         })?;
         let field =
             |f: &str, msg: String| anyhow::anyhow!("{}: {f}: {msg}", session_path.display());
@@ -316,10 +320,6 @@ fn check_point(p: &[f64; 3], scale: f64) -> std::result::Result<(), String> {
             MAX_LENGTH_MM / scale
         ))
     }
-}
-
-fn one_line(s: &str) -> String {
-    s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// Reads joints.csv. A header that does not match the robot is fatal (every row would be wrong);

@@ -14,7 +14,19 @@ use common::*;
 fn with_key(session: &Path, table: &str, line: &str) {
     let path = session.join("session.toml");
     let text = std::fs::read_to_string(&path).unwrap();
+    let key = line.split('=').next().unwrap().trim();
     let text = match table {
+        // a key the simulated file already has is replaced
+        "measurement" if text.lines().any(|l| l.starts_with(&format!("{key} ="))) => text
+            .lines()
+            .map(|l| {
+                if l.starts_with(&format!("{key} =")) {
+                    format!("{line}\n")
+                } else {
+                    format!("{l}\n")
+                }
+            })
+            .collect(),
         "measurement" => format!("{text}{line}\n"),
         other => format!("{text}\n[{other}]\n{line}\n"),
     };
@@ -339,8 +351,8 @@ fn chain_pairing_of_unpadded_ids_joins_2_before_10() {
 #[test]
 fn from_first_anchor_is_named_and_never_moves_silently() {
     let tmp = tempfile::tempdir().unwrap();
-    let session = simulate(tmp.path(), 20, 38, &[]);
-    with_key(&session, "measurement", "pairs = \"from-first\"");
+    let session = simulate(tmp.path(), 24, 38, &[]);
+    with_key(&session, "measurement", "pairs = \"from-first\"\nvalidation = 0.1");
     let out = tmp.path().join("out");
     let stdout = run_ok(&run_args(&session, &out));
     assert!(stdout.contains("anchor 0001"), "{stdout}");

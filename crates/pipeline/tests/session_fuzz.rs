@@ -557,7 +557,7 @@ fn cases_from_env(default: usize) -> usize {
 
 #[test]
 fn session_fuzz_no_input_crashes_a_run_or_is_misread() {
-    fuzz(cases_from_env(120), 12);
+    fuzz(cases_from_env(600), 12);
 }
 
 #[test]
