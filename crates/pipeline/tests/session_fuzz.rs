@@ -144,12 +144,61 @@ fn mutate(dir: &Path, rng: &mut ChaCha8Rng) -> Vec<String> {
     for _ in 0..rng.random_range(1..=3) {
         let kind = rng.random_range(0..20);
         let name = match kind {
-            0..=11 => text_mutation(dir, rng),
+            0..=9 => text_mutation(dir, rng),
+            10..=13 => option_mutation(dir, rng),
             _ => file_mutation(dir, rng),
         };
         applied.push(name);
     }
     applied
+}
+
+/// A session.toml option set to a random value where it belongs: the file ends with its
+/// `[measurement]` table, so measurement keys are appended and `[identification]` follows.
+fn option_mutation(dir: &Path, rng: &mut ChaCha8Rng) -> String {
+    let path = dir.join("session.toml");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return "session.toml option: absent".into();
+    };
+    let numbers: Vec<&str> = WEIRD_NUMBERS
+        .iter()
+        .copied()
+        .chain(["3.0", "1", "20", "0.25", "0.5", "0.001", "1e-9", "10000"])
+        .collect();
+    let (table, key) = *[
+        ("identification", "huber"),
+        ("identification", "max_iterations"),
+        ("measurement", "validation"),
+        ("measurement", "joint_repeatability_deg"),
+        ("measurement", "pairs"),
+        ("measurement", "anchor"),
+    ]
+    .choose(rng)
+    .unwrap();
+    let value = match key {
+        "pairs" => format!(
+            "\"{}\"",
+            pick(rng, &["all", "from-first", "chain", "pairs.csv", "nope", ""])
+        ),
+        "anchor" => format!(
+            "\"{}\"",
+            pick(rng, &["0001", "0003", "0012", "0099", "", "x"])
+        ),
+        _ => pick(rng, &numbers).to_string(),
+    };
+    // the simulated file already has joint_repeatability_deg: replace it, or append
+    let line = format!("{key} = {value}");
+    let mut out: String = text
+        .lines()
+        .filter(|l| !l.starts_with(&format!("{key} =")))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    match table {
+        "measurement" => out.push_str(&format!("{line}\n")),
+        _ => out.push_str(&format!("\n[identification]\n{line}\n")),
+    }
+    std::fs::write(&path, out).unwrap();
+    format!("session.toml option: {key}")
 }
 
 fn pick<'a>(rng: &mut ChaCha8Rng, items: &[&'a str]) -> &'a str {
@@ -393,21 +442,33 @@ fn copy_tree(from: &Path, to: &Path) {
     }
 }
 
-/// The kind of an error, for the tally: which file it names and its first words after that.
+/// The kind of an error, for the tally: the file it names first and the first words of what
+/// it says, with positions and numbers left out.
 fn error_kind(line: &str, case: &Path) -> String {
     let rest = line.trim_start_matches("error: ");
     let rest = rest.replace(&case.to_string_lossy().to_string(), "");
-    let file = ["session.toml", "robot.toml", "joints.csv", "pairs.csv", "scans", "out"]
-        .into_iter()
-        .find(|f| rest.contains(f))
-        .unwrap_or("other");
-    let words: Vec<&str> = rest
-        .split(|c: char| c == ':' || c == '(')
-        .nth(1)
-        .unwrap_or("")
-        .split_whitespace()
-        .take(3)
-        .collect();
+    let (file, message) = rest.split_once(": ").unwrap_or(("?", &rest));
+    let file = file.trim_start_matches('/');
+    let file = if file.starts_with("session/scans") || file.starts_with("session/") && !file.contains('.') {
+        "session/<scans or folder>"
+    } else {
+        file
+    };
+    let mut words = Vec::new();
+    for w in message.split_whitespace() {
+        if w.starts_with('`') || w.starts_with('"') || w.starts_with('[') {
+            words.push("…");
+        } else if w.chars().any(|c| c.is_ascii_digit()) {
+            if words.last() != Some(&"#") {
+                words.push("#");
+            }
+        } else if !matches!(w, "line" | "column") {
+            words.push(w);
+        }
+        if words.len() >= 5 {
+            break;
+        }
+    }
     format!("{file}: {}", words.join(" "))
 }
 

@@ -4,8 +4,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The binary under test; `PIPELINE_BIN` runs the tests against another build (e.g. main's, to
+/// see that a regression test fails there).
 pub fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_pipeline"))
+    match std::env::var_os("PIPELINE_BIN") {
+        Some(path) => Command::new(path),
+        None => Command::new(env!("CARGO_BIN_EXE_pipeline")),
+    }
 }
 
 pub fn repo_root() -> PathBuf {
