@@ -81,7 +81,8 @@ pub fn jacobi_svd(mut a: DMatrix<f64>) -> JacobiSvd {
     }
     let norms: Vec<f64> = (0..n).map(|j| a.column(j).norm()).collect();
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&x, &y| norms[y].partial_cmp(&norms[x]).unwrap().then(x.cmp(&y)));
+    // total order: a NaN norm (non-finite input) must not panic here; the caller sees it
+    order.sort_by(|&x, &y| norms[y].total_cmp(&norms[x]).then(x.cmp(&y)));
     let mut u = DMatrix::zeros(m, n);
     let mut vs = DMatrix::zeros(n, n);
     let mut s = Vec::with_capacity(n);

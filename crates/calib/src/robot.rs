@@ -229,6 +229,32 @@ pub fn toml_error_line(text: &str, e: &toml::de::Error) -> String {
     }
 }
 
+/// Largest coordinate (mm) a robot point may have: 1000 km, far beyond any robot. Far beyond it
+/// (1e150) squared distances overflow and the identification fails on NaN.
+pub const MAX_COORDINATE_MM: f64 = 1e9;
+
+fn check_extent(
+    p: &Vector3<f64>,
+    loc: &Location,
+    key: &str,
+    lf: f64,
+    unit: &str,
+) -> Result<(), RobotError> {
+    if p.iter().all(|v| v.abs() <= MAX_COORDINATE_MM) {
+        Ok(())
+    } else {
+        Err(ferr(
+            loc,
+            key,
+            format!(
+                "{:?} is farther than {} {unit} from the origin in some coordinate: a unit mistake?",
+                [p.x / lf, p.y / lf, p.z / lf],
+                MAX_COORDINATE_MM / lf
+            ),
+        ))
+    }
+}
+
 /// Tolerance on `|axis| − 1` within which an axis is silently normalized.
 pub const AXIS_UNIT_TOLERANCE: f64 = 1e-6;
 
@@ -363,6 +389,7 @@ impl Robot {
                     ferr(&loc, "point", "missing; give a point [x, y, z] on the axis")
                 })?;
             let point = Vector3::from(point) * lf;
+            check_extent(&point, &loc, "point", lf, lunit)?;
             let limits = match numbers::<2>(jt, "limits", &loc, "[lower, upper]")? {
                 None => None,
                 Some([lo, hi]) => {
@@ -405,11 +432,9 @@ impl Robot {
             }
             Some(_) => return Err(ferr(&tool_loc, "tool", "expected a [tool] table")),
         };
-        Ok(Robot {
-            name,
-            joints,
-            tool: Vector3::from(tool) * lf,
-        })
+        let tool = Vector3::from(tool) * lf;
+        check_extent(&tool, &tool_loc, "point", lf, lunit)?;
+        Ok(Robot { name, joints, tool })
     }
 
     /// The same schema with `length_unit = "mm"`, `angle_unit = "deg"`; deterministic bytes
@@ -616,6 +641,19 @@ point = [238.0, 0.0, 640.0]
         // the contract's optional [[markers]] tables are known
         let with_markers = format!("{GOOD}\n[[markers]]\nname = \"smr2\"\npoint = [250.0, 30.0, 640.0]\n");
         assert!(Robot::from_toml_str(&with_markers).is_ok());
+    }
+
+    /// issue 12 (fuzz): a point of 1e200 mm made the identification diverge with an error that
+    /// named no file
+    #[test]
+    fn huge_coordinates_are_a_unit_mistake_named_by_field() {
+        let e = err_of(&GOOD.replace("point = [238.0, 0.0, 640.0]", "point = [1e200, 0.0, 640.0]"));
+        assert!(e.starts_with("tool: point: [1e200, 0.0, 640.0] is farther than 1000000000 mm"), "{e}");
+        let e = err_of(&GOOD.replace("[167.0, 0.0, 0.0]", "[167.0, 0.0, 2e9]"));
+        assert!(e.starts_with("joint 1 (\"a1\"): point: "), "{e}");
+        // in metres the bound is 1e6 m
+        let e = err_of(&GOOD.replace("\"mm\"", "\"m\"").replace("[167.0, 0.0, 0.0]", "[1000001.0, 0.0, 0.0]"));
+        assert!(e.contains("farther than 1000000 m "), "{e}");
     }
 
     /// issue 12: one unit parser for lengths: robot.toml reads every unit the PLY reader reads

@@ -123,6 +123,15 @@ fn read_pairs_csv(path: &Path) -> Result<Vec<(String, String)>> {
     let mut pairs = Vec::new();
     for (i, rec) in reader.records().enumerate() {
         let rec = rec.with_context(|| format!("{}: line {}", path.display(), i + 2))?;
+        if rec[0] == rec[1] {
+            // a distance of a scan to itself is zero whatever the robot: no information
+            bail!(
+                "{}: line {}: scan {} is paired with itself; a pair needs two scans",
+                path.display(),
+                i + 2,
+                &rec[0]
+            );
+        }
         pairs.push((rec[0].to_string(), rec[1].to_string()));
     }
     Ok(pairs)

@@ -588,7 +588,7 @@ fn identify_stage(
         .collect();
     let nominal = &session.robot;
     let result: Identification = calib::identify(nominal, &data, opts)
-        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("{}: identification: {e}", session.dir.display()))?;
     let calibrated_toml = result.robot.to_toml_string();
 
     let mut methods = serde_json::Map::new();

@@ -479,3 +479,45 @@ fn simulate_joints_honours_the_joint_unit_plan_wrote() {
     let toml = std::fs::read_to_string(session.join("session.toml")).unwrap();
     assert!(toml.contains("joint_unit = \"rad\""), "{toml}");
 }
+
+/// Found by the long fuzz run (case 5864): `0006,0006` in pairs.csv stopped the run with an
+/// identification error that named no file.
+#[test]
+fn pairs_csv_pairing_a_scan_with_itself_is_an_error_naming_file_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 42, &[]);
+    std::fs::write(
+        session.join("pairs.csv"),
+        "scan_a,scan_b\n0001,0002\n0006,0006\n",
+    )
+    .unwrap();
+    with_key(&session, "measurement", "pairs = \"pairs.csv\"");
+    let err = run_fails(&run_args(&session, &tmp.path().join("out")));
+    assert!(
+        err.contains(session.join("pairs.csv").to_str().unwrap())
+            && err.contains("line 3")
+            && err.contains("0006 is paired with itself"),
+        "{err}"
+    );
+}
+
+/// Found by the long fuzz run (cases 124, 307, 3469, 4506, 7710): a robot.toml point of ±1e308
+/// panicked in the SVD (`partial_cmp().unwrap()` on a NaN norm).
+#[test]
+fn robot_toml_point_of_1e308_is_an_error_naming_file_and_field_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 12, 43, &[]);
+    let path = session.join("robot.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("point = [167.0, 0.0, 0.0]"));
+    std::fs::write(
+        &path,
+        text.replacen("point = [167.0, 0.0, 0.0]", "point = [-1e308, 0.0, 0.0]", 1),
+    )
+    .unwrap();
+    let err = run_fails(&run_args(&session, &tmp.path().join("out")));
+    assert!(
+        err.contains(path.to_str().unwrap()) && err.contains("point: [-1e308"),
+        "{err}"
+    );
+}

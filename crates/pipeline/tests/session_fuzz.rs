@@ -515,6 +515,9 @@ fn check_outputs(out: &Path) -> Result<(), String> {
 
 fn fuzz(cases: usize, seed: u64) {
     let tmp = tempfile::tempdir().unwrap();
+    let only = std::env::var("FUZZ_ONLY").is_ok();
+    let tmp_path = if only { tmp.keep() } else { tmp.path().to_path_buf() };
+    let tmp = TmpPath(tmp_path);
     let base = simulate(tmp.path(), 12, 40, &["--cap-points", "400"]);
     let base_out = tmp.path().join("base_out");
     run_ok(&run_args(&base, &base_out));
@@ -526,9 +529,17 @@ fn fuzz(cases: usize, seed: u64) {
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| loop {
-                let k = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                let mut k = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                 if k >= cases {
                     break;
+                }
+                // FUZZ_ONLY=k: that case alone, its folder kept (to look at a failure)
+                let only = std::env::var("FUZZ_ONLY").ok().and_then(|v| v.parse().ok());
+                if let Some(o) = only {
+                    if k > 0 {
+                        break;
+                    }
+                    k = o;
                 }
                 let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
                 let case = tmp.path().join(format!("case{k}"));
@@ -579,7 +590,11 @@ fn fuzz(cases: usize, seed: u64) {
                     .args(["-R", "u+rwX"])
                     .arg(&case)
                     .status();
-                let _ = std::fs::remove_dir_all(&case);
+                if only.is_some() {
+                    eprintln!("case {k} kept in {}", case.display());
+                } else {
+                    let _ = std::fs::remove_dir_all(&case);
+                }
             });
         }
     });
@@ -604,9 +619,20 @@ fn fuzz(cases: usize, seed: u64) {
         t.cases,
         t.failures.join("\n")
     );
+    if std::env::var("FUZZ_ONLY").is_ok() {
+        return;
+    }
     assert_eq!(t.cases, cases);
     // the mutations must reach both outcomes, or the test checks nothing
     assert!(t.ok > 0 && t.errors > 0, "ok {} errors {}", t.ok, t.errors);
+}
+
+/// The fuzz folder (removed at the end unless FUZZ_ONLY keeps it).
+struct TmpPath(PathBuf);
+impl TmpPath {
+    fn path(&self) -> &Path {
+        &self.0
+    }
 }
 
 fn cases_from_env(default: usize) -> usize {
