@@ -24,6 +24,7 @@ pub const REPORT_STAGE_VERSION: u32 = 1;
 /// body) is part of its key, so that a fixed solver never answers from an old cache entry.
 pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("run.rs"),
+    include_str!("../../calib/src/calibrate.rs"),
     include_str!("../../calib/src/identifiability.rs"),
     include_str!("../../calib/src/identify.rs"),
     include_str!("../../calib/src/lib.rs"),
