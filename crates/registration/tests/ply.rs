@@ -495,7 +495,11 @@ fn write_then_read_round_trips_points_and_normals() {
 fn length_unit_parses_and_scales() {
     assert_eq!("mm".parse::<LengthUnit>().unwrap(), LengthUnit::Millimetre);
     assert_eq!("m".parse::<LengthUnit>().unwrap(), LengthUnit::Metre);
-    assert!("cm".parse::<LengthUnit>().is_err());
+    // one parser for every reader (issue 12): robot.toml's units are the PLY reader's too
+    assert_eq!("cm".parse::<LengthUnit>().unwrap().to_mm(), 10.0);
+    assert_eq!("in".parse::<LengthUnit>().unwrap().to_mm(), 25.4);
+    assert!("furlong".parse::<LengthUnit>().is_err());
+    assert!("MM".parse::<LengthUnit>().is_err());
     assert_eq!(LengthUnit::Metre.to_mm(), 1000.0);
     assert_eq!(LengthUnit::Millimetre.to_mm(), 1.0);
     assert_eq!(LengthUnit::Metre.to_string(), "m");
