@@ -121,23 +121,32 @@ fn ferr(location: &Location, field: &str, message: impl Into<String>) -> RobotEr
     }
 }
 
-/// Factor from a length unit to mm.
+/// Factor from a length unit to mm (the workspace's one unit parser, `units`).
 fn length_factor(unit: &str) -> Option<f64> {
-    match unit {
-        "mm" => Some(1.0),
-        "cm" => Some(10.0),
-        "m" => Some(1000.0),
-        "in" => Some(25.4),
-        _ => None,
-    }
+    unit.parse::<units::LengthUnit>().ok().map(|u| u.to_mm())
 }
 
-/// Factor from an angle unit to rad.
+/// Factor from an angle unit to rad (the workspace's one unit parser, `units`).
 fn angle_factor(unit: &str) -> Option<f64> {
-    match unit {
-        "rad" => Some(1.0),
-        "deg" => Some(std::f64::consts::PI / 180.0),
-        _ => None,
+    unit.parse::<units::AngleUnit>().ok().map(|u| u.to_rad())
+}
+
+/// The keys robot.toml may have at the top, in a `[[joints]]` table and in `[tool]`.
+/// `markers` is the contract's optional table of further marker points (only `[tool]` is used).
+pub const TOP_KEYS: &[&str] = &["name", "length_unit", "angle_unit", "joints", "tool", "markers"];
+pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
+pub const TOOL_KEYS: &[&str] = &["point"];
+
+/// Unknown keys are an error naming the key (a typo such as `limit` for `limits` would otherwise
+/// drop the limits without a word), like session.toml's.
+fn reject_unknown(table: &toml::Table, known: &[&str], loc: &Location, what: &str) -> Result<(), RobotError> {
+    match table.keys().find(|k| !known.contains(&k.as_str())) {
+        None => Ok(()),
+        Some(key) => Err(ferr(
+            loc,
+            key,
+            format!("unknown key (a typo?); the keys of {what} are {}", known.join(", ")),
+        )),
     }
 }
 
@@ -205,6 +214,47 @@ fn string<'a>(
     }
 }
 
+/// A TOML syntax error on one line: `line L, column C: message` (the library's own text spans
+/// several lines, with the source quoted).
+pub fn toml_error_line(text: &str, e: &toml::de::Error) -> String {
+    let message = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
+    match e.span() {
+        Some(span) => {
+            let before = &text.as_bytes()[..span.start.min(text.len())];
+            let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
+            let column = before.iter().rev().take_while(|&&b| b != b'\n').count() + 1;
+            format!("line {line}, column {column}: {message}")
+        }
+        None => message,
+    }
+}
+
+/// Largest coordinate (mm) a robot point may have: 1000 km, far beyond any robot. Far beyond it
+/// (1e150) squared distances overflow and the identification fails on NaN.
+pub const MAX_COORDINATE_MM: f64 = 1e9;
+
+fn check_extent(
+    p: &Vector3<f64>,
+    loc: &Location,
+    key: &str,
+    lf: f64,
+    unit: &str,
+) -> Result<(), RobotError> {
+    if p.iter().all(|v| v.abs() <= MAX_COORDINATE_MM) {
+        Ok(())
+    } else {
+        Err(ferr(
+            loc,
+            key,
+            format!(
+                "{:?} is farther than {} {unit} from the origin in some coordinate: a unit mistake?",
+                [p.x / lf, p.y / lf, p.z / lf],
+                MAX_COORDINATE_MM / lf
+            ),
+        ))
+    }
+}
+
 /// Tolerance on `|axis| − 1` within which an axis is silently normalized.
 pub const AXIS_UNIT_TOLERANCE: f64 = 1e-6;
 
@@ -225,34 +275,42 @@ fn toml_string(s: &str) -> String {
 
 impl Robot {
     /// Parse the robot.toml schema of SESSION_FORMAT.md; lengths are converted to mm and angles
-    /// to rad. Unknown keys are ignored (the format may be extended).
+    /// to rad. Unknown keys are an error that names the key (see [`TOP_KEYS`], [`JOINT_KEYS`],
+    /// [`TOOL_KEYS`]); a tool that extends the schema must extend these lists.
     pub fn from_toml_str(text: &str) -> Result<Robot, RobotError> {
         let table: toml::Table = text
             .parse()
-            .map_err(|e: toml::de::Error| RobotError::Syntax(e.to_string()))?;
+            .map_err(|e: toml::de::Error| RobotError::Syntax(toml_error_line(text, &e)))?;
         let top = Location::Top;
+        reject_unknown(&table, TOP_KEYS, &top, "robot.toml")?;
         let name = string(&table, "name", &top)?.unwrap_or("robot").to_string();
         let lunit = string(&table, "length_unit", &top)?.ok_or_else(|| {
             ferr(
                 &top,
                 "length_unit",
-                "missing; give \"mm\", \"cm\", \"m\" or \"in\"",
+                format!("missing; give {}", units::LengthUnit::expected()),
             )
         })?;
         let lf = length_factor(lunit).ok_or_else(|| {
             ferr(
                 &top,
                 "length_unit",
-                format!("unknown unit {lunit:?}; give \"mm\", \"cm\", \"m\" or \"in\""),
+                format!("unknown unit {lunit:?}; give {}", units::LengthUnit::expected()),
             )
         })?;
         let aunit = string(&table, "angle_unit", &top)?
-            .ok_or_else(|| ferr(&top, "angle_unit", "missing; give \"deg\" or \"rad\""))?;
+            .ok_or_else(|| {
+                ferr(
+                    &top,
+                    "angle_unit",
+                    format!("missing; give {}", units::AngleUnit::expected()),
+                )
+            })?;
         let af = angle_factor(aunit).ok_or_else(|| {
             ferr(
                 &top,
                 "angle_unit",
-                format!("unknown unit {aunit:?}; give \"deg\" or \"rad\""),
+                format!("unknown unit {aunit:?}; give {}", units::AngleUnit::expected()),
             )
         })?;
 
@@ -278,6 +336,14 @@ impl Robot {
             let toml::Value::Table(jt) = jv else {
                 return Err(ferr(&loc, "joints", "expected a table"));
             };
+            // named in the error once the name is known
+            if let Some(toml::Value::String(n)) = jt.get("name") {
+                loc = Location::Joint {
+                    index: k + 1,
+                    name: Some(n.clone()),
+                };
+            }
+            reject_unknown(jt, JOINT_KEYS, &loc, "a [[joints]] table")?;
             let jname = string(jt, "name", &loc)?
                 .ok_or_else(|| ferr(&loc, "name", "missing"))?
                 .to_string();
@@ -323,6 +389,7 @@ impl Robot {
                     ferr(&loc, "point", "missing; give a point [x, y, z] on the axis")
                 })?;
             let point = Vector3::from(point) * lf;
+            check_extent(&point, &loc, "point", lf, lunit)?;
             let limits = match numbers::<2>(jt, "limits", &loc, "[lower, upper]")? {
                 None => None,
                 Some([lo, hi]) => {
@@ -354,6 +421,7 @@ impl Robot {
                 ))
             }
             Some(toml::Value::Table(t)) => {
+                reject_unknown(t, TOOL_KEYS, &tool_loc, "[tool]")?;
                 numbers::<3>(t, "point", &tool_loc, "marker centre at home")?.ok_or_else(|| {
                     ferr(
                         &tool_loc,
@@ -364,11 +432,9 @@ impl Robot {
             }
             Some(_) => return Err(ferr(&tool_loc, "tool", "expected a [tool] table")),
         };
-        Ok(Robot {
-            name,
-            joints,
-            tool: Vector3::from(tool) * lf,
-        })
+        let tool = Vector3::from(tool) * lf;
+        check_extent(&tool, &tool_loc, "point", lf, lunit)?;
+        Ok(Robot { name, joints, tool })
     }
 
     /// The same schema with `length_unit = "mm"`, `angle_unit = "deg"`; deterministic bytes
@@ -554,7 +620,49 @@ point = [238.0, 0.0, 640.0]
             "{e}"
         );
         let e = err_of("name = [");
-        assert!(e.starts_with("not valid TOML"), "{e}");
+        assert!(e.starts_with("not valid TOML: line 1, column 9: "), "{e}");
+        // one line, whatever the library's message looks like
+        let e = err_of(&GOOD.replace("name = \"a2\"", "name = \"a2\"\nname = \"a3\""));
+        assert!(e.starts_with("not valid TOML: line ") && !e.contains('\n'), "{e}");
+    }
+
+    /// issue 12: `limit = [...]` for `limits` was accepted silently (no limits, planning at ±180°).
+    #[test]
+    fn robot_toml_with_a_typo_limit_for_limits_is_rejected_naming_the_key() {
+        let e = err_of(&GOOD.replace("limits = [-169.0, 169.0]", "limit = [-169.0, 169.0]"));
+        assert_eq!(
+            e,
+            "joint 1 (\"a1\"): limit: unknown key (a typo?); the keys of a [[joints]] table are name, type, axis, point, limits"
+        );
+        let e = err_of(&GOOD.replace("length_unit", "lenght_unit = \"mm\"\nlength_unit"));
+        assert!(e.starts_with("robot: lenght_unit: unknown key"), "{e}");
+        let e = err_of(&GOOD.replace("[tool]\n", "[tool]\nponit = [1, 2, 3]\n"));
+        assert!(e.starts_with("tool: ponit: unknown key"), "{e}");
+        // the contract's optional [[markers]] tables are known
+        let with_markers = format!("{GOOD}\n[[markers]]\nname = \"smr2\"\npoint = [250.0, 30.0, 640.0]\n");
+        assert!(Robot::from_toml_str(&with_markers).is_ok());
+    }
+
+    /// issue 12 (fuzz): a point of 1e200 mm made the identification diverge with an error that
+    /// named no file
+    #[test]
+    fn huge_coordinates_are_a_unit_mistake_named_by_field() {
+        let e = err_of(&GOOD.replace("point = [238.0, 0.0, 640.0]", "point = [1e200, 0.0, 640.0]"));
+        assert!(e.starts_with("tool: point: [1e200, 0.0, 640.0] is farther than 1000000000 mm"), "{e}");
+        let e = err_of(&GOOD.replace("[167.0, 0.0, 0.0]", "[167.0, 0.0, 2e9]"));
+        assert!(e.starts_with("joint 1 (\"a1\"): point: "), "{e}");
+        // in metres the bound is 1e6 m
+        let e = err_of(&GOOD.replace("\"mm\"", "\"m\"").replace("[167.0, 0.0, 0.0]", "[1000001.0, 0.0, 0.0]"));
+        assert!(e.contains("farther than 1000000 m "), "{e}");
+    }
+
+    /// issue 12: one unit parser for lengths: robot.toml reads every unit the PLY reader reads
+    #[test]
+    fn robot_toml_length_units_are_the_shared_parser_s() {
+        for u in units::LengthUnit::ALL {
+            let r = Robot::from_toml_str(&GOOD.replace("\"mm\"", &format!("\"{}\"", u.name()))).unwrap();
+            assert_eq!(r.tool, Vector3::new(238.0, 0.0, 640.0) * u.to_mm());
+        }
     }
 
     #[test]
