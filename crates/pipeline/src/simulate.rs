@@ -533,7 +533,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         });
     }
     let session_toml = format!(
-        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"{unit}\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ), for the predicted accuracy only\njoint_repeatability_deg = {joint}\n",
+        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"{unit}\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ): a prior of the noise model, which is estimated from the residuals\njoint_repeatability_deg = {joint}\n",
         seed = opts.seed,
         radius = opts.radius,
         joint = opts.joint_noise_deg,
