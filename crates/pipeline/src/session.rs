@@ -21,6 +21,19 @@ pub struct SessionConfig {
     pub measurement: MeasurementConfig,
     #[serde(default)]
     pub identification: IdentificationConfig,
+    /// `[urdf]`: which chain of a URDF `robot` is the arm and where its marker is
+    pub urdf: Option<UrdfConfig>,
+}
+
+/// `[urdf]` (SESSION_FORMAT.md, "A URDF robot").
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfConfig {
+    pub base_link: String,
+    pub tip_link: String,
+    /// marker centre in tip_link's frame, mm (default the origin)
+    #[serde(default)]
+    pub marker: [f64; 3],
 }
 
 /// `joint_unit`: the workspace's one angle-unit parser (the same names as robot.toml's `angle_unit`).
@@ -282,8 +295,46 @@ impl Session {
                 session_path.display()
             )
         })?;
-        let robot = Robot::from_toml_str(&robot_toml)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+        let is_urdf = robot_path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+        let robot = match (&config.urdf, is_urdf) {
+            (Some(u), true) => {
+                if u.marker.iter().any(|v| !v.is_finite()) {
+                    return Err(field("urdf.marker", "not three finite numbers (mm)".into()));
+                }
+                calib::urdf::from_urdf_str(
+                    &robot_toml,
+                    &u.base_link,
+                    &u.tip_link,
+                    nalgebra::Vector3::from(u.marker),
+                )
+                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?
+                .robot
+            }
+            (None, true) => {
+                return Err(field(
+                    "urdf",
+                    format!(
+                        "`robot` names a URDF ({}): add a [urdf] table with base_link, tip_link and marker (mm, in tip_link's frame)",
+                        config.robot
+                    ),
+                ))
+            }
+            (Some(_), false) => {
+                return Err(field(
+                    "urdf",
+                    format!("a [urdf] table, but `robot` ({}) is not a .urdf file", config.robot),
+                ))
+            }
+            (None, false) => Robot::from_toml_str(&robot_toml)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
+        };
+        // the cache key of the robot: its file and how it was read
+        let robot_toml = match &config.urdf {
+            Some(u) => format!("{robot_toml}\n[urdf] {} {} {:?}", u.base_link, u.tip_link, u.marker),
+            None => robot_toml,
+        };
 
         let joints_path = dir.join(&config.joints);
         let joints = read_joints(&joints_path, &robot, config.joint_unit)?;
