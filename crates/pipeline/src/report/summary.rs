@@ -241,7 +241,7 @@ fn accuracy_verdict(
     weakest: &[String],
     converged: Option<bool>,
 ) -> (Level, String) {
-    use super::html::{factor, mm};
+    use super::html::{factor, mm, sig};
     if !a.improved {
         let joints = if weakest.is_empty() {
             String::new()
@@ -296,8 +296,8 @@ fn accuracy_verdict(
         text.push_str(&format!(
             " Noise estimated from the residuals: {} mm per coordinate of positioning (joint \
              repeatability and what the model does not describe), {} mm of centre measurement.",
-            mm(n.positioning_sigma),
-            mm(n.measurement_sigma)
+            sig(n.positioning_sigma),
+            sig(n.measurement_sigma)
         ));
     }
     if converged == Some(false) {
