@@ -48,6 +48,10 @@ pub struct UrdfChain {
     pub robot: Robot,
     /// every joint from base_link to tip_link, fixed ones included
     pub chain: Vec<ChainJoint>,
+    pub base_link: String,
+    pub tip_link: String,
+    /// the marker in tip_link's frame, mm
+    pub marker: Vector3<f64>,
 }
 
 fn triple(node: roxmltree::Node, attr: &str, default: [f64; 3], joint: &str) -> Result<Vector3<f64>, UrdfError> {
@@ -216,5 +220,139 @@ pub fn from_urdf_str(
             tool: pos + rot * marker_in_tip,
         },
         chain,
+        base_link: base_link.into(),
+        tip_link: tip_link.into(),
+        marker: marker_in_tip,
     })
+}
+
+/// What [`calibrated_urdf`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibratedUrdf {
+    /// the URDF text: the input with the chain's joint origins (`xyz`) and axes changed
+    pub text: String,
+    /// the marker in tip_link's frame (mm) for which the URDF's FK equals the calibrated model's:
+    /// the input marker when a fixed joint after the last movable one absorbed the marker's
+    /// correction, else the calibrated marker point
+    pub marker: Vector3<f64>,
+}
+
+fn fmt3(v: &Vector3<f64>) -> String {
+    // shortest round-trip decimals: the FK of the written file is the calibrated one to rounding
+    format!("{} {} {}", v.x, v.y, v.z)
+}
+
+/// The input URDF `text` (read as `chain`) changed so that its forward kinematics from base_link
+/// to the marker are those of `calibrated` (a robot of the same joints, e.g. the identification's
+/// result): every movable joint keeps its orientation (`rpy`), its frame origin moves to the
+/// point of the calibrated axis nearest the old origin, and its `axis` turns to the calibrated
+/// direction; the marker's correction goes into the first fixed joint after the last movable
+/// one when there is one (else [`CalibratedUrdf::marker`] is the calibrated marker point). Every
+/// other byte (links, visual, collision and inertial elements, comments) is kept.
+pub fn calibrated_urdf(
+    text: &str,
+    chain: &UrdfChain,
+    calibrated: &Robot,
+) -> Result<CalibratedUrdf, UrdfError> {
+    if calibrated.dof() != chain.robot.dof() {
+        return Err(UrdfError::Joint {
+            joint: chain.tip_link.clone(),
+            message: format!(
+                "the calibrated robot has {} joints, the chain {}",
+                calibrated.dof(),
+                chain.robot.dof()
+            ),
+        });
+    }
+    // new origins (xyz, mm, parent frame) and axes (joint frame) of the chain's joints
+    let mut rot = Rotation3::identity();
+    let mut pos = Vector3::zeros();
+    let mut new_xyz = Vec::with_capacity(chain.chain.len());
+    let mut new_axis = Vec::with_capacity(chain.chain.len());
+    let last_movable = chain.chain.iter().rposition(|j| j.movable.is_some());
+    let mut absorb: Option<usize> = None;
+    for (k, j) in chain.chain.iter().enumerate() {
+        let parent_rot = rot;
+        let old_origin = pos + parent_rot * j.xyz;
+        let joint_rot = parent_rot * rpy_rotation(&j.rpy);
+        let origin = match j.movable {
+            Some(i) => {
+                let cj = &calibrated.joints[i];
+                let w = cj.axis.normalize();
+                new_axis.push(Some(joint_rot.inverse() * w));
+                // the point of the calibrated axis nearest the old origin
+                cj.point + w * w.dot(&(old_origin - cj.point))
+            }
+            None => {
+                new_axis.push(None);
+                if absorb.is_none() && last_movable.is_some_and(|l| k > l) {
+                    absorb = Some(k);
+                }
+                pos + parent_rot * j.xyz
+            }
+        };
+        new_xyz.push(parent_rot.inverse() * (origin - pos));
+        pos = origin;
+        rot = joint_rot;
+    }
+    // the marker at home: move the first fixed joint after the last movable one by the
+    // difference (it shifts every frame after it rigidly), or report the calibrated marker
+    let at_home = pos + rot * chain.marker;
+    let delta = calibrated.tool - at_home;
+    let marker = match absorb {
+        Some(k) => {
+            let mut r = Rotation3::identity();
+            for j in &chain.chain[..k] {
+                r *= rpy_rotation(&j.rpy);
+            }
+            new_xyz[k] += r.inverse() * delta;
+            chain.marker
+        }
+        None => chain.marker + rot.inverse() * delta,
+    };
+
+    // write the changes into the text, last first so that earlier byte ranges stay valid
+    let doc = roxmltree::Document::parse(text).map_err(|e| UrdfError::Xml(e.to_string()))?;
+    let root = doc.root_element();
+    let mut edits: Vec<(std::ops::Range<usize>, String)> = Vec::new();
+    for (k, cj) in chain.chain.iter().enumerate() {
+        let node = root
+            .children()
+            .find(|n| n.has_tag_name("joint") && n.attribute("name") == Some(cj.name.as_str()))
+            .ok_or_else(|| UrdfError::Joint {
+                joint: cj.name.clone(),
+                message: "not in this URDF".into(),
+            })?;
+        let close = node.range().end - "</joint>".len();
+        let xyz_m = new_xyz[k] / 1000.0;
+        match node.children().find(|c| c.has_tag_name("origin")) {
+            Some(o) => match o.attribute_node("xyz") {
+                Some(a) => edits.push((a.range_value(), fmt3(&xyz_m))),
+                None => {
+                    let at = o.range().start + "<origin".len();
+                    edits.push((at..at, format!(" xyz=\"{}\"", fmt3(&xyz_m))));
+                }
+            },
+            None => edits.push((
+                close..close,
+                format!("<origin xyz=\"{}\" rpy=\"0 0 0\"/>", fmt3(&xyz_m)),
+            )),
+        }
+        if let Some(axis) = new_axis[k] {
+            match node
+                .children()
+                .find(|c| c.has_tag_name("axis"))
+                .and_then(|a| a.attribute_node("xyz"))
+            {
+                Some(a) => edits.push((a.range_value(), fmt3(&axis))),
+                None => edits.push((close..close, format!("<axis xyz=\"{}\"/>", fmt3(&axis)))),
+            }
+        }
+    }
+    edits.sort_by(|a, b| b.0.start.cmp(&a.0.start));
+    let mut out = text.to_string();
+    for (range, new) in edits {
+        out.replace_range(range, &new);
+    }
+    Ok(CalibratedUrdf { text: out, marker })
 }

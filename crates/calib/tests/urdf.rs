@@ -182,3 +182,44 @@ fn urdf_errors_name_the_joint_or_link() {
     let e = from_urdf_str(&bad, "base", "tip", Vector3::zeros()).unwrap_err();
     assert!(e.to_string().contains("j2") && e.to_string().contains("0.2 zero 0"), "{e}");
 }
+
+/// Issue 11 "URDF out": the written URDF's forward kinematics (independent homogeneous-transform
+/// FK of the text) equal the calibrated model's to 1e-6 mm, and every link (visual, collision,
+/// inertial) is byte for byte the input's.
+fn check_written(text: &str, base: &str, tip: &str, marker: Vector3<f64>, seed: u64) {
+    let chain = from_urdf_str(text, base, tip, marker).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // a calibrated robot: every axis moved by up to 2 mrad / 1 mm, the marker by 1 mm
+    let calibrated = calib::synthetic::perturbed(&mut rng, &chain.robot, 2e-3, 1.0);
+    let written = calib::urdf::calibrated_urdf(text, &chain, &calibrated).unwrap();
+    let joints = scan_joints(&written.text);
+    let dof = chain.robot.dof();
+    let mut worst: f64 = 0.0;
+    for _ in 0..50 {
+        let q: Vec<f64> = (0..dof).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let (p, _) = chain_fk(&joints, base, tip, &q, written.marker);
+        worst = worst.max((calibrated.tool_point(&q) - p).norm());
+    }
+    eprintln!("{base} → {tip}: written URDF against the calibrated model: {worst:.2e} mm (marker {:?})", written.marker);
+    assert!(worst < 1e-6, "{worst} mm");
+    let links = |t: &str| -> Vec<String> {
+        t.split("<link ").skip(1).map(|b| b[..b.find("</link>").unwrap_or(b.find("/>").unwrap())].to_string()).collect()
+    };
+    assert_eq!(links(text), links(&written.text), "links are kept byte for byte");
+    // and the written file reads back with the calibrated kinematics
+    let back = from_urdf_str(&written.text, base, tip, written.marker).unwrap();
+    let q = vec![0.5; dof];
+    assert!((back.robot.tool_point(&q) - calibrated.tool_point(&q)).norm() < 1e-6);
+}
+
+#[test]
+fn calibrated_urdf_reproduces_the_calibrated_model() {
+    check_written(SMALL, "base", "tip", Vector3::new(10.0, 0.0, 5.0), 1);
+    if let Some(t) = real("figaroh-ur10-camera/ur10_robot.urdf") {
+        check_written(&t, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1), 2);
+    }
+    if let Some(t) = real("figaroh-talos-mocap/talos_full_v2.urdf") {
+        // the tip is the child of the last movable joint: the marker takes the correction
+        check_written(&t, "base_link", "arm_left_7_link", Vector3::new(-60.0, 2.0, -71.6), 3);
+    }
+}

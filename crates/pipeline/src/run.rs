@@ -474,8 +474,24 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         "joint_repeatability_deg": session.config.measurement.joint_repeatability_deg,
     });
 
+    // a URDF robot: the input URDF with the calibrated joint origins and axes
+    let calibrated_urdf = match &session.urdf {
+        Some((text, chain)) => {
+            let w = calib::urdf::calibrated_urdf(text, chain, &calibrated).map_err(|e| {
+                anyhow::anyhow!("{}: calibrated_robot.urdf: {e}", session.dir.join(&session.config.robot).display())
+            })?;
+            ident_json["urdf"] = json!({
+                "base_link": chain.base_link,
+                "tip_link": chain.tip_link,
+                "marker": v3(&chain.marker),
+                "calibrated_marker": v3(&w.marker),
+            });
+            Some(w.text)
+        }
+        None => None,
+    };
     let mut distances_df = tables::distances_frame(&pairs)?;
-    let outputs: Vec<(&str, Vec<u8>)> = vec![
+    let mut outputs: Vec<(&str, Vec<u8>)> = vec![
         (
             "distances.parquet",
             tables::parquet_bytes(&mut distances_df)?,
@@ -489,6 +505,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             (serde_json::to_string_pretty(&ident_json)? + "\n").into_bytes(),
         ),
     ];
+    if let Some(text) = calibrated_urdf {
+        outputs.push(("calibrated_robot.urdf", text.into_bytes()));
+    }
     for (name, bytes) in &outputs {
         commit.stage(name, bytes)?;
     }

@@ -161,6 +161,8 @@ pub struct Session {
     /// scanner optical centre in mm
     pub origin_mm: [f64; 3],
     pub template_path: Option<PathBuf>,
+    /// a URDF robot: its text and the chain read from it (for calibrated_robot.urdf)
+    pub urdf: Option<(String, calib::urdf::UrdfChain)>,
 }
 
 impl Session {
@@ -298,19 +300,22 @@ impl Session {
         let is_urdf = robot_path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+        let mut urdf = None;
         let robot = match (&config.urdf, is_urdf) {
             (Some(u), true) => {
                 if u.marker.iter().any(|v| !v.is_finite()) {
                     return Err(field("urdf.marker", "not three finite numbers (mm)".into()));
                 }
-                calib::urdf::from_urdf_str(
+                let chain = calib::urdf::from_urdf_str(
                     &robot_toml,
                     &u.base_link,
                     &u.tip_link,
                     nalgebra::Vector3::from(u.marker),
                 )
-                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?
-                .robot
+                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+                let robot = chain.robot.clone();
+                urdf = Some((robot_toml.clone(), chain));
+                robot
             }
             (None, true) => {
                 return Err(field(
@@ -353,6 +358,7 @@ impl Session {
             length_unit,
             origin_mm,
             template_path,
+            urdf,
         })
     }
 

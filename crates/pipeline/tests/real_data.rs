@@ -108,6 +108,15 @@ fn ur10_urdf_session_never_makes_the_robot_worse_and_says_why() {
         assert!(verdict.starts_with("Calibrated"), "{verdict}");
     }
     assert!(report.contains(&html_escape(verdict)), "the report leads with the verdict");
+    // calibrated_robot.urdf: its kinematics to the marker are calibrated_robot.toml's
+    let toml = calib::Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap();
+    let written = std::fs::read_to_string(out.join("calibrated_robot.urdf")).unwrap();
+    let m = &ident["urdf"]["calibrated_marker"];
+    let marker = Vector3::new(m[0].as_f64().unwrap(), m[1].as_f64().unwrap(), m[2].as_f64().unwrap());
+    let back = calib::urdf::from_urdf_str(&written, "base_link", "tool0", marker).unwrap().robot;
+    for q in [[0.3, -1.0, 1.2, 0.4, -0.5, 2.0], [-2.0, 0.5, -0.3, 1.9, 2.2, -1.1]] {
+        assert!((back.tool_point(&q) - toml.tool_point(&q)).norm() < 1e-6);
+    }
     assert!(report.contains("Accuracy, model choice and noise"));
     assert!(acc["predicted_rms"].as_f64().unwrap() > 0.0);
 }
