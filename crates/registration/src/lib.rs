@@ -4,6 +4,7 @@
 // ---- PLY, synthetic scenes, sphere marker ----
 pub mod ply;
 pub mod sphere;
+mod sphere_vote;
 pub mod synthetic;
 pub use ply::{
     read_ply, read_ply_bytes, read_ply_bytes_with, write_ply_binary, LengthUnit, PlyError,
@@ -21,6 +22,7 @@ pub mod icp;
 pub mod kdtree;
 pub mod normals;
 pub mod template;
+pub mod xyz;
 pub use icp::{
     icp, icp_to_target, IcpError, IcpMethod, IcpOptions, IcpResult, IcpTarget, RobustKernel,
 };
@@ -29,3 +31,4 @@ pub use normals::{estimate_normals, estimate_normals_towards, orient_towards};
 pub use template::{
     locate_template, SearchRegion, TemplateError, TemplateFit, TemplateMarker, TemplateOptions,
 };
+pub use xyz::{read_xyz, read_xyz_str, XyzError, XyzRead};

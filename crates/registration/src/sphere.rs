@@ -1,28 +1,46 @@
 //! Sphere marker of known radius: detection among clutter with no prior position, then a
-//! geometric least-squares refinement of the centre.
+//! geometric least-squares refinement of the centre. Nothing is tuned to one scanner's noise:
+//! every band and cut is a multiple of the noise measured around the candidate.
 //!
-//! 1. Detection: RANSAC on minimal samples with the radius known. A random subsample of the scan
-//!    is put in a hash grid of cell 2r; each hypothesis takes a random point and two random
-//!    neighbours within 2r, the circle through them and the known radius give the centre on the
-//!    far side from the scanner (the scanner sees the near cap), and the hypothesis is scored
-//!    by the subsample points within `ransac_threshold` of the sphere on its visible
-//!    hemisphere. The best hypothesis far (> r) from the best one is kept too: if it has a
-//!    comparable support, the scan holds two spheres and the status says so.
-//! 2. Refinement on the full scan near the detected sphere: points outside the cone of
-//!    half-angle `max_incidence_deg` around the line of sight (grazing points, ASTM E3125
-//!    practice) are dropped, then Levenberg–Marquardt on the geometric residual
-//!    `|p − c| − r` with r known, and residual outliers beyond `outlier_sigma` robust σ (MAD)
-//!    are dropped; repeated until the inlier set is stable. A free-radius fit on the same
-//!    inliers is reported as a check on the stated radius.
-//! 3. Uncertainty: centre covariance `σ̂² (JᵀJ)⁻¹` with `σ̂² = Σ res² / (n − 3)`.
+//! 1. Detection by normal voting ([`crate::sphere_vote`]): the cloud thinned to one point per
+//!    voxel (side `voxel`, default r/5), PCA normals oriented to the scanner, each point votes
+//!    for the centre `p − r·n` behind the visible surface in a sparse accumulator (cell
+//!    `vote_cell`, default r/3); the `max_candidates` strongest peaks at least r apart are
+//!    verified on the full cloud. Its cost after one hashing pass depends on the area in view,
+//!    not on the number of points, and its success not on the support fraction. If no peak
+//!    survives the verification, the RANSAC detector of the first versions (minimal samples on
+//!    a random subsample) is tried as a fallback (`ransac_fallback`).
+//! 2. Verification and refinement of each candidate, on every point within `r/4` of its
+//!    sphere: the robust spread (1.4826·MAD) of the residuals `|p − c| − r` sets the inlier
+//!    band (`outlier_sigma` σ̂), then Levenberg–Marquardt on the geometric residual with r
+//!    known, repeated until the band is stable. Points seen beyond `max_incidence_deg` from the
+//!    sphere normal, or whose normal component towards the scanner, r·cos θ, is below 3σ̂
+//!    (the grazing cut scales with the noise), are not used. The noise `σ̂` is re-measured at
+//!    the final centre on a band of twice the inlier band and reported (`SphereFit::noise`).
+//! 3. Acceptance: at least `min_inliers` (or the `min_support` hint) points, a cap half-angle
+//!    of at least `min_cap_half_angle_deg`, a sphere that explains the points better than a
+//!    plane (plane RMS ≥ 1.1 × sphere RMS: the curvature shows above the noise), and a
+//!    free-radius fit within `max_free_radius_deviation` of the stated radius.
+//! 4. Ranking: accepted spheres (distinct centres) ranked by agreement of their free radius
+//!    with the stated one, then by `inliers / rms²` (the information on the centre); the
+//!    runner-up makes the scan ambiguous only when it scores at least `second_sphere_ratio` of
+//!    the best (a true tie): the status then gives both positions.
+//! 5. Uncertainty: centre covariance `σ̂² (JᵀJ)⁻¹` with `σ̂² = Σ res² / (n − 3)`; the free
+//!    radius gets its own σ from the 4-parameter fit, and a free radius beyond
+//!    max(`free_radius_sigmas` σ, `free_radius_floor` · r) from the stated one is flagged
+//!    (`SphereFit::radius_mismatch`).
 //!
-//! Deterministic given the input and `seed` (ChaCha8).
+//! Optional hints (`crop`, `range`, `min_support`) restrict the search for hard scenes.
+//! Deterministic given the input and `seed` (ChaCha8; only the fallback samples).
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 
 use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+use crate::sphere_vote::{vote_candidates, VoteSettings};
 
 /// Options of [`fit_sphere_marker`]; lengths in mm.
 #[derive(Clone, Debug)]
@@ -31,21 +49,33 @@ pub struct SphereOptions {
     pub radius: f64,
     /// Scanner optical centre in the scan frame (default: the origin).
     pub scanner_origin: Point3<f64>,
-    /// Seed of the RANSAC sampling.
+    /// Seed of the RANSAC fallback's sampling.
     pub seed: u64,
-    /// RANSAC inlier band around the sphere (default 2% of the radius).
+    /// Voxel side of the thinned cloud the votes come from (default r/5).
+    pub voxel: f64,
+    /// Accumulator cell of the centre votes (default r/3).
+    pub vote_cell: f64,
+    /// Peaks of the accumulator verified on the full cloud (default 6).
+    pub max_candidates: usize,
+    /// At most this many points take part in the voting, a regular stride beyond
+    /// (default 4 000 000); the verification always uses every point.
+    pub vote_max_points: usize,
+    /// Run the RANSAC detector when no voted candidate is accepted (default true).
+    pub ransac_fallback: bool,
+    /// RANSAC fallback: inlier band around the sphere (default 2% of the radius).
     pub ransac_threshold: f64,
-    /// Number of RANSAC hypotheses (default 250).
+    /// RANSAC fallback: number of hypotheses (default 250).
     pub ransac_iterations: usize,
-    /// Size of the random subsample the detection runs on (default 3000).
+    /// RANSAC fallback: size of the random subsample (default 3000).
     pub detect_sample: usize,
-    /// Minimum support of the best hypothesis, as a fraction of the subsample (default 0.02).
+    /// RANSAC fallback: minimum support of the best hypothesis, as a fraction of the
+    /// subsample (default 0.02).
     pub min_support_fraction: f64,
-    /// A second sphere whose support reaches this fraction of the best support makes the scan
-    /// ambiguous (default 0.5).
+    /// A runner-up whose score (`inliers / rms²`) reaches this fraction of the best one's makes
+    /// the scan ambiguous (default 0.7).
     pub second_sphere_ratio: f64,
     /// Grazing cut: points whose line of sight makes more than this angle with the sphere
-    /// normal are not used in the fit (default 80°).
+    /// normal are not used in the fit (default 80°); the noise may make it stricter.
     pub max_incidence_deg: f64,
     /// Residual outlier cut in robust standard deviations (default 3).
     pub outlier_sigma: f64,
@@ -57,6 +87,17 @@ pub struct SphereOptions {
     pub max_free_radius_deviation: Option<f64>,
     /// Also fit the radius freely and report it (default true).
     pub free_radius: bool,
+    /// A free radius further than this many of its σ from the stated radius is flagged
+    /// (default 3) …
+    pub free_radius_sigmas: f64,
+    /// … and further than this fraction of the radius (default 0.005).
+    pub free_radius_floor: f64,
+    /// Hint: only points inside this box `[min, max]` (scan frame, mm) are searched.
+    pub crop: Option<[Point3<f64>; 2]>,
+    /// Hint: only points whose distance from the scanner origin is in `[near, far]` (mm).
+    pub range: Option<[f64; 2]>,
+    /// Hint: fewest points on the marker (replaces `min_inliers` when larger).
+    pub min_support: Option<usize>,
 }
 
 impl SphereOptions {
@@ -65,17 +106,27 @@ impl SphereOptions {
             radius,
             scanner_origin: Point3::origin(),
             seed: 0,
+            voxel: radius / 5.0,
+            vote_cell: radius / 3.0,
+            max_candidates: 6,
+            vote_max_points: 4_000_000,
+            ransac_fallback: true,
             ransac_threshold: 0.02 * radius,
             ransac_iterations: 250,
             detect_sample: 3000,
             min_support_fraction: 0.02,
-            second_sphere_ratio: 0.5,
+            second_sphere_ratio: 0.7,
             max_incidence_deg: 80.0,
             outlier_sigma: 3.0,
             min_inliers: 20,
             min_cap_half_angle_deg: 10.0,
             max_free_radius_deviation: Some(0.2),
             free_radius: true,
+            free_radius_sigmas: 3.0,
+            free_radius_floor: 0.005,
+            crop: None,
+            range: None,
+            min_support: None,
         }
     }
 }
@@ -88,8 +139,16 @@ pub struct SphereFit {
     pub radius: f64,
     /// Radius of a free-radius fit on the same inliers.
     pub free_radius: Option<f64>,
+    /// σ of the free radius (from the 4-parameter fit's covariance).
+    pub free_radius_sigma: Option<f64>,
+    /// The free radius disagrees with the stated one beyond
+    /// max(`free_radius_sigmas` σ, `free_radius_floor` · r).
+    pub radius_mismatch: bool,
     /// RMS of `|p − c| − r` over the inliers.
     pub rms: f64,
+    /// Noise measured in the scan: robust spread (1.4826·MAD) of the residuals around the
+    /// sphere, on a band of twice the inlier band (mm).
+    pub noise: f64,
     pub inliers: usize,
     pub points_total: usize,
     /// 99th percentile of the angle at the centre between the inliers and the direction to
@@ -97,6 +156,8 @@ pub struct SphereFit {
     pub cap_half_angle_deg: f64,
     /// Centre covariance (mm²).
     pub covariance: Matrix3<f64>,
+    /// Other accepted spheres of the stated radius in the scan (ranked below this one).
+    pub other_spheres: Vec<Point3<f64>>,
 }
 
 /// Why no centre is given; Display is a short status for a technician.
@@ -115,7 +176,10 @@ pub enum SphereError {
         support: f64,
         points: usize,
     },
-    #[error("{count} spheres of radius {radius:.2} mm found")]
+    #[error(
+        "{count} spheres of radius {radius:.2} mm found, equally good: at {}",
+        fmt_centers(centers)
+    )]
     Multiple {
         count: usize,
         radius: f64,
@@ -123,6 +187,45 @@ pub enum SphereError {
     },
     #[error("sphere of radius {radius:.2} mm found but rejected: {reason}")]
     Rejected { radius: f64, reason: String },
+}
+
+fn fmt_centers(centers: &[Point3<f64>]) -> String {
+    centers
+        .iter()
+        .map(|c| format!("({:.2}, {:.2}, {:.2})", c.x, c.y, c.z))
+        .collect::<Vec<_>>()
+        .join(" and ")
+}
+
+/// Points kept by the hints (all of them, borrowed, when there are none).
+fn apply_hints<'a>(points: &'a [Point3<f64>], opts: &SphereOptions) -> Cow<'a, [Point3<f64>]> {
+    if opts.crop.is_none() && opts.range.is_none() {
+        return Cow::Borrowed(points);
+    }
+    let o = opts.scanner_origin;
+    Cow::Owned(
+        points
+            .iter()
+            .filter(|p| {
+                opts.crop.is_none_or(|[lo, hi]| {
+                    (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k])
+                }) && opts.range.is_none_or(|[near, far]| {
+                    let d = (*p - o).norm();
+                    d >= near && d <= far
+                })
+            })
+            .copied()
+            .collect(),
+    )
+}
+
+/// Why a candidate was not accepted.
+struct CandidateError {
+    error: SphereError,
+    /// points the candidate's sphere had (0 when it failed before counting)
+    support: usize,
+    /// true when it failed a geometric check (cap, plane, radius), not for lack of points
+    geometric: bool,
 }
 
 /// Finds the sphere marker of radius `opts.radius` in a scan and fits its centre.
@@ -138,33 +241,99 @@ pub fn fit_sphere_marker(
     if points.len() < min_points {
         return Err(SphereError::TooFewPoints(points.len()));
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let det = detect(points, opts, &mut rng);
-    let Some(best) = det.best else {
-        return Err(SphereError::NotFound {
-            radius: r,
-            support: 0.0,
-            points: points.len(),
-        });
+    let pts = apply_hints(points, opts);
+    let pts: &[Point3<f64>] = &pts;
+    let settings = VoteSettings {
+        radius: r,
+        origin: opts.scanner_origin,
+        voxel: if opts.voxel > 0.0 { opts.voxel } else { r / 5.0 },
+        cell: if opts.vote_cell > 0.0 { opts.vote_cell } else { r / 3.0 },
+        max_candidates: opts.max_candidates.max(1),
+        max_points: opts.vote_max_points.max(1000),
     };
-    let support = best.support as f64 / det.sample_len as f64;
-    if best.support < 10 || support < opts.min_support_fraction {
-        return Err(SphereError::NotFound {
-            radius: r,
-            support,
-            points: points.len(),
+    let candidates = vote_candidates(pts, &settings);
+    let mut accepted: Vec<SphereFit> = Vec::new();
+    let mut best_err: Option<CandidateError> = None;
+    let keep_err = |e: CandidateError, best: &mut Option<CandidateError>| {
+        let better = match best {
+            None => true,
+            Some(b) => (e.geometric, e.support) > (b.geometric, b.support),
+        };
+        if better {
+            *best = Some(e);
+        }
+    };
+    let push = |fit: SphereFit, accepted: &mut Vec<SphereFit>| {
+        if let Some(a) = accepted
+            .iter_mut()
+            .find(|a| (a.center - fit.center).norm() < 0.5 * r)
+        {
+            if fit.inliers > a.inliers {
+                *a = fit;
+            }
+        } else {
+            accepted.push(fit);
+        }
+    };
+    for cand in &candidates {
+        match refine(pts, cand.center, opts) {
+            Ok(fit) => push(fit, &mut accepted),
+            Err(e) => keep_err(e, &mut best_err),
+        }
+    }
+    if accepted.is_empty() && opts.ransac_fallback {
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        let det = detect(pts, opts, &mut rng);
+        if let Some(best) = det.best {
+            let support = best.support as f64 / det.sample_len as f64;
+            if best.support >= 10 && support >= opts.min_support_fraction {
+                for h in std::iter::once(best).chain(det.second) {
+                    match refine(pts, h.center, opts) {
+                        Ok(fit) => push(fit, &mut accepted),
+                        Err(e) => keep_err(e, &mut best_err),
+                    }
+                }
+            }
+        }
+    }
+    if accepted.is_empty() {
+        return Err(match best_err {
+            Some(CandidateError {
+                error,
+                geometric: true,
+                ..
+            }) => error,
+            other => SphereError::NotFound {
+                radius: r,
+                support: other.map_or(0.0, |e| e.support as f64 / pts.len().max(1) as f64),
+                points: points.len(),
+            },
         });
     }
-    if let Some(second) = &det.second {
-        if second.support as f64 >= opts.second_sphere_ratio * best.support as f64 {
+    // rank: a free radius that agrees first, then the information on the centre
+    let score = |f: &SphereFit| f.inliers as f64 / f.rms.max(1e-12).powi(2);
+    accepted.sort_by(|a, b| {
+        a.radius_mismatch
+            .cmp(&b.radius_mismatch)
+            .then(score(b).total_cmp(&score(a)))
+    });
+    if accepted.len() >= 2 {
+        let (a, b) = (&accepted[0], &accepted[1]);
+        if a.radius_mismatch == b.radius_mismatch
+            && score(b) >= opts.second_sphere_ratio * score(a)
+        {
             return Err(SphereError::Multiple {
                 count: 2,
                 radius: r,
-                centers: vec![best.center, second.center],
+                centers: vec![a.center, b.center],
             });
         }
     }
-    refine(points, best.center, opts)
+    let others: Vec<Point3<f64>> = accepted[1..].iter().map(|f| f.center).collect();
+    let mut fit = accepted.swap_remove(0);
+    fit.other_spheres = others;
+    fit.points_total = points.len();
+    Ok(fit)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -510,60 +679,160 @@ fn select(
     }
 }
 
+/// Signed residuals `|p − c| − r` of the points passing the incidence cut, appended to `out`.
+fn visible_residuals(
+    pts: &[Point3<f64>],
+    c: &Point3<f64>,
+    r: f64,
+    band: f64,
+    o: &Point3<f64>,
+    cos_max: f64,
+    out: &mut Vec<f64>,
+) {
+    out.clear();
+    for p in pts {
+        let d = p - c;
+        let n = d.norm();
+        let res = n - r;
+        if res.abs() > band || n == 0.0 {
+            continue;
+        }
+        let sight = o - p;
+        let s = sight.norm();
+        if s == 0.0 || d.dot(&sight) < cos_max * n * s {
+            continue;
+        }
+        out.push(res);
+    }
+}
+
+/// Robust location and scale of residuals: (median, 1.4826 · median |res − median|).
+fn robust_spread(res: &mut [f64]) -> (f64, f64) {
+    if res.is_empty() {
+        return (0.0, 0.0);
+    }
+    let med = median(res);
+    for v in res.iter_mut() {
+        *v = (*v - med).abs();
+    }
+    (med, 1.4826 * median(res))
+}
+
+/// Below this [`whiteness`] the residuals are mostly a smooth misfit, not noise.
+const MIN_WHITENESS: f64 = 0.12;
+
+/// `mean((res_i − res_nn(i))²) / (2 var(res))` over (at most ~3000 of) the points, with
+/// `nn(i)` the nearest other point: ≈ 1 for independent noise, ≪ 1 when the residuals are a
+/// smooth function of the position (the model does not describe the surface).
+fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
+    let step = pts.len().div_ceil(3000).max(1);
+    let sub: Vec<Point3<f64>> = pts.iter().step_by(step).copied().collect();
+    if sub.len() < 8 {
+        return 1.0;
+    }
+    let res: Vec<f64> = sub.iter().map(|p| (p - c).norm() - r).collect();
+    let mean = res.iter().sum::<f64>() / res.len() as f64;
+    let var = res.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / res.len() as f64;
+    if var <= 0.0 {
+        return 1.0;
+    }
+    let tree = crate::kdtree::KdTree::new(&sub);
+    let mut d2 = 0.0;
+    let mut m = 0usize;
+    for (i, p) in sub.iter().enumerate() {
+        if let Some(nb) = tree.knn(p, 2).into_iter().find(|nb| nb.index != i) {
+            d2 += (res[i] - res[nb.index]).powi(2);
+            m += 1;
+        }
+    }
+    if m == 0 {
+        return 1.0;
+    }
+    d2 / m as f64 / (2.0 * var)
+}
+
 fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,
     opts: &SphereOptions,
-) -> Result<SphereFit, SphereError> {
+) -> Result<SphereFit, CandidateError> {
     let r = opts.radius;
     let o = opts.scanner_origin;
-    let tau = opts.ransac_threshold.max(1e-9);
+    let k = opts.outlier_sigma.max(1.0);
     let cos_max = opts.max_incidence_deg.clamp(0.0, 90.0).to_radians().cos();
-    let reject = |reason: String| SphereError::Rejected { radius: r, reason };
+    // grazing cut: r·cos θ ≥ 3σ̂, and θ ≤ max_incidence
+    let cos_cut = |sigma: f64| cos_max.max((3.0 * sigma / r).min(0.95));
+    let min_inl = opts.min_inliers.max(opts.min_support.unwrap_or(0)).max(4);
+    let few = |n: usize| CandidateError {
+        error: SphereError::Rejected {
+            radius: r,
+            reason: format!("only {n} points on the sphere"),
+        },
+        support: n,
+        geometric: false,
+    };
+    let reject = |reason: String, n: usize| CandidateError {
+        error: SphereError::Rejected { radius: r, reason },
+        support: n,
+        geometric: true,
+    };
 
-    // the centre moves by less than tau from here on: keep the points near the sphere once
-    let reach = 4.0 * tau;
+    // every point within reach of the candidate's sphere (one pass over the cloud)
+    let reach = 0.25 * r;
+    let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
     let near: Vec<Point3<f64>> = points
         .iter()
         .filter(|p| {
-            let n = (*p - c0).norm();
-            n.is_finite() && (n - r).abs() <= reach
+            let d2 = (*p - c0).norm_squared();
+            d2 >= lo2 && d2 <= hi2
         })
         .copied()
         .collect();
-
-    // the rounds that settle the centre and the outlier band run on at most ~4000 of these
-    // points; the final fit uses all of them
-    let step = near.len().div_ceil(4000).max(1);
+    // the rounds that settle the centre and the band run on at most ~6000 of these points;
+    // the final fit uses all of them
+    let step = near.len().div_ceil(6000).max(1);
     let near_sub: Vec<Point3<f64>> = near.iter().step_by(step).copied().collect();
 
-    let mut c = c0;
-    let mut band = 2.0 * tau;
-    let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
+    // initial band from the spread of the residuals at the candidate
     let mut res: Vec<f64> = Vec::with_capacity(near_sub.len());
+    visible_residuals(&near_sub, &c0, r, reach, &o, cos_max, &mut res);
+    if res.len() * step < min_inl {
+        return Err(few(res.len() * step));
+    }
+    let (m0, s0) = robust_spread(&mut res);
+    let mut sigma = s0.max(1e-9);
+    let mut band = (m0.abs() + 3.5 * s0).clamp(1e-6, reach);
+
+    let mut c = c0;
+    let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
     let mut last_len: Option<usize> = None;
-    for _round in 0..6 {
-        select(&near_sub, &c, r, band, &o, cos_max, &mut inl);
-        if inl.len() < opts.min_inliers.max(4) {
-            return Err(reject(format!("only {} points on the sphere", inl.len())));
+    for _round in 0..12 {
+        select(&near_sub, &c, r, band, &o, cos_cut(sigma), &mut inl);
+        if inl.len() * step < min_inl {
+            return Err(few(inl.len() * step));
         }
         c = lm_known_radius(&inl, r, c);
         res.clear();
-        res.extend(inl.iter().map(|p| ((p - c).norm() - r).abs()));
-        // robust σ: 1.4826 · median |res| (residuals are centred at the solution)
-        let sigma = 1.4826 * median(&mut res);
-        let new_band = (opts.outlier_sigma * sigma).max(1e-6).min(2.0 * tau);
-        let stable = last_len.is_some_and(|l| l.abs_diff(inl.len()) <= inl.len() / 1000)
-            && (new_band - band).abs() <= 0.05 * band;
+        res.extend(inl.iter().map(|p| (p - c).norm() - r));
+        let (m, s) = robust_spread(&mut res);
+        sigma = s.max(1e-9);
+        let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), band);
+        let stable = last_len.is_some_and(|l| l.abs_diff(inl.len()) <= inl.len() / 500)
+            && (new_band - band).abs() <= 0.03 * band;
         last_len = Some(inl.len());
         band = new_band;
         if stable {
             break;
         }
     }
-    select(&near, &c, r, band, &o, cos_max, &mut inl);
-    if inl.len() < opts.min_inliers.max(4) {
-        return Err(reject(format!("only {} points on the sphere", inl.len())));
+    // the noise, measured at the settled centre on twice the band (≈ 6σ̂: the tails of the
+    // noise are in, most clutter is not), then the final inliers at outlier_sigma of it
+    visible_residuals(&near, &c, r, 2.0 * band, &o, cos_cut(sigma), &mut res);
+    let (m, noise) = robust_spread(&mut res);
+    let band = (m.abs() + k * noise).max(1e-6);
+    select(&near, &c, r, band, &o, cos_cut(noise), &mut inl);
+    if inl.len() < min_inl {
+        return Err(few(inl.len()));
     }
     c = lm_known_radius(&inl, r, c);
 
@@ -573,6 +842,7 @@ fn refine(
     let mut ss = 0.0;
     let axis = (o - c).try_normalize(0.0).unwrap_or_else(Vector3::z);
     let mut cosines: Vec<f64> = Vec::with_capacity(n);
+    let mut mean = Vector3::zeros();
     for p in &inl {
         let d = p - c;
         let dn = d.norm();
@@ -580,39 +850,90 @@ fn refine(
         jtj += u * u.transpose();
         ss += (dn - r).powi(2);
         cosines.push(u.dot(&axis));
+        mean += p.coords;
     }
+    mean /= n as f64;
     let rms = (ss / n as f64).sqrt();
     let sigma2 = ss / (n as f64 - 3.0).max(1.0);
     let covariance = jtj
         .try_inverse()
         .map(|m| m * sigma2)
-        .ok_or_else(|| reject("degenerate point set".into()))?;
+        .ok_or_else(|| reject("degenerate point set".into(), n))?;
     // 99th percentile of the angle = 1st percentile of its cosine
-    let k = ((n - 1) as f64 * 0.01).round() as usize;
-    let (_, cos_k, _) = cosines.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    let kk = ((n - 1) as f64 * 0.01).round() as usize;
+    let (_, cos_k, _) = cosines.select_nth_unstable_by(kk, |a, b| a.total_cmp(b));
     let cap = cos_k.clamp(-1.0, 1.0).acos().to_degrees();
     if cap < opts.min_cap_half_angle_deg {
-        return Err(reject(format!("cap half-angle {cap:.1}° too small")));
+        return Err(reject(format!("cap half-angle {cap:.1}° too small"), n));
     }
-    let free_radius = if opts.free_radius {
-        Some(lm_free_radius(&inl, c, r).1)
+    // a sphere must explain the points better than a plane: the curvature above the noise
+    let mut cov = Matrix3::zeros();
+    for p in &inl {
+        let d = p.coords - mean;
+        cov += d * d.transpose();
+    }
+    cov /= n as f64;
+    let nrm = crate::normals::smallest_eigenvector(&cov);
+    let plane_rms = if nrm == Vector3::zeros() {
+        0.0
     } else {
-        None
+        (nrm.transpose() * cov * nrm)[(0, 0)].max(0.0).sqrt()
     };
+    if plane_rms < 1.1 * rms {
+        return Err(reject(
+            format!("a plane fits the points as well (RMS {plane_rms:.3} mm vs {rms:.3} mm)"),
+            n,
+        ));
+    }
+    let mut free_center = c;
+    let (free_radius, free_radius_sigma) = if opts.free_radius {
+        let (cf, rf) = lm_free_radius(&inl, c, r);
+        free_center = cf;
+        let (f, jtj4, _) = normal_equations(&inl, &cf, rf, true);
+        let s2 = f / (n as f64 - 4.0).max(1.0);
+        let sr = jtj4.try_inverse().map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
+        (Some(rf), sr)
+    } else {
+        (None, None)
+    };
+    // the residuals must look like noise: on a sphere (of any radius: the free fit) the
+    // residuals of neighbouring points are independent, on a surface the sphere does not
+    // describe (a stem, an edge) they follow each other
+    let (cw, rw) = match free_radius {
+        Some(rf) if rf.is_finite() => (free_center, rf),
+        _ => (c, r),
+    };
+    let white = whiteness(&inl, &cw, rw);
+    if white < MIN_WHITENESS {
+        return Err(reject(
+            format!("residuals are not noise (neighbour correlation {:.2})", 1.0 - white),
+            n,
+        ));
+    }
     if let (Some(fr), Some(max_dev)) = (free_radius, opts.max_free_radius_deviation) {
         if !fr.is_finite() || (fr - r).abs() > max_dev * r {
-            return Err(reject(format!("free-fit radius {fr:.2} mm")));
+            return Err(reject(format!("free-fit radius {fr:.2} mm"), n));
         }
     }
+    let radius_mismatch = match (free_radius, free_radius_sigma) {
+        (Some(fr), Some(s)) => {
+            (fr - r).abs() > (opts.free_radius_sigmas * s).max(opts.free_radius_floor * r)
+        }
+        _ => false,
+    };
     Ok(SphereFit {
         center: c,
         radius: r,
         free_radius,
+        free_radius_sigma,
+        radius_mismatch,
         rms,
+        noise,
         inliers: n,
         points_total: points.len(),
         cap_half_angle_deg: cap,
         covariance,
+        other_spheres: Vec::new(),
     })
 }
 

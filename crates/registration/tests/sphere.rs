@@ -193,7 +193,12 @@ fn two_spheres_are_reported_as_such() {
     ));
     match fit_sphere_marker(&pts, &opts(7)) {
         Err(e @ SphereError::Multiple { count: 2, .. }) => {
-            assert_eq!(e.to_string(), "2 spheres of radius 12.70 mm found");
+            // both positions are in the status
+            let msg = e.to_string();
+            assert!(
+                msg.starts_with("2 spheres of radius 12.70 mm found, equally good: at ("),
+                "{msg}"
+            );
             if let SphereError::Multiple { centers, .. } = e {
                 for c in [c1, c2] {
                     assert!(centers.iter().any(|x| (x - c).norm() < 1.0), "{centers:?}");

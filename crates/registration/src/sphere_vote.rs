@@ -1,0 +1,286 @@
+//! Candidate centres of spheres of a known radius by normal voting (a Hough transform along the
+//! normals), used by [`crate::sphere`].
+//!
+//! 1. The cloud is thinned to one point per voxel (the centroid of its points, voxel side
+//!    `voxel`): the cost after this pass depends on the surface area in view, not on the number
+//!    of points, and every surface gets the same weight whatever its sampling density.
+//! 2. Each voxel point gets a PCA normal from the voxel points in its 3×3×3 voxel neighbourhood
+//!    (5×5×5 when those lie on a line, as on the rings of a LiDAR), oriented towards the
+//!    scanner.
+//! 3. Each one votes for the centre `p − r·n` (behind the visible surface) in a sparse hash
+//!    accumulator of cell `cell`. Points seen at grazing incidence (the sign of the normal is
+//!    uncertain) do not vote.
+//! 4. Peaks: cells ranked by the votes in their 3×3×3 block, kept greedily at least `r` apart;
+//!    each peak's centre is the mean of the votes in its block.
+//!
+//! A sphere of radius r concentrates the votes of its whole visible cap in one block, a plane
+//! spreads them over an offset plane, a cylinder over a line or a tube: the sphere's peak holds
+//! its cap area / voxel², the others a block's cross-section / voxel², whatever the support
+//! fraction. Deterministic (no sampling).
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
+
+use crate::normals::smallest_eigenvector;
+
+/// Multiplicative hash of the packed voxel key (keys are already well spread integers).
+#[derive(Default)]
+pub(crate) struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    #[inline]
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    #[inline]
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+        }
+    }
+    #[inline]
+    fn write_u64(&mut self, k: u64) {
+        let x = (k ^ (k >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        self.0 = x ^ (x >> 32);
+    }
+}
+
+pub(crate) type KeyMap<V> = HashMap<u64, V, BuildHasherDefault<KeyHasher>>;
+
+const BIAS: i64 = 1 << 20;
+const MASK: i64 = (1 << 21) - 1;
+
+/// Packs a cell index (each component within ±2²⁰) into a u64; None outside.
+#[inline]
+pub(crate) fn pack(i: i64, j: i64, k: i64) -> Option<u64> {
+    if i.abs() >= BIAS || j.abs() >= BIAS || k.abs() >= BIAS {
+        return None;
+    }
+    Some((((i + BIAS) & MASK) as u64) << 42 | (((j + BIAS) & MASK) as u64) << 21 | ((k + BIAS) & MASK) as u64)
+}
+
+#[inline]
+fn cell_of(p: &Point3<f64>, inv: f64) -> (i64, i64, i64) {
+    (
+        (p.x * inv).floor() as i64,
+        (p.y * inv).floor() as i64,
+        (p.z * inv).floor() as i64,
+    )
+}
+
+/// A peak of the accumulator.
+#[derive(Clone, Copy, Debug)]
+#[allow(dead_code)] // votes: for diagnostics
+pub(crate) struct Candidate {
+    pub center: Point3<f64>,
+    /// Votes in the peak's 3×3×3 block.
+    pub votes: usize,
+}
+
+/// Settings of [`vote_candidates`]; lengths in mm.
+pub(crate) struct VoteSettings {
+    pub radius: f64,
+    pub origin: Point3<f64>,
+    pub voxel: f64,
+    pub cell: f64,
+    pub max_candidates: usize,
+    /// At most this many points take part (a regular stride beyond).
+    pub max_points: usize,
+}
+
+/// One point per voxel: centroids of the (finite) points, and the voxel index of each.
+pub(crate) struct Thinned {
+    pub points: Vec<Point3<f64>>,
+    pub keys: KeyMap<u32>,
+    pub inv: f64,
+}
+
+pub(crate) fn thin(points: &[Point3<f64>], voxel: f64, max_points: usize) -> Thinned {
+    let inv = 1.0 / voxel;
+    let step = points.len().div_ceil(max_points.max(1)).max(1);
+    let mut keys: KeyMap<u32> = KeyMap::default();
+    keys.reserve((points.len() / step / 8).max(16));
+    let mut sums: Vec<(Vector3<f64>, u32)> = Vec::new();
+    for p in points.iter().step_by(step) {
+        if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
+            continue;
+        }
+        let (i, j, k) = cell_of(p, inv);
+        let Some(key) = pack(i, j, k) else { continue };
+        let next = sums.len() as u32;
+        let idx = *keys.entry(key).or_insert(next);
+        if idx == next {
+            sums.push((p.coords, 1));
+        } else {
+            let s = &mut sums[idx as usize];
+            s.0 += p.coords;
+            s.1 += 1;
+        }
+    }
+    let points = sums
+        .into_iter()
+        .map(|(s, n)| Point3::from(s / n as f64))
+        .collect();
+    Thinned { points, keys, inv }
+}
+
+impl Thinned {
+    /// Indices of the voxel points within `reach` voxels (a (2·reach+1)³ block) of `p`'s voxel.
+    fn around(&self, p: &Point3<f64>, reach: i64, out: &mut Vec<usize>) {
+        out.clear();
+        let (i, j, k) = cell_of(p, self.inv);
+        for di in -reach..=reach {
+            for dj in -reach..=reach {
+                for dk in -reach..=reach {
+                    if let Some(key) = pack(i + di, j + dj, k + dk) {
+                        if let Some(&idx) = self.keys.get(&key) {
+                            out.push(idx as usize);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// PCA of the points `pts[idx]`: (unit normal, eigenvalue ratios λ₁/λ₂ (planarity against a
+/// line) ); None when undefined.
+fn pca(pts: &[Point3<f64>], idx: &[usize]) -> Option<(Vector3<f64>, f64)> {
+    if idx.len() < 4 {
+        return None;
+    }
+    let inv_n = 1.0 / idx.len() as f64;
+    let mean = idx.iter().fold(Vector3::zeros(), |s, &i| s + pts[i].coords) * inv_n;
+    let mut c = Matrix3::zeros();
+    for &i in idx {
+        let d = pts[i].coords - mean;
+        c += d * d.transpose();
+    }
+    c *= inv_n;
+    let n = smallest_eigenvector(&c);
+    if n == Vector3::zeros() {
+        return None;
+    }
+    // the two largest eigenvalues: the in-plane spread; a line has λ₁ ≪ λ₂
+    let l0 = (n.transpose() * c * n)[(0, 0)];
+    let tr = c.trace() - l0;
+    let det2 = {
+        // product of the other two eigenvalues = sum of the principal 2×2 minors − l0·(tr)
+        let m = c[(0, 0)] * c[(1, 1)] - c[(0, 1)] * c[(0, 1)] + c[(0, 0)] * c[(2, 2)]
+            - c[(0, 2)] * c[(0, 2)]
+            + c[(1, 1)] * c[(2, 2)]
+            - c[(1, 2)] * c[(1, 2)];
+        m - l0 * tr
+    };
+    let disc = (tr * tr - 4.0 * det2).max(0.0).sqrt();
+    let (l1, l2) = (0.5 * (tr - disc), 0.5 * (tr + disc));
+    if l2 <= 0.0 {
+        return None;
+    }
+    Some((n, l1 / l2))
+}
+
+/// Candidate centres, best first.
+pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Vec<Candidate> {
+    let r = s.radius;
+    let th = thin(points, s.voxel, s.max_points);
+    let pts = &th.points;
+    if pts.len() < 4 {
+        return Vec::new();
+    }
+    let o = s.origin;
+    // normals and votes, in parallel
+    let votes: Vec<Point3<f64>> = pts
+        .par_iter()
+        .map_init(
+            || Vec::with_capacity(125),
+            |idx, p| {
+                th.around(p, 1, idx);
+                let mut est = pca(pts, idx);
+                if est.is_none_or(|(_, planarity)| planarity < 0.05) {
+                    th.around(p, 2, idx);
+                    est = pca(pts, idx);
+                }
+                let (mut n, planarity) = est?;
+                if planarity < 0.05 {
+                    return None;
+                }
+                let sight = o - p;
+                let dist = sight.norm();
+                if dist == 0.0 {
+                    return None;
+                }
+                let cos = n.dot(&sight) / dist;
+                if cos.abs() < 0.1 {
+                    return None; // grazing: the side of the surface is uncertain
+                }
+                if cos < 0.0 {
+                    n = -n;
+                }
+                Some(p - n * r)
+            },
+        )
+        .flatten()
+        .collect();
+    if votes.is_empty() {
+        return Vec::new();
+    }
+    // accumulator: count and sum per cell
+    let inv = 1.0 / s.cell;
+    let mut acc: KeyMap<(u32, Vector3<f64>)> = KeyMap::default();
+    acc.reserve(votes.len());
+    for v in &votes {
+        let (i, j, k) = cell_of(v, inv);
+        if let Some(key) = pack(i, j, k) {
+            let e = acc.entry(key).or_insert((0, Vector3::zeros()));
+            e.0 += 1;
+            e.1 += v.coords;
+        }
+    }
+    // block scores of the cells with at least 2 votes (a peak has many)
+    let mut scored: Vec<(u32, u64, Vector3<f64>)> = Vec::new();
+    for (&key, &(n, _)) in &acc {
+        if n < 2 {
+            continue;
+        }
+        let (i, j, k) = (
+            ((key >> 42) as i64 & MASK) - BIAS,
+            ((key >> 21) as i64 & MASK) - BIAS,
+            (key as i64 & MASK) - BIAS,
+        );
+        let mut cnt = 0u32;
+        let mut sum = Vector3::zeros();
+        for di in -1..=1 {
+            for dj in -1..=1 {
+                for dk in -1..=1 {
+                    if let Some(kk) = pack(i + di, j + dj, k + dk) {
+                        if let Some(&(c, sv)) = acc.get(&kk) {
+                            cnt += c;
+                            sum += sv;
+                        }
+                    }
+                }
+            }
+        }
+        scored.push((cnt, key, sum / cnt as f64));
+    }
+    // deterministic order: votes, then key
+    scored.sort_unstable_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+    let mut out: Vec<Candidate> = Vec::new();
+    for (cnt, _, c) in scored {
+        if out.len() >= s.max_candidates || cnt < 3 {
+            break;
+        }
+        let c = Point3::from(c);
+        if out.iter().all(|x| (x.center - c).norm() > r) {
+            out.push(Candidate {
+                center: c,
+                votes: cnt as usize,
+            });
+        }
+    }
+    out
+}
