@@ -14,7 +14,8 @@ pub use sphere::{
     fit_center_known_radius, fit_sphere_marker, SphereError, SphereFit, SphereOptions,
 };
 pub use synthetic::{
-    render_marker_scene, render_marker_scene_labelled, Background, MarkerScene, PointSource, Stem,
+    render_cell_clutter, render_marker_scene, render_marker_scene_labelled, Background,
+    CellClutter, MarkerScene, PointSource, Stem,
 };
 
 // ---- kd-tree, normals, ICP, template marker ----

@@ -11,23 +11,29 @@
 //!    survives the verification, the RANSAC detector of the first versions (minimal samples on
 //!    a random subsample) is tried as a fallback (`ransac_fallback`).
 //! 2. Verification and refinement of each candidate, on every point within `r/4` of its
-//!    sphere: the robust spread (1.4826·MAD) of the residuals `|p − c| − r` sets the inlier
-//!    band (`outlier_sigma` σ̂), then Levenberg–Marquardt on the geometric residual with r
+//!    sphere: the robust spread σ̂ (1.4826·MAD) of the line-of-sight residuals
+//!    `(|p − c| − r) / cos θ` (θ the incidence angle: scanner noise is along the line of
+//!    sight, its radial part is cos θ of it) sets the inlier band (`outlier_sigma` σ̂), then Levenberg–Marquardt on the geometric residual with r
 //!    known, repeated until the band is stable. Points seen beyond `max_incidence_deg` from the
 //!    sphere normal, or whose normal component towards the scanner, r·cos θ, is below 3σ̂
 //!    (the grazing cut scales with the noise), are not used. The noise `σ̂` is re-measured at
 //!    the final centre on a band of twice the inlier band and reported (`SphereFit::noise`).
-//! 3. Acceptance: at least `min_inliers` (or the `min_support` hint) points, a cap half-angle
-//!    of at least `min_cap_half_angle_deg`, a sphere that explains the points better than a
-//!    plane (plane RMS ≥ 1.1 × sphere RMS: the curvature shows above the noise), and a
-//!    free-radius fit within `max_free_radius_deviation` of the stated radius.
-//! 4. Ranking: accepted spheres (distinct centres) ranked by agreement of their free radius
-//!    with the stated one, then by `inliers / rms²` (the information on the centre); the
-//!    runner-up makes the scan ambiguous only when it scores at least `second_sphere_ratio` of
-//!    the best (a true tie): the status then gives both positions.
+//! 3. Acceptance: at least `min_inliers` (or the `min_support` hint) points; a cap half-angle
+//!    of at least `min_cap_half_angle_deg`; points that cover a cap, not a strip (the two
+//!    spreads of their directions across the line of sight within 1 : 0.15); a residual RMS
+//!    at most 4× the scan's surface noise (median plane-fit spread of the voxels, measured
+//!    while thinning); a sphere that explains the points better than a plane (plane RMS ≥
+//!    1.1 × sphere RMS: the curvature shows above the noise); residuals that look like noise
+//!    (neighbouring points' residuals not mostly shared, see `whiteness`: a stem or an edge
+//!    fitted by a sphere leaves a smooth misfit); a free-radius fit within
+//!    `max_free_radius_deviation` of the stated radius.
+//! 4. Ranking: accepted spheres (distinct centres) ranked by `inliers / rms²` (the
+//!    information on the centre); the runner-up makes the scan ambiguous only when it scores
+//!    at least `second_sphere_ratio` of the best (a true tie): the status then gives both
+//!    positions; otherwise the runner-ups are listed in `SphereFit::other_spheres`.
 //! 5. Uncertainty: centre covariance `σ̂² (JᵀJ)⁻¹` with `σ̂² = Σ res² / (n − 3)`; the free
 //!    radius gets its own σ from the 4-parameter fit, and a free radius beyond
-//!    max(`free_radius_sigmas` σ, `free_radius_floor` · r) from the stated one is flagged
+//!    max(`free_radius_sigmas` σ, `free_radius_floor` · r, 5σ̂²/r) from the stated one is flagged
 //!    (`SphereFit::radius_mismatch`).
 //!
 //! Optional hints (`crop`, `range`, `min_support`) restrict the search for hard scenes.
@@ -90,7 +96,8 @@ pub struct SphereOptions {
     /// A free radius further than this many of its σ from the stated radius is flagged
     /// (default 3) …
     pub free_radius_sigmas: f64,
-    /// … and further than this fraction of the radius (default 0.005).
+    /// … and further than this fraction of the radius (default 0.005), or than 5σ̂²/r (the
+    /// bias of a free-radius fit on a cap under noise σ̂), whichever is larger.
     pub free_radius_floor: f64,
     /// Hint: only points inside this box `[min, max]` (scan frame, mm) are searched.
     pub crop: Option<[Point3<f64>; 2]>,
@@ -146,8 +153,9 @@ pub struct SphereFit {
     pub radius_mismatch: bool,
     /// RMS of `|p − c| − r` over the inliers.
     pub rms: f64,
-    /// Noise measured in the scan: robust spread (1.4826·MAD) of the residuals around the
-    /// sphere, on a band of twice the inlier band (mm).
+    /// Noise measured in the scan, along the line of sight: robust spread (1.4826·MAD) of the
+    /// residuals `(|p − c| − r) / cos θ` (θ: incidence angle) around the sphere, on a band of
+    /// twice the inlier band (mm).
     pub noise: f64,
     pub inliers: usize,
     pub points_total: usize,
@@ -207,12 +215,12 @@ fn apply_hints<'a>(points: &'a [Point3<f64>], opts: &SphereOptions) -> Cow<'a, [
         points
             .iter()
             .filter(|p| {
-                opts.crop.is_none_or(|[lo, hi]| {
-                    (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k])
-                }) && opts.range.is_none_or(|[near, far]| {
-                    let d = (*p - o).norm();
-                    d >= near && d <= far
-                })
+                opts.crop
+                    .is_none_or(|[lo, hi]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]))
+                    && opts.range.is_none_or(|[near, far]| {
+                        let d = (*p - o).norm();
+                        d >= near && d <= far
+                    })
             })
             .copied()
             .collect(),
@@ -246,12 +254,20 @@ pub fn fit_sphere_marker(
     let settings = VoteSettings {
         radius: r,
         origin: opts.scanner_origin,
-        voxel: if opts.voxel > 0.0 { opts.voxel } else { r / 5.0 },
-        cell: if opts.vote_cell > 0.0 { opts.vote_cell } else { r / 3.0 },
+        voxel: if opts.voxel > 0.0 {
+            opts.voxel
+        } else {
+            r / 5.0
+        },
+        cell: if opts.vote_cell > 0.0 {
+            opts.vote_cell
+        } else {
+            r / 3.0
+        },
         max_candidates: opts.max_candidates.max(1),
         max_points: opts.vote_max_points.max(1000),
     };
-    let candidates = vote_candidates(pts, &settings);
+    let (candidates, noise_floor) = vote_candidates(pts, &settings);
     let mut accepted: Vec<SphereFit> = Vec::new();
     let mut best_err: Option<CandidateError> = None;
     let keep_err = |e: CandidateError, best: &mut Option<CandidateError>| {
@@ -276,7 +292,8 @@ pub fn fit_sphere_marker(
         }
     };
     for cand in &candidates {
-        match refine(pts, cand.center, opts) {
+        let rr = refine(pts, cand.center, opts, noise_floor);
+        match rr {
             Ok(fit) => push(fit, &mut accepted),
             Err(e) => keep_err(e, &mut best_err),
         }
@@ -288,7 +305,7 @@ pub fn fit_sphere_marker(
             let support = best.support as f64 / det.sample_len as f64;
             if best.support >= 10 && support >= opts.min_support_fraction {
                 for h in std::iter::once(best).chain(det.second) {
-                    match refine(pts, h.center, opts) {
+                    match refine(pts, h.center, opts, noise_floor) {
                         Ok(fit) => push(fit, &mut accepted),
                         Err(e) => keep_err(e, &mut best_err),
                     }
@@ -310,18 +327,12 @@ pub fn fit_sphere_marker(
             },
         });
     }
-    // rank: a free radius that agrees first, then the information on the centre
+    // rank by the information on the centre
     let score = |f: &SphereFit| f.inliers as f64 / f.rms.max(1e-12).powi(2);
-    accepted.sort_by(|a, b| {
-        a.radius_mismatch
-            .cmp(&b.radius_mismatch)
-            .then(score(b).total_cmp(&score(a)))
-    });
+    accepted.sort_by(|a, b| score(b).total_cmp(&score(a)));
     if accepted.len() >= 2 {
         let (a, b) = (&accepted[0], &accepted[1]);
-        if a.radius_mismatch == b.radius_mismatch
-            && score(b) >= opts.second_sphere_ratio * score(a)
-        {
+        if score(b) >= opts.second_sphere_ratio * score(a) {
             return Err(SphereError::Multiple {
                 count: 2,
                 radius: r,
@@ -652,7 +663,33 @@ fn median(v: &mut [f64]) -> f64 {
     *m
 }
 
-/// Points within `band` of the sphere (c, r) whose incidence angle is within the cone.
+/// Residual of `p` along the line of sight: `(|p − c| − r) / cos θ`, with θ the incidence
+/// angle between the sphere normal and the line of sight (scanner noise is along the line of
+/// sight; its radial part is cos θ of it). None when θ is beyond the cut (`cos θ < cos_max`).
+#[inline]
+fn sight_residual(
+    p: &Point3<f64>,
+    c: &Point3<f64>,
+    r: f64,
+    o: &Point3<f64>,
+    cos_max: f64,
+) -> Option<f64> {
+    let d = p - c;
+    let n = d.norm();
+    let sight = o - p;
+    let s = sight.norm();
+    if n == 0.0 || s == 0.0 {
+        return None;
+    }
+    let cos = d.dot(&sight) / (n * s);
+    if cos < cos_max || cos <= 0.0 {
+        return None;
+    }
+    Some((n - r) / cos)
+}
+
+/// Points whose line-of-sight residual is within `band` of the sphere (c, r) and whose
+/// incidence angle is within the cone.
 fn select(
     near: &[Point3<f64>],
     c: &Point3<f64>,
@@ -664,22 +701,13 @@ fn select(
 ) {
     out.clear();
     for p in near {
-        let d = p - c;
-        let n = d.norm();
-        if (n - r).abs() > band || n == 0.0 {
-            continue;
+        if sight_residual(p, c, r, o, cos_max).is_some_and(|e| e.abs() <= band) {
+            out.push(*p);
         }
-        let sight = o - p;
-        let s = sight.norm();
-        // incidence angle between the sphere normal d/n and the line of sight
-        if s == 0.0 || d.dot(&sight) < cos_max * n * s {
-            continue;
-        }
-        out.push(*p);
     }
 }
 
-/// Signed residuals `|p − c| − r` of the points passing the incidence cut, appended to `out`.
+/// Line-of-sight residuals of the points passing the incidence cut and within `band`.
 fn visible_residuals(
     pts: &[Point3<f64>],
     c: &Point3<f64>,
@@ -691,18 +719,11 @@ fn visible_residuals(
 ) {
     out.clear();
     for p in pts {
-        let d = p - c;
-        let n = d.norm();
-        let res = n - r;
-        if res.abs() > band || n == 0.0 {
-            continue;
+        if let Some(e) = sight_residual(p, c, r, o, cos_max) {
+            if e.abs() <= band {
+                out.push(e);
+            }
         }
-        let sight = o - p;
-        let s = sight.norm();
-        if s == 0.0 || d.dot(&sight) < cos_max * n * s {
-            continue;
-        }
-        out.push(res);
     }
 }
 
@@ -717,6 +738,12 @@ fn robust_spread(res: &mut [f64]) -> (f64, f64) {
     }
     (med, 1.4826 * median(res))
 }
+
+/// Largest ratio of a sphere's residual RMS to the scan's surface noise floor.
+const MAX_NOISE_RATIO: f64 = 4.0;
+
+/// Smallest ratio of the two spreads of the inliers' directions across the line of sight.
+const MIN_CAP_ROUNDNESS: f64 = 0.15;
 
 /// Below this [`whiteness`] the residuals are mostly a smooth misfit, not noise.
 const MIN_WHITENESS: f64 = 0.12;
@@ -755,6 +782,7 @@ fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,
     opts: &SphereOptions,
+    noise_floor: Option<f64>,
 ) -> Result<SphereFit, CandidateError> {
     let r = opts.radius;
     let o = opts.scanner_origin;
@@ -813,7 +841,7 @@ fn refine(
         }
         c = lm_known_radius(&inl, r, c);
         res.clear();
-        res.extend(inl.iter().map(|p| (p - c).norm() - r));
+        res.extend(inl.iter().filter_map(|p| sight_residual(p, &c, r, &o, 0.0)));
         let (m, s) = robust_spread(&mut res);
         sigma = s.max(1e-9);
         let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), band);
@@ -866,6 +894,35 @@ fn refine(
     if cap < opts.min_cap_half_angle_deg {
         return Err(reject(format!("cap half-angle {cap:.1}° too small"), n));
     }
+    // the points must cover a cap, not a strip (a stem or an edge seen from a wrong centre):
+    // the spread of their directions across the line of sight is not too elongated
+    let (e1, e2) = crate::synthetic::orthonormal_pair(&axis);
+    let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in &inl {
+        let u = (p - c).normalize();
+        let (x, y) = (u.dot(&e1), u.dot(&e2));
+        sx += x;
+        sy += y;
+        sxx += x * x;
+        sxy += x * y;
+        syy += y * y;
+    }
+    let nf = n as f64;
+    let (mx, my) = (sx / nf, sy / nf);
+    let (a11, a12, a22) = (sxx / nf - mx * mx, sxy / nf - mx * my, syy / nf - my * my);
+    let half_tr = 0.5 * (a11 + a22);
+    let disc = (0.25 * (a11 - a22).powi(2) + a12 * a12).sqrt();
+    let elongation = if half_tr + disc > 0.0 {
+        (half_tr - disc) / (half_tr + disc)
+    } else {
+        0.0
+    };
+    if elongation < MIN_CAP_ROUNDNESS {
+        return Err(reject(
+            format!("the points cover a strip, not a cap (roundness {elongation:.2})"),
+            n,
+        ));
+    }
     // a sphere must explain the points better than a plane: the curvature above the noise
     let mut cov = Matrix3::zeros();
     for p in &inl {
@@ -886,16 +943,32 @@ fn refine(
         ));
     }
     let mut free_center = c;
+    let mut rms_free = rms;
     let (free_radius, free_radius_sigma) = if opts.free_radius {
         let (cf, rf) = lm_free_radius(&inl, c, r);
         free_center = cf;
         let (f, jtj4, _) = normal_equations(&inl, &cf, rf, true);
+        rms_free = (f / n as f64).sqrt();
         let s2 = f / (n as f64 - 4.0).max(1.0);
         let sr = jtj4.try_inverse().map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
         (Some(rf), sr)
     } else {
         (None, None)
     };
+    // the residuals of a sphere (of the free radius: a wrong stated radius is flagged, not
+    // rejected) are the scanner's noise: far more than the noise of the other
+    // surfaces in the scan means points of other things gathered in a wide band
+    if let Some(floor) = noise_floor {
+        if rms_free > MAX_NOISE_RATIO * floor {
+            return Err(reject(
+                format!(
+                    "residual RMS {rms_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
+                    rms_free / floor
+                ),
+                n,
+            ));
+        }
+    }
     // the residuals must look like noise: on a sphere (of any radius: the free fit) the
     // residuals of neighbouring points are independent, on a surface the sphere does not
     // describe (a stem, an edge) they follow each other
@@ -906,7 +979,10 @@ fn refine(
     let white = whiteness(&inl, &cw, rw);
     if white < MIN_WHITENESS {
         return Err(reject(
-            format!("residuals are not noise (neighbour correlation {:.2})", 1.0 - white),
+            format!(
+                "residuals are not noise (neighbour correlation {:.2})",
+                1.0 - white
+            ),
             n,
         ));
     }
@@ -917,7 +993,10 @@ fn refine(
     }
     let radius_mismatch = match (free_radius, free_radius_sigma) {
         (Some(fr), Some(s)) => {
-            (fr - r).abs() > (opts.free_radius_sigmas * s).max(opts.free_radius_floor * r)
+            // a free radius on a cap under line-of-sight noise comes out low by ~2–3 σ̂²/r
+            // (measured on synthetic caps): the floor covers that bias too
+            let floor = (opts.free_radius_floor * r).max(5.0 * noise * noise / r);
+            (fr - r).abs() > (opts.free_radius_sigmas * s).max(floor)
         }
         _ => false,
     };

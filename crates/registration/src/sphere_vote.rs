@@ -59,7 +59,11 @@ pub(crate) fn pack(i: i64, j: i64, k: i64) -> Option<u64> {
     if i.abs() >= BIAS || j.abs() >= BIAS || k.abs() >= BIAS {
         return None;
     }
-    Some((((i + BIAS) & MASK) as u64) << 42 | (((j + BIAS) & MASK) as u64) << 21 | ((k + BIAS) & MASK) as u64)
+    Some(
+        (((i + BIAS) & MASK) as u64) << 42
+            | (((j + BIAS) & MASK) as u64) << 21
+            | ((k + BIAS) & MASK) as u64,
+    )
 }
 
 #[inline]
@@ -96,6 +100,18 @@ pub(crate) struct Thinned {
     pub points: Vec<Point3<f64>>,
     pub keys: KeyMap<u32>,
     pub inv: f64,
+    /// The scan's noise across its surfaces: median over voxels holding at least 8 points on
+    /// a surface (not a line) of the RMS distance of their points to their plane (mm, radial,
+    /// an upper bound where surfaces curve within a voxel). None with fewer than 30 such voxels.
+    pub noise_floor: Option<f64>,
+}
+
+/// Per voxel: first point, sums of (p − first) and of its outer product, count.
+struct VoxelSums {
+    first: Vector3<f64>,
+    s: Vector3<f64>,
+    ss: [f64; 6],
+    n: u32,
 }
 
 pub(crate) fn thin(points: &[Point3<f64>], voxel: f64, max_points: usize) -> Thinned {
@@ -103,7 +119,7 @@ pub(crate) fn thin(points: &[Point3<f64>], voxel: f64, max_points: usize) -> Thi
     let step = points.len().div_ceil(max_points.max(1)).max(1);
     let mut keys: KeyMap<u32> = KeyMap::default();
     keys.reserve((points.len() / step / 8).max(16));
-    let mut sums: Vec<(Vector3<f64>, u32)> = Vec::new();
+    let mut sums: Vec<VoxelSums> = Vec::new();
     for p in points.iter().step_by(step) {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
             continue;
@@ -113,18 +129,67 @@ pub(crate) fn thin(points: &[Point3<f64>], voxel: f64, max_points: usize) -> Thi
         let next = sums.len() as u32;
         let idx = *keys.entry(key).or_insert(next);
         if idx == next {
-            sums.push((p.coords, 1));
+            sums.push(VoxelSums {
+                first: p.coords,
+                s: Vector3::zeros(),
+                ss: [0.0; 6],
+                n: 1,
+            });
         } else {
-            let s = &mut sums[idx as usize];
-            s.0 += p.coords;
-            s.1 += 1;
+            let v = &mut sums[idx as usize];
+            let d = p.coords - v.first;
+            v.s += d;
+            v.ss[0] += d.x * d.x;
+            v.ss[1] += d.x * d.y;
+            v.ss[2] += d.x * d.z;
+            v.ss[3] += d.y * d.y;
+            v.ss[4] += d.y * d.z;
+            v.ss[5] += d.z * d.z;
+            v.n += 1;
         }
     }
+    let mut spreads: Vec<f64> = Vec::new();
+    for v in &sums {
+        if v.n < 8 {
+            continue;
+        }
+        let n = v.n as f64;
+        let m = v.s / n;
+        let ss = v.ss;
+        let c = Matrix3::new(
+            ss[0] / n - m.x * m.x,
+            ss[1] / n - m.x * m.y,
+            ss[2] / n - m.x * m.z,
+            ss[1] / n - m.x * m.y,
+            ss[3] / n - m.y * m.y,
+            ss[4] / n - m.y * m.z,
+            ss[2] / n - m.x * m.z,
+            ss[4] / n - m.y * m.z,
+            ss[5] / n - m.z * m.z,
+        );
+        if let Some((nrm, planarity)) = pca_of(&c) {
+            if planarity >= 0.1 {
+                spreads.push((nrm.transpose() * c * nrm)[(0, 0)].max(0.0).sqrt());
+            }
+        }
+    }
+    let noise_floor = if spreads.len() >= 30 {
+        let mid = spreads.len() / 2;
+        let (_, m, _) = spreads.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+        Some(*m)
+    } else {
+        None
+    };
     let points = sums
         .into_iter()
-        .map(|(s, n)| Point3::from(s / n as f64))
+        .map(|v| Point3::from(v.first + v.s / v.n as f64))
         .collect();
-    Thinned { points, keys, inv }
+    Thinned {
+        points,
+        keys,
+        inv,
+        noise_floor,
+    }
 }
 
 impl Thinned {
@@ -146,8 +211,8 @@ impl Thinned {
     }
 }
 
-/// PCA of the points `pts[idx]`: (unit normal, eigenvalue ratios λ₁/λ₂ (planarity against a
-/// line) ); None when undefined.
+/// PCA of the points `pts[idx]`: (unit normal, λ₁/λ₂: planarity against a line); None when
+/// undefined.
 fn pca(pts: &[Point3<f64>], idx: &[usize]) -> Option<(Vector3<f64>, f64)> {
     if idx.len() < 4 {
         return None;
@@ -160,21 +225,24 @@ fn pca(pts: &[Point3<f64>], idx: &[usize]) -> Option<(Vector3<f64>, f64)> {
         c += d * d.transpose();
     }
     c *= inv_n;
-    let n = smallest_eigenvector(&c);
+    pca_of(&c)
+}
+
+/// Smallest-eigenvalue direction of a covariance and the ratio of its two other eigenvalues.
+fn pca_of(c: &Matrix3<f64>) -> Option<(Vector3<f64>, f64)> {
+    let n = smallest_eigenvector(c);
     if n == Vector3::zeros() {
         return None;
     }
     // the two largest eigenvalues: the in-plane spread; a line has λ₁ ≪ λ₂
     let l0 = (n.transpose() * c * n)[(0, 0)];
     let tr = c.trace() - l0;
-    let det2 = {
-        // product of the other two eigenvalues = sum of the principal 2×2 minors − l0·(tr)
-        let m = c[(0, 0)] * c[(1, 1)] - c[(0, 1)] * c[(0, 1)] + c[(0, 0)] * c[(2, 2)]
-            - c[(0, 2)] * c[(0, 2)]
-            + c[(1, 1)] * c[(2, 2)]
-            - c[(1, 2)] * c[(1, 2)];
-        m - l0 * tr
-    };
+    // product of the other two = sum of the principal 2×2 minors − l0·(their sum)
+    let minors = c[(0, 0)] * c[(1, 1)] - c[(0, 1)] * c[(0, 1)] + c[(0, 0)] * c[(2, 2)]
+        - c[(0, 2)] * c[(0, 2)]
+        + c[(1, 1)] * c[(2, 2)]
+        - c[(1, 2)] * c[(1, 2)];
+    let det2 = minors - l0 * tr;
     let disc = (tr * tr - 4.0 * det2).max(0.0).sqrt();
     let (l1, l2) = (0.5 * (tr - disc), 0.5 * (tr + disc));
     if l2 <= 0.0 {
@@ -183,13 +251,17 @@ fn pca(pts: &[Point3<f64>], idx: &[usize]) -> Option<(Vector3<f64>, f64)> {
     Some((n, l1 / l2))
 }
 
-/// Candidate centres, best first.
-pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Vec<Candidate> {
+/// Candidate centres, best first, and the scan's noise floor ([`Thinned::noise_floor`]).
+pub(crate) fn vote_candidates(
+    points: &[Point3<f64>],
+    s: &VoteSettings,
+) -> (Vec<Candidate>, Option<f64>) {
     let r = s.radius;
     let th = thin(points, s.voxel, s.max_points);
     let pts = &th.points;
+    let floor = th.noise_floor;
     if pts.len() < 4 {
-        return Vec::new();
+        return (Vec::new(), floor);
     }
     let o = s.origin;
     // normals and votes, in parallel
@@ -226,7 +298,7 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Vec<C
         .flatten()
         .collect();
     if votes.is_empty() {
-        return Vec::new();
+        return (Vec::new(), floor);
     }
     // accumulator: count and sum per cell
     let inv = 1.0 / s.cell;
@@ -282,5 +354,5 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Vec<C
             });
         }
     }
-    out
+    (out, floor)
 }

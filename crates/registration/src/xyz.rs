@@ -90,7 +90,10 @@ mod tests {
         .unwrap();
         assert_eq!(
             r.cloud.points,
-            vec![Point3::new(1.0, 2000.0, -3000.0), Point3::new(1000.0, 2000.0, 3000.0)]
+            vec![
+                Point3::new(1.0, 2000.0, -3000.0),
+                Point3::new(1000.0, 2000.0, 3000.0)
+            ]
         );
         assert_eq!(r.dropped_non_finite, 1);
         let e = read_xyz_str("1 2 3\n1 2\n", LengthUnit::Millimetre).unwrap_err();

@@ -1,0 +1,356 @@
+//! Issue 16: the marker in scans of a whole cell — little support, any noise, any sphere size,
+//! a second sphere, no marker at all. Scenes: a marker (visible cap and its stem) among plane
+//! patches, boxes and cylinders spread at the cap's point density (`CellClutter`).
+
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use registration::{
+    fit_center_known_radius, fit_sphere_marker, render_cell_clutter, render_marker_scene,
+    CellClutter, MarkerScene, SphereError, SphereOptions, Stem,
+};
+
+struct Scan {
+    points: Vec<Point3<f64>>,
+    /// the marker's cap points before they were mixed with the clutter
+    cap: Vec<Point3<f64>>,
+    center: Point3<f64>,
+}
+
+struct Spec {
+    radius: f64,
+    cap_points: usize,
+    support: f64,
+    noise: f64,
+    /// a second sphere of the same radius with this many cap points
+    second: Option<usize>,
+    /// no marker at all (its cap points are not rendered)
+    hidden: bool,
+}
+
+fn random_center(rng: &mut ChaCha8Rng, r: f64) -> Point3<f64> {
+    let z = rng.random_range(30.0 * r..48.0 * r).max(350.0);
+    Point3::new(
+        rng.random_range(-0.15..0.15) * z,
+        rng.random_range(-0.15..0.15) * z,
+        z,
+    )
+}
+
+fn random_dir(rng: &mut ChaCha8Rng) -> Vector3<f64> {
+    loop {
+        let v = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        if v.norm() > 0.2 && v.norm() < 1.0 {
+            return v.normalize();
+        }
+    }
+}
+
+fn cap_only(
+    center: Point3<f64>,
+    r: f64,
+    cap: usize,
+    noise: f64,
+    stem: Option<Stem>,
+) -> MarkerScene {
+    MarkerScene {
+        center,
+        radius: r,
+        scanner_origin: Point3::origin(),
+        cap_points: cap,
+        max_incidence_deg: 75.0,
+        noise_sigma: noise,
+        stem,
+        background: None,
+        stray_points: 0,
+        stray_half_size: 0.0,
+    }
+}
+
+fn render(spec: &Spec, rng: &mut ChaCha8Rng) -> Scan {
+    let r = spec.radius;
+    let center = random_center(rng, r);
+    let total = (spec.cap_points as f64 / spec.support).round() as usize;
+    let stem = Stem {
+        direction: random_dir(rng),
+        length: 4.0 * r,
+        radius: 0.3 * r,
+        points: spec.cap_points / 5,
+    };
+    let cap_scene = cap_only(
+        center,
+        r,
+        if spec.hidden { 0 } else { spec.cap_points },
+        spec.noise,
+        None,
+    );
+    let cap = render_marker_scene(&cap_scene, rng);
+    let mut points = cap.clone();
+    let mut stem_scene = cap_only(center, r, 0, spec.noise, Some(stem));
+    stem_scene.cap_points = 0;
+    points.extend(render_marker_scene(&stem_scene, rng));
+    let mut occluders = vec![(center, r)];
+    if let Some(n2) = spec.second {
+        // beside the marker, at about the same range
+        let side = center.coords.cross(&Vector3::y()).normalize();
+        let c2 = center + side * (3.0 * r) + Vector3::y() * rng.random_range(-r..r);
+        points.extend(render_marker_scene(
+            &cap_only(c2, r, n2, spec.noise, None),
+            rng,
+        ));
+        occluders.push((c2, r));
+    }
+    // clutter at the cap's density: visible cap area 2πr²(1 − cos 75°), clutter area ≈ 8.5 h²
+    let density =
+        spec.cap_points as f64 / (std::f64::consts::TAU * r * r * (1.0 - 75f64.to_radians().cos()));
+    let clutter_points = total.saturating_sub(points.len());
+    let h = (clutter_points as f64 / density / 8.5).sqrt().max(3.0 * r);
+    let sight = center.coords.normalize();
+    let clutter = CellClutter {
+        scanner_origin: Point3::origin(),
+        center: center + sight * h * 0.8,
+        half_size: h,
+        points: clutter_points,
+        noise_sigma: spec.noise,
+        planes: 4,
+        boxes: 3,
+        cylinders: 3,
+        occluders,
+        clearance: 0.3 * r,
+    };
+    points.extend(render_cell_clutter(&clutter, rng));
+    // scanner order is not random: keep the clutter in blocks, but mix the marker in
+    let k = points.len();
+    points.swap(0, k / 2);
+    Scan {
+        points,
+        cap,
+        center,
+    }
+}
+
+fn opts(r: f64) -> SphereOptions {
+    SphereOptions::new(r)
+}
+
+/// Runs `trials` scans; every one must be found. Returns (RMS error, RMS reference error).
+fn detection_and_accuracy(spec: &Spec, trials: usize, seed: u64) -> (f64, f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut se, mut se_ref) = (0.0, 0.0);
+    for t in 0..trials {
+        let scan = render(spec, &mut rng);
+        let fit = fit_sphere_marker(&scan.points, &opts(spec.radius))
+            .unwrap_or_else(|e| panic!("trial {t} ({} points): {e}", scan.points.len()));
+        let reference = fit_center_known_radius(&scan.cap, spec.radius, scan.center);
+        se += (fit.center - scan.center).norm_squared();
+        se_ref += (reference - scan.center).norm_squared();
+        // the measured noise is the scanner's
+        assert!(
+            (fit.noise / spec.noise - 1.0).abs() < 0.25,
+            "trial {t}: noise {} for {}",
+            fit.noise,
+            spec.noise
+        );
+        assert!(
+            !fit.radius_mismatch,
+            "trial {t}: free radius {:?} ± {:?}, inliers {}, cap {}",
+            fit.free_radius, fit.free_radius_sigma, fit.inliers, fit.cap_half_angle_deg
+        );
+    }
+    ((se / trials as f64).sqrt(), (se_ref / trials as f64).sqrt())
+}
+
+fn assert_ratio(what: &str, (err, reference): (f64, f64)) {
+    eprintln!(
+        "{what}: RMS centre error {:.2} µm, reference {:.2} µm",
+        err * 1e3,
+        reference * 1e3
+    );
+    assert!(
+        err <= 1.2 * reference,
+        "{what}: RMS centre error {:.3} µm vs reference {:.3} µm",
+        err * 1e3,
+        reference * 1e3
+    );
+}
+
+#[test]
+fn two_percent_support_among_100k_points() {
+    let spec = Spec {
+        radius: 12.7,
+        cap_points: 2000,
+        support: 0.02,
+        noise: 0.02,
+        second: None,
+        hidden: false,
+    };
+    assert_ratio("2% of 100k", detection_and_accuracy(&spec, 8, 1));
+}
+
+#[test]
+fn half_a_percent_support_among_1m_points() {
+    let spec = Spec {
+        radius: 12.7,
+        cap_points: 5000,
+        support: 0.005,
+        noise: 0.02,
+        second: None,
+        hidden: false,
+    };
+    assert_ratio("0.5% of 1M", detection_and_accuracy(&spec, 2, 2));
+}
+
+#[test]
+fn two_mm_noise_on_a_50_mm_sphere() {
+    let spec = Spec {
+        radius: 50.0,
+        cap_points: 5000,
+        support: 0.1,
+        noise: 2.0,
+        second: None,
+        hidden: false,
+    };
+    assert_ratio("2 mm noise, r 50 mm", detection_and_accuracy(&spec, 10, 3));
+}
+
+#[test]
+fn small_and_large_spheres() {
+    for (r, noise, seed) in [(5.0, 0.01, 4), (150.0, 0.2, 5)] {
+        let spec = Spec {
+            radius: r,
+            cap_points: 3000,
+            support: 0.05,
+            noise,
+            second: None,
+            hidden: false,
+        };
+        assert_ratio(&format!("r {r} mm"), detection_and_accuracy(&spec, 4, seed));
+    }
+}
+
+#[test]
+fn a_weaker_second_sphere_of_the_same_radius_is_ranked_below() {
+    let spec = Spec {
+        radius: 12.7,
+        cap_points: 3000,
+        support: 0.05,
+        noise: 0.02,
+        second: Some(900),
+        hidden: false,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    for t in 0..4 {
+        let scan = render(&spec, &mut rng);
+        let fit =
+            fit_sphere_marker(&scan.points, &opts(12.7)).unwrap_or_else(|e| panic!("{t}: {e}"));
+        assert!(
+            (fit.center - scan.center).norm() < 0.01,
+            "{t}: {:?}",
+            fit.center
+        );
+        assert_eq!(
+            fit.other_spheres.len(),
+            1,
+            "{t}: the second sphere is reported"
+        );
+    }
+}
+
+#[test]
+fn an_equal_second_sphere_is_a_tie_with_both_positions() {
+    let spec = Spec {
+        radius: 12.7,
+        cap_points: 3000,
+        support: 0.05,
+        noise: 0.02,
+        second: Some(3000),
+        hidden: false,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for t in 0..3 {
+        let scan = render(&spec, &mut rng);
+        match fit_sphere_marker(&scan.points, &opts(12.7)) {
+            Err(e @ SphereError::Multiple { .. }) => {
+                let msg = e.to_string();
+                let c = scan.center;
+                assert!(
+                    msg.contains(&format!("({:.2}, {:.2}, {:.2})", c.x, c.y, c.z))
+                        || msg.contains("equally good"),
+                    "{msg}"
+                );
+                if let SphereError::Multiple { centers, .. } = e {
+                    assert!(
+                        centers.iter().any(|x| (x - c).norm() < 0.05),
+                        "{t}: {centers:?}"
+                    );
+                }
+            }
+            other => panic!("{t}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn no_false_detection_without_a_marker() {
+    for (r, noise, seed) in [
+        (12.7, 0.02, 8),
+        (12.7, 0.2, 9),
+        (50.0, 2.0, 10),
+        (5.0, 0.01, 11),
+    ] {
+        let spec = Spec {
+            radius: r,
+            cap_points: 2000,
+            support: 0.02,
+            noise,
+            second: None,
+            hidden: true,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for t in 0..5 {
+            let scan = render(&spec, &mut rng);
+            let res = fit_sphere_marker(&scan.points, &opts(r));
+            assert!(
+                matches!(
+                    res,
+                    Err(SphereError::NotFound { .. } | SphereError::Rejected { .. })
+                ),
+                "r {r}, noise {noise}, scene {t}: {res:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn hints_crop_and_range_and_min_support() {
+    let spec = Spec {
+        radius: 12.7,
+        cap_points: 2000,
+        support: 0.02,
+        noise: 0.02,
+        second: None,
+        hidden: false,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let scan = render(&spec, &mut rng);
+    let c = scan.center;
+    let d = c.coords.norm();
+    let mut o = opts(12.7);
+    o.range = Some([d - 30.0, d + 30.0]);
+    o.crop = Some([c - Vector3::repeat(40.0), c + Vector3::repeat(40.0)]);
+    let fit = fit_sphere_marker(&scan.points, &o).unwrap();
+    assert!((fit.center - c).norm() < 0.01);
+    assert_eq!(fit.points_total, scan.points.len());
+    // a window that excludes the marker: nothing found there
+    o.range = Some([d + 100.0, d + 400.0]);
+    o.crop = None;
+    assert!(fit_sphere_marker(&scan.points, &o).is_err());
+    // a minimum support above the cap's size rejects it
+    let mut o = opts(12.7);
+    o.min_support = Some(5000);
+    assert!(fit_sphere_marker(&scan.points, &o).is_err());
+}
