@@ -12,7 +12,7 @@ use crate::cache::{Cache, Fingerprint, KeyBuilder};
 use crate::session::{MarkerKind, Session};
 
 /// Bump when marker fitting changes its results.
-pub const MARKER_STAGE_VERSION: u32 = 1;
+pub const MARKER_STAGE_VERSION: u32 = 2;
 
 /// One row of markers.parquet.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -30,6 +30,15 @@ pub struct MarkerRow {
     pub dropped_non_finite: Option<i64>,
     pub free_radius: Option<f64>,
     pub cap_half_angle_deg: Option<f64>,
+    /// scanner noise along the line of sight measured around the marker, mm
+    #[serde(default)]
+    pub noise: Option<f64>,
+    /// σ of the free radius, mm
+    #[serde(default)]
+    pub free_radius_sigma: Option<f64>,
+    /// the free radius disagrees with the stated one beyond its σ (and the floor)
+    #[serde(default)]
+    pub radius_flag: Option<bool>,
 }
 
 impl MarkerRow {
@@ -46,6 +55,9 @@ impl MarkerRow {
             dropped_non_finite: None,
             free_radius: None,
             cap_half_angle_deg: None,
+            noise: None,
+            free_radius_sigma: None,
+            radius_flag: None,
         }
     }
     pub fn ok(&self) -> bool {
@@ -85,11 +97,27 @@ pub fn settings_key_part(settings: &MarkerSettings) -> Vec<u8> {
     serde_json::to_vec(settings).expect("settings serialize")
 }
 
-fn job_key(fp: &Fingerprint, settings_part: &[u8]) -> String {
+fn job_key(fp: &Fingerprint, settings_part: &[u8], hints_part: &[u8]) -> String {
     KeyBuilder::new("marker", MARKER_STAGE_VERSION)
         .part("scan", fp.hash.as_bytes())
         .part("settings", settings_part)
+        .part("hints", hints_part)
         .finish()
+}
+
+/// The `[marker]` search hints, as they enter the cache key.
+fn hints_key_part(m: &crate::session::MarkerConfig) -> Vec<u8> {
+    serde_json::to_vec(&(m.crop_min, m.crop_max, m.range, m.min_support)).expect("hints serialize")
+}
+
+/// The `[marker]` hints of session.toml (scanner length unit) into the sphere options (mm).
+pub fn apply_hints(opts: &mut SphereOptions, m: &crate::session::MarkerConfig, to_mm: f64) {
+    if let (Some(lo), Some(hi)) = (m.crop_min, m.crop_max) {
+        let p = |v: [f64; 3]| Point3::new(v[0] * to_mm, v[1] * to_mm, v[2] * to_mm);
+        opts.crop = Some([p(lo), p(hi)]);
+    }
+    opts.range = m.range.map(|[a, b]| [a * to_mm, b * to_mm]);
+    opts.min_support = m.min_support;
 }
 
 /// Runs every job on `threads` workers. A worker recognises an unchanged file by size and
@@ -143,7 +171,11 @@ fn run_job(
             });
         }
     };
-    let key = job_key(&fingerprint, settings_part);
+    let key = job_key(
+        &fingerprint,
+        settings_part,
+        &hints_key_part(&session.config.marker),
+    );
     if let Some(row) = cache.get::<MarkerRow>("markers", &key) {
         if row.scan == job.scan {
             return Ok(JobResult {
@@ -189,6 +221,11 @@ pub fn fit_scan(
                 SphereOptions::new(session.radius_mm.expect("sphere radius checked on load"));
             opts.scanner_origin = origin;
             opts.seed = seed_for(scan);
+            apply_hints(
+                &mut opts,
+                &session.config.marker,
+                session.length_unit.to_mm(),
+            );
             match registration::fit_sphere_marker(points, &opts) {
                 Ok(fit) => MarkerRow {
                     scan: scan.to_string(),
@@ -202,6 +239,9 @@ pub fn fit_scan(
                     dropped_non_finite: None,
                     free_radius: fit.free_radius,
                     cap_half_angle_deg: Some(fit.cap_half_angle_deg),
+                    noise: Some(fit.noise),
+                    free_radius_sigma: fit.free_radius_sigma,
+                    radius_flag: fit.free_radius.map(|_| fit.radius_mismatch),
                 },
                 Err(e) => flagged(format!("no marker: {e}")),
             }
@@ -227,6 +267,9 @@ pub fn fit_scan(
                     dropped_non_finite: None,
                     free_radius: None,
                     cap_half_angle_deg: None,
+                    noise: None,
+                    free_radius_sigma: None,
+                    radius_flag: None,
                 },
                 Err(e) => flagged(format!("no marker: {e}")),
             }

@@ -63,6 +63,63 @@ pub struct MarkerConfig {
     pub template: Option<String>,
     /// template marker: the template's point that is the tool point (template coordinates)
     pub tool_point: Option<[f64; 3]>,
+    /// sphere hints for hard scenes (all optional): search box corners, scanner frame and
+    /// length unit …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_min: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_max: Option<[f64; 3]>,
+    /// … distance window [near, far] from the scanner origin, scanner length unit …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<[f64; 2]>,
+    /// … fewest points on the marker
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_support: Option<usize>,
+}
+
+impl MarkerConfig {
+    /// Checks the hints: finite, min < max, both crop corners or none; `Err((key, message))`.
+    pub fn check_hints(&self) -> std::result::Result<(), (&'static str, String)> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        match (self.crop_min, self.crop_max) {
+            (None, None) => {}
+            (Some(_), None) => {
+                return Err(("marker.crop_max", "missing: crop_min is given".into()))
+            }
+            (None, Some(_)) => {
+                return Err(("marker.crop_min", "missing: crop_max is given".into()))
+            }
+            (Some(lo), Some(hi)) => {
+                if !finite(&lo) {
+                    return Err(("marker.crop_min", format!("{lo:?} is not finite")));
+                }
+                if !finite(&hi) {
+                    return Err(("marker.crop_max", format!("{hi:?} is not finite")));
+                }
+                if let Some(k) = (0..3).find(|&k| lo[k] >= hi[k]) {
+                    return Err((
+                        "marker.crop_max",
+                        format!(
+                            "{hi:?} is not above crop_min {lo:?} along {}",
+                            ["x", "y", "z"][k]
+                        ),
+                    ));
+                }
+            }
+        }
+        if let Some([near, far]) = self.range {
+            if !(near.is_finite() && far.is_finite() && near >= 0.0 && near < far) {
+                return Err((
+                    "marker.range",
+                    format!("[{near}, {far}] is not a window [near, far] with 0 ≤ near < far"),
+                ));
+            }
+        }
+        if self.min_support == Some(0) {
+            return Err(("marker.min_support", "0 is not a number of points".into()));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -216,6 +273,10 @@ impl Session {
             }
             MarkerKind::Sphere => None,
         };
+        config
+            .marker
+            .check_hints()
+            .map_err(|(key, msg)| field(key, msg))?;
         let origin = config.scanner.origin.unwrap_or([0.0; 3]);
         if origin.iter().any(|v| !v.is_finite()) {
             return Err(field("scanner.origin", "not finite".into()));

@@ -79,6 +79,18 @@ pub fn markers_frame(
                 .map(|r| r.cap_half_angle_deg)
                 .collect::<Vec<_>>(),
         ),
+        Column::new(
+            "noise".into(),
+            rows.iter().map(|r| r.noise).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "free_radius_sigma".into(),
+            rows.iter().map(|r| r.free_radius_sigma).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "radius_flag".into(),
+            rows.iter().map(|r| r.radius_flag).collect::<Vec<_>>(),
+        ),
     ];
     DataFrame::new(n, columns).context("markers table")
 }

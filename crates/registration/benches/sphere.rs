@@ -52,3 +52,61 @@ fn detect_and_fit(b: divan::Bencher, (total, fraction): (usize, f64)) {
     opts.seed = 1;
     b.bench(|| fit_sphere_marker(&pts, &opts).unwrap().center);
 }
+
+/// A whole-cell scan: the marker's cap (`support` of `total` points) among plane patches,
+/// boxes and cylinders at the cap's density (the scenes of tests/sphere_cell.rs).
+fn cell_scan(total: usize, support: f64) -> Vec<Point3<f64>> {
+    use registration::{render_cell_clutter, CellClutter};
+    let r = 12.7;
+    let center = Point3::new(30.0, -20.0, 450.0);
+    let cap = (total as f64 * support) as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let mut pts = render_marker_scene(
+        &MarkerScene {
+            center,
+            radius: r,
+            scanner_origin: Point3::origin(),
+            cap_points: cap,
+            max_incidence_deg: 75.0,
+            noise_sigma: 0.02,
+            stem: Some(Stem {
+                direction: Vector3::new(0.3, 1.0, 0.2).normalize(),
+                length: 50.0,
+                radius: 4.0,
+                points: cap / 5,
+            }),
+            background: None,
+            stray_points: 0,
+            stray_half_size: 0.0,
+        },
+        &mut rng,
+    );
+    let density = cap as f64 / (std::f64::consts::TAU * r * r * (1.0 - 75f64.to_radians().cos()));
+    let n = total - pts.len();
+    let h = (n as f64 / density / 8.5).sqrt();
+    pts.extend(render_cell_clutter(
+        &CellClutter {
+            scanner_origin: Point3::origin(),
+            center: center + center.coords.normalize() * h * 0.8,
+            half_size: h,
+            points: n,
+            noise_sigma: 0.02,
+            planes: 4,
+            boxes: 3,
+            cylinders: 3,
+            occluders: vec![(center, r)],
+            clearance: 0.3 * r,
+        },
+        &mut rng,
+    ));
+    pts
+}
+
+/// Issue 16 targets: ≤ 10 ms for 50k points, ≤ 60 ms for 1M points (release).
+#[divan::bench(args = [(50_000, 0.02), (50_000, 0.3), (1_000_000, 0.005), (1_000_000, 0.05)], sample_count = 20)]
+fn cell_detect_and_fit(b: divan::Bencher, (total, support): (usize, f64)) {
+    let pts = cell_scan(total, support);
+    let opts = SphereOptions::new(12.7);
+    assert!(fit_sphere_marker(&pts, &opts).is_ok());
+    b.bench(|| fit_sphere_marker(&pts, &opts).unwrap().center);
+}

@@ -354,3 +354,109 @@ fn hints_crop_and_range_and_min_support() {
     o.min_support = Some(5000);
     assert!(fit_sphere_marker(&scan.points, &o).is_err());
 }
+
+/// The sweep of docs/benchmarks.md ("Marker detection in whole-cell scans"):
+/// `cargo test --release -p registration --test sphere_cell -- --ignored --nocapture sweep`
+#[test]
+#[ignore = "the sweep of docs/benchmarks.md (minutes in release)"]
+fn sweep() {
+    let trials: usize = std::env::var("SWEEP_TRIALS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20);
+    // (label, radius, noise, support, total points, second sphere as a fraction of the cap)
+    let mut rows: Vec<(String, f64, f64, f64, usize, Option<f64>)> = Vec::new();
+    for s in [0.002, 0.005, 0.02, 0.1, 0.5] {
+        rows.push(("support".into(), 12.7, 0.02, s, 100_000, None));
+    }
+    for n in [0.005, 0.02, 0.1, 0.5, 2.0] {
+        rows.push(("noise".into(), 12.7, n, 0.02, 100_000, None));
+    }
+    for r in [5.0, 50.0, 150.0] {
+        rows.push(("radius".into(), r, 0.02 * r / 12.7, 0.02, 100_000, None));
+    }
+    rows.push(("radius, 2 mm noise".into(), 50.0, 2.0, 0.05, 100_000, None));
+    for n in [1_000usize, 10_000, 1_000_000, 5_000_000] {
+        rows.push(("points".into(), 12.7, 0.02, 0.05, n, None));
+    }
+    rows.push(("points, 0.5%".into(), 12.7, 0.02, 0.005, 1_000_000, None));
+    for f in [0.3, 0.6, 1.0] {
+        rows.push(("second sphere".into(), 12.7, 0.02, 0.02, 100_000, Some(f)));
+    }
+    println!("| sweep | r (mm) | σ (mm) | support | points | 2nd sphere | found | tie flagged | wrong | false det. (no marker) | error / reference | mean time (ms) |");
+    println!(
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
+    for (i, (label, r, noise, support, total, second)) in rows.into_iter().enumerate() {
+        let cap = ((support * total as f64).round() as usize).max(10);
+        let spec = Spec {
+            radius: r,
+            cap_points: cap,
+            support,
+            noise,
+            second: second.map(|f| (f * cap as f64).round() as usize),
+            hidden: false,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1000 + i as u64);
+        let (mut found, mut tie, mut wrong) = (0, 0, 0);
+        let (mut se, mut se_ref, mut nref) = (0.0, 0.0, 0usize);
+        let mut time = 0.0;
+        let n_trials = if total >= 1_000_000 {
+            trials.min(5)
+        } else {
+            trials
+        };
+        for _ in 0..n_trials {
+            let scan = render(&spec, &mut rng);
+            let t0 = std::time::Instant::now();
+            let res = fit_sphere_marker(&scan.points, &opts(r));
+            time += t0.elapsed().as_secs_f64() * 1e3;
+            match res {
+                Ok(fit) => {
+                    if (fit.center - scan.center).norm() < 0.1 * r {
+                        found += 1;
+                        let reference = fit_center_known_radius(&scan.cap, r, scan.center);
+                        se += (fit.center - scan.center).norm_squared();
+                        se_ref += (reference - scan.center).norm_squared();
+                        nref += 1;
+                    } else {
+                        wrong += 1;
+                    }
+                }
+                Err(SphereError::Multiple { centers, .. }) => {
+                    if centers.iter().any(|c| (c - scan.center).norm() < 0.1 * r) {
+                        tie += 1;
+                    } else {
+                        wrong += 1;
+                    }
+                }
+                Err(_) => {}
+            }
+        }
+        // the same scenes without the marker
+        let mut hidden = Spec {
+            hidden: true,
+            second: None,
+            ..spec
+        };
+        hidden.cap_points = cap;
+        let mut false_det = 0;
+        for _ in 0..n_trials {
+            let scan = render(&hidden, &mut rng);
+            if fit_sphere_marker(&scan.points, &opts(r)).is_ok() {
+                false_det += 1;
+            }
+        }
+        let ratio = if nref > 0 && se_ref > 0.0 {
+            (se / se_ref).sqrt()
+        } else {
+            f64::NAN
+        };
+        println!(
+            "| {label} | {r} | {noise} | {:.1}% | {total} | {} | {found}/{n_trials} | {tie} | {wrong} | {false_det}/{n_trials} | {ratio:.2} | {:.1} |",
+            support * 100.0,
+            second.map_or("—".to_string(), |f| format!("{:.0}% of the cap", f * 100.0)),
+            time / n_trials as f64
+        );
+    }
+}
