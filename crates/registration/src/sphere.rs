@@ -3,7 +3,7 @@
 //! every band and cut is a multiple of the noise measured around the candidate.
 //!
 //! 1. Detection by normal voting ([`crate::sphere_vote`]): the cloud thinned to one point per
-//!    voxel (side `voxel`, default r/5), PCA normals oriented to the scanner, each point votes
+//!    voxel (side `voxel`, default r/4), PCA normals oriented to the scanner, each point votes
 //!    for the centre `p − r·n` behind the visible surface in a sparse accumulator (cell
 //!    `vote_cell`, default r/3); the `max_candidates` strongest peaks at least r apart are
 //!    verified on the full cloud. Its cost after one hashing pass depends on the area in view,
@@ -20,9 +20,9 @@
 //!    the final centre on a band of twice the inlier band and reported (`SphereFit::noise`).
 //! 3. Acceptance: at least `min_inliers` (or the `min_support` hint) points; a cap half-angle
 //!    of at least `min_cap_half_angle_deg`; points that cover a cap, not a strip (the two
-//!    spreads of their directions across the line of sight within 1 : 0.15); a residual RMS
-//!    at most 4× the scan's surface noise (median plane-fit spread of the voxels, measured
-//!    while thinning); a sphere that explains the points better than a plane (plane RMS ≥
+//!    spreads of their directions across the line of sight within 1 : 0.15); a line-of-sight
+//!    noise around the free-radius sphere at most 4× the scan's surface noise (median over the
+//!    voxels of their plane-fit spread / cos incidence, measured while thinning); a sphere that explains the points better than a plane (plane RMS ≥
 //!    1.1 × sphere RMS: the curvature shows above the noise); residuals that look like noise
 //!    (neighbouring points' residuals not mostly shared, see `whiteness`: a stem or an edge
 //!    fitted by a sphere leaves a smooth misfit); a free-radius fit within
@@ -45,6 +45,7 @@ use std::collections::HashMap;
 use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::sphere_vote::{vote_candidates, VoteSettings};
 
@@ -57,14 +58,14 @@ pub struct SphereOptions {
     pub scanner_origin: Point3<f64>,
     /// Seed of the RANSAC fallback's sampling.
     pub seed: u64,
-    /// Voxel side of the thinned cloud the votes come from (default r/5).
+    /// Voxel side of the thinned cloud the votes come from (default r/4).
     pub voxel: f64,
     /// Accumulator cell of the centre votes (default r/3).
     pub vote_cell: f64,
     /// Peaks of the accumulator verified on the full cloud (default 6).
     pub max_candidates: usize,
     /// At most this many points take part in the voting, a regular stride beyond
-    /// (default 4 000 000); the verification always uses every point.
+    /// (default 200 000); the verification always uses every point.
     pub vote_max_points: usize,
     /// Run the RANSAC detector when no voted candidate is accepted (default true).
     pub ransac_fallback: bool,
@@ -113,10 +114,10 @@ impl SphereOptions {
             radius,
             scanner_origin: Point3::origin(),
             seed: 0,
-            voxel: radius / 5.0,
+            voxel: radius / 4.0,
             vote_cell: radius / 3.0,
             max_candidates: 6,
-            vote_max_points: 4_000_000,
+            vote_max_points: 200_000,
             ransac_fallback: true,
             ransac_threshold: 0.02 * radius,
             ransac_iterations: 250,
@@ -257,7 +258,7 @@ pub fn fit_sphere_marker(
         voxel: if opts.voxel > 0.0 {
             opts.voxel
         } else {
-            r / 5.0
+            r / 4.0
         },
         cell: if opts.vote_cell > 0.0 {
             opts.vote_cell
@@ -267,7 +268,18 @@ pub fn fit_sphere_marker(
         max_candidates: opts.max_candidates.max(1),
         max_points: opts.vote_max_points.max(1000),
     };
-    let (candidates, noise_floor) = vote_candidates(pts, &settings);
+    let votes = vote_candidates(pts, &settings);
+    let (candidates, noise_floor) = (&votes.candidates, votes.noise_floor);
+    // a first check of a candidate on the thinned cloud (cheap: one point per voxel); only
+    // those that pass are verified on every point, from the centre found there
+    let mut coarse = opts.clone();
+    coarse.min_inliers = 8;
+    coarse.min_support = None;
+    coarse.free_radius = true;
+    let verify = |c: Point3<f64>| -> Result<SphereFit, CandidateError> {
+        let start = refine(&votes.thinned, c, &coarse, None)?.center;
+        refine(pts, start, opts, noise_floor)
+    };
     let mut accepted: Vec<SphereFit> = Vec::new();
     let mut best_err: Option<CandidateError> = None;
     let keep_err = |e: CandidateError, best: &mut Option<CandidateError>| {
@@ -291,11 +303,21 @@ pub fn fit_sphere_marker(
             accepted.push(fit);
         }
     };
-    for cand in &candidates {
-        let rr = refine(pts, cand.center, opts, noise_floor);
-        match rr {
-            Ok(fit) => push(fit, &mut accepted),
-            Err(e) => keep_err(e, &mut best_err),
+    // the strongest peak first; the others (in parallel) only if they could rival it: a
+    // sphere as well seen as an accepted one has comparable votes
+    if let Some((first, rest)) = candidates.split_first() {
+        let r0 = verify(first.center);
+        let cutoff = if r0.is_ok() { first.votes / 4 } else { 0 };
+        let others: Vec<_> = rest
+            .par_iter()
+            .filter(|c| c.votes >= cutoff)
+            .map(|c| verify(c.center))
+            .collect();
+        for rr in std::iter::once(r0).chain(others) {
+            match rr {
+                Ok(fit) => push(fit, &mut accepted),
+                Err(e) => keep_err(e, &mut best_err),
+            }
         }
     }
     if accepted.is_empty() && opts.ransac_fallback {
@@ -943,12 +965,10 @@ fn refine(
         ));
     }
     let mut free_center = c;
-    let mut rms_free = rms;
     let (free_radius, free_radius_sigma) = if opts.free_radius {
         let (cf, rf) = lm_free_radius(&inl, c, r);
         free_center = cf;
         let (f, jtj4, _) = normal_equations(&inl, &cf, rf, true);
-        rms_free = (f / n as f64).sqrt();
         let s2 = f / (n as f64 - 4.0).max(1.0);
         let sr = jtj4.try_inverse().map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
         (Some(rf), sr)
@@ -956,14 +976,20 @@ fn refine(
         (None, None)
     };
     // the residuals of a sphere (of the free radius: a wrong stated radius is flagged, not
-    // rejected) are the scanner's noise: far more than the noise of the other
+    // rejected) are the scanner's noise along the line of sight: far more than the noise of the other
     // surfaces in the scan means points of other things gathered in a wide band
     if let Some(floor) = noise_floor {
-        if rms_free > MAX_NOISE_RATIO * floor {
+        // the free fit's noise along the line of sight, like the floor
+        let mut e: Vec<f64> = inl
+            .iter()
+            .filter_map(|p| sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0))
+            .collect();
+        let noise_free = robust_spread(&mut e).1;
+        if noise_free > MAX_NOISE_RATIO * floor {
             return Err(reject(
                 format!(
-                    "residual RMS {rms_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
-                    rms_free / floor
+                    "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
+                    noise_free / floor
                 ),
                 n,
             ));

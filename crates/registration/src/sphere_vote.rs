@@ -77,7 +77,6 @@ fn cell_of(p: &Point3<f64>, inv: f64) -> (i64, i64, i64) {
 
 /// A peak of the accumulator.
 #[derive(Clone, Copy, Debug)]
-#[allow(dead_code)] // votes: for diagnostics
 pub(crate) struct Candidate {
     pub center: Point3<f64>,
     /// Votes in the peak's 3×3×3 block.
@@ -100,9 +99,10 @@ pub(crate) struct Thinned {
     pub points: Vec<Point3<f64>>,
     pub keys: KeyMap<u32>,
     pub inv: f64,
-    /// The scan's noise across its surfaces: median over voxels holding at least 8 points on
-    /// a surface (not a line) of the RMS distance of their points to their plane (mm, radial,
-    /// an upper bound where surfaces curve within a voxel). None with fewer than 30 such voxels.
+    /// The scan's noise along the line of sight: median over voxels holding at least 8
+    /// points on a surface (not a line) seen at no more than ~72° incidence of the RMS
+    /// distance of their points to their plane divided by the cosine of the incidence (mm; an
+    /// upper bound where surfaces curve within a voxel). None with fewer than 30 such voxels.
     pub noise_floor: Option<f64>,
 }
 
@@ -114,7 +114,12 @@ struct VoxelSums {
     n: u32,
 }
 
-pub(crate) fn thin(points: &[Point3<f64>], voxel: f64, max_points: usize) -> Thinned {
+pub(crate) fn thin(
+    points: &[Point3<f64>],
+    voxel: f64,
+    max_points: usize,
+    origin: &Point3<f64>,
+) -> Thinned {
     let inv = 1.0 / voxel;
     let step = points.len().div_ceil(max_points.max(1)).max(1);
     let mut keys: KeyMap<u32> = KeyMap::default();
@@ -168,8 +173,10 @@ pub(crate) fn thin(points: &[Point3<f64>], voxel: f64, max_points: usize) -> Thi
             ss[5] / n - m.z * m.z,
         );
         if let Some((nrm, planarity)) = pca_of(&c) {
-            if planarity >= 0.1 {
-                spreads.push((nrm.transpose() * c * nrm)[(0, 0)].max(0.0).sqrt());
+            let sight = origin - Point3::from(v.first + m);
+            let cos = nrm.dot(&sight).abs() / sight.norm().max(1e-300);
+            if planarity >= 0.1 && cos >= 0.3 {
+                spreads.push((nrm.transpose() * c * nrm)[(0, 0)].max(0.0).sqrt() / cos);
             }
         }
     }
@@ -251,17 +258,28 @@ fn pca_of(c: &Matrix3<f64>) -> Option<(Vector3<f64>, f64)> {
     Some((n, l1 / l2))
 }
 
-/// Candidate centres, best first, and the scan's noise floor ([`Thinned::noise_floor`]).
-pub(crate) fn vote_candidates(
-    points: &[Point3<f64>],
-    s: &VoteSettings,
-) -> (Vec<Candidate>, Option<f64>) {
+/// What the voting found.
+pub(crate) struct Votes {
+    /// Candidate centres, best first.
+    pub candidates: Vec<Candidate>,
+    /// [`Thinned::noise_floor`].
+    pub noise_floor: Option<f64>,
+    /// The voxel-thinned cloud (for a cheap first check of the candidates).
+    pub thinned: Vec<Point3<f64>>,
+}
+
+/// Candidate centres by normal voting.
+pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes {
     let r = s.radius;
-    let th = thin(points, s.voxel, s.max_points);
+    let th = thin(points, s.voxel, s.max_points, &s.origin);
     let pts = &th.points;
     let floor = th.noise_floor;
     if pts.len() < 4 {
-        return (Vec::new(), floor);
+        return Votes {
+            candidates: Vec::new(),
+            noise_floor: floor,
+            thinned: th.points,
+        };
     }
     let o = s.origin;
     // normals and votes, in parallel
@@ -271,7 +289,11 @@ pub(crate) fn vote_candidates(
             || Vec::with_capacity(125),
             |idx, p| {
                 th.around(p, 1, idx);
+                if idx.len() < 3 {
+                    return None; // isolated (a stray): no surface to vote from
+                }
                 let mut est = pca(pts, idx);
+                // points along a line (the rings of a LiDAR): look one voxel further
                 if est.is_none_or(|(_, planarity)| planarity < 0.05) {
                     th.around(p, 2, idx);
                     est = pca(pts, idx);
@@ -298,7 +320,11 @@ pub(crate) fn vote_candidates(
         .flatten()
         .collect();
     if votes.is_empty() {
-        return (Vec::new(), floor);
+        return Votes {
+            candidates: Vec::new(),
+            noise_floor: floor,
+            thinned: th.points,
+        };
     }
     // accumulator: count and sum per cell
     let inv = 1.0 / s.cell;
@@ -354,5 +380,9 @@ pub(crate) fn vote_candidates(
             });
         }
     }
-    (out, floor)
+    Votes {
+        candidates: out,
+        noise_floor: floor,
+        thinned: th.points,
+    }
 }
