@@ -21,7 +21,7 @@
 //! 3. Acceptance: at least `min_inliers` (or the `min_support` hint) points; a cap half-angle
 //!    of at least `min_cap_half_angle_deg`; points that cover a cap, not a strip (the two
 //!    spreads of their directions across the line of sight within 1 : 0.15); a line-of-sight
-//!    noise around the free-radius sphere at most 4× the scan's surface noise (median over the
+//!    noise around the free-radius sphere at most 3× the scan's surface noise (median over the
 //!    voxels of their plane-fit spread / cos incidence, measured while thinning); a sphere that explains the points better than a plane (plane RMS ≥
 //!    1.1 × sphere RMS: the curvature shows above the noise); residuals that look like noise
 //!    (neighbouring points' residuals not mostly shared, see `whiteness`: a stem or an edge
@@ -62,7 +62,7 @@ pub struct SphereOptions {
     pub voxel: f64,
     /// Accumulator cell of the centre votes (default r/3).
     pub vote_cell: f64,
-    /// Peaks of the accumulator verified on the full cloud (default 6).
+    /// Peaks of the accumulator verified on the full cloud (default 10).
     pub max_candidates: usize,
     /// At most this many points take part in the voting, a regular stride beyond
     /// (default 200 000); the verification always uses every point.
@@ -116,7 +116,7 @@ impl SphereOptions {
             seed: 0,
             voxel: radius / 4.0,
             vote_cell: radius / 3.0,
-            max_candidates: 6,
+            max_candidates: 10,
             vote_max_points: 200_000,
             ransac_fallback: true,
             ransac_threshold: 0.02 * radius,
@@ -158,6 +158,10 @@ pub struct SphereFit {
     /// residuals `(|p − c| − r) / cos θ` (θ: incidence angle) around the sphere, on a band of
     /// twice the inlier band (mm).
     pub noise: f64,
+    /// The scan's surface noise along the line of sight, measured away from the marker
+    /// (median over the surfaces' voxels, or k-nearest-neighbour planes for sparse scans);
+    /// None when the scan has too few surface patches to tell.
+    pub surface_noise: Option<f64>,
     pub inliers: usize,
     pub points_total: usize,
     /// 99th percentile of the angle at the centre between the inliers and the direction to
@@ -276,9 +280,11 @@ pub fn fit_sphere_marker(
     coarse.min_inliers = 8;
     coarse.min_support = None;
     coarse.free_radius = true;
+    let noise_floor = noise_floor.or_else(|| knn_noise_floor(pts, &opts.scanner_origin));
     let verify = |c: Point3<f64>| -> Result<SphereFit, CandidateError> {
-        let start = refine(&votes.thinned, c, &coarse, None)?.center;
-        refine(pts, start, opts, noise_floor)
+        let first = refine(&votes.thinned, c, &coarse, None, None, true)?;
+        let band = opts.outlier_sigma.max(1.0) * first.noise;
+        refine(pts, first.center, opts, noise_floor, Some(band), false)
     };
     let mut accepted: Vec<SphereFit> = Vec::new();
     let mut best_err: Option<CandidateError> = None;
@@ -327,7 +333,7 @@ pub fn fit_sphere_marker(
             let support = best.support as f64 / det.sample_len as f64;
             if best.support >= 10 && support >= opts.min_support_fraction {
                 for h in std::iter::once(best).chain(det.second) {
-                    match refine(pts, h.center, opts, noise_floor) {
+                    match refine(pts, h.center, opts, noise_floor, None, false) {
                         Ok(fit) => push(fit, &mut accepted),
                         Err(e) => keep_err(e, &mut best_err),
                     }
@@ -762,16 +768,70 @@ fn robust_spread(res: &mut [f64]) -> (f64, f64) {
 }
 
 /// Largest ratio of a sphere's residual RMS to the scan's surface noise floor.
-const MAX_NOISE_RATIO: f64 = 4.0;
+const MAX_NOISE_RATIO: f64 = 3.0;
 
 /// Smallest ratio of the two spreads of the inliers' directions across the line of sight.
 const MIN_CAP_ROUNDNESS: f64 = 0.15;
+
+/// The scan's line-of-sight surface noise from k-nearest-neighbour planes, for clouds too
+/// sparse for the voxel estimate (at most 200 000 points; ~2000 sampled): median over the
+/// sampled points on a surface (not a line) seen at ≤ ~72° incidence of the plane-fit spread of
+/// their 12 nearest neighbours / cos incidence. None with fewer than 30 such points.
+fn knn_noise_floor(points: &[Point3<f64>], o: &Point3<f64>) -> Option<f64> {
+    if points.len() < 100 || points.len() > 200_000 {
+        return None;
+    }
+    let finite: Vec<Point3<f64>> = points
+        .iter()
+        .filter(|p| p.coords.iter().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    let tree = crate::kdtree::KdTree::new(&finite);
+    let step = finite.len().div_ceil(2000).max(1);
+    let mut idx = Vec::with_capacity(12);
+    let mut spreads = Vec::new();
+    for p in finite.iter().step_by(step) {
+        tree.knn_indices_into(p, 12, &mut idx);
+        if idx.len() < 8 {
+            continue;
+        }
+        let mean = idx
+            .iter()
+            .fold(Vector3::zeros(), |a, &i| a + finite[i].coords)
+            / idx.len() as f64;
+        let mut c = Matrix3::zeros();
+        for &i in &idx {
+            let d = finite[i].coords - mean;
+            c += d * d.transpose();
+        }
+        c /= idx.len() as f64;
+        let n = crate::normals::smallest_eigenvector(&c);
+        if n == Vector3::zeros() {
+            continue;
+        }
+        let eig = c.symmetric_eigenvalues();
+        let mut e = [eig[0], eig[1], eig[2]];
+        e.sort_by(|a, b| a.total_cmp(b));
+        if e[2] <= 0.0 || e[1] / e[2] < 0.1 {
+            continue;
+        }
+        let sight = o - Point3::from(mean);
+        let cos = n.dot(&sight).abs() / sight.norm().max(1e-300);
+        if cos >= 0.3 {
+            spreads.push(e[0].max(0.0).sqrt() / cos);
+        }
+    }
+    if spreads.len() < 30 {
+        return None;
+    }
+    Some(median(&mut spreads))
+}
 
 /// Below this [`whiteness`] the residuals are mostly a smooth misfit, not noise.
 const MIN_WHITENESS: f64 = 0.12;
 
 /// `mean((res_i − res_nn(i))²) / (2 var(res))` over (at most ~3000 of) the points, with
-/// `nn(i)` the nearest other point: ≈ 1 for independent noise, ≪ 1 when the residuals are a
+/// `nn(i)` the nearest other point on the sphere (radial projections): ≈ 1 for independent noise, ≪ 1 when the residuals are a
 /// smooth function of the position (the model does not describe the surface).
 fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
     let step = pts.len().div_ceil(3000).max(1);
@@ -780,6 +840,12 @@ fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
         return 1.0;
     }
     let res: Vec<f64> = sub.iter().map(|p| (p - c).norm() - r).collect();
+    // neighbours on the sphere (the points projected radially onto it): with noise larger than
+    // the point spacing, the nearest neighbour in space is one of similar depth
+    let sub: Vec<Point3<f64>> = sub
+        .iter()
+        .map(|p| c + (p - c).try_normalize(0.0).unwrap_or_else(Vector3::z) * r)
+        .collect();
     let mean = res.iter().sum::<f64>() / res.len() as f64;
     let var = res.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / res.len() as f64;
     if var <= 0.0 {
@@ -800,11 +866,16 @@ fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
     d2 / m as f64 / (2.0 * var)
 }
 
+/// Verifies and refines a candidate centre `c0` on `points`. `start_band`: the first inlier
+/// band (line-of-sight mm) when known, else from the spread at `c0`. `coarse`: a first check on
+/// the thinned cloud (voxel centroids are smoothed: no whiteness or noise-floor test).
 fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,
     opts: &SphereOptions,
     noise_floor: Option<f64>,
+    start_band: Option<f64>,
+    coarse: bool,
 ) -> Result<SphereFit, CandidateError> {
     let r = opts.radius;
     let o = opts.scanner_origin;
@@ -850,8 +921,10 @@ fn refine(
         return Err(few(res.len() * step));
     }
     let (m0, s0) = robust_spread(&mut res);
-    let mut sigma = s0.max(1e-9);
-    let mut band = (m0.abs() + 3.5 * s0).clamp(1e-6, reach);
+    let (mut sigma, mut band) = match start_band {
+        Some(b) if b.is_finite() && b > 0.0 => ((b / k).max(1e-9), b.clamp(1e-6, reach)),
+        _ => (s0.max(1e-9), (m0.abs() + 3.5 * s0).clamp(1e-6, reach)),
+    };
 
     let mut c = c0;
     let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
@@ -866,7 +939,8 @@ fn refine(
         res.extend(inl.iter().filter_map(|p| sight_residual(p, &c, r, &o, 0.0)));
         let (m, s) = robust_spread(&mut res);
         sigma = s.max(1e-9);
-        let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), band);
+        // the band follows the noise: at most 3× narrower or 2× wider a round
+        let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), (2.0 * band).min(reach));
         let stable = last_len.is_some_and(|l| l.abs_diff(inl.len()) <= inl.len() / 500)
             && (new_band - band).abs() <= 0.03 * band;
         last_len = Some(inl.len());
@@ -978,7 +1052,7 @@ fn refine(
     // the residuals of a sphere (of the free radius: a wrong stated radius is flagged, not
     // rejected) are the scanner's noise along the line of sight: far more than the noise of the other
     // surfaces in the scan means points of other things gathered in a wide band
-    if let Some(floor) = noise_floor {
+    if let Some(floor) = noise_floor.filter(|_| !coarse) {
         // the free fit's noise along the line of sight, like the floor
         let mut e: Vec<f64> = inl
             .iter()
@@ -1002,7 +1076,11 @@ fn refine(
         Some(rf) if rf.is_finite() => (free_center, rf),
         _ => (c, r),
     };
-    let white = whiteness(&inl, &cw, rw);
+    let white = if coarse {
+        1.0
+    } else {
+        whiteness(&inl, &cw, rw)
+    };
     if white < MIN_WHITENESS {
         return Err(reject(
             format!(
@@ -1034,6 +1112,7 @@ fn refine(
         radius_mismatch,
         rms,
         noise,
+        surface_noise: noise_floor,
         inliers: n,
         points_total: points.len(),
         cap_half_angle_deg: cap,

@@ -56,12 +56,13 @@ fn sphere_found_in_at_least_12_of_16_lidar_scans() {
                 let fr = fit.free_radius.unwrap();
                 let range = fit.center.coords.norm();
                 eprintln!(
-                    "{name}: centre at {:.0} mm range, {} inliers, RMS {:.1} mm, noise {:.1} mm, \
-                     free radius {fr:.1} ± {:.1} mm{}",
+                    "{name}: centre at {:.0} mm range, {} inliers, RMS {:.1} mm, noise {:.1} mm \
+                     (surfaces {:.1} mm), free radius {fr:.1} ± {:.1} mm{}",
                     range,
                     fit.inliers,
                     fit.rms,
                     fit.noise,
+                    fit.surface_noise.unwrap_or(f64::NAN),
                     fit.free_radius_sigma.unwrap_or(f64::NAN),
                     if fit.radius_mismatch {
                         " (flagged)"
