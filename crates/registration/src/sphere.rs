@@ -282,7 +282,7 @@ pub fn fit_sphere_marker(
     coarse.free_radius = true;
     let noise_floor = noise_floor.or_else(|| knn_noise_floor(pts, &opts.scanner_origin));
     let verify = |c: Point3<f64>| -> Result<SphereFit, CandidateError> {
-        let first = refine(&votes.thinned, c, &coarse, None, None, true)?;
+        let first = refine(&votes.thinned, c, &coarse, noise_floor, None, true)?;
         let band = opts.outlier_sigma.max(1.0) * first.noise;
         refine(pts, first.center, opts, noise_floor, Some(band), false)
     };
@@ -868,7 +868,8 @@ fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
 
 /// Verifies and refines a candidate centre `c0` on `points`. `start_band`: the first inlier
 /// band (line-of-sight mm) when known, else from the spread at `c0`. `coarse`: a first check on
-/// the thinned cloud (voxel centroids are smoothed: no whiteness or noise-floor test).
+/// the thinned cloud (voxel centroids are smoothed: no whiteness test, a 4× looser noise-floor
+/// test).
 fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,
@@ -1052,14 +1053,17 @@ fn refine(
     // the residuals of a sphere (of the free radius: a wrong stated radius is flagged, not
     // rejected) are the scanner's noise along the line of sight: far more than the noise of the other
     // surfaces in the scan means points of other things gathered in a wide band
-    if let Some(floor) = noise_floor.filter(|_| !coarse) {
+    if let Some(floor) = noise_floor {
         // the free fit's noise along the line of sight, like the floor
         let mut e: Vec<f64> = inl
             .iter()
             .filter_map(|p| sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0))
             .collect();
         let noise_free = robust_spread(&mut e).1;
-        if noise_free > MAX_NOISE_RATIO * floor {
+        // (the voxel centroids of the coarse check carry curvature and centre errors: a
+        // looser bound there, it only spares the full check of obvious non-spheres)
+        let ratio = if coarse { 4.0 * MAX_NOISE_RATIO } else { MAX_NOISE_RATIO };
+        if noise_free > ratio * floor {
             return Err(reject(
                 format!(
                     "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
