@@ -460,3 +460,61 @@ fn sweep() {
         );
     }
 }
+
+/// Writes sweep scenes for bench/sphere_open3d.py (binary PLY, mm) with our own result per scene:
+/// `SPHERE_SCENES_OUT=DIR cargo test --release -p registration --test sphere_cell -- --ignored export_scenes`
+#[test]
+#[ignore = "writes the scenes of bench/sphere_open3d.py"]
+fn export_scenes() {
+    use registration::{write_ply_binary, PlyScalar};
+    let Some(out) = std::env::var_os("SPHERE_SCENES_OUT") else {
+        eprintln!("skipped: SPHERE_SCENES_OUT not set");
+        return;
+    };
+    let out = std::path::PathBuf::from(out);
+    std::fs::create_dir_all(&out).unwrap();
+    let mut lines = vec![
+        "scene,radius,noise,support,points,cx,cy,cz,ref_err,our_status,our_err,our_ms".to_string(),
+    ];
+    let cases = [
+        ("s2", 12.7, 0.02, 0.02, 100_000usize, 10usize),
+        ("s05", 12.7, 0.02, 0.005, 1_000_000, 5),
+        ("n2", 50.0, 2.0, 0.05, 100_000, 10),
+    ];
+    for (name, r, noise, support, total, n) in cases {
+        let cap = (support * total as f64).round() as usize;
+        let spec = Spec {
+            radius: r,
+            cap_points: cap,
+            support,
+            noise,
+            second: None,
+            hidden: false,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        for t in 0..n {
+            let scan = render(&spec, &mut rng);
+            let id = format!("{name}_{t:02}");
+            let mut f = std::fs::File::create(out.join(format!("{id}.ply"))).unwrap();
+            write_ply_binary(&mut f, &scan.points, None, PlyScalar::F64).unwrap();
+            let reference = fit_center_known_radius(&scan.cap, r, scan.center);
+            let t0 = std::time::Instant::now();
+            let res = fit_sphere_marker(&scan.points, &opts(r));
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            let (status, err) = match res {
+                Ok(fit) => ("ok", (fit.center - scan.center).norm()),
+                Err(_) => ("none", f64::NAN),
+            };
+            let c = scan.center;
+            lines.push(format!(
+                "{id},{r},{noise},{support},{},{},{},{},{},{status},{err},{ms}",
+                scan.points.len(),
+                c.x,
+                c.y,
+                c.z,
+                (reference - c).norm()
+            ));
+        }
+    }
+    std::fs::write(out.join("scenes.csv"), lines.join("\n") + "\n").unwrap();
+}
