@@ -1,11 +1,11 @@
 //! Iterative identification: Gauss–Newton with Levenberg–Marquardt damping on the distance-error
 //! model of eq. (21), steps restricted to the identifiable subspace, exact adjoint update (eq. 6).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 
-use crate::identifiability::{describe_null_space, Spectrum};
-use crate::model::{self, AxisFrame, DistanceModel, ParamKind, PER_JOINT};
+use crate::identifiability::{describe_null_space_in, Spectrum};
+use crate::model::{self, AxisFrame, DistanceModel, ParamKind};
 use crate::robot::Robot;
 
 /// One measured distance between the marker centres at two configurations.
@@ -31,8 +31,12 @@ pub struct IdentifyOptions {
     pub huber: Option<f64>,
     /// initial Levenberg–Marquardt damping, relative to σ₁²
     pub initial_lambda: f64,
-    /// use this rank instead of the threshold rule
+    /// use this rank (truncated-SVD order) instead of the threshold rule at each iteration
     pub fixed_rank: Option<usize>,
+    /// Tikhonov strength `μ` toward the nominal: the objective is `Σ ρ(rᵢ/σᵢ) + μ ‖x‖²` with `x`
+    /// the deviation from the nominal in scaled coordinates (mm; rotations × L). `μ = 1/τ²`
+    /// says each scaled parameter is a priori within about `τ` mm of its nominal value; 0 = none.
+    pub ridge: f64,
 }
 
 impl Default for IdentifyOptions {
@@ -43,6 +47,7 @@ impl Default for IdentifyOptions {
             huber: None,
             initial_lambda: 1e-9,
             fixed_rank: None,
+            ridge: 0.0,
         }
     }
 }
@@ -94,10 +99,14 @@ pub struct Identification {
     pub converged: bool,
     /// measured − predicted by the identified robot, per measurement, mm
     pub residuals: Vec<f64>,
-    /// parameter covariance inside the identifiable subspace, natural units (mm, rad), in the
-    /// parametrization at the identified robot (its axes' frames): the variance of any
-    /// prediction `f` is `∇fᵀ C ∇f` with `∇f` from [`model::DistanceModel`] of `robot`
+    /// parameter covariance inside the identifiable subspace, natural units (mm, rad), with
+    /// distances independent (each of variance σ²·s², s² the reduced χ²), in the
+    /// parametrization at the identified robot in the frames that follow the nominal's
+    /// (`reference`): the variance of any prediction `f` is `∇fᵀ C ∇f` with `∇f` from
+    /// `DistanceModel::new_in(&robot, Some(&reference))`
     pub covariance: DMatrix<f64>,
+    /// the nominal's axis frames, which the parameters, `covariance` and null space follow
+    pub reference: Vec<AxisFrame>,
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -117,7 +126,7 @@ pub enum IdentifyError {
     NotFinite { index: usize, field: &'static str },
     #[error("measurement {index}: sigma must be positive (got {sigma})")]
     BadSigma { index: usize, sigma: f64 },
-    #[error("measurement {index}: both configurations put the marker at the same place in the nominal model; the pair carries no information")]
+    #[error("every measurement (the first is {index}) pairs two configurations that put the marker at the same place in the nominal model: no distance information")]
     ZeroDistance { index: usize },
     #[error("the identification diverged (non-finite residuals)")]
     Diverged,
@@ -128,7 +137,10 @@ pub fn predicted_distance(robot: &Robot, a: &[f64], b: &[f64]) -> f64 {
     model::exact_distance(robot, a, b)
 }
 
-fn validate(nominal: &Robot, data: &[Measurement]) -> Result<(), IdentifyError> {
+/// Checks the data; returns which measurements carry distance information (a pair whose two
+/// configurations put the nominal marker at one place, a repeated pose, has none: it is kept
+/// out of the fit, and its residual still reported).
+fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool>, IdentifyError> {
     if data.is_empty() {
         return Err(IdentifyError::NoData);
     }
@@ -162,34 +174,65 @@ fn validate(nominal: &Robot, data: &[Measurement]) -> Result<(), IdentifyError> 
                 return Err(IdentifyError::BadSigma { index, sigma: s });
             }
         }
-        if (m.tool_point(&d.theta_a) - m.tool_point(&d.theta_b)).norm() < 1e-9 {
-            return Err(IdentifyError::ZeroDistance { index });
-        }
     }
-    Ok(())
+    let informative: Vec<bool> = data
+        .iter()
+        .map(|d| (m.tool_point(&d.theta_a) - m.tool_point(&d.theta_b)).norm() >= ZERO_DISTANCE)
+        .collect();
+    if !informative.iter().any(|&x| x) {
+        return Err(IdentifyError::ZeroDistance { index: 0 });
+    }
+    Ok(informative)
 }
 
-/// `(sin θ, cos θ)` of both configurations of every measurement, computed once: measurement `r`
-/// uses `sc[2 r n .. (2 r + 1) n]` (a) and `sc[(2 r + 1) n .. (2 r + 2) n]` (b).
-fn cache_sin_cos(data: &[Measurement], n: usize) -> Vec<(f64, f64)> {
-    let mut sc = Vec::with_capacity(2 * n * data.len());
-    for d in data {
-        sc.extend(d.theta_a.iter().map(|t| t.sin_cos()));
-        sc.extend(d.theta_b.iter().map(|t| t.sin_cos()));
-    }
-    sc
+/// Relative gain `Σ gⱼ²/(sⱼ² + μ)` of a full Gauss–Newton step below which the estimate is a
+/// minimum (first-order optimality in the kept span).
+pub const GAIN_TOLERANCE: f64 = 1e-12;
+
+/// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.
+pub const ZERO_DISTANCE: f64 = 1e-6;
+
+/// The distinct configurations of the data, as `(sin θ, cos θ)`, and each measurement's two
+/// configurations as indices into them: a scan that is in many pairs is evaluated once.
+struct Configurations {
+    sin_cos: Vec<Vec<(f64, f64)>>,
+    pairs: Vec<(usize, usize)>,
 }
 
-fn residuals(robot: &Robot, data: &[Measurement], sc: &[(f64, f64)], out: &mut [f64]) {
-    let m = DistanceModel::new(robot);
-    let n = robot.dof();
-    for (r, (o, d)) in out.iter_mut().zip(data).enumerate() {
-        let base = 2 * r * n;
-        *o = d.distance - m.distance_sc(&sc[base..base + n], &sc[base + n..base + 2 * n]);
+impl Configurations {
+    fn of(data: &[Measurement]) -> Configurations {
+        let mut index: std::collections::HashMap<Vec<u64>, usize> = Default::default();
+        let mut sin_cos = Vec::new();
+        let mut id = |theta: &[f64]| {
+            let key: Vec<u64> = theta.iter().map(|t| t.to_bits()).collect();
+            *index.entry(key).or_insert_with(|| {
+                sin_cos.push(model::sin_cos(theta));
+                sin_cos.len() - 1
+            })
+        };
+        let pairs = data
+            .iter()
+            .map(|d| (id(&d.theta_a), id(&d.theta_b)))
+            .collect();
+        Configurations { sin_cos, pairs }
+    }
+
+    fn points(&self, robot: &Robot) -> Vec<Vector3<f64>> {
+        let m = DistanceModel::new(robot);
+        self.sin_cos.iter().map(|sc| m.tool_point_sc(sc)).collect()
     }
 }
 
-fn stats(iteration: usize, r: &[f64], step_norm: f64, lambda: f64) -> IterationStats {
+fn residuals(robot: &Robot, data: &[Measurement], cfg: &Configurations, out: &mut [f64]) {
+    let pts = cfg.points(robot);
+    for ((o, d), &(a, b)) in out.iter_mut().zip(data).zip(&cfg.pairs) {
+        *o = d.distance - (pts[b] - pts[a]).norm();
+    }
+}
+
+/// Statistics over the measurements that are fitted (`used`).
+fn stats(iteration: usize, r: &[f64], used: &[bool], step_norm: f64, lambda: f64) -> IterationStats {
+    let r: Vec<f64> = r.iter().zip(used).filter(|(_, &u)| u).map(|(x, _)| *x).collect();
     let n = r.len() as f64;
     let max = r.iter().fold(0.0f64, |s, x| s.max(x.abs()));
     let mean = r.iter().map(|x| x.abs()).sum::<f64>() / n;
@@ -222,138 +265,262 @@ fn objective(r: &[f64], bw: &[f64], huber: Option<f64>, row_scale: Option<&mut [
     f
 }
 
-/// Jacobian rows scaled by `row_scale`, columns by `col_scale`.
+/// Jacobian rows scaled by `row_scale`, columns by `col_scale`, in the frames that follow
+/// `reference`: each configuration's point Jacobian once, then each pair's row
+/// `uᵀ (J_b − J_a)` (eq. 18–21).
 fn weighted_jacobian(
     robot: &Robot,
-    sc: &[(f64, f64)],
+    reference: &[AxisFrame],
+    cfg: &Configurations,
     col_scale: &[f64],
     row_scale: &[f64],
-    row: &mut Vec<f64>,
 ) -> DMatrix<f64> {
-    let mut dm = DistanceModel::new(robot);
-    let n = robot.dof();
+    let mut dm = DistanceModel::new_in(robot, Some(reference));
     let p = dm.n_params();
+    let mut jacs = vec![0.0; 3 * p * cfg.sin_cos.len()];
+    let pts: Vec<Vector3<f64>> = cfg
+        .sin_cos
+        .iter()
+        .zip(jacs.chunks_mut(3 * p))
+        .map(|(sc, j)| dm.point_jacobian_sc(sc, j))
+        .collect();
     let m = row_scale.len();
-    row.resize(p, 0.0);
     let mut jac = DMatrix::zeros(m, p);
-    for (r, &w) in row_scale.iter().enumerate() {
-        let base = 2 * r * n;
-        dm.distance_and_row_sc(&sc[base..base + n], &sc[base + n..base + 2 * n], row);
+    for (r, (&w, &(a, b))) in row_scale.iter().zip(&cfg.pairs).enumerate() {
+        let d = pts[b] - pts[a];
+        let dist = d.norm();
+        if w == 0.0 || dist == 0.0 {
+            continue;
+        }
+        let u = d / dist; // eq. (19)
+        let (ja, jb) = (&jacs[3 * p * a..3 * p * (a + 1)], &jacs[3 * p * b..3 * p * (b + 1)]);
         for c in 0..p {
-            jac[(r, c)] = row[c] * col_scale[c] * w;
+            let g = u.x * (jb[c] - ja[c])
+                + u.y * (jb[p + c] - ja[p + c])
+                + u.z * (jb[2 * p + c] - ja[2 * p + c]);
+            jac[(r, c)] = g * col_scale[c] * w;
         }
     }
     jac
 }
 
+/// Deviation of `robot` from `nominal` (natural units: mm, rad), in the nominal's frames: per
+/// joint the [`model::axis_offset`] of its axis, then the marker displacement.
+pub fn deviation(nominal: &Robot, robot: &Robot) -> Vec<f64> {
+    let mut out = Vec::with_capacity(model::n_params(nominal));
+    for (n, j) in nominal.joints.iter().zip(&robot.joints) {
+        out.extend(model::axis_offset(&AxisFrame::of(n), j));
+    }
+    out.extend((robot.tool - nominal.tool).iter());
+    out
+}
+
+/// `μ ‖x‖²` of the Tikhonov term, `x` the scaled deviation from the nominal.
+fn penalty(nominal: &Robot, robot: &Robot, scales: &[f64], ridge: f64) -> (f64, DVector<f64>) {
+    let x = DVector::from_iterator(
+        scales.len(),
+        deviation(nominal, robot).iter().zip(scales).map(|(d, s)| d / s),
+    );
+    (ridge * x.norm_squared(), x)
+}
+
+/// The identified robot as exported: each axis through the point nearest the nominal point,
+/// the nominal's names and limits.
+fn exported(current: &Robot, nominal: &Robot) -> Robot {
+    let mut robot = current.clone();
+    for (j, nj) in robot.joints.iter_mut().zip(&nominal.joints) {
+        j.point += j.axis * j.axis.dot(&(nj.point - j.point));
+        j.name = nj.name.clone();
+        j.limits = nj.limits;
+    }
+    robot.name = nominal.name.clone();
+    robot
+}
+
 /// Identify the robot's joint screws and marker point from measured distances, starting at
-/// `nominal`. The rank (number of identifiable combinations) is fixed at the first iteration from
-/// the Jacobian at the nominal ([`crate::identifiability::rank_threshold`]); every step lies in
-/// the span of the `rank` leading right singular vectors (minimum norm: nothing moves along the
-/// null directions, so they keep their nominal values).
+/// `nominal`. At every iteration the spectrum of the Jacobian is evaluated at the current
+/// estimate and the rank (number of identifiable combinations) re-chosen by
+/// [`crate::identifiability::rank_threshold`] (or `fixed_rank`): a robot whose axes are parallel
+/// at the nominal is never exactly parallel, and the directions that become determined away
+/// from the special geometry are estimated. Every step lies in the span of the `rank` leading
+/// right singular vectors (nothing moves along the null directions), damped toward the nominal
+/// by `ridge`. Parameters, σ and null directions are in the nominal's frames
+/// ([`AxisFrame::aligned`]). Pairs with zero nominal distance (repeated poses) are not fitted.
 pub fn identify(
     nominal: &Robot,
     data: &[Measurement],
     opts: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
-    validate(nominal, data)?;
+    identify_from(nominal, nominal, data, opts)
+}
+
+/// [`identify`] starting the iteration at `start` (a robot of the same joints, e.g. the
+/// solution of a neighbouring problem) instead of at the nominal; the parametrization, the
+/// Tikhonov term and the reported values stay relative to `nominal`.
+pub fn identify_from(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Measurement],
+    opts: &IdentifyOptions,
+) -> Result<Identification, IdentifyError> {
+    identify_impl(nominal, start, data, opts, true)
+}
+
+/// The iteration of [`identify_from`] alone: the identified robot, without the final spectrum,
+/// covariance and null-space words (for the many fits of a cross-validation).
+pub(crate) fn fit_robot(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Measurement],
+    opts: &IdentifyOptions,
+) -> Result<Robot, IdentifyError> {
+    Ok(identify_impl(nominal, start, data, opts, false)?.robot)
+}
+
+fn identify_impl(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Measurement],
+    opts: &IdentifyOptions,
+    analyse: bool,
+) -> Result<Identification, IdentifyError> {
+    let informative = validate(nominal, data)?;
     let m = data.len();
     let p = model::n_params(nominal);
     let scales = model::column_scales(nominal);
+    let reference: Vec<AxisFrame> = nominal.joints.iter().map(AxisFrame::of).collect();
+    let ridge = opts.ridge.max(0.0);
     let base_w: Vec<f64> = data
         .iter()
-        .map(|d| d.sigma.map_or(1.0, |s| 1.0 / s))
+        .zip(&informative)
+        .map(|(d, &i)| if i { d.sigma.map_or(1.0, |s| 1.0 / s) } else { 0.0 })
         .collect();
     let mut row_scale = vec![1.0; m];
-    let mut row_buf = Vec::with_capacity(p);
-    let sc = cache_sin_cos(data, nominal.dof());
+    let cfg = Configurations::of(data);
 
-    let mut current = nominal.clone();
+    let mut current = start.clone();
     let mut r = vec![0.0; m];
-    residuals(&current, data, &sc, &mut r);
-    let mut iterations = vec![stats(0, &r, 0.0, 0.0)];
-    let mut rank: Option<usize> = opts.fixed_rank.map(|k| k.min(p));
-    let mut threshold = 0.0;
+    residuals(&current, data, &cfg, &mut r);
+    let mut iterations = vec![stats(0, &r, &informative, 0.0, 0.0)];
+    // the objective's rounding level: residuals of exact data are a few ulps of the distances
+    let floor: f64 = data
+        .iter()
+        .zip(&base_w)
+        .map(|(d, w)| (8.0 * f64::EPSILON * d.distance * w).powi(2))
+        .sum();
     let mut lambda = opts.initial_lambda;
     let mut converged = false;
-    let mut cand_r = vec![0.0; m];
+    let mut candidate_r = vec![0.0; m];
     let mut prev_v: Option<DMatrix<f64>> = None;
 
     for it in 1..=opts.max_iterations {
-        let f0 = objective(&r, &base_w, opts.huber, Some(&mut row_scale));
+        let (pen0, x) = penalty(nominal, &current, &scales, ridge);
+        let f0 = objective(&r, &base_w, opts.huber, Some(&mut row_scale)) + pen0;
         if !f0.is_finite() {
             return Err(IdentifyError::Diverged);
         }
-        let jac = weighted_jacobian(&current, &sc, &scales, &row_scale, &mut row_buf);
+        let jac = weighted_jacobian(&current, &reference, &cfg, &scales, &row_scale);
         // SVD at the current estimate, warm-started from the previous iteration's V
         let spec = Spectrum::new_warm(jac, prev_v.as_ref());
-        if threshold == 0.0 {
-            let (k, tau) = spec.rank();
-            threshold = tau;
-            rank.get_or_insert(k);
-        }
-        let k = rank.unwrap();
-        let rw = DVector::from_iterator(m, r.iter().zip(&row_scale).map(|(a, b)| a * b));
-        let c = spec.left_coordinates(&rw);
+        let k_rule = spec.rank().0;
+        let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
+        let weighted_r = DVector::from_iterator(m, r.iter().zip(&row_scale).map(|(a, b)| a * b));
+        let c = spec.left_coordinates(&weighted_r);
+        // gradient of the objective along each kept direction (the Tikhonov term pulls toward 0)
+        let g: Vec<f64> = (0..k)
+            .map(|j| spec.sigma[j] * c[j] - ridge * spec.v.column(j).dot(&x))
+            .collect();
         let s1sq = spec.sigma[0] * spec.sigma[0];
+        // what a full Gauss–Newton step would gain: ~0 at a minimum (Jᵀr ⟂ the kept span)
+        let gain: f64 = (0..k)
+            .map(|j| g[j] * g[j] / (spec.sigma[j] * spec.sigma[j] + ridge).max(1e-300))
+            .sum();
+        // first-order optimality: the best step along the kept span gains nothing
+        if gain <= GAIN_TOLERANCE * f0 + floor {
+            converged = true;
+            break;
+        }
         let mut accepted = None;
         for _ in 0..16 {
             // minimum-norm LM step in the span of the k leading right singular vectors
             let mut step = DVector::zeros(p);
-            for j in 0..k {
+            for (j, gj) in g.iter().enumerate() {
                 let s = spec.sigma[j];
-                step.axpy(s / (s * s + lambda * s1sq) * c[j], &spec.v.column(j), 1.0);
+                step.axpy(gj / (s * s + ridge + lambda * s1sq), &spec.v.column(j), 1.0);
             }
             let natural: Vec<f64> = step.iter().zip(&scales).map(|(x, s)| x * s).collect();
-            let cand = model::perturb(&current, &natural);
-            residuals(&cand, data, &sc, &mut cand_r);
-            let f1 = objective(&cand_r, &base_w, opts.huber, None);
+            let candidate = model::perturb_in(&current, &natural, Some(&reference));
+            residuals(&candidate, data, &cfg, &mut candidate_r);
+            let f1 = objective(&candidate_r, &base_w, opts.huber, None)
+                + penalty(nominal, &candidate, &scales, ridge).0;
             if f1.is_finite() && f1 <= f0 {
-                accepted = Some((cand, step.norm(), lambda));
+                accepted = Some((candidate, step.norm(), lambda));
                 lambda = (lambda / 10.0).max(1e-15);
                 break;
             }
             lambda = (lambda * 10.0).max(1e-12);
         }
-        let Some((cand, step_norm, used_lambda)) = accepted else {
-            // no step lowers the objective: we are at its minimum to rounding
-            converged = true;
+        let Some((candidate, step_norm, used_lambda)) = accepted else {
+            // no step lowers the objective: a minimum to rounding only if the gradient says
+            // so (a step that fails for another reason is not convergence)
+            converged = gain <= 1e3 * GAIN_TOLERANCE * f0 + floor;
             break;
         };
-        current = cand;
+        current = candidate;
         prev_v = Some(spec.v);
-        std::mem::swap(&mut r, &mut cand_r);
-        iterations.push(stats(it, &r, step_norm, used_lambda));
-        if step_norm < opts.tolerance {
+        std::mem::swap(&mut r, &mut candidate_r);
+        iterations.push(stats(it, &r, &informative, step_norm, used_lambda));
+        // a short step is convergence only when the damping did not make it short
+        if step_norm < opts.tolerance && used_lambda <= 1e-6 {
             converged = true;
             break;
         }
     }
 
+    if !analyse {
+        return Ok(Identification {
+            robot: exported(&current, nominal),
+            parameters: p,
+            rank: 0,
+            singular_values: Vec::new(),
+            threshold: 0.0,
+            iterations,
+            estimates: Vec::new(),
+            null_directions: Vec::new(),
+            converged,
+            residuals: r,
+            covariance: DMatrix::zeros(0, 0),
+            reference,
+        });
+    }
     // final analysis at the solution
     objective(&r, &base_w, opts.huber, Some(&mut row_scale));
-    let jac = weighted_jacobian(&current, &sc, &scales, &row_scale, &mut row_buf);
+    let jac = weighted_jacobian(&current, &reference, &cfg, &scales, &row_scale);
     let spec = Spectrum::new_warm(jac, prev_v.as_ref());
-    if threshold == 0.0 {
-        let (k, tau) = spec.rank();
-        threshold = tau;
-        rank.get_or_insert(k);
-    }
-    let k = rank.unwrap();
+    let (k_rule, threshold) = spec.rank();
+    let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
+    let fitted = informative.iter().filter(|&&i| i).count();
     let chi2: f64 = r
         .iter()
         .zip(&row_scale)
         .map(|(a, b)| (a * b) * (a * b))
         .sum();
-    let s2 = if m > k {
-        chi2 / (m - k) as f64
+    let s2 = if fitted > k {
+        chi2 / (fitted - k) as f64
     } else {
         f64::NAN
     };
-    // covariance in scaled coordinates: s² V_k Σ_k⁻² V_kᵀ, then natural units D C D
+    // covariance in scaled coordinates: s² V_k diag(s²/(s² + μ)²) V_kᵀ (the Tikhonov estimate's
+    // sandwich with independent distances), then natural units D C D
     let vk = spec.v.columns(0, k);
-    let inv_s2 = DVector::from_iterator(k, (0..k).map(|j| 1.0 / (spec.sigma[j] * spec.sigma[j])));
-    let mut cov = vk * DMatrix::from_diagonal(&inv_s2) * vk.transpose();
+    let gains = DVector::from_iterator(
+        k,
+        (0..k).map(|j| {
+            let sj = spec.sigma[j] * spec.sigma[j];
+            sj / ((sj + ridge) * (sj + ridge))
+        }),
+    );
+    let mut cov = vk * DMatrix::from_diagonal(&gains) * vk.transpose();
     for a in 0..p {
         for b in 0..p {
             cov[(a, b)] *= s2 * scales[a] * scales[b];
@@ -362,20 +529,11 @@ pub fn identify(
     let var: Vec<f64> = (0..p).map(|q| cov[(q, q)]).collect();
     let null = spec.null_basis(k);
     let names = model::parameter_names(nominal);
-    let nominal_frames: Vec<AxisFrame> = nominal.joints.iter().map(AxisFrame::of).collect();
-    let offsets: Vec<[f64; 4]> = nominal_frames
-        .iter()
-        .zip(&current.joints)
-        .map(|(f, j)| model::axis_offset(f, j))
-        .collect();
+    let values = deviation(nominal, &current);
     let estimates = (0..p)
         .map(|q| {
-            let (joint, kind) = ParamKind::of_index(q, nominal.dof());
-            let value = match (joint, kind) {
-                (Some(i), _) => offsets[i][q % PER_JOINT],
-                (None, ParamKind::Tool(c)) => current.tool[c] - nominal.tool[c],
-                _ => unreachable!(),
-            };
+            let (joint, _) = ParamKind::of_index(q, nominal.dof());
+            let value = values[q];
             let in_null = null.row(q).norm_squared();
             ParameterEstimate {
                 joint,
@@ -386,16 +544,10 @@ pub fn identify(
             }
         })
         .collect();
-    let null_directions = describe_null_space(&current, &null);
+    // the null vectors are in the frames that follow the nominal's
+    let null_directions = describe_null_space_in(&current, &reference, &null);
 
-    // export: the identified axis through the point nearest the nominal point
-    let mut robot = current.clone();
-    for (j, nj) in robot.joints.iter_mut().zip(&nominal.joints) {
-        j.point += j.axis * j.axis.dot(&(nj.point - j.point));
-        j.name = nj.name.clone();
-        j.limits = nj.limits;
-    }
-    robot.name = nominal.name.clone();
+    let robot = exported(&current, nominal);
     Ok(Identification {
         robot,
         parameters: p,
@@ -408,5 +560,6 @@ pub fn identify(
         converged,
         residuals: r,
         covariance: cov,
+        reference,
     })
 }

@@ -17,9 +17,27 @@ use crate::session::{MarkerKind, Session};
 use crate::tables;
 
 /// Bump when identification (or what identification.json holds) changes.
-pub const IDENTIFICATION_STAGE_VERSION: u32 = 1;
+pub const IDENTIFICATION_STAGE_VERSION: u32 = 2;
 /// Bump when the report changes.
 pub const REPORT_STAGE_VERSION: u32 = 1;
+/// The identification stage's code (calib and this file, which writes identification.json's
+/// body) is part of its key, so that a fixed solver never answers from an old cache entry.
+pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
+    include_str!("run.rs"),
+    include_str!("../../calib/src/calibrate.rs"),
+    include_str!("../../calib/src/identifiability.rs"),
+    include_str!("../../calib/src/identify.rs"),
+    include_str!("../../calib/src/lib.rs"),
+    include_str!("../../calib/src/linalg.rs"),
+    include_str!("../../calib/src/model.rs"),
+    include_str!("../../calib/src/pairs.rs"),
+    include_str!("../../calib/src/planning.rs"),
+    include_str!("../../calib/src/presets.rs"),
+    include_str!("../../calib/src/robot.rs"),
+    include_str!("../../calib/src/se3.rs"),
+    include_str!("../../calib/src/synthetic.rs"),
+    include_str!("../../calib/src/urdf.rs"),
+];
 /// The report's own code is part of its key, so a changed report is never left stale.
 const REPORT_SOURCES: &[&str] = &[
     include_str!("report/html.rs"),
@@ -55,8 +73,10 @@ pub struct RunSummary {
     pub written: Vec<String>,
     pub train: (ErrorStats, ErrorStats),
     pub validation: Option<(ErrorStats, ErrorStats)>,
-    /// validation RMS the planning model predicts for these scans
-    pub predicted_validation_rms: Option<f64>,
+    /// cross-validated accuracy of the calibration
+    pub accuracy: Option<calib::Accuracy>,
+    /// the anchor scan of `pairs = "from-first"`
+    pub anchor: Option<String>,
 }
 
 /// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
@@ -87,6 +107,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
     let _lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
     // opened under the lock: a run that held it may have just written the manifest
+    // a run killed in its last renames is completed before anything is read
+    crate::commit::recover(&out_dir)?;
     let mut cache = Cache::open(&out_dir, opts.force);
     for dir in [
         out_dir.clone(),
@@ -213,10 +235,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         rows.insert(r.row.scan.clone(), r.row);
     }
     cache.manifest.files = files;
-    let rows: Vec<MarkerRow> = rows.into_values().collect();
+    let rows: Vec<MarkerRow> = crate::scan_id::sorted(rows)
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect();
 
     // ---- stage 2: distances ----
-    let usable: Vec<UsableScan> = rows
+    let mut usable: Vec<UsableScan> = rows
         .iter()
         .filter(|r| r.ok())
         .map(|r| {
@@ -230,7 +255,18 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             }
         })
         .collect();
-    let ids: Vec<String> = usable.iter().map(|s| s.scan.clone()).collect();
+    // from-first: the anchor is named, never held out, and never silently another scan
+    let anchor = from_first_anchor(&session, &rows)?;
+    if let Some(a) = &anchor {
+        let k = usable.iter().position(|s| &s.scan == a).expect("anchor is usable");
+        let first = usable.remove(k);
+        usable.insert(0, first);
+    }
+    let ids: Vec<String> = usable
+        .iter()
+        .map(|s| s.scan.clone())
+        .filter(|s| Some(s) != anchor.as_ref())
+        .collect();
     let validation = distances::validation_set(&ids, session.config.measurement.validation);
     let set_of = |s: &str| -> Option<&'static str> {
         Some(if validation.contains(s) {
@@ -240,12 +276,27 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         })
     };
 
-    let mut written = Vec::new();
-    let mut markers_df = tables::markers_frame(&rows, set_of)?;
+    // cross-validation folds of the scans the calibration sees, in their order
+    let cal_ids: Vec<&str> = usable
+        .iter()
+        .map(|s| s.scan.as_str())
+        .filter(|s| !validation.contains(*s))
+        .collect();
+    let fold_of: BTreeMap<&str, i64> = cal_ids
+        .iter()
+        .zip(calib::calibrate::fold_assignment(
+            cal_ids.len(),
+            session.config.identification.folds,
+        ))
+        .map(|(s, f)| (*s, f as i64))
+        .collect();
+    // every output goes to staging first and replaces the old ones all at once (commit.rs)
+    let mut commit = crate::commit::Commit::begin(&out_dir)?;
+    let failed_markers = cache.dir.join("failed-run-markers.parquet");
+    let mut markers_df =
+        tables::markers_frame(&rows, set_of, |s| fold_of.get(s).copied())?;
     let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
-    if write_if_changed(&out_dir.join("markers.parquet"), &markers_bytes)? {
-        written.push("markers.parquet".to_string());
-    }
+    commit.stage("markers.parquet", &markers_bytes)?;
 
     let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
     let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
@@ -269,6 +320,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     );
     if n_train < reference.rank {
         cache.save()?;
+        // the outputs stay those of the last complete run; this run's markers table is kept
+        // aside so that the flagged scans can be looked at
+        write_if_changed(&failed_markers, &markers_bytes)?;
         bail!(
             "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
             session.dir.display(),
@@ -276,7 +330,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             usable.len() - validation.len(),
             flagged.len(),
             rows.len(),
-            out_dir.join("markers.parquet").display(),
+            failed_markers.display(),
             reference.rank,
             min_scans(reference.rank, &pairing)
         );
@@ -288,10 +342,48 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         huber: session.config.identification.huber,
         ..IdentifyOptions::default()
     };
+    // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
+    let cal_scans: Vec<&UsableScan> = usable
+        .iter()
+        .filter(|s| !validation.contains(&s.scan))
+        .collect();
+    let index_of: BTreeMap<&str, usize> = cal_scans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.scan.as_str(), i))
+        .collect();
+    let fit_pairs: Vec<(usize, usize)> = pairs
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| (index_of[p.scan_a.as_str()], index_of[p.scan_b.as_str()]))
+        .collect();
+    let cal_opts = calib::CalibrateOptions {
+        identify: ident_opts.clone(),
+        folds: session.config.identification.folds,
+        positioning_prior: positioning_prior(
+            &session.robot,
+            session.config.measurement.joint_repeatability_deg,
+        ),
+        ..calib::CalibrateOptions::default()
+    };
     let mut key = KeyBuilder::new("identification", IDENTIFICATION_STAGE_VERSION)
+        .code(IDENTIFICATION_SOURCES)
         .part("robot", session.robot_toml.as_bytes())
-        .part("options", format!("{ident_opts:?}").as_bytes())
+        .part("options", format!("{cal_opts:?}").as_bytes())
         .part("pairing", pairing.key().as_bytes());
+    for s in &cal_scans {
+        key = key.part(
+            "scan",
+            format!(
+                "{}|{:?}|{:?}|{:?}",
+                s.scan,
+                s.theta,
+                s.center.as_slice(),
+                s.covariance.as_slice()
+            )
+            .as_bytes(),
+        );
+    }
     for p in &pairs {
         key = key.part(
             "pair",
@@ -313,11 +405,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         match cache.get::<StoredIdentification>("identification", &ident_key) {
             Some(s) => (s, false),
             None => {
-                let s = identify_stage(&session, &pairs, &ident_opts)?;
+                let s = identify_stage(&session, &cal_scans, &fit_pairs, &pairs, &cal_opts)?;
                 cache.put("identification", &ident_key, &s)?;
                 (s, true)
             }
         };
+    // the noise model's σ of each fitted pair, and the left-out residual of pairs scored in CV
+    for p in pairs.iter_mut() {
+        if let Some(info) = stored.pair_info.get(&pair_key(&p.scan_a, &p.scan_b)) {
+            if let Some(sigma) = info.sigma {
+                p.sigma = sigma;
+            }
+            p.cv_residual = info.cv_residual;
+        }
+    }
     let calibrated =
         Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
     for p in pairs.iter_mut() {
@@ -345,48 +446,33 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     ident_json["scans"] =
         json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
     ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing});
+    if let Some(a) = &anchor {
+        ident_json["pairing"]["anchor"] = json!(a);
+        ident_json["pairing"]["validation_anchor"] =
+            json!(usable.iter().find(|s| validation.contains(&s.scan)).map(|s| &s.scan));
+    }
 
-    // what the planning model predicts for these scans, beside what was achieved (issue: planning)
+    // observability of the scans used (docs/planning.md), and the accuracy the noise model
+    // estimated from the residuals predicts (the planning model's own prediction needs the
+    // noise the user types, which real sessions do not know: issue 9)
     let plan_pairing = match pairing {
         Pairing::All => Some(calib::planning::Pairing::All),
         Pairing::FromFirst => Some(calib::planning::Pairing::FromFirst),
         Pairing::Chain => Some(calib::planning::Pairing::Chain),
         Pairing::Explicit(_) => None,
     };
-    let mut predicted = None;
     if let Some(pp) = plan_pairing {
-        let configs = |set: bool| -> Vec<Vec<f64>> {
-            usable
-                .iter()
-                .filter(|s| validation.contains(&s.scan) == set)
-                .map(|s| s.theta.clone())
-                .collect()
-        };
-        let (train_cfg, val_cfg) = (configs(false), configs(true));
-        let sigmas: Vec<f64> = usable
-            .iter()
-            .filter(|s| !validation.contains(&s.scan))
-            .map(|s| (s.covariance.trace() / 3.0).max(0.0))
-            .collect();
-        let marker_sigma = (sigmas.iter().sum::<f64>() / sigmas.len().max(1) as f64).sqrt();
-        let joint_sigma_deg = session.config.measurement.joint_repeatability_deg;
-        let prediction = calib::planning::predict(
-            &session.robot,
-            &train_cfg,
-            pp,
-            marker_sigma,
-            joint_sigma_deg.to_radians(),
-            &val_cfg,
-        );
+        let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
         let indices = calib::planning::indices(&session.robot, &train_cfg, pp);
-        let rms = prediction
-            .validation_rms
-            .is_finite()
-            .then_some(prediction.validation_rms);
-        predicted = rms;
         ident_json["observability"] = serde_json::to_value(&indices)?;
-        ident_json["prediction"] = json!({"validation_rms": rms, "marker_sigma": marker_sigma, "joint_repeatability_deg": joint_sigma_deg});
     }
+    let predicted = stored.accuracy.as_ref().map(|a| a.predicted_rms);
+    ident_json["prediction"] = json!({
+        "validation_rms": predicted,
+        "source": "noise model estimated from the residuals (cross-validated pairs)",
+        "marker_sigma": stored.json["noise"]["measurement_sigma"],
+        "joint_repeatability_deg": session.config.measurement.joint_repeatability_deg,
+    });
 
     let mut distances_df = tables::distances_frame(&pairs)?;
     let outputs: Vec<(&str, Vec<u8>)> = vec![
@@ -404,9 +490,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         ),
     ];
     for (name, bytes) in &outputs {
-        if write_if_changed(&out_dir.join(name), bytes)? {
-            written.push(name.to_string());
-        }
+        commit.stage(name, bytes)?;
     }
 
     // ---- stage 4: report ----
@@ -419,14 +503,25 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         report_key = report_key.part("code", source.as_bytes());
     }
     let report_key = report_key.finish();
-    if !(cache.output_current(&out_dir, "report.html", &report_key)
-        && cache.output_current(&out_dir, "summary.json", &report_key))
-    {
-        crate::report::write_report(&out_dir)?;
+    let report_due = !(cache.output_current(&out_dir, "report.html", &report_key)
+        && cache.output_current(&out_dir, "summary.json", &report_key));
+    if report_due {
+        // from the staged tables: the report always describes the outputs beside it
+        crate::report::write_report(commit.staging_dir())?;
+        commit.adopt("report.html");
+        commit.adopt("summary.json");
+    }
+    let mut written = commit.finish()?;
+    if report_due {
         cache.record_output(&out_dir, "report.html", &report_key)?;
         cache.record_output(&out_dir, "summary.json", &report_key)?;
+    }
+    // "report.html" stands for the report's two files in the summary
+    written.retain(|n| n != "summary.json");
+    if report_due && !written.iter().any(|n| n == "report.html") {
         written.push("report.html".into());
     }
+    let _ = std::fs::remove_file(&failed_markers);
     cache.save()?;
 
     Ok(RunSummary {
@@ -443,8 +538,49 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         written,
         train: train_stats,
         validation: validation_stats,
-        predicted_validation_rms: predicted,
+        accuracy: stored.accuracy.clone(),
+        anchor,
     })
+}
+
+/// The anchor of `pairs = "from-first"`: `[measurement] anchor`, else the first scan id of the
+/// session (natural order) whatever its status. An anchor that is not usable is an error that
+/// names it: silently pairing everything with another scan would change every distance.
+fn from_first_anchor(session: &Session, rows: &[MarkerRow]) -> Result<Option<String>> {
+    let m = &session.config.measurement;
+    let session_toml = session.dir.join("session.toml");
+    if m.pairs != "from-first" {
+        if let Some(a) = &m.anchor {
+            bail!(
+                "{}: measurement.anchor: \"{a}\" is only for pairs = \"from-first\" (pairs is \"{}\")",
+                session_toml.display(),
+                m.pairs
+            );
+        }
+        return Ok(None);
+    }
+    let (anchor, named) = match &m.anchor {
+        Some(a) => (a.clone(), true),
+        None => match rows.first() {
+            Some(r) => (r.scan.clone(), false),
+            None => return Ok(None),
+        },
+    };
+    let Some(row) = rows.iter().find(|r| r.scan == anchor) else {
+        bail!(
+            "{}: measurement.anchor: \"{anchor}\" is not a scan of the session (no {anchor}.ply in the scans folder and no joints.csv row)",
+            session_toml.display()
+        );
+    };
+    if !row.ok() {
+        bail!(
+            "{}: pairs = \"from-first\": the anchor scan {anchor}{} cannot be used ({}); name another anchor with `anchor = \"<scan id>\"` in [measurement]",
+            session_toml.display(),
+            if named { " (measurement.anchor)" } else { ", the first scan," },
+            row.status
+        );
+    }
+    Ok(Some(anchor))
 }
 
 fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
@@ -476,14 +612,52 @@ struct StoredIdentification {
     rank: usize,
     parameters: usize,
     json: Value,
+    accuracy: Option<calib::Accuracy>,
+    /// per fitted pair ([`pair_key`]): the noise model's σ and the left-out residual
+    pair_info: BTreeMap<String, PairInfo>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PairInfo {
+    sigma: Option<f64>,
+    cv_residual: Option<f64>,
+}
+
+fn pair_key(a: &str, b: &str) -> String {
+    format!("{a}\u{1f}{b}")
+}
+
+/// A prior of the positioning noise per coordinate (mm) from the joint repeatability σ (deg):
+/// `σθ · L · √(n/3)`, every joint moving the marker by about the characteristic length `L`.
+fn positioning_prior(robot: &Robot, joint_repeatability_deg: f64) -> Option<f64> {
+    (joint_repeatability_deg > 0.0).then(|| {
+        joint_repeatability_deg.to_radians()
+            * calib::model::characteristic_length(robot)
+            * (robot.dof() as f64 / 3.0).sqrt()
+    })
 }
 
 fn identify_stage(
     session: &Session,
-    pairs: &[DistanceRow],
-    opts: &IdentifyOptions,
+    scans: &[&UsableScan],
+    fit_pairs: &[(usize, usize)],
+    rows: &[DistanceRow],
+    opts: &calib::CalibrateOptions,
 ) -> Result<StoredIdentification> {
-    let data: Vec<Measurement> = pairs
+    let nominal = &session.robot;
+    let centres: Vec<calib::ScanCentre> = scans
+        .iter()
+        .map(|s| calib::ScanCentre {
+            theta: s.theta.clone(),
+            centre: s.center,
+            covariance: s.covariance,
+        })
+        .collect();
+    let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
+        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
+    let result: &Identification = &cal.identification;
+    let calibrated_toml = cal.robot.to_toml_string();
+    let data: Vec<Measurement> = rows
         .iter()
         .filter(|p| p.set == Set::Train)
         .map(|p| Measurement {
@@ -493,10 +667,6 @@ fn identify_stage(
             sigma: Some(p.sigma),
         })
         .collect();
-    let nominal = &session.robot;
-    let result: Identification = calib::identify(nominal, &data, opts)
-        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
-    let calibrated_toml = result.robot.to_toml_string();
 
     let mut methods = serde_json::Map::new();
     for method in Method::ALL {
@@ -525,7 +695,7 @@ fn identify_stage(
     let joint_changes: Vec<Value> = nominal
         .joints
         .iter()
-        .zip(&result.robot.joints)
+        .zip(&cal.robot.joints)
         .map(|(n, c)| {
             let tilt = n.axis.angle(&c.axis).to_degrees();
             // distance of the calibrated axis from the nominal foot point, perpendicular to it
@@ -534,11 +704,56 @@ fn identify_stage(
             json!({"name": n.name, "nominal": screw_json(n), "calibrated": screw_json(c), "tilt_deg": tilt, "shift_mm": shift})
         })
         .collect();
+    let id_of = |i: usize| scans[i].scan.clone();
+    let mut pair_info: BTreeMap<String, PairInfo> = BTreeMap::new();
+    for (&(a, b), &sigma) in cal.pairs.iter().zip(&cal.pair_sigma) {
+        pair_info.insert(
+            pair_key(&scans[a].scan, &scans[b].scan),
+            PairInfo {
+                sigma: Some(sigma),
+                cv_residual: None,
+            },
+        );
+    }
+    for h in &cal.held_out {
+        pair_info
+            .entry(pair_key(&scans[h.a].scan, &scans[h.b].scan))
+            .or_insert(PairInfo {
+                sigma: None,
+                cv_residual: None,
+            })
+            .cv_residual = Some(h.calibrated_residual);
+    }
+    let folds: BTreeMap<String, usize> = cal
+        .fold_of
+        .iter()
+        .enumerate()
+        .map(|(i, &f)| (id_of(i), f))
+        .collect();
+    let repeats: Vec<Value> = cal
+        .repeats
+        .iter()
+        .map(|g| {
+            json!({"scans": g.scans.iter().map(|&i| id_of(i)).collect::<Vec<_>>(), "mean_l": g.mean_l, "s_l": g.s_l, "rp": g.rp})
+        })
+        .collect();
+    let estimated = result.estimates.iter().filter(|e| e.identifiable).count();
     let json = json!({
         "robot": nominal.name,
         "joints": nominal.dof(),
+        "accuracy": cal.accuracy,
+        "improved": cal.accuracy.improved,
+        "noise": cal.noise,
+        "model_choice": {
+            "tau_mm": cal.tau,
+            "candidates": cal.candidates,
+            "rule": "least Tikhonov shrinkage within one standard error of the best cross-validated candidate; the nominal wins unless a candidate beats it",
+        },
+        "repeatability": {"groups": repeats, "rp_max": cal.repeats.iter().map(|g| g.rp).fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))},
+        "folds": folds,
         "parameters": result.parameters,
         "rank": result.rank,
+        "identifiable_parameters": estimated,
         "threshold": result.threshold,
         "singular_values": result.singular_values,
         "smallest_kept": result.singular_values.get(result.rank.wrapping_sub(1)).copied(),
@@ -546,9 +761,10 @@ fn identify_stage(
         "converged": result.converged,
         "iterations": result.iterations,
         "parameter_list": result.estimates,
+        "combinations": cal.combinations,
         "null_directions": result.null_directions,
         "joint_changes": joint_changes,
-        "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&result.robot.tool)},
+        "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&cal.robot.tool)},
         "methods": methods,
     });
     Ok(StoredIdentification {
@@ -556,6 +772,8 @@ fn identify_stage(
         rank: result.rank,
         parameters: result.parameters,
         json,
+        accuracy: Some(cal.accuracy.clone()),
+        pair_info,
     })
 }
 
@@ -590,6 +808,27 @@ pub fn print_summary(s: &RunSummary) {
         n if n <= 5 => format!("{n} ({})", s.fitted.join(", ")),
         n => n.to_string(),
     };
+    if let Some(a) = &s.accuracy {
+        if a.improved {
+            println!(
+                "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
+                f(a.calibrated_rms),
+                f(a.nominal_rms),
+                format_args!("{:.1}", a.nominal_rms / a.calibrated_rms),
+                f(a.predicted_rms),
+                a.pairs,
+                a.folds
+            );
+        } else {
+            println!(
+                "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
+                f(a.nominal_rms),
+                f(a.calibrated_rms),
+                a.pairs,
+                a.folds
+            );
+        }
+    }
     println!(
         "scans: {} used of {} ({} flagged); markers fitted this run: {fitted}",
         s.scans_used,
@@ -600,8 +839,13 @@ pub fn print_summary(s: &RunSummary) {
         println!("  flagged {scan}: {why}");
     }
     println!(
-        "pairs: {} training, {} validation",
-        s.train_pairs, s.validation_pairs
+        "pairs: {} training, {} validation{}",
+        s.train_pairs,
+        s.validation_pairs,
+        match &s.anchor {
+            Some(a) => format!(" (from-first, anchor {a})"),
+            None => String::new(),
+        }
     );
     println!(
         "identifiable rank: {} of {} parameters{}",
@@ -628,15 +872,9 @@ pub fn print_summary(s: &RunSummary) {
             f(b.max),
             f(a.max)
         ),
-        None => println!("validation: off"),
+        None => println!("fixed validation set: off (accuracy is cross-validated)"),
     }
-    if let (Some(p), Some((_, a))) = (s.predicted_validation_rms, &s.validation) {
-        println!(
-            "validation distance RMS predicted from the scans used: {} mm (achieved {} mm)",
-            f(p),
-            f(a.rms)
-        );
-    }
+
     if s.written.is_empty() {
         println!("nothing changed: no output rewritten");
     } else {

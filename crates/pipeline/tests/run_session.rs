@@ -7,15 +7,6 @@ use std::time::Duration;
 
 use common::*;
 
-fn run_args<'a>(session: &'a Path, out: &'a Path) -> Vec<&'a str> {
-    vec![
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]
-}
-
 /// Joint angles of joints.csv (degrees in the simulated sessions), by scan.
 fn joints_deg(session: &Path) -> std::collections::BTreeMap<String, Vec<f64>> {
     let text = std::fs::read_to_string(session.join("joints.csv")).unwrap();
@@ -38,7 +29,7 @@ fn sample_session_matches_its_truth() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
     let stdout = run_ok(&run_args(&session, &out));
-    assert!(stdout.contains("validation distance RMS"), "{stdout}");
+    assert!(stdout.contains("cross-validated distance RMS"), "{stdout}");
 
     // every clean scan found, near its true centre; every defective one flagged
     let markers = markers(&out);
@@ -94,12 +85,20 @@ fn sample_session_matches_its_truth() {
         4 * robot.joints.len() + 3
     );
 
-    // validation error reduced at least 50× from nominal
-    let before = ident["validation"]["before"]["rms"].as_f64().unwrap();
-    let after = ident["validation"]["after"]["rms"].as_f64().unwrap();
+    // cross-validated error (scans left out of the fit) reduced at least 50× from nominal, and
+    // the noise model's prediction within 1.5× of it (issue 9)
+    let acc = &ident["accuracy"];
+    let before = acc["nominal_rms"].as_f64().unwrap();
+    let after = acc["calibrated_rms"].as_f64().unwrap();
+    let predicted = acc["predicted_rms"].as_f64().unwrap();
+    assert_eq!(acc["improved"], true);
     assert!(
         after * 50.0 <= before,
-        "validation RMS {before:.4} → {after:.4} mm: less than 50×"
+        "cross-validated RMS {before:.4} → {after:.4} mm: less than 50×"
+    );
+    assert!(
+        predicted / 1.5 <= after && after <= predicted * 1.5,
+        "achieved {after:.4} mm, predicted {predicted:.4} mm"
     );
     assert!(out.join("calibrated_robot.toml").is_file() && out.join("report.html").is_file());
     // the calibrated model reads back as a robot.toml
@@ -521,4 +520,50 @@ fn template_marker_sessions_run_end_to_end() {
             "scan {id}: template centre {err:.4} mm from the truth"
         );
     }
+}
+
+/// Issue 9 (a repeated pose aborted the run): joints rows with the same angles (rescans, an
+/// ISO 9283 repeatability series) are data: the run exits 0, reports RP for the group, and the
+/// repeats' pairs are not fitted.
+#[test]
+fn repeated_poses_are_data_not_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    // a planned set of configurations with the first one repeated three more times
+    let first = simulate(tmp.path(), 16, 21, &[]);
+    let text = std::fs::read_to_string(first.join("joints.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let row1 = lines[1].clone();
+    let angles = row1.split_once(',').unwrap().1.to_string();
+    for k in 0..3 {
+        lines.push(format!("r{k},{angles}"));
+    }
+    let joints = tmp.path().join("repeats.csv");
+    std::fs::write(&joints, lines.join("\n") + "\n").unwrap();
+    let session = tmp.path().join("with_repeats");
+    run_ok(&[
+        "simulate",
+        "--joints",
+        joints.to_str().unwrap(),
+        "--seed",
+        "22",
+        "--cap-points",
+        "1500",
+        "--out",
+        session.to_str().unwrap(),
+        "-q",
+    ]);
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&session, &out));
+    assert!(stdout.contains("calibrated:"), "{stdout}");
+    let ident = read_json(&out.join("identification.json"));
+    let groups = ident["repeatability"]["groups"].as_array().unwrap();
+    assert_eq!(groups.len(), 1, "{groups:?}");
+    let scans = groups[0]["scans"].as_array().unwrap();
+    assert_eq!(scans.len(), 4);
+    let rp = groups[0]["rp"].as_f64().unwrap();
+    assert!(rp > 0.0 && rp < 0.5, "RP {rp} mm");
+    assert_eq!(ident["accuracy"]["improved"], true);
+    // every pair of usable scans is in the table; the 6 repeat pairs carry no weight in the fit
+    let n_used = ident["scans"]["used"].as_u64().unwrap() as usize;
+    assert_eq!(ident["training"]["pairs"].as_u64().unwrap() as usize, n_used * (n_used - 1) / 2);
 }

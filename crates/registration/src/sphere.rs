@@ -770,6 +770,17 @@ fn robust_spread(res: &mut [f64]) -> (f64, f64) {
 /// Largest ratio of a sphere's residual RMS to the scan's surface noise floor.
 const MAX_NOISE_RATIO: f64 = 3.0;
 
+/// Two unit vectors completing the unit `a` to an orthonormal basis.
+fn across(a: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if a.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = a.cross(&helper).normalize();
+    (u, a.cross(&u))
+}
+
 /// Smallest ratio of the two spreads of the inliers' directions across the line of sight.
 const MIN_CAP_ROUNDNESS: f64 = 0.15;
 
@@ -993,7 +1004,7 @@ fn refine(
     }
     // the points must cover a cap, not a strip (a stem or an edge seen from a wrong centre):
     // the spread of their directions across the line of sight is not too elongated
-    let (e1, e2) = crate::synthetic::orthonormal_pair(&axis);
+    let (e1, e2) = across(&axis);
     let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for p in &inl {
         let u = (p - c).normalize();
@@ -1062,7 +1073,11 @@ fn refine(
         let noise_free = robust_spread(&mut e).1;
         // (the voxel centroids of the coarse check carry curvature and centre errors: a
         // looser bound there, it only spares the full check of obvious non-spheres)
-        let ratio = if coarse { 4.0 * MAX_NOISE_RATIO } else { MAX_NOISE_RATIO };
+        let ratio = if coarse {
+            4.0 * MAX_NOISE_RATIO
+        } else {
+            MAX_NOISE_RATIO
+        };
         if noise_free > ratio * floor {
             return Err(reject(
                 format!(
