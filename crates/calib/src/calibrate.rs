@@ -164,8 +164,8 @@ pub struct Calibration {
     /// the chosen Tikhonov τ (mm; `None`: none)
     pub tau: Option<f64>,
     pub candidates: Vec<Candidate>,
-    /// fold of each scan
-    pub fold_of: Vec<usize>,
+    /// fold of each scan (`None`: never left out, see [`fold_assignment`])
+    pub fold_of: Vec<Option<usize>>,
     pub held_out: Vec<HeldOutPair>,
     pub repeats: Vec<RepeatGroup>,
     pub combinations: Vec<Combination>,
@@ -177,6 +177,11 @@ pub struct Calibration {
 
 /// Scans whose joint values are the same pose: equal within 1e-9 rad after wrapping to (−π, π].
 pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
+    let thetas: Vec<Vec<f64>> = scans.iter().map(|s| s.theta.clone()).collect();
+    repeat_groups_of(&thetas)
+}
+
+fn repeat_groups_of(thetas: &[Vec<f64>]) -> Vec<Vec<usize>> {
     let wrap = |t: f64| {
         let w = t.rem_euclid(std::f64::consts::TAU);
         if w > std::f64::consts::PI {
@@ -191,8 +196,8 @@ pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
             .all(|(x, y)| (wrap(x - y)).abs() < 1e-9)
     };
     let mut groups: Vec<Vec<usize>> = Vec::new();
-    for (i, s) in scans.iter().enumerate() {
-        match groups.iter_mut().find(|g| same(&scans[g[0]].theta, &s.theta)) {
+    for (i, t) in thetas.iter().enumerate() {
+        match groups.iter_mut().find(|g| same(&thetas[g[0]], t)) {
             Some(g) => g.push(i),
             None => groups.push(vec![i]),
         }
@@ -361,37 +366,93 @@ fn ridge_of(tau: f64) -> f64 {
     }
 }
 
-/// The candidate chosen from the left-out squared errors `sq[t]` of each candidate `t`: the one
-/// with the least Tikhonov shrinkage whose cross-validated mean square is within one standard
-/// error (of its paired difference with the best) of the best. A flat curve (more shrinkage
-/// gains nothing the data can tell) keeps the model the data determine; shrinkage is taken when
-/// the left-out scans show it helps.
-fn choose(taus: &[f64], sq: &[Vec<f64>]) -> usize {
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let best = (0..taus.len())
-        .min_by(|&a, &b| mean(&sq[a]).total_cmp(&mean(&sq[b])))
-        .expect("at least one candidate");
-    let n = sq[best].len();
-    if n < 2 {
-        return best;
+/// Standard error (mean-square units) of the difference of two candidates' cross-validated mean
+/// squares, from their per-fold sums of squares (`n` left-out pairs in all): folds, not pairs,
+/// are the independent units (pairs of one fold share scans).
+fn paired_se(a: &[f64], b: &[f64], n: usize) -> f64 {
+    let f = a.len();
+    if f < 2 || n == 0 {
+        return 0.0;
     }
-    let within = |t: usize| {
-        let d: Vec<f64> = sq[t].iter().zip(&sq[best]).map(|(x, y)| x - y).collect();
-        let m = mean(&d);
-        let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
-        m <= (var / n as f64).sqrt()
-    };
-    (0..taus.len())
-        .filter(|&t| within(t))
-        .max_by(|&a, &b| taus[a].total_cmp(&taus[b]))
-        .unwrap_or(best)
+    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+    let m = d.iter().sum::<f64>() / f as f64;
+    let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f - 1) as f64;
+    (f as f64 * var).sqrt() / n as f64
 }
 
-/// The cross-validation fold of each of `n` scans (in their given order) for `folds` folds
-/// requested: `index mod k`, `k` = `folds` limited to 2..=n.
-pub fn fold_assignment(n: usize, folds: usize) -> Vec<usize> {
-    let k = folds.clamp(2, n.max(2)).min(n).max(1);
-    (0..n).map(|i| i % k).collect()
+/// How many standard errors a candidate must beat the nominal by to be used (one-sided ~98%
+/// under a normal approximation): a calibration replaces a robot's model only on clear evidence.
+pub const NOMINAL_MARGIN_SE: f64 = 2.0;
+
+/// The model choice from per-fold sums of squares of the left-out pairs: `fold_ss[t][f]` of
+/// candidate `t`, `nominal[f]` of the nominal, `n` pairs in all. A candidate is eligible when it
+/// beats the nominal by more than [`NOMINAL_MARGIN_SE`] standard errors ([`paired_se`]); among the eligible, the one
+/// with the least Tikhonov shrinkage within one standard error of the best is chosen (a flat
+/// curve keeps the model the data determine; shrinkage is taken when the left-out scans show it
+/// helps). Returns the chosen candidate and whether any was eligible; with none, the best
+/// candidate, not to be used.
+fn choose(taus: &[f64], fold_ss: &[Vec<f64>], nominal: &[f64], n: usize) -> (usize, bool) {
+    let total = |v: &[f64]| v.iter().sum::<f64>();
+    let nom = total(nominal);
+    let eligible: Vec<usize> = (0..taus.len())
+        .filter(|&t| {
+            (nom - total(&fold_ss[t])) / n.max(1) as f64
+                > NOMINAL_MARGIN_SE * paired_se(nominal, &fold_ss[t], n)
+        })
+        .collect();
+    let by_total = |a: &usize, b: &usize| total(&fold_ss[*a]).total_cmp(&total(&fold_ss[*b]));
+    let Some(best) = eligible.iter().copied().min_by(by_total) else {
+        let best = (0..taus.len()).min_by(by_total).expect("at least one candidate");
+        return (best, false);
+    };
+    let chosen = eligible
+        .iter()
+        .copied()
+        .filter(|&t| {
+            (total(&fold_ss[t]) - total(&fold_ss[best])) / n.max(1) as f64
+                <= paired_se(&fold_ss[t], &fold_ss[best], n)
+        })
+        .max_by(|&a, &b| taus[a].total_cmp(&taus[b]))
+        .unwrap_or(best);
+    (chosen, true)
+}
+
+/// The cross-validation fold of each scan (`None`: never left out). A scan that is in every
+/// fitted pair (the anchor of from-first pairs) is never left out, since no fit is possible
+/// without it; the scans of one repeated pose share a fold (a pose is never both fitted and
+/// scored); the rest go round-robin in their order. The fold count is `folds` limited to
+/// 2..=⌊units/2⌋, so that every fold has at least two scans and a pair to score.
+pub fn fold_assignment(
+    thetas: &[Vec<f64>],
+    folds: usize,
+    fit_pairs: &[(usize, usize)],
+) -> Vec<Option<usize>> {
+    let n = thetas.len();
+    let hub = (0..n).find(|&i| {
+        !fit_pairs.is_empty() && fit_pairs.iter().all(|&(a, b)| a == i || b == i)
+    });
+    // units: repeat groups, then single scans, in order of their first scan
+    let mut unit_of: Vec<Option<usize>> = vec![None; n];
+    let mut units = 0;
+    let groups = repeat_groups_of(thetas);
+    for i in 0..n {
+        if Some(i) == hub || unit_of[i].is_some() {
+            continue;
+        }
+        match groups.iter().find(|g| g.contains(&i)) {
+            Some(g) => {
+                for &j in g {
+                    if Some(j) != hub {
+                        unit_of[j] = Some(units);
+                    }
+                }
+            }
+            None => unit_of[i] = Some(units),
+        }
+        units += 1;
+    }
+    let k = folds.clamp(2, (units / 2).max(2));
+    unit_of.iter().map(|u| u.map(|u| u % k)).collect()
 }
 
 /// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
@@ -404,6 +465,27 @@ pub fn calibrate(
     opts: &CalibrateOptions,
 ) -> Result<Calibration, IdentifyError> {
     let n = scans.len();
+    for (index, s) in scans.iter().enumerate() {
+        let bad = if s.theta.len() != nominal.dof() {
+            return Err(IdentifyError::JointCount {
+                index,
+                which: "theta",
+                expected: nominal.dof(),
+                found: s.theta.len(),
+            });
+        } else if s.theta.iter().any(|x| !x.is_finite()) {
+            Some("theta")
+        } else if s.centre.iter().any(|x| !x.is_finite()) {
+            Some("centre")
+        } else if s.covariance.iter().any(|x| !x.is_finite()) {
+            Some("covariance")
+        } else {
+            None
+        };
+        if let Some(field) = bad {
+            return Err(IdentifyError::NotFinite { index, field });
+        }
+    }
     let dm = DistanceModel::new(nominal);
     let points: Vec<Vector3<f64>> = scans.iter().map(|s| dm.tool_point(&s.theta)).collect();
     let informative = |a: usize, b: usize| (points[a] - points[b]).norm() >= ZERO_DISTANCE;
@@ -413,7 +495,11 @@ pub fn calibrate(
         .filter(|&(a, b)| informative(a, b))
         .collect();
     if pairs.is_empty() {
-        return Err(IdentifyError::NoData);
+        return Err(if fit_pairs.is_empty() {
+            IdentifyError::NoData
+        } else {
+            IdentifyError::ZeroDistance { index: 0 }
+        });
     }
     let repeats: Vec<RepeatGroup> = repeat_groups(scans)
         .iter()
@@ -462,8 +548,9 @@ pub fn calibrate(
     let weights_s2 = s2;
 
     // ---- cross-validation, grouped by scan ----
-    let fold_of = fold_assignment(n, opts.folds);
-    let folds = fold_of.iter().max().map_or(0, |f| f + 1);
+    let thetas: Vec<Vec<f64>> = scans.iter().map(|s| s.theta.clone()).collect();
+    let fold_of = fold_assignment(&thetas, opts.folds, &pairs);
+    let folds = fold_of.iter().flatten().max().map_or(0, |f| f + 1);
     let taus: Vec<f64> = {
         let mut t = opts.tau_grid.clone();
         if t.is_empty() {
@@ -480,13 +567,14 @@ pub fn calibrate(
         robots: Vec<Option<Robot>>,
     }
     let run_fold = |f: usize| -> Fold {
-        let kept = |i: usize| fold_of[i] != f;
+        let kept = |i: usize| fold_of[i] != Some(f);
         let train: Vec<(usize, usize)> = pairs
             .iter()
             .copied()
             .filter(|&(a, b)| kept(a) && kept(b))
             .collect();
         let left: Vec<usize> = (0..n).filter(|&i| !kept(i)).collect();
+        // (a fold whose fit is impossible scores nothing, for the nominal as for the candidates)
         let mut test = Vec::new();
         for (x, &a) in left.iter().enumerate() {
             for &b in &left[x + 1..] {
@@ -540,21 +628,30 @@ pub fn calibrate(
     };
     // the folds are independent: in parallel, gathered in fold order (deterministic)
     let fold_results: Vec<Fold> = (0..folds).into_par_iter().map(run_fold).collect();
-    let mut sq: Vec<Vec<f64>> = vec![Vec::new(); taus.len()];
-    let mut sq_nominal: Vec<f64> = Vec::new();
     let mut fold_fits: Vec<Vec<Option<Robot>>> = Vec::with_capacity(folds);
     let mut fold_tests: Vec<Vec<(usize, usize)>> = Vec::with_capacity(folds);
+    // per candidate, per scored fold: the sum of squared left-out errors
+    let mut fold_ss: Vec<Vec<f64>> = vec![Vec::new(); taus.len()];
+    let mut fold_nominal: Vec<f64> = Vec::new();
+    let mut scored = 0usize;
+    let mut folds_scored = 0usize;
     for fr in fold_results {
-        sq_nominal.extend(fr.sq_nominal);
-        for (t, v) in fr.sq.into_iter().enumerate() {
-            sq[t].extend(v);
+        // a fold in which no candidate could be fitted is not scored at all
+        if fr.robots.iter().any(|r| r.is_some()) && !fr.test.is_empty() {
+            fold_nominal.push(fr.sq_nominal.iter().sum());
+            for (t, v) in fr.sq.iter().enumerate() {
+                fold_ss[t].push(v.iter().sum());
+            }
+            scored += fr.test.len();
+            folds_scored += 1;
+            fold_fits.push(fr.robots);
+        } else {
+            fold_fits.push(vec![None; taus.len()]);
         }
-        fold_fits.push(fr.robots);
         fold_tests.push(fr.test);
     }
-    let scored = sq_nominal.len();
     let rms = |s: f64| (s / scored.max(1) as f64).sqrt();
-    let ss: Vec<f64> = sq.iter().map(|v| v.iter().sum()).collect();
+    let ss: Vec<f64> = fold_ss.iter().map(|v| v.iter().sum()).collect();
     let candidates: Vec<Candidate> = taus
         .iter()
         .zip(&ss)
@@ -563,9 +660,8 @@ pub fn calibrate(
             cv_rms: rms(s),
         })
         .collect();
-    let best = choose(&taus, &sq);
-    let nominal_rms = rms(sq_nominal.iter().sum());
-    let improved = scored > 0 && rms(ss[best]) < nominal_rms;
+    let (best, improved) = choose(&taus, &fold_ss, &fold_nominal, scored);
+    let nominal_rms = rms(fold_nominal.iter().sum());
     let tau = taus[best];
     let ridge = ridge_of(tau);
 
@@ -611,12 +707,13 @@ pub fn calibrate(
         .collect();
 
     // ---- what the noise model predicts for the left-out pairs, fold by fold ----
+    let most_flexible = (0..taus.len()).find(|&t| !taus[t].is_finite());
     let predict_fold = |f: usize| -> Result<(f64, Vec<HeldOutPair>), IdentifyError> {
         let test = &fold_tests[f];
         let Some(robot) = &fold_fits[f][best] else {
             return Ok((0.0, Vec::new()));
         };
-        let kept = |i: usize| fold_of[i] != f;
+        let kept = |i: usize| fold_of[i] != Some(f);
         let train: Vec<(usize, usize)> = pairs
             .iter()
             .copied()
@@ -629,7 +726,25 @@ pub fn calibrate(
         o0.max_iterations = 0;
         let at = identify_from(nominal, robot, &train_data, &o0)?;
         let fsens = sensitivity(nominal, &at, scans, &train, &train_data, ridge);
-        let fcov = sandwich(&fsens, scans, s2);
+        // the fold's own positioning noise, from its most flexible fit's residuals (the left-out
+        // scans do not enter it; the weights keep the session's s², which only affects efficiency)
+        let s2f = match most_flexible.and_then(|t| fold_fits[f][t].as_ref()) {
+            Some(flex) => {
+                let mut o1 = opts.identify.clone();
+                o1.ridge = 0.0;
+                o1.max_iterations = 0;
+                let atf = identify_from(nominal, flex, &train_data, &o1)?;
+                let sf = sensitivity(nominal, &atf, scans, &train, &train_data, 0.0);
+                let (e, d) = estimate_s2(&sf, scans);
+                if d >= MIN_NOISE_DOF || prior_s2.is_none() {
+                    e.max(0.0)
+                } else {
+                    s2
+                }
+            }
+            None => s2,
+        };
+        let fcov = sandwich(&fsens, scans, s2f);
         let mut fdm = DistanceModel::new_in(robot, Some(&at.reference));
         let mut g = vec![0.0; p];
         let mut ss = 0.0;
@@ -638,7 +753,7 @@ pub fn calibrate(
             let d_pred = fdm.distance_and_row(&scans[a].theta, &scans[b].theta, &mut g);
             let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
             ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0)
-                + pair_variance(scans, a, b, s2);
+                + pair_variance(scans, a, b, s2f);
             let measured = (scans[b].centre - scans[a].centre).norm();
             let nominal_d = (points[b] - points[a]).norm();
             out.push(HeldOutPair {
@@ -665,7 +780,7 @@ pub fn calibrate(
         nominal_rms,
         calibrated_rms: rms(ss[best]),
         predicted_rms: rms(predicted_ss),
-        folds,
+        folds: folds_scored,
         pairs: scored,
         improved,
     };

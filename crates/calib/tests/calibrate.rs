@@ -229,7 +229,7 @@ fn combination_sigma_matches_monte_carlo_scatter() {
             .collect();
         let cal = calibrate(&nominal, &scans, &pairs, &opts).unwrap();
         let vs = fixed.get_or_insert_with(|| {
-            cal.combinations.iter().take(12).map(|c| c.vector.clone()).collect()
+            cal.combinations.iter().map(|c| c.vector.clone()).collect()
         });
         let x = calib::identify::deviation(&nominal, &cal.identification.robot);
         let scales = calib::model::column_scales(&nominal);
@@ -341,12 +341,15 @@ fn never_worse_than_the_nominal() {
             "seed {seed}: cv nominal {:.4} calibrated {:.4} improved {} τ {:?}",
             a.nominal_rms, a.calibrated_rms, a.improved, cal.tau
         );
-        if a.improved {
-            assert!(a.calibrated_rms < a.nominal_rms);
-        } else {
+        // the true robot is the nominal: any change is for the worse on fresh configurations
+        let result = held_out_rms(&cal.robot, &s);
+        let truth = held_out_rms(&nominal, &s);
+        eprintln!("  held-out against the true robot: result {result:.4} mm, nominal {truth:.4} mm");
+        if !a.improved {
             not_improved += 1;
             assert_eq!(cal.robot.to_toml_string(), nominal.to_toml_string());
         }
+        assert!(result <= truth * 1.1 + 1e-3, "seed {seed}: made the robot worse: {result} mm against {truth} mm");
     }
-    assert!(not_improved >= 3, "noise alone must not look like a calibration: {not_improved} of 6");
+    assert_eq!(not_improved, 6, "noise alone must not look like a calibration");
 }

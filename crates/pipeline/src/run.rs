@@ -276,20 +276,34 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         })
     };
 
-    // cross-validation folds of the scans the calibration sees, in their order
-    let cal_ids: Vec<&str> = usable
+    let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
+    let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
+    let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
+    // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
+    let cal_scans: Vec<&UsableScan> = usable
         .iter()
-        .map(|s| s.scan.as_str())
-        .filter(|s| !validation.contains(*s))
+        .filter(|s| !validation.contains(&s.scan))
         .collect();
-    let fold_of: BTreeMap<&str, i64> = cal_ids
+    let index_of: BTreeMap<&str, usize> = cal_scans
         .iter()
-        .zip(calib::calibrate::fold_assignment(
-            cal_ids.len(),
-            session.config.identification.folds,
-        ))
-        .map(|(s, f)| (*s, f as i64))
+        .enumerate()
+        .map(|(i, s)| (s.scan.as_str(), i))
         .collect();
+    let fit_pairs: Vec<(usize, usize)> = pairs
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| (index_of[p.scan_a.as_str()], index_of[p.scan_b.as_str()]))
+        .collect();
+    // cross-validation folds of the scans the calibration sees (calib's own assignment)
+    let fold_of: BTreeMap<&str, i64> = calib::calibrate::fold_assignment(
+        &cal_scans.iter().map(|s| s.theta.clone()).collect::<Vec<_>>(),
+        session.config.identification.folds,
+        &fit_pairs,
+    )
+    .into_iter()
+    .zip(&cal_scans)
+    .filter_map(|(f, s)| f.map(|f| (s.scan.as_str(), f as i64)))
+    .collect();
     // every output goes to staging first and replaces the old ones all at once (commit.rs)
     let mut commit = crate::commit::Commit::begin(&out_dir)?;
     let failed_markers = cache.dir.join("failed-run-markers.parquet");
@@ -298,9 +312,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
     commit.stage("markers.parquet", &markers_bytes)?;
 
-    let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
-    let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
-    let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
     let flagged: Vec<(String, String)> = rows
         .iter()
         .filter(|r| !r.ok())
@@ -342,21 +353,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         huber: session.config.identification.huber,
         ..IdentifyOptions::default()
     };
-    // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
-    let cal_scans: Vec<&UsableScan> = usable
-        .iter()
-        .filter(|s| !validation.contains(&s.scan))
-        .collect();
-    let index_of: BTreeMap<&str, usize> = cal_scans
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (s.scan.as_str(), i))
-        .collect();
-    let fit_pairs: Vec<(usize, usize)> = pairs
-        .iter()
-        .filter(|p| p.set == Set::Train)
-        .map(|p| (index_of[p.scan_a.as_str()], index_of[p.scan_b.as_str()]))
-        .collect();
     let cal_opts = calib::CalibrateOptions {
         identify: ident_opts.clone(),
         folds: session.config.identification.folds,
@@ -747,7 +743,7 @@ fn identify_stage(
         .fold_of
         .iter()
         .enumerate()
-        .map(|(i, &f)| (id_of(i), f))
+        .filter_map(|(i, f)| f.map(|f| (id_of(i), f)))
         .collect();
     let repeats: Vec<Value> = cal
         .repeats

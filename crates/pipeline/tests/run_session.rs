@@ -440,6 +440,17 @@ fn pairing_rules_and_explicit_pairs() {
         pairs.iter().all(|(a, _, s)| a == "0001" && s == "train"),
         "{pairs:?}"
     );
+    // the anchor is in every fitted pair, so it is never left out of a fold: every fold can be
+    // fitted and the cross-validated accuracy is the calibration's, not the nominal's
+    let ident = read_json(&out.join("identification.json"));
+    let acc = &ident["accuracy"];
+    assert_eq!(acc["improved"], true, "{acc}");
+    assert!(ident["folds"].get("0001").is_none(), "the anchor has no fold");
+    let (nominal, calibrated) = (acc["nominal_rms"].as_f64().unwrap(), acc["calibrated_rms"].as_f64().unwrap());
+    // (with the anchor left out in one fold of five, that fold would score as the nominal and
+    // calibrated_rms could not fall below √(1/5) = 0.45 of the nominal; 19 pairs for 17
+    // combinations leave the fits of 4-scans-short folds weak, hence no tighter bound)
+    assert!(calibrated < 0.2 * nominal, "from-first cross-validated {nominal} → {calibrated} mm");
 
     // explicit pairs: all pairs of the first ten scans, plus one naming a scan that does not exist
     let mut csv = String::from("scan_a,scan_b\n");

@@ -529,6 +529,14 @@ fn pairs_section(p: &mut Page, inp: &Inputs) -> Result<()> {
 fn screws_section(p: &mut Page, inp: &Inputs) {
     let id = &inp.identification;
     p.push("<section id=\"screws\">\n<h2>Joint screws</h2>\n");
+    if id.accuracy.as_ref().is_some_and(|a| !a.improved) {
+        p.push(
+            "<p class=\"caveat\"><b>Not applied.</b> No calibrated model beat the nominal on \
+             left-out scans: the identified screws below are the nominal ones, and the parameter \
+             corrections and combinations further down describe the best candidate fit, which was \
+             not used.</p>\n",
+        );
+    }
     p.push(
         "<p>Each joint's screw ξ = (v, w) at the home configuration: w is the unit axis direction, \
          v = −w × q for a point q on the axis (mm). The change is given as the axis tilt (angle between \
