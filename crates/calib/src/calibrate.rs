@@ -566,13 +566,17 @@ pub fn calibrate(
         sq: Vec<Vec<f64>>,
         robots: Vec<Option<Robot>>,
     }
-    let run_fold = |f: usize| -> Fold {
-        let kept = |i: usize| fold_of[i] != Some(f);
-        let train: Vec<(usize, usize)> = pairs
+    // the fitted pairs of fold f's fit: both scans kept
+    let fold_train = |f: usize| -> Vec<(usize, usize)> {
+        pairs
             .iter()
             .copied()
-            .filter(|&(a, b)| kept(a) && kept(b))
-            .collect();
+            .filter(|&(a, b)| fold_of[a] != Some(f) && fold_of[b] != Some(f))
+            .collect()
+    };
+    let run_fold = |f: usize| -> Fold {
+        let kept = |i: usize| fold_of[i] != Some(f);
+        let train = fold_train(f);
         let left: Vec<usize> = (0..n).filter(|&i| !kept(i)).collect();
         // (a fold whose fit is impossible scores nothing, for the nominal as for the candidates)
         let mut test = Vec::new();
@@ -713,12 +717,7 @@ pub fn calibrate(
         let Some(robot) = &fold_fits[f][best] else {
             return Ok((0.0, Vec::new()));
         };
-        let kept = |i: usize| fold_of[i] != Some(f);
-        let train: Vec<(usize, usize)> = pairs
-            .iter()
-            .copied()
-            .filter(|&(a, b)| kept(a) && kept(b))
-            .collect();
+        let train = fold_train(f);
         let train_data = measurements(scans, &train, weights_s2, floor);
         // a fit object at the fold's solution for the sensitivity (no iteration)
         let mut o0 = opts.identify.clone();
