@@ -102,6 +102,15 @@ pub struct NoiseModel {
     pub source: String,
     /// the prior given, mm per coordinate
     pub prior: Option<f64>,
+    /// repeatability per coordinate (mm) measured by the repeated poses alone, with their own
+    /// centre σ removed: `√(max(0, Σ|cⱼ − c̄|² − Σ(1 − 1/n)tr Σⱼ) / (3 Σ(n − 1)))`; `None`
+    /// without repeats. Much less than `positioning_sigma` means the residuals hold errors the
+    /// model does not describe, not joint noise
+    #[serde(default)]
+    pub repeat_sigma: Option<f64>,
+    /// degrees of freedom of `repeat_sigma`: `3 Σ(n − 1)`
+    #[serde(default)]
+    pub repeat_dof: f64,
 }
 
 /// One candidate of the model choice.
@@ -505,6 +514,18 @@ pub fn calibrate(
         .iter()
         .map(|g| repeatability(scans, g))
         .collect();
+    // repeatability from the repeated poses alone (a moment estimate, centre noise removed)
+    let (mut dev2, mut meas, mut repeat_dof) = (0.0, 0.0, 0.0);
+    for g in &repeat_groups(scans) {
+        let k = g.len() as f64;
+        let bary = g.iter().map(|&i| scans[i].centre).sum::<Vector3<f64>>() / k;
+        for &i in g {
+            dev2 += (scans[i].centre - bary).norm_squared();
+            meas += (1.0 - 1.0 / k) * scans[i].covariance.trace();
+        }
+        repeat_dof += 3.0 * (k - 1.0);
+    }
+    let repeat_s2 = (repeat_dof > 0.0).then(|| ((dev2 - meas) / repeat_dof).max(0.0));
     let measurement_sigma = (scans.iter().map(|s| s.covariance.trace() / 3.0).sum::<f64>()
         / n.max(1) as f64)
         .max(0.0)
@@ -802,6 +823,8 @@ pub fn calibrate(
             dof,
             source,
             prior: opts.positioning_prior,
+            repeat_sigma: repeat_s2.map(f64::sqrt),
+            repeat_dof,
         },
         tau: tau.is_finite().then_some(tau),
         candidates,

@@ -322,6 +322,13 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
     eprintln!("held-out RMS without repeats {a:.4}, with {b:.4}, between the two {diff:.4} mm; RP {:.4} mm", g.rp);
     assert!(diff < a.max(b), "{diff} vs {a}, {b}");
     assert!(with.pairs.len() < n * (n - 1) / 2, "repeat pairs are not fitted");
+    // the repeats' own repeatability: joint noise only (the simulated robot has no unmodelled
+    // error), so close to the residuals' positioning noise, from 3·(5 + 2) degrees of freedom
+    let r = with.noise.repeat_sigma.expect("repeats give a repeatability");
+    assert_eq!(with.noise.repeat_dof, 21.0);
+    eprintln!("repeatability from the repeats {r:.4} mm, positioning noise from the residuals {:.4} mm", with.noise.positioning_sigma);
+    assert!(r > 0.3 * with.noise.positioning_sigma && r < 3.0 * with.noise.positioning_sigma);
+    assert!(without.noise.repeat_sigma.is_none());
 }
 
 /// When the nominal is already right and the data are noise, the result is never worse than the

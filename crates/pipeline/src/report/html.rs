@@ -288,6 +288,20 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
             mm(n.positioning_sigma),
             mm(n.measurement_sigma)
         );
+        if let Some(r) = n.repeat_sigma {
+            let _ = write!(
+                p.html,
+                "<p>The repeated poses alone give {} mm per coordinate of repeatability ({} degrees \
+                 of freedom){}.</p>\n",
+                sig(r),
+                fixed(n.repeat_dof, 0),
+                if r < 0.5 * n.positioning_sigma {
+                    ": much less than the positioning noise of the residuals, which therefore holds errors the model does not describe"
+                } else {
+                    ""
+                }
+            );
+        }
     }
     if let Some(r) = &id.repeatability {
         if let Some(rp) = r.rp_max {
