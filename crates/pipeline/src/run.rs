@@ -126,7 +126,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             let bytes = std::fs::read(path)
                 .with_context(|| format!("{}: cannot read the template marker", path.display()))?;
             let template = markers::load_template(&bytes, session.length_unit, tp)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
             Some((template, bytes))
         }
         _ => None,

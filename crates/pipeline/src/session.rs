@@ -348,7 +348,7 @@ pub fn read_joints(
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
-    parse_joints(&bytes, robot, unit).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    parse_joints(&bytes, robot, unit).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
 }
 
 pub fn parse_joints(
@@ -381,9 +381,15 @@ pub fn parse_joints(
         );
     }
     let mut rows: BTreeMap<String, Vec<JointsRow>> = BTreeMap::new();
-    for (i, record) in reader.records().enumerate() {
+    for (i, record) in reader.byte_records().enumerate() {
         let line = i + 2;
         let record = record.with_context(|| format!("line {line}"))?;
+        // a field that is not UTF-8 (a stray byte from another encoding) makes only its row
+        // unusable: it reads as text that is not a number
+        let record: csv::StringRecord = record
+            .iter()
+            .map(|f| String::from_utf8_lossy(f).into_owned())
+            .collect();
         if record.iter().all(|f| f.is_empty()) {
             continue;
         }
@@ -493,6 +499,13 @@ mod tests {
         );
         let outside = rows["0003"][0].theta.as_ref().unwrap_err();
         assert!(outside.contains("outside the limits"), "{outside}");
+        // issue 12 (fuzz): a byte that is not UTF-8 in one row made the whole table unreadable
+        let mut bytes = format!("scan,{names}\n0001,1,2,3,4,5\n0002,1,").into_bytes();
+        bytes.extend_from_slice(b"2\xff,3,4,5\n");
+        let rows = parse_joints(&bytes, &robot, AngleUnit::Deg).unwrap();
+        assert!(rows["0001"][0].theta.is_ok());
+        let bad = rows["0002"][0].theta.as_ref().unwrap_err();
+        assert!(bad.contains("is not a number"), "{bad}");
         let wrong = parse_joints(b"scan,j1\n", &robot, AngleUnit::Deg)
             .unwrap_err()
             .to_string();
