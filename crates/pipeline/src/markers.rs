@@ -23,6 +23,8 @@ const MARKER_SOURCES: &[&str] = &[
     include_str!("../../registration/src/icp.rs"),
     include_str!("../../registration/src/kdtree.rs"),
     include_str!("../../registration/src/normals.rs"),
+    include_str!("../../registration/src/sphere_vote.rs"),
+    include_str!("../../registration/src/xyz.rs"),
     include_str!("../../units/src/lib.rs"),
 ];
 
@@ -42,6 +44,15 @@ pub struct MarkerRow {
     pub dropped_non_finite: Option<i64>,
     pub free_radius: Option<f64>,
     pub cap_half_angle_deg: Option<f64>,
+    /// scanner noise along the line of sight measured around the marker, mm
+    #[serde(default)]
+    pub noise: Option<f64>,
+    /// σ of the free radius, mm
+    #[serde(default)]
+    pub free_radius_sigma: Option<f64>,
+    /// the free radius disagrees with the stated one beyond its σ (and the floor)
+    #[serde(default)]
+    pub radius_flag: Option<bool>,
 }
 
 impl MarkerRow {
@@ -58,6 +69,9 @@ impl MarkerRow {
             dropped_non_finite: None,
             free_radius: None,
             cap_half_angle_deg: None,
+            noise: None,
+            free_radius_sigma: None,
+            radius_flag: None,
         }
     }
     pub fn ok(&self) -> bool {
@@ -98,14 +112,30 @@ pub fn settings_key_part(settings: &MarkerSettings) -> Vec<u8> {
 }
 
 /// Everything a marker row depends on: the scan id (it seeds the RANSAC and is in the row), the
-/// PLY bytes, the fit settings and the stage's code.
-fn job_key(scan: &str, fp: &Fingerprint, settings_part: &[u8]) -> String {
+/// PLY bytes, the fit settings, the `[marker]` search hints and the stage's code.
+fn job_key(scan: &str, fp: &Fingerprint, settings_part: &[u8], hints_part: &[u8]) -> String {
     KeyBuilder::for_stage("marker")
         .code(MARKER_SOURCES)
         .part("id", scan.as_bytes())
         .part("scan", fp.hash.as_bytes())
         .part("settings", settings_part)
+        .part("hints", hints_part)
         .finish()
+}
+
+/// The `[marker]` search hints, as they enter the cache key.
+fn hints_key_part(m: &crate::session::MarkerConfig) -> Vec<u8> {
+    serde_json::to_vec(&(m.crop_min, m.crop_max, m.range, m.min_support)).expect("hints serialize")
+}
+
+/// The `[marker]` hints of session.toml (scanner length unit) into the sphere options (mm).
+pub fn apply_hints(opts: &mut SphereOptions, m: &crate::session::MarkerConfig, to_mm: f64) {
+    if let (Some(lo), Some(hi)) = (m.crop_min, m.crop_max) {
+        let p = |v: [f64; 3]| Point3::new(v[0] * to_mm, v[1] * to_mm, v[2] * to_mm);
+        opts.crop = Some([p(lo), p(hi)]);
+    }
+    opts.range = m.range.map(|[a, b]| [a * to_mm, b * to_mm]);
+    opts.min_support = m.min_support;
 }
 
 /// Runs every job on `threads` workers. A worker recognises an unchanged file by size and
@@ -159,7 +189,12 @@ fn run_job(
             });
         }
     };
-    let key = job_key(&job.scan, &fingerprint, settings_part);
+    let key = job_key(
+        &job.scan,
+        &fingerprint,
+        settings_part,
+        &hints_key_part(&session.config.marker),
+    );
     if let Some(mut row) = cache.get::<MarkerRow>("markers", &key) {
         if row.scan == job.scan {
             // the same bytes under the same id, perhaps at another path (a renamed folder)
@@ -207,6 +242,11 @@ pub fn fit_scan(
                 SphereOptions::new(session.radius_mm.expect("sphere radius checked on load"));
             opts.scanner_origin = origin;
             opts.seed = seed_for(scan);
+            apply_hints(
+                &mut opts,
+                &session.config.marker,
+                session.length_unit.to_mm(),
+            );
             match registration::fit_sphere_marker(points, &opts) {
                 Ok(fit) => MarkerRow {
                     scan: scan.to_string(),
@@ -220,6 +260,9 @@ pub fn fit_scan(
                     dropped_non_finite: None,
                     free_radius: fit.free_radius,
                     cap_half_angle_deg: Some(fit.cap_half_angle_deg),
+                    noise: Some(fit.noise),
+                    free_radius_sigma: fit.free_radius_sigma,
+                    radius_flag: fit.free_radius.map(|_| fit.radius_mismatch),
                 },
                 Err(e) => flagged(format!("no marker: {e}")),
             }
@@ -245,6 +288,9 @@ pub fn fit_scan(
                     dropped_non_finite: None,
                     free_radius: None,
                     cap_half_angle_deg: None,
+                    noise: None,
+                    free_radius_sigma: None,
+                    radius_flag: None,
                 },
                 Err(e) => flagged(format!("no marker: {e}")),
             }
@@ -316,10 +362,11 @@ mod tests {
             mtime_ns: 0,
             hash: h.into(),
         };
-        let base = job_key("0001", &fp("a"), b"s");
-        assert_ne!(base, job_key("0002", &fp("a"), b"s"));
-        assert_ne!(base, job_key("0001", &fp("b"), b"s"));
-        assert_ne!(base, job_key("0001", &fp("a"), b"t"));
-        assert_eq!(base, job_key("0001", &fp("a"), b"s"));
+        let base = job_key("0001", &fp("a"), b"s", b"h");
+        assert_ne!(base, job_key("0002", &fp("a"), b"s", b"h"));
+        assert_ne!(base, job_key("0001", &fp("b"), b"s", b"h"));
+        assert_ne!(base, job_key("0001", &fp("a"), b"t", b"h"));
+        assert_ne!(base, job_key("0001", &fp("a"), b"s", b"i"));
+        assert_eq!(base, job_key("0001", &fp("a"), b"s", b"h"));
     }
 }

@@ -21,6 +21,19 @@ pub struct SessionConfig {
     pub measurement: MeasurementConfig,
     #[serde(default)]
     pub identification: IdentificationConfig,
+    /// `[urdf]`: which chain of a URDF `robot` is the arm and where its marker is
+    pub urdf: Option<UrdfConfig>,
+}
+
+/// `[urdf]` (SESSION_FORMAT.md, "A URDF robot").
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfConfig {
+    pub base_link: String,
+    pub tip_link: String,
+    /// marker centre in tip_link's frame, mm (default the origin)
+    #[serde(default)]
+    pub marker: [f64; 3],
 }
 
 /// `joint_unit`: the workspace's one angle-unit parser (the same names as robot.toml's `angle_unit`).
@@ -43,6 +56,63 @@ pub struct MarkerConfig {
     pub template: Option<String>,
     /// template marker: the template's point that is the tool point (template coordinates)
     pub tool_point: Option<[f64; 3]>,
+    /// sphere hints for hard scenes (all optional): search box corners, scanner frame and
+    /// length unit …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_min: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_max: Option<[f64; 3]>,
+    /// … distance window [near, far] from the scanner origin, scanner length unit …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<[f64; 2]>,
+    /// … fewest points on the marker
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_support: Option<usize>,
+}
+
+impl MarkerConfig {
+    /// Checks the hints: finite, min < max, both crop corners or none; `Err((key, message))`.
+    pub fn check_hints(&self) -> std::result::Result<(), (&'static str, String)> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        match (self.crop_min, self.crop_max) {
+            (None, None) => {}
+            (Some(_), None) => {
+                return Err(("marker.crop_max", "missing: crop_min is given".into()))
+            }
+            (None, Some(_)) => {
+                return Err(("marker.crop_min", "missing: crop_max is given".into()))
+            }
+            (Some(lo), Some(hi)) => {
+                if !finite(&lo) {
+                    return Err(("marker.crop_min", format!("{lo:?} is not finite")));
+                }
+                if !finite(&hi) {
+                    return Err(("marker.crop_max", format!("{hi:?} is not finite")));
+                }
+                if let Some(k) = (0..3).find(|&k| lo[k] >= hi[k]) {
+                    return Err((
+                        "marker.crop_max",
+                        format!(
+                            "{hi:?} is not above crop_min {lo:?} along {}",
+                            ["x", "y", "z"][k]
+                        ),
+                    ));
+                }
+            }
+        }
+        if let Some([near, far]) = self.range {
+            if !(near.is_finite() && far.is_finite() && near >= 0.0 && near < far) {
+                return Err((
+                    "marker.range",
+                    format!("[{near}, {far}] is not a window [near, far] with 0 ≤ near < far"),
+                ));
+            }
+        }
+        if self.min_support == Some(0) {
+            return Err(("marker.min_support", "0 is not a number of points".into()));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -148,6 +218,8 @@ pub struct Session {
     /// scanner optical centre in mm
     pub origin_mm: [f64; 3],
     pub template_path: Option<PathBuf>,
+    /// a URDF robot: its text and the chain read from it (for calibrated_robot.urdf)
+    pub urdf: Option<(String, calib::urdf::UrdfChain)>,
 }
 
 impl Session {
@@ -223,6 +295,10 @@ impl Session {
             }
             MarkerKind::Sphere => None,
         };
+        config
+            .marker
+            .check_hints()
+            .map_err(|(key, msg)| field(key, msg))?;
         let origin = config.scanner.origin.unwrap_or([0.0; 3]);
         check_point(&origin, scale).map_err(|m| field("scanner.origin", m))?;
         let origin_mm = origin.map(|v| v * scale);
@@ -282,8 +358,49 @@ impl Session {
                 session_path.display()
             )
         })?;
-        let robot = Robot::from_toml_str(&robot_toml)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+        let is_urdf = robot_path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+        let mut urdf = None;
+        let robot = match (&config.urdf, is_urdf) {
+            (Some(u), true) => {
+                if u.marker.iter().any(|v| !v.is_finite()) {
+                    return Err(field("urdf.marker", "not three finite numbers (mm)".into()));
+                }
+                let chain = calib::urdf::from_urdf_str(
+                    &robot_toml,
+                    &u.base_link,
+                    &u.tip_link,
+                    nalgebra::Vector3::from(u.marker),
+                )
+                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+                let robot = chain.robot.clone();
+                urdf = Some((robot_toml.clone(), chain));
+                robot
+            }
+            (None, true) => {
+                return Err(field(
+                    "urdf",
+                    format!(
+                        "`robot` names a URDF ({}): add a [urdf] table with base_link, tip_link and marker (mm, in tip_link's frame)",
+                        config.robot
+                    ),
+                ))
+            }
+            (Some(_), false) => {
+                return Err(field(
+                    "urdf",
+                    format!("a [urdf] table, but `robot` ({}) is not a .urdf file", config.robot),
+                ))
+            }
+            (None, false) => Robot::from_toml_str(&robot_toml)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
+        };
+        // the cache key of the robot: its file and how it was read
+        let robot_toml = match &config.urdf {
+            Some(u) => format!("{robot_toml}\n[urdf] {} {} {:?}", u.base_link, u.tip_link, u.marker),
+            None => robot_toml,
+        };
 
         let joints_path = dir.join(&config.joints);
         let joints = read_joints(&joints_path, &robot, config.joint_unit)?;
@@ -302,6 +419,7 @@ impl Session {
             length_unit,
             origin_mm,
             template_path,
+            urdf,
         })
     }
 
