@@ -56,7 +56,9 @@ const MASK: i64 = (1 << 21) - 1;
 /// Packs a cell index (each component within ±2²⁰) into a u64; None outside.
 #[inline]
 pub(crate) fn pack(i: i64, j: i64, k: i64) -> Option<u64> {
-    if i.abs() >= BIAS || j.abs() >= BIAS || k.abs() >= BIAS {
+    // a range test, not `abs()`: a huge coordinate saturates to i64::MIN, whose abs overflows
+    let inside = |v: i64| -BIAS < v && v < BIAS;
+    if !(inside(i) && inside(j) && inside(k)) {
         return None;
     }
     Some(
