@@ -126,7 +126,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             let bytes = std::fs::read(path)
                 .with_context(|| format!("{}: cannot read the template marker", path.display()))?;
             let template = markers::load_template(&bytes, session.length_unit, tp)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
             Some((template, bytes))
         }
         _ => None,
@@ -669,7 +669,7 @@ fn identify_stage(
         })
         .collect();
     let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
-        .map_err(|e| anyhow::anyhow!("identification: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("{}: identification: {e}", session.dir.display()))?;
     let result: &Identification = &cal.identification;
     let calibrated_toml = cal.robot.to_toml_string();
     let data: Vec<Measurement> = rows
