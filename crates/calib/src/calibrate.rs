@@ -566,7 +566,6 @@ pub fn calibrate(
             break;
         }
     }
-    let weights_s2 = s2;
 
     // ---- cross-validation, grouped by scan ----
     let thetas: Vec<Vec<f64>> = scans.iter().map(|s| s.theta.clone()).collect();
@@ -617,7 +616,7 @@ pub fn calibrate(
             .zip(&measured)
             .map(|(&(a, b), d)| (d - (points[b] - points[a]).norm()).powi(2))
             .collect();
-        let data = measurements(scans, &train, weights_s2, floor);
+        let data = measurements(scans, &train, s2, floor);
         let mut robots = vec![None; taus.len()];
         // a candidate that cannot be fitted in a fold scores as the nominal there
         let mut sq = vec![nominal_sq.clone(); taus.len()];
@@ -691,7 +690,7 @@ pub fn calibrate(
     let ridge = ridge_of(tau);
 
     // ---- the chosen model on every scan ----
-    let data = measurements(scans, &pairs, weights_s2, floor);
+    let data = measurements(scans, &pairs, s2, floor);
     let mut o = opts.identify.clone();
     o.ridge = ridge;
     let mut final_fit = identify_from(nominal, nominal, &data, &o)?;
@@ -739,7 +738,7 @@ pub fn calibrate(
             return Ok((0.0, Vec::new()));
         };
         let train = fold_train(f);
-        let train_data = measurements(scans, &train, weights_s2, floor);
+        let train_data = measurements(scans, &train, s2, floor);
         // a fit object at the fold's solution for the sensitivity (no iteration)
         let mut o0 = opts.identify.clone();
         o0.ridge = ridge;
