@@ -113,6 +113,7 @@ fn calibrate_session(bencher: divan::Bencher, n: usize) {
                 theta,
                 centre: truth.tool_point(&reached) + e,
                 covariance: nalgebra::Matrix3::identity() * 9e-6,
+                frame: 0,
             }
         })
         .collect();

@@ -38,6 +38,9 @@ pub struct ScanCentre {
     pub centre: Vector3<f64>,
     /// covariance of the centre measurement, mm² (zeros: unknown, the noise model estimates it)
     pub covariance: Matrix3<f64>,
+    /// the frame the centre is in (an instrument station, a fixture placement; 0 when there is
+    /// one): distances are formed, fitted and scored only between scans of one frame
+    pub frame: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -184,10 +187,24 @@ pub struct Calibration {
     pub pairs: Vec<(usize, usize)>,
 }
 
-/// Scans whose joint values are the same pose: equal within 1e-9 rad after wrapping to (−π, π].
+/// Scans of one frame whose joint values are the same pose: equal within 1e-9 rad after
+/// wrapping to (−π, π] (the spread of their centres is the robot's repeatability; centres in two
+/// frames are not comparable).
 pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
     let thetas: Vec<Vec<f64>> = scans.iter().map(|s| s.theta.clone()).collect();
-    repeat_groups_of(&thetas)
+    let mut out = Vec::new();
+    for g in repeat_groups_of(&thetas) {
+        let mut frames: Vec<usize> = g.iter().map(|&i| scans[i].frame).collect();
+        frames.sort_unstable();
+        frames.dedup();
+        for f in frames {
+            let sub: Vec<usize> = g.iter().copied().filter(|&i| scans[i].frame == f).collect();
+            if sub.len() > 1 {
+                out.push(sub);
+            }
+        }
+    }
+    out
 }
 
 fn repeat_groups_of(thetas: &[Vec<f64>]) -> Vec<Vec<usize>> {
@@ -427,31 +444,31 @@ fn choose(taus: &[f64], fold_ss: &[Vec<f64>], nominal: &[f64], n: usize) -> (usi
 }
 
 /// The cross-validation fold of each scan (`None`: never left out). A scan that is in every
-/// fitted pair (the anchor of from-first pairs) is never left out, since no fit is possible
-/// without it; the scans of one repeated pose share a fold (a pose is never both fitted and
-/// scored); the rest go round-robin in their order. The fold count is `folds` limited to
-/// 2..=⌊units/2⌋, so that every fold has at least two scans and a pair to score.
+/// fitted pair of its connected group of pairs (the anchor of from-first pairs, one per frame)
+/// is never left out, since no fit of that group is possible without it; the scans of one
+/// repeated pose share a fold (a pose is never both fitted and scored); the rest go round-robin
+/// in their order. The fold count is `folds` limited to 2..=⌊units/2⌋, so that every fold has at
+/// least two scans and a pair to score.
 pub fn fold_assignment(
     thetas: &[Vec<f64>],
     folds: usize,
     fit_pairs: &[(usize, usize)],
 ) -> Vec<Option<usize>> {
     let n = thetas.len();
-    let hub = (0..n).find(|&i| {
-        !fit_pairs.is_empty() && fit_pairs.iter().all(|&(a, b)| a == i || b == i)
-    });
+    let hubs = hubs(n, fit_pairs);
+    let is_hub = |i: usize| hubs.contains(&i);
     // units: repeat groups, then single scans, in order of their first scan
     let mut unit_of: Vec<Option<usize>> = vec![None; n];
     let mut units = 0;
     let groups = repeat_groups_of(thetas);
     for i in 0..n {
-        if Some(i) == hub || unit_of[i].is_some() {
+        if is_hub(i) || unit_of[i].is_some() {
             continue;
         }
         match groups.iter().find(|g| g.contains(&i)) {
             Some(g) => {
                 for &j in g {
-                    if Some(j) != hub {
+                    if !is_hub(j) {
                         unit_of[j] = Some(units);
                     }
                 }
@@ -462,6 +479,35 @@ pub fn fold_assignment(
     }
     let k = folds.clamp(2, (units / 2).max(2));
     unit_of.iter().map(|u| u.map(|u| u % k)).collect()
+}
+
+/// The hub of each connected component of the pair graph: its first scan that is in every pair
+/// of the component (removing it leaves the component with nothing to fit), if there is one.
+fn hubs(n: usize, pairs: &[(usize, usize)]) -> Vec<usize> {
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut parent: Vec<usize> = (0..n).collect();
+    for &(a, b) in pairs {
+        let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+        parent[ra] = rb;
+    }
+    let roots: Vec<usize> = (0..n).map(|i| root(&mut parent, i)).collect();
+    let mut out: Vec<usize> = Vec::new();
+    for i in 0..n {
+        let mut mine = pairs.iter().filter(|&&(a, _)| roots[a] == roots[i]).peekable();
+        if mine.peek().is_none() || out.iter().any(|&h| roots[h] == roots[i]) {
+            continue;
+        }
+        if mine.all(|&(a, b)| a == i || b == i) {
+            out.push(i);
+        }
+    }
+    out
 }
 
 /// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
@@ -494,6 +540,13 @@ pub fn calibrate(
         if let Some(field) = bad {
             return Err(IdentifyError::NotFinite { index, field });
         }
+    }
+    if let Some((index, &(a, b))) = fit_pairs
+        .iter()
+        .enumerate()
+        .find(|(_, &(a, b))| scans[a].frame != scans[b].frame)
+    {
+        return Err(IdentifyError::CrossFrame { index, a, b });
     }
     let dm = DistanceModel::new(nominal);
     let points: Vec<Vector3<f64>> = scans.iter().map(|s| dm.tool_point(&s.theta)).collect();
@@ -602,7 +655,7 @@ pub fn calibrate(
         let mut test = Vec::new();
         for (x, &a) in left.iter().enumerate() {
             for &b in &left[x + 1..] {
-                if informative(a, b) {
+                if scans[a].frame == scans[b].frame && informative(a, b) {
                     test.push((a, b));
                 }
             }

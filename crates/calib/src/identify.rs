@@ -130,6 +130,8 @@ pub enum IdentifyError {
     ZeroDistance { index: usize },
     #[error("the identification diverged (non-finite residuals)")]
     Diverged,
+    #[error("pair {index} joins scans {a} and {b} of different frames (instrument stations or fixture placements): their distance means nothing")]
+    CrossFrame { index: usize, a: usize, b: usize },
 }
 
 /// Distance between the marker centres at `a` and `b` (mm), exact FK (eq. 3).

@@ -61,6 +61,7 @@ fn session_of(
             theta,
             centre: c + noise,
             covariance: Matrix3::identity() * centre_sigma * centre_sigma,
+            frame: 0,
         });
     }
     let held_out = (0..40).map(|_| random_config(rng, nominal)).collect();
@@ -286,6 +287,7 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
                 theta,
                 centre: s.truth.tool_point(&reached) + noise,
                 covariance: s.scans[src].covariance,
+                frame: 0,
             });
         }
     }
@@ -359,4 +361,45 @@ fn never_worse_than_the_nominal() {
         assert!(result <= truth * 1.1 + 1e-3, "seed {seed}: made the robot worse: {result} mm against {truth} mm");
     }
     assert_eq!(not_improved, 6, "noise alone must not look like a calibration");
+}
+
+/// Issue 10, frames: scans in two instrument frames (a rigid motion apart) calibrate as the same
+/// scans in one frame do when pairs stay within a frame; cross-validation scores no pair across
+/// frames; each frame's from-first anchor is never left out; a pair across frames is refused.
+#[test]
+fn frames_keep_distances_and_folds_within_each_instrument_station() {
+    let nominal = presets::ur_like();
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let s = session(&nominal, 40, 0.0015, 0.003, &mut rng);
+    // the second half seen from another station: x' = R x + t
+    let r = nalgebra::Rotation3::from_euler_angles(0.4, -1.1, 2.0);
+    let t = Vector3::new(1500.0, -700.0, 300.0);
+    let two: Vec<ScanCentre> = s
+        .scans
+        .iter()
+        .enumerate()
+        .map(|(i, sc)| if i < 20 { sc.clone() } else { ScanCentre { centre: r * sc.centre + t, frame: 1, ..sc.clone() } })
+        .collect();
+    let within: Vec<(usize, usize)> = all_pairs(40).into_iter().filter(|&(a, b)| (a < 20) == (b < 20)).collect();
+    let opts = CalibrateOptions::default();
+    let one_cal = calibrate(&nominal, &s.scans, &within, &opts).unwrap();
+    let two_cal = calibrate(&nominal, &two, &within, &opts).unwrap();
+    // the same fitted distances: the same model
+    let (e1, e2) = (held_out_rms(&one_cal.robot, &s), held_out_rms(&two_cal.robot, &s));
+    assert!((e1 - e2).abs() <= 1e-6 * e1.max(1e-9) + 1e-9, "{e1} vs {e2}");
+    // left-out pairs are scored within a frame only; in one frame the pairs across the halves
+    // are real distances and are scored too
+    assert!(two_cal.held_out.iter().all(|p| two[p.a].frame == two[p.b].frame));
+    assert!(one_cal.held_out.iter().any(|p| (p.a < 20) != (p.b < 20)));
+    assert!(two_cal.accuracy.pairs < one_cal.accuracy.pairs);
+    assert!(two_cal.accuracy.improved && two_cal.accuracy.calibrated_rms < two_cal.accuracy.nominal_rms / 10.0);
+    // from-first in each frame: both anchors (0 and 20) are never left out
+    let ff: Vec<(usize, usize)> = (1..20).map(|j| (0, j)).chain((21..40).map(|j| (20, j))).collect();
+    let thetas: Vec<Vec<f64>> = two.iter().map(|sc| sc.theta.clone()).collect();
+    let folds = calib::calibrate::fold_assignment(&thetas, 5, &ff);
+    assert_eq!((folds[0], folds[20]), (None, None));
+    assert!(folds.iter().enumerate().all(|(i, f)| f.is_some() == (i != 0 && i != 20)));
+    // a pair across frames means nothing and is refused
+    let e = calibrate(&nominal, &two, &[(0, 1), (3, 25)], &opts).unwrap_err();
+    assert!(e.to_string().contains("pair 1 joins scans 3 and 25 of different frames"), "{e}");
 }

@@ -26,6 +26,8 @@ impl Set {
 #[derive(Debug, Clone)]
 pub struct UsableScan {
     pub scan: String,
+    /// instrument station or fixture placement: distances join only scans of one frame
+    pub frame: String,
     pub center: Vector3<f64>,
     pub covariance: Matrix3<f64>,
     pub theta: Vec<f64>,
@@ -35,6 +37,8 @@ pub struct UsableScan {
 pub struct DistanceRow {
     pub scan_a: String,
     pub scan_b: String,
+    /// the frame both centres are in
+    pub frame: String,
     pub theta_a: Vec<f64>,
     pub theta_b: Vec<f64>,
     pub measured: f64,
@@ -159,6 +163,8 @@ pub struct PairNotes {
     pub unusable: usize,
     /// explicit pairs joining a training scan to a validation scan
     pub crossing: usize,
+    /// explicit pairs joining two frames (instrument stations, fixture placements): no distance
+    pub cross_frame: usize,
 }
 
 /// Builds the distance rows of the usable scans (sorted by scan id): training pairs among the
@@ -184,6 +190,7 @@ pub fn build(
                 scans.iter().map(|s| (s.scan.as_str(), s)).collect();
             for (a, b) in named {
                 match (by_id.get(a.as_str()), by_id.get(b.as_str())) {
+                    (Some(sa), Some(sb)) if sa.frame != sb.frame => notes.cross_frame += 1,
                     (Some(sa), Some(sb)) if set_of(a) == set_of(b) => pairs.push((sa, sb)),
                     (Some(_), Some(_)) => notes.crossing += 1,
                     _ => notes.unusable += 1,
@@ -191,11 +198,22 @@ pub fn build(
             }
         }
         rule => {
-            for set in [Set::Train, Set::Validation] {
-                let members: Vec<&UsableScan> =
-                    scans.iter().filter(|s| set_of(&s.scan) == set).collect();
-                for (i, j) in index_pairs(members.len(), rule) {
-                    pairs.push((members[i], members[j]));
+            // the rule applies within each frame (in order of its first scan) and each set
+            let mut frames: Vec<&str> = Vec::new();
+            for s in scans {
+                if !frames.contains(&s.frame.as_str()) {
+                    frames.push(&s.frame);
+                }
+            }
+            for frame in frames {
+                for set in [Set::Train, Set::Validation] {
+                    let members: Vec<&UsableScan> = scans
+                        .iter()
+                        .filter(|s| s.frame == frame && set_of(&s.scan) == set)
+                        .collect();
+                    for (i, j) in index_pairs(members.len(), rule) {
+                        pairs.push((members[i], members[j]));
+                    }
                 }
             }
         }
@@ -220,6 +238,7 @@ pub fn build(
             DistanceRow {
                 scan_a: a.scan.clone(),
                 scan_b: b.scan.clone(),
+                frame: a.frame.clone(),
                 theta_a: a.theta.clone(),
                 theta_b: b.theta.clone(),
                 measured,

@@ -8,8 +8,10 @@ use clap::{Parser, Subcommand};
 mod align;
 mod analyze;
 mod cache;
+mod centres;
 mod commit;
 mod distances;
+mod import;
 mod markers;
 mod plan;
 mod report;
@@ -54,6 +56,9 @@ enum Command {
     },
     /// Write a realistic simulated session (and its truth, kept apart)
     Simulate(simulate::SimulateOptions),
+    /// Make a centres session from a motion-capture table (joint values, a tracked body on the
+    /// tip, optionally a reference body on the base)
+    ImportMocap(import::MocapArgs),
     /// Identifiability of a robot under each measurement method
     Analyze {
         /// robot.toml (or use --robot youbot)
@@ -242,6 +247,19 @@ fn dispatch(cli: Cli) -> Result<()> {
                     "wrote {} scans to {}",
                     truth.scans.len(),
                     opts.out.display()
+                );
+            }
+            Ok(())
+        }
+        Command::ImportMocap(args) => {
+            let done = import::import_mocap(&args)?;
+            if !cli.quiet {
+                println!(
+                    "wrote {} postures ({} incomplete, flagged by the run) in frame `{}` to {}",
+                    done.postures,
+                    done.incomplete,
+                    done.frame,
+                    args.out.display()
                 );
             }
             Ok(())

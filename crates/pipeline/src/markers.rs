@@ -53,7 +53,29 @@ pub struct MarkerRow {
     /// the free radius disagrees with the stated one beyond its σ (and the floor)
     #[serde(default)]
     pub radius_flag: Option<bool>,
+    /// where the centre comes from: `scan` (a PLY fitted here) or `centres` (centres.csv)
+    #[serde(default = "scan_source")]
+    pub source: String,
+    /// the instrument station or fixture placement the centre is in (set by the run: a scan's
+    /// frame is its folder, not its bytes)
+    #[serde(default)]
+    pub frame: String,
+    /// the robot.toml marker measured (`tool`: the `[tool]` point)
+    #[serde(default = "tool_marker")]
+    pub marker: String,
 }
+
+fn scan_source() -> String {
+    SOURCE_SCAN.into()
+}
+fn tool_marker() -> String {
+    crate::centres::TOOL_MARKER.into()
+}
+
+/// `source` of a centre fitted to a PLY scan.
+pub const SOURCE_SCAN: &str = "scan";
+/// `source` of a centre read from centres.csv.
+pub const SOURCE_CENTRES: &str = "centres";
 
 impl MarkerRow {
     pub fn flagged(scan: &str, file: Option<String>, status: String) -> MarkerRow {
@@ -72,6 +94,9 @@ impl MarkerRow {
             noise: None,
             free_radius_sigma: None,
             radius_flag: None,
+            source: scan_source(),
+            frame: String::new(),
+            marker: tool_marker(),
         }
     }
     pub fn ok(&self) -> bool {
@@ -263,6 +288,7 @@ pub fn fit_scan(
                     noise: Some(fit.noise),
                     free_radius_sigma: fit.free_radius_sigma,
                     radius_flag: fit.free_radius.map(|_| fit.radius_mismatch),
+                    ..MarkerRow::flagged(scan, None, String::new())
                 },
                 Err(e) => flagged(format!("no marker: {e}")),
             }
@@ -291,6 +317,7 @@ pub fn fit_scan(
                     noise: None,
                     free_radius_sigma: None,
                     radius_flag: None,
+                    ..MarkerRow::flagged(scan, None, String::new())
                 },
                 Err(e) => flagged(format!("no marker: {e}")),
             }

@@ -145,9 +145,19 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     };
     let settings_part = markers::settings_key_part(&settings);
 
-    let mut rows: BTreeMap<String, MarkerRow> = BTreeMap::new();
+    // rows keyed by (scan, marker, source); a scan's centre comes from its PLY, else from
+    // centres.csv, and every other row of it says why it is not used
+    // (the centres line keeps duplicate rows apart: every row of the input is reported)
+    let mut rows: BTreeMap<(String, String, String, usize), MarkerRow> = BTreeMap::new();
     let mut jobs = Vec::new();
     let mut theta_of: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let mut frame_of_scan: BTreeMap<String, String> = BTreeMap::new();
+    let centres_name = session.centres_file.clone().unwrap_or_else(|| "centres.csv".into());
+    let mut centres_of: BTreeMap<&str, Vec<&crate::centres::CentreRow>> = BTreeMap::new();
+    for c in &session.centres {
+        centres_of.entry(c.scan.as_str()).or_default().push(c);
+    }
+    let key_of = |r: &MarkerRow, line: usize| (r.scan.clone(), r.marker.clone(), r.source.clone(), line);
     for scan in session.scan_ids() {
         let files = session
             .scan_files
@@ -155,6 +165,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             .map(Vec::as_slice)
             .unwrap_or(&[]);
         let joint_rows = session.joints.get(&scan).map(Vec::as_slice).unwrap_or(&[]);
+        let centre_rows = centres_of.get(scan.as_str()).map(Vec::as_slice).unwrap_or(&[]);
         let rel = |p: &Path| {
             p.strip_prefix(&session.dir)
                 .unwrap_or(p)
@@ -162,6 +173,72 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
                 .replace('\\', "/")
         };
         let file = files.first().map(|p| rel(p));
+        let joints_problem = if joint_rows.len() > 1 {
+            let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
+            Some(format!(
+                "duplicate scan id in joints.csv (lines {})",
+                lines.join(", ")
+            ))
+        } else if joint_rows.is_empty() {
+            Some("no joints row: add a row for this scan to joints.csv".to_string())
+        } else {
+            match &joint_rows[0].theta {
+                Err(why) => Some(format!("bad joints row (line {}): {why}", joint_rows[0].line)),
+                Ok(_) => None,
+            }
+        };
+        // the centres.csv rows of this scan: used when it has no PLY
+        for c in centre_rows {
+            let mut r = MarkerRow::flagged(&scan, Some(centres_name.clone()), String::new());
+            r.source = markers::SOURCE_CENTRES.into();
+            r.frame = c.frame.clone();
+            r.marker = c.marker.clone();
+            let twins: Vec<String> = centre_rows
+                .iter()
+                .filter(|d| d.marker == c.marker)
+                .map(|d| d.line.to_string())
+                .collect();
+            r.status = if let Some(f) = &file {
+                format!("not used: {f} measures this scan (a scan with a PLY uses the PLY; {centres_name} line {})", c.line)
+            } else if let Some(why) = &joints_problem {
+                why.clone()
+            } else if twins.len() > 1 {
+                format!(
+                    "duplicate row: {centres_name} lines {} give scan {scan} marker {}",
+                    twins.join(", "),
+                    c.marker
+                )
+            } else if c.marker != crate::centres::TOOL_MARKER {
+                format!(
+                    "{centres_name} line {}, column marker: \"{}\" is not `tool` (the [tool] point); several markers per configuration are not identified yet",
+                    c.line, c.marker
+                )
+            } else {
+                match &c.value {
+                    Err(why) => why.clone(),
+                    Ok((p, sigma)) => {
+                        r.center = Some(*p);
+                        // no σ given: unknown, the noise model estimates it
+                        r.covariance =
+                            sigma.map(|s| [s * s, 0.0, 0.0, 0.0, s * s, 0.0, 0.0, 0.0, s * s]);
+                        "ok".into()
+                    }
+                }
+            };
+            if r.ok() {
+                if let Ok(theta) = &joint_rows[0].theta {
+                    theta_of.insert(scan.clone(), theta.clone());
+                }
+                frame_of_scan.insert(scan.clone(), c.frame.clone());
+            } else {
+                r.center = None;
+                r.covariance = None;
+            }
+            rows.insert(key_of(&r, c.line), r);
+        }
+        if files.is_empty() && !centre_rows.is_empty() {
+            continue;
+        }
         let flag = |status: String| MarkerRow::flagged(&scan, file.clone(), status);
         let row = if files.len() > 1 {
             Some(flag(format!(
@@ -169,37 +246,33 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
                 files.len(),
                 files.iter().map(|p| rel(p)).collect::<Vec<_>>().join(", ")
             )))
-        } else if joint_rows.len() > 1 {
-            let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
-            Some(flag(format!(
-                "duplicate scan id in joints.csv (lines {})",
-                lines.join(", ")
-            )))
-        } else if joint_rows.is_empty() {
-            Some(flag(
-                "no joints row: add a row for this scan to joints.csv".into(),
-            ))
+        } else if joint_rows.len() != 1 {
+            Some(flag(joints_problem.clone().expect("no or several joints rows")))
         } else if files.is_empty() {
             Some(flag(format!(
-                "no scan file: joints.csv line {} names it but {}/ has no {scan}.ply",
+                "no scan file: joints.csv line {} names it but {}/ has no {scan}.ply{}",
                 joint_rows[0].line,
-                rel(&session.scans_dir)
-            )))
-        } else {
-            match &joint_rows[0].theta {
-                Err(why) => Some(flag(format!(
-                    "bad joints row (line {}): {why}",
-                    joint_rows[0].line
-                ))),
-                Ok(theta) => {
-                    theta_of.insert(scan.clone(), theta.clone());
-                    None
+                rel(&session.scans_dir),
+                if session.centres_file.is_some() {
+                    format!(" and {centres_name} has no row for it")
+                } else {
+                    String::new()
                 }
-            }
+            )))
+        } else if let Some(why) = &joints_problem {
+            Some(flag(why.clone()))
+        } else {
+            let theta = joint_rows[0].theta.clone().expect("checked above");
+            theta_of.insert(scan.clone(), theta);
+            frame_of_scan.insert(scan.clone(), session.frame_of_file(&files[0]));
+            None
         };
         match row {
-            Some(r) => {
-                rows.insert(scan.clone(), r);
+            Some(mut r) => {
+                if let Some(f) = files.first() {
+                    r.frame = session.frame_of_file(f);
+                }
+                rows.insert(key_of(&r, 0), r);
             }
             None => jobs.push(ScanJob {
                 scan: scan.clone(),
@@ -232,13 +305,23 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         if opts.verbose {
             eprintln!("{}: {}", r.row.scan, r.row.status);
         }
-        rows.insert(r.row.scan.clone(), r.row);
+        let mut row = r.row;
+        row.frame = frame_of_scan.get(&row.scan).cloned().unwrap_or_default();
+        if !row.ok() {
+            frame_of_scan.remove(&row.scan);
+        }
+        rows.insert(key_of(&row, 0), row);
     }
     cache.manifest.files = files;
-    let rows: Vec<MarkerRow> = crate::scan_id::sorted(rows)
-        .into_iter()
-        .map(|(_, r)| r)
-        .collect();
+    // scan order (natural), the tool marker first, then the source (a PLY's row first)
+    let mut rows: Vec<MarkerRow> = rows.into_values().collect();
+    rows.sort_by(|a, b| {
+        let tool = |r: &MarkerRow| r.marker != crate::centres::TOOL_MARKER;
+        crate::scan_id::cmp(&a.scan, &b.scan)
+            .then_with(|| tool(a).cmp(&tool(b)))
+            .then_with(|| a.marker.cmp(&b.marker))
+            .then_with(|| (a.source != markers::SOURCE_SCAN).cmp(&(b.source != markers::SOURCE_SCAN)))
+    });
 
     // ---- stage 2: distances ----
     let mut usable: Vec<UsableScan> = rows
@@ -249,6 +332,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             let cov = r.covariance.unwrap_or([0.0; 9]);
             UsableScan {
                 scan: r.scan.clone(),
+                frame: r.frame.clone(),
                 center: Vector3::from(c),
                 covariance: Matrix3::from_row_slice(&cov),
                 theta: theta_of[&r.scan].clone(),
@@ -371,8 +455,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         key = key.part(
             "scan",
             format!(
-                "{}|{:?}|{:?}|{:?}",
+                "{}|{}|{:?}|{:?}|{:?}",
                 s.scan,
+                s.frame,
                 s.theta,
                 s.center.as_slice(),
                 s.covariance.as_slice()
@@ -441,7 +526,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     };
     ident_json["scans"] =
         json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
-    ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing});
+    ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing, "explicit_cross_frame": notes.cross_frame});
     if let Some(a) = &anchor {
         ident_json["pairing"]["anchor"] = json!(a);
         ident_json["pairing"]["validation_anchor"] =
@@ -660,12 +745,20 @@ fn identify_stage(
     opts: &calib::CalibrateOptions,
 ) -> Result<StoredIdentification> {
     let nominal = &session.robot;
+    // frames by order of first appearance
+    let mut frames: Vec<&str> = Vec::new();
+    for s in scans {
+        if !frames.contains(&s.frame.as_str()) {
+            frames.push(&s.frame);
+        }
+    }
     let centres: Vec<calib::ScanCentre> = scans
         .iter()
         .map(|s| calib::ScanCentre {
             theta: s.theta.clone(),
             centre: s.center,
             covariance: s.covariance,
+            frame: frames.iter().position(|f| *f == s.frame).expect("listed"),
         })
         .collect();
     let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)

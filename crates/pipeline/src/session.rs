@@ -13,10 +13,22 @@ use serde::{Deserialize, Serialize};
 pub struct SessionConfig {
     pub robot: String,
     pub joints: String,
+    /// PLY scans folder; `scans/<frame>/` subfolders are scanner stations (default `scans`; it
+    /// may be missing when `centres` is given)
+    #[serde(default = "default_scans")]
     pub scans: String,
     pub joint_unit: AngleUnit,
+    /// how scans find the marker (may be left out when every centre comes from `centres`)
+    #[serde(default)]
     pub marker: MarkerConfig,
+    #[serde(default)]
     pub scanner: ScannerConfig,
+    /// measured centres (SESSION_FORMAT.md, "Measured centres"): a CSV relative to the session
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centres: Option<String>,
+    /// length unit of centres.csv (default `mm`)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centres_unit: Option<String>,
     #[serde(default)]
     pub measurement: MeasurementConfig,
     #[serde(default)]
@@ -49,6 +61,7 @@ pub enum MarkerKind {
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MarkerConfig {
+    #[serde(default = "default_kind")]
     pub kind: MarkerKind,
     /// sphere radius, scanner length unit
     pub radius: Option<f64>,
@@ -68,6 +81,28 @@ pub struct MarkerConfig {
     /// … fewest points on the marker
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min_support: Option<usize>,
+}
+
+fn default_kind() -> MarkerKind {
+    MarkerKind::Sphere
+}
+fn default_scans() -> String {
+    "scans".into()
+}
+
+impl Default for MarkerConfig {
+    fn default() -> Self {
+        MarkerConfig {
+            kind: MarkerKind::Sphere,
+            radius: None,
+            template: None,
+            tool_point: None,
+            crop_min: None,
+            crop_max: None,
+            range: None,
+            min_support: None,
+        }
+    }
 }
 
 impl MarkerConfig {
@@ -118,8 +153,22 @@ impl MarkerConfig {
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScannerConfig {
+    #[serde(default = "default_length_unit")]
     pub length_unit: String,
     pub origin: Option<[f64; 3]>,
+}
+
+fn default_length_unit() -> String {
+    "mm".into()
+}
+
+impl Default for ScannerConfig {
+    fn default() -> Self {
+        ScannerConfig {
+            length_unit: default_length_unit(),
+            origin: None,
+        }
+    }
 }
 
 /// `[measurement]`: which pairs of scans make the distances, and how many scans are held out.
@@ -220,7 +269,14 @@ pub struct Session {
     pub template_path: Option<PathBuf>,
     /// a URDF robot: its text and the chain read from it (for calibrated_robot.urdf)
     pub urdf: Option<(String, calib::urdf::UrdfChain)>,
+    /// the rows of `centres` (empty without it)
+    pub centres: Vec<crate::centres::CentreRow>,
+    /// `centres` as written in session.toml, for messages
+    pub centres_file: Option<String>,
 }
+
+/// The frame of PLY files directly in the scans folder (one scanner station).
+pub const DEFAULT_SCAN_FRAME: &str = "scanner";
 
 impl Session {
     pub fn load(dir: &Path) -> Result<Session> {
@@ -254,9 +310,11 @@ impl Session {
                 )
             })?;
         let scale = length_unit.to_mm();
-        let radius_mm = match config.marker.kind {
-            MarkerKind::Sphere => {
-                let r = config.marker.radius.ok_or_else(|| {
+        let radius_mm = match (config.marker.kind, config.marker.radius) {
+            // a centres session without scans needs no sphere (checked below when it has PLYs)
+            (MarkerKind::Sphere, None) if config.centres.is_some() => None,
+            (MarkerKind::Sphere, r) => {
+                let r = r.ok_or_else(|| {
                     field(
                         "marker.radius",
                         "missing: the sphere radius in the scanner's length unit".into(),
@@ -274,7 +332,7 @@ impl Session {
                 }
                 Some(r * scale)
             }
-            MarkerKind::Template => None,
+            (MarkerKind::Template, _) => None,
         };
         let template_path = match config.marker.kind {
             MarkerKind::Template => {
@@ -406,7 +464,48 @@ impl Session {
         let joints = read_joints(&joints_path, &robot, config.joint_unit)?;
 
         let scans_dir = dir.join(&config.scans);
-        let scan_files = list_scans(&scans_dir)?;
+        // a centres session may have no scans folder at all
+        let scan_files = if config.centres.is_some() && !scans_dir.exists() {
+            BTreeMap::new()
+        } else {
+            list_scans(&scans_dir)?
+        };
+        if config.marker.kind == MarkerKind::Sphere && radius_mm.is_none() && !scan_files.is_empty() {
+            return Err(field(
+                "marker.radius",
+                format!(
+                    "missing: {} has PLY scans; give the sphere radius in the scanner's length unit",
+                    scans_dir.display()
+                ),
+            ));
+        }
+        let (centres, centres_file) = match &config.centres {
+            None => (Vec::new(), None),
+            Some(name) => {
+                let unit_name = config.centres_unit.as_deref().unwrap_or("mm");
+                let unit: units::LengthUnit = unit_name.parse().map_err(|_| {
+                    field(
+                        "centres_unit",
+                        format!("\"{unit_name}\" is not {}", units::LengthUnit::expected()),
+                    )
+                })?;
+                let path = dir.join(name);
+                let bytes = std::fs::read(&path).with_context(|| {
+                    format!(
+                        "{}: cannot read the measured centres named by `centres` in {}",
+                        path.display(),
+                        session_path.display()
+                    )
+                })?;
+                // statuses name the file as session.toml does; a fatal error also the folder
+                let rows = crate::centres::parse(&bytes, name, unit)
+                    .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?;
+                (rows, Some(name.replace('\\', "/")))
+            }
+        };
+        if config.centres.is_none() && config.centres_unit.is_some() {
+            return Err(field("centres_unit", "given without `centres`".into()));
+        }
         Ok(Session {
             dir: dir.to_path_buf(),
             config,
@@ -420,15 +519,30 @@ impl Session {
             origin_mm,
             template_path,
             urdf,
+            centres,
+            centres_file,
         })
     }
 
-    /// Every scan id the session names, from either the PLY files or joints.csv, sorted.
+    /// The frame of a scan file: the name of its `scans/<frame>/` subfolder, or
+    /// [`DEFAULT_SCAN_FRAME`] for a file directly in the scans folder.
+    pub fn frame_of_file(&self, path: &Path) -> String {
+        match path.parent() {
+            Some(parent) if parent != self.scans_dir => parent
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_else(|| DEFAULT_SCAN_FRAME.into()),
+            _ => DEFAULT_SCAN_FRAME.into(),
+        }
+    }
+
+    /// Every scan id the session names, from the PLY files, joints.csv or centres.csv, sorted.
     pub fn scan_ids(&self) -> Vec<String> {
         let mut ids: Vec<String> = self
             .joints
             .keys()
             .chain(self.scan_files.keys())
+            .chain(self.centres.iter().map(|c| &c.scan))
             .cloned()
             .collect();
         crate::scan_id::sort(&mut ids);
@@ -469,18 +583,24 @@ pub fn read_joints(
     parse_joints(&bytes, robot, unit).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
 }
 
+/// The reader of every CSV table a session has (joints.csv, centres.csv, imported tables): a
+/// header, fields trimmed, rows of any length (a short row is the row's problem, not the file's),
+/// and the UTF-8 byte-order mark spreadsheets often write skipped.
+pub fn csv_reader(bytes: &[u8]) -> csv::Reader<&[u8]> {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(bytes)
+}
+
 pub fn parse_joints(
     bytes: &[u8],
     robot: &Robot,
     unit: AngleUnit,
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
-    // spreadsheets often save CSV with a UTF-8 byte-order mark
-    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(bytes);
+    let mut reader = csv_reader(bytes);
     let header: Vec<String> = reader
         .headers()
         .context("header")?
@@ -564,15 +684,36 @@ fn parse_row(
     Ok(theta)
 }
 
-/// PLY files in the scans folder by stem (sorted; `.ply` in any letter case).
+/// PLY files in the scans folder and in its subfolders (one level: `scans/<frame>/`, scanner
+/// stations) by stem (sorted; `.ply` in any letter case). Ids are unique across the session: the
+/// same stem in two places is a duplicate.
 pub fn list_scans(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
-    let entries = std::fs::read_dir(dir)
-        .with_context(|| format!("{}: cannot read the scans folder", dir.display()))?;
     let mut scans: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
-    for entry in entries {
+    let mut paths = Vec::new();
+    for entry in std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot read the scans folder", dir.display()))?
+    {
         let path = entry
             .with_context(|| format!("{}: cannot list", dir.display()))?
             .path();
+        if path.is_dir() {
+            // a hidden folder (.git, an editor's) is not a station
+            if path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+                continue;
+            }
+            for sub in std::fs::read_dir(&path)
+                .with_context(|| format!("{}: cannot read the scanner station folder", path.display()))?
+            {
+                paths.push(
+                    sub.with_context(|| format!("{}: cannot list", path.display()))?
+                        .path(),
+                );
+            }
+        } else {
+            paths.push(path);
+        }
+    }
+    for path in paths {
         let is_ply = path
             .extension()
             .and_then(|e| e.to_str())

@@ -43,6 +43,18 @@ pub fn markers_frame(
             rows.iter().map(|r| r.status.as_str()).collect::<Vec<_>>(),
         ),
         Column::new(
+            "source".into(),
+            rows.iter().map(|r| r.source.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "frame".into(),
+            rows.iter().map(|r| r.frame.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "marker".into(),
+            rows.iter().map(|r| r.marker.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
             "set".into(),
             rows.iter()
                 .map(|r| if r.ok() { set_of(&r.scan) } else { None })
@@ -113,6 +125,10 @@ pub fn distances_frame(rows: &[DistanceRow]) -> Result<DataFrame> {
         Column::new(
             "scan_b".into(),
             rows.iter().map(|r| r.scan_b.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "frame".into(),
+            rows.iter().map(|r| r.frame.as_str()).collect::<Vec<_>>(),
         ),
         Column::new("measured".into(), f(|r| r.measured)),
         Column::new("nominal".into(), f(|r| r.nominal)),

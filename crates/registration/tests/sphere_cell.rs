@@ -22,8 +22,10 @@ struct Spec {
     cap_points: usize,
     support: f64,
     noise: f64,
-    /// a second sphere of the same radius with this many cap points
+    /// a second sphere (of the same radius unless `second_radius`) with this many cap points
     second: Option<usize>,
+    /// the second sphere's radius (a reference sphere fixed in the cell), default the marker's
+    second_radius: Option<f64>,
     /// no marker at all (its cap points are not rendered)
     hidden: bool,
 }
@@ -96,13 +98,14 @@ fn render(spec: &Spec, rng: &mut ChaCha8Rng) -> Scan {
     let mut occluders = vec![(center, r)];
     if let Some(n2) = spec.second {
         // beside the marker, at about the same range
+        let r2 = spec.second_radius.unwrap_or(r);
         let side = center.coords.cross(&Vector3::y()).normalize();
-        let c2 = center + side * (3.0 * r) + Vector3::y() * rng.random_range(-r..r);
+        let c2 = center + side * (2.0 * r + r2) + Vector3::y() * rng.random_range(-r..r);
         points.extend(render_marker_scene(
-            &cap_only(c2, r, n2, spec.noise, None),
+            &cap_only(c2, r2, n2, spec.noise, None),
             rng,
         ));
-        occluders.push((c2, r));
+        occluders.push((c2, r2));
     }
     // clutter at the cap's density: visible cap area 2πr²(1 − cos 75°), clutter area ≈ 8.5 h²
     let density =
@@ -186,6 +189,7 @@ fn two_percent_support_among_100k_points() {
         support: 0.02,
         noise: 0.02,
         second: None,
+        second_radius: None,
         hidden: false,
     };
     assert_ratio("2% of 100k", detection_and_accuracy(&spec, 8, 1));
@@ -199,6 +203,7 @@ fn half_a_percent_support_among_1m_points() {
         support: 0.005,
         noise: 0.02,
         second: None,
+        second_radius: None,
         hidden: false,
     };
     assert_ratio("0.5% of 1M", detection_and_accuracy(&spec, 2, 2));
@@ -212,6 +217,7 @@ fn two_mm_noise_on_a_50_mm_sphere() {
         support: 0.1,
         noise: 2.0,
         second: None,
+        second_radius: None,
         hidden: false,
     };
     assert_ratio("2 mm noise, r 50 mm", detection_and_accuracy(&spec, 10, 3));
@@ -226,6 +232,7 @@ fn small_and_large_spheres() {
             support: 0.05,
             noise,
             second: None,
+            second_radius: None,
             hidden: false,
         };
         assert_ratio(&format!("r {r} mm"), detection_and_accuracy(&spec, 4, seed));
@@ -240,6 +247,7 @@ fn a_weaker_second_sphere_of_the_same_radius_is_ranked_below() {
         support: 0.05,
         noise: 0.02,
         second: Some(900),
+        second_radius: None,
         hidden: false,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(6);
@@ -260,6 +268,34 @@ fn a_weaker_second_sphere_of_the_same_radius_is_ranked_below() {
     }
 }
 
+/// Issue 10: a reference sphere of another radius fixed in the cell, in view in every scan and
+/// seen better than the marker (twice its points), is never taken for the marker.
+#[test]
+fn a_sphere_of_another_radius_is_never_taken_for_the_marker() {
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    for (k, factor) in [0.5, 0.75, 1.3, 2.0, 3.0].iter().enumerate() {
+        for t in 0..4 {
+            let spec = Spec {
+                radius: 12.7,
+                cap_points: 2000,
+                support: 0.05,
+                noise: 0.02,
+                second: Some(4000),
+                second_radius: Some(12.7 * factor),
+                hidden: t == 3,
+            };
+            let scan = render(&spec, &mut rng);
+            match fit_sphere_marker(&scan.points, &opts(12.7)) {
+                Ok(fit) => {
+                    assert!(!spec.hidden, "×{factor}: a {:.1} mm sphere taken for the 12.7 mm marker at {:?}", 12.7 * factor, fit.center);
+                    assert!((fit.center - scan.center).norm() < 0.01, "×{factor} scan {t}: {:?} vs {:?}", fit.center, scan.center);
+                }
+                Err(e) => assert!(spec.hidden, "×{factor} scan {t} ({k}): marker not found: {e}"),
+            }
+        }
+    }
+}
+
 #[test]
 fn an_equal_second_sphere_is_a_tie_with_both_positions() {
     let spec = Spec {
@@ -268,6 +304,7 @@ fn an_equal_second_sphere_is_a_tie_with_both_positions() {
         support: 0.05,
         noise: 0.02,
         second: Some(3000),
+        second_radius: None,
         hidden: false,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -308,6 +345,7 @@ fn no_false_detection_without_a_marker() {
             support: 0.02,
             noise,
             second: None,
+            second_radius: None,
             hidden: true,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -333,6 +371,7 @@ fn hints_crop_and_range_and_min_support() {
         support: 0.02,
         noise: 0.02,
         second: None,
+        second_radius: None,
         hidden: false,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(12);
@@ -395,6 +434,7 @@ fn sweep() {
             support,
             noise,
             second: second.map(|f| (f * cap as f64).round() as usize),
+            second_radius: None,
             hidden: false,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(1000 + i as u64);
@@ -437,6 +477,7 @@ fn sweep() {
         let mut hidden = Spec {
             hidden: true,
             second: None,
+            second_radius: None,
             ..spec
         };
         hidden.cap_points = cap;
@@ -489,6 +530,7 @@ fn export_scenes() {
             support,
             noise,
             second: None,
+            second_radius: None,
             hidden: false,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(77);

@@ -896,11 +896,36 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         "<p>{} scans, {} used, {} flagged. A flagged scan is not used; its status says why.</p>\n",
         s.scans.total, s.scans.used, s.scans.flagged
     );
-    let cap =
-        p.table_caption("Marker fit per scan, flagged first. Centre in the scanner frame (mm).");
+    // frames (instrument stations, fixture placements): distances are formed within each
+    let mut frames: Vec<(&str, usize, usize)> = Vec::new();
+    for m in &inp.markers {
+        let f = m.frame.as_deref().unwrap_or("");
+        match frames.iter_mut().find(|(name, _, _)| *name == f) {
+            Some(e) => {
+                e.1 += 1;
+                e.2 += usize::from(m.is_ok());
+            }
+            None => frames.push((f, 1, usize::from(m.is_ok()))),
+        }
+    }
+    if frames.len() > 1 {
+        let list: Vec<String> = frames
+            .iter()
+            .map(|(f, n, ok)| format!("<span class=\"code\">{}</span> ({ok} of {n} used)", esc(f)))
+            .collect();
+        let _ = write!(
+            p.html,
+            "<p>{} frames (instrument stations or fixture placements); distances join only centres of one frame: {}.</p>\n",
+            frames.len(),
+            list.join(", ")
+        );
+    }
+    let cap = p.table_caption(
+        "Marker centre per scan or measured row, flagged first. Centre in its frame (mm); source: a PLY scan fitted here, or centres.csv.",
+    );
     let _ = write!(
         p.html,
-        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>scan</th><th>status</th><th>set</th><th class=\"num\">x</th>\
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>scan</th><th>status</th><th>source</th><th>frame</th><th>set</th><th class=\"num\">x</th>\
          <th class=\"num\">y</th><th class=\"num\">z</th><th class=\"num\">σ centre</th><th class=\"num\">fit RMS</th>\
          <th class=\"num\">inliers / points</th><th class=\"num\">cap half-angle °</th><th class=\"num\">free radius</th></tr></thead>\n<tbody>\n"
     );
@@ -914,12 +939,14 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         };
         let _ = write!(
             p.html,
-            "<tr{cls}><td class=\"code\">{scan}</td><td class=\"status\">{status}</td><td>{set}</td><td class=\"num\">{x}</td>\
+            "<tr{cls}><td class=\"code\">{scan}</td><td class=\"status\">{status}</td><td>{source}</td><td class=\"code\">{frame}</td><td>{set}</td><td class=\"num\">{x}</td>\
              <td class=\"num\">{y}</td><td class=\"num\">{z}</td><td class=\"num\">{sigma}</td><td class=\"num\">{rms}</td>\
              <td class=\"num\">{counts}</td><td class=\"num\">{cap}</td><td class=\"num\">{free}</td></tr>\n",
             cls = if m.is_ok() { "" } else { " class=\"flag\"" },
             scan = esc(&m.scan),
             status = esc(&m.status),
+            source = esc(m.source.as_deref().unwrap_or("scan")),
+            frame = esc(m.frame.as_deref().unwrap_or("—")),
             set = esc(m.set.as_deref().unwrap_or("—")),
             x = opt(c.map(|c| c[0]), mm),
             y = opt(c.map(|c| c[1]), mm),
@@ -931,7 +958,7 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         );
     }
     if inp.markers.is_empty() {
-        p.push("<tr><td colspan=\"11\" class=\"muted\">no scans</td></tr>\n");
+        p.push("<tr><td colspan=\"13\" class=\"muted\">no scans</td></tr>\n");
     }
     p.push("</tbody></table></div>\n</section>\n");
 }

@@ -28,6 +28,10 @@ pub struct Marker {
     pub dropped_non_finite: Option<i64>,
     pub free_radius: Option<f64>,
     pub cap_half_angle_deg: Option<f64>,
+    /// `scan` or `centres` (older tables: none)
+    pub source: Option<String>,
+    /// instrument station or fixture placement (older tables: none)
+    pub frame: Option<String>,
 }
 
 impl Marker {
@@ -367,6 +371,8 @@ pub fn read_markers(path: &Path) -> Result<Vec<Marker>> {
     let dropped = nulls(opt_i64(&df, "dropped_non_finite")?, n);
     let free_radius = nulls(opt_f64(&df, "free_radius")?, n);
     let cap = nulls(opt_f64(&df, "cap_half_angle_deg")?, n);
+    let source = nulls(opt_str(&df, "source")?, n);
+    let frame = nulls(opt_str(&df, "frame")?, n);
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let centre = match (x[i], y[i], z[i]) {
@@ -386,6 +392,8 @@ pub fn read_markers(path: &Path) -> Result<Vec<Marker>> {
             dropped_non_finite: dropped[i],
             free_radius: free_radius[i],
             cap_half_angle_deg: cap[i],
+            source: source[i].clone(),
+            frame: frame[i].clone(),
         });
     }
     Ok(out)

@@ -1,0 +1,251 @@
+//! `pipeline import-mocap`: a motion-capture table (one row per static posture: the joint values,
+//! a tracked body's position, optionally a reference body's pose) into a centres session
+//! (SESSION_FORMAT.md, "Measured centres"): session.toml, joints.csv, centres.csv and a copy of
+//! the robot model. The tracked body is on the robot's tip; the reference body, if any, is fixed
+//! to the robot's base, and the positions are written in it, so that a base that moves in the
+//! lab (a humanoid's waist) does not enter the distances.
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use crate::session::{AngleUnit, MAX_LENGTH_MM};
+
+#[derive(clap::Args, Debug)]
+pub struct MocapArgs {
+    /// the motion-capture table (CSV with a header)
+    pub table: PathBuf,
+    /// robot.toml, or a URDF (then --base-link, --tip-link and --marker say which chain)
+    #[arg(long)]
+    pub robot: PathBuf,
+    /// URDF: the link the robot's base frame is on
+    #[arg(long)]
+    pub base_link: Option<String>,
+    /// URDF: the link the tracked body is mounted on
+    #[arg(long)]
+    pub tip_link: Option<String>,
+    /// URDF: the tracked point in tip_link's frame, mm, as x,y,z (the nominal marker; the
+    /// identification estimates it)
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub marker: Option<Vec<f64>>,
+    /// the tracked body on the tip: columns BODY_x, BODY_y, BODY_z
+    #[arg(long)]
+    pub body: String,
+    /// a body fixed to the robot's base: columns REF_x, REF_y, REF_z and REF_qx, REF_qy, REF_qz,
+    /// REF_qw (its orientation, body to lab); positions are written in this body's frame
+    #[arg(long)]
+    pub reference: Option<String>,
+    /// length unit of the table's positions: mm, cm, m or in
+    #[arg(long, default_value = "m")]
+    pub length_unit: String,
+    /// unit of the table's joint values: deg or rad
+    #[arg(long, default_value = "rad")]
+    pub joint_unit: String,
+    /// the column that names each posture (default: its row number, from 1)
+    #[arg(long)]
+    pub id_column: Option<String>,
+    /// the session folder to write
+    #[arg(long)]
+    pub out: PathBuf,
+    /// replace the files of an existing session folder
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// What an import wrote.
+pub struct Imported {
+    pub postures: usize,
+    /// postures whose values are not all finite (written; the run flags them)
+    pub incomplete: usize,
+    pub frame: String,
+}
+
+pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
+    let length: units::LengthUnit = args
+        .length_unit
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--length-unit: {e}"))?;
+    let joint_unit: AngleUnit = args
+        .joint_unit
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
+    let robot_text = std::fs::read_to_string(&args.robot)
+        .with_context(|| format!("{}: cannot read the robot model", args.robot.display()))?;
+    let robot_name = args
+        .robot
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .context("--robot: not a file name")?;
+    let is_urdf = args
+        .robot
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+    let (joint_names, urdf_table) = if is_urdf {
+        let (Some(base), Some(tip)) = (&args.base_link, &args.tip_link) else {
+            bail!("--robot is a URDF: give --base-link and --tip-link (and --marker, mm in the tip link)");
+        };
+        let marker = args.marker.clone().unwrap_or_else(|| vec![0.0; 3]);
+        if marker.len() != 3 || marker.iter().any(|v| !v.is_finite()) {
+            bail!("--marker: {marker:?} is not three finite numbers (mm)");
+        }
+        let chain = calib::urdf::from_urdf_str(&robot_text, base, tip, Vector3::new(marker[0], marker[1], marker[2]))
+            .map_err(|e| anyhow::anyhow!("{}: {e}", args.robot.display()))?;
+        let table = format!(
+            "\n[urdf]\nbase_link = \"{}\"\ntip_link = \"{}\"\nmarker = [{}, {}, {}]\n",
+            toml_escape(base),
+            toml_escape(tip),
+            marker[0],
+            marker[1],
+            marker[2]
+        );
+        (chain.robot.joint_names(), Some(table))
+    } else {
+        if args.base_link.is_some() || args.tip_link.is_some() || args.marker.is_some() {
+            bail!("--base-link, --tip-link and --marker are for a URDF robot; a robot.toml has its [tool] point");
+        }
+        let robot = calib::Robot::from_toml_str(&robot_text)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", args.robot.display()))?;
+        (robot.joint_names(), None)
+    };
+
+    let bytes = std::fs::read(&args.table)
+        .with_context(|| format!("{}: cannot read the motion-capture table", args.table.display()))?;
+    let mut reader = crate::session::csv_reader(&bytes);
+    let file = args.table.display().to_string();
+    let header: Vec<String> = reader
+        .headers()
+        .with_context(|| format!("{file}: header"))?
+        .iter()
+        .map(String::from)
+        .collect();
+    let col = |name: &str, why: &str| -> Result<usize> {
+        header.iter().position(|h| h == name).with_context(|| {
+            format!("{file}: line 1: no column `{name}` ({why})")
+        })
+    };
+    let joint_cols: Vec<usize> = joint_names
+        .iter()
+        .map(|n| col(n, "a joint of the robot"))
+        .collect::<Result<_>>()?;
+    let axes = |body: &str, names: &[&str], why: &str| -> Result<Vec<usize>> {
+        names.iter().map(|a| col(&format!("{body}_{a}"), why)).collect()
+    };
+    let body_cols = axes(&args.body, &["x", "y", "z"], "--body position")?;
+    let reference_cols = match &args.reference {
+        Some(r) => Some(axes(r, &["x", "y", "z", "qx", "qy", "qz", "qw"], "--reference pose")?),
+        None => None,
+    };
+    let id_col = match &args.id_column {
+        Some(c) => Some(col(c, "--id-column")?),
+        None => None,
+    };
+    let frame = args.reference.clone().unwrap_or_else(|| "lab".into());
+
+    let mut joints_csv = format!("scan,{}\n", joint_names.join(","));
+    let mut centres_csv = String::from("scan,frame,x,y,z\n");
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let (mut postures, mut incomplete) = (0, 0);
+    for (i, record) in reader.records().enumerate() {
+        let line = i + 2;
+        let record = record.with_context(|| format!("{file}: line {line}"))?;
+        if record.iter().all(|f| f.is_empty()) {
+            continue;
+        }
+        let id = match id_col {
+            Some(c) => record.get(c).unwrap_or("").to_string(),
+            None => (postures + 1).to_string(),
+        };
+        if id.is_empty() || id.contains([',', '"', '\n']) {
+            bail!("{file}: line {line}: the id column gives \"{id}\": a posture needs a plain, non-empty name");
+        }
+        if let Some(first) = seen.insert(id.clone(), line) {
+            bail!("{file}: lines {first} and {line} have the same id \"{id}\"");
+        }
+        let num = |c: usize| -> Result<f64> {
+            let text = record.get(c).unwrap_or("");
+            // empty and NaN cells (tracking lost) are kept as NaN: the run flags the posture
+            if text.is_empty() {
+                return Ok(f64::NAN);
+            }
+            text.parse::<f64>()
+                .with_context(|| format!("{file}: line {line}, column {}: \"{text}\" is not a number", header[c]))
+        };
+        let theta: Vec<f64> = joint_cols.iter().map(|&c| num(c)).collect::<Result<_>>()?;
+        let to_mm = length.to_mm();
+        let p = Vector3::new(num(body_cols[0])?, num(body_cols[1])?, num(body_cols[2])?) * to_mm;
+        let p = match &reference_cols {
+            None => p,
+            Some(r) => {
+                let t = Vector3::new(num(r[0])?, num(r[1])?, num(r[2])?) * to_mm;
+                let q = Quaternion::new(num(r[6])?, num(r[3])?, num(r[4])?, num(r[5])?);
+                if q.norm() > 0.0 && q.coords.iter().all(|v| v.is_finite()) {
+                    // lab_from_reference = (R, t): p_in_reference = Rᵀ (p_in_lab − t)
+                    UnitQuaternion::from_quaternion(q).inverse() * (p - t)
+                } else {
+                    Vector3::repeat(f64::NAN)
+                }
+            }
+        };
+        if p.iter().any(|v| v.is_finite() && v.abs() > MAX_LENGTH_MM) {
+            bail!("{file}: line {line}: a position beyond {} m: is --length-unit {} right?", MAX_LENGTH_MM / 1000.0, args.length_unit);
+        }
+        if !(p.iter().all(|v| v.is_finite()) && theta.iter().all(|v| v.is_finite())) {
+            incomplete += 1;
+        }
+        let fmt = |v: f64| if v.is_finite() { format!("{v:.6}") } else { "NaN".into() };
+        let _ = writeln!(
+            joints_csv,
+            "{id},{}",
+            theta.iter().map(|&v| if v.is_finite() { format!("{v:.12}") } else { "NaN".into() }).collect::<Vec<_>>().join(",")
+        );
+        let _ = writeln!(centres_csv, "{id},{frame},{},{},{}", fmt(p.x), fmt(p.y), fmt(p.z));
+        postures += 1;
+    }
+    if postures == 0 {
+        bail!("{file}: no postures (only a header)");
+    }
+
+    let session_toml = format!(
+        "# written by `pipeline import-mocap` from {}\nrobot = \"{}\"\njoints = \"joints.csv\"\njoint_unit = \"{}\"\ncentres = \"centres.csv\"\ncentres_unit = \"mm\"\n{}",
+        toml_escape(&args.table.display().to_string()),
+        toml_escape(&robot_name),
+        joint_unit.name(),
+        urdf_table.unwrap_or_default()
+    );
+    write_session(
+        &args.out,
+        args.force,
+        &[
+            ("session.toml", session_toml.as_bytes()),
+            ("joints.csv", joints_csv.as_bytes()),
+            ("centres.csv", centres_csv.as_bytes()),
+            (robot_name.as_str(), robot_text.as_bytes()),
+        ],
+    )?;
+    Ok(Imported {
+        postures,
+        incomplete,
+        frame,
+    })
+}
+
+fn toml_escape(s: &str) -> String {
+    s.replace('\\', "\\\\").replace('"', "\\\"")
+}
+
+/// Writes the files of a new session folder; an existing session.toml is kept unless `force`.
+fn write_session(dir: &Path, force: bool, files: &[(&str, &[u8])]) -> Result<()> {
+    if dir.join("session.toml").exists() && !force {
+        bail!(
+            "{}: already a session folder (session.toml exists); pass --force to replace its files",
+            dir.display()
+        );
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    for (name, bytes) in files {
+        crate::cache::write_atomic(&dir.join(name), bytes)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,412 @@
+//! Issue 10: centres measured by other instruments (centres.csv), frames (instrument stations,
+//! fixture placements, scanner stations as `scans/<frame>/`), and the real TALOS motion-capture
+//! session built by `pipeline import-mocap` from ../shared at run time (skips, saying so, when
+//! the shared data are absent).
+
+mod common;
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use calib::synthetic::{perturbed, random_config};
+use calib::{presets, Robot};
+use common::{read_json, run_ok, shared_dir, str_column};
+use nalgebra::{Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Distance RMS (mm) of `model` against `truth` over pairs of fresh configurations: what a user
+/// gets from the calibrated model on poses it never saw.
+fn held_out_error(model: &Robot, truth: &Robot, seed: u64) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let configs: Vec<Vec<f64>> = (0..60).map(|_| random_config(&mut rng, truth)).collect();
+    let mut ss = 0.0;
+    let mut n = 0;
+    for a in 0..configs.len() {
+        for b in a + 1..configs.len() {
+            let d = |r: &Robot| (r.tool_point(&configs[b]) - r.tool_point(&configs[a])).norm();
+            ss += (d(model) - d(truth)).powi(2);
+            n += 1;
+        }
+    }
+    (ss / n as f64).sqrt()
+}
+
+fn calibrated(out: &Path) -> Robot {
+    Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap()
+}
+
+/// A random rigid motion: an instrument station's pose in the robot's frame.
+fn station(rng: &mut ChaCha8Rng) -> (Rotation3<f64>, Vector3<f64>) {
+    let axis = calib::synthetic::random_unit(rng);
+    let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), rng.random_range(0.2..3.0));
+    let t = Vector3::new(rng.random_range(-2000.0..2000.0), rng.random_range(-2000.0..2000.0), rng.random_range(500.0..1500.0));
+    (r, t)
+}
+
+/// A simulated instrument session: the true robot, commanded configurations (joint noise of
+/// 0.003° between commanded and reached), and the reached centres in the robot's frame.
+struct Sim {
+    truth: Robot,
+    theta: Vec<Vec<f64>>,
+    reached_centres: Vec<Vector3<f64>>,
+}
+
+fn sim(n: usize, seed: u64) -> Sim {
+    let nominal = presets::youbot();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let truth = perturbed(&mut rng, &nominal, 2e-3, 1.0);
+    let jn = Normal::new(0.0, 0.003f64.to_radians()).unwrap();
+    let mut theta = Vec::new();
+    let mut centres = Vec::new();
+    for _ in 0..n {
+        let t = random_config(&mut rng, &nominal);
+        let reached: Vec<f64> = t.iter().map(|x| x + jn.sample(&mut rng)).collect();
+        centres.push(truth.tool_point(&reached));
+        theta.push(t);
+    }
+    Sim { truth, theta, reached_centres: centres }
+}
+
+fn write_session(dir: &Path, robot: &Robot, joints: &str, centres: &str, extra: &str) {
+    std::fs::create_dir_all(dir).unwrap();
+    std::fs::write(dir.join("robot.toml"), robot.to_toml_string()).unwrap();
+    std::fs::write(dir.join("joints.csv"), joints).unwrap();
+    std::fs::write(dir.join("centres.csv"), centres).unwrap();
+    std::fs::write(
+        dir.join("session.toml"),
+        format!("robot = \"robot.toml\"\njoints = \"joints.csv\"\njoint_unit = \"rad\"\ncentres = \"centres.csv\"\ncentres_unit = \"m\"\n{extra}"),
+    )
+    .unwrap();
+}
+
+fn joints_csv(robot: &Robot, ids: &[String], theta: &[Vec<f64>]) -> String {
+    let mut s = format!("scan,{}\n", robot.joint_names().join(","));
+    for (id, t) in ids.iter().zip(theta) {
+        let _ = writeln!(s, "{id},{}", t.iter().map(|v| format!("{v:.15}")).collect::<Vec<_>>().join(","));
+    }
+    s
+}
+
+#[test]
+fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
+    let n = 40;
+    let s = sim(n, 7);
+    let nominal = presets::youbot();
+    let mut rng = ChaCha8Rng::seed_from_u64(70);
+    let cn = Normal::new(0.0, 0.02).unwrap();
+    let ids: Vec<String> = (1..=n).map(|i| format!("p{i}")).collect();
+    // the same measurements (instrument noise 0.02 mm) seen from one station, or the first half
+    // from station A and the second from station B
+    let noise: Vec<Vector3<f64>> = (0..n).map(|_| Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng))).collect();
+    let (ra, ta) = station(&mut rng);
+    let (rb, tb) = station(&mut rng);
+    let mut one = String::from("scan,x,y,z,sigma\n");
+    let mut two = String::from("scan,frame,marker,x,y,z,sigma\n");
+    for i in 0..n {
+        let c = s.reached_centres[i];
+        // instrument_from_robot: x_instrument = Rᵀ (x_robot − t), in metres
+        let at = |r: &Rotation3<f64>, t: &Vector3<f64>| (r.inverse() * (c - t) + noise[i]) / 1000.0;
+        let p = at(&ra, &ta);
+        let _ = writeln!(one, "{},{:.9},{:.9},{:.9},0.00002", ids[i], p.x, p.y, p.z);
+        let (frame, q) = if i < n / 2 { ("A", at(&ra, &ta)) } else { ("B", at(&rb, &tb)) };
+        let _ = writeln!(two, "{},{frame},,{:.9},{:.9},{:.9},0.00002", ids[i], q.x, q.y, q.z);
+    }
+    // rows a lab really has (lines 42–45): a typo, a row with no joints row, a second row of a
+    // scan already measured (line 6), a marker that is not the tool
+    two.push_str("p41,A,,0.1,abc,0.2,\nghost,A,,0.1,0.2,0.3,\np5,B,,0.1,0.2,0.3,\np6,A,smr2,0.1,0.2,0.3,\n");
+    let tmp = tempfile::tempdir().unwrap();
+    let mut joint_ids = ids.clone();
+    joint_ids.push("p41".into());
+    let mut joint_theta = s.theta.clone();
+    joint_theta.push(s.theta[0].iter().map(|v| v * 0.5).collect());
+    let joints = joints_csv(&nominal, &joint_ids, &joint_theta);
+    let (d1, d2) = (tmp.path().join("one"), tmp.path().join("two"));
+    // the one-station session has no row for p41: its joints row is flagged as unmeasured
+    write_session(&d1, &nominal, &joints, &one, "");
+    write_session(&d2, &nominal, &joints, &two, "");
+    let (o1, o2) = (tmp.path().join("o1"), tmp.path().join("o2"));
+    run_ok(&["run", d1.to_str().unwrap(), "--out", o1.to_str().unwrap(), "-q"]);
+    run_ok(&["run", d2.to_str().unwrap(), "--out", o2.to_str().unwrap(), "-q"]);
+
+    // the bad rows: each flagged with the file, the line and the column or the reason
+    let status = str_column(&o2.join("markers.parquet"), "status");
+    let scan = str_column(&o2.join("markers.parquet"), "scan");
+    let source = str_column(&o2.join("markers.parquet"), "source");
+    let frame = str_column(&o2.join("markers.parquet"), "frame");
+    let row = |id: &str| -> Vec<String> {
+        (0..scan.len()).filter(|&i| scan[i].as_deref() == Some(id)).map(|i| status[i].clone().unwrap()).collect()
+    };
+    assert_eq!(row("p41"), ["centres.csv line 42, column y: \"abc\" is not a number"]);
+    assert!(row("ghost")[0].starts_with("no joints row"), "{:?}", row("ghost"));
+    assert_eq!(row("p5"), ["duplicate row: centres.csv lines 6, 44 give scan p5 marker tool"; 2]);
+    let p6 = row("p6");
+    assert_eq!(p6[0], "ok");
+    assert!(p6[1].starts_with("centres.csv line 45, column marker: \"smr2\" is not `tool`"), "{p6:?}");
+    assert_eq!(row("p1"), ["ok"]);
+    assert!(source.iter().all(|s| s.as_deref() == Some("centres")));
+    let first = scan.iter().position(|s| s.as_deref() == Some("p1")).unwrap();
+    let last = scan.iter().position(|s| s.as_deref() == Some("p40")).unwrap();
+    assert_eq!((frame[first].as_deref(), frame[last].as_deref()), (Some("A"), Some("B")));
+    let ident2 = read_json(&o2.join("identification.json"));
+    assert_eq!(ident2["scans"]["used"].as_u64().unwrap() as usize, n - 1, "all but p5");
+    let one_status = str_column(&o1.join("markers.parquet"), "status");
+    assert!(
+        one_status.iter().any(|s| s.as_deref().unwrap().starts_with("no scan file: joints.csv line 42 names it but scans/ has no p41.ply and centres.csv has no row for it")),
+        "{one_status:?}"
+    );
+
+    let report = std::fs::read_to_string(o2.join("report.html")).unwrap();
+    assert!(report.contains("2 frames (instrument stations or fixture placements)"), "the report names the frames");
+    // distances never join the two stations
+    let fa = str_column(&o2.join("distances.parquet"), "frame");
+    let sa = str_column(&o2.join("distances.parquet"), "scan_a");
+    let sb = str_column(&o2.join("distances.parquet"), "scan_b");
+    let frame_of = |id: &str| frame[scan.iter().position(|s| s.as_deref() == Some(id)).unwrap()].clone();
+    for i in 0..fa.len() {
+        assert_eq!(frame_of(sa[i].as_deref().unwrap()), fa[i]);
+        assert_eq!(frame_of(sb[i].as_deref().unwrap()), fa[i]);
+    }
+
+    // accuracy on poses never seen: two stations as good as one, within noise, and both far
+    // better than the nominal
+    let e_nominal = held_out_error(&nominal, &s.truth, 1);
+    let e1 = held_out_error(&calibrated(&o1), &s.truth, 1);
+    let e2 = held_out_error(&calibrated(&o2), &s.truth, 1);
+    eprintln!("held-out distance RMS: nominal {e_nominal:.4} mm, one station {e1:.4} mm, two stations {e2:.4} mm");
+    assert!(e1 < e_nominal / 10.0 && e2 < e_nominal / 10.0, "{e_nominal} {e1} {e2}");
+    assert!(e2 < 1.5 * e1, "two stations {e2} mm vs one {e1} mm");
+    // the reference: calib on the exact reached centres, one frame (the instrument adds noise only)
+    let scans: Vec<calib::ScanCentre> = (0..n)
+        .map(|i| calib::ScanCentre {
+            theta: s.theta[i].clone(),
+            centre: s.reached_centres[i] + noise[i],
+            covariance: nalgebra::Matrix3::identity() * 4e-4,
+            frame: 0,
+        })
+        .collect();
+    let pairs: Vec<(usize, usize)> = (0..n).flat_map(|a| (a + 1..n).map(move |b| (a, b))).collect();
+    let reference = calib::calibrate(&nominal, &scans, &pairs, &calib::CalibrateOptions::default()).unwrap();
+    let e_ref = held_out_error(&reference.robot, &s.truth, 1);
+    eprintln!("reference (calib on the centres in the robot frame): {e_ref:.4} mm");
+    assert!(e1 <= 1.2 * e_ref, "one station through the pipeline {e1} vs reference {e_ref}");
+}
+
+/// Numerical inverse kinematics of the marker position (Levenberg–Marquardt, finite-difference
+/// Jacobian) from `start`; `None` when it does not converge within the joint limits.
+fn reach(robot: &Robot, target: &Vector3<f64>, start: &[f64]) -> Option<Vec<f64>> {
+    let mut q = start.to_vec();
+    let mut lambda = 1e-2;
+    for _ in 0..200 {
+        let e = target - robot.tool_point(&q);
+        if e.norm() < 1e-9 {
+            let ok = robot.joints.iter().zip(&q).all(|(j, v)| j.limits.is_none_or(|(lo, hi)| *v >= lo && *v <= hi));
+            return ok.then_some(q);
+        }
+        let n = q.len();
+        let mut jac = nalgebra::DMatrix::zeros(3, n);
+        for k in 0..n {
+            let mut qp = q.clone();
+            qp[k] += 1e-7;
+            let d = (robot.tool_point(&qp) - robot.tool_point(&q)) / 1e-7;
+            jac.set_column(k, &d);
+        }
+        let jt = jac.transpose();
+        let a = &jt * &jac + nalgebra::DMatrix::identity(n, n) * lambda;
+        let step = a.lu().solve(&(&jt * nalgebra::DVector::from_column_slice(e.as_slice())))?;
+        let trial: Vec<f64> = q.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
+        if (target - robot.tool_point(&trial)).norm() < e.norm() {
+            q = trial;
+            lambda = (lambda * 0.3).max(1e-9);
+        } else {
+            lambda *= 10.0;
+        }
+    }
+    None
+}
+
+#[test]
+fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument() {
+    // a plate with four sockets 80 mm apart, put down in three places (poses unknown); in each
+    // the robot presses its ball into every socket from three different arm postures
+    let nominal = presets::youbot();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let truth = perturbed(&mut rng, &nominal, 2e-3, 1.0);
+    let sockets = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(80.0, 0.0, 0.0), Vector3::new(0.0, 80.0, 0.0), Vector3::new(80.0, 80.0, 0.0)];
+    let jn = Normal::new(0.0, 0.003f64.to_radians()).unwrap();
+    let (mut ids, mut theta, mut reached_centres, mut frames) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut centres = String::from("scan,frame,x,y,z\n");
+    let mut placement = 0;
+    while placement < 3 {
+        let home = random_config(&mut rng, &nominal);
+        let origin = truth.tool_point(&home);
+        let (r, _) = station(&mut rng);
+        let mut rows = Vec::new();
+        'sockets: for (k, s) in sockets.iter().enumerate() {
+            let target = origin + r * s;
+            let mut found = 0;
+            for _ in 0..40 {
+                let start: Vec<f64> = home.iter().map(|v| v + rng.random_range(-0.4..0.4)).collect();
+                // the pose the robot reaches (commanded + joint noise) puts the ball in the socket
+                if let Some(q) = reach(&truth, &target, &start) {
+                    let commanded: Vec<f64> = q.iter().map(|v| v - jn.sample(&mut rng)).collect();
+                    rows.push((k, commanded, target));
+                    found += 1;
+                    if found == 3 {
+                        continue 'sockets;
+                    }
+                }
+            }
+            break;
+        }
+        if rows.len() < 12 {
+            continue; // this placement is not reachable three ways: put the plate elsewhere
+        }
+        for (k, commanded, target) in rows {
+            let id = format!("f{placement}s{k}_{}", ids.len());
+            let _ = writeln!(centres, "{id},plate{placement},{},{},{}", sockets[k].x / 1000.0, sockets[k].y / 1000.0, sockets[k].z / 1000.0);
+            ids.push(id);
+            theta.push(commanded);
+            reached_centres.push(target);
+            frames.push(placement);
+        }
+        placement += 1;
+    }
+    let n = ids.len();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("fixture");
+    write_session(&dir, &nominal, &joints_csv(&nominal, &ids, &theta), &centres, "");
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    eprintln!("{stdout}");
+    let ident = read_json(&out.join("identification.json"));
+    assert_eq!(ident["scans"]["used"].as_u64().unwrap() as usize, n);
+    // references: calib on the exact positions of the same poses, per placement (what the
+    // fixture gives, computed without the pipeline), and in one common frame (what a tracker
+    // seeing every pose would give: the information a fixture does not have)
+    let reference = |common: bool| {
+        let scans: Vec<calib::ScanCentre> = (0..n)
+            .map(|i| calib::ScanCentre {
+                theta: theta[i].clone(),
+                centre: reached_centres[i],
+                covariance: nalgebra::Matrix3::zeros(),
+                frame: if common { 0 } else { frames[i] },
+            })
+            .collect();
+        let pairs: Vec<(usize, usize)> = (0..n)
+            .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+            .filter(|&(a, b)| scans[a].frame == scans[b].frame)
+            .collect();
+        calib::calibrate(&nominal, &scans, &pairs, &calib::CalibrateOptions::default()).unwrap().robot
+    };
+    let e_nominal = held_out_error(&nominal, &truth, 2);
+    let e_fixture = held_out_error(&calibrated(&out), &truth, 2);
+    let e_ref = held_out_error(&reference(false), &truth, 2);
+    let e_common = held_out_error(&reference(true), &truth, 2);
+    eprintln!("fixture, {n} poses in 3 placements: held-out distance RMS nominal {e_nominal:.4} mm, fixture {e_fixture:.4} mm, reference per placement {e_ref:.4} mm, with a common frame {e_common:.4} mm");
+    assert_eq!(ident["accuracy"]["improved"], true);
+    assert!(e_fixture < e_nominal / 5.0, "{e_fixture} vs nominal {e_nominal}");
+    assert!(e_fixture <= 1.2 * e_ref, "{e_fixture} vs reference {e_ref}");
+}
+
+#[test]
+fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
+    let data = shared_dir().join("data/real/figaroh-talos-mocap");
+    let table = data.join("qualisys_2022-03-15-1354_left_static_postures.csv");
+    if !table.is_file() {
+        eprintln!("skipped: {} absent (a clone of the project alone; CI has it)", table.display());
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let session = tmp.path().join("talos");
+    // the documented command (README, docs/session-format.md)
+    let said = run_ok(&[
+        "import-mocap", table.to_str().unwrap(),
+        "--robot", data.join("talos_full_v2.urdf").to_str().unwrap(),
+        "--base-link", "base_link", "--tip-link", "arm_left_7_link", "--marker=-60,2,-71.6",
+        "--body", "endeffector", "--reference", "waist", "--id-column", "plateau",
+        "--out", session.to_str().unwrap(),
+    ]);
+    assert!(said.starts_with("wrote 56 postures (0 incomplete"), "{said}");
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&["run", session.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    eprintln!("{stdout}");
+    let ident = read_json(&out.join("identification.json"));
+    assert_eq!(ident["scans"]["used"], 56);
+    let acc = &ident["accuracy"];
+    let (nominal, calibrated_rms, predicted) = (
+        acc["nominal_rms"].as_f64().unwrap(),
+        acc["calibrated_rms"].as_f64().unwrap(),
+        acc["predicted_rms"].as_f64().unwrap(),
+    );
+    // SOURCE.md: the nominal's pair-distance RMS over all 1540 pairs is 8.20 mm; the
+    // cross-validated one is over the left-out pairs only
+    assert!((6.0..11.0).contains(&nominal), "{nominal}");
+    assert!(acc["improved"] == true && calibrated_rms < nominal, "{acc}");
+    assert!((1.0 / 1.5..=1.5).contains(&(predicted / calibrated_rms)), "{acc}");
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let mm = |x: f64| format!("{x:.3}");
+    assert!(
+        report.contains(&format!("Nominal {} mm, calibrated {} mm", mm(nominal), mm(calibrated_rms))),
+        "the report shows nominal vs calibrated cross-validated RMS"
+    );
+    assert!(str_column(&out.join("markers.parquet"), "frame").iter().all(|f| f.as_deref() == Some("waist")));
+    // and on a quarter of the postures held out of everything, the result is not worse
+    let toml = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    std::fs::write(session.join("session.toml"), format!("{toml}\n[measurement]\nvalidation = 0.25\n")).unwrap();
+    let out2 = tmp.path().join("out2");
+    run_ok(&["run", session.to_str().unwrap(), "--out", out2.to_str().unwrap(), "-q"]);
+    let v = &read_json(&out2.join("identification.json"))["validation"];
+    let (before, after) = (v["before"]["rms"].as_f64().unwrap(), v["after"]["rms"].as_f64().unwrap());
+    eprintln!("TALOS, 14 postures held out: {before:.3} → {after:.3} mm");
+    assert!(after < before, "{after} vs {before}");
+}
+
+#[test]
+fn scans_split_into_two_scanner_stations_give_the_accuracy_of_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let one = common::simulate(tmp.path(), 24, 5, &[]);
+    let truth_json = read_json(&tmp.path().join("truth.json"));
+    let truth = Robot::from_toml_str(truth_json["true_robot_toml"].as_str().unwrap()).unwrap();
+    // the same scans, the second half taken after the scanner was turned about its optical
+    // centre (so that it still looks at the marker): scans/A as they are, scans/B rotated
+    let two = tmp.path().join("two");
+    common::copy_dir(&one, &two);
+    std::fs::remove_dir_all(two.join("scans")).unwrap();
+    let turn = Rotation3::from_euler_angles(0.3, -0.5, 1.1);
+    let mut ids: Vec<String> = std::fs::read_dir(one.join("scans"))
+        .unwrap()
+        .map(|e| e.unwrap().path().file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    ids.sort();
+    for (k, id) in ids.iter().enumerate() {
+        let from = one.join(format!("scans/{id}.ply"));
+        let station = if k < ids.len() / 2 { "A" } else { "B" };
+        std::fs::create_dir_all(two.join("scans").join(station)).unwrap();
+        let to = two.join(format!("scans/{station}/{id}.ply"));
+        if station == "A" {
+            std::fs::copy(&from, &to).unwrap();
+        } else {
+            let read = registration::read_ply(&from, registration::LengthUnit::Millimetre).unwrap();
+            let points: Vec<_> = read.cloud.points.iter().map(|p| turn * p).collect();
+            let mut bytes = Vec::new();
+            registration::ply::write_ply_binary(&mut bytes, &points, None, registration::ply::PlyScalar::F64).unwrap();
+            std::fs::write(&to, bytes).unwrap();
+        }
+    }
+    let (o1, o2) = (tmp.path().join("o1"), tmp.path().join("o2"));
+    run_ok(&["run", one.to_str().unwrap(), "--out", o1.to_str().unwrap(), "-q"]);
+    run_ok(&["run", two.to_str().unwrap(), "--out", o2.to_str().unwrap(), "-q"]);
+    let frames = str_column(&o2.join("markers.parquet"), "frame");
+    assert_eq!(frames.iter().filter(|f| f.as_deref() == Some("A")).count(), 12);
+    assert_eq!(frames.iter().filter(|f| f.as_deref() == Some("B")).count(), 12);
+    let pair_frames = str_column(&o2.join("distances.parquet"), "frame");
+    assert_eq!(pair_frames.len(), 2 * 66, "all pairs within each station, none across");
+    let e_nominal = held_out_error(&presets::youbot(), &truth, 3);
+    let e1 = held_out_error(&calibrated(&o1), &truth, 3);
+    let e2 = held_out_error(&calibrated(&o2), &truth, 3);
+    eprintln!("scanner stations: held-out distance RMS nominal {e_nominal:.4} mm, one station {e1:.4} mm, two stations {e2:.4} mm");
+    assert!(e2 < 1.5 * e1, "two stations {e2} vs one {e1}");
+    assert!(e2 < e_nominal / 10.0);
+}
