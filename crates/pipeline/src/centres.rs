@@ -114,11 +114,13 @@ fn parse_value(
     let get = |name: &str| field(record, column, name);
     let number = |name: &str| -> std::result::Result<f64, String> {
         let text = get(name);
-        let v: f64 = text
-            .parse()
-            .map_err(|_| format!("{file} line {line}, column {name}: \"{text}\" is not a number"))?;
+        let v: f64 = text.parse().map_err(|_| {
+            format!("{file} line {line}, column {name}: \"{text}\" is not a number")
+        })?;
         if !v.is_finite() {
-            return Err(format!("{file} line {line}, column {name}: {text} is not finite"));
+            return Err(format!(
+                "{file} line {line}, column {name}: {text} is not finite"
+            ));
         }
         let mm = v * to_mm;
         if mm.abs() > crate::session::MAX_LENGTH_MM {
@@ -162,25 +164,58 @@ mod tests {
         assert!((s.unwrap() - 0.1).abs() < 1e-12);
         assert_eq!(r[0].frame, DEFAULT_CENTRES_FRAME);
         assert_eq!(r[0].marker, TOOL_MARKER);
-        assert_eq!(r[1].value, Err("centres.csv line 3, column y: \"abc\" is not a number".into()));
-        assert!(r[2].value.as_ref().unwrap_err().contains("line 4, column z"));
-        assert!(r[3].value.as_ref().unwrap_err().contains("line 5, column sigma"));
-        assert!(r[4].value.as_ref().unwrap_err().contains("line 6: 3 fields"));
+        assert_eq!(
+            r[1].value,
+            Err("centres.csv line 3, column y: \"abc\" is not a number".into())
+        );
+        assert!(r[2]
+            .value
+            .as_ref()
+            .unwrap_err()
+            .contains("line 4, column z"));
+        assert!(r[3]
+            .value
+            .as_ref()
+            .unwrap_err()
+            .contains("line 5, column sigma"));
+        assert!(r[4]
+            .value
+            .as_ref()
+            .unwrap_err()
+            .contains("line 6: 3 fields"));
     }
 
     #[test]
     fn frames_and_markers_are_read_and_a_unit_slip_is_caught() {
         let r = rows("marker,frame,scan,x,y,z\nsmr2,A,7,1,2,3\n,,8,1,2,3\n");
-        assert_eq!((r[0].marker.as_str(), r[0].frame.as_str(), r[0].scan.as_str()), ("smr2", "A", "7"));
-        assert_eq!((r[1].marker.as_str(), r[1].frame.as_str()), ("tool", "centres"));
+        assert_eq!(
+            (
+                r[0].marker.as_str(),
+                r[0].frame.as_str(),
+                r[0].scan.as_str()
+            ),
+            ("smr2", "A", "7")
+        );
+        assert_eq!(
+            (r[1].marker.as_str(), r[1].frame.as_str()),
+            ("tool", "centres")
+        );
         // 1e3 m is beyond any cell
         let far = parse(b"scan,x,y,z\n1,1e3,0,0\n", "c.csv", LengthUnit::Metre).unwrap();
-        assert!(far[0].value.as_ref().unwrap_err().contains("column x"), "{:?}", far[0].value);
+        assert!(
+            far[0].value.as_ref().unwrap_err().contains("column x"),
+            "{:?}",
+            far[0].value
+        );
     }
 
     #[test]
     fn a_bad_header_is_fatal_and_names_the_column() {
-        let e = |t: &str| parse(t.as_bytes(), "c.csv", LengthUnit::Millimetre).unwrap_err().to_string();
+        let e = |t: &str| {
+            parse(t.as_bytes(), "c.csv", LengthUnit::Millimetre)
+                .unwrap_err()
+                .to_string()
+        };
         assert!(e("scan,x,y\n1,2,3\n").contains("missing column `z`"));
         assert!(e("scan,x,y,z,w\n").contains("unknown column `w`"));
         assert!(e("scan,x,x,y,z\n").contains("`x` appears twice"));

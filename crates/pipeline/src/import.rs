@@ -90,8 +90,13 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         if marker.len() != 3 || marker.iter().any(|v| !v.is_finite()) {
             bail!("--marker: {marker:?} is not three finite numbers (mm)");
         }
-        let chain = calib::urdf::from_urdf_str(&robot_text, base, tip, Vector3::new(marker[0], marker[1], marker[2]))
-            .map_err(|e| anyhow::anyhow!("{}: {e}", args.robot.display()))?;
+        let chain = calib::urdf::from_urdf_str(
+            &robot_text,
+            base,
+            tip,
+            Vector3::new(marker[0], marker[1], marker[2]),
+        )
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.robot.display()))?;
         let table = format!(
             "\n[urdf]\nbase_link = \"{}\"\ntip_link = \"{}\"\nmarker = [{}, {}, {}]\n",
             toml_escape(base),
@@ -110,8 +115,12 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         (robot.joint_names(), None)
     };
 
-    let bytes = std::fs::read(&args.table)
-        .with_context(|| format!("{}: cannot read the motion-capture table", args.table.display()))?;
+    let bytes = std::fs::read(&args.table).with_context(|| {
+        format!(
+            "{}: cannot read the motion-capture table",
+            args.table.display()
+        )
+    })?;
     let mut reader = crate::session::csv_reader(&bytes);
     let file = args.table.display().to_string();
     let header: Vec<String> = reader
@@ -121,20 +130,28 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         .map(String::from)
         .collect();
     let col = |name: &str, why: &str| -> Result<usize> {
-        header.iter().position(|h| h == name).with_context(|| {
-            format!("{file}: line 1: no column `{name}` ({why})")
-        })
+        header
+            .iter()
+            .position(|h| h == name)
+            .with_context(|| format!("{file}: line 1: no column `{name}` ({why})"))
     };
     let joint_cols: Vec<usize> = joint_names
         .iter()
         .map(|n| col(n, "a joint of the robot"))
         .collect::<Result<_>>()?;
     let axes = |body: &str, names: &[&str], why: &str| -> Result<Vec<usize>> {
-        names.iter().map(|a| col(&format!("{body}_{a}"), why)).collect()
+        names
+            .iter()
+            .map(|a| col(&format!("{body}_{a}"), why))
+            .collect()
     };
     let body_cols = axes(&args.body, &["x", "y", "z"], "--body position")?;
     let reference_cols = match &args.reference {
-        Some(r) => Some(axes(r, &["x", "y", "z", "qx", "qy", "qz", "qw"], "--reference pose")?),
+        Some(r) => Some(axes(
+            r,
+            &["x", "y", "z", "qx", "qy", "qz", "qw"],
+            "--reference pose",
+        )?),
         None => None,
     };
     let id_col = match &args.id_column {
@@ -169,8 +186,12 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
             if text.is_empty() {
                 return Ok(f64::NAN);
             }
-            text.parse::<f64>()
-                .with_context(|| format!("{file}: line {line}, column {}: \"{text}\" is not a number", header[c]))
+            text.parse::<f64>().with_context(|| {
+                format!(
+                    "{file}: line {line}, column {}: \"{text}\" is not a number",
+                    header[c]
+                )
+            })
         };
         let theta: Vec<f64> = joint_cols.iter().map(|&c| num(c)).collect::<Result<_>>()?;
         let to_mm = length.to_mm();
@@ -189,18 +210,42 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
             }
         };
         if p.iter().any(|v| v.is_finite() && v.abs() > MAX_LENGTH_MM) {
-            bail!("{file}: line {line}: a position beyond {} m: is --length-unit {} right?", MAX_LENGTH_MM / 1000.0, args.length_unit);
+            bail!(
+                "{file}: line {line}: a position beyond {} m: is --length-unit {} right?",
+                MAX_LENGTH_MM / 1000.0,
+                args.length_unit
+            );
         }
         if !(p.iter().all(|v| v.is_finite()) && theta.iter().all(|v| v.is_finite())) {
             incomplete += 1;
         }
-        let fmt = |v: f64| if v.is_finite() { format!("{v:.6}") } else { "NaN".into() };
+        let fmt = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.6}")
+            } else {
+                "NaN".into()
+            }
+        };
         let _ = writeln!(
             joints_csv,
             "{id},{}",
-            theta.iter().map(|&v| if v.is_finite() { format!("{v:.12}") } else { "NaN".into() }).collect::<Vec<_>>().join(",")
+            theta
+                .iter()
+                .map(|&v| if v.is_finite() {
+                    format!("{v:.12}")
+                } else {
+                    "NaN".into()
+                })
+                .collect::<Vec<_>>()
+                .join(",")
         );
-        let _ = writeln!(centres_csv, "{id},{frame},{},{},{}", fmt(p.x), fmt(p.y), fmt(p.z));
+        let _ = writeln!(
+            centres_csv,
+            "{id},{frame},{},{},{}",
+            fmt(p.x),
+            fmt(p.y),
+            fmt(p.z)
+        );
         postures += 1;
     }
     if postures == 0 {

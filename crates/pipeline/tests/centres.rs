@@ -34,14 +34,22 @@ fn held_out_error(model: &Robot, truth: &Robot, seed: u64) -> f64 {
 }
 
 fn calibrated(out: &Path) -> Robot {
-    Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap()
+    Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap())
+        .unwrap()
 }
 
 /// A random rigid motion: an instrument station's pose in the robot's frame.
 fn station(rng: &mut ChaCha8Rng) -> (Rotation3<f64>, Vector3<f64>) {
     let axis = calib::synthetic::random_unit(rng);
-    let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), rng.random_range(0.2..3.0));
-    let t = Vector3::new(rng.random_range(-2000.0..2000.0), rng.random_range(-2000.0..2000.0), rng.random_range(500.0..1500.0));
+    let r = Rotation3::from_axis_angle(
+        &nalgebra::Unit::new_normalize(axis),
+        rng.random_range(0.2..3.0),
+    );
+    let t = Vector3::new(
+        rng.random_range(-2000.0..2000.0),
+        rng.random_range(-2000.0..2000.0),
+        rng.random_range(500.0..1500.0),
+    );
     (r, t)
 }
 
@@ -66,7 +74,11 @@ fn sim(n: usize, seed: u64) -> Sim {
         centres.push(truth.tool_point(&reached));
         theta.push(t);
     }
-    Sim { truth, theta, reached_centres: centres }
+    Sim {
+        truth,
+        theta,
+        reached_centres: centres,
+    }
 }
 
 fn write_session(dir: &Path, robot: &Robot, joints: &str, centres: &str, extra: &str) {
@@ -84,7 +96,14 @@ fn write_session(dir: &Path, robot: &Robot, joints: &str, centres: &str, extra: 
 fn joints_csv(robot: &Robot, ids: &[String], theta: &[Vec<f64>]) -> String {
     let mut s = format!("scan,{}\n", robot.joint_names().join(","));
     for (id, t) in ids.iter().zip(theta) {
-        let _ = writeln!(s, "{id},{}", t.iter().map(|v| format!("{v:.15}")).collect::<Vec<_>>().join(","));
+        let _ = writeln!(
+            s,
+            "{id},{}",
+            t.iter()
+                .map(|v| format!("{v:.15}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
     }
     s
 }
@@ -99,7 +118,15 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     let ids: Vec<String> = (1..=n).map(|i| format!("p{i}")).collect();
     // the same measurements (instrument noise 0.02 mm) seen from one station, or the first half
     // from station A and the second from station B
-    let noise: Vec<Vector3<f64>> = (0..n).map(|_| Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng))).collect();
+    let noise: Vec<Vector3<f64>> = (0..n)
+        .map(|_| {
+            Vector3::new(
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+            )
+        })
+        .collect();
     let (ra, ta) = station(&mut rng);
     let (rb, tb) = station(&mut rng);
     let mut one = String::from("scan,x,y,z,sigma\n");
@@ -110,12 +137,22 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
         let at = |r: &Rotation3<f64>, t: &Vector3<f64>| (r.inverse() * (c - t) + noise[i]) / 1000.0;
         let p = at(&ra, &ta);
         let _ = writeln!(one, "{},{:.9},{:.9},{:.9},0.00002", ids[i], p.x, p.y, p.z);
-        let (frame, q) = if i < n / 2 { ("A", at(&ra, &ta)) } else { ("B", at(&rb, &tb)) };
-        let _ = writeln!(two, "{},{frame},,{:.9},{:.9},{:.9},0.00002", ids[i], q.x, q.y, q.z);
+        let (frame, q) = if i < n / 2 {
+            ("A", at(&ra, &ta))
+        } else {
+            ("B", at(&rb, &tb))
+        };
+        let _ = writeln!(
+            two,
+            "{},{frame},,{:.9},{:.9},{:.9},0.00002",
+            ids[i], q.x, q.y, q.z
+        );
     }
     // rows a lab really has (lines 42–45): a typo, a row with no joints row, a second row of a
     // scan already measured (line 6), a marker that is not the tool
-    two.push_str("p41,A,,0.1,abc,0.2,\nghost,A,,0.1,0.2,0.3,\np5,B,,0.1,0.2,0.3,\np6,A,smr2,0.1,0.2,0.3,\n");
+    two.push_str(
+        "p41,A,,0.1,abc,0.2,\nghost,A,,0.1,0.2,0.3,\np5,B,,0.1,0.2,0.3,\np6,A,smr2,0.1,0.2,0.3,\n",
+    );
     let tmp = tempfile::tempdir().unwrap();
     let mut joint_ids = ids.clone();
     joint_ids.push("p41".into());
@@ -127,8 +164,20 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     write_session(&d1, &nominal, &joints, &one, "");
     write_session(&d2, &nominal, &joints, &two, "");
     let (o1, o2) = (tmp.path().join("o1"), tmp.path().join("o2"));
-    run_ok(&["run", d1.to_str().unwrap(), "--out", o1.to_str().unwrap(), "-q"]);
-    run_ok(&["run", d2.to_str().unwrap(), "--out", o2.to_str().unwrap(), "-q"]);
+    run_ok(&[
+        "run",
+        d1.to_str().unwrap(),
+        "--out",
+        o1.to_str().unwrap(),
+        "-q",
+    ]);
+    run_ok(&[
+        "run",
+        d2.to_str().unwrap(),
+        "--out",
+        o2.to_str().unwrap(),
+        "-q",
+    ]);
 
     // the bad rows: each flagged with the file, the line and the column or the reason
     let status = str_column(&o2.join("markers.parquet"), "status");
@@ -136,21 +185,50 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     let source = str_column(&o2.join("markers.parquet"), "source");
     let frame = str_column(&o2.join("markers.parquet"), "frame");
     let row = |id: &str| -> Vec<String> {
-        (0..scan.len()).filter(|&i| scan[i].as_deref() == Some(id)).map(|i| status[i].clone().unwrap()).collect()
+        (0..scan.len())
+            .filter(|&i| scan[i].as_deref() == Some(id))
+            .map(|i| status[i].clone().unwrap())
+            .collect()
     };
-    assert_eq!(row("p41"), ["centres.csv line 42, column y: \"abc\" is not a number"]);
-    assert!(row("ghost")[0].starts_with("no joints row"), "{:?}", row("ghost"));
-    assert_eq!(row("p5"), ["duplicate row: centres.csv lines 6, 44 give scan p5 marker tool"; 2]);
+    assert_eq!(
+        row("p41"),
+        ["centres.csv line 42, column y: \"abc\" is not a number"]
+    );
+    assert!(
+        row("ghost")[0].starts_with("no joints row"),
+        "{:?}",
+        row("ghost")
+    );
+    assert_eq!(
+        row("p5"),
+        ["duplicate row: centres.csv lines 6, 44 give scan p5 marker tool"; 2]
+    );
     let p6 = row("p6");
     assert_eq!(p6[0], "ok");
-    assert!(p6[1].starts_with("centres.csv line 45, column marker: \"smr2\" is not `tool`"), "{p6:?}");
+    assert!(
+        p6[1].starts_with("centres.csv line 45, column marker: \"smr2\" is not `tool`"),
+        "{p6:?}"
+    );
     assert_eq!(row("p1"), ["ok"]);
     assert!(source.iter().all(|s| s.as_deref() == Some("centres")));
-    let first = scan.iter().position(|s| s.as_deref() == Some("p1")).unwrap();
-    let last = scan.iter().position(|s| s.as_deref() == Some("p40")).unwrap();
-    assert_eq!((frame[first].as_deref(), frame[last].as_deref()), (Some("A"), Some("B")));
+    let first = scan
+        .iter()
+        .position(|s| s.as_deref() == Some("p1"))
+        .unwrap();
+    let last = scan
+        .iter()
+        .position(|s| s.as_deref() == Some("p40"))
+        .unwrap();
+    assert_eq!(
+        (frame[first].as_deref(), frame[last].as_deref()),
+        (Some("A"), Some("B"))
+    );
     let ident2 = read_json(&o2.join("identification.json"));
-    assert_eq!(ident2["scans"]["used"].as_u64().unwrap() as usize, n - 1, "all but p5");
+    assert_eq!(
+        ident2["scans"]["used"].as_u64().unwrap() as usize,
+        n - 1,
+        "all but p5"
+    );
     let one_status = str_column(&o1.join("markers.parquet"), "status");
     assert!(
         one_status.iter().any(|s| s.as_deref().unwrap().starts_with("no scan file: joints.csv line 42 names it but scans/ has no p41.ply and centres.csv has no row for it")),
@@ -158,12 +236,16 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     );
 
     let report = std::fs::read_to_string(o2.join("report.html")).unwrap();
-    assert!(report.contains("2 frames (instrument stations or fixture placements)"), "the report names the frames");
+    assert!(
+        report.contains("2 frames (instrument stations or fixture placements)"),
+        "the report names the frames"
+    );
     // distances never join the two stations
     let fa = str_column(&o2.join("distances.parquet"), "frame");
     let sa = str_column(&o2.join("distances.parquet"), "scan_a");
     let sb = str_column(&o2.join("distances.parquet"), "scan_b");
-    let frame_of = |id: &str| frame[scan.iter().position(|s| s.as_deref() == Some(id)).unwrap()].clone();
+    let frame_of =
+        |id: &str| frame[scan.iter().position(|s| s.as_deref() == Some(id)).unwrap()].clone();
     for i in 0..fa.len() {
         assert_eq!(frame_of(sa[i].as_deref().unwrap()), fa[i]);
         assert_eq!(frame_of(sb[i].as_deref().unwrap()), fa[i]);
@@ -175,7 +257,10 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     let e1 = held_out_error(&calibrated(&o1), &s.truth, 1);
     let e2 = held_out_error(&calibrated(&o2), &s.truth, 1);
     eprintln!("held-out distance RMS: nominal {e_nominal:.4} mm, one station {e1:.4} mm, two stations {e2:.4} mm");
-    assert!(e1 < e_nominal / 10.0 && e2 < e_nominal / 10.0, "{e_nominal} {e1} {e2}");
+    assert!(
+        e1 < e_nominal / 10.0 && e2 < e_nominal / 10.0,
+        "{e_nominal} {e1} {e2}"
+    );
     assert!(e2 < 1.5 * e1, "two stations {e2} mm vs one {e1} mm");
     // the reference: calib on the exact reached centres, one frame (the instrument adds noise only)
     let scans: Vec<calib::ScanCentre> = (0..n)
@@ -186,11 +271,22 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
             frame: 0,
         })
         .collect();
-    let pairs: Vec<(usize, usize)> = (0..n).flat_map(|a| (a + 1..n).map(move |b| (a, b))).collect();
-    let reference = calib::calibrate(&nominal, &scans, &pairs, &calib::CalibrateOptions::default()).unwrap();
+    let pairs: Vec<(usize, usize)> = (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .collect();
+    let reference = calib::calibrate(
+        &nominal,
+        &scans,
+        &pairs,
+        &calib::CalibrateOptions::default(),
+    )
+    .unwrap();
     let e_ref = held_out_error(&reference.robot, &s.truth, 1);
     eprintln!("reference (calib on the centres in the robot frame): {e_ref:.4} mm");
-    assert!(e1 <= 1.2 * e_ref, "one station through the pipeline {e1} vs reference {e_ref}");
+    assert!(
+        e1 <= 1.2 * e_ref,
+        "one station through the pipeline {e1} vs reference {e_ref}"
+    );
 }
 
 /// Numerical inverse kinematics of the marker position (Levenberg–Marquardt, finite-difference
@@ -201,7 +297,11 @@ fn reach(robot: &Robot, target: &Vector3<f64>, start: &[f64]) -> Option<Vec<f64>
     for _ in 0..200 {
         let e = target - robot.tool_point(&q);
         if e.norm() < 1e-9 {
-            let ok = robot.joints.iter().zip(&q).all(|(j, v)| j.limits.is_none_or(|(lo, hi)| *v >= lo && *v <= hi));
+            let ok = robot
+                .joints
+                .iter()
+                .zip(&q)
+                .all(|(j, v)| j.limits.is_none_or(|(lo, hi)| *v >= lo && *v <= hi));
             return ok.then_some(q);
         }
         let n = q.len();
@@ -214,7 +314,9 @@ fn reach(robot: &Robot, target: &Vector3<f64>, start: &[f64]) -> Option<Vec<f64>
         }
         let jt = jac.transpose();
         let a = &jt * &jac + nalgebra::DMatrix::identity(n, n) * lambda;
-        let step = a.lu().solve(&(&jt * nalgebra::DVector::from_column_slice(e.as_slice())))?;
+        let step = a
+            .lu()
+            .solve(&(&jt * nalgebra::DVector::from_column_slice(e.as_slice())))?;
         let trial: Vec<f64> = q.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
         if (target - robot.tool_point(&trial)).norm() < e.norm() {
             q = trial;
@@ -233,9 +335,15 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
     let nominal = presets::youbot();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let truth = perturbed(&mut rng, &nominal, 2e-3, 1.0);
-    let sockets = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(80.0, 0.0, 0.0), Vector3::new(0.0, 80.0, 0.0), Vector3::new(80.0, 80.0, 0.0)];
+    let sockets = [
+        Vector3::new(0.0, 0.0, 0.0),
+        Vector3::new(80.0, 0.0, 0.0),
+        Vector3::new(0.0, 80.0, 0.0),
+        Vector3::new(80.0, 80.0, 0.0),
+    ];
     let jn = Normal::new(0.0, 0.003f64.to_radians()).unwrap();
-    let (mut ids, mut theta, mut reached_centres, mut frames) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut ids, mut theta, mut reached_centres, mut frames) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut centres = String::from("scan,frame,x,y,z\n");
     let mut placement = 0;
     while placement < 3 {
@@ -247,7 +355,10 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
             let target = origin + r * s;
             let mut found = 0;
             for _ in 0..40 {
-                let start: Vec<f64> = home.iter().map(|v| v + rng.random_range(-0.4..0.4)).collect();
+                let start: Vec<f64> = home
+                    .iter()
+                    .map(|v| v + rng.random_range(-0.4..0.4))
+                    .collect();
                 // the pose the robot reaches (commanded + joint noise) puts the ball in the socket
                 if let Some(q) = reach(&truth, &target, &start) {
                     let commanded: Vec<f64> = q.iter().map(|v| v - jn.sample(&mut rng)).collect();
@@ -265,7 +376,13 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
         }
         for (k, commanded, target) in rows {
             let id = format!("f{placement}s{k}_{}", ids.len());
-            let _ = writeln!(centres, "{id},plate{placement},{},{},{}", sockets[k].x / 1000.0, sockets[k].y / 1000.0, sockets[k].z / 1000.0);
+            let _ = writeln!(
+                centres,
+                "{id},plate{placement},{},{},{}",
+                sockets[k].x / 1000.0,
+                sockets[k].y / 1000.0,
+                sockets[k].z / 1000.0
+            );
             ids.push(id);
             theta.push(commanded);
             reached_centres.push(target);
@@ -276,7 +393,13 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
     let n = ids.len();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("fixture");
-    write_session(&dir, &nominal, &joints_csv(&nominal, &ids, &theta), &centres, "");
+    write_session(
+        &dir,
+        &nominal,
+        &joints_csv(&nominal, &ids, &theta),
+        &centres,
+        "",
+    );
     let out = tmp.path().join("out");
     let stdout = run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     eprintln!("{stdout}");
@@ -298,7 +421,14 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
             .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
             .filter(|&(a, b)| scans[a].frame == scans[b].frame)
             .collect();
-        calib::calibrate(&nominal, &scans, &pairs, &calib::CalibrateOptions::default()).unwrap().robot
+        calib::calibrate(
+            &nominal,
+            &scans,
+            &pairs,
+            &calib::CalibrateOptions::default(),
+        )
+        .unwrap()
+        .robot
     };
     let e_nominal = held_out_error(&nominal, &truth, 2);
     let e_fixture = held_out_error(&calibrated(&out), &truth, 2);
@@ -306,7 +436,10 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
     let e_common = held_out_error(&reference(true), &truth, 2);
     eprintln!("fixture, {n} poses in 3 placements: held-out distance RMS nominal {e_nominal:.4} mm, fixture {e_fixture:.4} mm, reference per placement {e_ref:.4} mm, with a common frame {e_common:.4} mm");
     assert_eq!(ident["accuracy"]["improved"], true);
-    assert!(e_fixture < e_nominal / 5.0, "{e_fixture} vs nominal {e_nominal}");
+    assert!(
+        e_fixture < e_nominal / 5.0,
+        "{e_fixture} vs nominal {e_nominal}"
+    );
     assert!(e_fixture <= 1.2 * e_ref, "{e_fixture} vs reference {e_ref}");
 }
 
@@ -315,22 +448,45 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     let data = shared_dir().join("data/real/figaroh-talos-mocap");
     let table = data.join("qualisys_2022-03-15-1354_left_static_postures.csv");
     if !table.is_file() {
-        eprintln!("skipped: {} absent (a clone of the project alone; CI has it)", table.display());
+        eprintln!(
+            "skipped: {} absent (a clone of the project alone; CI has it)",
+            table.display()
+        );
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
     let session = tmp.path().join("talos");
     // the documented command (README, docs/session-format.md)
     let said = run_ok(&[
-        "import-mocap", table.to_str().unwrap(),
-        "--robot", data.join("talos_full_v2.urdf").to_str().unwrap(),
-        "--base-link", "base_link", "--tip-link", "arm_left_7_link", "--marker=-60,2,-71.6",
-        "--body", "endeffector", "--reference", "waist", "--id-column", "plateau",
-        "--out", session.to_str().unwrap(),
+        "import-mocap",
+        table.to_str().unwrap(),
+        "--robot",
+        data.join("talos_full_v2.urdf").to_str().unwrap(),
+        "--base-link",
+        "base_link",
+        "--tip-link",
+        "arm_left_7_link",
+        "--marker=-60,2,-71.6",
+        "--body",
+        "endeffector",
+        "--reference",
+        "waist",
+        "--id-column",
+        "plateau",
+        "--out",
+        session.to_str().unwrap(),
     ]);
-    assert!(said.starts_with("wrote 56 postures (0 incomplete"), "{said}");
+    assert!(
+        said.starts_with("wrote 56 postures (0 incomplete"),
+        "{said}"
+    );
     let out = tmp.path().join("out");
-    let stdout = run_ok(&["run", session.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stdout = run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     eprintln!("{stdout}");
     let ident = read_json(&out.join("identification.json"));
     assert_eq!(ident["scans"]["used"], 56);
@@ -344,21 +500,43 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     // cross-validated one is over the left-out pairs only
     assert!((6.0..11.0).contains(&nominal), "{nominal}");
     assert!(acc["improved"] == true && calibrated_rms < nominal, "{acc}");
-    assert!((1.0 / 1.5..=1.5).contains(&(predicted / calibrated_rms)), "{acc}");
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&(predicted / calibrated_rms)),
+        "{acc}"
+    );
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
     let mm = |x: f64| format!("{x:.3}");
     assert!(
-        report.contains(&format!("Nominal {} mm, calibrated {} mm", mm(nominal), mm(calibrated_rms))),
+        report.contains(&format!(
+            "Nominal {} mm, calibrated {} mm",
+            mm(nominal),
+            mm(calibrated_rms)
+        )),
         "the report shows nominal vs calibrated cross-validated RMS"
     );
-    assert!(str_column(&out.join("markers.parquet"), "frame").iter().all(|f| f.as_deref() == Some("waist")));
+    assert!(str_column(&out.join("markers.parquet"), "frame")
+        .iter()
+        .all(|f| f.as_deref() == Some("waist")));
     // and on a quarter of the postures held out of everything, the result is not worse
     let toml = std::fs::read_to_string(session.join("session.toml")).unwrap();
-    std::fs::write(session.join("session.toml"), format!("{toml}\n[measurement]\nvalidation = 0.25\n")).unwrap();
+    std::fs::write(
+        session.join("session.toml"),
+        format!("{toml}\n[measurement]\nvalidation = 0.25\n"),
+    )
+    .unwrap();
     let out2 = tmp.path().join("out2");
-    run_ok(&["run", session.to_str().unwrap(), "--out", out2.to_str().unwrap(), "-q"]);
+    run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+        "-q",
+    ]);
     let v = &read_json(&out2.join("identification.json"))["validation"];
-    let (before, after) = (v["before"]["rms"].as_f64().unwrap(), v["after"]["rms"].as_f64().unwrap());
+    let (before, after) = (
+        v["before"]["rms"].as_f64().unwrap(),
+        v["after"]["rms"].as_f64().unwrap(),
+    );
     eprintln!("TALOS, 14 postures held out: {before:.3} → {after:.3} mm");
     assert!(after < before, "{after} vs {before}");
 }
@@ -377,7 +555,14 @@ fn scans_split_into_two_scanner_stations_give_the_accuracy_of_one() {
     let turn = Rotation3::from_euler_angles(0.3, -0.5, 1.1);
     let mut ids: Vec<String> = std::fs::read_dir(one.join("scans"))
         .unwrap()
-        .map(|e| e.unwrap().path().file_stem().unwrap().to_string_lossy().into_owned())
+        .map(|e| {
+            e.unwrap()
+                .path()
+                .file_stem()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
         .collect();
     ids.sort();
     for (k, id) in ids.iter().enumerate() {
@@ -391,18 +576,46 @@ fn scans_split_into_two_scanner_stations_give_the_accuracy_of_one() {
             let read = registration::read_ply(&from, registration::LengthUnit::Millimetre).unwrap();
             let points: Vec<_> = read.cloud.points.iter().map(|p| turn * p).collect();
             let mut bytes = Vec::new();
-            registration::ply::write_ply_binary(&mut bytes, &points, None, registration::ply::PlyScalar::F64).unwrap();
+            registration::ply::write_ply_binary(
+                &mut bytes,
+                &points,
+                None,
+                registration::ply::PlyScalar::F64,
+            )
+            .unwrap();
             std::fs::write(&to, bytes).unwrap();
         }
     }
     let (o1, o2) = (tmp.path().join("o1"), tmp.path().join("o2"));
-    run_ok(&["run", one.to_str().unwrap(), "--out", o1.to_str().unwrap(), "-q"]);
-    run_ok(&["run", two.to_str().unwrap(), "--out", o2.to_str().unwrap(), "-q"]);
+    run_ok(&[
+        "run",
+        one.to_str().unwrap(),
+        "--out",
+        o1.to_str().unwrap(),
+        "-q",
+    ]);
+    run_ok(&[
+        "run",
+        two.to_str().unwrap(),
+        "--out",
+        o2.to_str().unwrap(),
+        "-q",
+    ]);
     let frames = str_column(&o2.join("markers.parquet"), "frame");
-    assert_eq!(frames.iter().filter(|f| f.as_deref() == Some("A")).count(), 12);
-    assert_eq!(frames.iter().filter(|f| f.as_deref() == Some("B")).count(), 12);
+    assert_eq!(
+        frames.iter().filter(|f| f.as_deref() == Some("A")).count(),
+        12
+    );
+    assert_eq!(
+        frames.iter().filter(|f| f.as_deref() == Some("B")).count(),
+        12
+    );
     let pair_frames = str_column(&o2.join("distances.parquet"), "frame");
-    assert_eq!(pair_frames.len(), 2 * 66, "all pairs within each station, none across");
+    assert_eq!(
+        pair_frames.len(),
+        2 * 66,
+        "all pairs within each station, none across"
+    );
     let e_nominal = held_out_error(&presets::youbot(), &truth, 3);
     let e1 = held_out_error(&calibrated(&o1), &truth, 3);
     let e2 = held_out_error(&calibrated(&o2), &truth, 3);
