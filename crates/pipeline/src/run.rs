@@ -322,6 +322,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             .then_with(|| a.marker.cmp(&b.marker))
             .then_with(|| (a.source != markers::SOURCE_SCAN).cmp(&(b.source != markers::SOURCE_SCAN)))
     });
+    // several spheres of the radius in a scan: the one that moves as the robot says
+    markers::choose_by_motion(&mut rows, &theta_of, &session.robot);
 
     // ---- stage 2: distances ----
     let mut usable: Vec<UsableScan> = rows

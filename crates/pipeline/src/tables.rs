@@ -110,6 +110,19 @@ pub fn markers_frame(
             "radius_flag".into(),
             rows.iter().map(|r| r.radius_flag).collect::<Vec<_>>(),
         ),
+        Column::new(
+            "spheres".into(),
+            rows.iter()
+                .map(|r| {
+                    (r.source == crate::markers::SOURCE_SCAN && r.file.is_some())
+                        .then(|| (r.alternatives.len() + usize::from(r.center.is_some())) as i64)
+                })
+                .collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "choice".into(),
+            rows.iter().map(|r| r.choice.as_deref()).collect::<Vec<_>>(),
+        ),
     ];
     DataFrame::new(n, columns).context("markers table")
 }

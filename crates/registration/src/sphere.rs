@@ -171,6 +171,9 @@ pub struct SphereFit {
     pub covariance: Matrix3<f64>,
     /// Other accepted spheres of the stated radius in the scan (ranked below this one).
     pub other_spheres: Vec<Point3<f64>>,
+    /// Their fits, in the same order: a choice across the session (which sphere moves as the
+    /// robot says) may prefer one of them.
+    pub alternatives: Vec<SphereFit>,
 }
 
 /// Why no centre is given; Display is a short status for a technician.
@@ -197,6 +200,8 @@ pub enum SphereError {
         count: usize,
         radius: f64,
         centers: Vec<Point3<f64>>,
+        /// the fits of the tied spheres, in the order of `centers`
+        fits: Vec<SphereFit>,
     },
     #[error("sphere of radius {radius:.2} mm found but rejected: {reason}")]
     Rejected { radius: f64, reason: String },
@@ -361,16 +366,24 @@ pub fn fit_sphere_marker(
     if accepted.len() >= 2 {
         let (a, b) = (&accepted[0], &accepted[1]);
         if score(b) >= opts.second_sphere_ratio * score(a) {
+            let mut fits: Vec<SphereFit> = accepted.drain(..2).collect();
+            for f in &mut fits {
+                f.points_total = points.len();
+            }
             return Err(SphereError::Multiple {
                 count: 2,
                 radius: r,
-                centers: vec![a.center, b.center],
+                centers: fits.iter().map(|f| f.center).collect(),
+                fits,
             });
         }
     }
-    let others: Vec<Point3<f64>> = accepted[1..].iter().map(|f| f.center).collect();
-    let mut fit = accepted.swap_remove(0);
-    fit.other_spheres = others;
+    let mut fit = accepted.remove(0);
+    for f in &mut accepted {
+        f.points_total = points.len();
+    }
+    fit.other_spheres = accepted.iter().map(|f| f.center).collect();
+    fit.alternatives = accepted;
     fit.points_total = points.len();
     Ok(fit)
 }
@@ -1137,6 +1150,7 @@ fn refine(
         cap_half_angle_deg: cap,
         covariance,
         other_spheres: Vec::new(),
+        alternatives: Vec::new(),
     })
 }
 
