@@ -26,6 +26,7 @@ fn problem(n_distances: usize) -> (Robot, Vec<Measurement>) {
                 theta_b: b,
                 distance,
                 sigma: None,
+                marker: 0,
             }
         })
         .collect();
@@ -114,6 +115,7 @@ fn calibrate_session(bencher: divan::Bencher, n: usize) {
                 centre: truth.tool_point(&reached) + e,
                 covariance: nalgebra::Matrix3::identity() * 9e-6,
                 frame: 0,
+                marker: 0,
             }
         })
         .collect();

@@ -41,6 +41,9 @@ pub struct ScanCentre {
     /// the frame the centre is in (an instrument station, a fixture placement; 0 when there is
     /// one): distances are formed, fitted and scored only between scans of one frame
     pub frame: usize,
+    /// the marker point measured: 0 the `[tool]` point, then robot.toml's `[[markers]]`; a
+    /// distance joins two positions of one marker
+    pub marker: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -198,9 +201,15 @@ pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
         frames.sort_unstable();
         frames.dedup();
         for f in frames {
-            let sub: Vec<usize> = g.iter().copied().filter(|&i| scans[i].frame == f).collect();
-            if sub.len() > 1 {
-                out.push(sub);
+            for m in 0..=g.iter().map(|&i| scans[i].marker).max().unwrap_or(0) {
+                let sub: Vec<usize> = g
+                    .iter()
+                    .copied()
+                    .filter(|&i| scans[i].frame == f && scans[i].marker == m)
+                    .collect();
+                if sub.len() > 1 {
+                    out.push(sub);
+                }
             }
         }
     }
@@ -267,6 +276,7 @@ fn measurements(
             theta_b: scans[b].theta.clone(),
             distance: (scans[b].centre - scans[a].centre).norm(),
             sigma: Some(pair_variance(scans, a, b, s2).max(floor).sqrt()),
+            marker: scans[a].marker,
         })
         .collect()
 }
@@ -306,9 +316,18 @@ fn sensitivity(
     let mut chi2 = 0.0;
     for (r, (&(a, b), d)) in pairs.iter().zip(data).enumerate() {
         let w = 1.0 / d.sigma.expect("calibrate sets σ");
-        let dist = dm.distance_and_row(&d.theta_a, &d.theta_b, &mut row);
+        let dist = dm.distance_and_row_marker(&d.theta_a, &d.theta_b, d.marker, &mut row);
         chi2 += ((d.distance - dist) * w).powi(2);
-        let u = (scans[b].centre - scans[a].centre) / (scans[b].centre - scans[a].centre).norm();
+        // the direction of the measured displacement; for a measured distance of zero (one
+        // socket of a fixture reached from two poses) the fitted model's, which is what the
+        // linearized distance error follows
+        let measured = scans[b].centre - scans[a].centre;
+        let u = if measured.norm() > 1e-12 {
+            measured / measured.norm()
+        } else {
+            let predicted = fit.robot.marker_at(&d.theta_b, d.marker) - fit.robot.marker_at(&d.theta_a, d.marker);
+            predicted / predicted.norm().max(1e-300)
+        };
         let uu = u * u.transpose() * (w * w);
         for x in 0..3 {
             for y in 0..3 {
@@ -537,6 +556,13 @@ pub fn calibrate(
         } else {
             None
         };
+        if s.marker >= nominal.n_markers() {
+            return Err(IdentifyError::UnknownMarker {
+                index,
+                marker: s.marker,
+                markers: nominal.n_markers(),
+            });
+        }
         if let Some(field) = bad {
             return Err(IdentifyError::NotFinite { index, field });
         }
@@ -548,8 +574,18 @@ pub fn calibrate(
     {
         return Err(IdentifyError::CrossFrame { index, a, b });
     }
+    if let Some((index, &(a, b))) = fit_pairs
+        .iter()
+        .enumerate()
+        .find(|(_, &(a, b))| scans[a].marker != scans[b].marker)
+    {
+        return Err(IdentifyError::CrossMarker { index, a, b });
+    }
     let dm = DistanceModel::new(nominal);
-    let points: Vec<Vector3<f64>> = scans.iter().map(|s| dm.tool_point(&s.theta)).collect();
+    let points: Vec<Vector3<f64>> = scans
+        .iter()
+        .map(|s| dm.marker_point_sc(&model::sin_cos(&s.theta), s.marker))
+        .collect();
     let informative = |a: usize, b: usize| (points[a] - points[b]).norm() >= ZERO_DISTANCE;
     let pairs: Vec<(usize, usize)> = fit_pairs
         .iter()
@@ -655,7 +691,10 @@ pub fn calibrate(
         let mut test = Vec::new();
         for (x, &a) in left.iter().enumerate() {
             for &b in &left[x + 1..] {
-                if scans[a].frame == scans[b].frame && informative(a, b) {
+                if scans[a].frame == scans[b].frame
+                    && scans[a].marker == scans[b].marker
+                    && informative(a, b)
+                {
                     test.push((a, b));
                 }
             }
@@ -687,8 +726,9 @@ pub fn calibrate(
                 .iter()
                 .zip(&measured)
                 .map(|(&(a, b), d)| {
-                    let pred = (fitted.tool_point(&scans[b].theta)
-                        - fitted.tool_point(&scans[a].theta))
+                    let m = scans[a].marker;
+                    let pred = (fitted.marker_at(&scans[b].theta, m)
+                        - fitted.marker_at(&scans[a].theta, m))
                     .norm();
                     (d - pred).powi(2)
                 })
@@ -822,7 +862,8 @@ pub fn calibrate(
         let mut ss = 0.0;
         let mut out = Vec::with_capacity(test.len());
         for &(a, b) in test {
-            let d_pred = fdm.distance_and_row(&scans[a].theta, &scans[b].theta, &mut g);
+            let d_pred =
+                fdm.distance_and_row_marker(&scans[a].theta, &scans[b].theta, scans[a].marker, &mut g);
             let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
             ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0)
                 + pair_variance(scans, a, b, s2f);

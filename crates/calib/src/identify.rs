@@ -18,6 +18,9 @@ pub struct Measurement {
     pub distance: f64,
     /// standard deviation of the distance, mm (weight 1/σ²); `None` = unit weight
     pub sigma: Option<f64>,
+    /// the marker point both positions are of: 0 the `[tool]` point, then robot.toml's
+    /// `[[markers]]` in order
+    pub marker: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -130,6 +133,14 @@ pub enum IdentifyError {
     ZeroDistance { index: usize },
     #[error("the identification diverged (non-finite residuals)")]
     Diverged,
+    #[error("measurement {index}: marker {marker}, but the robot has {markers} marker points (the tool and its [[markers]])")]
+    UnknownMarker {
+        index: usize,
+        marker: usize,
+        markers: usize,
+    },
+    #[error("pair {index} joins scans {a} and {b} of different markers: a distance is between two positions of one marker")]
+    CrossMarker { index: usize, a: usize, b: usize },
     #[error("pair {index} joins scans {a} and {b} of different frames (instrument stations or fixture placements): their distance means nothing")]
     CrossFrame { index: usize, a: usize, b: usize },
 }
@@ -176,10 +187,18 @@ fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool>, Identify
                 return Err(IdentifyError::BadSigma { index, sigma: s });
             }
         }
+        if d.marker >= nominal.n_markers() {
+            return Err(IdentifyError::UnknownMarker {
+                index,
+                marker: d.marker,
+                markers: nominal.n_markers(),
+            });
+        }
     }
+    let point = |t: &[f64], marker: usize| m.marker_point_sc(&model::sin_cos(t), marker);
     let informative: Vec<bool> = data
         .iter()
-        .map(|d| (m.tool_point(&d.theta_a) - m.tool_point(&d.theta_b)).norm() >= ZERO_DISTANCE)
+        .map(|d| (point(&d.theta_a, d.marker) - point(&d.theta_b, d.marker)).norm() >= ZERO_DISTANCE)
         .collect();
     if !informative.iter().any(|&x| x) {
         return Err(IdentifyError::ZeroDistance { index: 0 });
@@ -194,34 +213,46 @@ pub const GAIN_TOLERANCE: f64 = 1e-12;
 /// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.
 pub const ZERO_DISTANCE: f64 = 1e-6;
 
-/// The distinct configurations of the data, as `(sin θ, cos θ)`, and each measurement's two
-/// configurations as indices into them: a scan that is in many pairs is evaluated once.
+/// The distinct (configuration, marker) points of the data, configurations as `(sin θ, cos θ)`,
+/// and each measurement's two points as indices into them: a scan that is in many pairs is
+/// evaluated once.
 struct Configurations {
     sin_cos: Vec<Vec<(f64, f64)>>,
+    marker: Vec<usize>,
     pairs: Vec<(usize, usize)>,
 }
 
 impl Configurations {
     fn of(data: &[Measurement]) -> Configurations {
-        let mut index: std::collections::HashMap<Vec<u64>, usize> = Default::default();
+        let mut index: std::collections::HashMap<(Vec<u64>, usize), usize> = Default::default();
         let mut sin_cos = Vec::new();
-        let mut id = |theta: &[f64]| {
+        let mut marker = Vec::new();
+        let mut id = |theta: &[f64], m: usize| {
             let key: Vec<u64> = theta.iter().map(|t| t.to_bits()).collect();
-            *index.entry(key).or_insert_with(|| {
+            *index.entry((key, m)).or_insert_with(|| {
                 sin_cos.push(model::sin_cos(theta));
+                marker.push(m);
                 sin_cos.len() - 1
             })
         };
         let pairs = data
             .iter()
-            .map(|d| (id(&d.theta_a), id(&d.theta_b)))
+            .map(|d| (id(&d.theta_a, d.marker), id(&d.theta_b, d.marker)))
             .collect();
-        Configurations { sin_cos, pairs }
+        Configurations {
+            sin_cos,
+            marker,
+            pairs,
+        }
     }
 
     fn points(&self, robot: &Robot) -> Vec<Vector3<f64>> {
         let m = DistanceModel::new(robot);
-        self.sin_cos.iter().map(|sc| m.tool_point_sc(sc)).collect()
+        self.sin_cos
+            .iter()
+            .zip(&self.marker)
+            .map(|(sc, &k)| m.marker_point_sc(sc, k))
+            .collect()
     }
 }
 
@@ -283,8 +314,9 @@ fn weighted_jacobian(
     let pts: Vec<Vector3<f64>> = cfg
         .sin_cos
         .iter()
+        .zip(&cfg.marker)
         .zip(jacs.chunks_mut(3 * p))
-        .map(|(sc, j)| dm.point_jacobian_sc(sc, j))
+        .map(|((sc, &k), j)| dm.point_jacobian_marker_sc(sc, k, j))
         .collect();
     let m = row_scale.len();
     let mut jac = DMatrix::zeros(m, p);
@@ -307,13 +339,15 @@ fn weighted_jacobian(
 }
 
 /// Deviation of `robot` from `nominal` (natural units: mm, rad), in the nominal's frames: per
-/// joint the [`model::axis_offset`] of its axis, then the marker displacement.
+/// joint the [`model::axis_offset`] of its axis, then each marker point's displacement.
 pub fn deviation(nominal: &Robot, robot: &Robot) -> Vec<f64> {
     let mut out = Vec::with_capacity(model::n_params(nominal));
     for (n, j) in nominal.joints.iter().zip(&robot.joints) {
         out.extend(model::axis_offset(&AxisFrame::of(n), j));
     }
-    out.extend((robot.tool - nominal.tool).iter());
+    for m in 0..nominal.n_markers() {
+        out.extend((robot.marker_point(m) - nominal.marker_point(m)).iter());
+    }
     out
 }
 

@@ -4,7 +4,8 @@
 //! ordered `[K₁ … Kₙ, K_st]`, `Kᵢ = (tε, tσ, rε, rσ)`:
 //! - `tε`, `tσ` (mm): translation of joint i's axis along `εᵢ`, `σᵢ`;
 //! - `rε`, `rσ` (rad): rotation of joint i's axis about `εᵢ`, `σᵢ` through its foot point `cᵢ`;
-//! - `K_st = (δx, δy, δz)` (mm): displacement of the marker point at home, base frame.
+//! - `K_st = (δx, δy, δz)` (mm): displacement of the marker point at home, base frame; one such
+//!   triple per marker point (the `[tool]` point first, then robot.toml's `[[markers]]`).
 //!
 //! `εᵢ`, `σᵢ` are unit vectors perpendicular to `wᵢ` and to each other ([`perpendicular_basis`]),
 //! `cᵢ = wᵢ × vᵢ` is the point of the axis closest to the origin (the paper's `qⁿ`, eq. 9). The
@@ -18,12 +19,12 @@ use crate::se3;
 
 /// Parameters per joint.
 pub const PER_JOINT: usize = 4;
-/// Parameters of the marker point.
+/// Parameters of one marker point.
 pub const TOOL_PARAMS: usize = 3;
 
-/// Number of parameters of a robot: `4n + 3`.
+/// Number of parameters of a robot: `4n + 3m` (`m` marker points, 1 without `[[markers]]`).
 pub fn n_params(robot: &Robot) -> usize {
-    PER_JOINT * robot.dof() + TOOL_PARAMS
+    PER_JOINT * robot.dof() + TOOL_PARAMS * robot.n_markers()
 }
 
 /// Kind of one parameter.
@@ -77,10 +78,19 @@ pub fn parameter_names(robot: &Robot) -> Vec<String> {
                     _ => format!("{n} rotation about σ"),
                 }
             }
-            (None, ParamKind::Tool(c)) => format!("marker {}", ["x", "y", "z"][c]),
+            (None, ParamKind::Tool(c)) => format!("{} {}", marker_label(robot, c / 3), ["x", "y", "z"][c % 3]),
             _ => unreachable!(),
         })
         .collect()
+}
+
+/// `marker` for the tool point, `marker <name>` for a `[[markers]]` point.
+fn marker_label(robot: &Robot, m: usize) -> String {
+    if m == 0 {
+        "marker".to_string()
+    } else {
+        format!("marker {}", robot.markers[m - 1].name)
+    }
 }
 
 /// Parameter names in words for null-space descriptions, e.g.
@@ -105,7 +115,7 @@ pub fn parameter_words(robot: &Robot) -> Vec<String> {
                 }
             }
             (None, ParamKind::Tool(c)) => {
-                format!("displacement of the marker along {}", ["x", "y", "z"][c])
+                format!("displacement of the {} along {}", marker_label(robot, c / 3), ["x", "y", "z"][c % 3])
             }
             _ => unreachable!(),
         })
@@ -233,7 +243,10 @@ pub fn perturb_in(robot: &Robot, k: &[f64], reference: Option<&[AxisFrame]>) -> 
         j.point = moved.point - moved.axis * moved.axis.dot(&moved.point);
     }
     let t = PER_JOINT * robot.dof();
-    out.tool += Vector3::new(k[t], k[t + 1], k[t + 2]);
+    for m in 0..robot.n_markers() {
+        let o = t + TOOL_PARAMS * m;
+        *out.marker_point_mut(m) += Vector3::new(k[o], k[o + 1], k[o + 2]);
+    }
     out
 }
 
@@ -286,10 +299,13 @@ pub fn rigid_motion_directions_in(
             k.as_mut_slice()[PER_JOINT * i..PER_JOINT * i + PER_JOINT].copy_from_slice(&c);
         }
         let t = PER_JOINT * robot.dof();
-        let dp = v + w.cross(&p);
-        k[t] = dp.x;
-        k[t + 1] = dp.y;
-        k[t + 2] = dp.z;
+        for m in 0..robot.n_markers() {
+            let dp = v + w.cross(&robot.marker_point(m));
+            let o = t + TOOL_PARAMS * m;
+            k[o] = dp.x;
+            k[o + 1] = dp.y;
+            k[o + 2] = dp.z;
+        }
         k
     };
     let e = [Vector3::x(), Vector3::y(), Vector3::z()];
@@ -325,8 +341,8 @@ pub fn sin_cos(theta: &[f64]) -> Vec<(f64, f64)> {
     theta.iter().map(|t| t.sin_cos()).collect()
 }
 
-/// `y_k = G_k⁻¹ x` for k = 0..n by the backward recursion `y_{k−1} = exp(ξ̂ₖθₖ) y_k`, `yₙ = p₀`;
-/// `y₀` is the tool point (eq. 3).
+/// `y_k = G_k⁻¹ x` for k = 0..n by the backward recursion `y_{k−1} = exp(ξ̂ₖθₖ) y_k`, `yₙ = p₀`
+/// (the marker point at home); `y₀` is the marker point at θ (eq. 3).
 #[inline]
 fn fill(frames: &[AxisFrame], tool: &Vector3<f64>, sc: &[(f64, f64)], ys: &mut [Vector3<f64>]) {
     let n = frames.len();
@@ -339,9 +355,9 @@ fn fill(frames: &[AxisFrame], tool: &Vector3<f64>, sc: &[(f64, f64)], ys: &mut [
     }
 }
 
-/// Adds `sign · uᵀ ∂x(θ)/∂K` to `row` for one configuration, eq. (18): joint i contributes
-/// `R_{i−1} (I − Rotᵢ) b` for its four basis motions `b` (the `(Ad_{i−1} − Ad_i) Bᵢ` of
-/// eq. (16)–(17)), the marker point `Rₙ`.
+/// Adds `sign · uᵀ ∂x(θ)/∂K` to `row` for one configuration of marker `marker`, eq. (18): joint
+/// i contributes `R_{i−1} (I − Rotᵢ) b` for its four basis motions `b` (the `(Ad_{i−1} − Ad_i) Bᵢ`
+/// of eq. (16)–(17)), the marker's own point `Rₙ` (the other markers' columns are untouched).
 #[inline]
 fn accumulate(
     frames: &[AxisFrame],
@@ -349,6 +365,7 @@ fn accumulate(
     sc: &[(f64, f64)],
     u: &Vector3<f64>,
     sign: f64,
+    marker: usize,
     row: &mut [f64],
 ) {
     // ut = R_{i−1}ᵀ u, updated joint by joint: R_iᵀ u = Rotᵢᵀ R_{i−1}ᵀ u
@@ -367,7 +384,7 @@ fn accumulate(
         r[3] += ds.dot(&zu);
         ut = rotate(&f.w, -s, c, &ut);
     }
-    let t = PER_JOINT * frames.len();
+    let t = PER_JOINT * frames.len() + TOOL_PARAMS * marker;
     row[t] += ut.x;
     row[t + 1] += ut.y;
     row[t + 2] += ut.z;
@@ -377,7 +394,8 @@ fn accumulate(
 #[derive(Clone, Debug)]
 pub struct DistanceModel {
     frames: Vec<AxisFrame>,
-    tool: Vector3<f64>,
+    /// marker points at home: the tool, then `[[markers]]`
+    points: Vec<Vector3<f64>>,
     // scratch for the two configurations of a pair
     ys_a: Vec<Vector3<f64>>,
     ys_b: Vec<Vector3<f64>>,
@@ -396,7 +414,7 @@ impl DistanceModel {
         let n = robot.dof();
         DistanceModel {
             frames: AxisFrame::all(robot, reference),
-            tool: robot.tool,
+            points: (0..robot.n_markers()).map(|m| robot.marker_point(m)).collect(),
             ys_a: vec![Vector3::zeros(); n + 1],
             ys_b: vec![Vector3::zeros(); n + 1],
             sc_a: vec![(0.0, 1.0); n],
@@ -409,7 +427,12 @@ impl DistanceModel {
     }
 
     pub fn n_params(&self) -> usize {
-        PER_JOINT * self.frames.len() + TOOL_PARAMS
+        PER_JOINT * self.frames.len() + TOOL_PARAMS * self.points.len()
+    }
+
+    /// How many marker points (1 + `[[markers]]`).
+    pub fn n_markers(&self) -> usize {
+        self.points.len()
     }
 
     pub fn frames(&self) -> &[AxisFrame] {
@@ -423,7 +446,12 @@ impl DistanceModel {
 
     /// Tool point from cached `(sin θ, cos θ)`.
     pub fn tool_point_sc(&self, sc: &[(f64, f64)]) -> Vector3<f64> {
-        let mut y = self.tool;
+        self.marker_point_sc(sc, 0)
+    }
+
+    /// Marker `m`'s point from cached `(sin θ, cos θ)`.
+    pub fn marker_point_sc(&self, sc: &[(f64, f64)], m: usize) -> Vector3<f64> {
+        let mut y = self.points[m];
         for (f, &(s, c)) in self.frames.iter().zip(sc).rev() {
             y = f.foot + rotate(&f.w, s, c, &(y - f.foot));
         }
@@ -438,6 +466,11 @@ impl DistanceModel {
     /// Distance `|x(b) − x(a)|` and its gradient with respect to the parameters (eq. 19–21), written
     /// to `row` (natural units). Returns the distance; the row is zero when the distance is 0.
     pub fn distance_and_row(&mut self, a: &[f64], b: &[f64], row: &mut [f64]) -> f64 {
+        self.distance_and_row_marker(a, b, 0, row)
+    }
+
+    /// [`Self::distance_and_row`] of marker `m` (a distance between that marker's two positions).
+    pub fn distance_and_row_marker(&mut self, a: &[f64], b: &[f64], m: usize, row: &mut [f64]) -> f64 {
         assert!(
             a.len() == self.frames.len() && b.len() == self.frames.len(),
             "one angle per joint"
@@ -452,7 +485,7 @@ impl DistanceModel {
             std::mem::take(&mut self.sc_a),
             std::mem::take(&mut self.sc_b),
         );
-        let d = self.distance_and_row_sc(&sca, &scb, row);
+        let d = self.distance_and_row_marker_sc(&sca, &scb, m, row);
         self.sc_a = sca;
         self.sc_b = scb;
         d
@@ -465,17 +498,28 @@ impl DistanceModel {
         scb: &[(f64, f64)],
         row: &mut [f64],
     ) -> f64 {
+        self.distance_and_row_marker_sc(sca, scb, 0, row)
+    }
+
+    /// [`Self::distance_and_row_sc`] of marker `m`.
+    pub fn distance_and_row_marker_sc(
+        &mut self,
+        sca: &[(f64, f64)],
+        scb: &[(f64, f64)],
+        m: usize,
+        row: &mut [f64],
+    ) -> f64 {
         row.iter_mut().for_each(|x| *x = 0.0);
-        fill(&self.frames, &self.tool, sca, &mut self.ys_a);
-        fill(&self.frames, &self.tool, scb, &mut self.ys_b);
+        fill(&self.frames, &self.points[m], sca, &mut self.ys_a);
+        fill(&self.frames, &self.points[m], scb, &mut self.ys_b);
         let d = self.ys_b[0] - self.ys_a[0];
         let dist = d.norm();
         if dist == 0.0 {
             return 0.0;
         }
         let u = d / dist; // eq. (19)
-        accumulate(&self.frames, &self.ys_a, sca, &u, -1.0, row);
-        accumulate(&self.frames, &self.ys_b, scb, &u, 1.0, row);
+        accumulate(&self.frames, &self.ys_a, sca, &u, -1.0, m, row);
+        accumulate(&self.frames, &self.ys_b, scb, &u, 1.0, m, row);
         dist
     }
 
@@ -483,12 +527,22 @@ impl DistanceModel {
     /// parameters (natural units), row-major in `jac` (rows x, y, z): the per-configuration half
     /// of eq. (18), from which a pair's row is `uᵀ (J_b − J_a)` (eq. 21).
     pub fn point_jacobian_sc(&mut self, sc: &[(f64, f64)], jac: &mut [f64]) -> Vector3<f64> {
+        self.point_jacobian_marker_sc(sc, 0, jac)
+    }
+
+    /// [`Self::point_jacobian_sc`] of marker `m`.
+    pub fn point_jacobian_marker_sc(
+        &mut self,
+        sc: &[(f64, f64)],
+        m: usize,
+        jac: &mut [f64],
+    ) -> Vector3<f64> {
         let p = self.n_params();
         assert_eq!(jac.len(), 3 * p, "3 rows of n_params");
         jac.iter_mut().for_each(|x| *x = 0.0);
-        fill(&self.frames, &self.tool, sc, &mut self.ys_a);
+        fill(&self.frames, &self.points[m], sc, &mut self.ys_a);
         for (k, e) in [Vector3::x(), Vector3::y(), Vector3::z()].iter().enumerate() {
-            accumulate(&self.frames, &self.ys_a, sc, e, 1.0, &mut jac[k * p..(k + 1) * p]);
+            accumulate(&self.frames, &self.ys_a, sc, e, 1.0, m, &mut jac[k * p..(k + 1) * p]);
         }
         self.ys_a[0]
     }
@@ -543,6 +597,11 @@ pub fn axis_offset(nominal: &AxisFrame, actual: &crate::robot::Joint) -> [f64; 4
 /// the exact distance for a robot (reference for tests and predictions).
 pub fn exact_distance(robot: &Robot, a: &[f64], b: &[f64]) -> f64 {
     (robot.tool_point(b) - robot.tool_point(a)).norm()
+}
+
+/// [`exact_distance`] of marker `m`.
+pub fn exact_distance_marker(robot: &Robot, a: &[f64], b: &[f64], m: usize) -> f64 {
+    (robot.marker_at(b, m) - robot.marker_at(a, m)).norm()
 }
 
 #[cfg(test)]

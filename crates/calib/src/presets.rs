@@ -58,6 +58,7 @@ pub fn youbot() -> Robot {
         name: "KUKA youBot arm".to_string(),
         joints,
         tool: Vector3::new(238.0, 0.0, 640.0),
+        markers: Vec::new(),
     }
 }
 
@@ -126,5 +127,6 @@ pub fn ur_like() -> Robot {
             })
             .collect(),
         tool: Vector3::new(l1 + l2, w1 + w2 + 50.0, h1 - h2),
+        markers: Vec::new(),
     }
 }

@@ -71,9 +71,22 @@ impl Joint {
 pub struct Robot {
     pub name: String,
     pub joints: Vec<Joint>,
-    /// marker centre at the home configuration, mm
+    /// marker centre at the home configuration, mm (the marker called `tool`, index 0)
     pub tool: Vector3<f64>,
+    /// further marker points on the tip (robot.toml `[[markers]]`), indices 1.., at home, mm
+    pub markers: Vec<Marker>,
 }
+
+/// A further marker point on the tip (robot.toml `[[markers]]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Marker {
+    pub name: String,
+    /// centre at the home configuration, mm
+    pub point: Vector3<f64>,
+}
+
+/// The name of the `[tool]` marker (index 0).
+pub const TOOL_MARKER: &str = "tool";
 
 /// Where in robot.toml a problem is.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -84,6 +97,8 @@ pub enum Location {
     Joint { index: usize, name: Option<String> },
     /// the `[tool]` table
     Tool,
+    /// `[[markers]]` number `index` (1-based)
+    Marker { index: usize },
 }
 
 impl fmt::Display for Location {
@@ -96,6 +111,7 @@ impl fmt::Display for Location {
             } => write!(f, "joint {index} ({n:?})"),
             Location::Joint { index, name: None } => write!(f, "joint {index}"),
             Location::Tool => write!(f, "tool"),
+            Location::Marker { index } => write!(f, "marker {index}"),
         }
     }
 }
@@ -132,10 +148,11 @@ fn angle_factor(unit: &str) -> Option<f64> {
 }
 
 /// The keys robot.toml may have at the top, in a `[[joints]]` table and in `[tool]`.
-/// `markers` is the contract's optional table of further marker points (only `[tool]` is used).
+/// `markers` is the contract's optional array of further marker points.
 pub const TOP_KEYS: &[&str] = &["name", "length_unit", "angle_unit", "joints", "tool", "markers"];
 pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
 pub const TOOL_KEYS: &[&str] = &["point"];
+pub const MARKER_KEYS: &[&str] = &["name", "point"];
 
 /// Unknown keys are an error naming the key (a typo such as `limit` for `limits` would otherwise
 /// drop the limits without a word), like session.toml's.
@@ -434,7 +451,81 @@ impl Robot {
         };
         let tool = Vector3::from(tool) * lf;
         check_extent(&tool, &tool_loc, "point", lf, lunit)?;
-        Ok(Robot { name, joints, tool })
+        let mut markers: Vec<Marker> = Vec::new();
+        match table.get("markers") {
+            None => {}
+            Some(toml::Value::Array(arr)) => {
+                for (k, mv) in arr.iter().enumerate() {
+                    let loc = Location::Marker { index: k + 1 };
+                    let toml::Value::Table(mt) = mv else {
+                        return Err(ferr(&loc, "markers", "expected a [[markers]] table"));
+                    };
+                    reject_unknown(mt, MARKER_KEYS, &loc, "a [[markers]] table")?;
+                    let mname = string(mt, "name", &loc)?
+                        .ok_or_else(|| ferr(&loc, "name", "missing"))?
+                        .to_string();
+                    if mname == TOOL_MARKER || markers.iter().any(|m| m.name == mname) {
+                        return Err(ferr(
+                            &loc,
+                            "name",
+                            format!("{mname:?} is already a marker (`tool` is the [tool] point); marker names must be unique"),
+                        ));
+                    }
+                    let point = numbers::<3>(mt, "point", &loc, "marker centre at home")?
+                        .ok_or_else(|| ferr(&loc, "point", "missing; give the marker centre [x, y, z] at home"))?;
+                    let point = Vector3::from(point) * lf;
+                    check_extent(&point, &loc, "point", lf, lunit)?;
+                    markers.push(Marker { name: mname, point });
+                }
+            }
+            Some(_) => return Err(ferr(&top, "markers", "expected [[markers]] tables")),
+        }
+        Ok(Robot {
+            name,
+            joints,
+            tool,
+            markers,
+        })
+    }
+
+    /// Marker `m`'s centre at home (0: the `[tool]` point, then `[[markers]]` in order).
+    pub fn marker_point(&self, m: usize) -> Vector3<f64> {
+        if m == 0 {
+            self.tool
+        } else {
+            self.markers[m - 1].point
+        }
+    }
+
+    /// Marker `m`'s centre at home, for writing.
+    pub fn marker_point_mut(&mut self, m: usize) -> &mut Vector3<f64> {
+        if m == 0 {
+            &mut self.tool
+        } else {
+            &mut self.markers[m - 1].point
+        }
+    }
+
+    /// How many marker points: 1 (the tool) + `[[markers]]`.
+    pub fn n_markers(&self) -> usize {
+        1 + self.markers.len()
+    }
+
+    /// The marker names by index: `tool`, then `[[markers]]`.
+    pub fn marker_names(&self) -> Vec<String> {
+        std::iter::once(TOOL_MARKER.to_string())
+            .chain(self.markers.iter().map(|m| m.name.clone()))
+            .collect()
+    }
+
+    /// The index of the marker called `name`.
+    pub fn marker_index(&self, name: &str) -> Option<usize> {
+        self.marker_names().iter().position(|n| n == name)
+    }
+
+    /// Marker `m`'s centre at configuration `theta` (eq. 3 with that marker's point).
+    pub fn marker_at(&self, theta: &[f64], m: usize) -> Vector3<f64> {
+        self.pose(theta).transform_point(&self.marker_point(m))
     }
 
     /// The same schema with `length_unit = "mm"`, `angle_unit = "deg"`; deterministic bytes
@@ -458,6 +549,11 @@ impl Robot {
         }
         s.push_str("\n[tool]\n");
         s.push_str(&format!("point = {}\n", fmt_vec(self.tool.as_slice())));
+        for m in &self.markers {
+            s.push_str("\n[[markers]]\n");
+            s.push_str(&format!("name = {}\n", toml_string(&m.name)));
+            s.push_str(&format!("point = {}\n", fmt_vec(m.point.as_slice())));
+        }
         s
     }
 
@@ -499,7 +595,18 @@ impl Robot {
             name: self.name.clone(),
             joints,
             tool: g.transform_point(&self.tool),
+            markers: self.markers_moved_by(&g),
         }
+    }
+
+    fn markers_moved_by(&self, g: &Rigid) -> Vec<Marker> {
+        self.markers
+            .iter()
+            .map(|m| Marker {
+                name: m.name.clone(),
+                point: g.transform_point(&m.point),
+            })
+            .collect()
     }
 
     /// The whole robot (all axes and the marker) moved by the rigid motion `g`.
@@ -508,6 +615,7 @@ impl Robot {
             name: self.name.clone(),
             joints: self.joints.iter().map(|j| j.moved_by(g)).collect(),
             tool: g.transform_point(&self.tool),
+            markers: self.markers_moved_by(g),
         }
     }
 
@@ -641,6 +749,28 @@ point = [238.0, 0.0, 640.0]
         // the contract's optional [[markers]] tables are known
         let with_markers = format!("{GOOD}\n[[markers]]\nname = \"smr2\"\npoint = [250.0, 30.0, 640.0]\n");
         assert!(Robot::from_toml_str(&with_markers).is_ok());
+    }
+
+    /// issue 10: `[[markers]]` are read (unit converted), written back, named in errors, and
+    /// move with the robot
+    #[test]
+    fn markers_round_trip_and_bad_ones_are_named() {
+        let text = format!("{}\n[[markers]]\nname = \"smr2\"\npoint = [0.25, 0.03, 0.64]\n", GOOD.replace("\"mm\"", "\"m\""));
+        let r = Robot::from_toml_str(&text).unwrap();
+        assert_eq!(r.marker_names(), ["tool", "smr2"]);
+        assert!((r.marker_point(1) - Vector3::new(250.0, 30.0, 640.0)).norm() < 1e-9);
+        let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
+        assert_eq!(back, r);
+        let offsets = vec![0.1; r.dof()];
+        let moved = r.with_home_offsets(&offsets);
+        assert!((moved.marker_at(&vec![0.0; r.dof()], 1) - r.marker_at(&offsets, 1)).norm() < 1e-9);
+        let bad = |extra: &str| err_of(&format!("{GOOD}\n{extra}"));
+        assert_eq!(
+            bad("[[markers]]\nname = \"tool\"\npoint = [1, 2, 3]\n"),
+            "marker 1: name: \"tool\" is already a marker (`tool` is the [tool] point); marker names must be unique"
+        );
+        assert!(bad("[[markers]]\nname = \"a\"\n").starts_with("marker 1: point: missing"));
+        assert!(bad("[[markers]]\nname = \"a\"\npoint = [1, 2, 3]\npiont = 1\n").starts_with("marker 1: piont: unknown key"));
     }
 
     /// issue 12 (fuzz): a point of 1e200 mm made the identification diverge with an error that

@@ -44,6 +44,7 @@ pub fn random_robot(rng: &mut impl Rng, n: usize) -> Robot {
         name: format!("random {n}R"),
         joints,
         tool,
+        markers: Vec::new(),
     }
 }
 

@@ -218,6 +218,7 @@ pub fn from_urdf_str(
             name,
             joints: out,
             tool: pos + rot * marker_in_tip,
+            markers: Vec::new(),
         },
         chain,
         base_link: base_link.into(),

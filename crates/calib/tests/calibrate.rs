@@ -62,6 +62,7 @@ fn session_of(
             centre: c + noise,
             covariance: Matrix3::identity() * centre_sigma * centre_sigma,
             frame: 0,
+            marker: 0,
         });
     }
     let held_out = (0..40).map(|_| random_config(rng, nominal)).collect();
@@ -104,6 +105,7 @@ fn reference(nominal: &Robot, s: &Session) -> Robot {
             theta_b: s.scans[b].theta.clone(),
             distance: (s.exact[b] - s.exact[a]).norm(),
             sigma: None,
+            marker: 0,
         })
         .collect();
     identify(nominal, &data, &IdentifyOptions::default())
@@ -288,6 +290,7 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
                 centre: s.truth.tool_point(&reached) + noise,
                 covariance: s.scans[src].covariance,
                 frame: 0,
+                marker: 0,
             });
         }
     }

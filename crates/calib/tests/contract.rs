@@ -69,6 +69,7 @@ fn contract_api() {
             theta_b: p.b.clone(),
             distance: predicted_distance(&robot, &p.a, &p.b) + 0.5,
             sigma: None,
+            marker: 0,
         })
         .collect();
     let opts = IdentifyOptions {

@@ -118,6 +118,7 @@ fn parallel_axis_robots_match_finite_differences() {
             revolute("p3", [0.0, 0.0, 1.0], [550.0, 0.0, 0.0]),
         ],
         tool: Vector3::new(700.0, 0.0, 50.0),
+        markers: Vec::new(),
     };
     // SCARA-like: z, z, then a vertical axis offset, then a horizontal wrist
     let scara = Robot {
@@ -129,6 +130,7 @@ fn parallel_axis_robots_match_finite_differences() {
             revolute("s4", [1.0, 0.0, 0.0], [600.0, 0.0, -100.0]),
         ],
         tool: Vector3::new(650.0, 40.0, -180.0),
+        markers: Vec::new(),
     };
     for r in [&planar, &scara] {
         let np = 8 * n_params(r);

@@ -51,6 +51,7 @@ fn measure(
             theta_b: configs[b].clone(),
             distance: (centres[b] - centres[a]).norm(),
             sigma: None,
+            marker: 0,
         })
         .collect()
 }
@@ -322,6 +323,7 @@ fn youbot_from_combined_and_random_pairs() {
             theta_b: p.b.clone(),
             distance: predicted_distance(&truth, &p.a, &p.b),
             sigma: None,
+            marker: 0,
         })
         .collect();
     let id = identify(&nominal, &data, &IdentifyOptions::default()).unwrap();
@@ -335,6 +337,7 @@ fn youbot_from_combined_and_random_pairs() {
             theta_b: p.b.clone(),
             distance: predicted_distance(&truth, &p.a, &p.b),
             sigma: None,
+            marker: 0,
         })
         .collect();
     assert!(max_abs(&held_out_errors(&id.robot, &held)) < 1e-6);
@@ -358,6 +361,7 @@ fn rotate_joint_data_only_fits_what_it_sees() {
             theta_b: p.b.clone(),
             distance: predicted_distance(&truth, &p.a, &p.b),
             sigma: None,
+            marker: 0,
         })
         .collect();
     let id = identify(&nominal, &data, &IdentifyOptions::default()).unwrap();
@@ -421,6 +425,7 @@ fn bad_measurements_are_rejected() {
         theta_b: vec![0.1, 0.2, 0.3, 0.4, 0.5],
         distance: 100.0,
         sigma: None,
+        marker: 0,
     };
     let opts = IdentifyOptions::default();
     assert_eq!(identify(&r, &[], &opts).unwrap_err(), IdentifyError::NoData);
@@ -465,6 +470,7 @@ fn bad_measurements_are_rejected() {
         &r,
         &[Measurement {
             sigma: Some(0.0),
+            marker: 0,
             ..ok.clone()
         }],
         &opts,

@@ -348,6 +348,7 @@ fn simulate(
                 theta_b: configs[b].clone(),
                 distance: (pts[b] - pts[a]).norm(),
                 sigma: Some(sd),
+                marker: 0,
             })
             .collect();
         let id = identify(nominal, &data, &IdentifyOptions::default()).unwrap();

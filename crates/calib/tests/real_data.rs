@@ -97,6 +97,7 @@ fn ur10_calibration_is_never_worse_than_nominal_on_hidden_scans() {
             centre: Vector3::new(v[col("x1")], v[col("y1")], v[col("z1")]) * 1000.0,
             covariance: Matrix3::zeros(), // unknown: the noise model estimates it
             frame: 0,
+            marker: 0,
         })
         .collect();
     assert_eq!(scans.len(), 23);
@@ -132,6 +133,7 @@ fn talos_calibration_is_never_worse_than_nominal_on_hidden_scans() {
                 centre: q.inverse() * (p("endeffector") - p("waist")) * 1000.0,
                 covariance: Matrix3::zeros(),
                 frame: 0,
+                marker: 0,
             }
         })
         .collect();

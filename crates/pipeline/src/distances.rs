@@ -28,6 +28,8 @@ pub struct UsableScan {
     pub scan: String,
     /// instrument station or fixture placement: distances join only scans of one frame
     pub frame: String,
+    /// the robot's marker measured (0: the tool point); distances join one marker's positions
+    pub marker: usize,
     pub center: Vector3<f64>,
     pub covariance: Matrix3<f64>,
     pub theta: Vec<f64>,
@@ -39,6 +41,8 @@ pub struct DistanceRow {
     pub scan_b: String,
     /// the frame both centres are in
     pub frame: String,
+    /// the marker both centres are of (robot marker index; 0 the tool)
+    pub marker: usize,
     pub theta_a: Vec<f64>,
     pub theta_b: Vec<f64>,
     pub measured: f64,
@@ -186,30 +190,45 @@ pub fn build(
     let mut pairs: Vec<(&UsableScan, &UsableScan)> = Vec::new();
     match pairing {
         Pairing::Explicit(named) => {
-            let by_id: BTreeMap<&str, &UsableScan> =
-                scans.iter().map(|s| (s.scan.as_str(), s)).collect();
+            // a named pair is a distance for every marker both scans measured
+            let mut by_id: BTreeMap<&str, Vec<&UsableScan>> = BTreeMap::new();
+            for s in scans {
+                by_id.entry(s.scan.as_str()).or_default().push(s);
+            }
             for (a, b) in named {
                 match (by_id.get(a.as_str()), by_id.get(b.as_str())) {
-                    (Some(sa), Some(sb)) if sa.frame != sb.frame => notes.cross_frame += 1,
-                    (Some(sa), Some(sb)) if set_of(a) == set_of(b) => pairs.push((sa, sb)),
-                    (Some(_), Some(_)) => notes.crossing += 1,
+                    (Some(la), Some(lb)) => {
+                        let (sa, sb) = (la[0], lb[0]);
+                        if sa.frame != sb.frame {
+                            notes.cross_frame += 1;
+                        } else if set_of(a) != set_of(b) {
+                            notes.crossing += 1;
+                        } else {
+                            for x in la {
+                                if let Some(y) = lb.iter().find(|y| y.marker == x.marker) {
+                                    pairs.push((x, y));
+                                }
+                            }
+                        }
+                    }
                     _ => notes.unusable += 1,
                 }
             }
         }
         rule => {
-            // the rule applies within each frame (in order of its first scan) and each set
-            let mut frames: Vec<&str> = Vec::new();
+            // the rule applies within each frame and marker (in order of the first scan) and
+            // each set
+            let mut groups: Vec<(&str, usize)> = Vec::new();
             for s in scans {
-                if !frames.contains(&s.frame.as_str()) {
-                    frames.push(&s.frame);
+                if !groups.contains(&(s.frame.as_str(), s.marker)) {
+                    groups.push((&s.frame, s.marker));
                 }
             }
-            for frame in frames {
+            for (frame, marker) in groups {
                 for set in [Set::Train, Set::Validation] {
                     let members: Vec<&UsableScan> = scans
                         .iter()
-                        .filter(|s| s.frame == frame && set_of(&s.scan) == set)
+                        .filter(|s| s.frame == frame && s.marker == marker && set_of(&s.scan) == set)
                         .collect();
                     for (i, j) in index_pairs(members.len(), rule) {
                         pairs.push((members[i], members[j]));
@@ -239,10 +258,11 @@ pub fn build(
                 scan_a: a.scan.clone(),
                 scan_b: b.scan.clone(),
                 frame: a.frame.clone(),
+                marker: a.marker,
                 theta_a: a.theta.clone(),
                 theta_b: b.theta.clone(),
                 measured,
-                nominal: calib::predicted_distance(nominal, &a.theta, &b.theta),
+                nominal: calib::model::exact_distance_marker(nominal, &a.theta, &b.theta, a.marker),
                 sigma,
                 mode,
                 set: set_of(&a.scan),
@@ -256,6 +276,7 @@ pub fn build(
             .cmp(&y.set)
             .then_with(|| crate::scan_id::cmp(&x.scan_a, &y.scan_a))
             .then_with(|| crate::scan_id::cmp(&x.scan_b, &y.scan_b))
+            .then_with(|| x.marker.cmp(&y.marker))
     });
     (rows, notes)
 }

@@ -272,7 +272,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             json,
         } => {
             let model = match (robot_file, robot.as_deref()) {
-                (Some(path), None) => simulate::RobotSource::File(path).load()?.0,
+                (Some(path), None) => tool_only(simulate::RobotSource::File(path).load()?.0, cli.quiet),
                 (None, Some("youbot")) => calib::presets::youbot(),
                 (None, Some(other)) => {
                     anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)")
@@ -381,10 +381,23 @@ fn dispatch(cli: Cli) -> Result<()> {
     }
 }
 
+/// The robot without its `[[markers]]`: analysis and planning are of the measurement methods of
+/// the paper, which measure the tool point (further markers' columns would read as unidentifiable).
+fn tool_only(mut robot: calib::Robot, quiet: bool) -> calib::Robot {
+    if !robot.markers.is_empty() && !quiet {
+        eprintln!(
+            "note: the robot's {} [[markers]] are left out: analysis and planning are of the tool point",
+            robot.markers.len()
+        );
+    }
+    robot.markers.clear();
+    robot
+}
+
 /// A robot from a robot.toml or a built-in preset.
 fn robot_model(file: Option<PathBuf>, preset: Option<&str>) -> Result<calib::Robot> {
     match (file, preset) {
-        (Some(path), None) => Ok(simulate::RobotSource::File(path).load()?.0),
+        (Some(path), None) => Ok(tool_only(simulate::RobotSource::File(path).load()?.0, false)),
         (None, Some("youbot")) => Ok(calib::presets::youbot()),
         (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
         (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),

@@ -208,10 +208,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
                     twins.join(", "),
                     c.marker
                 )
-            } else if c.marker != crate::centres::TOOL_MARKER {
+            } else if session.robot.marker_index(&c.marker).is_none() {
                 format!(
-                    "{centres_name} line {}, column marker: \"{}\" is not `tool` (the [tool] point); several markers per configuration are not identified yet",
-                    c.line, c.marker
+                    "{centres_name} line {}, column marker: \"{}\" is not a marker of the robot (it has {})",
+                    c.line,
+                    c.marker,
+                    session.robot.marker_names().join(", ")
                 )
             } else {
                 match &c.value {
@@ -335,6 +337,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             UsableScan {
                 scan: r.scan.clone(),
                 frame: r.frame.clone(),
+                marker: session.robot.marker_index(&r.marker).expect("usable rows name a marker"),
                 center: Vector3::from(c),
                 covariance: Matrix3::from_row_slice(&cov),
                 theta: theta_of[&r.scan].clone(),
@@ -344,15 +347,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     // from-first: the anchor is named, never held out, and never silently another scan
     let anchor = from_first_anchor(&session, &rows)?;
     if let Some(a) = &anchor {
-        let k = usable.iter().position(|s| &s.scan == a).expect("anchor is usable");
-        let first = usable.remove(k);
-        usable.insert(0, first);
+        // (every marker of the anchor scan: it anchors each marker's pairs)
+        let (mut front, rest): (Vec<UsableScan>, Vec<UsableScan>) =
+            usable.into_iter().partition(|s| &s.scan == a);
+        front.extend(rest);
+        usable = front;
     }
-    let ids: Vec<String> = usable
+    let mut ids: Vec<String> = usable
         .iter()
         .map(|s| s.scan.clone())
         .filter(|s| Some(s) != anchor.as_ref())
         .collect();
+    // (a scan with several markers is one scan)
+    ids.sort();
+    ids.dedup();
     let validation = distances::validation_set(&ids, session.config.measurement.validation);
     let set_of = |s: &str| -> Option<&'static str> {
         Some(if validation.contains(s) {
@@ -370,15 +378,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .iter()
         .filter(|s| !validation.contains(&s.scan))
         .collect();
-    let index_of: BTreeMap<&str, usize> = cal_scans
+    let index_of: BTreeMap<(&str, usize), usize> = cal_scans
         .iter()
         .enumerate()
-        .map(|(i, s)| (s.scan.as_str(), i))
+        .map(|(i, s)| ((s.scan.as_str(), s.marker), i))
         .collect();
     let fit_pairs: Vec<(usize, usize)> = pairs
         .iter()
         .filter(|p| p.set == Set::Train)
-        .map(|p| (index_of[p.scan_a.as_str()], index_of[p.scan_b.as_str()]))
+        .map(|p| {
+            (
+                index_of[&(p.scan_a.as_str(), p.marker)],
+                index_of[&(p.scan_b.as_str(), p.marker)],
+            )
+        })
         .collect();
     // cross-validation folds of the scans the calibration sees (calib's own assignment)
     let fold_of: BTreeMap<&str, i64> = calib::calibrate::fold_assignment(
@@ -457,9 +470,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         key = key.part(
             "scan",
             format!(
-                "{}|{}|{:?}|{:?}|{:?}",
+                "{}|{}|{}|{:?}|{:?}|{:?}",
                 s.scan,
                 s.frame,
+                s.marker,
                 s.theta,
                 s.center.as_slice(),
                 s.covariance.as_slice()
@@ -495,7 +509,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         };
     // the noise model's σ of each fitted pair, and the left-out residual of pairs scored in CV
     for p in pairs.iter_mut() {
-        if let Some(info) = stored.pair_info.get(&pair_key(&p.scan_a, &p.scan_b)) {
+        if let Some(info) = stored.pair_info.get(&pair_key(&p.scan_a, &p.scan_b, p.marker)) {
             if let Some(sigma) = info.sigma {
                 p.sigma = sigma;
             }
@@ -505,7 +519,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let calibrated =
         Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
     for p in pairs.iter_mut() {
-        p.calibrated = calib::predicted_distance(&calibrated, &p.theta_a, &p.theta_b);
+        p.calibrated =
+            calib::model::exact_distance_marker(&calibrated, &p.theta_a, &p.theta_b, p.marker);
     }
     let stats = |set: Set, f: fn(&DistanceRow) -> f64| {
         ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f))
@@ -573,7 +588,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         }
         None => None,
     };
-    let mut distances_df = tables::distances_frame(&pairs)?;
+    let mut distances_df = tables::distances_frame(&pairs, &session.robot.marker_names())?;
     let mut outputs: Vec<(&str, Vec<u8>)> = vec![
         (
             "distances.parquet",
@@ -725,8 +740,12 @@ struct PairInfo {
     cv_residual: Option<f64>,
 }
 
-fn pair_key(a: &str, b: &str) -> String {
-    format!("{a}\u{1f}{b}")
+fn pair_key(a: &str, b: &str, marker: usize) -> String {
+    if marker == 0 {
+        format!("{a}\u{1f}{b}")
+    } else {
+        format!("{a}\u{1f}{b}\u{1f}{marker}")
+    }
 }
 
 /// A prior of the positioning noise per coordinate (mm) from the joint repeatability σ (deg):
@@ -761,6 +780,7 @@ fn identify_stage(
             centre: s.center,
             covariance: s.covariance,
             frame: frames.iter().position(|f| *f == s.frame).expect("listed"),
+            marker: s.marker,
         })
         .collect();
     let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
@@ -775,20 +795,28 @@ fn identify_stage(
             theta_b: p.theta_b.clone(),
             distance: p.measured,
             sigma: Some(p.sigma),
+            marker: p.marker,
         })
         .collect();
 
+    // the measurement methods are the paper's, of the tool marker: analysed on the robot
+    // without its further markers (whose columns such pairs leave empty)
+    let tool_only = Robot {
+        markers: Vec::new(),
+        ..nominal.clone()
+    };
     let mut methods = serde_json::Map::new();
     for method in Method::ALL {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
+        let generated = calib::pairs::generate(&tool_only, method, 8 * nominal.dof() + 20, &mut rng);
         methods.insert(
             method.name().to_string(),
-            analysis_json(&calib::analyze(nominal, &generated), generated.len()),
+            analysis_json(&calib::analyze(&tool_only, &generated), generated.len()),
         );
     }
     let session_pairs: Vec<calib::Pair> = data
         .iter()
+        .filter(|m| m.marker == 0)
         .map(|m| calib::Pair {
             a: m.theta_a.clone(),
             b: m.theta_b.clone(),
@@ -797,7 +825,7 @@ fn identify_stage(
     methods.insert(
         "session".into(),
         analysis_json(
-            &calib::analyze(nominal, &session_pairs),
+            &calib::analyze(&tool_only, &session_pairs),
             session_pairs.len(),
         ),
     );
@@ -818,7 +846,7 @@ fn identify_stage(
     let mut pair_info: BTreeMap<String, PairInfo> = BTreeMap::new();
     for (&(a, b), &sigma) in cal.pairs.iter().zip(&cal.pair_sigma) {
         pair_info.insert(
-            pair_key(&scans[a].scan, &scans[b].scan),
+            pair_key(&scans[a].scan, &scans[b].scan, scans[a].marker),
             PairInfo {
                 sigma: Some(sigma),
                 cv_residual: None,
@@ -827,7 +855,7 @@ fn identify_stage(
     }
     for h in &cal.held_out {
         pair_info
-            .entry(pair_key(&scans[h.a].scan, &scans[h.b].scan))
+            .entry(pair_key(&scans[h.a].scan, &scans[h.b].scan, scans[h.a].marker))
             .or_insert(PairInfo {
                 sigma: None,
                 cv_residual: None,
@@ -875,6 +903,7 @@ fn identify_stage(
         "null_directions": result.null_directions,
         "joint_changes": joint_changes,
         "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&cal.robot.tool)},
+        "markers": (0..nominal.n_markers()).map(|m| json!({"name": nominal.marker_names()[m], "nominal": v3(&nominal.marker_point(m)), "calibrated": v3(&cal.robot.marker_point(m))})).collect::<Vec<_>>(),
         "methods": methods,
     });
     Ok(StoredIdentification {

@@ -443,6 +443,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     };
     let stem_robot = Robot {
         tool: truth_robot.tool + to_axis * 40.0,
+        markers: Vec::new(),
         ..truth_robot.clone()
     };
 

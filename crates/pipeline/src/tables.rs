@@ -127,7 +127,8 @@ pub fn markers_frame(
     DataFrame::new(n, columns).context("markers table")
 }
 
-pub fn distances_frame(rows: &[DistanceRow]) -> Result<DataFrame> {
+/// `marker_names`: the robot's marker names by index (`tool` first).
+pub fn distances_frame(rows: &[DistanceRow], marker_names: &[String]) -> Result<DataFrame> {
     let n = rows.len();
     let f = |g: fn(&DistanceRow) -> f64| rows.iter().map(g).collect::<Vec<f64>>();
     let columns = vec![
@@ -142,6 +143,10 @@ pub fn distances_frame(rows: &[DistanceRow]) -> Result<DataFrame> {
         Column::new(
             "frame".into(),
             rows.iter().map(|r| r.frame.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "marker".into(),
+            rows.iter().map(|r| marker_names[r.marker].as_str()).collect::<Vec<_>>(),
         ),
         Column::new("measured".into(), f(|r| r.measured)),
         Column::new("nominal".into(), f(|r| r.nominal)),

@@ -33,6 +33,34 @@ fn held_out_error(model: &Robot, truth: &Robot, seed: u64) -> f64 {
     (ss / n as f64).sqrt()
 }
 
+/// The reference identification: calib on the given centres directly (every pair within a frame
+/// and a marker), without the pipeline.
+fn reference(nominal: &Robot, scans: &[calib::ScanCentre]) -> Robot {
+    let pairs: Vec<(usize, usize)> = (0..scans.len())
+        .flat_map(|a| (a + 1..scans.len()).map(move |b| (a, b)))
+        .filter(|&(a, b)| scans[a].frame == scans[b].frame && scans[a].marker == scans[b].marker)
+        .collect();
+    calib::calibrate(nominal, scans, &pairs, &calib::CalibrateOptions::default())
+        .unwrap()
+        .robot
+}
+
+/// `pipeline run` of a centres session written to `dir`; the output folder and identification.json.
+fn run_centres(
+    dir: &Path,
+    nominal: &Robot,
+    ids: &[String],
+    theta: &[Vec<f64>],
+    centres: &str,
+) -> (std::path::PathBuf, serde_json::Value) {
+    write_session(dir, nominal, &joints_csv(nominal, ids, theta), centres, "");
+    let out = dir.with_extension("out");
+    let said = run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    eprintln!("{said}");
+    let ident = read_json(&out.join("identification.json"));
+    (out, ident)
+}
+
 fn calibrated(out: &Path) -> Robot {
     Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap())
         .unwrap()
@@ -205,9 +233,9 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     );
     let p6 = row("p6");
     assert_eq!(p6[0], "ok");
-    assert!(
-        p6[1].starts_with("centres.csv line 45, column marker: \"smr2\" is not `tool`"),
-        "{p6:?}"
+    assert_eq!(
+        p6[1],
+        "centres.csv line 45, column marker: \"smr2\" is not a marker of the robot (it has tool)"
     );
     assert_eq!(row("p1"), ["ok"]);
     assert!(source.iter().all(|s| s.as_deref() == Some("centres")));
@@ -269,19 +297,10 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
             centre: s.reached_centres[i] + noise[i],
             covariance: nalgebra::Matrix3::identity() * 4e-4,
             frame: 0,
+            marker: 0,
         })
         .collect();
-    let pairs: Vec<(usize, usize)> = (0..n)
-        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
-        .collect();
-    let reference = calib::calibrate(
-        &nominal,
-        &scans,
-        &pairs,
-        &calib::CalibrateOptions::default(),
-    )
-    .unwrap();
-    let e_ref = held_out_error(&reference.robot, &s.truth, 1);
+    let e_ref = held_out_error(&reference(&nominal, &scans), &s.truth, 1);
     eprintln!("reference (calib on the centres in the robot frame): {e_ref:.4} mm");
     assert!(
         e1 <= 1.2 * e_ref,
@@ -392,54 +411,44 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
     }
     let n = ids.len();
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("fixture");
-    write_session(
-        &dir,
+    let (out, ident) = run_centres(
+        &tmp.path().join("fixture"),
         &nominal,
-        &joints_csv(&nominal, &ids, &theta),
+        &ids,
+        &theta,
         &centres,
-        "",
     );
-    let out = tmp.path().join("out");
-    let stdout = run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
-    eprintln!("{stdout}");
-    let ident = read_json(&out.join("identification.json"));
     assert_eq!(ident["scans"]["used"].as_u64().unwrap() as usize, n);
     // references: calib on the exact positions of the same poses, per placement (what the
     // fixture gives, computed without the pipeline), and in one common frame (what a tracker
     // seeing every pose would give: the information a fixture does not have)
-    let reference = |common: bool| {
+    let reference_in = |common: bool| {
         let scans: Vec<calib::ScanCentre> = (0..n)
             .map(|i| calib::ScanCentre {
                 theta: theta[i].clone(),
                 centre: reached_centres[i],
                 covariance: nalgebra::Matrix3::zeros(),
                 frame: if common { 0 } else { frames[i] },
+                marker: 0,
             })
             .collect();
-        let pairs: Vec<(usize, usize)> = (0..n)
-            .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
-            .filter(|&(a, b)| scans[a].frame == scans[b].frame)
-            .collect();
-        calib::calibrate(
-            &nominal,
-            &scans,
-            &pairs,
-            &calib::CalibrateOptions::default(),
-        )
-        .unwrap()
-        .robot
+        reference(&nominal, &scans)
     };
     let e_nominal = held_out_error(&nominal, &truth, 2);
     let e_fixture = held_out_error(&calibrated(&out), &truth, 2);
-    let e_ref = held_out_error(&reference(false), &truth, 2);
-    let e_common = held_out_error(&reference(true), &truth, 2);
+    let e_ref = held_out_error(&reference_in(false), &truth, 2);
+    let e_common = held_out_error(&reference_in(true), &truth, 2);
     eprintln!("fixture, {n} poses in 3 placements: held-out distance RMS nominal {e_nominal:.4} mm, fixture {e_fixture:.4} mm, reference per placement {e_ref:.4} mm, with a common frame {e_common:.4} mm");
     assert_eq!(ident["accuracy"]["improved"], true);
     assert!(
         e_fixture < e_nominal / 5.0,
         "{e_fixture} vs nominal {e_nominal}"
     );
+    // a measured distance of zero (one socket from two poses) has no direction of its own: the
+    // noise model still sees the poses' scatter (it once predicted 0 mm here)
+    let acc = &ident["accuracy"];
+    let q = acc["predicted_rms"].as_f64().unwrap() / acc["calibrated_rms"].as_f64().unwrap();
+    assert!((0.5..=2.0).contains(&q), "{acc}");
     assert!(e_fixture <= 1.2 * e_ref, "{e_fixture} vs reference {e_ref}");
 }
 
@@ -622,4 +631,78 @@ fn scans_split_into_two_scanner_stations_give_the_accuracy_of_one() {
     eprintln!("scanner stations: held-out distance RMS nominal {e_nominal:.4} mm, one station {e1:.4} mm, two stations {e2:.4} mm");
     assert!(e2 < 1.5 * e1, "two stations {e2} vs one {e1}");
     assert!(e2 < e_nominal / 10.0);
+}
+
+/// A laser tracker with three reflectors on the flange (robot.toml `[[markers]]`), every pose
+/// measuring all three: identified through the pipeline as well as calib on the same centres.
+#[test]
+fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
+    let mut nominal = presets::ur_like();
+    nominal.markers = vec![
+        calib::robot::Marker {
+            name: "smr2".into(),
+            point: nominal.tool + Vector3::new(60.0, 0.0, 10.0),
+        },
+        calib::robot::Marker {
+            name: "smr3".into(),
+            point: nominal.tool + Vector3::new(0.0, -50.0, 40.0),
+        },
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
+    let jn = Normal::new(0.0, 0.0015f64.to_radians()).unwrap();
+    let cn = Normal::new(0.0, 0.01).unwrap();
+    let (r, t) = station(&mut rng);
+    let names = nominal.marker_names();
+    let mut ids = Vec::new();
+    let mut theta = Vec::new();
+    let mut scans = Vec::new();
+    let mut csv = String::from("scan,marker,x,y,z\n");
+    for i in 0..24 {
+        let q = random_config(&mut rng, &nominal);
+        let reached: Vec<f64> = q.iter().map(|v| v + jn.sample(&mut rng)).collect();
+        let id = format!("{}", i + 1);
+        for (m, name) in names.iter().enumerate() {
+            let noise = Vector3::new(
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+            );
+            let c = truth.marker_at(&reached, m) + noise;
+            let p = (r.inverse() * (c - t)) / 1000.0;
+            let _ = writeln!(csv, "{id},{name},{:.9},{:.9},{:.9}", p.x, p.y, p.z);
+            scans.push(calib::ScanCentre {
+                theta: q.clone(),
+                centre: c,
+                covariance: nalgebra::Matrix3::zeros(),
+                frame: 0,
+                marker: m,
+            });
+        }
+        ids.push(id);
+        theta.push(q);
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let (out, ident) = run_centres(&tmp.path().join("tracker"), &nominal, &ids, &theta, &csv);
+    assert_eq!(ident["scans"]["used"].as_u64().unwrap(), 72);
+    assert_eq!(
+        ident["parameters"].as_u64().unwrap() as usize,
+        calib::model::n_params(&nominal)
+    );
+    let markers = str_column(&out.join("distances.parquet"), "marker");
+    for name in &names {
+        let n = markers
+            .iter()
+            .filter(|m| m.as_deref() == Some(name.as_str()))
+            .count();
+        assert_eq!(n, 276, "{name}: all pairs of its 24 positions");
+    }
+    let written = calibrated(&out);
+    assert_eq!(written.marker_names(), names);
+    let e_nominal = held_out_error(&nominal, &truth, 4);
+    let e = held_out_error(&written, &truth, 4);
+    let e_ref = held_out_error(&reference(&nominal, &scans), &truth, 4);
+    eprintln!("three-marker tracker session: held-out (tool) RMS nominal {e_nominal:.4} mm, pipeline {e:.4} mm, reference {e_ref:.4} mm");
+    assert!(e <= 1.2 * e_ref, "{e} vs {e_ref}");
+    assert!(e < e_nominal / 10.0);
 }
