@@ -516,13 +516,21 @@ fn hubs(n: usize, pairs: &[(usize, usize)]) -> Vec<usize> {
         parent[ra] = rb;
     }
     let roots: Vec<usize> = (0..n).map(|i| root(&mut parent, i)).collect();
+    // a scan is in every pair of its component when its degree is the component's pair count
+    // (pairs are distinct scans; a repeated pair counts twice on both sides)
+    let mut degree = vec![0usize; n];
+    let mut in_component = vec![0usize; n];
+    for &(a, b) in pairs {
+        degree[a] += 1;
+        degree[b] += 1;
+        in_component[roots[a]] += 1;
+    }
+    let mut taken = vec![false; n];
     let mut out: Vec<usize> = Vec::new();
     for i in 0..n {
-        let mut mine = pairs.iter().filter(|&&(a, _)| roots[a] == roots[i]).peekable();
-        if mine.peek().is_none() || out.iter().any(|&h| roots[h] == roots[i]) {
-            continue;
-        }
-        if mine.all(|&(a, b)| a == i || b == i) {
+        let r = roots[i];
+        if in_component[r] > 0 && !taken[r] && degree[i] == in_component[r] {
+            taken[r] = true;
             out.push(i);
         }
     }

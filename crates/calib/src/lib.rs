@@ -5,6 +5,7 @@
 //! [`Robot::from_toml_str`] / [`Robot::to_toml_string`]. See `docs/model.md`.
 
 pub mod calibrate;
+pub mod compensate;
 pub mod identifiability;
 pub mod identify;
 pub mod linalg;

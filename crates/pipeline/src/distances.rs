@@ -196,22 +196,26 @@ pub fn build(
                 by_id.entry(s.scan.as_str()).or_default().push(s);
             }
             for (a, b) in named {
-                match (by_id.get(a.as_str()), by_id.get(b.as_str())) {
-                    (Some(la), Some(lb)) => {
-                        let (sa, sb) = (la[0], lb[0]);
-                        if sa.frame != sb.frame {
-                            notes.cross_frame += 1;
-                        } else if set_of(a) != set_of(b) {
-                            notes.crossing += 1;
-                        } else {
-                            for x in la {
-                                if let Some(y) = lb.iter().find(|y| y.marker == x.marker) {
-                                    pairs.push((x, y));
-                                }
-                            }
-                        }
+                let (Some(la), Some(lb)) = (by_id.get(a.as_str()), by_id.get(b.as_str())) else {
+                    notes.unusable += 1;
+                    continue;
+                };
+                let mut any = false;
+                for x in la {
+                    let Some(y) = lb.iter().find(|y| y.marker == x.marker) else {
+                        continue;
+                    };
+                    any = true;
+                    if x.frame != y.frame {
+                        notes.cross_frame += 1;
+                    } else if set_of(a) != set_of(b) {
+                        notes.crossing += 1;
+                    } else {
+                        pairs.push((x, y));
                     }
-                    _ => notes.unusable += 1,
+                }
+                if !any {
+                    notes.unusable += 1;
                 }
             }
         }

@@ -10,6 +10,7 @@ mod analyze;
 mod cache;
 mod centres;
 mod commit;
+mod compensate;
 mod distances;
 mod import;
 mod markers;
@@ -56,6 +57,9 @@ enum Command {
     },
     /// Write a realistic simulated session (and its truth, kept apart)
     Simulate(simulate::SimulateOptions),
+    /// Correct joint targets planned with the nominal model so that the calibrated model reaches
+    /// where the nominal said
+    Compensate(compensate::CompensateArgs),
     /// Make a centres session from a motion-capture table (joint values, a tracked body on the
     /// tip, optionally a reference body on the base)
     ImportMocap(import::MocapArgs),
@@ -247,6 +251,23 @@ fn dispatch(cli: Cli) -> Result<()> {
                     "wrote {} scans to {}",
                     truth.scans.len(),
                     opts.out.display()
+                );
+            }
+            Ok(())
+        }
+        Command::Compensate(args) => {
+            let done = compensate::run(&args)?;
+            if !cli.quiet {
+                println!(
+                    "compensated {} targets ({}): largest change {:.4} {}; {} not converged, {} outside the joint limits, {} bad rows; wrote {}",
+                    done.targets,
+                    if done.orientation { "marker position and tool orientation" } else { "marker position" },
+                    done.largest_change,
+                    done.unit,
+                    done.not_converged,
+                    done.outside_limits,
+                    done.bad_rows,
+                    args.out.display()
                 );
             }
             Ok(())

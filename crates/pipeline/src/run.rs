@@ -25,6 +25,7 @@ pub const REPORT_STAGE_VERSION: u32 = 1;
 pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("run.rs"),
     include_str!("../../calib/src/calibrate.rs"),
+    include_str!("../../calib/src/compensate.rs"),
     include_str!("../../calib/src/identifiability.rs"),
     include_str!("../../calib/src/identify.rs"),
     include_str!("../../calib/src/lib.rs"),

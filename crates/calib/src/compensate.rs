@@ -1,0 +1,282 @@
+//! Compensated joint targets: the configuration for which the calibrated model puts the marker
+//! (and, for arms of six or more joints, the tool's orientation) where the nominal model said
+//! the target would put it.
+//!
+//! Distances fix a model only up to a rigid motion of its base; the calibrated model's base is
+//! the one the identification keeps closest to the nominal (its steps have no component along
+//! the six rigid motions, docs/model.md section 5), so "where the nominal said" is read in the
+//! calibrated model's base frame. A cell whose base frame was measured on the robot itself
+//! needs one rigid fit of the calibrated base to it.
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use serde::Serialize;
+
+use crate::identifiability::Spectrum;
+use crate::model;
+use crate::robot::Robot;
+use crate::se3;
+
+/// Directions of the joint space whose gain is below this fraction of the largest are not
+/// stepped along (a near-singular arm: see [`compensate`]).
+pub const MIN_GAIN: f64 = 1e-3;
+
+/// Options of [`compensate`].
+#[derive(Clone, Debug)]
+pub struct CompensateOptions {
+    /// also match the tool orientation (rotation of `exp(ξ̂₁θ₁)⋯exp(ξ̂ₙθₙ)`); only possible
+    /// with at least six joints
+    pub orientation: bool,
+    /// at most this many damped Newton steps
+    pub max_iterations: usize,
+    /// converged when the position error is below this (mm) and the orientation error below
+    /// this divided by the robot's characteristic length (rad)
+    pub tolerance_mm: f64,
+}
+
+impl CompensateOptions {
+    /// Position, and orientation when the robot has six joints or more.
+    pub fn for_robot(robot: &Robot) -> CompensateOptions {
+        CompensateOptions {
+            orientation: robot.dof() >= 6,
+            max_iterations: 100,
+            tolerance_mm: 1e-7,
+        }
+    }
+}
+
+/// One compensated target.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Compensated {
+    /// the corrected joint values, rad
+    pub theta: Vec<f64>,
+    /// |calibrated marker at `theta` − nominal marker at the target|, mm
+    pub position_error: f64,
+    /// angle between the calibrated and the nominal tool orientation, rad
+    pub orientation_error: f64,
+    /// the orientation was matched too (six joints or more, away from a singularity); when
+    /// false only the marker position was
+    pub orientation_matched: bool,
+    pub converged: bool,
+    /// every corrected value is inside its joint limits
+    pub within_limits: bool,
+    pub iterations: usize,
+}
+
+/// The corrected configuration for `target` (rad): Gauss–Newton from the target itself on the
+/// marker position (eq. 3 of the calibrated model) and, with `orientation`, the rotation error
+/// `log(R_nominal R_calibratedᵀ)` scaled by the characteristic length (so both are mm), with
+/// minimum-norm steps in the directions of gain above [`MIN_GAIN`]: the correction stays on the
+/// target's own solution of the arm; near a singularity it may not reach the tolerance, and
+/// `converged` is false with the remaining error given.
+/// When the full pose cannot be matched (near a singularity), the marker position alone is, and
+/// `orientation_matched` is false.
+pub fn compensate(
+    nominal: &Robot,
+    calibrated: &Robot,
+    target: &[f64],
+    opts: &CompensateOptions,
+) -> Compensated {
+    let with_orientation = opts.orientation && calibrated.dof() >= 6;
+    let full = solve(nominal, calibrated, target, opts, with_orientation);
+    if full.converged || !with_orientation {
+        return full;
+    }
+    let mut position = solve(nominal, calibrated, target, opts, false);
+    // the orientation error it leaves, for the report
+    let r = nominal.pose(target).rot * calibrated.pose(&position.theta).rot.transpose();
+    position.orientation_error = se3::log_so3(&r).norm();
+    position
+}
+
+fn solve(
+    nominal: &Robot,
+    calibrated: &Robot,
+    target: &[f64],
+    opts: &CompensateOptions,
+    orientation: bool,
+) -> Compensated {
+    let n = calibrated.dof();
+    assert_eq!(target.len(), n, "one value per joint");
+    let l = model::characteristic_length(nominal);
+    let want_p = nominal.tool_point(target);
+    let want_r = nominal.pose(target).rot;
+    let residual = |theta: &[f64]| -> DVector<f64> {
+        let g = calibrated.pose(theta);
+        let dp = want_p - g.transform_point(&calibrated.tool);
+        if orientation {
+            let dr = se3::log_so3(&(want_r * g.rot.transpose())) * l;
+            DVector::from_iterator(6, dp.iter().chain(dr.iter()).copied())
+        } else {
+            DVector::from_iterator(3, dp.iter().copied())
+        }
+    };
+    let errors = |theta: &[f64]| -> (f64, f64) {
+        let g = calibrated.pose(theta);
+        let p = (want_p - g.transform_point(&calibrated.tool)).norm();
+        let r = if orientation {
+            se3::log_so3(&(want_r * g.rot.transpose())).norm()
+        } else {
+            0.0
+        };
+        (p, r)
+    };
+    let mut theta = target.to_vec();
+    let mut r = residual(&theta);
+    let mut iterations = 0;
+    let done = |e: (f64, f64)| e.0 <= opts.tolerance_mm && e.1 * l <= opts.tolerance_mm;
+    while iterations < opts.max_iterations && !done(errors(&theta)) {
+        iterations += 1;
+        // Jacobian of the residual by central differences (n ≤ 7 joints: cheap and exact enough)
+        let h = 1e-7;
+        let mut jac = DMatrix::zeros(r.len(), n);
+        for k in 0..n {
+            let mut tp = theta.clone();
+            let mut tm = theta.clone();
+            tp[k] += h;
+            tm[k] -= h;
+            jac.set_column(k, &((residual(&tp) - residual(&tm)) / (2.0 * h)));
+        }
+        // Gauss–Newton, minimum-norm step in the well-determined directions only: near a
+        // singularity a direction whose gain is below 1e-3 of the largest would swing the arm
+        // to another of its solutions; leaving it out leaves the error, which is reported
+        let spec = Spectrum::new(jac);
+        let c = spec.left_coordinates(&r);
+        let s1 = spec.sigma[0].max(1e-300);
+        let mut step = DVector::zeros(n);
+        for k in 0..spec.sigma.len() {
+            if spec.sigma[k] > MIN_GAIN * s1 {
+                step -= spec.v.column(k) * (c[k] / spec.sigma[k]);
+            }
+        }
+        let mut improved = false;
+        let mut t = 1.0;
+        for _ in 0..30 {
+            let trial: Vec<f64> = theta
+                .iter()
+                .zip(step.iter())
+                .map(|(a, s)| a + t * s)
+                .collect();
+            let rt = residual(&trial);
+            if rt.norm() < r.norm() {
+                theta = trial;
+                r = rt;
+                improved = true;
+                break;
+            }
+            t *= 0.5;
+        }
+        if !improved {
+            break;
+        }
+    }
+    let (position_error, orientation_error) = errors(&theta);
+    let within_limits = calibrated.joints.iter().zip(&theta).all(|(j, t)| {
+        j.limits
+            .is_none_or(|(lo, hi)| *t >= lo - 1e-9 && *t <= hi + 1e-9)
+    });
+    Compensated {
+        converged: done((position_error, orientation_error)),
+        orientation_matched: orientation,
+        theta,
+        position_error,
+        orientation_error,
+        within_limits,
+        iterations,
+    }
+}
+
+/// The rigid motion `(R, t)` that best carries `from` onto `to` (least squares, Kabsch), and the
+/// RMS of the remaining distances (mm): how far points land from where they were meant to go
+/// once the cell's base frame is fitted to the robot.
+pub fn rigid_fit_rms(
+    from: &[Vector3<f64>],
+    to: &[Vector3<f64>],
+) -> (Matrix3<f64>, Vector3<f64>, f64) {
+    assert_eq!(from.len(), to.len());
+    let n = from.len().max(1) as f64;
+    let ca = from.iter().sum::<Vector3<f64>>() / n;
+    let cb = to.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (a, b) in from.iter().zip(to) {
+        h += (a - ca) * (b - cb).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u.expect("u"), svd.v_t.expect("v"));
+    let mut d = Matrix3::identity();
+    if (vt.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = vt.transpose() * d * u.transpose();
+    let t = cb - r * ca;
+    let ss: f64 = from
+        .iter()
+        .zip(to)
+        .map(|(a, b)| (r * a + t - b).norm_squared())
+        .sum();
+    (r, t, (ss / n).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::presets;
+    use crate::synthetic::{perturbed, random_config};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn the_compensated_target_puts_the_calibrated_marker_where_the_nominal_said() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for nominal in [presets::youbot(), presets::ur_like()] {
+            let calibrated = perturbed(&mut rng, &nominal, 2e-3, 1.0);
+            let opts = CompensateOptions::for_robot(&nominal);
+            let mut matched = 0;
+            for _ in 0..20 {
+                let t = random_config(&mut rng, &nominal);
+                let c = compensate(&nominal, &calibrated, &t, &opts);
+                assert!(c.converged, "{}: {c:?}", nominal.name);
+                let miss = (calibrated.tool_point(&c.theta) - nominal.tool_point(&t)).norm();
+                assert!(miss < 1e-6, "{miss}");
+                if c.orientation_matched {
+                    let r = nominal.pose(&t).rot * calibrated.pose(&c.theta).rot.transpose();
+                    assert!(se3::log_so3(&r).norm() < 1e-9);
+                    matched += 1;
+                }
+                // the target's own branch, not another solution of the arm (near a wrist
+                // singularity a small error can need a few degrees)
+                let moved = c
+                    .theta
+                    .iter()
+                    .zip(&t)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    moved < 0.5,
+                    "{moved} rad: target {t:?} corrected {:?} iterations {}",
+                    c.theta,
+                    c.iterations
+                );
+            }
+            // the full pose where the arm is away from its singularities (most random targets)
+            if opts.orientation {
+                assert!(
+                    matched >= 15,
+                    "{}: orientation matched in {matched} of 20",
+                    nominal.name
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_rigid_fit_removes_a_rigid_motion_exactly() {
+        let r = se3::exp_so3(&Vector3::new(0.3, -0.2, 1.0));
+        let t = Vector3::new(10.0, -5.0, 2.0);
+        let from: Vec<Vector3<f64>> = (0..6)
+            .map(|i| Vector3::new(i as f64, (i * i) as f64, 3.0 - i as f64))
+            .collect();
+        let to: Vec<Vector3<f64>> = from.iter().map(|p| r * p + t).collect();
+        let (rf, tf, rms) = rigid_fit_rms(&from, &to);
+        assert!(rms < 1e-9 && (rf - r).norm() < 1e-9 && (tf - t).norm() < 1e-9);
+    }
+}

@@ -1,0 +1,153 @@
+//! `pipeline compensate SESSION --targets T.csv --out C.csv`: joint targets planned with the
+//! nominal model into the targets for which the calibrated model puts the marker (and, for arms
+//! of six joints or more, the tool orientation) where the nominal said they would
+//! (`calib::compensate`; the base convention is documented there and in docs/session-format.md).
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use calib::compensate::{compensate, CompensateOptions};
+use calib::Robot;
+
+use crate::session::Session;
+
+#[derive(clap::Args, Debug)]
+pub struct CompensateArgs {
+    /// the session folder (its nominal robot and joint unit)
+    pub session: PathBuf,
+    /// the targets: a CSV like joints.csv (`scan,<joint names>`, the session's joint unit)
+    #[arg(long)]
+    pub targets: PathBuf,
+    /// the corrected targets to write (same columns, then the errors and a status)
+    #[arg(long)]
+    pub out: PathBuf,
+    /// the calibrated robot [default: calibrated_robot.toml in the session's output folder]
+    #[arg(long)]
+    pub calibrated: Option<PathBuf>,
+    /// match the marker position only, even for arms of six joints or more
+    #[arg(long)]
+    pub position_only: bool,
+}
+
+/// What was written, for the summary line and tests.
+pub struct Done {
+    pub targets: usize,
+    pub not_converged: usize,
+    pub outside_limits: usize,
+    pub bad_rows: usize,
+    /// largest change of a joint value, in the session's joint unit
+    pub largest_change: f64,
+    /// the session's joint unit (`deg`, `rad`)
+    pub unit: &'static str,
+    pub orientation: bool,
+}
+
+pub fn run(args: &CompensateArgs) -> Result<Done> {
+    let session = Session::load(&args.session)?;
+    let nominal = &session.robot;
+    let calibrated_path = args.calibrated.clone().unwrap_or_else(|| {
+        crate::run::default_out_dir(&args.session).join("calibrated_robot.toml")
+    });
+    let text = std::fs::read_to_string(&calibrated_path).with_context(|| {
+        format!(
+            "{}: cannot read the calibrated robot (run `pipeline run` first, or give --calibrated)",
+            calibrated_path.display()
+        )
+    })?;
+    let calibrated = Robot::from_toml_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", calibrated_path.display()))?;
+    if calibrated.joint_names() != nominal.joint_names() {
+        bail!(
+            "{}: its joints ({}) are not the session robot's ({})",
+            calibrated_path.display(),
+            calibrated.joint_names().join(", "),
+            nominal.joint_names().join(", ")
+        );
+    }
+    let unit = session.config.joint_unit;
+    let bytes = std::fs::read(&args.targets)
+        .with_context(|| format!("{}: cannot read the targets", args.targets.display()))?;
+    let rows = crate::session::parse_joints(&bytes, nominal, unit)
+        .map_err(|e| anyhow::anyhow!("{}: {e:#}", args.targets.display()))?;
+    let mut ids: Vec<String> = rows.keys().cloned().collect();
+    crate::scan_id::sort(&mut ids);
+
+    let mut opts = CompensateOptions::for_robot(nominal);
+    opts.orientation &= !args.position_only;
+    let names = nominal.joint_names();
+    let mut out = format!(
+        "scan,{},position_error_mm,orientation_error_deg,orientation_matched,converged,within_limits,status\n",
+        names.join(",")
+    );
+    let mut done = Done {
+        targets: 0,
+        not_converged: 0,
+        outside_limits: 0,
+        bad_rows: 0,
+        largest_change: 0.0,
+        unit: unit.name(),
+        orientation: opts.orientation,
+    };
+    let per_rad = 1.0 / unit.to_rad();
+    for id in &ids {
+        for row in &rows[id] {
+            done.targets += 1;
+            let theta = match &row.theta {
+                Ok(t) => t,
+                Err(why) => {
+                    done.bad_rows += 1;
+                    let blanks = ",".repeat(names.len() + 5);
+                    let _ = writeln!(
+                        out,
+                        "{id}{blanks},\"bad row (line {}): {}\"",
+                        row.line,
+                        why.replace('"', "'")
+                    );
+                    continue;
+                }
+            };
+            let c = compensate(nominal, &calibrated, theta, &opts);
+            let outside: Vec<&str> = calibrated
+                .joints
+                .iter()
+                .zip(&c.theta)
+                .filter(|(j, t)| {
+                    j.limits
+                        .is_some_and(|(lo, hi)| **t < lo - 1e-9 || **t > hi + 1e-9)
+                })
+                .map(|(j, _)| j.name.as_str())
+                .collect();
+            let status = if !c.converged {
+                done.not_converged += 1;
+                format!(
+                    "not converged: {:.6} mm from the nominal's position",
+                    c.position_error
+                )
+            } else if !outside.is_empty() {
+                done.outside_limits += 1;
+                format!("outside the joint limits: {}", outside.join(" "))
+            } else {
+                "ok".to_string()
+            };
+            for (a, b) in c.theta.iter().zip(theta) {
+                done.largest_change = done.largest_change.max((a - b).abs() * per_rad);
+            }
+            let _ = writeln!(
+                out,
+                "{id},{},{:.9},{:.9},{},{},{},{status}",
+                c.theta
+                    .iter()
+                    .map(|t| format!("{:.12}", t * per_rad))
+                    .collect::<Vec<_>>()
+                    .join(","),
+                c.position_error,
+                c.orientation_error.to_degrees(),
+                c.orientation_matched,
+                c.converged,
+                c.within_limits,
+            );
+        }
+    }
+    crate::cache::write_atomic(&args.out, out.as_bytes())?;
+    Ok(done)
+}
