@@ -6,10 +6,12 @@
 
 pub mod calibrate;
 pub mod compensate;
+pub mod dh;
 pub mod identifiability;
 pub mod identify;
 pub mod linalg;
 pub mod model;
+pub mod offsets;
 pub mod pairs;
 pub mod planning;
 pub mod presets;

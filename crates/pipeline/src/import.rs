@@ -20,16 +20,8 @@ pub struct MocapArgs {
     /// robot.toml, or a URDF (then --base-link, --tip-link and --marker say which chain)
     #[arg(long)]
     pub robot: PathBuf,
-    /// URDF: the link the robot's base frame is on
-    #[arg(long)]
-    pub base_link: Option<String>,
-    /// URDF: the link the tracked body is mounted on
-    #[arg(long)]
-    pub tip_link: Option<String>,
-    /// URDF: the tracked point in tip_link's frame, mm, as x,y,z (the nominal marker; the
-    /// identification estimates it)
-    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
-    pub marker: Option<Vec<f64>>,
+    #[command(flatten)]
+    pub chain: ChainArgs,
     /// the tracked body on the tip: columns BODY_x, BODY_y, BODY_z
     #[arg(long)]
     pub body: String,
@@ -54,6 +46,53 @@ pub struct MocapArgs {
     pub force: bool,
 }
 
+/// Which chain of a URDF is the arm (the contract's `[urdf]` table, as flags).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ChainArgs {
+    /// URDF: the link the robot's base frame is on
+    #[arg(long)]
+    pub base_link: Option<String>,
+    /// URDF: the link the marker is mounted on
+    #[arg(long)]
+    pub tip_link: Option<String>,
+    /// URDF: the marker point in tip_link's frame, mm, as x,y,z (default the origin)
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub marker: Option<Vec<f64>>,
+}
+
+/// A robot model file: a robot.toml, or a URDF with the chain flags. Returns the robot, the
+/// file's text, and for a URDF the `[urdf]` table of session.toml that says the same.
+pub fn load_robot(path: &Path, chain: &ChainArgs) -> Result<(calib::Robot, String, Option<String>)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read the robot model", path.display()))?;
+    let is_urdf = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+    if !is_urdf {
+        if chain.base_link.is_some() || chain.tip_link.is_some() || chain.marker.is_some() {
+            bail!("--base-link, --tip-link and --marker are for a URDF robot; a robot.toml has its [tool] point");
+        }
+        let robot = calib::Robot::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        return Ok((robot, text, None));
+    }
+    let (Some(base), Some(tip)) = (&chain.base_link, &chain.tip_link) else {
+        bail!("{} is a URDF: give --base-link and --tip-link (and --marker, mm in the tip link)", path.display());
+    };
+    let marker = chain.marker.clone().unwrap_or_else(|| vec![0.0; 3]);
+    if marker.len() != 3 || marker.iter().any(|v| !v.is_finite()) {
+        bail!("--marker: {marker:?} is not three finite numbers (mm)");
+    }
+    let urdf = calib::urdf::from_urdf_str(&text, base, tip, Vector3::new(marker[0], marker[1], marker[2]))
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let table = format!(
+        "\n[urdf]\nbase_link = \"{}\"\ntip_link = \"{}\"\nmarker = [{}, {}, {}]\n",
+        toml_escape(base),
+        toml_escape(tip),
+        marker[0],
+        marker[1],
+        marker[2]
+    );
+    Ok((urdf.robot, text, Some(table)))
+}
+
 /// What an import wrote.
 pub struct Imported {
     pub postures: usize,
@@ -71,49 +110,13 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         .joint_unit
         .parse()
         .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
-    let robot_text = std::fs::read_to_string(&args.robot)
-        .with_context(|| format!("{}: cannot read the robot model", args.robot.display()))?;
     let robot_name = args
         .robot
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .context("--robot: not a file name")?;
-    let is_urdf = args
-        .robot
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
-    let (joint_names, urdf_table) = if is_urdf {
-        let (Some(base), Some(tip)) = (&args.base_link, &args.tip_link) else {
-            bail!("--robot is a URDF: give --base-link and --tip-link (and --marker, mm in the tip link)");
-        };
-        let marker = args.marker.clone().unwrap_or_else(|| vec![0.0; 3]);
-        if marker.len() != 3 || marker.iter().any(|v| !v.is_finite()) {
-            bail!("--marker: {marker:?} is not three finite numbers (mm)");
-        }
-        let chain = calib::urdf::from_urdf_str(
-            &robot_text,
-            base,
-            tip,
-            Vector3::new(marker[0], marker[1], marker[2]),
-        )
-        .map_err(|e| anyhow::anyhow!("{}: {e}", args.robot.display()))?;
-        let table = format!(
-            "\n[urdf]\nbase_link = \"{}\"\ntip_link = \"{}\"\nmarker = [{}, {}, {}]\n",
-            toml_escape(base),
-            toml_escape(tip),
-            marker[0],
-            marker[1],
-            marker[2]
-        );
-        (chain.robot.joint_names(), Some(table))
-    } else {
-        if args.base_link.is_some() || args.tip_link.is_some() || args.marker.is_some() {
-            bail!("--base-link, --tip-link and --marker are for a URDF robot; a robot.toml has its [tool] point");
-        }
-        let robot = calib::Robot::from_toml_str(&robot_text)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", args.robot.display()))?;
-        (robot.joint_names(), None)
-    };
+    let (robot, robot_text, urdf_table) = load_robot(&args.robot, &args.chain)?;
+    let joint_names = robot.joint_names();
 
     let bytes = std::fs::read(&args.table).with_context(|| {
         format!(

@@ -12,6 +12,7 @@ mod centres;
 mod commit;
 mod compensate;
 mod distances;
+mod export;
 mod import;
 mod markers;
 mod plan;
@@ -57,6 +58,8 @@ enum Command {
     },
     /// Write a realistic simulated session (and its truth, kept apart)
     Simulate(simulate::SimulateOptions),
+    /// Write the calibrated robot as a Denavit–Hartenberg table (standard or modified)
+    Export(export::ExportArgs),
     /// Correct joint targets planned with the nominal model so that the calibrated model reaches
     /// where the nominal said
     Compensate(compensate::CompensateArgs),
@@ -65,8 +68,10 @@ enum Command {
     ImportMocap(import::MocapArgs),
     /// Identifiability of a robot under each measurement method
     Analyze {
-        /// robot.toml (or use --robot youbot)
+        /// robot.toml or a URDF (with --base-link, --tip-link), or use --robot youbot
         robot_file: Option<PathBuf>,
+        #[command(flatten)]
+        chain: import::ChainArgs,
         /// built-in preset: youbot
         #[arg(long)]
         robot: Option<String>,
@@ -102,8 +107,10 @@ enum Command {
     },
     /// Choose the joint configurations to scan, and predict the accuracy they give
     Plan {
-        /// robot.toml (or use --robot youbot)
+        /// robot.toml or a URDF (with --base-link, --tip-link), or use --robot youbot
         robot_file: Option<PathBuf>,
+        #[command(flatten)]
+        chain: import::ChainArgs,
         /// built-in preset: youbot
         #[arg(long)]
         robot: Option<String>,
@@ -255,6 +262,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Export(args) => export::run(&args, cli.quiet),
         Command::Compensate(args) => {
             let done = compensate::run(&args)?;
             if !cli.quiet {
@@ -287,20 +295,13 @@ fn dispatch(cli: Cli) -> Result<()> {
         }
         Command::Analyze {
             robot_file,
+            chain,
             robot,
             pairs,
             seed,
             json,
         } => {
-            let model = match (robot_file, robot.as_deref()) {
-                (Some(path), None) => tool_only(simulate::RobotSource::File(path).load()?.0, cli.quiet),
-                (None, Some("youbot")) => calib::presets::youbot(),
-                (None, Some(other)) => {
-                    anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)")
-                }
-                (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
-                (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),
-            };
+            let model = robot_model(robot_file, &chain, robot.as_deref(), cli.quiet)?;
             let report = analyze::analyze(&model, pairs, seed);
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
@@ -332,6 +333,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         }),
         Command::Plan {
             robot_file,
+            chain,
             robot,
             scans,
             candidates,
@@ -349,7 +351,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 .parse()
                 .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
             let args = plan::PlanArgs {
-                robot: robot_model(robot_file, robot.as_deref())?,
+                robot: robot_model(robot_file, &chain, robot.as_deref(), cli.quiet)?,
                 options: calib::planning::PlanOptions {
                     scans,
                     candidates,
@@ -415,10 +417,15 @@ fn tool_only(mut robot: calib::Robot, quiet: bool) -> calib::Robot {
     robot
 }
 
-/// A robot from a robot.toml or a built-in preset.
-fn robot_model(file: Option<PathBuf>, preset: Option<&str>) -> Result<calib::Robot> {
+/// A robot from a robot.toml, a URDF chain or a built-in preset.
+fn robot_model(
+    file: Option<PathBuf>,
+    chain: &import::ChainArgs,
+    preset: Option<&str>,
+    quiet: bool,
+) -> Result<calib::Robot> {
     match (file, preset) {
-        (Some(path), None) => Ok(tool_only(simulate::RobotSource::File(path).load()?.0, false)),
+        (Some(path), None) => Ok(tool_only(import::load_robot(&path, chain)?.0, quiet)),
         (None, Some("youbot")) => Ok(calib::presets::youbot()),
         (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
         (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),

@@ -26,11 +26,13 @@ pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("run.rs"),
     include_str!("../../calib/src/calibrate.rs"),
     include_str!("../../calib/src/compensate.rs"),
+    include_str!("../../calib/src/dh.rs"),
     include_str!("../../calib/src/identifiability.rs"),
     include_str!("../../calib/src/identify.rs"),
     include_str!("../../calib/src/lib.rs"),
     include_str!("../../calib/src/linalg.rs"),
     include_str!("../../calib/src/model.rs"),
+    include_str!("../../calib/src/offsets.rs"),
     include_str!("../../calib/src/pairs.rs"),
     include_str!("../../calib/src/planning.rs"),
     include_str!("../../calib/src/presets.rs"),
@@ -877,6 +879,25 @@ fn identify_stage(
         })
         .collect();
     let estimated = result.estimates.iter().filter(|e| e.identifiable).count();
+    // for controllers: joint offsets alone (cross-validated on the same folds), and the
+    // calibrated robot as a modified DH table (checked against the model like `pipeline export`)
+    let offsets = calib::offsets::cross_validated(nominal, &centres, &cal);
+    let offsets_json = json!({
+        "offsets_deg": nominal.joint_names().iter().zip(&offsets.offsets).map(|(n, o)| (n.clone(), json!(o.to_degrees()))).collect::<serde_json::Map<_, _>>(),
+        "marker_shift": offsets.marker_shift,
+        "cv_rms": offsets.cv_rms,
+        "nominal_rms": offsets.nominal_rms,
+        "full_rms": offsets.full_rms,
+        "captured": offsets.captured,
+    });
+    let mdh = calib::dh::modified_dh(&cal.robot);
+    let mdh_json = json!({
+        "links": mdh.links.iter().map(|l| json!({"joint": l.joint, "theta_offset_deg": l.theta_offset.to_degrees(), "d": l.d, "a": l.a, "alpha_deg": l.alpha.to_degrees(), "beta_deg": l.beta.to_degrees()})).collect::<Vec<_>>(),
+        "tool": mdh.tool,
+        "base": mdh.base,
+        "beta_pairs": mdh.beta_pairs,
+        "max_error_mm": crate::export::check(&cal.robot, &mdh),
+    });
     let json = json!({
         "robot": nominal.name,
         "joints": nominal.dof(),
@@ -906,6 +927,8 @@ fn identify_stage(
         "tool": {"nominal": v3(&nominal.tool), "calibrated": v3(&cal.robot.tool)},
         "markers": (0..nominal.n_markers()).map(|m| json!({"name": nominal.marker_names()[m], "nominal": v3(&nominal.marker_point(m)), "calibrated": v3(&cal.robot.marker_point(m))})).collect::<Vec<_>>(),
         "methods": methods,
+        "joint_offsets": offsets_json,
+        "modified_dh": mdh_json,
     });
     Ok(StoredIdentification {
         calibrated_toml,

@@ -192,20 +192,8 @@ fn centres_in_two_stations_give_the_accuracy_of_one_and_bad_rows_are_named() {
     write_session(&d1, &nominal, &joints, &one, "");
     write_session(&d2, &nominal, &joints, &two, "");
     let (o1, o2) = (tmp.path().join("o1"), tmp.path().join("o2"));
-    run_ok(&[
-        "run",
-        d1.to_str().unwrap(),
-        "--out",
-        o1.to_str().unwrap(),
-        "-q",
-    ]);
-    run_ok(&[
-        "run",
-        d2.to_str().unwrap(),
-        "--out",
-        o2.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(&d1, &o1);
+    common::run_quiet(&d2, &o2);
 
     // the bad rows: each flagged with the file, the line and the column or the reason
     let status = str_column(&o2.join("markers.parquet"), "status");
@@ -582,34 +570,14 @@ fn scans_split_into_two_scanner_stations_give_the_accuracy_of_one() {
         if station == "A" {
             std::fs::copy(&from, &to).unwrap();
         } else {
-            let read = registration::read_ply(&from, registration::LengthUnit::Millimetre).unwrap();
-            let points: Vec<_> = read.cloud.points.iter().map(|p| turn * p).collect();
-            let mut bytes = Vec::new();
-            registration::ply::write_ply_binary(
-                &mut bytes,
-                &points,
-                None,
-                registration::ply::PlyScalar::F64,
-            )
-            .unwrap();
-            std::fs::write(&to, bytes).unwrap();
+            common::rewrite_ply(&from, &to, |points| {
+                points.iter().map(|p| turn * p).collect()
+            });
         }
     }
     let (o1, o2) = (tmp.path().join("o1"), tmp.path().join("o2"));
-    run_ok(&[
-        "run",
-        one.to_str().unwrap(),
-        "--out",
-        o1.to_str().unwrap(),
-        "-q",
-    ]);
-    run_ok(&[
-        "run",
-        two.to_str().unwrap(),
-        "--out",
-        o2.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(&one, &o1);
+    common::run_quiet(&two, &o2);
     let frames = str_column(&o2.join("markers.parquet"), "frame");
     assert_eq!(
         frames.iter().filter(|f| f.as_deref() == Some("A")).count(),

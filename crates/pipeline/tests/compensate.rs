@@ -27,13 +27,7 @@ fn compensated_targets_put_the_calibrated_marker_where_the_nominal_said() {
         err.contains("cannot read the calibrated robot (run `pipeline run` first"),
         "{err}"
     );
-    run_ok(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(&session, &out);
     // the targets: the session's own joints.csv and a row that is not a number
     let mut targets = std::fs::read_to_string(session.join("joints.csv")).unwrap();
     targets.push_str("bad,1,2,x,4,5\n");

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{centre_error, read_json, run_ok, str_column};
+use common::{centre_error, read_json, str_column};
 use nalgebra::Point3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -43,7 +43,6 @@ fn a_static_sphere_of_the_marker_radius_is_never_taken_for_the_marker() {
     for (k, s) in scans.iter().enumerate() {
         let id = s["scan"].as_str().unwrap();
         let path = session.join(format!("scans/{id}.ply"));
-        let read = registration::read_ply(&path, registration::LengthUnit::Millimetre).unwrap();
         // as many points as the marker's cap (a tie) in even scans, twice as many in odd ones
         let scene = MarkerScene {
             center: fixed,
@@ -57,26 +56,13 @@ fn a_static_sphere_of_the_marker_radius_is_never_taken_for_the_marker() {
             stray_points: 0,
             stray_half_size: 0.0,
         };
-        let mut points = read.cloud.points.clone();
-        points.extend(render_marker_scene(&scene, &mut rng));
-        let mut bytes = Vec::new();
-        registration::ply::write_ply_binary(
-            &mut bytes,
-            &points,
-            None,
-            registration::ply::PlyScalar::F64,
-        )
-        .unwrap();
-        std::fs::write(&path, bytes).unwrap();
+        common::rewrite_ply(&path, &path, |mut points| {
+            points.extend(render_marker_scene(&scene, &mut rng));
+            points
+        });
     }
     let out = tmp.path().join("out");
-    run_ok(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(&session, &out);
     let status = str_column(&out.join("markers.parquet"), "status");
     let choice = str_column(&out.join("markers.parquet"), "choice");
     let markers = common::markers(&out);

@@ -278,6 +278,25 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
             p.push("</tbody></table></div>\n");
         }
     }
+    if let Some(o) = &id.joint_offsets {
+        let list: Vec<String> = id
+            .joint_changes
+            .iter()
+            .filter_map(|j| o.offsets_deg.get(&j.name).map(|v| format!("{} {}°", esc(&j.name), fixed(*v, 4))))
+            .collect();
+        let _ = write!(
+            p.html,
+            "<p>Joint offsets alone (for controllers that accept nothing else; with the marker \
+             point as the tool): {}. Cross-validated on the same pairs {} mm, against {} mm for \
+             the nominal and {} mm for the full model: {}% of the calibration's reduction of the \
+             mean square error.</p>\n",
+            list.join(", "),
+            mm(o.cv_rms),
+            mm(o.nominal_rms),
+            mm(o.full_rms),
+            fixed(100.0 * o.captured, 0)
+        );
+    }
     if let Some(n) = &id.noise {
         let _ = write!(
             p.html,
@@ -635,7 +654,44 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
             if params.is_empty() { String::new() } else { format!(" Parameters: <span class=\"code\">{}</span>.", params.join("; ")) },
         );
     }
+    dh_table(p, inp);
     p.push("</section>\n");
+}
+
+/// The calibrated robot as a modified DH table, for controllers (`pipeline export --mdh`).
+fn dh_table(p: &mut Page, inp: &Inputs) {
+    let Some(t) = &inp.identification.modified_dh else {
+        return;
+    };
+    let cap = p.table_caption(&format!(
+        "The calibrated robot as modified DH parameters (Craig; Hayati's β for nearly parallel axes), θ = q + θ offset; mm, degrees. Its forward kinematics match the model within {} mm. `pipeline export --dh` or `--mdh` writes it with the base transform and the tool.",
+        sig(t.max_error_mm)
+    ));
+    let _ = write!(
+        p.html,
+        "{cap}<div class=\"scroll\"><table><thead><tr><th>joint</th><th class=\"num\">θ offset</th><th class=\"num\">d</th><th class=\"num\">a</th><th class=\"num\">α</th><th class=\"num\">β</th></tr></thead><tbody>\n"
+    );
+    for l in &t.links {
+        let _ = write!(
+            p.html,
+            "<tr><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+            esc(&l.joint),
+            fixed(l.theta_offset_deg, 4),
+            mm(l.d),
+            mm(l.a),
+            fixed(l.alpha_deg, 4),
+            fixed(l.beta_deg, 4)
+        );
+    }
+    p.push("</tbody></table></div>\n");
+    if !t.beta_pairs.is_empty() {
+        let pairs: Vec<String> = t.beta_pairs.iter().map(|(a, b)| format!("{}–{}", esc(a), esc(b))).collect();
+        let _ = write!(
+            p.html,
+            "<p>Nearly parallel axes {}: a controller without Hayati's β cannot express them.</p>\n",
+            pairs.join(", ")
+        );
+    }
 }
 
 fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {

@@ -211,6 +211,39 @@ pub struct Identification {
     pub repeatability: Option<Repeatability>,
     #[serde(default)]
     pub combinations: Vec<CombinationIn>,
+    #[serde(default)]
+    pub joint_offsets: Option<JointOffsets>,
+    #[serde(default)]
+    pub modified_dh: Option<ModifiedDh>,
+}
+
+/// The joint-offsets-only calibration (identification.json `joint_offsets`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct JointOffsets {
+    pub offsets_deg: BTreeMap<String, f64>,
+    pub cv_rms: f64,
+    pub nominal_rms: f64,
+    pub full_rms: f64,
+    pub captured: f64,
+}
+
+/// The calibrated robot's modified DH table (identification.json `modified_dh`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct ModifiedDh {
+    pub links: Vec<DhRow>,
+    #[serde(default)]
+    pub beta_pairs: Vec<(String, String)>,
+    pub max_error_mm: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct DhRow {
+    pub joint: String,
+    pub theta_offset_deg: f64,
+    pub d: f64,
+    pub a: f64,
+    pub alpha_deg: f64,
+    pub beta_deg: f64,
 }
 
 /// One identifiable combination (scaled coordinates, mm).

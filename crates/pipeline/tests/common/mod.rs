@@ -65,7 +65,9 @@ pub fn str_column(path: &Path, name: &str) -> Vec<Option<String>> {
         .finish()
         .unwrap();
     let c = df.column(name).unwrap().str().unwrap().clone();
-    (0..df.height()).map(|i| c.get(i).map(String::from)).collect()
+    (0..df.height())
+        .map(|i| c.get(i).map(String::from))
+        .collect()
 }
 
 /// Output of a failing command: asserts exit code 1 and one line of stderr; returns that line.
@@ -241,4 +243,34 @@ pub fn centre_error(truth_scan: &serde_json::Value, c: [f64; 3]) -> f64 {
         .map(|v| v.as_f64().unwrap())
         .collect();
     ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt()
+}
+
+/// `pipeline run SESSION --out OUT -q`, asserting success.
+pub fn run_quiet(session: &Path, out: &Path) -> String {
+    run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ])
+}
+
+/// Reads the PLY at `from` (mm), maps its points and writes them to `to` as binary PLY.
+pub fn rewrite_ply(
+    from: &Path,
+    to: &Path,
+    f: impl FnOnce(Vec<nalgebra::Point3<f64>>) -> Vec<nalgebra::Point3<f64>>,
+) {
+    let read = registration::read_ply(from, registration::LengthUnit::Millimetre).unwrap();
+    let points = f(read.cloud.points);
+    let mut bytes = Vec::new();
+    registration::ply::write_ply_binary(
+        &mut bytes,
+        &points,
+        None,
+        registration::ply::PlyScalar::F64,
+    )
+    .unwrap();
+    std::fs::write(to, bytes).unwrap();
 }
