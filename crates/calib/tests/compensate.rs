@@ -40,7 +40,7 @@ fn compensated_targets_land_where_the_nominal_meant_them() {
         let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
         let jn = Normal::new(0.0, 0.0015f64.to_radians()).unwrap();
         let cn = Normal::new(0.0, 0.003).unwrap();
-        let mut noisy = |t: &[f64], rng: &mut ChaCha8Rng| -> Vec<f64> {
+        let noisy = |t: &[f64], rng: &mut ChaCha8Rng| -> Vec<f64> {
             t.iter().map(|x| x + jn.sample(rng)).collect()
         };
         let scans: Vec<ScanCentre> = (0..40)

@@ -667,6 +667,9 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
     }
     let written = calibrated(&out);
     assert_eq!(written.marker_names(), names);
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(report.contains("Distance error by frame (instrument station, fixture placement) and marker"));
+    assert!(report.contains("<td class=\"code\">smr3</td>"), "a row per marker");
     let e_nominal = held_out_error(&nominal, &truth, 4);
     let e = held_out_error(&written, &truth, 4);
     let e_ref = held_out_error(&reference(&nominal, &scans), &truth, 4);

@@ -278,6 +278,7 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
             p.push("</tbody></table></div>\n");
         }
     }
+    groups_table(p, inp);
     if let Some(o) = &id.joint_offsets {
         let list: Vec<String> = id
             .joint_changes
@@ -656,6 +657,51 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
     }
     dh_table(p, inp);
     p.push("</section>\n");
+}
+
+/// With several frames or markers: the left-out distance error of each (frame, marker), so a
+/// station, a fixture placement or a reflector that does worse than the others shows.
+fn groups_table(p: &mut Page, inp: &Inputs) {
+    let mut groups: Vec<(String, String, Vec<f64>, Vec<f64>, usize)> = Vec::new();
+    for x in &inp.pairs {
+        let (f, m) = (x.frame.clone().unwrap_or_default(), x.marker.clone().unwrap_or_default());
+        let k = match groups.iter().position(|g| g.0 == f && g.1 == m) {
+            Some(k) => k,
+            None => {
+                groups.push((f, m, Vec::new(), Vec::new(), 0));
+                groups.len() - 1
+            }
+        };
+        let g = &mut groups[k];
+        g.4 += 1;
+        if let Some(cv) = x.cv_residual {
+            g.2.push(x.residual_before);
+            g.3.push(cv);
+        }
+    }
+    if groups.len() < 2 {
+        return;
+    }
+    let rms = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let cap = p.table_caption(
+        "Distance error by frame (instrument station, fixture placement) and marker: pairs, and the cross-validated RMS of the nominal and the calibrated model on the left-out pairs of each, mm.",
+    );
+    let _ = write!(
+        p.html,
+        "{cap}<div class=\"scroll\"><table><thead><tr><th>frame</th><th>marker</th><th class=\"num\">pairs</th><th class=\"num\">left out</th><th class=\"num\">nominal</th><th class=\"num\">calibrated</th></tr></thead><tbody>\n"
+    );
+    for (f, m, before, cv, n) in &groups {
+        let _ = write!(
+            p.html,
+            "<tr><td class=\"code\">{}</td><td class=\"code\">{}</td><td class=\"num\">{n}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+            esc(f),
+            esc(m),
+            cv.len(),
+            if cv.is_empty() { "—".to_owned() } else { mm(rms(before)) },
+            if cv.is_empty() { "—".to_owned() } else { mm(rms(cv)) },
+        );
+    }
+    p.push("</tbody></table></div>\n");
 }
 
 /// The calibrated robot as a modified DH table, for controllers (`pipeline export --mdh`).

@@ -57,6 +57,12 @@ pub struct Pair {
     pub residual_before: f64,
     /// measured − calibrated, mm
     pub residual_after: f64,
+    /// measured − predicted by the model fitted without the pair's scans (None: not left out)
+    pub cv_residual: Option<f64>,
+    /// instrument station or fixture placement (older tables: none)
+    pub frame: Option<String>,
+    /// the marker both centres are of (older tables: none)
+    pub marker: Option<String>,
 }
 
 impl Pair {
@@ -446,6 +452,9 @@ pub fn read_pairs(path: &Path) -> Result<Vec<Pair>> {
     let calibrated = nulls(opt_f64(&df, "calibrated")?, n);
     let before = nulls(opt_f64(&df, "residual_before")?, n);
     let after = nulls(opt_f64(&df, "residual_after")?, n);
+    let cv = nulls(opt_f64(&df, "cv_residual")?, n);
+    let frame = nulls(opt_str(&df, "frame")?, n);
+    let marker = nulls(opt_str(&df, "marker")?, n);
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let (Some(m), Some(nom)) = (measured[i], nominal[i]) else {
@@ -472,6 +481,9 @@ pub fn read_pairs(path: &Path) -> Result<Vec<Pair>> {
             calibrated: calibrated[i],
             residual_before: before[i].unwrap_or(m - nom),
             residual_after,
+            cv_residual: cv[i],
+            frame: frame[i].clone(),
+            marker: marker[i].clone(),
         });
     }
     Ok(out)
