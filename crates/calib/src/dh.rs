@@ -22,8 +22,9 @@ use crate::robot::Robot;
 /// Consecutive axes closer to parallel than this (rad) are expressed with Hayati's β instead
 /// of d: 1°, where a tilt change of 1 mrad moves the common normal's foot by 6% of the link.
 pub const PARALLEL_ANGLE: f64 = 1.0 * std::f64::consts::PI / 180.0;
-/// … and so are axes whose common normal's foot lies farther along the axis than this many
-/// characteristic lengths from the previous one (a description no one can check by eye).
+/// … and so are axes within 60° of parallel whose common normal's foot lies farther along the
+/// axis than this many characteristic lengths from the previous one (a description no one can
+/// check by eye).
 pub const PARALLEL_FOOT_RANGE: f64 = 10.0;
 
 /// The parameters between frame `k` and frame `k + 1` (the `(a, α, β)` of a modified DH row
@@ -152,8 +153,10 @@ pub fn modified_dh(robot: &Robot) -> DhTable {
         // nearly parallel: within PARALLEL_ANGLE, where the common normal's foot moves by
         // (offset)/sin(angle) for a change of the tilt; or a foot farther than the robot's size
         let parallel = match foot_k {
+            // (the plane construction needs axes far from perpendicular: within 60°)
             Some(f) => {
-                w.norm() < PARALLEL_ANGLE.sin() || (f - arrive).norm() > PARALLEL_FOOT_RANGE * l
+                w.norm() < PARALLEL_ANGLE.sin()
+                    || ((f - arrive).norm() > PARALLEL_FOOT_RANGE * l && zk.dot(&zn).abs() > 0.5)
             }
             None => true,
         };
