@@ -8,10 +8,10 @@
 //! calibrated model's base frame. A cell whose base frame was measured on the robot itself
 //! needs one rigid fit of the calibrated base to it.
 
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use nalgebra::{DVector, Matrix3, Vector3};
 use serde::Serialize;
 
-use crate::identifiability::Spectrum;
+use crate::gauss_newton;
 use crate::model;
 use crate::robot::Robot;
 use crate::se3;
@@ -126,47 +126,17 @@ fn solve(
     let done = |e: (f64, f64)| e.0 <= opts.tolerance_mm && e.1 * l <= opts.tolerance_mm;
     while iterations < opts.max_iterations && !done(errors(&theta)) {
         iterations += 1;
-        // Jacobian of the residual by central differences (n ≤ 7 joints: cheap and exact enough)
-        let h = 1e-7;
-        let mut jac = DMatrix::zeros(r.len(), n);
-        for k in 0..n {
-            let mut tp = theta.clone();
-            let mut tm = theta.clone();
-            tp[k] += h;
-            tm[k] -= h;
-            jac.set_column(k, &((residual(&tp) - residual(&tm)) / (2.0 * h)));
-        }
         // Gauss–Newton, minimum-norm step in the well-determined directions only: near a
         // singularity a direction whose gain is below 1e-3 of the largest would swing the arm
         // to another of its solutions; leaving it out leaves the error, which is reported
-        let spec = Spectrum::new(jac);
-        let c = spec.left_coordinates(&r);
-        let s1 = spec.sigma[0].max(1e-300);
-        let mut step = DVector::zeros(n);
-        for k in 0..spec.sigma.len() {
-            if spec.sigma[k] > MIN_GAIN * s1 {
-                step -= spec.v.column(k) * (c[k] / spec.sigma[k]);
-            }
-        }
-        let mut improved = false;
-        let mut t = 1.0;
-        for _ in 0..30 {
-            let trial: Vec<f64> = theta
-                .iter()
-                .zip(step.iter())
-                .map(|(a, s)| a + t * s)
-                .collect();
-            let rt = residual(&trial);
-            if rt.norm() < r.norm() {
-                theta = trial;
+        let jac = gauss_newton::central_jacobian(&residual, &theta, &vec![1e-7; n], r.len());
+        let step = gauss_newton::truncated_step(jac, &r, MIN_GAIN);
+        match gauss_newton::backtrack(&residual, &theta, step.as_slice(), r.norm(), 30) {
+            Some((t, rt)) => {
+                theta = t;
                 r = rt;
-                improved = true;
-                break;
             }
-            t *= 0.5;
-        }
-        if !improved {
-            break;
+            None => break,
         }
     }
     let (position_error, orientation_error) = errors(&theta);

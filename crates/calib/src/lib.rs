@@ -7,6 +7,7 @@
 pub mod calibrate;
 pub mod compensate;
 pub mod dh;
+mod gauss_newton;
 pub mod identifiability;
 pub mod identify;
 pub mod linalg;

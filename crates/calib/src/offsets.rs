@@ -3,11 +3,11 @@
 //! kept at its nominal place, `p(θ) = nominal(θ + δ)`, fitted to the same distances, and how
 //! much of the full calibration they capture on left-out scans (the same folds).
 
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DVector, Vector3};
 use serde::Serialize;
 
 use crate::calibrate::{Calibration, ScanCentre};
-use crate::identifiability::Spectrum;
+use crate::gauss_newton;
 use crate::robot::Robot;
 
 /// The offsets' fit and its cross-validated accuracy.
@@ -68,49 +68,24 @@ pub fn fit(nominal: &Robot, scans: &[ScanCentre], pairs: &[(usize, usize)]) -> V
     let scale: Vec<f64> = (0..p).map(|k| if k < n { 1.0 / l } else { 1.0 }).collect();
     let mut x = vec![0.0; p];
     let mut r = residual(&x);
+    let h: Vec<f64> = (0..p).map(|k| 1e-6 * if k < n { 1.0 } else { l }).collect();
     for _ in 0..30 {
-        let mut jac = DMatrix::zeros(pairs.len(), p);
-        for k in 0..p {
-            let h = 1e-6 * if k < n { 1.0 } else { l };
-            let (mut xp, mut xm) = (x.clone(), x.clone());
-            xp[k] += h;
-            xm[k] -= h;
-            jac.set_column(k, &((residual(&xm) - residual(&xp)) / (2.0 * h) * scale[k]));
+        // in scaled unknowns y = x / scale (all mm): J_y = J_x · diag(scale)
+        let mut jac = gauss_newton::central_jacobian(&residual, &x, &h, pairs.len());
+        for (k, s) in scale.iter().enumerate() {
+            jac.column_mut(k).scale_mut(*s);
         }
-        let spec = Spectrum::new(jac);
         // a finite-difference Jacobian is good to ~1e-8: smaller gains are null directions
-        let s1 = spec.sigma[0];
-        let rank = spec.sigma.iter().filter(|&&s| s > 1e-6 * s1).count();
-        let c = spec.left_coordinates(&r);
-        let mut step = vec![0.0; p];
-        for j in 0..rank {
-            let coef = c[j] / spec.sigma[j];
-            for (k, s) in step.iter_mut().enumerate() {
-                *s += spec.v[(k, j)] * coef * scale[k];
-            }
-        }
-        let mut t = 1.0;
-        let mut moved = false;
-        for _ in 0..20 {
-            let trial: Vec<f64> = x.iter().zip(&step).map(|(a, s)| a + t * s).collect();
-            let rt = residual(&trial);
-            if rt.norm() < r.norm() {
-                x = trial;
+        let step_y = gauss_newton::truncated_step(jac, &r, 1e-6);
+        let step: Vec<f64> = step_y.iter().zip(&scale).map(|(s, k)| s * k).collect();
+        match gauss_newton::backtrack(&residual, &x, &step, r.norm(), 20) {
+            Some((t, rt)) => {
+                x = t;
                 r = rt;
-                moved = true;
-                break;
             }
-            t *= 0.5;
+            None => break,
         }
-        if !moved
-            || step
-                .iter()
-                .zip(&scale)
-                .map(|(s, k)| (s / k).powi(2))
-                .sum::<f64>()
-                .sqrt()
-                < 1e-9
-        {
+        if step_y.norm() < 1e-9 {
             break;
         }
     }

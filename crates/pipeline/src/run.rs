@@ -27,6 +27,7 @@ pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("../../calib/src/calibrate.rs"),
     include_str!("../../calib/src/compensate.rs"),
     include_str!("../../calib/src/dh.rs"),
+    include_str!("../../calib/src/gauss_newton.rs"),
     include_str!("../../calib/src/identifiability.rs"),
     include_str!("../../calib/src/identify.rs"),
     include_str!("../../calib/src/lib.rs"),
