@@ -27,13 +27,7 @@ fn bury_in_clutter(session: &Path, truth: &serde_json::Value, cap: usize, suppor
             .unwrap()
             .cloud
             .points;
-        let c: Vec<f64> = s["center_scanner"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        let center = Point3::new(c[0], c[1], c[2]);
+        let center = common::true_centre(s);
         let total = (cap as f64 / support) as usize;
         let n = total.saturating_sub(pts.len());
         let r = 12.7;
@@ -67,13 +61,7 @@ fn two_percent_support_session_finds_every_marker() {
     let truth = read_json(&dir.path().join("truth.json"));
     bury_in_clutter(&session, &truth, 2000, 0.02);
     let out = dir.path().join("out");
-    run_ok(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(&session, &out);
     let markers = markers(&out);
     let mut checked = 0;
     for s in truth["scans"].as_array().unwrap() {
@@ -118,13 +106,7 @@ fn marker_hints_are_used_and_checked() {
         with("range = [100, 2000]\ncrop_min = [-1000, -1000, 0]\ncrop_max = [1000, 1000, 2000]\nmin_support = 50"),
     )
     .unwrap();
-    run_ok(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(&session, &out);
     let m = markers(&out);
     assert!(m.values().filter(|(s, _)| s == "ok").count() >= 9, "{m:?}");
     // bad hints: an error naming the file and the key

@@ -18,18 +18,7 @@ fn a_static_sphere_of_the_marker_radius_is_never_taken_for_the_marker() {
     let truth = read_json(&tmp.path().join("truth.json"));
     let scans = truth["scans"].as_array().unwrap();
     // the static sphere: beside the marker's working volume, as far from the scanner
-    let centres: Vec<Point3<f64>> = scans
-        .iter()
-        .map(|s| {
-            let c: Vec<f64> = s["center_scanner"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            Point3::new(c[0], c[1], c[2])
-        })
-        .collect();
+    let centres: Vec<Point3<f64>> = scans.iter().map(common::true_centre).collect();
     let mean = centres
         .iter()
         .fold(nalgebra::Vector3::zeros(), |a, c| a + c.coords)

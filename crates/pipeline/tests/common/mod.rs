@@ -236,13 +236,18 @@ pub fn finite_difference_rank(robot: &calib::Robot, pairs: &[(Vec<f64>, Vec<f64>
 
 /// Distance (mm) of a fitted centre from a truth file's `center_scanner` of that scan.
 pub fn centre_error(truth_scan: &serde_json::Value, c: [f64; 3]) -> f64 {
-    let t: Vec<f64> = truth_scan["center_scanner"]
+    (true_centre(truth_scan) - nalgebra::Point3::from(c)).norm()
+}
+
+/// A truth.json scan's true marker centre (scanner frame, mm).
+pub fn true_centre(truth_scan: &serde_json::Value) -> nalgebra::Point3<f64> {
+    let c: Vec<f64> = truth_scan["center_scanner"]
         .as_array()
         .unwrap()
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2)).sqrt()
+    nalgebra::Point3::new(c[0], c[1], c[2])
 }
 
 /// `pipeline run SESSION --out OUT -q`, asserting success.
