@@ -257,10 +257,35 @@ fn repeatability(scans: &[ScanCentre], group: &[usize]) -> RepeatGroup {
 
 /// Variance (mm²) of the measured distance of pair (a, b) under the noise model.
 fn pair_variance(scans: &[ScanCentre], a: usize, b: usize, s2: f64) -> f64 {
-    let d = scans[b].centre - scans[a].centre;
-    let u = d / d.norm().max(1e-300);
+    let u = pair_direction(scans, a, b, Vector3::zeros);
     let c = scans[a].covariance + scans[b].covariance;
-    (u.transpose() * c * u)[(0, 0)].max(0.0) + 2.0 * s2
+    let measured = if u.norm() > 0.0 {
+        (u.transpose() * c * u)[(0, 0)]
+    } else {
+        // a measured distance of zero has no direction of its own (it was `u = 0`, which
+        // dropped the centres' σ): the mean over directions, tr(C)/3
+        c.trace() / 3.0
+    };
+    measured.max(0.0) + 2.0 * s2
+}
+
+/// The unit direction of pair (a, b)'s measured displacement; for a measured distance of zero
+/// (one socket of a fixture reached from two poses) `fallback()`, e.g. the model's predicted
+/// displacement, normalized (zero when that is zero too).
+fn pair_direction(
+    scans: &[ScanCentre],
+    a: usize,
+    b: usize,
+    fallback: impl FnOnce() -> Vector3<f64>,
+) -> Vector3<f64> {
+    let measured = scans[b].centre - scans[a].centre;
+    let d = if measured.norm() > 1e-12 { measured } else { fallback() };
+    let n = d.norm();
+    if n > 0.0 {
+        d / n
+    } else {
+        Vector3::zeros()
+    }
 }
 
 fn measurements(
@@ -318,16 +343,11 @@ fn sensitivity(
         let w = 1.0 / d.sigma.expect("calibrate sets σ");
         let dist = dm.distance_and_row_marker(&d.theta_a, &d.theta_b, d.marker, &mut row);
         chi2 += ((d.distance - dist) * w).powi(2);
-        // the direction of the measured displacement; for a measured distance of zero (one
-        // socket of a fixture reached from two poses) the fitted model's, which is what the
+        // for a measured distance of zero the fitted model's direction, which is what the
         // linearized distance error follows
-        let measured = scans[b].centre - scans[a].centre;
-        let u = if measured.norm() > 1e-12 {
-            measured / measured.norm()
-        } else {
-            let predicted = fit.robot.marker_at(&d.theta_b, d.marker) - fit.robot.marker_at(&d.theta_a, d.marker);
-            predicted / predicted.norm().max(1e-300)
-        };
+        let u = pair_direction(scans, a, b, || {
+            fit.robot.marker_at(&d.theta_b, d.marker) - fit.robot.marker_at(&d.theta_a, d.marker)
+        });
         let uu = u * u.transpose() * (w * w);
         for x in 0..3 {
             for y in 0..3 {
