@@ -60,8 +60,8 @@ fn jacobian_6r_500(bencher: divan::Bencher) {
         .iter()
         .map(|d| {
             (
-                calib::model::sin_cos(&d.theta_a),
-                calib::model::sin_cos(&d.theta_b),
+                m.cache(&d.theta_a),
+                m.cache(&d.theta_b),
             )
         })
         .collect();

@@ -612,7 +612,7 @@ pub fn calibrate(
     let dm = DistanceModel::new(nominal);
     let points: Vec<Vector3<f64>> = scans
         .iter()
-        .map(|s| dm.marker_point_sc(&model::sin_cos(&s.theta), s.marker))
+        .map(|s| dm.marker_point_sc(&dm.cache(&s.theta), s.marker))
         .collect();
     let informative = |a: usize, b: usize| (points[a] - points[b]).norm() >= ZERO_DISTANCE;
     let pairs: Vec<(usize, usize)> = fit_pairs

@@ -10,7 +10,9 @@
 //! through that origin perpendicular to axis k, and the remaining tilt is α about x and β about
 //! y (Hayati and Mirmirani, 1985). Modified DH row k (k = 1..n):
 //! `T = Rx(α_{k−1}) Tx(a_{k−1}) Ry(β_{k−1}) Rz(θ_k) Tz(d_k)`; standard DH row k:
-//! `T = Rz(θ_k) Tz(d_k) Tx(a_k) Rx(α_k) Ry(β_k)`; `θ_k = q_k + offset_k`. Both products equal
+//! `T = Rz(θ_k) Tz(d_k) Tx(a_k) Rx(α_k) Ry(β_k)`; `θ_k = q_k + offset_k` for a revolute joint,
+//! `d_k = q_k + d` for a prismatic one (its line is the robot's stored line through `point`: a
+//! prismatic axis may be placed anywhere, and that line is as good as any). Both products equal
 //! the POE forward kinematics: `p(q) = base · T₁ ⋯ Tₙ · tool`.
 
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
@@ -33,9 +35,11 @@ pub const PARALLEL_FOOT_RANGE: f64 = 10.0;
 pub struct DhLink {
     /// joint name (the joint this row moves)
     pub joint: String,
+    /// `revolute` (q adds to θ) or `prismatic` (q adds to d)
+    pub kind: &'static str,
     /// θ at q = 0, rad
     pub theta_offset: f64,
-    /// along the joint's axis, mm
+    /// along the joint's axis at q = 0, mm
     pub d: f64,
     /// modified DH: the link before the joint (frame k−1 to the joint's axis); standard DH: the
     /// link after it
@@ -228,6 +232,7 @@ pub fn modified_dh(robot: &Robot) -> DhTable {
         };
         links.push(DhLink {
             joint: names[k].clone(),
+            kind: robot.joints[k].kind.name(),
             theta_offset: offset,
             d,
             a,
@@ -262,6 +267,7 @@ pub fn standard_dh(robot: &Robot) -> DhTable {
             let next = m.links.get(k + 1);
             DhLink {
                 joint: m.links[k].joint.clone(),
+                kind: m.links[k].kind,
                 theta_offset: m.links[k].theta_offset,
                 d: m.links[k].d,
                 a: next.map_or(0.0, |l| l.a),
@@ -293,10 +299,14 @@ pub fn forward(table: &DhTable, q: &[f64]) -> Matrix4<f64> {
     let b = &table.base;
     let mut t = Matrix4::from_fn(|r, c| b[r][c]);
     for (l, &qk) in table.links.iter().zip(q) {
-        let th = qk + l.theta_offset;
+        let (th, d) = if l.kind == "prismatic" {
+            (l.theta_offset, qk + l.d)
+        } else {
+            (qk + l.theta_offset, l.d)
+        };
         t *= match table.convention {
-            "modified" => rx(l.alpha) * tx(l.a) * ry(l.beta) * rz(th) * tz(l.d),
-            _ => rz(th) * tz(l.d) * tx(l.a) * rx(l.alpha) * ry(l.beta),
+            "modified" => rx(l.alpha) * tx(l.a) * ry(l.beta) * rz(th) * tz(d),
+            _ => rz(th) * tz(d) * tx(l.a) * rx(l.alpha) * ry(l.beta),
         };
     }
     t
@@ -312,7 +322,8 @@ pub fn marker_point(table: &DhTable, q: &[f64]) -> Vector3<f64> {
 mod tests {
     use super::*;
     use crate::presets;
-    use crate::synthetic::{perturbed, random_config, random_robot};
+    use crate::robot::JointKind::{Prismatic, Revolute};
+    use crate::synthetic::{perturbed, random_config, random_robot, random_robot_with};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -330,6 +341,11 @@ mod tests {
         for n in 2..=7 {
             robots.push(random_robot(&mut rng, n));
         }
+        // prismatic joints: a lift under an arm (calibrated-like too), one in the middle, two
+        robots.push(presets::lift_ur());
+        robots.push(perturbed(&mut rng, &presets::lift_ur(), 2e-3, 1.0));
+        robots.push(random_robot_with(&mut rng, &[Revolute, Prismatic, Revolute, Revolute]));
+        robots.push(random_robot_with(&mut rng, &[Prismatic, Prismatic, Revolute, Revolute]));
         for robot in &robots {
             for table in [modified_dh(robot), standard_dh(robot)] {
                 for _ in 0..20 {

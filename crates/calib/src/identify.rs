@@ -195,7 +195,7 @@ fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool>, Identify
             });
         }
     }
-    let point = |t: &[f64], marker: usize| m.marker_point_sc(&model::sin_cos(t), marker);
+    let point = |t: &[f64], marker: usize| m.marker_point_sc(&m.cache(t), marker);
     let informative: Vec<bool> = data
         .iter()
         .map(|d| (point(&d.theta_a, d.marker) - point(&d.theta_b, d.marker)).norm() >= ZERO_DISTANCE)
@@ -213,7 +213,8 @@ pub const GAIN_TOLERANCE: f64 = 1e-12;
 /// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.
 pub const ZERO_DISTANCE: f64 = 1e-6;
 
-/// The distinct (configuration, marker) points of the data, configurations as `(sin θ, cos θ)`,
+/// The distinct (configuration, marker) points of the data, configurations as cached pairs
+/// ([`DistanceModel::cache`]: the joint kinds never change during an identification),
 /// and each measurement's two points as indices into them: a scan that is in many pairs is
 /// evaluated once.
 struct Configurations {
@@ -223,14 +224,15 @@ struct Configurations {
 }
 
 impl Configurations {
-    fn of(data: &[Measurement]) -> Configurations {
+    fn of(data: &[Measurement], robot: &Robot) -> Configurations {
+        let dm = DistanceModel::new(robot);
         let mut index: std::collections::HashMap<(Vec<u64>, usize), usize> = Default::default();
         let mut sin_cos = Vec::new();
         let mut marker = Vec::new();
         let mut id = |theta: &[f64], m: usize| {
             let key: Vec<u64> = theta.iter().map(|t| t.to_bits()).collect();
             *index.entry((key, m)).or_insert_with(|| {
-                sin_cos.push(model::sin_cos(theta));
+                sin_cos.push(dm.cache(theta));
                 marker.push(m);
                 sin_cos.len() - 1
             })
@@ -432,7 +434,7 @@ fn identify_impl(
         .map(|(d, &i)| if i { d.sigma.map_or(1.0, |s| 1.0 / s) } else { 0.0 })
         .collect();
     let mut row_scale = vec![1.0; m];
-    let cfg = Configurations::of(data);
+    let cfg = Configurations::of(data, nominal);
 
     let mut current = start.clone();
     let mut r = vec![0.0; m];

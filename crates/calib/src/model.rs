@@ -11,6 +11,13 @@
 //! `cᵢ = wᵢ × vᵢ` is the point of the axis closest to the origin (the paper's `qⁿ`, eq. 9). The
 //! screw moved by `Kᵢ` is `ξᵢ' = Ad(exp η̂ᵢ) ξᵢ` with `ηᵢ = BᵢKᵢ` (eq. 6, 9, 10): the axis line
 //! is carried by the rigid motion `exp η̂ᵢ`, so `|w'| = 1` and `w'·v' = 0` hold exactly.
+//!
+//! **Prismatic joints** keep the same four parameters, so that indices do not depend on the joint
+//! types. Their screw is `ξ = (w, 0)` and `Ad(g)(w, 0) = (R w, 0)`: only the rotation part of
+//! `exp η̂ᵢ` acts, so `tε`, `tσ` of a prismatic joint have exactly zero columns (a direction has
+//! no position) and the rank analysis finds them unidentifiable with no special case; `rε`, `rσ`
+//! tilt the direction. The marker moved by joint i's value θᵢ (mm) is `G_{i−1} (y + wᵢθᵢ)`, whose
+//! first-order change under a rotation `ω` of the direction is `θᵢ R_{i−1} (ω × wᵢ)`.
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
@@ -78,7 +85,9 @@ pub fn parameter_names(robot: &Robot) -> Vec<String> {
                     _ => format!("{n} rotation about σ"),
                 }
             }
-            (None, ParamKind::Tool(c)) => format!("{} {}", marker_label(robot, c / 3), ["x", "y", "z"][c % 3]),
+            (None, ParamKind::Tool(c)) => {
+                format!("{} {}", marker_label(robot, c / 3), ["x", "y", "z"][c % 3])
+            }
             _ => unreachable!(),
         })
         .collect()
@@ -101,12 +110,18 @@ pub fn parameter_words(robot: &Robot) -> Vec<String> {
             (Some(i), kind) => {
                 let (n, s) = (&robot.joints[i].name, subscript(i + 1));
                 let j = i + 1;
+                // a prismatic joint's translations are null by construction: say why
+                let why = if robot.joints[i].is_prismatic() {
+                    " (a prismatic axis is a direction: its position does not matter)"
+                } else {
+                    ""
+                };
                 match kind {
                     ParamKind::TranslationEps => {
-                        format!("translation of joint {j}'s axis ({n}) along ε{s}")
+                        format!("translation of joint {j}'s axis ({n}) along ε{s}{why}")
                     }
                     ParamKind::TranslationSigma => {
-                        format!("translation of joint {j}'s axis ({n}) along σ{s}")
+                        format!("translation of joint {j}'s axis ({n}) along σ{s}{why}")
                     }
                     ParamKind::RotationEps => {
                         format!("rotation of joint {j}'s axis ({n}) about ε{s}")
@@ -115,7 +130,11 @@ pub fn parameter_words(robot: &Robot) -> Vec<String> {
                 }
             }
             (None, ParamKind::Tool(c)) => {
-                format!("displacement of the {} along {}", marker_label(robot, c / 3), ["x", "y", "z"][c % 3])
+                format!(
+                    "displacement of the {} along {}",
+                    marker_label(robot, c / 3),
+                    ["x", "y", "z"][c % 3]
+                )
             }
             _ => unreachable!(),
         })
@@ -150,6 +169,8 @@ pub struct AxisFrame {
     pub foot: Vector3<f64>,
     pub eps: Vector3<f64>,
     pub sigma: Vector3<f64>,
+    /// a prismatic joint (translation along `w`; `foot` carries no information)
+    pub prismatic: bool,
 }
 
 impl AxisFrame {
@@ -161,6 +182,18 @@ impl AxisFrame {
             foot: joint.foot_point(),
             eps,
             sigma,
+            prismatic: joint.is_prismatic(),
+        }
+    }
+
+    /// The point `x` moved by this joint's value, from its cached [`joint_cache`] pair: a rotation
+    /// about the axis line (eq. 3), or a translation along the direction.
+    #[inline]
+    pub fn move_point(&self, (s, c): (f64, f64), x: &Vector3<f64>) -> Vector3<f64> {
+        if self.prismatic {
+            x + self.w * s
+        } else {
+            self.foot + rotate(&self.w, s, c, &(x - self.foot))
         }
     }
 
@@ -181,6 +214,7 @@ impl AxisFrame {
             foot: joint.foot_point(),
             eps,
             sigma: w.cross(&eps),
+            prismatic: joint.is_prismatic(),
         }
     }
 
@@ -254,13 +288,18 @@ pub fn perturb_in(robot: &Robot, k: &[f64], reference: Option<&[AxisFrame]>) -> 
 /// foot points of the axes, at least 1 mm. Rotation parameters are multiplied by `L` to compare
 /// them with translations ("scaled" coordinates, all in mm).
 pub fn characteristic_length(robot: &Robot) -> f64 {
-    let n = robot.dof().max(1) as f64;
-    let s: f64 = robot
+    // a prismatic axis has no position: only the revolute axes' feet count
+    let feet: Vec<Vector3<f64>> = robot
         .joints
         .iter()
-        .map(|j| (robot.tool - j.foot_point()).norm_squared())
-        .sum();
-    (s / n).sqrt().max(1.0)
+        .filter(|j| !j.is_prismatic())
+        .map(|j| j.foot_point())
+        .collect();
+    if feet.is_empty() {
+        return robot.tool.norm().max(1.0);
+    }
+    let s: f64 = feet.iter().map(|f| (robot.tool - f).norm_squared()).sum();
+    (s / feet.len() as f64).sqrt().max(1.0)
 }
 
 /// Column scale from natural to scaled coordinates: `k_scaled = k / scale` ⇒ `J_scaled = J · scale`,
@@ -335,10 +374,15 @@ fn rotate(w: &Vector3<f64>, s: f64, c: f64, x: &Vector3<f64>) -> Vector3<f64> {
     x * c + w.cross(x) * s + w * (w.dot(x) * (1.0 - c))
 }
 
-/// `(sin θ, cos θ)` of every joint angle of a configuration (cached by callers that evaluate the
-/// same configurations many times).
-pub fn sin_cos(theta: &[f64]) -> Vec<(f64, f64)> {
-    theta.iter().map(|t| t.sin_cos()).collect()
+/// The cached pair of one joint value: `(sin θ, cos θ)` for a revolute joint, `(θ, 1)` for a
+/// prismatic one (what [`AxisFrame::move_point`] reads).
+#[inline]
+pub fn joint_cache(frame: &AxisFrame, theta: f64) -> (f64, f64) {
+    if frame.prismatic {
+        (theta, 1.0)
+    } else {
+        theta.sin_cos()
+    }
 }
 
 /// `y_k = G_k⁻¹ x` for k = 0..n by the backward recursion `y_{k−1} = exp(ξ̂ₖθₖ) y_k`, `yₙ = p₀`
@@ -349,9 +393,7 @@ fn fill(frames: &[AxisFrame], tool: &Vector3<f64>, sc: &[(f64, f64)], ys: &mut [
     assert!(sc.len() == n && ys.len() == n + 1, "one angle per joint");
     ys[n] = *tool;
     for k in (0..n).rev() {
-        let f = &frames[k];
-        let (s, c) = sc[k];
-        ys[k] = f.foot + rotate(&f.w, s, c, &(ys[k + 1] - f.foot));
+        ys[k] = frames[k].move_point(sc[k], &ys[k + 1]);
     }
 }
 
@@ -372,6 +414,13 @@ fn accumulate(
     let mut ut = *u * sign;
     for (i, f) in frames.iter().enumerate() {
         let (s, c) = sc[i];
+        if f.prismatic {
+            // θ R_{i−1} (ω × w): ε × w = −σ, σ × w = ε; no translation columns, no rotation
+            let r = &mut row[PER_JOINT * i..PER_JOINT * i + PER_JOINT];
+            r[2] -= s * ut.dot(&f.sigma);
+            r[3] += s * ut.dot(&f.eps);
+            continue;
+        }
         // ε − Rot ε = (1 − c) ε − s σ ;  σ − Rot σ = (1 − c) σ + s ε
         let de = f.eps * (1.0 - c) - f.sigma * s;
         let ds = f.sigma * (1.0 - c) + f.eps * s;
@@ -414,7 +463,9 @@ impl DistanceModel {
         let n = robot.dof();
         DistanceModel {
             frames: AxisFrame::all(robot, reference),
-            points: (0..robot.n_markers()).map(|m| robot.marker_point(m)).collect(),
+            points: (0..robot.n_markers())
+                .map(|m| robot.marker_point(m))
+                .collect(),
             ys_a: vec![Vector3::zeros(); n + 1],
             ys_b: vec![Vector3::zeros(); n + 1],
             sc_a: vec![(0.0, 1.0); n],
@@ -439,26 +490,36 @@ impl DistanceModel {
         &self.frames
     }
 
-    /// Tool point at `theta` (eq. 3).
-    pub fn tool_point(&self, theta: &[f64]) -> Vector3<f64> {
-        self.tool_point_sc(&sin_cos(theta))
+    /// The cached pairs of a configuration ([`joint_cache`] per joint), for callers that
+    /// evaluate the same configurations many times.
+    pub fn cache(&self, theta: &[f64]) -> Vec<(f64, f64)> {
+        self.frames
+            .iter()
+            .zip(theta)
+            .map(|(f, &t)| joint_cache(f, t))
+            .collect()
     }
 
-    /// Tool point from cached `(sin θ, cos θ)`.
+    /// Tool point at `theta` (eq. 3).
+    pub fn tool_point(&self, theta: &[f64]) -> Vector3<f64> {
+        self.tool_point_sc(&self.cache(theta))
+    }
+
+    /// Tool point from cached pairs ([`Self::cache`]).
     pub fn tool_point_sc(&self, sc: &[(f64, f64)]) -> Vector3<f64> {
         self.marker_point_sc(sc, 0)
     }
 
-    /// Marker `m`'s point from cached `(sin θ, cos θ)`.
+    /// Marker `m`'s point from cached pairs ([`Self::cache`]).
     pub fn marker_point_sc(&self, sc: &[(f64, f64)], m: usize) -> Vector3<f64> {
         let mut y = self.points[m];
-        for (f, &(s, c)) in self.frames.iter().zip(sc).rev() {
-            y = f.foot + rotate(&f.w, s, c, &(y - f.foot));
+        for (f, &p) in self.frames.iter().zip(sc).rev() {
+            y = f.move_point(p, &y);
         }
         y
     }
 
-    /// Distance between the tool points of two configurations given by cached sines and cosines.
+    /// Distance between the tool points of two configurations given by cached pairs.
     pub fn distance_sc(&self, sca: &[(f64, f64)], scb: &[(f64, f64)]) -> f64 {
         (self.tool_point_sc(scb) - self.tool_point_sc(sca)).norm()
     }
@@ -470,16 +531,22 @@ impl DistanceModel {
     }
 
     /// [`Self::distance_and_row`] of marker `m` (a distance between that marker's two positions).
-    pub fn distance_and_row_marker(&mut self, a: &[f64], b: &[f64], m: usize, row: &mut [f64]) -> f64 {
+    pub fn distance_and_row_marker(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        m: usize,
+        row: &mut [f64],
+    ) -> f64 {
         assert!(
             a.len() == self.frames.len() && b.len() == self.frames.len(),
             "one angle per joint"
         );
-        for (o, t) in self.sc_a.iter_mut().zip(a) {
-            *o = t.sin_cos();
+        for ((o, t), f) in self.sc_a.iter_mut().zip(a).zip(&self.frames) {
+            *o = joint_cache(f, *t);
         }
-        for (o, t) in self.sc_b.iter_mut().zip(b) {
-            *o = t.sin_cos();
+        for ((o, t), f) in self.sc_b.iter_mut().zip(b).zip(&self.frames) {
+            *o = joint_cache(f, *t);
         }
         let (sca, scb) = (
             std::mem::take(&mut self.sc_a),
@@ -491,7 +558,7 @@ impl DistanceModel {
         d
     }
 
-    /// [`Self::distance_and_row`] from cached `(sin θ, cos θ)` of both configurations.
+    /// [`Self::distance_and_row`] from cached pairs ([`Self::cache`]) of both configurations.
     pub fn distance_and_row_sc(
         &mut self,
         sca: &[(f64, f64)],
@@ -523,7 +590,7 @@ impl DistanceModel {
         dist
     }
 
-    /// Tool point at cached `(sin θ, cos θ)` and its 3 × p Jacobian with respect to the
+    /// Tool point at cached pairs ([`Self::cache`]) and its 3 × p Jacobian with respect to the
     /// parameters (natural units), row-major in `jac` (rows x, y, z): the per-configuration half
     /// of eq. (18), from which a pair's row is `uᵀ (J_b − J_a)` (eq. 21).
     pub fn point_jacobian_sc(&mut self, sc: &[(f64, f64)], jac: &mut [f64]) -> Vector3<f64> {
@@ -541,8 +608,19 @@ impl DistanceModel {
         assert_eq!(jac.len(), 3 * p, "3 rows of n_params");
         jac.iter_mut().for_each(|x| *x = 0.0);
         fill(&self.frames, &self.points[m], sc, &mut self.ys_a);
-        for (k, e) in [Vector3::x(), Vector3::y(), Vector3::z()].iter().enumerate() {
-            accumulate(&self.frames, &self.ys_a, sc, e, 1.0, m, &mut jac[k * p..(k + 1) * p]);
+        for (k, e) in [Vector3::x(), Vector3::y(), Vector3::z()]
+            .iter()
+            .enumerate()
+        {
+            accumulate(
+                &self.frames,
+                &self.ys_a,
+                sc,
+                e,
+                1.0,
+                m,
+                &mut jac[k * p..(k + 1) * p],
+            );
         }
         self.ys_a[0]
     }
@@ -582,9 +660,13 @@ pub fn axis_offset(nominal: &AxisFrame, actual: &crate::robot::Joint) -> [f64; 4
     } else {
         Vector3::zeros()
     };
-    // point of the actual axis closest to the nominal foot point
+    // point of the actual axis closest to the nominal foot point (a prismatic axis has none)
     let q = actual.point + w1 * w1.dot(&(nominal.foot - actual.point));
-    let t = q - nominal.foot;
+    let t = if nominal.prismatic {
+        Vector3::zeros()
+    } else {
+        q - nominal.foot
+    };
     [
         t.dot(&nominal.eps),
         t.dot(&nominal.sigma),
@@ -607,7 +689,22 @@ pub fn exact_distance_marker(robot: &Robot, a: &[f64], b: &[f64], m: usize) -> f
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{random_config, random_robot};
+    use crate::robot::JointKind::{Prismatic, Revolute};
+    use crate::synthetic::{random_config, random_robot, random_robot_with};
+
+    /// Robots with prismatic joints at the base, in the middle, at the tip and two in a row.
+    fn prismatic_robots(rng: &mut ChaCha8Rng) -> Vec<Robot> {
+        [
+            vec![Prismatic, Revolute, Revolute, Revolute],
+            vec![Revolute, Revolute, Prismatic, Revolute, Revolute],
+            vec![Revolute, Revolute, Revolute, Prismatic],
+            vec![Prismatic, Prismatic, Revolute, Revolute, Revolute],
+            vec![Prismatic],
+        ]
+        .iter()
+        .map(|k| random_robot_with(rng, k))
+        .collect()
+    }
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -666,8 +763,9 @@ mod tests {
     #[test]
     fn fast_tool_point_matches_robot_fk() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        for n in 1..8 {
-            let r = random_robot(&mut rng, n);
+        let mut robots: Vec<Robot> = (1..8).map(|n| random_robot(&mut rng, n)).collect();
+        robots.extend(prismatic_robots(&mut rng));
+        for r in robots {
             let m = DistanceModel::new(&r);
             for _ in 0..5 {
                 let t = random_config(&mut rng, &r);
@@ -681,8 +779,10 @@ mod tests {
     fn analytic_jacobian_matches_finite_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut worst: f64 = 0.0;
-        for n in 1..=7 {
-            let r = random_robot(&mut rng, n);
+        let mut robots: Vec<Robot> = (1..=7).map(|n| random_robot(&mut rng, n)).collect();
+        robots.extend(prismatic_robots(&mut rng));
+        for r in robots {
+            let n = r.dof();
             let np = n_params(&r);
             let mut m = DistanceModel::new(&r);
             let mut row = vec![0.0; np];
@@ -691,7 +791,7 @@ mod tests {
                 let b = random_config(&mut rng, &r);
                 let d = m.distance_and_row(&a, &b, &mut row);
                 assert!((d - exact_distance(&r, &a, &b)).abs() < 1e-9);
-                let scale = row.iter().fold(0.0f64, |s, x| s.max(x.abs()));
+                let scale = row.iter().fold(1.0f64, |s, x| s.max(x.abs()));
                 for c in 0..np {
                     let h = if ParamKind::of_index(c, n).1.is_rotation() {
                         1e-6
@@ -706,7 +806,19 @@ mod tests {
                     let fd = (dp - dm) / (2.0 * h);
                     let err = (fd - row[c]).abs() / scale;
                     worst = worst.max(err);
-                    assert!(err < 1e-6, "n={n} param {c}: analytic {} fd {fd}", row[c]);
+                    assert!(
+                        err < 1e-6,
+                        "{} param {c}: analytic {} fd {fd}",
+                        r.name,
+                        row[c]
+                    );
+                    // a prismatic axis's position is no parameter: exactly zero, in both
+                    if let (Some(i), kind) = ParamKind::of_index(c, n) {
+                        if r.joints[i].is_prismatic() && !kind.is_rotation() {
+                            assert_eq!(row[c], 0.0);
+                            assert!(fd.abs() < 1e-9 * scale, "{} param {c}: fd {fd}", r.name);
+                        }
+                    }
                 }
             }
         }
@@ -716,18 +828,21 @@ mod tests {
     #[test]
     fn rigid_motions_are_null_directions_of_exact_distances() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let r = random_robot(&mut rng, 5);
-        let mut m = DistanceModel::new(&r);
-        let np = n_params(&r);
-        let mut row = vec![0.0; np];
-        for dir in rigid_motion_directions(&r) {
-            for _ in 0..5 {
-                let a = random_config(&mut rng, &r);
-                let b = random_config(&mut rng, &r);
-                m.distance_and_row(&a, &b, &mut row);
-                let dot: f64 = row.iter().zip(dir.iter()).map(|(x, y)| x * y).sum();
-                let mag = row.iter().map(|x| x * x).sum::<f64>().sqrt() * dir.norm();
-                assert!(dot.abs() < 1e-10 * mag, "{dot} vs {mag}");
+        let mut robots = vec![random_robot(&mut rng, 5)];
+        robots.extend(prismatic_robots(&mut rng));
+        for r in robots {
+            let mut m = DistanceModel::new(&r);
+            let np = n_params(&r);
+            let mut row = vec![0.0; np];
+            for dir in rigid_motion_directions(&r) {
+                for _ in 0..5 {
+                    let a = random_config(&mut rng, &r);
+                    let b = random_config(&mut rng, &r);
+                    m.distance_and_row(&a, &b, &mut row);
+                    let dot: f64 = row.iter().zip(dir.iter()).map(|(x, y)| x * y).sum();
+                    let mag = row.iter().map(|x| x * x).sum::<f64>().sqrt() * dir.norm();
+                    assert!(dot.abs() < 1e-10 * mag.max(1.0), "{}: {dot} vs {mag}", r.name);
+                }
             }
         }
     }

@@ -89,9 +89,10 @@ fn home(robot: &Robot) -> Vec<f64> {
 /// (best effort: after 100 tries the last draw is kept).
 fn angle(robot: &Robot, i: usize, avoid: &[f64], rng: &mut impl Rng) -> f64 {
     let (lo, hi) = robot.limits_or_default(i);
+    let min = robot.joints[i].step_like(MIN_MOTION);
     let mut x = rng.random_range(lo..=hi);
     for _ in 0..100 {
-        if avoid.iter().all(|a| (x - a).abs() >= MIN_MOTION) {
+        if avoid.iter().all(|a| (x - a).abs() >= min) {
             break;
         }
         x = rng.random_range(lo..=hi);

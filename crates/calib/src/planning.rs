@@ -337,6 +337,7 @@ fn planning_limits(robot: &Robot, margin: f64) -> Result<Vec<(f64, f64)>, PlanEr
     (0..robot.dof())
         .map(|i| {
             let (lo, hi) = robot.limits_or_default(i);
+            let margin = robot.joints[i].step_like(margin);
             if hi - lo <= 2.0 * margin {
                 Err(PlanError::MarginTooLarge {
                     joint: i + 1,
@@ -359,14 +360,16 @@ fn random_in(limits: &[(f64, f64)], rng: &mut impl Rng) -> Vec<f64> {
         .collect()
 }
 
-/// An angle in `(lo, hi)` at least [`MIN_MOTION`] from each of `avoid` (best effort: 100 tries).
-fn angle_away(lim: (f64, f64), avoid: &[f64], rng: &mut impl Rng) -> f64 {
-    let mut x = rng.random_range(lim.0..=lim.1);
+/// A joint value in `(lo, hi)` at least `min` (the joint's [`MIN_MOTION`]) from each of `avoid`
+/// (best effort: 100 tries).
+fn angle_away(lim: (f64, f64, f64), avoid: &[f64], rng: &mut impl Rng) -> f64 {
+    let (lo, hi, min) = lim;
+    let mut x = rng.random_range(lo..=hi);
     for _ in 0..100 {
-        if avoid.iter().all(|a| (x - a).abs() >= MIN_MOTION) {
+        if avoid.iter().all(|a| (x - a).abs() >= min) {
             break;
         }
-        x = rng.random_range(lim.0..=lim.1);
+        x = rng.random_range(lo..=hi);
     }
     x
 }
@@ -376,7 +379,7 @@ fn angle_away(lim: (f64, f64), avoid: &[f64], rng: &mut impl Rng) -> f64 {
 /// the far end of a from-initial measurement (joints i−1 and i turned, eq. 29) and the two ends of
 /// an adjacent-locked measurement (joint i locked away from home, joint i−1 at two angles,
 /// eq. 34). `5n − 3` configurations.
-fn paper_round(home: &[f64], limits: &[(f64, f64)], rng: &mut impl Rng) -> Vec<Vec<f64>> {
+fn paper_round(home: &[f64], limits: &[(f64, f64, f64)], rng: &mut impl Rng) -> Vec<Vec<f64>> {
     let n = home.len();
     let mut out = Vec::with_capacity(5 * n);
     for i in 0..n {
@@ -420,18 +423,24 @@ pub fn candidates(robot: &Robot, opts: &PlanOptions) -> Result<Vec<Vec<f64>>, Pl
         .iter()
         .map(|&(lo, hi)| 0.0f64.clamp(lo, hi))
         .collect();
+    // (lo, hi, smallest motion) per joint: a prismatic joint's MIN_MOTION is a share of its travel
+    let moves: Vec<(f64, f64, f64)> = limits
+        .iter()
+        .zip(&robot.joints)
+        .map(|(&(lo, hi), j)| (lo, hi, j.step_like(MIN_MOTION)))
+        .collect();
     let mut out: Vec<Vec<f64>> = Vec::with_capacity(m + 5 * robot.dof());
     match opts.method {
         CandidateMethod::Random => {}
         CandidateMethod::Paper => {
             out.push(home.clone());
             while out.len() < m {
-                out.extend(paper_round(&home, &limits, &mut rng));
+                out.extend(paper_round(&home, &moves, &mut rng));
             }
         }
         CandidateMethod::Mixed => {
             out.push(home.clone());
-            out.extend(paper_round(&home, &limits, &mut rng));
+            out.extend(paper_round(&home, &moves, &mut rng));
         }
     }
     out.truncate(m);
@@ -507,7 +516,13 @@ fn point_and_joint_columns(robot: &Robot, theta: &[f64]) -> (Vector3<f64>, Vec<V
         g = g.compose(&j.motion(t));
     }
     let p = g.transform_point(&robot.tool);
-    let cols = axes.iter().map(|(w, q)| w.cross(&(p - q))).collect();
+    // a prismatic joint's value is a length: its repeatability is not the angle `joint_sigma`,
+    // so it adds no column (the noise model estimates what remains from the residuals)
+    let cols = axes
+        .iter()
+        .zip(&robot.joints)
+        .map(|((w, q), j)| if j.is_prismatic() { Vector3::zeros() } else { w.cross(&(p - q)) })
+        .collect();
     (p, cols)
 }
 
@@ -711,7 +726,7 @@ impl Pool {
         let n_pairs = m * (m - 1) / 2;
         let scales = model::column_scales(robot);
         let mut dm = DistanceModel::new(robot);
-        let sc: Vec<Vec<(f64, f64)>> = cands.iter().map(|t| model::sin_cos(t)).collect();
+        let sc: Vec<Vec<(f64, f64)>> = cands.iter().map(|t| dm.cache(t)).collect();
         let mut row = vec![0.0; p];
         let mut each_pair = |f: &mut dyn FnMut(usize, &[f64])| {
             let mut r = 0;

@@ -130,3 +130,21 @@ pub fn ur_like() -> Robot {
         markers: Vec::new(),
     }
 }
+
+/// [`ur_like`] on a vertical lift: a prismatic joint `lift` (travel 0…600 mm along z) under the
+/// arm, as on a mobile manipulator's torso or a linear axis. Axes 2–4 stay parallel.
+pub fn lift_ur() -> Robot {
+    let mut r = ur_like();
+    r.name = "UR10-like arm on a lift".to_string();
+    r.joints.insert(
+        0,
+        Joint {
+            name: "lift".to_string(),
+            kind: JointKind::Prismatic,
+            axis: Vector3::z(),
+            point: Vector3::zeros(),
+            limits: Some((0.0, 600.0)),
+        },
+    );
+    r
+}

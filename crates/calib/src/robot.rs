@@ -7,17 +7,28 @@ use nalgebra::{Vector3, Vector6};
 
 use crate::se3::{self, Rigid};
 
-/// Joint type. Only revolute joints exist today; the enum leaves room for prismatic ones.
+/// Joint type: a rotation about a line (value in rad) or a translation along a direction (value
+/// in mm; screw `(w, 0)`, its `point` carries no information).
 #[non_exhaustive]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JointKind {
     Revolute,
+    Prismatic,
 }
 
 impl JointKind {
     pub fn name(&self) -> &'static str {
         match self {
             JointKind::Revolute => "revolute",
+            JointKind::Prismatic => "prismatic",
+        }
+    }
+
+    /// The unit of a joint value inside the code: `rad` or `mm`.
+    pub fn unit(&self) -> &'static str {
+        match self {
+            JointKind::Revolute => "rad",
+            JointKind::Prismatic => "mm",
         }
     }
 }
@@ -32,14 +43,32 @@ pub struct Joint {
     pub axis: Vector3<f64>,
     /// a point on the axis, mm
     pub point: Vector3<f64>,
-    /// (lower, upper), rad
+    /// (lower, upper): rad for a revolute joint, mm for a prismatic one
     pub limits: Option<(f64, f64)>,
 }
 
 impl Joint {
-    /// The unit screw `ξ = (v, w)`, `v = −w × q` (eq. 1).
+    /// The unit screw `ξ = (v, w)`: `v = −w × q` (eq. 1) for a revolute joint, `(w, 0)` for a
+    /// prismatic one.
     pub fn screw(&self) -> Vector6<f64> {
-        se3::twist(&(-self.axis.cross(&self.point)), &self.axis)
+        match self.kind {
+            JointKind::Revolute => se3::twist(&(-self.axis.cross(&self.point)), &self.axis),
+            JointKind::Prismatic => se3::twist(&self.axis, &Vector3::zeros()),
+        }
+    }
+
+    pub fn is_prismatic(&self) -> bool {
+        self.kind == JointKind::Prismatic
+    }
+
+    /// The joint-value step that plays the role of `angle` (rad) of a revolute joint: `angle`
+    /// itself, or for a prismatic joint the same share of its travel as `angle` is of a full turn
+    /// (planning margins and smallest motions; 5° ↔ 1.4% of the travel).
+    pub fn step_like(&self, angle: f64) -> f64 {
+        match (self.kind, self.limits) {
+            (JointKind::Prismatic, Some((lo, hi))) => angle / std::f64::consts::TAU * (hi - lo),
+            _ => angle,
+        }
     }
 
     /// The point on the axis closest to the origin, `q = w × v` (the paper's `qⁿ`, eq. 9).
@@ -47,10 +76,17 @@ impl Joint {
         self.point - self.axis * self.axis.dot(&self.point)
     }
 
-    /// `exp(ξ̂ θ)`.
+    /// `exp(ξ̂ θ)`: a rotation by θ (rad) about the axis line, or a translation by θ (mm) along
+    /// the axis direction.
     #[inline]
     pub fn motion(&self, theta: f64) -> Rigid {
-        se3::exp_revolute(&self.axis, &self.point, theta)
+        match self.kind {
+            JointKind::Revolute => se3::exp_revolute(&self.axis, &self.point, theta),
+            JointKind::Prismatic => Rigid {
+                rot: nalgebra::Matrix3::identity(),
+                trans: self.axis * theta,
+            },
+        }
     }
 
     /// The joint moved by the rigid motion `g` (its screw becomes `Ad_g ξ`, eq. (6)).
@@ -290,6 +326,13 @@ fn toml_string(s: &str) -> String {
     toml::Value::String(s.to_string()).to_string()
 }
 
+/// The factor from robot.toml's `length_unit` to mm (`None` when it is missing or unknown,
+/// which [`Robot::from_toml_str`] reports): prismatic joint values in joints.csv are in that unit.
+pub fn length_unit_factor(text: &str) -> Option<f64> {
+    let table: toml::Table = text.parse().ok()?;
+    length_factor(table.get("length_unit")?.as_str()?)
+}
+
 impl Robot {
     /// Parse the robot.toml schema of SESSION_FORMAT.md; lengths are converted to mm and angles
     /// to rad. Unknown keys are an error that names the key (see [`TOP_KEYS`], [`JOINT_KEYS`],
@@ -376,13 +419,22 @@ impl Robot {
                 ));
             }
             let kind = match string(jt, "type", &loc)? {
-                None => return Err(ferr(&loc, "type", "missing; give \"revolute\"")),
+                None => {
+                    return Err(ferr(
+                        &loc,
+                        "type",
+                        "missing; give \"revolute\" or \"prismatic\"",
+                    ))
+                }
                 Some("revolute") => JointKind::Revolute,
+                Some("prismatic") => JointKind::Prismatic,
                 Some(other) => {
                     return Err(ferr(
                         &loc,
                         "type",
-                        format!("unknown joint type {other:?}; only \"revolute\" is supported"),
+                        format!(
+                            "unknown joint type {other:?}; give \"revolute\" or \"prismatic\""
+                        ),
                     ))
                 }
             };
@@ -401,10 +453,14 @@ impl Robot {
                 ));
             }
             let axis = axis / norm;
-            let point =
-                numbers::<3>(jt, "point", &loc, "a point on the axis")?.ok_or_else(|| {
-                    ferr(&loc, "point", "missing; give a point [x, y, z] on the axis")
-                })?;
+            // a prismatic joint's line may be anywhere: its point may be left out
+            let point = match numbers::<3>(jt, "point", &loc, "a point on the axis")? {
+                Some(p) => p,
+                None if kind == JointKind::Prismatic => [0.0; 3],
+                None => {
+                    return Err(ferr(&loc, "point", "missing; give a point [x, y, z] on the axis"))
+                }
+            };
             let point = Vector3::from(point) * lf;
             check_extent(&point, &loc, "point", lf, lunit)?;
             let limits = match numbers::<2>(jt, "limits", &loc, "[lower, upper]")? {
@@ -417,9 +473,18 @@ impl Robot {
                             format!("lower limit {lo} is not below upper limit {hi}"),
                         ));
                     }
-                    Some((lo * af, hi * af))
+                    // a prismatic joint's travel is a length
+                    let f = if kind == JointKind::Prismatic { lf } else { af };
+                    Some((lo * f, hi * f))
                 }
             };
+            if kind == JointKind::Prismatic && limits.is_none() {
+                return Err(ferr(
+                    &loc,
+                    "limits",
+                    format!("missing; a prismatic joint needs its travel [lower, upper] in {lunit}"),
+                ));
+            }
             joints.push(Joint {
                 name: jname,
                 kind,
@@ -541,10 +606,11 @@ impl Robot {
             s.push_str(&format!("axis = {}\n", fmt_vec(j.axis.as_slice())));
             s.push_str(&format!("point = {}\n", fmt_vec(j.point.as_slice())));
             if let Some((lo, hi)) = j.limits {
-                s.push_str(&format!(
-                    "limits = {}\n",
-                    fmt_vec(&[lo.to_degrees(), hi.to_degrees()])
-                ));
+                let l = match j.kind {
+                    JointKind::Revolute => [lo.to_degrees(), hi.to_degrees()],
+                    JointKind::Prismatic => [lo, hi],
+                };
+                s.push_str(&format!("limits = {}\n", fmt_vec(&l)));
             }
         }
         s.push_str("\n[tool]\n");
@@ -701,10 +767,19 @@ point = [238.0, 0.0, 640.0]
         );
         let e = err_of(&GOOD.replace(
             "type = \"revolute\"\naxis = [0, 1, 0]",
+            "type = \"helical\"\naxis = [0, 1, 0]",
+        ));
+        assert!(
+            e.starts_with("joint 2 (\"a2\"): type: unknown joint type \"helical\""),
+            "{e}"
+        );
+        // a prismatic joint must give its travel
+        let e = err_of(&GOOD.replace(
+            "type = \"revolute\"\naxis = [0, 1, 0]",
             "type = \"prismatic\"\naxis = [0, 1, 0]",
         ));
         assert!(
-            e.starts_with("joint 2 (\"a2\"): type: unknown joint type \"prismatic\""),
+            e.starts_with("joint 2 (\"a2\"): limits: missing; a prismatic joint needs its travel"),
             "{e}"
         );
         let cut = GOOD.find("[tool]").unwrap();
@@ -793,6 +868,32 @@ point = [238.0, 0.0, 640.0]
             let r = Robot::from_toml_str(&GOOD.replace("\"mm\"", &format!("\"{}\"", u.name()))).unwrap();
             assert_eq!(r.tool, Vector3::new(238.0, 0.0, 640.0) * u.to_mm());
         }
+    }
+
+    /// A prismatic joint: travel in `length_unit`, value in mm, point optional, screw `(w, 0)`.
+    #[test]
+    fn prismatic_joint_parses_moves_and_round_trips() {
+        let text = GOOD
+            .replace("\"mm\"", "\"m\"")
+            .replace(
+                "type = \"revolute\"\naxis = [0, 1, 0]\npoint = [200.0, 0.0, 161.0]",
+                "type = \"prismatic\"\naxis = [0, 1, 0]\nlimits = [-0.2, 0.3]",
+            );
+        let r = Robot::from_toml_str(&text).unwrap();
+        let j = &r.joints[1];
+        assert_eq!(j.kind, JointKind::Prismatic);
+        assert_eq!(j.limits, Some((-200.0, 300.0)));
+        assert_eq!(j.screw(), Vector6::new(0.0, 1.0, 0.0, 0.0, 0.0, 0.0));
+        // 25 mm of travel moves the marker 25 mm along y, whatever the first joint does after
+        let p0 = r.tool_point(&[0.4, 0.0]);
+        let p1 = r.tool_point(&[0.4, 25.0]);
+        let moved = r.joints[0].motion(0.4).transform_vector(&Vector3::new(0.0, 25.0, 0.0));
+        assert!((p1 - p0 - moved).norm() < 1e-9, "{}", p1 - p0);
+        let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
+        assert_eq!(back.joints[1].kind, JointKind::Prismatic);
+        assert_eq!(back.joints[1].limits, Some((-200.0, 300.0)));
+        assert!((back.tool_point(&[0.4, 25.0]) - p1).norm() < 1e-9);
+        assert_eq!(length_unit_factor(&text), Some(1000.0));
     }
 
     #[test]

@@ -25,23 +25,37 @@ pub fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
 /// walk of 80–250 mm steps from the origin, the marker 100–200 mm beyond the last axis point,
 /// limits ±170°.
 pub fn random_robot(rng: &mut impl Rng, n: usize) -> Robot {
+    random_robot_with(rng, &vec![JointKind::Revolute; n])
+}
+
+/// [`random_robot`] with the given joint kinds, base to tip; a prismatic joint travels
+/// −200…300 mm along its random direction.
+pub fn random_robot_with(rng: &mut impl Rng, kinds: &[JointKind]) -> Robot {
     let mut p = Vector3::zeros();
-    let mut joints = Vec::with_capacity(n);
-    for i in 0..n {
+    let mut joints = Vec::with_capacity(kinds.len());
+    for (i, &kind) in kinds.iter().enumerate() {
         let axis = random_unit(rng);
         let point = p;
+        let limits = match kind {
+            JointKind::Prismatic => (-200.0, 300.0),
+            _ => (-170f64.to_radians(), 170f64.to_radians()),
+        };
         joints.push(Joint {
             name: format!("j{}", i + 1),
-            kind: JointKind::Revolute,
+            kind,
             axis,
             point,
-            limits: Some((-170f64.to_radians(), 170f64.to_radians())),
+            limits: Some(limits),
         });
         p += random_unit(rng) * rng.random_range(80.0..250.0);
     }
     let tool = p + random_unit(rng) * rng.random_range(100.0..200.0);
+    let code: String = kinds
+        .iter()
+        .map(|k| if *k == JointKind::Prismatic { 'P' } else { 'R' })
+        .collect();
     Robot {
-        name: format!("random {n}R"),
+        name: format!("random {code}"),
         joints,
         tool,
         markers: Vec::new(),

@@ -169,15 +169,16 @@ pub fn from_urdf_str(
                 if axis.norm() < 1e-9 {
                     return Err(err("<axis xyz> is zero".into()));
                 }
-                if kind == "prismatic" {
-                    return Err(err("prismatic joints are not supported by the model yet (revolute and continuous are)".into()));
-                }
-                let limits = if kind == "revolute" {
+                let prismatic = kind == "prismatic";
+                let limits = if kind != "continuous" {
                     let lim = j.children().find(|c| c.has_tag_name("limit"));
                     let get = |a: &str| lim.and_then(|l| l.attribute(a)).map(|v| v.parse::<f64>());
+                    // URDF limits are rad, or m for a prismatic joint (mm inside)
+                    let f = if prismatic { 1000.0 } else { 1.0 };
                     match (get("lower"), get("upper")) {
-                        (Some(Ok(lo)), Some(Ok(hi))) if lo < hi => Some((lo, hi)),
-                        (None, None) => None,
+                        (Some(Ok(lo)), Some(Ok(hi))) if lo < hi => Some((lo * f, hi * f)),
+                        (None, None) if !prismatic => None,
+                        (None, None) => return Err(err("<limit lower upper>: missing; a prismatic joint needs its travel (m)".into())),
                         _ => return Err(err("<limit lower upper>: not two numbers with lower < upper".into())),
                     }
                 } else {
@@ -185,7 +186,7 @@ pub fn from_urdf_str(
                 };
                 out.push(Joint {
                     name: jname.clone(),
-                    kind: JointKind::Revolute,
+                    kind: if prismatic { JointKind::Prismatic } else { JointKind::Revolute },
                     axis: (rot * axis).normalize(),
                     point: pos,
                     limits,
@@ -194,7 +195,7 @@ pub fn from_urdf_str(
             }
             other => {
                 return Err(err(format!(
-                    "type \"{other}\": only revolute, continuous and fixed joints can be calibrated (floating and planar joints have no single axis)"
+                    "type \"{other}\": only revolute, continuous, prismatic and fixed joints can be calibrated (floating and planar joints have no single axis)"
                 )))
             }
         };
@@ -281,8 +282,13 @@ pub fn calibrated_urdf(
                 let cj = &calibrated.joints[i];
                 let w = cj.axis.normalize();
                 new_axis.push(Some(joint_rot.inverse() * w));
-                // the point of the calibrated axis nearest the old origin
-                cj.point + w * w.dot(&(old_origin - cj.point))
+                if cj.is_prismatic() {
+                    // a direction has no line: the old origin is as good as any point
+                    old_origin
+                } else {
+                    // the point of the calibrated axis nearest the old origin
+                    cj.point + w * w.dot(&(old_origin - cj.point))
+                }
             }
             None => {
                 new_axis.push(None);

@@ -3,7 +3,7 @@
 //! 6R, youBot), with joint noise and centre noise.
 
 use calib::calibrate::{calibrate, repeat_groups, CalibrateOptions, ScanCentre};
-use calib::synthetic::{perturbed, random_config, random_robot};
+use calib::synthetic::{perturbed, random_config, random_robot, random_robot_with};
 use calib::{identify, presets, IdentifyOptions, Measurement, Robot};
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
@@ -162,6 +162,47 @@ fn parallel_axis_robots_reach_the_exact_centre_reference() {
         }
     }
     assert!(worst_ur <= 1.2, "worst UR-like ratio to the reference {worst_ur:.2}");
+}
+
+/// Issue 11: a lift (prismatic, 0…600 mm) under the UR-like arm and a random arm with a
+/// prismatic joint in the middle reach the exact-centre reference within 1.2×, at the rank the
+/// finite-difference check gives (`tests/identifiability.rs`: the lift adds its direction, 2).
+#[test]
+fn prismatic_robots_reach_the_exact_centre_reference() {
+    use calib::robot::JointKind::{Prismatic, Revolute};
+    let mid = random_robot_with(
+        &mut ChaCha8Rng::seed_from_u64(8),
+        &[Revolute, Revolute, Prismatic, Revolute, Revolute, Revolute],
+    );
+    let mut worst: f64 = 0.0;
+    for (nominal, seed, rank) in [
+        (presets::lift_ur(), 201, 23),
+        (presets::lift_ur(), 202, 23),
+        (mid, 203, 4 * 5 + 2 - 3),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let s = session(&nominal, 40, 0.0015, 0.003, &mut rng);
+        let cal = calibrate(&nominal, &s.scans, &all_pairs(s.scans.len()), &CalibrateOptions::default())
+            .unwrap();
+        let ours = held_out_rms(&cal.robot, &s);
+        let refr = held_out_rms(&reference(&nominal, &s), &s);
+        let nom = held_out_rms(&nominal, &s);
+        eprintln!(
+            "{} (seed {seed}): held-out RMS nominal {nom:.4} mm, ours {ours:.4} mm, reference {refr:.4} mm (ratio {:.2}); rank {}, cv {:.4} → {:.4}, predicted {:.4}",
+            nominal.name,
+            ours / refr,
+            cal.identification.rank,
+            cal.accuracy.nominal_rms,
+            cal.accuracy.calibrated_rms,
+            cal.accuracy.predicted_rms,
+        );
+        assert!(cal.accuracy.improved, "{}", nominal.name);
+        assert_eq!(cal.identification.rank, rank, "{}", nominal.name);
+        assert!(ours < nom / 20.0, "{}: {ours} vs nominal {nom}", nominal.name);
+        assert_eq!(cal.robot.joints.iter().filter(|j| j.is_prismatic()).count(), 1);
+        worst = worst.max(ours / refr);
+    }
+    assert!(worst <= 1.2, "worst ratio to the reference {worst:.2}");
 }
 
 /// The prediction stays within 1.5× of the cross-validated RMS with a positioning prior that is

@@ -4,7 +4,7 @@ mod common;
 
 use calib::model::{n_params, RIGID_MOTION_WORDS};
 use calib::robot::{Joint, JointKind};
-use calib::synthetic::random_robot;
+use calib::synthetic::{random_robot, random_robot_with};
 use calib::{analyze, pairs, presets, Method, Pair, Robot};
 use nalgebra::Vector3;
 use rand::SeedableRng;
@@ -46,8 +46,9 @@ fn checked_rank(robot: &Robot, method: Method, n_pairs: usize, seed: u64) -> usi
     for (x, y) in a.singular_values.iter().zip(&s).take(a.rank) {
         assert!((x - y).abs() < 1e-6 * s1, "{what}: {x} vs {y}");
     }
-    // distances never see the 6 rigid motions of the whole robot: rank ≤ 4n + 3 − 6
-    assert!(a.rank <= 4 * robot.dof() - 3, "{what}");
+    // distances never see the 6 rigid motions of the whole robot, nor a prismatic axis's
+    // position (2 per prismatic joint): rank ≤ 4r + 2p + 3 − 6
+    assert!(a.rank <= upper_bound(robot), "{what}");
     // one description per null dimension, the rigid motions first
     assert_eq!(
         a.null_directions.len(),
@@ -85,6 +86,60 @@ fn random_robots_all_methods_match_finite_differences() {
                 .join(", ")
         );
     }
+}
+
+/// `4r + 2p + 3 − 6` for r revolute and p prismatic joints (one marker): the parameters that can
+/// move a marker, less the rigid motions.
+fn upper_bound(robot: &Robot) -> usize {
+    let p = robot.joints.iter().filter(|j| j.is_prismatic()).count();
+    4 * (robot.dof() - p) + 2 * p + 3 - 6
+}
+
+/// Issue 11: prismatic joints anywhere in a chain. Derivation: a prismatic screw is `(w, 0)` and
+/// `Ad(g)(w, 0) = (R w, 0)`, so its 2 translation parameters have zero columns and its 2 rotations
+/// tilt the direction; with the 6 rigid motions that leaves `4r + 2p − 3`. Checked here against
+/// the finite-difference Jacobian, for random pairs and every measurement method.
+#[test]
+fn prismatic_robots_match_finite_differences() {
+    use JointKind::{Prismatic as P, Revolute as R};
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut lines = Vec::new();
+    for kinds in [
+        vec![P, R, R, R, R, R, R],
+        vec![R, R, P, R, R],
+        vec![R, R, R, R, P],
+        vec![P, P, R, R, R],
+        vec![P, R, P, R, R, R],
+    ] {
+        let r = random_robot_with(&mut rng, &kinds);
+        let np = 8 * n_params(&r);
+        let mut ranks = Vec::new();
+        for m in Method::ALL {
+            ranks.push((m, checked_rank(&r, m, np, 30 + kinds.len() as u64)));
+        }
+        let random = ranks.iter().find(|(m, _)| *m == Method::Random).unwrap().1;
+        assert_eq!(random, upper_bound(&r), "{} random pairs", r.name);
+        lines.push(format!(
+            "{} ({} params): {}",
+            r.name,
+            n_params(&r),
+            ranks.iter().map(|(m, k)| format!("{} {k}", m.name())).collect::<Vec<_>>().join(", ")
+        ));
+        // the two translations of each prismatic axis are named as unidentifiable
+        let a = analyze(&r, &pairs::generate(&r, Method::Random, np, &mut rng));
+        let named = a.null_directions.iter().filter(|d| d.contains("a prismatic axis is a direction")).count();
+        assert_eq!(named, 2 * kinds.iter().filter(|k| **k == P).count(), "{:?}", a.null_directions);
+    }
+    // the lift under a UR-like arm: the arm's parallel axes cost what they cost without the lift
+    let lift = presets::lift_ur();
+    let arm = presets::ur_like();
+    let with = checked_rank(&lift, Method::Random, 8 * n_params(&lift), 5);
+    let without = checked_rank(&arm, Method::Random, 8 * n_params(&arm), 5);
+    lines.push(format!("{}: random {with}; the arm alone {without}", lift.name));
+    for l in &lines {
+        eprintln!("{l}");
+    }
+    assert!(with <= without + 2, "a lift adds at most its direction: {with} vs {without}");
 }
 
 #[test]

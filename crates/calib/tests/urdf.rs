@@ -92,7 +92,12 @@ fn chain_fk(joints: &[J], base: &str, tip: &str, q: &[f64], marker: Vector3<f64>
     for j in path {
         let rpy = Rotation3::from_euler_angles(j.rpy.x, j.rpy.y, j.rpy.z);
         t *= homogeneous(rpy, j.xyz * 1000.0);
-        if j.kind != "fixed" {
+        if j.kind == "prismatic" {
+            // q in mm along the unit axis of the joint frame
+            t *= homogeneous(Rotation3::identity(), j.axis.normalize() * q[k]);
+            k += 1;
+            names.push(j.name.clone());
+        } else if j.kind != "fixed" {
             let r = Rotation3::from_axis_angle(&Unit::new_normalize(j.axis), q[k]);
             t *= homogeneous(r, Vector3::zeros());
             k += 1;
@@ -150,6 +155,35 @@ const SMALL: &str = r#"<?xml version="1.0"?>
     <origin xyz="0.2 0 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 1 0"/></joint>
   <joint name="f" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="0.05 0.01 0" rpy="0.1 0.2 0.3"/></joint>
 </robot>"#;
+
+/// A lift under SMALL's two joints: a prismatic joint on a tilted frame, travel 0…0.5 m.
+fn small_on_a_lift() -> String {
+    SMALL
+        .replace(r#"<link name="base"/>"#, r#"<link name="base"/><link name="carriage"/>"#)
+        .replace(
+            r#"<joint name="j1" type="revolute"><parent link="base"/>"#,
+            r#"<joint name="lift" type="prismatic"><parent link="base"/><child link="carriage"/>
+    <origin xyz="0.3 -0.1 0.05" rpy="0.05 -0.1 0.2"/><axis xyz="0 0.6 0.8"/><limit lower="0" upper="0.5" effort="1" velocity="1"/></joint>
+  <joint name="j1" type="revolute"><parent link="carriage"/>"#,
+        )
+}
+
+/// Issue 11: a prismatic URDF joint is a prismatic joint (travel m → mm), its FK matches the
+/// independent chain, and a prismatic joint without limits is an error naming it.
+#[test]
+fn prismatic_urdf_joint_is_read_with_its_travel() {
+    let text = small_on_a_lift();
+    check(&text, "base", "tip", Vector3::new(10.0, 0.0, 5.0), 3);
+    let c = from_urdf_str(&text, "base", "tip", Vector3::zeros()).unwrap();
+    assert_eq!(c.robot.joints[0].kind, calib::robot::JointKind::Prismatic);
+    assert_eq!(c.robot.joints[0].limits, Some((0.0, 500.0)));
+    let no_limit = text.replace(r#"<limit lower="0" upper="0.5" effort="1" velocity="1"/>"#, "");
+    let e = from_urdf_str(&no_limit, "base", "tip", Vector3::zeros()).unwrap_err();
+    assert!(
+        e.to_string().starts_with("joint \"lift\": <limit lower upper>: missing"),
+        "{e}"
+    );
+}
 
 #[test]
 fn small_urdf_folds_fixed_joints_and_reads_limits() {
@@ -215,6 +249,7 @@ fn check_written(text: &str, base: &str, tip: &str, marker: Vector3<f64>, seed: 
 #[test]
 fn calibrated_urdf_reproduces_the_calibrated_model() {
     check_written(SMALL, "base", "tip", Vector3::new(10.0, 0.0, 5.0), 1);
+    check_written(&small_on_a_lift(), "base", "tip", Vector3::new(10.0, 0.0, 5.0), 4);
     if let Some(t) = real("figaroh-ur10-camera/ur10_robot.urdf") {
         check_written(&t, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1), 2);
     }

@@ -64,10 +64,10 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
             nominal.joint_names().join(", ")
         );
     }
-    let unit = session.config.joint_unit;
+    let units = session.joint_units;
     let bytes = std::fs::read(&args.targets)
         .with_context(|| format!("{}: cannot read the targets", args.targets.display()))?;
-    let rows = crate::session::parse_joints(&bytes, nominal, unit)
+    let rows = crate::session::parse_joints(&bytes, nominal, &units)
         .map_err(|e| anyhow::anyhow!("{}: {e:#}", args.targets.display()))?;
     let mut ids: Vec<String> = rows.keys().cloned().collect();
     crate::scan_id::sort(&mut ids);
@@ -85,10 +85,11 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
         outside_limits: 0,
         bad_rows: 0,
         largest_change: 0.0,
-        unit: unit.name(),
+        unit: units.angle.name(),
         orientation: opts.orientation,
     };
-    let per_rad = 1.0 / unit.to_rad();
+    // table units per code unit, joint by joint (prismatic values in the robot's length unit)
+    let per: Vec<f64> = nominal.joints.iter().map(|j| 1.0 / units.to_internal(j)).collect();
     for id in &ids {
         for row in &rows[id] {
             done.targets += 1;
@@ -129,15 +130,19 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
             } else {
                 "ok".to_string()
             };
-            for (a, b) in c.theta.iter().zip(theta) {
-                done.largest_change = done.largest_change.max((a - b).abs() * per_rad);
+            for ((a, b), j) in c.theta.iter().zip(theta).zip(&nominal.joints) {
+                // the largest change reads in the angle unit; a prismatic joint's is not an angle
+                if !j.is_prismatic() {
+                    done.largest_change = done.largest_change.max((a - b).abs() / units.angle.to_rad());
+                }
             }
             let _ = writeln!(
                 out,
                 "{id},{},{:.9},{:.9},{},{},{},{status}",
                 c.theta
                     .iter()
-                    .map(|t| format!("{:.12}", t * per_rad))
+                    .zip(&per)
+                    .map(|(t, f)| format!("{:.12}", t * f))
                     .collect::<Vec<_>>()
                     .join(","),
                 c.position_error,

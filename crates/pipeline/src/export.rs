@@ -91,14 +91,14 @@ pub fn check(robot: &Robot, table: &DhTable) -> f64 {
 
 fn to_text(t: &DhTable) -> String {
     let mut s = format!(
-        "{} DH (θ = q + offset; mm, degrees)\n{:<16} {:>12} {:>12} {:>12} {:>12} {:>12}\n",
+        "{} DH (θ = q + offset, or d = q + d for a prismatic joint (P); mm, degrees)\n{:<16} {:>12} {:>12} {:>12} {:>12} {:>12}\n",
         t.convention, "joint", "θ offset", "d", "a", "α", "β"
     );
     for l in &t.links {
         let _ = writeln!(
             s,
             "{:<16} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>12.6}",
-            l.joint,
+            if l.kind == "prismatic" { format!("{} (P)", l.joint) } else { l.joint.clone() },
             l.theta_offset.to_degrees(),
             l.d,
             l.a,
@@ -129,7 +129,7 @@ fn to_text(t: &DhTable) -> String {
 fn to_toml(t: &DhTable, robot: &Robot) -> String {
     let f = |v: f64| format!("{v:?}");
     let mut s = format!(
-        "# {} Denavit–Hartenberg table of {:?}, written by `pipeline export`\n# marker(q) = base · T₁(q₁) ⋯ Tₙ(qₙ) · tool, θₖ = qₖ + theta_offset\n",
+        "# {} Denavit–Hartenberg table of {:?}, written by `pipeline export`\n# marker(q) = base · T₁(q₁) ⋯ Tₙ(qₙ) · tool, θₖ = qₖ + theta_offset (a prismatic link: dₖ = qₖ + d)\n",
         t.convention, robot.name
     );
     let _ = writeln!(s, "convention = \"{}\"", t.convention);
@@ -168,8 +168,9 @@ fn to_toml(t: &DhTable, robot: &Robot) -> String {
     for l in &t.links {
         let _ = writeln!(
             s,
-            "\n[[links]]\njoint = {:?}\ntheta_offset = {}\nd = {}\na = {}\nalpha = {}\nbeta = {}",
+            "\n[[links]]\njoint = {:?}\ntype = {:?}\ntheta_offset = {}\nd = {}\na = {}\nalpha = {}\nbeta = {}",
             l.joint,
+            l.kind,
             f(l.theta_offset.to_degrees()),
             f(l.d),
             f(l.a),
@@ -201,6 +202,8 @@ fn offsets(args: &ExportArgs, quiet: bool) -> Result<()> {
             path.display()
         );
     };
+    let empty = serde_json::Map::new();
+    let per_prismatic = o["offsets_mm"].as_object().unwrap_or(&empty);
     let num = |k: &str| o[k].as_f64().unwrap_or(f64::NAN);
     let shift: Vec<f64> = o["marker_shift"]
         .as_array()
@@ -216,6 +219,14 @@ fn offsets(args: &ExportArgs, quiet: bool) -> Result<()> {
         let v = v.as_f64().unwrap_or(f64::NAN);
         let _ = writeln!(s, "{} = {v:?}", toml::Value::String(name.clone()));
         let _ = writeln!(text_out, "{name:<16} {v:>12.6}");
+    }
+    if !per_prismatic.is_empty() {
+        let _ = writeln!(s, "\n[offsets_mm]\n# prismatic joints: commanded d, the robot is where the nominal is at d + offset (mm)");
+        for (name, v) in per_prismatic {
+            let v = v.as_f64().unwrap_or(f64::NAN);
+            let _ = writeln!(s, "{} = {v:?}", toml::Value::String(name.clone()));
+            let _ = writeln!(text_out, "{name:<16} {v:>12.6} mm (prismatic)");
+        }
     }
     if shift.len() == 3 {
         let _ = writeln!(s, "\n[tool]\n# the marker point's change at home, base frame (the controller's tool)\nshift = [{:?}, {:?}, {:?}]", shift[0], shift[1], shift[2]);

@@ -301,7 +301,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             seed,
             json,
         } => {
-            let model = robot_model(robot_file, &chain, robot.as_deref(), cli.quiet)?;
+            let (model, _) = robot_model(robot_file, &chain, robot.as_deref(), cli.quiet, session::AngleUnit::Deg)?;
             let report = analyze::analyze(&model, pairs, seed);
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
@@ -350,8 +350,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             let unit: session::AngleUnit = joint_unit
                 .parse()
                 .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
+            let (robot, units) =
+                robot_model(robot_file, &chain, robot.as_deref(), cli.quiet, unit)?;
             let args = plan::PlanArgs {
-                robot: robot_model(robot_file, &chain, robot.as_deref(), cli.quiet)?,
+                robot,
                 options: calib::planning::PlanOptions {
                     scans,
                     candidates,
@@ -366,7 +368,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                     joint_sigma: joint_noise_deg.to_radians(),
                 },
                 out,
-                unit,
+                units,
             };
             let result = plan::plan(&args)?;
             if !cli.quiet {
@@ -417,16 +419,25 @@ fn tool_only(mut robot: calib::Robot, quiet: bool) -> calib::Robot {
     robot
 }
 
-/// A robot from a robot.toml, a URDF chain or a built-in preset.
+/// A robot from a robot.toml, a URDF chain or a built-in preset, and the units of a joints table
+/// for it (angles in `angle`; prismatic values in robot.toml's length unit, mm for a URDF).
 fn robot_model(
     file: Option<PathBuf>,
     chain: &import::ChainArgs,
     preset: Option<&str>,
     quiet: bool,
-) -> Result<calib::Robot> {
+    angle: session::AngleUnit,
+) -> Result<(calib::Robot, session::JointUnits)> {
     match (file, preset) {
-        (Some(path), None) => Ok(tool_only(import::load_robot(&path, chain)?.0, quiet)),
-        (None, Some("youbot")) => Ok(calib::presets::youbot()),
+        (Some(path), None) => {
+            let (robot, text, urdf) = import::load_robot(&path, chain)?;
+            let units = match urdf {
+                Some(_) => session::JointUnits::mm(angle),
+                None => session::JointUnits::of_robot_toml(angle, &text),
+            };
+            Ok((tool_only(robot, quiet), units))
+        }
+        (None, Some("youbot")) => Ok((calib::presets::youbot(), session::JointUnits::mm(angle))),
         (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
         (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
         (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),

@@ -7,13 +7,14 @@ use calib::planning::{self, CandidateMethod, Criterion, PlanOptions};
 use calib::Robot;
 
 use crate::cache::write_atomic;
-use crate::session::AngleUnit;
+use crate::session::JointUnits;
 
 pub struct PlanArgs {
     pub robot: Robot,
     pub options: PlanOptions,
     pub out: PathBuf,
-    pub unit: AngleUnit,
+    /// units of the written joints table
+    pub units: JointUnits,
 }
 
 pub fn parse_criterion(s: &str) -> Result<Criterion> {
@@ -26,14 +27,15 @@ pub fn parse_method(s: &str) -> Result<CandidateMethod> {
         .map_err(|_| anyhow::anyhow!("--method: \"{s}\" is not random, paper or mixed"))
 }
 
-/// Writes joints.csv (scan ids 0001…, angles in `unit`) and returns the plan.
+/// Writes joints.csv (scan ids 0001…, angles in `units.angle`, prismatic values in the robot's
+/// length unit) and returns the plan.
 pub fn plan(args: &PlanArgs) -> Result<planning::Plan> {
     let plan =
         planning::plan(&args.robot, &args.options).map_err(|e| anyhow::anyhow!("plan: {e}"))?;
-    let f = 1.0 / args.unit.to_rad();
+    let per: Vec<f64> = args.robot.joints.iter().map(|j| 1.0 / args.units.to_internal(j)).collect();
     let mut csv = format!("scan,{}\n", args.robot.joint_names().join(","));
     for (i, theta) in plan.configurations.iter().enumerate() {
-        let values: Vec<String> = theta.iter().map(|t| format!("{:.6}", t * f)).collect();
+        let values: Vec<String> = theta.iter().zip(&per).map(|(t, f)| format!("{:.6}", t * f)).collect();
         csv.push_str(&format!("{:04},{}\n", i + 1, values.join(",")));
     }
     write_atomic(&args.out, csv.as_bytes())

@@ -841,8 +841,9 @@ fn identify_stage(
         .map(|(n, c)| {
             let tilt = n.axis.angle(&c.axis).to_degrees();
             // distance of the calibrated axis from the nominal foot point, perpendicular to it
+            // (a prismatic axis is a direction: it has no shift)
             let d = n.point - c.point;
-            let shift = (d - c.axis * c.axis.dot(&d)).norm();
+            let shift = if n.is_prismatic() { 0.0 } else { (d - c.axis * c.axis.dot(&d)).norm() };
             json!({"name": n.name, "nominal": screw_json(n), "calibrated": screw_json(c), "tilt_deg": tilt, "shift_mm": shift})
         })
         .collect();
@@ -884,7 +885,9 @@ fn identify_stage(
     // calibrated robot as a modified DH table (checked against the model like `pipeline export`)
     let offsets = calib::offsets::cross_validated(nominal, &centres, &cal);
     let offsets_json = json!({
-        "offsets_deg": nominal.joint_names().iter().zip(&offsets.offsets).map(|(n, o)| (n.clone(), json!(o.to_degrees()))).collect::<serde_json::Map<_, _>>(),
+        // revolute joints' offsets in degrees, prismatic joints' in mm
+        "offsets_deg": nominal.joints.iter().zip(&offsets.offsets).filter(|(j, _)| !j.is_prismatic()).map(|(j, o)| (j.name.clone(), json!(o.to_degrees()))).collect::<serde_json::Map<_, _>>(),
+        "offsets_mm": nominal.joints.iter().zip(&offsets.offsets).filter(|(j, _)| j.is_prismatic()).map(|(j, o)| (j.name.clone(), json!(o))).collect::<serde_json::Map<_, _>>(),
         "marker_shift": offsets.marker_shift,
         "cv_rms": offsets.cv_rms,
         "nominal_rms": offsets.nominal_rms,
@@ -893,7 +896,7 @@ fn identify_stage(
     });
     let mdh = calib::dh::modified_dh(&cal.robot);
     let mdh_json = json!({
-        "links": mdh.links.iter().map(|l| json!({"joint": l.joint, "theta_offset_deg": l.theta_offset.to_degrees(), "d": l.d, "a": l.a, "alpha_deg": l.alpha.to_degrees(), "beta_deg": l.beta.to_degrees()})).collect::<Vec<_>>(),
+        "links": mdh.links.iter().map(|l| json!({"joint": l.joint, "kind": l.kind, "theta_offset_deg": l.theta_offset.to_degrees(), "d": l.d, "a": l.a, "alpha_deg": l.alpha.to_degrees(), "beta_deg": l.beta.to_degrees()})).collect::<Vec<_>>(),
         "tool": mdh.tool,
         "base": mdh.base,
         "beta_pairs": mdh.beta_pairs,
@@ -946,9 +949,10 @@ fn v3(v: &Vector3<f64>) -> [f64; 3] {
 }
 
 fn screw_json(j: &calib::Joint) -> Value {
-    let w = j.axis;
-    let v = -w.cross(&j.point); // eq. (2): v = −w × q
-    json!({"axis": v3(&w), "point": v3(&j.point), "w": v3(&w), "v": v3(&v)})
+    // eq. (2): (v, w) = (−w × q, w); a prismatic joint's is (axis, 0)
+    let xi = j.screw();
+    let (v, w) = (xi.fixed_rows::<3>(0).into_owned(), xi.fixed_rows::<3>(3).into_owned());
+    json!({"kind": j.kind.name(), "axis": v3(&j.axis), "point": v3(&j.point), "w": v3(&w), "v": v3(&v)})
 }
 
 pub fn analysis_json(a: &calib::Identifiability, pairs: usize) -> Value {

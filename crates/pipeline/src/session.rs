@@ -256,6 +256,8 @@ pub struct Session {
     pub config: SessionConfig,
     pub robot: Robot,
     pub robot_toml: String,
+    /// units of the joints table (and of joint values written back: compensated targets)
+    pub joint_units: JointUnits,
     /// scan id → every joints.csv row naming it (more than one is a duplicate)
     pub joints: BTreeMap<String, Vec<JointsRow>>,
     pub scans_dir: PathBuf,
@@ -454,6 +456,11 @@ impl Session {
             (None, false) => Robot::from_toml_str(&robot_toml)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
         };
+        // prismatic values are in robot.toml's length unit, in mm for a URDF
+        let joint_units = match &config.urdf {
+            Some(_) => JointUnits::mm(config.joint_unit),
+            None => JointUnits::of_robot_toml(config.joint_unit, &robot_toml),
+        };
         // the cache key of the robot: its file and how it was read
         let robot_toml = match &config.urdf {
             Some(u) => format!("{robot_toml}\n[urdf] {} {} {:?}", u.base_link, u.tip_link, u.marker),
@@ -461,7 +468,7 @@ impl Session {
         };
 
         let joints_path = dir.join(&config.joints);
-        let joints = read_joints(&joints_path, &robot, config.joint_unit)?;
+        let joints = read_joints(&joints_path, &robot, &joint_units)?;
 
         let scans_dir = dir.join(&config.scans);
         // a centres session may have no scans folder at all
@@ -511,6 +518,7 @@ impl Session {
             config,
             robot,
             robot_toml,
+            joint_units,
             joints,
             scans_dir,
             scan_files,
@@ -571,16 +579,72 @@ fn check_point(p: &[f64; 3], scale: f64) -> std::result::Result<(), String> {
     }
 }
 
+/// The units of joint values in a joints table: revolute joints in `angle` (session.toml
+/// `joint_unit`), prismatic joints in the robot's length unit (robot.toml `length_unit`; mm for
+/// a URDF), as the contract says.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointUnits {
+    pub angle: AngleUnit,
+    /// mm per unit of a prismatic joint's value
+    pub length_mm: f64,
+    /// the name of that length unit
+    pub length_name: &'static str,
+}
+
+impl JointUnits {
+    /// Angles in `angle`, prismatic values in mm.
+    pub fn mm(angle: AngleUnit) -> JointUnits {
+        JointUnits {
+            angle,
+            length_mm: 1.0,
+            length_name: "mm",
+        }
+    }
+
+    /// The units of a robot read from `robot_toml` (prismatic values in its `length_unit`).
+    pub fn of_robot_toml(angle: AngleUnit, robot_toml: &str) -> JointUnits {
+        let unit = toml::from_str::<toml::Table>(robot_toml)
+            .ok()
+            .and_then(|t| t.get("length_unit")?.as_str()?.parse::<units::LengthUnit>().ok());
+        match unit {
+            Some(u) => JointUnits {
+                angle,
+                length_mm: u.to_mm(),
+                length_name: u.name(),
+            },
+            None => JointUnits::mm(angle),
+        }
+    }
+
+    /// Factor from a table value of `joint` to the code's value (rad or mm).
+    pub fn to_internal(&self, joint: &calib::robot::Joint) -> f64 {
+        if joint.is_prismatic() {
+            self.length_mm
+        } else {
+            self.angle.to_rad()
+        }
+    }
+
+    /// The unit name of a table value of `joint`.
+    pub fn name(&self, joint: &calib::robot::Joint) -> &'static str {
+        if joint.is_prismatic() {
+            self.length_name
+        } else {
+            self.angle.name()
+        }
+    }
+}
+
 /// Reads joints.csv. A header that does not match the robot is fatal (every row would be wrong);
 /// a bad row only makes its scan unusable.
 pub fn read_joints(
     path: &Path,
     robot: &Robot,
-    unit: AngleUnit,
+    units: &JointUnits,
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
-    parse_joints(&bytes, robot, unit).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
+    parse_joints(&bytes, robot, units).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
 }
 
 /// The reader of every CSV table a session has (joints.csv, centres.csv, imported tables): a
@@ -598,7 +662,7 @@ pub fn csv_reader(bytes: &[u8]) -> csv::Reader<&[u8]> {
 pub fn parse_joints(
     bytes: &[u8],
     robot: &Robot,
-    unit: AngleUnit,
+    units: &JointUnits,
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
     let mut reader = csv_reader(bytes);
     let header: Vec<String> = reader
@@ -635,7 +699,7 @@ pub fn parse_joints(
         if scan.is_empty() {
             bail!("line {line}: empty `scan` field: give the PLY file stem of the scan");
         }
-        let theta = parse_row(&record, &names, robot, unit);
+        let theta = parse_row(&record, &names, robot, units);
         rows.entry(scan)
             .or_default()
             .push(JointsRow { line, theta });
@@ -647,7 +711,7 @@ fn parse_row(
     record: &csv::StringRecord,
     names: &[String],
     robot: &Robot,
-    unit: AngleUnit,
+    units: &JointUnits,
 ) -> std::result::Result<Vec<f64>, String> {
     if record.len() != names.len() + 1 {
         return Err(format!(
@@ -665,21 +729,22 @@ fn parse_row(
         if !v.is_finite() {
             return Err(format!("joints.csv column {name}: {text} is not finite"));
         }
-        let rad = v * unit.to_rad();
-        if let Some((lo, hi)) = robot.joints[j].limits {
+        let joint = &robot.joints[j];
+        let value = v * units.to_internal(joint);
+        if let Some((lo, hi)) = joint.limits {
             // a little slack for rounding in the table
             let slack = 1e-6;
-            if rad < lo - slack || rad > hi + slack {
-                let f = 1.0 / unit.to_rad();
+            if value < lo - slack || value > hi + slack {
+                let f = 1.0 / units.to_internal(joint);
                 return Err(format!(
                     "joints.csv column {name}: {v} {} is outside the limits [{:.3}, {:.3}]",
-                    unit.name(),
+                    units.name(joint),
                     lo * f,
                     hi * f
                 ));
             }
         }
-        theta.push(rad);
+        theta.push(value);
     }
     Ok(theta)
 }
@@ -746,7 +811,7 @@ mod tests {
         let text = format!(
             "\u{feff}scan,{names}\r\n0001,1,2,3,4,5\r\n0002,1,x,3,4,5\r\n0003,1,2,3,4,500\r\n"
         );
-        let rows = parse_joints(text.as_bytes(), &robot, AngleUnit::Deg).unwrap();
+        let rows = parse_joints(text.as_bytes(), &robot, &JointUnits::mm(AngleUnit::Deg)).unwrap();
         assert_eq!(
             rows["0001"][0].theta.as_ref().unwrap()[1],
             2f64.to_radians()
@@ -761,11 +826,11 @@ mod tests {
         // issue 12 (fuzz): a byte that is not UTF-8 in one row made the whole table unreadable
         let mut bytes = format!("scan,{names}\n0001,1,2,3,4,5\n0002,1,").into_bytes();
         bytes.extend_from_slice(b"2\xff,3,4,5\n");
-        let rows = parse_joints(&bytes, &robot, AngleUnit::Deg).unwrap();
+        let rows = parse_joints(&bytes, &robot, &JointUnits::mm(AngleUnit::Deg)).unwrap();
         assert!(rows["0001"][0].theta.is_ok());
         let bad = rows["0002"][0].theta.as_ref().unwrap_err();
         assert!(bad.contains("is not a number"), "{bad}");
-        let wrong = parse_joints(b"scan,j1\n", &robot, AngleUnit::Deg)
+        let wrong = parse_joints(b"scan,j1\n", &robot, &JointUnits::mm(AngleUnit::Deg))
             .unwrap_err()
             .to_string();
         assert!(wrong.contains("make the first line"), "{wrong}");

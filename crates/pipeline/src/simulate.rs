@@ -278,8 +278,9 @@ pub fn perturb(nominal: &Robot, rng: &mut impl Rng) -> (Robot, Vec<f64>) {
     }
     let d = random_unit(rng);
     r.tool += d * rng.random_range(0.7..1.3);
+    // (a prismatic joint's offset is the same share of its travel: 0.2° ↔ 0.06%)
     let normal = Normal::new(0.0, 0.2f64.to_radians()).expect("σ > 0");
-    let offsets: Vec<f64> = (0..r.dof()).map(|_| normal.sample(rng)).collect();
+    let offsets: Vec<f64> = r.joints.iter().map(|j| j.step_like(normal.sample(rng))).collect();
     (r.with_home_offsets(&offsets), offsets)
 }
 
@@ -293,7 +294,8 @@ fn random_perpendicular(axis: &Vector3<f64>, rng: &mut impl Rng) -> Vector3<f64>
     }
 }
 
-/// Configurations within the limits (10% margin), rounded to 0.001° as a technician would type them.
+/// Configurations within the limits (10% margin), rounded to 0.001° (0.001 mm for a prismatic
+/// joint) as a technician would type them.
 fn random_configurations(robot: &Robot, n: usize, rng: &mut impl Rng) -> Vec<Vec<f64>> {
     (0..n)
         .map(|_| {
@@ -305,8 +307,12 @@ fn random_configurations(robot: &Robot, n: usize, rng: &mut impl Rng) -> Vec<Vec
                         .limits
                         .unwrap_or((-std::f64::consts::PI, std::f64::consts::PI));
                     let m = 0.1 * (hi - lo);
-                    let deg = rng.random_range(lo + m..hi - m).to_degrees();
-                    ((deg * 1000.0).round() / 1000.0).to_radians()
+                    let v = rng.random_range(lo + m..hi - m);
+                    if j.is_prismatic() {
+                        (v * 1000.0).round() / 1000.0 // 1 µm steps
+                    } else {
+                        ((v.to_degrees() * 1000.0).round() / 1000.0).to_radians()
+                    }
                 })
                 .collect()
         })
@@ -370,9 +376,9 @@ fn planned_unit(path: &Path, given: Option<&str>) -> Result<AngleUnit> {
 fn read_planned(
     path: &Path,
     robot: &Robot,
-    unit: AngleUnit,
+    units: &crate::session::JointUnits,
 ) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
-    let rows = crate::session::read_joints(path, robot, unit)?;
+    let rows = crate::session::read_joints(path, robot, units)?;
     let mut ids = Vec::new();
     let mut configs = Vec::new();
     for (id, rows) in crate::scan_id::sorted(rows) {
@@ -401,8 +407,9 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             .transpose()?
             .unwrap_or(AngleUnit::Deg),
     };
+    let units = crate::session::JointUnits::of_robot_toml(unit, &nominal_text);
     let (ids, configs) = match &opts.joints {
-        Some(path) => read_planned(path, &nominal, unit)?,
+        Some(path) => read_planned(path, &nominal, &units)?,
         None => {
             if opts.scans < 2 {
                 bail!(
@@ -517,9 +524,12 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             own.write(&format!("scans/{id}.ply"), &bytes)?;
         }
         // planned angles keep their digits (shortest round trip); random ones are 0.001° steps
+        // (prismatic values in robot.toml's length unit, shortest round trip)
         let degs: Vec<String> = theta
             .iter()
-            .map(|t| match opts.joints {
+            .zip(&nominal.joints)
+            .map(|(t, j)| match opts.joints {
+                _ if j.is_prismatic() => format!("{:?}", t / units.length_mm),
                 Some(_) => format!("{:?}", t / unit.to_rad()),
                 None => format!("{:.3}", t.to_degrees()),
             })

@@ -283,7 +283,12 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
         let list: Vec<String> = id
             .joint_changes
             .iter()
-            .filter_map(|j| o.offsets_deg.get(&j.name).map(|v| format!("{} {}°", esc(&j.name), fixed(*v, 4))))
+            .filter_map(|j| {
+                o.offsets_deg
+                    .get(&j.name)
+                    .map(|v| format!("{} {}°", esc(&j.name), fixed(*v, 4)))
+                    .or_else(|| o.offsets_mm.get(&j.name).map(|v| format!("{} {} mm", esc(&j.name), fixed(*v, 4))))
+            })
             .collect();
         let _ = write!(
             p.html,
@@ -573,8 +578,10 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
     }
     p.push(
         "<p>Each joint's screw ξ = (v, w) at the home configuration: w is the unit axis direction, \
-         v = −w × q for a point q on the axis (mm). The change is given as the axis tilt (angle between \
-         nominal and identified w) and the axis shift (distance of the nominal axis point from the identified axis).</p>\n",
+         v = −w × q for a point q on the axis (mm); a prismatic joint's screw is (v, 0) with v its unit \
+         direction of motion. The change is given as the axis tilt (angle between nominal and \
+         identified axis direction) and the axis shift (distance of the nominal axis point from the \
+         identified axis; 0 for a prismatic joint, whose position does not matter).</p>\n",
     );
     let cap = p.table_caption("Nominal and identified joint screws (cf. Table 1 of Shen et al. 2018), with each joint's parameter corrections (identified − nominal) and their σ.");
     let _ = write!(
@@ -721,7 +728,8 @@ fn dh_table(p: &mut Page, inp: &Inputs) {
         let _ = write!(
             p.html,
             "<tr><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
-            esc(&l.joint),
+            // a prismatic joint's value adds to d, not θ
+            if l.kind == "prismatic" { format!("{} (prismatic: q adds to d)", esc(&l.joint)) } else { esc(&l.joint) },
             fixed(l.theta_offset_deg, 4),
             mm(l.d),
             mm(l.a),

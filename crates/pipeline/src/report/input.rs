@@ -227,6 +227,9 @@ pub struct Identification {
 #[derive(Debug, Clone, Deserialize)]
 pub struct JointOffsets {
     pub offsets_deg: BTreeMap<String, f64>,
+    /// prismatic joints' offsets (mm)
+    #[serde(default)]
+    pub offsets_mm: BTreeMap<String, f64>,
     pub cv_rms: f64,
     pub nominal_rms: f64,
     pub full_rms: f64,
@@ -245,6 +248,9 @@ pub struct ModifiedDh {
 #[derive(Debug, Clone, Deserialize)]
 pub struct DhRow {
     pub joint: String,
+    /// `revolute` or `prismatic` (q adds to d)
+    #[serde(default)]
+    pub kind: String,
     pub theta_offset_deg: f64,
     pub d: f64,
     pub a: f64,
