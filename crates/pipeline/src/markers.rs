@@ -181,7 +181,7 @@ pub const MOTION_CHOICE_MIN_SCANS: usize = 3;
 /// The choice across the session among several spheres of the stated radius in one scan (a
 /// second sphere in the cell, a round object): the marker moves as the nominal robot says, a
 /// static sphere does not. For each sphere of a scan, the median over the other scans of its
-/// frame of the smallest `| |c − c_j| − d_nominal |` over their spheres; the best is taken when
+/// frame and marker (each marker against its own nominal point) of the smallest `| |c − c_j| − d_nominal |` over their spheres; the best is taken when
 /// the next is [`MOTION_CHOICE_RATIO`] times worse (a tie becomes `ok`, a wrongly ranked sphere
 /// is swapped for the marker), else the row is left as the detector made it. `theta_of`: the
 /// joint values of the scans that have a usable joints row.
@@ -201,20 +201,29 @@ pub fn choose_by_motion(
             own.into_iter().chain(r.alternatives.iter().cloned()).collect()
         })
         .collect();
+    // (each row's own marker: a marker plate's spheres move as their own points do)
     let nominal_point: Vec<Option<nalgebra::Vector3<f64>>> = rows
         .iter()
-        .map(|r| theta_of.get(&r.scan).map(|t| nominal.tool_point(t)))
+        .map(|r| {
+            let m = nominal.marker_index(&r.marker)?;
+            theta_of.get(&r.scan).map(|t| nominal.marker_at(t, m))
+        })
         .collect();
     let dist = |a: &[f64; 3], b: &[f64; 3]| {
         ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
     };
     for i in 0..rows.len() {
+        let Some(pi) = nominal_point[i] else { continue };
         if spheres[i].len() < 2 {
             continue;
         }
-        let pi = nominal_point[i].expect("spheres only with joints");
         let others: Vec<usize> = (0..rows.len())
-            .filter(|&j| j != i && !spheres[j].is_empty() && rows[j].frame == rows[i].frame)
+            .filter(|&j| {
+                j != i
+                    && !spheres[j].is_empty()
+                    && rows[j].frame == rows[i].frame
+                    && rows[j].marker == rows[i].marker
+            })
             .collect();
         if others.len() < MOTION_CHOICE_MIN_SCANS {
             continue;
@@ -265,6 +274,8 @@ pub fn choose_by_motion(
 pub struct MarkerSettings {
     pub kind: MarkerKind,
     pub radius_mm: Option<f64>,
+    /// every sphere marker of the scans, the tool first: (marker, radius mm)
+    pub spheres: Vec<(String, f64)>,
     pub length_unit: String,
     pub origin_mm: [f64; 3],
     /// content hash of the template PLY and the tool point, for template markers
@@ -281,7 +292,11 @@ pub struct ScanJob {
 
 /// What became of one job.
 pub struct JobResult {
-    pub row: MarkerRow,
+    pub scan: String,
+    /// the PLY's path relative to the session folder
+    pub rel: String,
+    /// one row per sphere marker of the session (the tool first), or the one template row
+    pub rows: Vec<MarkerRow>,
     /// the PLY's fingerprint, for the manifest (None when the file could not be read)
     pub fingerprint: Option<Fingerprint>,
     /// true when the marker was fitted in this run (not taken from the cache)
@@ -358,13 +373,11 @@ fn run_job(
     let (fingerprint, bytes) = match cache.fingerprint(&job.path, &job.rel) {
         Ok(x) => x,
         Err(e) => {
-            let row = MarkerRow::flagged(
-                &job.scan,
-                Some(job.rel.clone()),
-                format!("unreadable: {}", crate::one_line_error(&e)),
-            );
+            let status = format!("unreadable: {}", crate::one_line_error(&e));
             return Ok(JobResult {
-                row,
+                scan: job.scan.clone(),
+                rel: job.rel.clone(),
+                rows: per_marker(session, MarkerRow::flagged(&job.scan, Some(job.rel.clone()), status)),
                 fingerprint: None,
                 fitted: false,
             });
@@ -376,12 +389,16 @@ fn run_job(
         settings_part,
         &hints_key_part(&session.config.marker),
     );
-    if let Some(mut row) = cache.get::<MarkerRow>("markers", &key) {
-        if row.scan == job.scan {
+    if let Some(mut rows) = cache.get::<Vec<MarkerRow>>("markers", &key) {
+        if rows.iter().all(|r| r.scan == job.scan) {
             // the same bytes under the same id, perhaps at another path (a renamed folder)
-            row.file = Some(job.rel.clone());
+            for row in &mut rows {
+                row.file = Some(job.rel.clone());
+            }
             return Ok(JobResult {
-                row,
+                scan: job.scan.clone(),
+                rel: job.rel.clone(),
+                rows,
                 fingerprint: Some(fingerprint),
                 fitted: false,
             });
@@ -392,35 +409,80 @@ fn run_job(
         None => std::fs::read(&job.path)
             .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", job.path.display()))?,
     };
-    let row = fit_scan(&job.scan, &job.rel, &bytes, session, template);
+    let rows = fit_scan(&job.scan, &job.rel, &bytes, session, template);
     drop(bytes);
-    cache.put("markers", &key, &row)?;
+    cache.put("markers", &key, &rows)?;
     Ok(JobResult {
-        row,
+        scan: job.scan.clone(),
+        rel: job.rel.clone(),
+        rows,
         fingerprint: Some(fingerprint),
         fitted: true,
     })
 }
 
-/// Reads one PLY from its bytes and finds its marker. Never fails: what goes wrong is the status.
+/// `row` (a scan-wide problem: unreadable file or PLY) once per sphere marker of the session.
+fn per_marker(session: &Session, row: MarkerRow) -> Vec<MarkerRow> {
+    if session.spheres.len() < 2 {
+        return vec![row];
+    }
+    session
+        .spheres
+        .iter()
+        .map(|(m, _)| MarkerRow {
+            marker: m.clone(),
+            ..row.clone()
+        })
+        .collect()
+}
+
+/// Reads one PLY from its bytes and finds its markers: one row per sphere marker of the session
+/// (the tool first; `[marker] radii` for the others), or the template's. Never fails: what goes
+/// wrong is the status.
 pub fn fit_scan(
     scan: &str,
     rel: &str,
     bytes: &[u8],
     session: &Session,
     template: Option<&registration::TemplateMarker>,
-) -> MarkerRow {
+) -> Vec<MarkerRow> {
     let flagged = |status: String| MarkerRow::flagged(scan, Some(rel.to_string()), status);
     let read = match registration::read_ply_bytes(bytes, session.length_unit) {
         Ok(r) => r,
-        Err(e) => return flagged(format!("unreadable PLY: {e}")),
+        Err(e) => return per_marker(session, flagged(format!("unreadable PLY: {e}"))),
     };
     let points = &read.cloud.points;
     let origin = Point3::from(session.origin_mm);
-    let mut row = match session.config.marker.kind {
+    let spheres: Vec<(String, f64)> = match session.config.marker.kind {
+        MarkerKind::Sphere => session.spheres.clone(),
+        MarkerKind::Template => vec![(crate::centres::TOOL_MARKER.to_string(), 0.0)],
+    };
+    let mut rows = Vec::with_capacity(spheres.len());
+    for (marker, radius) in spheres {
+        let mut row = fit_one(scan, rel, points, session, template, origin, radius, &flagged);
+        row.marker = marker;
+        row.points = Some(points.len() as i64);
+        row.dropped_non_finite = Some(read.dropped_non_finite as i64);
+        rows.push(row);
+    }
+    rows
+}
+
+/// One marker of a scan: the sphere of `radius` (mm), or the template.
+#[allow(clippy::too_many_arguments)]
+fn fit_one(
+    scan: &str,
+    rel: &str,
+    points: &[Point3<f64>],
+    session: &Session,
+    template: Option<&registration::TemplateMarker>,
+    origin: Point3<f64>,
+    radius: f64,
+    flagged: &dyn Fn(String) -> MarkerRow,
+) -> MarkerRow {
+    match session.config.marker.kind {
         MarkerKind::Sphere => {
-            let mut opts =
-                SphereOptions::new(session.radius_mm.expect("sphere radius checked on load"));
+            let mut opts = SphereOptions::new(radius);
             opts.scanner_origin = origin;
             opts.seed = seed_for(scan);
             apply_hints(
@@ -477,10 +539,7 @@ pub fn fit_scan(
                 Err(e) => flagged(format!("no marker: {e}")),
             }
         }
-    };
-    row.points = Some(points.len() as i64);
-    row.dropped_non_finite = Some(read.dropped_non_finite as i64);
-    row
+    }
 }
 
 fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {

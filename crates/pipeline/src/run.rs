@@ -138,6 +138,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let settings = MarkerSettings {
         kind: session.config.marker.kind,
         radius_mm: session.radius_mm,
+        spheres: session.spheres.clone(),
         length_unit: session.config.scanner.length_unit.clone(),
         origin_mm: session.origin_mm,
         template: template.as_ref().map(|(_, bytes)| {
@@ -302,21 +303,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let mut files = BTreeMap::new();
     let mut fitted = Vec::new();
     for r in results {
-        if let (Some(fp), Some(rel)) = (r.fingerprint, &r.row.file) {
-            files.insert(rel.clone(), fp);
+        if let Some(fp) = r.fingerprint {
+            files.insert(r.rel.clone(), fp);
         }
         if r.fitted {
-            fitted.push(r.row.scan.clone());
+            fitted.push(r.scan.clone());
         }
-        if opts.verbose {
-            eprintln!("{}: {}", r.row.scan, r.row.status);
+        // one row per sphere marker of the scan (the tool first)
+        for mut row in r.rows {
+            if opts.verbose {
+                eprintln!("{} {}: {}", row.scan, row.marker, row.status);
+            }
+            row.frame = frame_of_scan.get(&row.scan).cloned().unwrap_or_default();
+            rows.insert(key_of(&row, 0), row);
         }
-        let mut row = r.row;
-        row.frame = frame_of_scan.get(&row.scan).cloned().unwrap_or_default();
-        if !row.ok() {
-            frame_of_scan.remove(&row.scan);
-        }
-        rows.insert(key_of(&row, 0), row);
     }
     cache.manifest.files = files;
     // scan order (natural), the tool marker first, then the source (a PLY's row first)

@@ -81,6 +81,10 @@ pub struct MarkerConfig {
     /// … fewest points on the marker
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min_support: Option<usize>,
+    /// further robot.toml `[[markers]]` seen in the same scans as spheres of these radii (scanner
+    /// length unit): a marker plate, reflectors of several sizes
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub radii: BTreeMap<String, f64>,
 }
 
 fn default_kind() -> MarkerKind {
@@ -101,6 +105,7 @@ impl Default for MarkerConfig {
             crop_max: None,
             range: None,
             min_support: None,
+            radii: BTreeMap::new(),
         }
     }
 }
@@ -265,6 +270,8 @@ pub struct Session {
     pub scan_files: BTreeMap<String, Vec<PathBuf>>,
     /// sphere radius in mm (sphere markers)
     pub radius_mm: Option<f64>,
+    /// every sphere marker of the scans, the tool first: (robot.toml marker name, radius mm)
+    pub spheres: Vec<(String, f64)>,
     pub length_unit: registration::LengthUnit,
     /// scanner optical centre in mm
     pub origin_mm: [f64; 3],
@@ -467,6 +474,9 @@ impl Session {
             None => robot_toml,
         };
 
+        let spheres = sphere_markers(&config.marker, radius_mm, scale, &robot)
+            .map_err(|(f, msg)| field(&f, msg))?;
+
         let joints_path = dir.join(&config.joints);
         let joints = read_joints(&joints_path, &robot, &joint_units)?;
 
@@ -523,6 +533,7 @@ impl Session {
             scans_dir,
             scan_files,
             radius_mm,
+            spheres,
             length_unit,
             origin_mm,
             template_path,
@@ -633,6 +644,68 @@ impl JointUnits {
             self.angle.name()
         }
     }
+}
+
+/// The sphere markers of a scan session, the tool first, then `[marker] radii` in robot.toml's
+/// marker order: (name, radius mm). Each name must be a robot.toml `[[markers]]` marker, each
+/// radius a length, and no two radii so close that the detector's free-radius band
+/// ([`registration::SphereOptions`]'s `max_free_radius_deviation`, ±20%) could accept a sphere of
+/// one as the other. Errors: (field, message).
+fn sphere_markers(
+    m: &MarkerConfig,
+    radius_mm: Option<f64>,
+    scale: f64,
+    robot: &Robot,
+) -> std::result::Result<Vec<(String, f64)>, (String, String)> {
+    if m.radii.is_empty() {
+        return Ok(radius_mm
+            .map(|r| vec![(calib::robot::TOOL_MARKER.to_string(), r)])
+            .unwrap_or_default());
+    }
+    if m.kind != MarkerKind::Sphere {
+        return Err(("marker.radii".into(), "only sphere markers have radii".into()));
+    }
+    let Some(tool_r) = radius_mm else {
+        return Err(("marker.radius".into(), "missing: `radii` adds markers to the tool sphere's radius".into()));
+    };
+    let mut out = vec![(calib::robot::TOOL_MARKER.to_string(), tool_r)];
+    for (name, &r) in &m.radii {
+        let f = format!("marker.radii.{name}");
+        if robot.marker_index(name).is_none_or(|i| i == 0) {
+            return Err((
+                f,
+                format!(
+                    "not a robot.toml [[markers]] name (they are: {})",
+                    robot.marker_names()[1..].join(", ")
+                ),
+            ));
+        }
+        if !(r.is_finite() && r > 0.0 && r * scale <= MAX_LENGTH_MM) {
+            return Err((f, format!("{r} is not a length in (0, {}]", MAX_LENGTH_MM / scale)));
+        }
+        out.push((name.clone(), r * scale));
+    }
+    out[1..].sort_by_key(|(n, _)| robot.marker_index(n));
+    let band = registration::SphereOptions::new(1.0)
+        .max_free_radius_deviation
+        .unwrap_or(0.0);
+    for (i, (a, ra)) in out.iter().enumerate() {
+        for (b, rb) in &out[i + 1..] {
+            let (lo, hi) = (ra.min(*rb), ra.max(*rb));
+            if lo * (1.0 + band) >= hi * (1.0 - band) {
+                let name = if a == calib::robot::TOOL_MARKER { b } else { a };
+                return Err((
+                    format!("marker.radii.{name}"),
+                    format!(
+                        "the spheres of {a} ({ra} mm) and {b} ({rb} mm) are too alike: the detector accepts a sphere within ±{:.0}% of its radius, so one could be taken for the other (radii must differ by more than {:.2}×)",
+                        band * 100.0,
+                        (1.0 + band) / (1.0 - band)
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Reads joints.csv. A header that does not match the robot is fatal (every row would be wrong);

@@ -70,6 +70,16 @@ pub fn str_column(path: &Path, name: &str) -> Vec<Option<String>> {
         .collect()
 }
 
+/// An f64 column of a parquet table (nulls as `None`).
+pub fn f64_column(path: &Path, name: &str) -> Vec<Option<f64>> {
+    use polars::prelude::*;
+    let df = ParquetReader::new(std::fs::File::open(path).unwrap())
+        .finish()
+        .unwrap();
+    let c = df.column(name).unwrap().f64().unwrap().clone();
+    (0..df.height()).map(|i| c.get(i)).collect()
+}
+
 /// Output of a failing command: asserts exit code 1 and one line of stderr; returns that line.
 pub fn run_fails(args: &[&str]) -> String {
     let out = bin().args(args).output().expect("spawn pipeline");
