@@ -394,23 +394,50 @@ fn sensitivity(
     }
 }
 
+/// The rows that are markers of one physical scan: equal frame and joint values, the k-th row
+/// of each marker with them taken as scan k (rows come scan by scan, as the pipeline orders
+/// them; several rows of one marker with the same joint values are repeats of the pose, each its
+/// own scan). Only groups of two or more rows.
+fn pose_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
+    let mut groups: std::collections::BTreeMap<(usize, Vec<u64>, usize), Vec<usize>> =
+        Default::default();
+    let mut seen: std::collections::HashMap<(usize, Vec<u64>, usize), usize> = Default::default();
+    for (i, s) in scans.iter().enumerate() {
+        let bits: Vec<u64> = s.theta.iter().map(|t| t.to_bits()).collect();
+        let k = seen.entry((s.frame, bits.clone(), s.marker)).or_insert(0);
+        groups.entry((s.frame, bits, *k)).or_default().push(i);
+        *k += 1;
+    }
+    groups.into_values().filter(|g| g.len() > 1).collect()
+}
+
 /// Moment estimate of the positioning variance `s²` (mm²): the weighted residuals are
-/// `G e` for scan errors `e`, so `E[χ²] = Σᵢ tr(Σᵢ (GᵀG)ᵢᵢ) + s² tr(GᵀG)` whatever the weights;
-/// also returns the effective degrees of freedom `tr(GᵀG)² / ‖GᵀG‖²_F` (the count of residual
-/// directions when the weights are right).
+/// `G e` for scan errors `e`, so `E[χ²] = Σᵢ tr(Σᵢ (GᵀG)ᵢᵢ) + s² Σᵢⱼ tr((GᵀG)ᵢⱼ Cᵢⱼ)` whatever the
+/// weights, `Cᵢⱼ = I` for the rows of one scan (the markers of a pose share its positioning error:
+/// joint errors move the flange's points almost together) and 0 between scans; also returns the
+/// effective degrees of freedom `tr(GᵀG)² / ‖GᵀG‖²_F` (the count of residual directions when the
+/// weights are right).
 fn estimate_s2(sens: &Sensitivity, scans: &[ScanCentre]) -> (f64, f64) {
     let mut t_m = 0.0;
     for (i, s) in scans.iter().enumerate() {
         let b = sens.gtg.fixed_view::<3, 3>(3 * i, 3 * i);
         t_m += (s.covariance * b).trace();
     }
-    let t_p = sens.gtg.trace();
+    let mut t_p = sens.gtg.trace();
+    for g in pose_groups(scans) {
+        for &i in &g {
+            for &j in g.iter().filter(|&&j| j != i) {
+                t_p += sens.gtg.fixed_view::<3, 3>(3 * i, 3 * j).trace();
+            }
+        }
+    }
     let f2 = sens.gtg.norm_squared();
     let dof = if f2 > 0.0 { t_p * t_p / f2 } else { 0.0 };
     ((sens.chi2 - t_m) / t_p.max(1e-300), dof)
 }
 
-/// Parameter covariance (scaled coordinates): `H Σ_e Hᵀ`, Σ_e block-diagonal `Σᵢ + s² I`.
+/// Parameter covariance (scaled coordinates): `H Σ_e Hᵀ`, Σ_e with blocks `Σᵢ + s² I` and `s² I`
+/// between the markers of one scan ([`pose_groups`]).
 fn sandwich(sens: &Sensitivity, scans: &[ScanCentre], s2: f64) -> DMatrix<f64> {
     let p = sens.h.nrows();
     let mut c = DMatrix::<f64>::zeros(p, p);
@@ -419,6 +446,13 @@ fn sandwich(sens: &Sensitivity, scans: &[ScanCentre], s2: f64) -> DMatrix<f64> {
         let e = s.covariance + Matrix3::identity() * s2;
         let em = DMatrix::from_fn(3, 3, |x, y| e[(x, y)]);
         c += &hb * em * hb.transpose();
+    }
+    for g in pose_groups(scans) {
+        for &i in &g {
+            for &j in g.iter().filter(|&&j| j != i) {
+                c += sens.h.columns(3 * i, 3) * sens.h.columns(3 * j, 3).transpose() * s2;
+            }
+        }
     }
     c
 }

@@ -38,7 +38,8 @@ pub struct Identifiability {
     /// the parameter vector (natural units: mm, rad; order of [`model::parameter_names`]) of each
     /// entry of `null_directions`; together they span the null space
     pub null_vectors: Vec<Vec<f64>>,
-    /// pairs used (pairs with zero nominal distance carry no information and are skipped)
+    /// distance rows used: pairs × marker points (a zero nominal distance carries no information
+    /// and is skipped)
     pub pairs: usize,
     /// the length `L` (mm) by which rotation parameters are scaled ([`model::characteristic_length`])
     pub length_scale: f64,
@@ -134,16 +135,28 @@ impl Spectrum {
     }
 }
 
-/// Scaled Jacobian (rows: pairs with non-zero distance; columns scaled by [`model::column_scales`]).
+/// Scaled Jacobian (rows: pairs with non-zero distance, one per marker point of the robot: each
+/// pair of configurations measures every marker, as three reflectors on a flange or a marker
+/// plate do; columns scaled by [`model::column_scales`]).
 pub fn scaled_jacobian(robot: &Robot, pairs: &[Pair]) -> DMatrix<f64> {
+    let all: Vec<(&Pair, usize)> = pairs
+        .iter()
+        .flat_map(|p| (0..robot.n_markers()).map(move |m| (p, m)))
+        .collect();
+    scaled_jacobian_of(robot, &all)
+}
+
+/// [`scaled_jacobian`] of measured rows: each a pair of configurations and the marker point
+/// whose distance it is (a session's own measurements).
+pub fn scaled_jacobian_of(robot: &Robot, measured: &[(&Pair, usize)]) -> DMatrix<f64> {
     let scales = model::column_scales(robot);
     let p = model::n_params(robot);
     let mut m = DistanceModel::new(robot);
-    let mut rows: Vec<f64> = Vec::with_capacity(pairs.len() * p);
+    let mut rows: Vec<f64> = Vec::with_capacity(measured.len() * p);
     let mut row = vec![0.0; p];
     let mut count = 0;
-    for pair in pairs {
-        let d = m.distance_and_row(&pair.a, &pair.b, &mut row);
+    for &(pair, marker) in measured {
+        let d = m.distance_and_row_marker(&pair.a, &pair.b, marker, &mut row);
         if d > 1e-9 {
             rows.extend(row.iter().zip(&scales).map(|(x, s)| x * s));
             count += 1;
@@ -153,9 +166,17 @@ pub fn scaled_jacobian(robot: &Robot, pairs: &[Pair]) -> DMatrix<f64> {
 }
 
 /// Rank, singular values and null directions of the identification Jacobian of eq. (21) at the
-/// nominal robot for these pairs.
+/// nominal robot for these pairs (every marker point measured in each, see [`scaled_jacobian`]).
 pub fn analyze(robot: &Robot, pairs: &[Pair]) -> Identifiability {
-    let jac = scaled_jacobian(robot, pairs);
+    analysis_of(robot, scaled_jacobian(robot, pairs))
+}
+
+/// [`analyze`] of measured rows (pair, marker point), see [`scaled_jacobian_of`].
+pub fn analyze_measured(robot: &Robot, measured: &[(&Pair, usize)]) -> Identifiability {
+    analysis_of(robot, scaled_jacobian_of(robot, measured))
+}
+
+fn analysis_of(robot: &Robot, jac: DMatrix<f64>) -> Identifiability {
     let used = jac.nrows();
     let spec = Spectrum::new(jac);
     let (rank, threshold) = spec.rank();

@@ -192,6 +192,61 @@ impl FromStr for Pairing {
     }
 }
 
+/// How the pairs of a plan are formed: `pairing` within each of `frames` instrument stations
+/// (scanner placements, fixture placements), which take the `scans` positions in consecutive
+/// blocks (station 1 the first `scans/frames`, and so on): distances only join scans of one
+/// station.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub pairing: Pairing,
+    pub frames: usize,
+    pub scans: usize,
+}
+
+impl Layout {
+    /// One station: `pairing` over all scans.
+    pub fn single(pairing: Pairing, scans: usize) -> Layout {
+        Layout {
+            pairing,
+            frames: 1,
+            scans,
+        }
+    }
+
+    /// The station (0-based) of position `pos`.
+    pub fn frame_of(&self, pos: usize) -> usize {
+        pos * self.frames.max(1) / self.scans.max(1)
+    }
+
+    /// Positions of station `f`: `[start, end)`.
+    fn block(&self, f: usize) -> (usize, usize) {
+        let k = self.frames.max(1);
+        let start = |f: usize| (f * self.scans).div_ceil(k).min(self.scans);
+        (start(f), start(f + 1))
+    }
+
+    /// Index pairs `(i, j)`, `i < j`, among the first `n` positions (`n ≤ scans`).
+    pub fn index_pairs(&self, n: usize) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        for f in 0..self.frames.max(1) {
+            let (s, e) = self.block(f);
+            let e = e.min(n);
+            if e > s {
+                out.extend(self.pairing.index_pairs(e - s).into_iter().map(|(i, j)| (i + s, j + s)));
+            }
+        }
+        out
+    }
+
+    /// Positions paired with `pos` among the first `n` positions.
+    fn partners(&self, pos: usize, n: usize, out: &mut Vec<usize>) {
+        let (s, e) = self.block(self.frame_of(pos));
+        let e = e.min(n).max(pos + 1);
+        self.pairing.partners(pos - s, e - s, out);
+        out.iter_mut().for_each(|j| *j += s);
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct PlanOptions {
     /// number of configurations to scan
@@ -204,6 +259,8 @@ pub struct PlanOptions {
     pub margin: f64,
     pub seed: u64,
     pub pairing: Pairing,
+    /// instrument stations the scans are split into (consecutive blocks; pairs within each)
+    pub frames: usize,
     /// mm, standard deviation of each coordinate of a measured marker centre
     pub noise_sigma: f64,
     /// rad, standard deviation of each joint angle when a configuration is reached (repeatability)
@@ -220,6 +277,7 @@ impl Default for PlanOptions {
             margin: 5f64.to_radians(),
             seed: 1,
             pairing: Pairing::All,
+            frames: 1,
             noise_sigma: 0.02,
             joint_sigma: 0.001f64.to_radians(),
         }
@@ -317,6 +375,8 @@ pub enum PlanError {
     BadNoise,
     #[error("the candidates carry no information: every pair has the same marker position")]
     NoInformation,
+    #[error("{frames} stations for {scans} scans: each station needs at least 2 scans (1 ≤ frames ≤ scans/2)")]
+    BadFrames { frames: usize, scans: usize },
 }
 
 /// Largest candidate pool [`plan`] accepts: the pool keeps one reduced Jacobian row per pair
@@ -453,8 +513,8 @@ pub fn candidates(robot: &Robot, opts: &PlanOptions) -> Result<Vec<Vec<f64>>, Pl
 // ---------------------------------------------------------------------------------------------
 // indices
 
-fn pairs_of(configurations: &[Vec<f64>], pairing: Pairing) -> Vec<crate::pairs::Pair> {
-    pairing
+fn pairs_of(configurations: &[Vec<f64>], layout: Layout) -> Vec<crate::pairs::Pair> {
+    layout
         .index_pairs(configurations.len())
         .into_iter()
         .map(|(i, j)| crate::pairs::Pair {
@@ -493,7 +553,13 @@ fn indices_from(sigma: &[f64], rank: usize, pairs: usize) -> Indices {
 /// from its `k` singular values above [`rank_threshold`] (the rank-deficient directions, e.g. the
 /// 6 rigid motions, are dropped). Pairs with zero nominal distance are skipped.
 pub fn indices(robot: &Robot, configurations: &[Vec<f64>], pairing: Pairing) -> Indices {
-    let jac = crate::identifiability::scaled_jacobian(robot, &pairs_of(configurations, pairing));
+    indices_in(robot, configurations, Layout::single(pairing, configurations.len()))
+}
+
+/// [`indices`] with the pairs of `layout` (stations); every marker point of the robot is measured
+/// in each pair (one row per marker).
+pub fn indices_in(robot: &Robot, configurations: &[Vec<f64>], layout: Layout) -> Indices {
+    let jac = crate::identifiability::scaled_jacobian(robot, &pairs_of(configurations, layout));
     let rows = jac.nrows();
     if rows == 0 {
         return indices_from(&[], 0, 0);
@@ -508,14 +574,14 @@ pub fn indices(robot: &Robot, configurations: &[Vec<f64>], pairing: Pairing) -> 
 // prediction
 
 /// Marker point and `∂p/∂θᵢ = wᵢ' × (p − qᵢ')` (axis i moved by the joints before it).
-fn point_and_joint_columns(robot: &Robot, theta: &[f64]) -> (Vector3<f64>, Vec<Vector3<f64>>) {
+fn point_and_joint_columns(robot: &Robot, theta: &[f64], marker: usize) -> (Vector3<f64>, Vec<Vector3<f64>>) {
     let mut g = crate::se3::Rigid::identity();
     let mut axes = Vec::with_capacity(robot.dof());
     for (j, &t) in robot.joints.iter().zip(theta) {
         axes.push((g.transform_vector(&j.axis), g.transform_point(&j.point)));
         g = g.compose(&j.motion(t));
     }
-    let p = g.transform_point(&robot.tool);
+    let p = g.transform_point(&robot.marker_point(marker));
     // a prismatic joint's value is a length: its repeatability is not the angle `joint_sigma`,
     // so it adds no column (the noise model estimates what remains from the residuals)
     let cols = axes
@@ -528,7 +594,12 @@ fn point_and_joint_columns(robot: &Robot, theta: &[f64]) -> (Vector3<f64>, Vec<V
 
 /// Covariance (mm²) of the measured marker centre of one scan: `σ² I + σ_θ² J_θ J_θᵀ`.
 fn scan_covariance(robot: &Robot, theta: &[f64], noise: f64, joint: f64) -> Matrix3<f64> {
-    let (_, cols) = point_and_joint_columns(robot, theta);
+    marker_covariance(robot, theta, 0, noise, joint)
+}
+
+/// [`scan_covariance`] of marker point `marker`.
+fn marker_covariance(robot: &Robot, theta: &[f64], marker: usize, noise: f64, joint: f64) -> Matrix3<f64> {
+    let (_, cols) = point_and_joint_columns(robot, theta, marker);
     let mut c = Matrix3::identity() * (noise * noise);
     for col in cols {
         c += col * col.transpose() * (joint * joint);
@@ -558,7 +629,7 @@ pub fn distance_std(
 }
 
 struct PairRows {
-    /// (scan a, scan b) index
+    /// (point a, point b) index: scan × markers + marker
     idx: Vec<(usize, usize)>,
     /// scaled Jacobian rows
     rows: Vec<Vec<f64>>,
@@ -568,13 +639,16 @@ struct PairRows {
     var: Vec<f64>,
 }
 
+/// The rows of the pairs `layout` forms, one per marker point (`cov[s × markers + m]`: the
+/// covariance of scan s's marker m).
 fn pair_rows(
     robot: &Robot,
     dm: &mut DistanceModel,
     configurations: &[Vec<f64>],
     cov: &[Matrix3<f64>],
-    pairing: Pairing,
+    layout: Layout,
 ) -> PairRows {
+    let nm = robot.n_markers();
     let scales = model::column_scales(robot);
     let p = scales.len();
     let mut out = PairRows {
@@ -584,19 +658,23 @@ fn pair_rows(
         var: vec![],
     };
     let mut row = vec![0.0; p];
-    for (i, j) in pairing.index_pairs(configurations.len()) {
+    for (i, j) in layout.index_pairs(configurations.len()) {
         let (a, b) = (&configurations[i], &configurations[j]);
-        let d = dm.distance_and_row(a, b, &mut row);
-        if d <= 1e-9 {
-            continue;
+        let (sa, sb) = (dm.cache(a), dm.cache(b));
+        for mk in 0..nm {
+            let d = dm.distance_and_row_marker(a, b, mk, &mut row);
+            if d <= 1e-9 {
+                continue;
+            }
+            let u = (dm.marker_point_sc(&sb, mk) - dm.marker_point_sc(&sa, mk)) / d; // eq. (19)
+            let (pa, pb) = (i * nm + mk, j * nm + mk);
+            out.var
+                .push((u.transpose() * (cov[pa] + cov[pb]) * u)[(0, 0)]);
+            out.rows
+                .push(row.iter().zip(&scales).map(|(x, s)| x * s).collect());
+            out.u.push(u);
+            out.idx.push((pa, pb));
         }
-        let u = (dm.tool_point(b) - dm.tool_point(a)) / d; // eq. (19)
-        out.var
-            .push((u.transpose() * (cov[i] + cov[j]) * u)[(0, 0)]);
-        out.rows
-            .push(row.iter().zip(&scales).map(|(x, s)| x * s).collect());
-        out.u.push(u);
-        out.idx.push((i, j));
     }
     out
 }
@@ -615,14 +693,33 @@ pub fn predict(
     joint_sigma: f64,
     validation: &[Vec<f64>],
 ) -> Prediction {
+    let layout = Layout::single(pairing, configurations.len());
+    predict_in(robot, configurations, layout, noise_sigma, joint_sigma, validation)
+}
+
+/// [`predict`] with the training pairs of `layout` (stations) and every marker point of the robot
+/// measured in each pair (the markers of one scan treated as independent measurements); the
+/// held-out pairs are `layout.pairing` among `validation` in one station.
+pub fn predict_in(
+    robot: &Robot,
+    configurations: &[Vec<f64>],
+    layout: Layout,
+    noise_sigma: f64,
+    joint_sigma: f64,
+    validation: &[Vec<f64>],
+) -> Prediction {
     let p = model::n_params(robot);
     let scales = model::column_scales(robot);
     let mut dm = DistanceModel::new(robot);
-    let cov: Vec<Matrix3<f64>> = configurations
-        .iter()
-        .map(|t| scan_covariance(robot, t, noise_sigma, joint_sigma))
-        .collect();
-    let train = pair_rows(robot, &mut dm, configurations, &cov, pairing);
+    let nm = robot.n_markers();
+    let covs = |configs: &[Vec<f64>]| -> Vec<Matrix3<f64>> {
+        configs
+            .iter()
+            .flat_map(|t| (0..nm).map(move |mk| marker_covariance(robot, t, mk, noise_sigma, joint_sigma)))
+            .collect()
+    };
+    let cov = covs(configurations);
+    let train = pair_rows(robot, &mut dm, configurations, &cov, layout);
     let m = train.rows.len();
     // weights 1/var (unit weights when there is no noise at all)
     let w: Vec<f64> = train
@@ -642,8 +739,8 @@ pub fn predict(
         let inv: DVector<f64> =
             DVector::from_fn(rank, |i, _| 1.0 / (spec.sigma[i] * spec.sigma[i]));
         let pinv = &vk * DMatrix::from_diagonal(&inv) * vk.transpose();
-        // B = Jᵀ W D (p × 3N): d l_r = u_rᵀ (e_b − e_a)
-        let n = configurations.len();
+        // B = Jᵀ W D (p × 3N, N measured points): d l_r = u_rᵀ (e_b − e_a)
+        let n = cov.len();
         let mut b = DMatrix::<f64>::zeros(p, 3 * n);
         for (r, &wr) in w.iter().enumerate() {
             let (ia, ib) = train.idx[r];
@@ -656,12 +753,25 @@ pub fn predict(
                 }
             }
         }
-        // B Σ_e Bᵀ with Σ_e block-diagonal (one 3×3 block per scan)
+        // B Σ_e Bᵀ with Σ_e block-diagonal, one 3M × 3M block per scan: the M marker points of
+        // a scan share its joint errors (σ_θ² J_m J_m'ᵀ between markers m, m'), their
+        // instrument noise is independent
         let mut mid = DMatrix::<f64>::zeros(p, p);
-        for (s, cs) in cov.iter().enumerate() {
-            let bs = b.columns(3 * s, 3);
-            let sc = DMatrix::from_fn(3, 3, |i, j| cs[(i, j)]);
-            mid += bs * sc * bs.transpose();
+        for (s, t) in configurations.iter().enumerate() {
+            let cols: Vec<Vec<Vector3<f64>>> =
+                (0..nm).map(|mk| point_and_joint_columns(robot, t, mk).1).collect();
+            let sc = DMatrix::from_fn(3 * nm, 3 * nm, |i, j| {
+                let (mi, mj) = (i / 3, j / 3);
+                let joint: f64 = cols[mi]
+                    .iter()
+                    .zip(&cols[mj])
+                    .map(|(a, b)| a[i % 3] * b[j % 3])
+                    .sum();
+                let own = if i == j { noise_sigma * noise_sigma } else { 0.0 };
+                own + joint_sigma * joint_sigma * joint
+            });
+            let bs = b.columns(3 * nm * s, 3 * nm);
+            mid += &bs * sc * bs.transpose();
         }
         c_full = &pinv * mid * &pinv;
         c_ind = pinv;
@@ -669,11 +779,14 @@ pub fn predict(
     let parameter_std: Vec<f64> = (0..p)
         .map(|c| c_full[(c, c)].max(0.0).sqrt() * scales[c])
         .collect();
-    let vcov: Vec<Matrix3<f64>> = validation
-        .iter()
-        .map(|t| scan_covariance(robot, t, noise_sigma, joint_sigma))
-        .collect();
-    let val = pair_rows(robot, &mut dm, validation, &vcov, pairing);
+    let vcov = covs(validation);
+    let val = pair_rows(
+        robot,
+        &mut dm,
+        validation,
+        &vcov,
+        Layout::single(layout.pairing, validation.len()),
+    );
     let nv = val.rows.len();
     let (mut s_full, mut s_ind, mut s_meas) = (0.0, 0.0, 0.0);
     for (g, var) in val.rows.iter().zip(&val.var) {
@@ -702,28 +815,38 @@ pub fn predict(
 // ---------------------------------------------------------------------------------------------
 // selection
 
-/// Reduced (identifiable-subspace) Jacobian rows of every candidate pair.
+/// Reduced (identifiable-subspace) Jacobian rows of every candidate pair, one per marker point.
 struct Pool {
     m: usize,
     k: usize,
-    /// k × m(m−1)/2: the reduced row of each pair (i < j), packed upper triangle ([`Pool::index`])
+    /// marker points measured in each pair
+    markers: usize,
+    /// k × markers·m(m−1)/2: the reduced rows of each pair (i < j), packed upper triangle
+    /// ([`Pool::index`]), the pair's markers in consecutive columns
     rows: DMatrix<f64>,
     /// regularization of the information matrix (see [`Selector::score`])
     delta: f64,
 }
 
 impl Pool {
-    /// Column of pair `(i, j)`, `i ≠ j`, in the packed upper triangle.
+    /// First column of pair `(i, j)`, `i ≠ j`, in the packed upper triangle (its `markers`
+    /// columns follow).
     #[inline]
     fn index(&self, a: usize, b: usize) -> usize {
         let (i, j) = if a < b { (a, b) } else { (b, a) };
-        i * self.m - i * (i + 1) / 2 + (j - i - 1)
+        (i * self.m - i * (i + 1) / 2 + (j - i - 1)) * self.markers
     }
 
     fn new(robot: &Robot, cands: &[Vec<f64>]) -> Result<Pool, PlanError> {
         let m = cands.len();
         let p = model::n_params(robot);
+        let nm = robot.n_markers();
         let n_pairs = m * (m - 1) / 2;
+        if n_pairs * nm > MAX_CANDIDATES * (MAX_CANDIDATES - 1) / 2 {
+            // the pool's memory: one row per pair and marker
+            return Err(PlanError::TooManyCandidates(m));
+        }
+        let n_rows = n_pairs * nm;
         let scales = model::column_scales(robot);
         let mut dm = DistanceModel::new(robot);
         let sc: Vec<Vec<(f64, f64)>> = cands.iter().map(|t| dm.cache(t)).collect();
@@ -732,12 +855,14 @@ impl Pool {
             let mut r = 0;
             for i in 0..m {
                 for j in i + 1..m {
-                    dm.distance_and_row_sc(&sc[i], &sc[j], &mut row);
-                    for (x, s) in row.iter_mut().zip(&scales) {
-                        *x *= s;
+                    for mk in 0..nm {
+                        dm.distance_and_row_marker_sc(&sc[i], &sc[j], mk, &mut row);
+                        for (x, s) in row.iter_mut().zip(&scales) {
+                            *x *= s;
+                        }
+                        f(r, &row);
+                        r += 1;
                     }
-                    f(r, &row);
-                    r += 1;
                 }
             }
         };
@@ -764,13 +889,13 @@ impl Pool {
         fold(&mut stack, filled);
         let spec = Spectrum::new(stack.rows(0, p).into_owned());
         let s1 = spec.sigma[0];
-        let tau = rank_threshold(s1, n_pairs, p); // the rows of the whole pool, as in `analyze`
+        let tau = rank_threshold(s1, n_rows, p); // the rows of the whole pool, as in `analyze`
         let k = spec.sigma.iter().filter(|&&x| x > tau && x > 0.0).count();
         if k == 0 {
             return Err(PlanError::NoInformation);
         }
         let vk_t = spec.v.columns(0, k).transpose();
-        let mut rows = DMatrix::<f64>::zeros(k, n_pairs);
+        let mut rows = DMatrix::<f64>::zeros(k, n_rows);
         let mut mean_sq = 0.0;
         each_pair(&mut |r, x| {
             let mut col = rows.column_mut(r);
@@ -782,10 +907,11 @@ impl Pool {
             );
             mean_sq += col.norm_squared();
         });
-        mean_sq /= n_pairs.max(1) as f64;
+        mean_sq /= n_rows.max(1) as f64;
         Ok(Pool {
             m,
             k,
+            markers: nm,
             rows,
             delta: 1e-9 * mean_sq.max(f64::MIN_POSITIVE),
         })
@@ -815,13 +941,22 @@ impl Score {
 
 struct Selector<'a> {
     pool: &'a Pool,
-    pairing: Pairing,
+    layout: Layout,
     partners: Vec<usize>,
 }
 
 impl<'a> Selector<'a> {
-    fn row(&self, a: usize, b: usize) -> nalgebra::DVectorView<'a, f64> {
-        self.pool.rows.column(self.pool.index(a, b))
+    /// The rows of pair `(a, b)`, one column per marker point.
+    fn rows(&self, a: usize, b: usize) -> nalgebra::DMatrixView<'a, f64> {
+        self.pool.rows.columns(self.pool.index(a, b), self.pool.markers)
+    }
+
+    /// Adds `sign × Σ r rᵀ` over the pair's rows to `info`.
+    fn add(&self, info: &mut DMatrix<f64>, a: usize, b: usize, sign: f64) {
+        let r = self.rows(a, b);
+        for c in r.column_iter() {
+            info.ger(sign, &c, &c, 1.0);
+        }
     }
 
     /// Adds `sign ×` the rows of the pairs position `pos` (holding candidate `cand`) forms with the
@@ -835,10 +970,9 @@ impl<'a> Selector<'a> {
         sign: f64,
     ) {
         let mut partners = std::mem::take(&mut self.partners);
-        self.pairing.partners(pos, sel.len(), &mut partners);
+        self.layout.partners(pos, sel.len(), &mut partners);
         for &j in &partners {
-            let r = self.row(cand, sel[j]);
-            info.ger(sign, &r, &r, 1.0);
+            self.add(info, cand, sel[j], sign);
         }
         self.partners = partners;
     }
@@ -846,9 +980,8 @@ impl<'a> Selector<'a> {
     fn info(&mut self, sel: &[usize]) -> DMatrix<f64> {
         let k = self.pool.k;
         let mut info = DMatrix::zeros(k, k);
-        for (i, j) in self.pairing.index_pairs(sel.len()) {
-            let r = self.row(sel[i], sel[j]);
-            info.ger(1.0, &r, &r, 1.0);
+        for (i, j) in self.layout.index_pairs(sel.len()) {
+            self.add(&mut info, sel[i], sel[j], 1.0);
         }
         info
     }
@@ -874,7 +1007,7 @@ impl<'a> Selector<'a> {
                 let min = ev.min();
                 let s1 = max.sqrt();
                 // same scale-aware rule as the rank (σ > τ), on σ = √λ
-                let tau = rank_threshold(s1, self.pool.m * self.pool.m / 2, k);
+                let tau = rank_threshold(s1, self.pool.markers * self.pool.m * self.pool.m / 2, k);
                 if !(min > 0.0 && min.sqrt() > tau) {
                     0.0
                 } else {
@@ -894,21 +1027,21 @@ impl<'a> Selector<'a> {
 /// candidate indices in scan order, the passes run and the swaps accepted.
 fn select(
     pool: &Pool,
-    pairing: Pairing,
-    scans: usize,
+    layout: Layout,
     criterion: Criterion,
 ) -> (Vec<usize>, usize, usize) {
     let m = pool.m;
+    let scans = layout.scans;
     let mut s = Selector {
         pool,
-        pairing,
+        layout,
         partners: Vec::new(),
     };
-    // start: the pair with the largest row (what one pair adds to log det(δI + ·))
+    // start: the pair with the largest rows (what one pair adds to log det(δI + ·))
     let (mut b0, mut b1, mut best) = (0, 1, -1.0);
     for i in 0..m {
         for j in i + 1..m {
-            let n = s.row(i, j).norm_squared();
+            let n = s.rows(i, j).norm_squared();
             if n > best {
                 (b0, b1, best) = (i, j, n);
             }
@@ -995,9 +1128,20 @@ pub fn plan(robot: &Robot, opts: &PlanOptions) -> Result<Plan, PlanError> {
     if !ok(opts.noise_sigma) || !ok(opts.joint_sigma) {
         return Err(PlanError::BadNoise);
     }
+    if opts.frames == 0 || opts.frames * 2 > opts.scans {
+        return Err(PlanError::BadFrames {
+            frames: opts.frames,
+            scans: opts.scans,
+        });
+    }
+    let layout = Layout {
+        pairing: opts.pairing,
+        frames: opts.frames,
+        scans: opts.scans,
+    };
     let cands = candidates(robot, opts)?;
     let pool = Pool::new(robot, &cands)?;
-    let (sel, exchange_passes, swaps) = select(&pool, opts.pairing, opts.scans, opts.criterion);
+    let (sel, exchange_passes, swaps) = select(&pool, layout, opts.criterion);
     let configurations: Vec<Vec<f64>> = sel.iter().map(|&i| cands[i].clone()).collect();
     let limits = planning_limits(robot, opts.margin)?;
     // held-out configurations from their own stream of the seed
@@ -1005,16 +1149,16 @@ pub fn plan(robot: &Robot, opts: &PlanOptions) -> Result<Plan, PlanError> {
     let validation: Vec<Vec<f64>> = (0..VALIDATION_CONFIGURATIONS)
         .map(|_| random_in(&limits, &mut rng))
         .collect();
-    let prediction = predict(
+    let prediction = predict_in(
         robot,
         &configurations,
-        opts.pairing,
+        layout,
         opts.noise_sigma,
         opts.joint_sigma,
         &validation,
     );
     Ok(Plan {
-        indices: indices(robot, &configurations, opts.pairing),
+        indices: indices_in(robot, &configurations, layout),
         configurations,
         prediction,
         validation,

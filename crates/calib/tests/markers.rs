@@ -227,11 +227,88 @@ fn three_markers_calibrate_at_least_as_well_as_the_tool_alone() {
         err(&all.robot, 1),
         err(&all.robot, 2)
     );
+    let ratio = all.accuracy.predicted_rms / all.accuracy.calibrated_rms;
+    eprintln!(
+        "three markers: predicted {:.4} mm, cross-validated {:.4} mm (ratio {ratio:.2}); tool alone: predicted {:.4}, cross-validated {:.4}",
+        all.accuracy.predicted_rms,
+        all.accuracy.calibrated_rms,
+        alone.accuracy.predicted_rms,
+        alone.accuracy.calibrated_rms
+    );
     assert!(all.accuracy.improved);
+    // the markers of a pose share its positioning error: the prediction counts it once
+    assert!((1.0 / 1.5..=1.5).contains(&ratio), "predicted / cross-validated {ratio:.2}");
     assert!(e_all <= 1.2 * e_alone, "{e_all} vs {e_alone}");
     assert!(err(&all.robot, 1) < e_nom / 5.0 && err(&all.robot, 2) < e_nom / 5.0);
     // the calibrated robot keeps its markers through robot.toml
     let back = Robot::from_toml_str(&all.robot.to_toml_string()).unwrap();
     assert_eq!(back.marker_names(), ["tool", "smr2", "smr3"]);
     assert!((back.marker_point(2) - all.robot.marker_point(2)).norm() < 1e-9);
+}
+
+/// Issue 10, identifiability and planning know markers and stations: `analyze` and
+/// `planning::plan` measure every marker point in each pair, and a plan split into stations
+/// pairs scans only within a station. Each rank is checked against this file's finite
+/// differences of the same measured rows.
+#[test]
+fn analysis_and_planning_measure_every_marker_within_each_station() {
+    use calib::planning::{self, Layout, Pairing, PlanOptions};
+    let robot = with_markers(&presets::ur_like());
+    let tool = presets::ur_like();
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let generated = calib::pairs::generate(&robot, calib::Method::Random, 120, &mut rng);
+    let rows: Vec<(Vec<f64>, Vec<f64>, usize)> = generated
+        .iter()
+        .flat_map(|p| (0..3).map(move |m| (p.a.clone(), p.b.clone(), m)))
+        .collect();
+    let a3 = calib::analyze(&robot, &generated);
+    let a1 = calib::analyze(&tool, &generated);
+    assert_eq!(a3.pairs, 360, "one row per pair and marker");
+    assert_eq!(a3.rank, fd_rank(&robot, &rows));
+    eprintln!("UR-like, random pairs: tool alone rank {}, three markers {}", a1.rank, a3.rank);
+    assert_eq!((a1.rank, a3.rank), (19, 27));
+
+    for frames in [1, 2, 3] {
+        let opts = PlanOptions {
+            scans: 12,
+            candidates: 60,
+            frames,
+            seed: 4,
+            ..PlanOptions::default()
+        };
+        let plan = planning::plan(&robot, &opts).unwrap();
+        let layout = Layout {
+            pairing: Pairing::All,
+            frames,
+            scans: 12,
+        };
+        let pairs = layout.index_pairs(12);
+        // consecutive blocks, pairs never across stations
+        assert!(pairs.iter().all(|&(i, j)| layout.frame_of(i) == layout.frame_of(j)));
+        let per_station = 12 / frames;
+        assert_eq!(pairs.len(), frames * per_station * (per_station - 1) / 2);
+        let c = &plan.configurations;
+        let rows: Vec<(Vec<f64>, Vec<f64>, usize)> = pairs
+            .iter()
+            .flat_map(|&(i, j)| (0..3).map(move |m| (c[i].clone(), c[j].clone(), m)))
+            .collect();
+        let fd = fd_rank(&robot, &rows);
+        eprintln!(
+            "plan of 12 scans in {frames} station(s): {} rows, rank {} (fd {fd}), predicted RMS {:.4} mm",
+            plan.indices.pairs, plan.indices.rank, plan.prediction.validation_rms
+        );
+        assert_eq!(plan.indices.pairs, 3 * pairs.len());
+        assert_eq!(plan.indices.rank, fd);
+        assert_eq!(plan.prediction.rank, fd);
+    }
+    // a station needs two scans
+    let bad = PlanOptions {
+        scans: 6,
+        frames: 4,
+        ..PlanOptions::default()
+    };
+    assert!(matches!(
+        planning::plan(&robot, &bad),
+        Err(planning::PlanError::BadFrames { .. })
+    ));
 }

@@ -21,18 +21,21 @@ pub fn analyze(robot: &Robot, pairs: usize, seed: u64) -> serde_json::Value {
         );
     }
     let parameters = calib::model::n_params(robot);
-    json!({"robot": robot.name, "joints": robot.dof(), "parameters": parameters, "methods": methods})
+    json!({"robot": robot.name, "joints": robot.dof(), "markers": robot.marker_names(), "parameters": parameters, "methods": methods})
 }
 
 const RIGID: &str = "(rigid motion of the whole robot)";
 
 pub fn print_table(report: &serde_json::Value) -> Result<()> {
     let mut out = std::io::stdout().lock();
+    let markers = report["markers"].as_array().map_or(1, |m| m.len());
     writeln!(
         out,
-        "{}: {} joints, {} parameters",
+        "{}: {} joints, {} marker point{}, {} parameters",
         report["robot"].as_str().unwrap_or("robot"),
         report["joints"],
+        markers,
+        if markers == 1 { "" } else { "s (every pair measures each)" },
         report["parameters"]
     )?;
     writeln!(

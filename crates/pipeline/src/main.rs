@@ -132,6 +132,11 @@ enum Command {
         /// pairs the run will use: all, from-first or chain
         #[arg(long, default_value = "all")]
         pairs: String,
+        /// instrument stations (scanner or tracker placements, fixture placements) the scans are
+        /// split into, in consecutive blocks; distances only within a station. With more than
+        /// one, scan ids are `s<station>-<nnnn>` (scans/s1/…, or centres.csv frame s1)
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
         /// σ of each coordinate of a fitted marker centre, mm (a 12.7 mm sphere fitted to ~5000
         /// points with 0.02 mm scanner noise gives about 0.002 mm)
         #[arg(long, default_value_t = 0.002)]
@@ -341,6 +346,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             method,
             margin,
             pairs,
+            frames,
             noise,
             joint_noise_deg,
             seed,
@@ -364,6 +370,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                     pairing: pairs.parse().map_err(|_| {
                         anyhow::anyhow!("--pairs: \"{pairs}\" is not all, from-first or chain")
                     })?,
+                    frames,
                     noise_sigma: noise,
                     joint_sigma: joint_noise_deg.to_radians(),
                 },
@@ -406,16 +413,16 @@ fn dispatch(cli: Cli) -> Result<()> {
     }
 }
 
-/// The robot without its `[[markers]]`: analysis and planning are of the measurement methods of
-/// the paper, which measure the tool point (further markers' columns would read as unidentifiable).
-fn tool_only(mut robot: calib::Robot, quiet: bool) -> calib::Robot {
+/// Says, for a robot with `[[markers]]`, that analysis and planning measure every marker point in
+/// each pair (a laser tracker's reflectors, a marker plate's spheres).
+fn with_markers_note(robot: calib::Robot, quiet: bool) -> calib::Robot {
     if !robot.markers.is_empty() && !quiet {
         eprintln!(
-            "note: the robot's {} [[markers]] are left out: analysis and planning are of the tool point",
-            robot.markers.len()
+            "note: every pair measures the robot's {} marker points ({})",
+            robot.n_markers(),
+            robot.marker_names().join(", ")
         );
     }
-    robot.markers.clear();
     robot
 }
 
@@ -435,7 +442,7 @@ fn robot_model(
                 Some(_) => session::JointUnits::mm(angle),
                 None => session::JointUnits::of_robot_toml(angle, &text),
             };
-            Ok((tool_only(robot, quiet), units))
+            Ok((with_markers_note(robot, quiet), units))
         }
         (None, Some("youbot")) => Ok((calib::presets::youbot(), session::JointUnits::mm(angle))),
         (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),

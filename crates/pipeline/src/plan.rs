@@ -34,13 +34,33 @@ pub fn plan(args: &PlanArgs) -> Result<planning::Plan> {
         planning::plan(&args.robot, &args.options).map_err(|e| anyhow::anyhow!("plan: {e}"))?;
     let per: Vec<f64> = args.robot.joints.iter().map(|j| 1.0 / args.units.to_internal(j)).collect();
     let mut csv = format!("scan,{}\n", args.robot.joint_names().join(","));
-    for (i, theta) in plan.configurations.iter().enumerate() {
+    let ids = scan_ids(&args.options);
+    for (id, theta) in ids.iter().zip(&plan.configurations) {
         let values: Vec<String> = theta.iter().zip(&per).map(|(t, f)| format!("{:.6}", t * f)).collect();
-        csv.push_str(&format!("{:04},{}\n", i + 1, values.join(",")));
+        csv.push_str(&format!("{id},{}\n", values.join(",")));
     }
     write_atomic(&args.out, csv.as_bytes())
         .with_context(|| format!("{}: cannot write the plan", args.out.display()))?;
     Ok(plan)
+}
+
+/// The planned scans' ids: `0001`, … for one station; `s1-0001`, … `s2-0011`, … (the station,
+/// then the scan's number) for several.
+pub fn scan_ids(o: &PlanOptions) -> Vec<String> {
+    let layout = planning::Layout {
+        pairing: o.pairing,
+        frames: o.frames,
+        scans: o.scans,
+    };
+    (0..o.scans)
+        .map(|i| {
+            if o.frames > 1 {
+                format!("s{}-{:04}", layout.frame_of(i) + 1, i + 1)
+            } else {
+                format!("{:04}", i + 1)
+            }
+        })
+        .collect()
 }
 
 pub fn print(plan: &planning::Plan, args: &PlanArgs) {
@@ -50,6 +70,32 @@ pub fn print(plan: &planning::Plan, args: &PlanArgs) {
         plan.configurations.len(),
         args.out.display()
     );
+    if args.options.frames > 1 {
+        let ids = scan_ids(&args.options);
+        let mut stations: Vec<(String, Vec<&str>)> = Vec::new();
+        for id in &ids {
+            let s = id.split('-').next().unwrap_or("");
+            match stations.last_mut() {
+                Some((name, v)) if name == s => v.push(id),
+                _ => stations.push((s.to_string(), vec![id])),
+            }
+        }
+        for (s, v) in stations {
+            println!(
+                "station {s}: scans {} … {} ({} scans: scans/{s}/, or centres.csv frame {s}); pairs only within the station",
+                v[0],
+                v[v.len() - 1],
+                v.len()
+            );
+        }
+    }
+    if args.robot.n_markers() > 1 {
+        println!(
+            "each configuration measures {} marker points: {}",
+            args.robot.n_markers(),
+            args.robot.marker_names().join(", ")
+        );
+    }
     println!(
         "observability: O1 {:.4e}  O3 {:.4e}  O4 {:.4e}  O5 {:.4e}  (rank {})",
         i.o1, i.o3, i.o4, i.o5, i.rank

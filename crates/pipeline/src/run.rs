@@ -803,33 +803,32 @@ fn identify_stage(
         })
         .collect();
 
-    // the measurement methods are the paper's, of the tool marker: analysed on the robot
-    // without its further markers (whose columns such pairs leave empty)
-    let tool_only = Robot {
-        markers: Vec::new(),
-        ..nominal.clone()
-    };
+    // the paper's measurement methods, every marker point measured in each pair (one marker
+    // without robot.toml `[[markers]]`), and the session's own (pair, marker) measurements
     let mut methods = serde_json::Map::new();
     for method in Method::ALL {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let generated = calib::pairs::generate(&tool_only, method, 8 * nominal.dof() + 20, &mut rng);
+        let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
         methods.insert(
             method.name().to_string(),
-            analysis_json(&calib::analyze(&tool_only, &generated), generated.len()),
+            analysis_json(&calib::analyze(nominal, &generated), generated.len()),
         );
     }
-    let session_pairs: Vec<calib::Pair> = data
+    let session_pairs: Vec<(calib::Pair, usize)> = data
         .iter()
-        .filter(|m| m.marker == 0)
-        .map(|m| calib::Pair {
-            a: m.theta_a.clone(),
-            b: m.theta_b.clone(),
+        .map(|m| {
+            let pair = calib::Pair {
+                a: m.theta_a.clone(),
+                b: m.theta_b.clone(),
+            };
+            (pair, m.marker)
         })
         .collect();
+    let measured: Vec<(&calib::Pair, usize)> = session_pairs.iter().map(|(p, m)| (p, *m)).collect();
     methods.insert(
         "session".into(),
         analysis_json(
-            &calib::analyze(&tool_only, &session_pairs),
+            &calib::identifiability::analyze_measured(nominal, &measured),
             session_pairs.len(),
         ),
     );

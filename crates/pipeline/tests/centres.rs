@@ -677,3 +677,93 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
     assert!(e <= 1.2 * e_ref, "{e} vs {e_ref}");
     assert!(e < e_nominal / 10.0);
 }
+
+/// Issue 10, `pipeline plan` for an instrument with several markers and stations: a three-
+/// reflector tracker session planned in two stations (`--frames 2`), measured at the planned
+/// configurations with the tracker moved between the stations, and run. The plan names the
+/// stations and the markers; the run pairs within each station; the accuracy the plan expected
+/// is what the run's cross-validation finds, within 1.5×.
+#[test]
+fn a_tracker_session_planned_in_two_stations_runs_as_planned() {
+    let mut nominal = presets::ur_like();
+    nominal.markers = vec![
+        calib::robot::Marker {
+            name: "smr2".into(),
+            point: nominal.tool + Vector3::new(60.0, 0.0, 10.0),
+        },
+        calib::robot::Marker {
+            name: "smr3".into(),
+            point: nominal.tool + Vector3::new(0.0, -50.0, 40.0),
+        },
+    ];
+    let tmp = tempfile::tempdir().unwrap();
+    let robot_path = tmp.path().join("tracker.toml");
+    std::fs::write(&robot_path, nominal.to_toml_string()).unwrap();
+    let plan_path = tmp.path().join("plan.csv");
+    let said = run_ok(&[
+        "plan",
+        robot_path.to_str().unwrap(),
+        "--scans",
+        "20",
+        "--candidates",
+        "80",
+        "--frames",
+        "2",
+        "--noise",
+        "0.01",
+        "--joint-noise-deg",
+        "0.0015",
+        "--out",
+        plan_path.to_str().unwrap(),
+    ]);
+    eprintln!("{said}");
+    assert!(said.contains("station s1: scans s1-0001 … s1-0010 (10 scans"), "{said}");
+    assert!(said.contains("station s2: scans s2-0011 … s2-0020 (10 scans"), "{said}");
+    assert!(said.contains("each configuration measures 3 marker points: tool, smr2, smr3"), "{said}");
+    let expected: f64 = said
+        .split("expected validation distance RMS after calibration: ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .expect("the plan's expected RMS");
+    let plan = std::fs::read_to_string(&plan_path).unwrap();
+    let mut ids = Vec::new();
+    let mut theta = Vec::new();
+    for line in plan.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        ids.push(f[0].to_string());
+        theta.push(f[1..].iter().map(|v| v.parse::<f64>().unwrap().to_radians()).collect::<Vec<f64>>());
+    }
+    // the tracker at two stations, 0.01 mm noise, 0.0015° joint repeatability
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
+    let stations = [station(&mut rng), station(&mut rng)];
+    let jn = Normal::new(0.0, 0.0015f64.to_radians()).unwrap();
+    let cn = Normal::new(0.0, 0.01).unwrap();
+    let mut csv = String::from("scan,frame,marker,x,y,z\n");
+    for (id, q) in ids.iter().zip(&theta) {
+        let frame = id.split('-').next().unwrap();
+        let (r, t) = stations[usize::from(frame == "s2")];
+        let reached: Vec<f64> = q.iter().map(|v| v + jn.sample(&mut rng)).collect();
+        for (m, name) in nominal.marker_names().iter().enumerate() {
+            let noise = Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+            let p = (r.inverse() * (truth.marker_at(&reached, m) + noise - t)) / 1000.0;
+            let _ = writeln!(csv, "{id},{frame},{name},{:.9},{:.9},{:.9}", p.x, p.y, p.z);
+        }
+    }
+    let dir = tmp.path().join("planned");
+    write_session(&dir, &nominal, &joints_csv(&nominal, &ids, &theta), &csv, "");
+    let out = dir.with_extension("out");
+    run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"]);
+    let ident = read_json(&out.join("identification.json"));
+    // every marker's pairs within each station: 3 × 2 × C(10, 2)
+    let frames = str_column(&out.join("distances.parquet"), "frame");
+    assert_eq!(frames.len(), 3 * 2 * 45);
+    assert_eq!(frames.iter().filter(|f| f.as_deref() == Some("s1")).count(), 3 * 45);
+    let achieved = ident["accuracy"]["calibrated_rms"].as_f64().unwrap();
+    let held_out = held_out_error(&calibrated(&out), &truth, 6);
+    eprintln!("planned in two stations: expected {expected:.4} mm, cross-validated {achieved:.4} mm, held-out (tool) against the truth {held_out:.4} mm, nominal {:.4} mm", ident["accuracy"]["nominal_rms"]);
+    assert_eq!(ident["accuracy"]["improved"], true);
+    let ratio = expected / achieved;
+    assert!((1.0 / 1.5..=1.5).contains(&ratio), "plan expected {expected} mm, the run found {achieved} mm");
+}
