@@ -23,7 +23,9 @@
 //!    spreads of their directions across the line of sight within 1 : 0.15); a line-of-sight
 //!    noise around the free-radius sphere at most 3× the scan's surface noise (median over the
 //!    voxels of their plane-fit spread / cos incidence, measured while thinning); a sphere that explains the points better than a plane (plane RMS ≥
-//!    1.1 × sphere RMS: the curvature shows above the noise); residuals that look like noise
+//!    1.1 × sphere RMS: the curvature shows above the noise) and better than the best cylinder
+//!    (the same 1.1, on at most 1000 of the inliers: a link or a cable of about the marker's
+//!    radius is curved one way only); residuals that look like noise
 //!    (neighbouring points' residuals not mostly shared, see `whiteness`: a stem or an edge
 //!    fitted by a sphere leaves a smooth misfit); a free-radius fit within
 //!    `max_free_radius_deviation` of the stated radius.
@@ -797,6 +799,86 @@ fn across(a: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
 /// Smallest ratio of the two spreads of the inliers' directions across the line of sight.
 const MIN_CAP_ROUNDNESS: f64 = 0.15;
 
+/// Inliers the sphere-versus-cylinder comparison uses at most: the RMS of n residuals has a
+/// relative standard error of about 1/√(2n), 2% here, well inside the test's 10% margin, and
+/// the fit's cost stays independent of the support.
+const CYLINDER_POINTS: usize = 1000;
+
+/// Sum of squared distances of `pts` from the cylinder (axis through `q` along unit `a`, radius
+/// `rho`).
+fn cylinder_ss(pts: &[Point3<f64>], q: &Point3<f64>, a: &Vector3<f64>, rho: f64) -> f64 {
+    pts.iter()
+        .map(|p| {
+            let d = p - q;
+            ((d - a * a.dot(&d)).norm() - rho).powi(2)
+        })
+        .sum()
+}
+
+/// The best cylinder's sum of squared residuals on `pts`, from an axis through `c` along `a0`
+/// with radius `r0`: Levenberg–Marquardt on the 5 parameters (two tilts of the axis, two shifts
+/// across it, the radius) with central-difference derivatives. A cylinder patch (a link, a
+/// cable) fitted by a sphere of about its radius is told apart by this: the sphere must explain
+/// the points better than a cylinder does, as it must better than a plane.
+fn best_cylinder_ss(pts: &[Point3<f64>], c: &Point3<f64>, a0: &Vector3<f64>, r0: f64) -> f64 {
+    let (mut q, mut a, mut rho) = (*c, a0.normalize(), r0);
+    let mut cost = cylinder_ss(pts, &q, &a, rho);
+    let mut lambda = 1e-3;
+    // x = (tilt along b1, b2; shift along b1, b2; radius change)
+    let apply = |q: &Point3<f64>, a: &Vector3<f64>, rho: f64, x: &nalgebra::Vector5<f64>| {
+        let (b1, b2) = across(a);
+        let a2 = (a + b1 * x[0] + b2 * x[1]).normalize();
+        (q + b1 * x[2] + b2 * x[3], a2, rho + x[4])
+    };
+    for _ in 0..20 {
+        // r = |d⊥| − ρ, d = p − q, d⊥ = d − a(a·d), n = d⊥/|d⊥|: ∂r/∂(shift b) = −n·b,
+        // ∂r/∂(tilt b) = −(a·d)(n·b), ∂r/∂ρ = −1
+        let (b1, b2) = across(&a);
+        let mut jtj = nalgebra::Matrix5::<f64>::zeros();
+        let mut g = nalgebra::Vector5::<f64>::zeros();
+        for p in pts {
+            let d = p - q;
+            let ad = a.dot(&d);
+            let perp = d - a * ad;
+            let len = perp.norm();
+            if len == 0.0 {
+                continue;
+            }
+            let nn = perp / len;
+            let (n1, n2) = (nn.dot(&b1), nn.dot(&b2));
+            let row = nalgebra::Vector5::new(-ad * n1, -ad * n2, -n1, -n2, -1.0);
+            let res = len - rho;
+            jtj += row * row.transpose();
+            g += row * res;
+        }
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut m = jtj;
+            for k in 0..5 {
+                m[(k, k)] += lambda * jtj[(k, k)].max(1e-12);
+            }
+            let Some(step) = m.lu().solve(&(-g)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let (q2, a2, r2) = apply(&q, &a, rho, &step);
+            let c2 = cylinder_ss(pts, &q2, &a2, r2);
+            if c2 < cost {
+                let done = cost - c2 <= COST_RTOL * cost;
+                (q, a, rho, cost) = (q2, a2, r2, c2);
+                lambda = (lambda * 0.3).max(1e-12);
+                improved = !done;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    cost
+}
+
 /// The scan's line-of-sight surface noise from k-nearest-neighbour planes, for clouds too
 /// sparse for the voxel estimate (at most 200 000 points; ~2000 sampled): median over the
 /// sampled points on a surface (not a line) seen at ≤ ~72° incidence of the plane-fit spread of
@@ -1125,6 +1207,43 @@ fn refine(
     if let (Some(fr), Some(max_dev)) = (free_radius, opts.max_free_radius_deviation) {
         if !fr.is_finite() || (fr - r).abs() > max_dev * r {
             return Err(reject(format!("free-fit radius {fr:.2} mm"), n));
+        }
+    }
+    // a sphere must explain the points better than a cylinder too (a link or a cable of about
+    // the marker's radius): the best cylinder from either spread direction of the points across
+    // the line of sight (a cylinder patch cut out by the sphere's band is short along the axis)
+    // and from the line of sight
+    if !coarse {
+        // eigenvectors of [[a11, a12], [a12, a22]]: the smaller spread, then the larger
+        let l2 = half_tr - disc;
+        let (x, y) = if a12.abs() > 1e-15 {
+            (a12, l2 - a11)
+        } else if a11 <= a22 {
+            (1.0, 0.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let smallest = (e1 * x + e2 * y).normalize();
+        let largest = axis.cross(&smallest);
+        // (on at most CYLINDER_POINTS of the inliers, a regular stride: the comparison of two
+        // RMS needs no more, and the fit's cost stays independent of the support)
+        let stride = n.div_ceil(CYLINDER_POINTS).max(1);
+        let sub: Vec<Point3<f64>> = inl.iter().step_by(stride).copied().collect();
+        let sphere_rms = (sub.iter().map(|p| ((p - c).norm() - r).powi(2)).sum::<f64>()
+            / sub.len() as f64)
+            .sqrt();
+        let cyl = [smallest, largest, axis]
+            .iter()
+            .map(|a0| best_cylinder_ss(&sub, &c, a0, r))
+            .fold(f64::INFINITY, f64::min);
+        let cyl_rms = (cyl / sub.len() as f64).sqrt();
+        if cyl_rms < 1.1 * sphere_rms {
+            return Err(reject(
+                format!(
+                    "a cylinder fits the points as well (RMS {cyl_rms:.3} mm vs {sphere_rms:.3} mm)"
+                ),
+                n,
+            ));
         }
     }
     let radius_mismatch = match (free_radius, free_radius_sigma) {
