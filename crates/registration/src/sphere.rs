@@ -6,7 +6,7 @@
 //!    voxel (side `voxel`, default r/4), PCA normals oriented to the scanner, each point votes
 //!    for the centre `p − r·n` behind the visible surface in a sparse accumulator (cell
 //!    `vote_cell`, default r/3); the `max_candidates` strongest peaks at least r apart are
-//!    verified on the full cloud. Its cost after one hashing pass depends on the area in view,
+//!    verified on the full cloud, and 3× as many further peaks when none of them is a sphere. Its cost after one hashing pass depends on the area in view,
 //!    not on the number of points, and its success not on the support fraction. If no peak
 //!    survives the verification, the RANSAC detector of the first versions (minimal samples on
 //!    a random subsample) is tried as a fallback (`ransac_fallback`).
@@ -276,7 +276,9 @@ pub fn fit_sphere_marker(
         } else {
             r / 3.0
         },
-        max_candidates: opts.max_candidates.max(1),
+        // (the peaks beyond `max_candidates` are a reserve, verified only when none of the
+        // first is a sphere: a cap of a few points per voxel may rank below clutter peaks)
+        max_candidates: RESERVE_FACTOR * opts.max_candidates.max(1),
         max_points: opts.vote_max_points.max(1000),
     };
     let votes = vote_candidates(pts, &settings);
@@ -318,6 +320,8 @@ pub fn fit_sphere_marker(
     };
     // the strongest peak first; the others (in parallel) only if they could rival it: a
     // sphere as well seen as an accepted one has comparable votes
+    let first_peaks = candidates.len().min(opts.max_candidates.max(1));
+    let (candidates, reserve) = candidates.split_at(first_peaks);
     if let Some((first, rest)) = candidates.split_first() {
         let r0 = verify(first.center);
         let cutoff = if r0.is_ok() { first.votes / 4 } else { 0 };
@@ -327,6 +331,15 @@ pub fn fit_sphere_marker(
             .map(|c| verify(c.center))
             .collect();
         for rr in std::iter::once(r0).chain(others) {
+            match rr {
+                Ok(fit) => push(fit, &mut accepted),
+                Err(e) => keep_err(e, &mut best_err),
+            }
+        }
+    }
+    if accepted.is_empty() && !reserve.is_empty() {
+        let more: Vec<_> = reserve.par_iter().map(|c| verify(c.center)).collect();
+        for rr in more {
             match rr {
                 Ok(fit) => push(fit, &mut accepted),
                 Err(e) => keep_err(e, &mut best_err),
@@ -798,6 +811,10 @@ fn across(a: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
 
 /// Smallest ratio of the two spreads of the inliers' directions across the line of sight.
 const MIN_CAP_ROUNDNESS: f64 = 0.15;
+
+/// Vote peaks kept per verified one (see `max_candidates`): the reserve checked when none of the
+/// strongest is a sphere.
+const RESERVE_FACTOR: usize = 4;
 
 /// Inliers the sphere-versus-cylinder comparison uses at most: the RMS of n residuals has a
 /// relative standard error of about 1/√(2n), 2% here, well inside the test's 10% margin, and
