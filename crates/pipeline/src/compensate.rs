@@ -67,7 +67,11 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
     let units = session.joint_units;
     let bytes = std::fs::read(&args.targets)
         .with_context(|| format!("{}: cannot read the targets", args.targets.display()))?;
-    let rows = crate::session::parse_joints(&bytes, nominal, &units)
+    let label = args
+        .targets
+        .file_name()
+        .map_or_else(|| "targets".into(), |n| n.to_string_lossy());
+    let rows = crate::session::parse_joints(&bytes, nominal, &units, &label)
         .map_err(|e| anyhow::anyhow!("{}: {e:#}", args.targets.display()))?;
     let mut ids: Vec<String> = rows.keys().cloned().collect();
     crate::scan_id::sort(&mut ids);

@@ -66,6 +66,8 @@ pub struct RunSummary {
     pub out_dir: PathBuf,
     pub scans_total: usize,
     pub scans_used: usize,
+    /// distinct scans (poses) among the used rows (fewer with several markers a scan)
+    pub poses_used: usize,
     pub flagged: Vec<(String, String)>,
     /// scans whose marker was fitted in this run (not from the cache)
     pub fitted: Vec<String>,
@@ -545,8 +547,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         Some(v) => stat_json(v, pairs.len() - n_train),
         None => Value::Null,
     };
+    let poses = usable.iter().map(|s| s.scan.as_str()).collect::<std::collections::BTreeSet<_>>().len();
     ident_json["scans"] =
-        json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len()});
+        json!({"total": rows.len(), "used": usable.len(), "flagged": flagged.len(), "poses": poses});
     ident_json["pairing"] = json!({"rule": session.config.measurement.pairs, "explicit_unusable": notes.unusable, "explicit_crossing": notes.crossing, "explicit_cross_frame": notes.cross_frame});
     if let Some(a) = &anchor {
         ident_json["pairing"]["anchor"] = json!(a);
@@ -649,6 +652,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         out_dir,
         scans_total: rows.len(),
         scans_used: usable.len(),
+        poses_used: poses,
         flagged,
         fitted,
         train_pairs: n_train,
@@ -755,10 +759,12 @@ fn pair_key(a: &str, b: &str, marker: usize) -> String {
 /// A prior of the positioning noise per coordinate (mm) from the joint repeatability σ (deg):
 /// `σθ · L · √(n/3)`, every joint moving the marker by about the characteristic length `L`.
 fn positioning_prior(robot: &Robot, joint_repeatability_deg: f64) -> Option<f64> {
-    (joint_repeatability_deg > 0.0).then(|| {
+    // an angle's repeatability: the revolute joints only (a prismatic joint's is a length)
+    let revolute = robot.joints.iter().filter(|j| !j.is_prismatic()).count();
+    (joint_repeatability_deg > 0.0 && revolute > 0).then(|| {
         joint_repeatability_deg.to_radians()
             * calib::model::characteristic_length(robot)
-            * (robot.dof() as f64 / 3.0).sqrt()
+            * (revolute as f64 / 3.0).sqrt()
     })
 }
 
@@ -996,8 +1002,13 @@ pub fn print_summary(s: &RunSummary) {
             );
         }
     }
+    let poses = if s.poses_used != s.scans_used {
+        format!(" [{} poses, several markers each]", s.poses_used)
+    } else {
+        String::new()
+    };
     println!(
-        "scans: {} used of {} ({} flagged); markers fitted this run: {fitted}",
+        "scans: {} used of {} ({} flagged){poses}; markers fitted this run: {fitted}",
         s.scans_used,
         s.scans_total,
         s.flagged.len()

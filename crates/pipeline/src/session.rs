@@ -717,7 +717,9 @@ pub fn read_joints(
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
-    parse_joints(&bytes, robot, units).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
+    let label = path.file_name().map_or_else(|| "joints.csv".into(), |n| n.to_string_lossy());
+    parse_joints(&bytes, robot, units, &label)
+        .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
 }
 
 /// The reader of every CSV table a session has (joints.csv, centres.csv, imported tables): a
@@ -732,10 +734,13 @@ pub fn csv_reader(bytes: &[u8]) -> csv::Reader<&[u8]> {
         .from_reader(bytes)
 }
 
+/// A joints table (joints.csv, or compensate's targets): `label`, the file's name, starts each
+/// row's problem (`joints.csv column a3: …`).
 pub fn parse_joints(
     bytes: &[u8],
     robot: &Robot,
     units: &JointUnits,
+    label: &str,
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
     let mut reader = csv_reader(bytes);
     let header: Vec<String> = reader
@@ -772,7 +777,7 @@ pub fn parse_joints(
         if scan.is_empty() {
             bail!("line {line}: empty `scan` field: give the PLY file stem of the scan");
         }
-        let theta = parse_row(&record, &names, robot, units);
+        let theta = parse_row(&record, &names, robot, units, label);
         rows.entry(scan)
             .or_default()
             .push(JointsRow { line, theta });
@@ -785,10 +790,11 @@ fn parse_row(
     names: &[String],
     robot: &Robot,
     units: &JointUnits,
+    label: &str,
 ) -> std::result::Result<Vec<f64>, String> {
     if record.len() != names.len() + 1 {
         return Err(format!(
-            "joints.csv row has {} fields, expected {}",
+            "{label} row has {} fields, expected {}",
             record.len(),
             names.len() + 1
         ));
@@ -798,9 +804,9 @@ fn parse_row(
         let text = &record[j + 1];
         let v: f64 = text
             .parse()
-            .map_err(|_| format!("joints.csv column {name}: \"{text}\" is not a number"))?;
+            .map_err(|_| format!("{label} column {name}: \"{text}\" is not a number"))?;
         if !v.is_finite() {
-            return Err(format!("joints.csv column {name}: {text} is not finite"));
+            return Err(format!("{label} column {name}: {text} is not finite"));
         }
         let joint = &robot.joints[j];
         let value = v * units.to_internal(joint);
@@ -810,7 +816,7 @@ fn parse_row(
             if value < lo - slack || value > hi + slack {
                 let f = 1.0 / units.to_internal(joint);
                 return Err(format!(
-                    "joints.csv column {name}: {v} {} is outside the limits [{:.3}, {:.3}]",
+                    "{label} column {name}: {v} {} is outside the limits [{:.3}, {:.3}]",
                     units.name(joint),
                     lo * f,
                     hi * f
@@ -884,7 +890,7 @@ mod tests {
         let text = format!(
             "\u{feff}scan,{names}\r\n0001,1,2,3,4,5\r\n0002,1,x,3,4,5\r\n0003,1,2,3,4,500\r\n"
         );
-        let rows = parse_joints(text.as_bytes(), &robot, &JointUnits::mm(AngleUnit::Deg)).unwrap();
+        let rows = parse_joints(text.as_bytes(), &robot, &JointUnits::mm(AngleUnit::Deg), "joints.csv").unwrap();
         assert_eq!(
             rows["0001"][0].theta.as_ref().unwrap()[1],
             2f64.to_radians()
@@ -899,11 +905,11 @@ mod tests {
         // issue 12 (fuzz): a byte that is not UTF-8 in one row made the whole table unreadable
         let mut bytes = format!("scan,{names}\n0001,1,2,3,4,5\n0002,1,").into_bytes();
         bytes.extend_from_slice(b"2\xff,3,4,5\n");
-        let rows = parse_joints(&bytes, &robot, &JointUnits::mm(AngleUnit::Deg)).unwrap();
+        let rows = parse_joints(&bytes, &robot, &JointUnits::mm(AngleUnit::Deg), "joints.csv").unwrap();
         assert!(rows["0001"][0].theta.is_ok());
         let bad = rows["0002"][0].theta.as_ref().unwrap_err();
         assert!(bad.contains("is not a number"), "{bad}");
-        let wrong = parse_joints(b"scan,j1\n", &robot, &JointUnits::mm(AngleUnit::Deg))
+        let wrong = parse_joints(b"scan,j1\n", &robot, &JointUnits::mm(AngleUnit::Deg), "joints.csv")
             .unwrap_err()
             .to_string();
         assert!(wrong.contains("make the first line"), "{wrong}");

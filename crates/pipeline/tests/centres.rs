@@ -653,6 +653,7 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
     let tmp = tempfile::tempdir().unwrap();
     let (out, ident) = run_centres(&tmp.path().join("tracker"), &nominal, &ids, &theta, &csv);
     assert_eq!(ident["scans"]["used"].as_u64().unwrap(), 72);
+    assert_eq!(ident["scans"]["poses"].as_u64().unwrap(), 24, "72 rows, 24 poses");
     assert_eq!(
         ident["parameters"].as_u64().unwrap() as usize,
         calib::model::n_params(&nominal)

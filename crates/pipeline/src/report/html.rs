@@ -435,11 +435,16 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         &format!("{} of {}", s.rank, s.parameters),
         &format!("rank of the Jacobian; {} joints, 4n+3 parameters", s.joints),
     );
+    // (rows: a scan that measures several markers is a row per marker)
+    let poses = match s.scans.poses {
+        Some(n) if n != s.scans.used => format!("; {n} poses, several markers each"),
+        _ => String::new(),
+    };
     kpi(
         p,
         "scans used",
         &format!("{} of {}", s.scans.used, s.scans.total),
-        &format!("{} flagged", s.scans.flagged),
+        &format!("{} flagged{poses}", s.scans.flagged),
     );
     kpi(
         p,

@@ -166,6 +166,10 @@ pub struct ScanCounts {
     pub total: usize,
     pub used: usize,
     pub flagged: usize,
+    /// distinct scans (poses) among the used rows: fewer than `used` when a scan measures
+    /// several markers
+    #[serde(default)]
+    pub poses: Option<usize>,
 }
 
 /// identification.json.

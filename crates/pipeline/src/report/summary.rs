@@ -75,9 +75,14 @@ impl SetSummary {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ScanSummary {
+    /// rows of markers.parquet: one per scan file and per centres row (several per scan with
+    /// several markers)
     pub total: usize,
     pub used: usize,
     pub flagged: usize,
+    /// distinct scans (poses) among the used rows
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub poses: Option<usize>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -151,11 +156,13 @@ impl Summary {
                 total: s.total,
                 used: s.used,
                 flagged: s.flagged,
+                poses: s.poses,
             },
             None => ScanSummary {
                 total: inp.markers.len(),
                 used: inp.markers.len() - flagged_scans.len(),
                 flagged: flagged_scans.len(),
+                poses: None,
             },
         };
 
