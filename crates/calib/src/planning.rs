@@ -1167,3 +1167,49 @@ pub fn plan(robot: &Robot, opts: &PlanOptions) -> Result<Plan, PlanError> {
         swaps,
     })
 }
+
+/// The next configuration to scan given the configurations `taken` (rad, scan order): the
+/// candidate of `candidates(robot, opts)` that adds the most information (D-optimal: the
+/// regularized `log det` of the reduced information matrix) to the pairs `opts.pairing` forms
+/// with the taken scans, every marker point measured. Sequential selection for a session being
+/// scanned (`pipeline watch`); deterministic for a seed.
+pub fn next_configuration(
+    robot: &Robot,
+    taken: &[Vec<f64>],
+    opts: &PlanOptions,
+) -> Result<Vec<f64>, PlanError> {
+    let cands = candidates(robot, opts)?;
+    if taken.len() + cands.len() > MAX_CANDIDATES {
+        return Err(PlanError::TooManyCandidates(taken.len() + cands.len()));
+    }
+    let mut all: Vec<Vec<f64>> = taken.to_vec();
+    all.extend(cands.iter().cloned());
+    if all.len() < 2 {
+        return Err(PlanError::TooFewCandidates {
+            scans: 2,
+            candidates: all.len(),
+        });
+    }
+    let pool = Pool::new(robot, &all)?;
+    let t = taken.len();
+    let layout = Layout::single(opts.pairing, t + 1);
+    let mut s = Selector {
+        pool: &pool,
+        layout,
+        partners: Vec::new(),
+    };
+    let mut sel: Vec<usize> = (0..t).collect();
+    let info = s.info(&sel);
+    sel.push(usize::MAX);
+    let mut best: Option<(usize, Score)> = None;
+    for c in t..all.len() {
+        let mut trial = info.clone();
+        s.apply(&mut trial, &sel, t, c, 1.0);
+        let sc = s.score(&trial, Criterion::O1);
+        if best.as_ref().is_none_or(|(_, b)| sc.better_than(b)) {
+            best = Some((c, sc));
+        }
+    }
+    let (c, _) = best.expect("at least one candidate");
+    Ok(all[c].clone())
+}

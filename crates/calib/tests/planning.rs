@@ -552,3 +552,90 @@ fn every_candidate_method_reaches_full_rank_on_the_youbot() {
         assert_eq!(p.validation_pairs, 40 * 39 / 2);
     }
 }
+
+/// Issue 15: sequential selection (`planning::next_configuration`, what `pipeline watch`
+/// suggests after each scan) against random configurations, over 20 simulated youBot sessions
+/// (the true robot off by 0.2° and 0.5 mm per parameter; marker noise 0.003 mm, joint noise
+/// 0.0015°): how many scans each needs before the identified model's held-out distance error
+/// against the truth is at most 0.01 mm (about 3× the marker noise: a target the first scans
+/// that make the model identifiable do not already meet). Both start from the same two random
+/// scans; the count is checked from 7 scans (21 pairs for the 17 identifiable parameters).
+#[test]
+fn following_the_suggested_configurations_needs_fewer_scans_than_random_ones() {
+    let nominal = presets::youbot();
+    let target = 0.01;
+    let (s, j) = (0.003, 0.0015f64.to_radians());
+    let limits_opts = PlanOptions::default();
+    let mut counts: Vec<(usize, usize)> = Vec::new();
+    for session in 0..20u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(500 + session);
+        let truth = perturbed(&mut rng, &nominal, 0.2f64.to_radians(), 0.5);
+        let draw = |rng: &mut ChaCha8Rng| -> Vec<f64> {
+            let o = PlanOptions {
+                candidates: 1,
+                seed: rand::Rng::random(rng),
+                ..limits_opts.clone()
+            };
+            planning::candidates(&nominal, &o).unwrap().remove(0)
+        };
+        let validation: Vec<Vec<f64>> = (0..30).map(|_| draw(&mut rng)).collect();
+        let start = vec![draw(&mut rng), draw(&mut rng)];
+        let error = |configs: &[Vec<f64>], rng: &mut ChaCha8Rng| -> f64 {
+            let pts = scan(&truth, configs, s, j, rng);
+            let data: Vec<Measurement> = Pairing::All
+                .index_pairs(configs.len())
+                .iter()
+                .map(|&(a, b)| Measurement {
+                    theta_a: configs[a].clone(),
+                    theta_b: configs[b].clone(),
+                    distance: (pts[b] - pts[a]).norm(),
+                    sigma: None,
+                    marker: 0,
+                })
+                .collect();
+            let Ok(id) = identify(&nominal, &data, &IdentifyOptions::default()) else {
+                return f64::INFINITY;
+            };
+            let vp = Pairing::All.index_pairs(validation.len());
+            let ss: f64 = vp
+                .iter()
+                .map(|&(a, b)| {
+                    let (ta, tb) = (&validation[a], &validation[b]);
+                    (calib::predicted_distance(&id.robot, ta, tb) - calib::predicted_distance(&truth, ta, tb)).powi(2)
+                })
+                .sum();
+            (ss / vp.len() as f64).sqrt()
+        };
+        let mut needed = [0usize; 2];
+        for (k, suggested) in [true, false].into_iter().enumerate() {
+            let mut configs = start.clone();
+            let mut noise_rng = ChaCha8Rng::seed_from_u64(900 + session);
+            let mut pick_rng = ChaCha8Rng::seed_from_u64(700 + session);
+            needed[k] = loop {
+                if configs.len() >= 7 && error(&configs, &mut noise_rng) <= target {
+                    break configs.len();
+                }
+                if configs.len() == 60 {
+                    break 61;
+                }
+                let next = if suggested {
+                    let o = PlanOptions {
+                        candidates: 100,
+                        seed: configs.len() as u64 + 1,
+                        ..limits_opts.clone()
+                    };
+                    planning::next_configuration(&nominal, &configs, &o).unwrap()
+                } else {
+                    draw(&mut pick_rng)
+                };
+                configs.push(next);
+            };
+        }
+        counts.push((needed[0], needed[1]));
+    }
+    let med = |k: usize| median(counts.iter().map(|c| if k == 0 { c.0 } else { c.1 } as f64).collect());
+    let (ms, mr) = (med(0), med(1));
+    let fewer = counts.iter().filter(|(a, b)| a < b).count();
+    eprintln!("scans to a held-out error ≤ {target} mm over 20 sessions: suggested median {ms}, random median {mr}; suggested fewer in {fewer}, counts {counts:?}");
+    assert!(ms < mr, "suggested {ms} vs random {mr}");
+}

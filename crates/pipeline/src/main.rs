@@ -22,6 +22,7 @@ mod scan_id;
 mod session;
 mod simulate;
 mod tables;
+mod watch;
 
 #[derive(Parser)]
 #[command(
@@ -152,6 +153,30 @@ enum Command {
         /// the joints.csv to write
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Watch a session folder as it fills: each scan judged as it lands, the accuracy so far and
+    /// the next configuration to scan (Ctrl-C to stop)
+    Watch {
+        /// the session folder (session.toml, robot.toml, joints.csv, scans/)
+        session: PathBuf,
+        /// output folder (default: data/derived/<session name>)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// "enough" once the predicted distance RMS is at most this, mm
+        #[arg(long)]
+        target_rms: Option<f64>,
+        /// a file is taken once its size and time have not changed for this long, ms
+        #[arg(long, default_value_t = 1000)]
+        settle_ms: u64,
+        /// how often the folder is looked at, ms
+        #[arg(long, default_value_t = 200)]
+        poll_ms: u64,
+        /// candidate configurations the next one is chosen from
+        #[arg(long, default_value_t = 100)]
+        candidates: usize,
+        /// marker-fitting workers
+        #[arg(long, default_value_t = default_jobs())]
+        jobs: usize,
     },
     /// Regenerate report.html and summary.json of an output folder from its tables
     Report {
@@ -382,6 +407,30 @@ fn dispatch(cli: Cli) -> Result<()> {
                 plan::print(&result, &args);
             }
             Ok(())
+        }
+        Command::Watch {
+            session,
+            out,
+            target_rms,
+            settle_ms,
+            poll_ms,
+            candidates,
+            jobs,
+        } => {
+            if let Some(t) = target_rms {
+                if !(t.is_finite() && t > 0.0) {
+                    anyhow::bail!("--target-rms: {t} is not a positive length (mm)");
+                }
+            }
+            watch::watch(&watch::WatchArgs {
+                session,
+                out,
+                target_rms,
+                settle: std::time::Duration::from_millis(settle_ms),
+                poll: std::time::Duration::from_millis(poll_ms.max(10)),
+                jobs,
+                candidates,
+            })
         }
         Command::Report { out_dir } => {
             if !out_dir.is_dir() {

@@ -32,6 +32,8 @@ pub struct Marker {
     pub source: Option<String>,
     /// instrument station or fixture placement (older tables: none)
     pub frame: Option<String>,
+    /// the robot.toml marker measured (older tables: none, the tool)
+    pub marker: Option<String>,
 }
 
 impl Marker {
@@ -422,6 +424,7 @@ pub fn read_markers(path: &Path) -> Result<Vec<Marker>> {
     let cap = nulls(opt_f64(&df, "cap_half_angle_deg")?, n);
     let source = nulls(opt_str(&df, "source")?, n);
     let frame = nulls(opt_str(&df, "frame")?, n);
+    let marker = nulls(opt_str(&df, "marker")?, n);
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let centre = match (x[i], y[i], z[i]) {
@@ -443,6 +446,7 @@ pub fn read_markers(path: &Path) -> Result<Vec<Marker>> {
             cap_half_angle_deg: cap[i],
             source: source[i].clone(),
             frame: frame[i].clone(),
+            marker: marker[i].clone(),
         });
     }
     Ok(out)

@@ -9,7 +9,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 
 mod html;
-mod input;
+pub(crate) mod input;
 mod plots;
 mod summary;
 
