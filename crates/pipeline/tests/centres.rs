@@ -601,10 +601,9 @@ fn scans_split_into_two_scanner_stations_give_the_accuracy_of_one() {
     assert!(e2 < e_nominal / 10.0);
 }
 
-/// A laser tracker with three reflectors on the flange (robot.toml `[[markers]]`), every pose
-/// measuring all three: identified through the pipeline as well as calib on the same centres.
-#[test]
-fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
+/// The UR-like arm with three tracker reflectors on the flange: the tool point and two more
+/// (robot.toml `[[markers]]`), 60 mm and 64 mm from it.
+fn tracker_robot() -> Robot {
     let mut nominal = presets::ur_like();
     nominal.markers = vec![
         calib::robot::Marker {
@@ -616,6 +615,14 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
             point: nominal.tool + Vector3::new(0.0, -50.0, 40.0),
         },
     ];
+    nominal
+}
+
+/// A laser tracker with three reflectors on the flange (robot.toml `[[markers]]`), every pose
+/// measuring all three: identified through the pipeline as well as calib on the same centres.
+#[test]
+fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
+    let nominal = tracker_robot();
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
     let jn = Normal::new(0.0, 0.0015f64.to_radians()).unwrap();
@@ -686,17 +693,7 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
 /// is what the run's cross-validation finds, within 1.5×.
 #[test]
 fn a_tracker_session_planned_in_two_stations_runs_as_planned() {
-    let mut nominal = presets::ur_like();
-    nominal.markers = vec![
-        calib::robot::Marker {
-            name: "smr2".into(),
-            point: nominal.tool + Vector3::new(60.0, 0.0, 10.0),
-        },
-        calib::robot::Marker {
-            name: "smr3".into(),
-            point: nominal.tool + Vector3::new(0.0, -50.0, 40.0),
-        },
-    ];
+    let nominal = tracker_robot();
     let tmp = tempfile::tempdir().unwrap();
     let robot_path = tmp.path().join("tracker.toml");
     std::fs::write(&robot_path, nominal.to_toml_string()).unwrap();

@@ -91,32 +91,21 @@ fn a_marker_plate_s_spheres_are_each_their_own_marker() {
     );
 
     // errors name the field: an unknown marker, and radii too alike for the detector to tell
-    std::fs::write(
-        &toml_path,
-        with_radii.replace("plate = 25.0", "plat = 25.0"),
-    )
-    .unwrap();
-    let e = run_fails(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        tmp.path().join("x").to_str().unwrap(),
-    ]);
+    let fails_with = |radii: &str| {
+        std::fs::write(&toml_path, with_radii.replace("plate = 25.0", radii)).unwrap();
+        run_fails(&[
+            "run",
+            session.to_str().unwrap(),
+            "--out",
+            tmp.path().join("x").to_str().unwrap(),
+        ])
+    };
+    let e = fails_with("plat = 25.0");
     assert!(
         e.contains("marker.radii.plat: not a robot.toml [[markers]] name (they are: plate)"),
         "{e}"
     );
-    std::fs::write(
-        &toml_path,
-        with_radii.replace("plate = 25.0", "plate = 15.0"),
-    )
-    .unwrap();
-    let e = run_fails(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        tmp.path().join("x").to_str().unwrap(),
-    ]);
+    let e = fails_with("plate = 15.0");
     assert!(
         e.contains(
             "marker.radii.plate: the spheres of tool (12.7 mm) and plate (15 mm) are too alike"
