@@ -326,11 +326,11 @@ fn toml_string(s: &str) -> String {
     toml::Value::String(s.to_string()).to_string()
 }
 
-/// The factor from robot.toml's `length_unit` to mm (`None` when it is missing or unknown,
-/// which [`Robot::from_toml_str`] reports): prismatic joint values in joints.csv are in that unit.
-pub fn length_unit_factor(text: &str) -> Option<f64> {
+/// robot.toml's `length_unit` (`None` when it is missing or unknown, which
+/// [`Robot::from_toml_str`] reports): prismatic joint values in joints.csv are in that unit.
+pub fn length_unit(text: &str) -> Option<units::LengthUnit> {
     let table: toml::Table = text.parse().ok()?;
-    length_factor(table.get("length_unit")?.as_str()?)
+    table.get("length_unit")?.as_str()?.parse().ok()
 }
 
 impl Robot {
@@ -893,7 +893,7 @@ point = [238.0, 0.0, 640.0]
         assert_eq!(back.joints[1].kind, JointKind::Prismatic);
         assert_eq!(back.joints[1].limits, Some((-200.0, 300.0)));
         assert!((back.tool_point(&[0.4, 25.0]) - p1).norm() < 1e-9);
-        assert_eq!(length_unit_factor(&text), Some(1000.0));
+        assert_eq!(length_unit(&text).map(|u| u.to_mm()), Some(1000.0));
     }
 
     #[test]

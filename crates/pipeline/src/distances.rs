@@ -84,6 +84,16 @@ pub enum Pairing {
 }
 
 impl Pairing {
+    /// The planner's rule for the same pairs (none for explicit pairs: no rule forms them).
+    pub fn planning(&self) -> Option<calib::planning::Pairing> {
+        match self {
+            Pairing::All => Some(calib::planning::Pairing::All),
+            Pairing::FromFirst => Some(calib::planning::Pairing::FromFirst),
+            Pairing::Chain => Some(calib::planning::Pairing::Chain),
+            Pairing::Explicit(_) => None,
+        }
+    }
+
     pub fn from_config(value: &str, session_dir: &Path) -> Result<Pairing> {
         Ok(match value {
             "all" => Pairing::All,

@@ -85,6 +85,9 @@ pub struct RunSummary {
     pub anchor: Option<String>,
 }
 
+/// How the status of a joints row whose scan has not come (yet) begins.
+pub const NO_SCAN_FILE: &str = "no scan file";
+
 /// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
 /// `data/derived/NAME` under the current folder.
 pub fn default_out_dir(session: &Path) -> PathBuf {
@@ -259,7 +262,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             Some(flag(joints_problem.clone().expect("no or several joints rows")))
         } else if files.is_empty() {
             Some(flag(format!(
-                "no scan file: joints.csv line {} names it but {}/ has no {scan}.ply{}",
+                "{NO_SCAN_FILE}: joints.csv line {} names it but {}/ has no {scan}.ply{}",
                 joint_rows[0].line,
                 rel(&session.scans_dir),
                 if session.centres_file.is_some() {
@@ -560,13 +563,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     // observability of the scans used (docs/planning.md), and the accuracy the noise model
     // estimated from the residuals predicts (the planning model's own prediction needs the
     // noise the user types, which real sessions do not know: issue 9)
-    let plan_pairing = match pairing {
-        Pairing::All => Some(calib::planning::Pairing::All),
-        Pairing::FromFirst => Some(calib::planning::Pairing::FromFirst),
-        Pairing::Chain => Some(calib::planning::Pairing::Chain),
-        Pairing::Explicit(_) => None,
-    };
-    if let Some(pp) = plan_pairing {
+    if let Some(pp) = pairing.planning() {
         let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
         let indices = calib::planning::indices(&session.robot, &train_cfg, pp);
         ident_json["observability"] = serde_json::to_value(&indices)?;

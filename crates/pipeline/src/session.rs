@@ -614,10 +614,7 @@ impl JointUnits {
 
     /// The units of a robot read from `robot_toml` (prismatic values in its `length_unit`).
     pub fn of_robot_toml(angle: AngleUnit, robot_toml: &str) -> JointUnits {
-        let unit = toml::from_str::<toml::Table>(robot_toml)
-            .ok()
-            .and_then(|t| t.get("length_unit")?.as_str()?.parse::<units::LengthUnit>().ok());
-        match unit {
+        match calib::robot::length_unit(robot_toml) {
             Some(u) => JointUnits {
                 angle,
                 length_mm: u.to_mm(),

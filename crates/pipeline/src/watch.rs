@@ -196,7 +196,7 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
             if m.is_ok() && !taken_scans.contains(&m.scan) {
                 taken_scans.push(m.scan.clone());
             }
-            if m.status.starts_with("no scan file") {
+            if m.status.starts_with(run::NO_SCAN_FILE) {
                 waiting += 1;
                 continue;
             }
@@ -286,11 +286,10 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
 
 /// The next configuration in the session's joint units, as `name=value` pairs.
 fn next_configuration(session: &Session, taken: &[Vec<f64>], args: &WatchArgs) -> Result<String> {
-    let pairing = match session.config.measurement.pairs.as_str() {
-        "from-first" => calib::planning::Pairing::FromFirst,
-        "chain" => calib::planning::Pairing::Chain,
-        _ => calib::planning::Pairing::All,
-    };
+    // the run's rule (explicit pairs: plan for all pairs)
+    let pairing = crate::distances::Pairing::from_config(&session.config.measurement.pairs, &session.dir)?
+        .planning()
+        .unwrap_or(calib::planning::Pairing::All);
     let opts = calib::planning::PlanOptions {
         candidates: args.candidates,
         pairing,

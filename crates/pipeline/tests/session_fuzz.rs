@@ -31,14 +31,7 @@ const TEXT_FILES: &[&str] = &[
     "centres.csv",
     "pairs.csv",
 ];
-const OUTPUTS: &[&str] = &[
-    "markers.parquet",
-    "distances.parquet",
-    "calibrated_robot.toml",
-    "identification.json",
-    "report.html",
-    "summary.json",
-];
+use common::OUTPUTS;
 
 const WEIRD_NUMBERS: &[&str] = &[
     "nan",

@@ -185,14 +185,7 @@ fn watch_judges_each_scan_as_it_lands_and_ends_where_run_does() {
     // a plain run of the same folder writes the same bytes
     let plain = tmp.path().join("plain");
     common::run_quiet(&w, &plain);
-    for f in [
-        "markers.parquet",
-        "distances.parquet",
-        "calibrated_robot.toml",
-        "identification.json",
-        "report.html",
-        "summary.json",
-    ] {
+    for f in common::OUTPUTS {
         let (a, b) = (
             std::fs::read(out.join(f)).unwrap(),
             std::fs::read(plain.join(f)).unwrap(),

@@ -70,6 +70,16 @@ pub fn str_column(path: &Path, name: &str) -> Vec<Option<String>> {
         .collect()
 }
 
+/// The files a run writes into its output folder.
+pub const OUTPUTS: &[&str] = &[
+    "markers.parquet",
+    "distances.parquet",
+    "calibrated_robot.toml",
+    "identification.json",
+    "report.html",
+    "summary.json",
+];
+
 /// An f64 column of a parquet table (nulls as `None`).
 pub fn f64_column(path: &Path, name: &str) -> Vec<Option<f64>> {
     use polars::prelude::*;
