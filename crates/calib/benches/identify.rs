@@ -58,12 +58,7 @@ fn jacobian_6r_500(bencher: divan::Bencher) {
     type SinCos = Vec<(f64, f64)>;
     let sc: Vec<(SinCos, SinCos)> = data
         .iter()
-        .map(|d| {
-            (
-                m.cache(&d.theta_a),
-                m.cache(&d.theta_b),
-            )
-        })
+        .map(|d| (m.cache(&d.theta_a), m.cache(&d.theta_b)))
         .collect();
     let mut jac = nalgebra::DMatrix::zeros(500, 27);
     let mut row = vec![0.0; 27];
@@ -109,7 +104,11 @@ fn calibrate_session(bencher: divan::Bencher, n: usize) {
         .map(|_| {
             let theta = random_config(&mut rng, &nominal);
             let reached: Vec<f64> = theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
-            let e = nalgebra::Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+            let e = nalgebra::Vector3::new(
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+            );
             ScanCentre {
                 theta,
                 centre: truth.tool_point(&reached) + e,

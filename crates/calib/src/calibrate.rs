@@ -23,8 +23,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::identify::{
-    deviation, fit_robot, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
-    ZERO_DISTANCE,
+    deviation, fit_robot, identify_from, Identification, IdentifyError, IdentifyOptions,
+    Measurement, ZERO_DISTANCE,
 };
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
@@ -225,11 +225,7 @@ fn repeat_groups_of(thetas: &[Vec<f64>]) -> Vec<Vec<usize>> {
             w
         }
     };
-    let same = |a: &[f64], b: &[f64]| {
-        a.iter()
-            .zip(b)
-            .all(|(x, y)| (wrap(x - y)).abs() < 1e-9)
-    };
+    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (wrap(x - y)).abs() < 1e-9);
     let mut groups: Vec<Vec<usize>> = Vec::new();
     for (i, t) in thetas.iter().enumerate() {
         match groups.iter_mut().find(|g| same(&thetas[g[0]], t)) {
@@ -244,7 +240,10 @@ fn repeat_groups_of(thetas: &[Vec<f64>]) -> Vec<Vec<usize>> {
 fn repeatability(scans: &[ScanCentre], group: &[usize]) -> RepeatGroup {
     let n = group.len() as f64;
     let bary = group.iter().map(|&i| scans[i].centre).sum::<Vector3<f64>>() / n;
-    let l: Vec<f64> = group.iter().map(|&i| (scans[i].centre - bary).norm()).collect();
+    let l: Vec<f64> = group
+        .iter()
+        .map(|&i| (scans[i].centre - bary).norm())
+        .collect();
     let mean_l = l.iter().sum::<f64>() / n;
     let s_l = (l.iter().map(|x| (x - mean_l).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
     RepeatGroup {
@@ -279,7 +278,11 @@ fn pair_direction(
     fallback: impl FnOnce() -> Vector3<f64>,
 ) -> Vector3<f64> {
     let measured = scans[b].centre - scans[a].centre;
-    let d = if measured.norm() > 1e-12 { measured } else { fallback() };
+    let d = if measured.norm() > 1e-12 {
+        measured
+    } else {
+        fallback()
+    };
     let n = d.norm();
     if n > 0.0 {
         d / n
@@ -445,7 +448,7 @@ fn sandwich(sens: &Sensitivity, scans: &[ScanCentre], s2: f64) -> DMatrix<f64> {
         let hb = sens.h.columns(3 * i, 3);
         let e = s.covariance + Matrix3::identity() * s2;
         let em = DMatrix::from_fn(3, 3, |x, y| e[(x, y)]);
-        c += &hb * em * hb.transpose();
+        c += hb * em * hb.transpose();
     }
     for g in pose_groups(scans) {
         for &i in &g {
@@ -501,7 +504,9 @@ fn choose(taus: &[f64], fold_ss: &[Vec<f64>], nominal: &[f64], n: usize) -> (usi
         .collect();
     let by_total = |a: &usize, b: &usize| total(&fold_ss[*a]).total_cmp(&total(&fold_ss[*b]));
     let Some(best) = eligible.iter().copied().min_by(by_total) else {
-        let best = (0..taus.len()).min_by(by_total).expect("at least one candidate");
+        let best = (0..taus.len())
+            .min_by(by_total)
+            .expect("at least one candidate");
         return (best, false);
     };
     let chosen = eligible
@@ -677,7 +682,10 @@ pub fn calibrate(
         repeat_dof += 3.0 * (k - 1.0);
     }
     let repeat_s2 = (repeat_dof > 0.0).then(|| ((dev2 - meas) / repeat_dof).max(0.0));
-    let measurement_sigma = (scans.iter().map(|s| s.covariance.trace() / 3.0).sum::<f64>()
+    let measurement_sigma = (scans
+        .iter()
+        .map(|s| s.covariance.trace() / 3.0)
+        .sum::<f64>()
         / n.max(1) as f64)
         .max(0.0)
         .sqrt();
@@ -924,11 +932,14 @@ pub fn calibrate(
         let mut ss = 0.0;
         let mut out = Vec::with_capacity(test.len());
         for &(a, b) in test {
-            let d_pred =
-                fdm.distance_and_row_marker(&scans[a].theta, &scans[b].theta, scans[a].marker, &mut g);
+            let d_pred = fdm.distance_and_row_marker(
+                &scans[a].theta,
+                &scans[b].theta,
+                scans[a].marker,
+                &mut g,
+            );
             let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
-            ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0)
-                + pair_variance(scans, a, b, s2f);
+            ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0) + pair_variance(scans, a, b, s2f);
             let measured = (scans[b].centre - scans[a].centre).norm();
             let nominal_d = (points[b] - points[a]).norm();
             out.push(HeldOutPair {
@@ -991,4 +1002,3 @@ pub fn calibrate(
         pairs,
     })
 }
-

@@ -344,8 +344,14 @@ mod tests {
         // prismatic joints: a lift under an arm (calibrated-like too), one in the middle, two
         robots.push(presets::lift_ur());
         robots.push(perturbed(&mut rng, &presets::lift_ur(), 2e-3, 1.0));
-        robots.push(random_robot_with(&mut rng, &[Revolute, Prismatic, Revolute, Revolute]));
-        robots.push(random_robot_with(&mut rng, &[Prismatic, Prismatic, Revolute, Revolute]));
+        robots.push(random_robot_with(
+            &mut rng,
+            &[Revolute, Prismatic, Revolute, Revolute],
+        ));
+        robots.push(random_robot_with(
+            &mut rng,
+            &[Prismatic, Prismatic, Revolute, Revolute],
+        ));
         for robot in &robots {
             for table in [modified_dh(robot), standard_dh(robot)] {
                 for _ in 0..20 {

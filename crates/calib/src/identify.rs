@@ -198,7 +198,9 @@ fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool>, Identify
     let point = |t: &[f64], marker: usize| m.marker_point_sc(&m.cache(t), marker);
     let informative: Vec<bool> = data
         .iter()
-        .map(|d| (point(&d.theta_a, d.marker) - point(&d.theta_b, d.marker)).norm() >= ZERO_DISTANCE)
+        .map(|d| {
+            (point(&d.theta_a, d.marker) - point(&d.theta_b, d.marker)).norm() >= ZERO_DISTANCE
+        })
         .collect();
     if !informative.iter().any(|&x| x) {
         return Err(IdentifyError::ZeroDistance { index: 0 });
@@ -266,8 +268,19 @@ fn residuals(robot: &Robot, data: &[Measurement], cfg: &Configurations, out: &mu
 }
 
 /// Statistics over the measurements that are fitted (`used`).
-fn stats(iteration: usize, r: &[f64], used: &[bool], step_norm: f64, lambda: f64) -> IterationStats {
-    let r: Vec<f64> = r.iter().zip(used).filter(|(_, &u)| u).map(|(x, _)| *x).collect();
+fn stats(
+    iteration: usize,
+    r: &[f64],
+    used: &[bool],
+    step_norm: f64,
+    lambda: f64,
+) -> IterationStats {
+    let r: Vec<f64> = r
+        .iter()
+        .zip(used)
+        .filter(|(_, &u)| u)
+        .map(|(x, _)| *x)
+        .collect();
     let n = r.len() as f64;
     let max = r.iter().fold(0.0f64, |s, x| s.max(x.abs()));
     let mean = r.iter().map(|x| x.abs()).sum::<f64>() / n;
@@ -329,7 +342,10 @@ fn weighted_jacobian(
             continue;
         }
         let u = d / dist; // eq. (19)
-        let (ja, jb) = (&jacs[3 * p * a..3 * p * (a + 1)], &jacs[3 * p * b..3 * p * (b + 1)]);
+        let (ja, jb) = (
+            &jacs[3 * p * a..3 * p * (a + 1)],
+            &jacs[3 * p * b..3 * p * (b + 1)],
+        );
         for c in 0..p {
             let g = u.x * (jb[c] - ja[c])
                 + u.y * (jb[p + c] - ja[p + c])
@@ -357,7 +373,10 @@ pub fn deviation(nominal: &Robot, robot: &Robot) -> Vec<f64> {
 fn penalty(nominal: &Robot, robot: &Robot, scales: &[f64], ridge: f64) -> (f64, DVector<f64>) {
     let x = DVector::from_iterator(
         scales.len(),
-        deviation(nominal, robot).iter().zip(scales).map(|(d, s)| d / s),
+        deviation(nominal, robot)
+            .iter()
+            .zip(scales)
+            .map(|(d, s)| d / s),
     );
     (ridge * x.norm_squared(), x)
 }
@@ -431,7 +450,13 @@ fn identify_impl(
     let base_w: Vec<f64> = data
         .iter()
         .zip(&informative)
-        .map(|(d, &i)| if i { d.sigma.map_or(1.0, |s| 1.0 / s) } else { 0.0 })
+        .map(|(d, &i)| {
+            if i {
+                d.sigma.map_or(1.0, |s| 1.0 / s)
+            } else {
+                0.0
+            }
+        })
         .collect();
     let mut row_scale = vec![1.0; m];
     let cfg = Configurations::of(data, nominal);

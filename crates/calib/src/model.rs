@@ -841,7 +841,11 @@ mod tests {
                     m.distance_and_row(&a, &b, &mut row);
                     let dot: f64 = row.iter().zip(dir.iter()).map(|(x, y)| x * y).sum();
                     let mag = row.iter().map(|x| x * x).sum::<f64>().sqrt() * dir.norm();
-                    assert!(dot.abs() < 1e-10 * mag.max(1.0), "{}: {dot} vs {mag}", r.name);
+                    assert!(
+                        dot.abs() < 1e-10 * mag.max(1.0),
+                        "{}: {dot} vs {mag}",
+                        r.name
+                    );
                 }
             }
         }

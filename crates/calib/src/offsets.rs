@@ -183,12 +183,8 @@ mod tests {
         let rep = cross_validated(&nominal, &scans, &cal);
         // joint 1's offset is a rotation of the whole arm, invisible to distances; the last
         // joint's turns the marker about its axis, the same as a marker shift
-        for k in 1..4 {
-            assert!(
-                (rep.offsets[k] - delta[k]).abs() < 1e-6,
-                "{k}: {:?}",
-                rep.offsets
-            );
+        for (k, (got, want)) in rep.offsets.iter().zip(&delta).enumerate().take(4).skip(1) {
+            assert!((got - want).abs() < 1e-6, "{k}: {:?}", rep.offsets);
         }
         assert!(rep.cv_rms < 1e-3 && rep.captured > 0.99, "{rep:?}");
     }

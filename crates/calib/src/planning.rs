@@ -232,7 +232,12 @@ impl Layout {
             let (s, e) = self.block(f);
             let e = e.min(n);
             if e > s {
-                out.extend(self.pairing.index_pairs(e - s).into_iter().map(|(i, j)| (i + s, j + s)));
+                out.extend(
+                    self.pairing
+                        .index_pairs(e - s)
+                        .into_iter()
+                        .map(|(i, j)| (i + s, j + s)),
+                );
             }
         }
         out
@@ -553,7 +558,11 @@ fn indices_from(sigma: &[f64], rank: usize, pairs: usize) -> Indices {
 /// from its `k` singular values above [`rank_threshold`] (the rank-deficient directions, e.g. the
 /// 6 rigid motions, are dropped). Pairs with zero nominal distance are skipped.
 pub fn indices(robot: &Robot, configurations: &[Vec<f64>], pairing: Pairing) -> Indices {
-    indices_in(robot, configurations, Layout::single(pairing, configurations.len()))
+    indices_in(
+        robot,
+        configurations,
+        Layout::single(pairing, configurations.len()),
+    )
 }
 
 /// [`indices`] with the pairs of `layout` (stations); every marker point of the robot is measured
@@ -574,7 +583,11 @@ pub fn indices_in(robot: &Robot, configurations: &[Vec<f64>], layout: Layout) ->
 // prediction
 
 /// Marker point and `∂p/∂θᵢ = wᵢ' × (p − qᵢ')` (axis i moved by the joints before it).
-fn point_and_joint_columns(robot: &Robot, theta: &[f64], marker: usize) -> (Vector3<f64>, Vec<Vector3<f64>>) {
+fn point_and_joint_columns(
+    robot: &Robot,
+    theta: &[f64],
+    marker: usize,
+) -> (Vector3<f64>, Vec<Vector3<f64>>) {
     let mut g = crate::se3::Rigid::identity();
     let mut axes = Vec::with_capacity(robot.dof());
     for (j, &t) in robot.joints.iter().zip(theta) {
@@ -587,7 +600,13 @@ fn point_and_joint_columns(robot: &Robot, theta: &[f64], marker: usize) -> (Vect
     let cols = axes
         .iter()
         .zip(&robot.joints)
-        .map(|((w, q), j)| if j.is_prismatic() { Vector3::zeros() } else { w.cross(&(p - q)) })
+        .map(|((w, q), j)| {
+            if j.is_prismatic() {
+                Vector3::zeros()
+            } else {
+                w.cross(&(p - q))
+            }
+        })
         .collect();
     (p, cols)
 }
@@ -598,7 +617,13 @@ fn scan_covariance(robot: &Robot, theta: &[f64], noise: f64, joint: f64) -> Matr
 }
 
 /// [`scan_covariance`] of marker point `marker`.
-fn marker_covariance(robot: &Robot, theta: &[f64], marker: usize, noise: f64, joint: f64) -> Matrix3<f64> {
+fn marker_covariance(
+    robot: &Robot,
+    theta: &[f64],
+    marker: usize,
+    noise: f64,
+    joint: f64,
+) -> Matrix3<f64> {
     let (_, cols) = point_and_joint_columns(robot, theta, marker);
     let mut c = Matrix3::identity() * (noise * noise);
     for col in cols {
@@ -694,7 +719,14 @@ pub fn predict(
     validation: &[Vec<f64>],
 ) -> Prediction {
     let layout = Layout::single(pairing, configurations.len());
-    predict_in(robot, configurations, layout, noise_sigma, joint_sigma, validation)
+    predict_in(
+        robot,
+        configurations,
+        layout,
+        noise_sigma,
+        joint_sigma,
+        validation,
+    )
 }
 
 /// [`predict`] with the training pairs of `layout` (stations) and every marker point of the robot
@@ -715,7 +747,9 @@ pub fn predict_in(
     let covs = |configs: &[Vec<f64>]| -> Vec<Matrix3<f64>> {
         configs
             .iter()
-            .flat_map(|t| (0..nm).map(move |mk| marker_covariance(robot, t, mk, noise_sigma, joint_sigma)))
+            .flat_map(|t| {
+                (0..nm).map(move |mk| marker_covariance(robot, t, mk, noise_sigma, joint_sigma))
+            })
             .collect()
     };
     let cov = covs(configurations);
@@ -758,8 +792,9 @@ pub fn predict_in(
         // instrument noise is independent
         let mut mid = DMatrix::<f64>::zeros(p, p);
         for (s, t) in configurations.iter().enumerate() {
-            let cols: Vec<Vec<Vector3<f64>>> =
-                (0..nm).map(|mk| point_and_joint_columns(robot, t, mk).1).collect();
+            let cols: Vec<Vec<Vector3<f64>>> = (0..nm)
+                .map(|mk| point_and_joint_columns(robot, t, mk).1)
+                .collect();
             let sc = DMatrix::from_fn(3 * nm, 3 * nm, |i, j| {
                 let (mi, mj) = (i / 3, j / 3);
                 let joint: f64 = cols[mi]
@@ -767,11 +802,15 @@ pub fn predict_in(
                     .zip(&cols[mj])
                     .map(|(a, b)| a[i % 3] * b[j % 3])
                     .sum();
-                let own = if i == j { noise_sigma * noise_sigma } else { 0.0 };
+                let own = if i == j {
+                    noise_sigma * noise_sigma
+                } else {
+                    0.0
+                };
                 own + joint_sigma * joint_sigma * joint
             });
             let bs = b.columns(3 * nm * s, 3 * nm);
-            mid += &bs * sc * bs.transpose();
+            mid += bs * sc * bs.transpose();
         }
         c_full = &pinv * mid * &pinv;
         c_ind = pinv;
@@ -948,7 +987,9 @@ struct Selector<'a> {
 impl<'a> Selector<'a> {
     /// The rows of pair `(a, b)`, one column per marker point.
     fn rows(&self, a: usize, b: usize) -> nalgebra::DMatrixView<'a, f64> {
-        self.pool.rows.columns(self.pool.index(a, b), self.pool.markers)
+        self.pool
+            .rows
+            .columns(self.pool.index(a, b), self.pool.markers)
     }
 
     /// Adds `sign × Σ r rᵀ` over the pair's rows to `info`.
@@ -1025,11 +1066,7 @@ impl<'a> Selector<'a> {
 
 /// Greedy D-optimal addition, then exchange passes maximizing `criterion`. Returns the selected
 /// candidate indices in scan order, the passes run and the swaps accepted.
-fn select(
-    pool: &Pool,
-    layout: Layout,
-    criterion: Criterion,
-) -> (Vec<usize>, usize, usize) {
+fn select(pool: &Pool, layout: Layout, criterion: Criterion) -> (Vec<usize>, usize, usize) {
     let m = pool.m;
     let scans = layout.scans;
     let mut s = Selector {

@@ -62,41 +62,6 @@ pub fn youbot() -> Robot {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn youbot_screws_reproduce_table_1() {
-        let r = youbot();
-        let v_printed = [
-            [0.0, 167.0, 0.0],
-            [-161.0, 0.0, 200.0],
-            [-316.0, 0.0, 200.0],
-            [-451.0, 0.0, 200.0],
-            [0.0, 198.0, 0.0],
-        ];
-        for (j, v) in r.joints.iter().zip(v_printed) {
-            let xi = j.screw();
-            assert!(
-                (xi.fixed_rows::<3>(0) - Vector3::from(v)).norm() < 1e-12,
-                "{}",
-                j.name
-            );
-            assert!((j.axis.norm() - 1.0).abs() < 1e-15);
-            assert!(j.axis.dot(&xi.fixed_rows::<3>(0)).abs() < 1e-12); // w·v = 0, eq. (2)
-        }
-        // marker off the last axis: joint 5 moves it
-        let mut t = [0.0; 5];
-        t[4] = 0.5;
-        assert!((r.tool_point(&t) - r.tool).norm() > 10.0);
-        // round trip through robot.toml
-        let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
-        assert_eq!(back.tool, r.tool);
-        assert_eq!(back.joints.len(), 5);
-    }
-}
-
 /// A UR10-like 6R arm in the product-of-exponentials form of Lynch & Park, *Modern Robotics*
 /// (example 4.5, with UR10 lengths): shoulder height H1 = 127.3, upper arm L1 = 612, forearm
 /// L2 = 572.3, wrist offsets W1 = 163.9, W2 = 92.2, H2 = 115.7 (mm). Axes 2, 3, 4 and 6 are
@@ -147,4 +112,39 @@ pub fn lift_ur() -> Robot {
         },
     );
     r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn youbot_screws_reproduce_table_1() {
+        let r = youbot();
+        let v_printed = [
+            [0.0, 167.0, 0.0],
+            [-161.0, 0.0, 200.0],
+            [-316.0, 0.0, 200.0],
+            [-451.0, 0.0, 200.0],
+            [0.0, 198.0, 0.0],
+        ];
+        for (j, v) in r.joints.iter().zip(v_printed) {
+            let xi = j.screw();
+            assert!(
+                (xi.fixed_rows::<3>(0) - Vector3::from(v)).norm() < 1e-12,
+                "{}",
+                j.name
+            );
+            assert!((j.axis.norm() - 1.0).abs() < 1e-15);
+            assert!(j.axis.dot(&xi.fixed_rows::<3>(0)).abs() < 1e-12); // w·v = 0, eq. (2)
+        }
+        // marker off the last axis: joint 5 moves it
+        let mut t = [0.0; 5];
+        t[4] = 0.5;
+        assert!((r.tool_point(&t) - r.tool).norm() > 10.0);
+        // round trip through robot.toml
+        let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
+        assert_eq!(back.tool, r.tool);
+        assert_eq!(back.joints.len(), 5);
+    }
 }

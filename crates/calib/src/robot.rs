@@ -185,20 +185,35 @@ fn angle_factor(unit: &str) -> Option<f64> {
 
 /// The keys robot.toml may have at the top, in a `[[joints]]` table and in `[tool]`.
 /// `markers` is the contract's optional array of further marker points.
-pub const TOP_KEYS: &[&str] = &["name", "length_unit", "angle_unit", "joints", "tool", "markers"];
+pub const TOP_KEYS: &[&str] = &[
+    "name",
+    "length_unit",
+    "angle_unit",
+    "joints",
+    "tool",
+    "markers",
+];
 pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
 pub const TOOL_KEYS: &[&str] = &["point"];
 pub const MARKER_KEYS: &[&str] = &["name", "point"];
 
 /// Unknown keys are an error naming the key (a typo such as `limit` for `limits` would otherwise
 /// drop the limits without a word), like session.toml's.
-fn reject_unknown(table: &toml::Table, known: &[&str], loc: &Location, what: &str) -> Result<(), RobotError> {
+fn reject_unknown(
+    table: &toml::Table,
+    known: &[&str],
+    loc: &Location,
+    what: &str,
+) -> Result<(), RobotError> {
     match table.keys().find(|k| !known.contains(&k.as_str())) {
         None => Ok(()),
         Some(key) => Err(ferr(
             loc,
             key,
-            format!("unknown key (a typo?); the keys of {what} are {}", known.join(", ")),
+            format!(
+                "unknown key (a typo?); the keys of {what} are {}",
+                known.join(", ")
+            ),
         )),
     }
 }
@@ -355,22 +370,27 @@ impl Robot {
             ferr(
                 &top,
                 "length_unit",
-                format!("unknown unit {lunit:?}; give {}", units::LengthUnit::expected()),
+                format!(
+                    "unknown unit {lunit:?}; give {}",
+                    units::LengthUnit::expected()
+                ),
             )
         })?;
-        let aunit = string(&table, "angle_unit", &top)?
-            .ok_or_else(|| {
-                ferr(
-                    &top,
-                    "angle_unit",
-                    format!("missing; give {}", units::AngleUnit::expected()),
-                )
-            })?;
+        let aunit = string(&table, "angle_unit", &top)?.ok_or_else(|| {
+            ferr(
+                &top,
+                "angle_unit",
+                format!("missing; give {}", units::AngleUnit::expected()),
+            )
+        })?;
         let af = angle_factor(aunit).ok_or_else(|| {
             ferr(
                 &top,
                 "angle_unit",
-                format!("unknown unit {aunit:?}; give {}", units::AngleUnit::expected()),
+                format!(
+                    "unknown unit {aunit:?}; give {}",
+                    units::AngleUnit::expected()
+                ),
             )
         })?;
 
@@ -432,9 +452,7 @@ impl Robot {
                     return Err(ferr(
                         &loc,
                         "type",
-                        format!(
-                            "unknown joint type {other:?}; give \"revolute\" or \"prismatic\""
-                        ),
+                        format!("unknown joint type {other:?}; give \"revolute\" or \"prismatic\""),
                     ))
                 }
             };
@@ -458,7 +476,11 @@ impl Robot {
                 Some(p) => p,
                 None if kind == JointKind::Prismatic => [0.0; 3],
                 None => {
-                    return Err(ferr(&loc, "point", "missing; give a point [x, y, z] on the axis"))
+                    return Err(ferr(
+                        &loc,
+                        "point",
+                        "missing; give a point [x, y, z] on the axis",
+                    ))
                 }
             };
             let point = Vector3::from(point) * lf;
@@ -482,7 +504,9 @@ impl Robot {
                 return Err(ferr(
                     &loc,
                     "limits",
-                    format!("missing; a prismatic joint needs its travel [lower, upper] in {lunit}"),
+                    format!(
+                        "missing; a prismatic joint needs its travel [lower, upper] in {lunit}"
+                    ),
                 ));
             }
             joints.push(Joint {
@@ -537,7 +561,13 @@ impl Robot {
                         ));
                     }
                     let point = numbers::<3>(mt, "point", &loc, "marker centre at home")?
-                        .ok_or_else(|| ferr(&loc, "point", "missing; give the marker centre [x, y, z] at home"))?;
+                        .ok_or_else(|| {
+                            ferr(
+                                &loc,
+                                "point",
+                                "missing; give the marker centre [x, y, z] at home",
+                            )
+                        })?;
                     let point = Vector3::from(point) * lf;
                     check_extent(&point, &loc, "point", lf, lunit)?;
                     markers.push(Marker { name: mname, point });
@@ -806,7 +836,10 @@ point = [238.0, 0.0, 640.0]
         assert!(e.starts_with("not valid TOML: line 1, column 9: "), "{e}");
         // one line, whatever the library's message looks like
         let e = err_of(&GOOD.replace("name = \"a2\"", "name = \"a2\"\nname = \"a3\""));
-        assert!(e.starts_with("not valid TOML: line ") && !e.contains('\n'), "{e}");
+        assert!(
+            e.starts_with("not valid TOML: line ") && !e.contains('\n'),
+            "{e}"
+        );
     }
 
     /// issue 12: `limit = [...]` for `limits` was accepted silently (no limits, planning at ±180°).
@@ -822,7 +855,8 @@ point = [238.0, 0.0, 640.0]
         let e = err_of(&GOOD.replace("[tool]\n", "[tool]\nponit = [1, 2, 3]\n"));
         assert!(e.starts_with("tool: ponit: unknown key"), "{e}");
         // the contract's optional [[markers]] tables are known
-        let with_markers = format!("{GOOD}\n[[markers]]\nname = \"smr2\"\npoint = [250.0, 30.0, 640.0]\n");
+        let with_markers =
+            format!("{GOOD}\n[[markers]]\nname = \"smr2\"\npoint = [250.0, 30.0, 640.0]\n");
         assert!(Robot::from_toml_str(&with_markers).is_ok());
     }
 
@@ -830,7 +864,10 @@ point = [238.0, 0.0, 640.0]
     /// move with the robot
     #[test]
     fn markers_round_trip_and_bad_ones_are_named() {
-        let text = format!("{}\n[[markers]]\nname = \"smr2\"\npoint = [0.25, 0.03, 0.64]\n", GOOD.replace("\"mm\"", "\"m\""));
+        let text = format!(
+            "{}\n[[markers]]\nname = \"smr2\"\npoint = [0.25, 0.03, 0.64]\n",
+            GOOD.replace("\"mm\"", "\"m\"")
+        );
         let r = Robot::from_toml_str(&text).unwrap();
         assert_eq!(r.marker_names(), ["tool", "smr2"]);
         assert!((r.marker_point(1) - Vector3::new(250.0, 30.0, 640.0)).norm() < 1e-9);
@@ -845,7 +882,10 @@ point = [238.0, 0.0, 640.0]
             "marker 1: name: \"tool\" is already a marker (`tool` is the [tool] point); marker names must be unique"
         );
         assert!(bad("[[markers]]\nname = \"a\"\n").starts_with("marker 1: point: missing"));
-        assert!(bad("[[markers]]\nname = \"a\"\npoint = [1, 2, 3]\npiont = 1\n").starts_with("marker 1: piont: unknown key"));
+        assert!(
+            bad("[[markers]]\nname = \"a\"\npoint = [1, 2, 3]\npiont = 1\n")
+                .starts_with("marker 1: piont: unknown key")
+        );
     }
 
     /// issue 12 (fuzz): a point of 1e200 mm made the identification diverge with an error that
@@ -853,11 +893,18 @@ point = [238.0, 0.0, 640.0]
     #[test]
     fn huge_coordinates_are_a_unit_mistake_named_by_field() {
         let e = err_of(&GOOD.replace("point = [238.0, 0.0, 640.0]", "point = [1e200, 0.0, 640.0]"));
-        assert!(e.starts_with("tool: point: [1e200, 0.0, 640.0] is farther than 1000000000 mm"), "{e}");
+        assert!(
+            e.starts_with("tool: point: [1e200, 0.0, 640.0] is farther than 1000000000 mm"),
+            "{e}"
+        );
         let e = err_of(&GOOD.replace("[167.0, 0.0, 0.0]", "[167.0, 0.0, 2e9]"));
         assert!(e.starts_with("joint 1 (\"a1\"): point: "), "{e}");
         // in metres the bound is 1e6 m
-        let e = err_of(&GOOD.replace("\"mm\"", "\"m\"").replace("[167.0, 0.0, 0.0]", "[1000001.0, 0.0, 0.0]"));
+        let e = err_of(
+            &GOOD
+                .replace("\"mm\"", "\"m\"")
+                .replace("[167.0, 0.0, 0.0]", "[1000001.0, 0.0, 0.0]"),
+        );
         assert!(e.contains("farther than 1000000 m "), "{e}");
     }
 
@@ -865,7 +912,8 @@ point = [238.0, 0.0, 640.0]
     #[test]
     fn robot_toml_length_units_are_the_shared_parser_s() {
         for u in units::LengthUnit::ALL {
-            let r = Robot::from_toml_str(&GOOD.replace("\"mm\"", &format!("\"{}\"", u.name()))).unwrap();
+            let r = Robot::from_toml_str(&GOOD.replace("\"mm\"", &format!("\"{}\"", u.name())))
+                .unwrap();
             assert_eq!(r.tool, Vector3::new(238.0, 0.0, 640.0) * u.to_mm());
         }
     }
@@ -873,12 +921,10 @@ point = [238.0, 0.0, 640.0]
     /// A prismatic joint: travel in `length_unit`, value in mm, point optional, screw `(w, 0)`.
     #[test]
     fn prismatic_joint_parses_moves_and_round_trips() {
-        let text = GOOD
-            .replace("\"mm\"", "\"m\"")
-            .replace(
-                "type = \"revolute\"\naxis = [0, 1, 0]\npoint = [200.0, 0.0, 161.0]",
-                "type = \"prismatic\"\naxis = [0, 1, 0]\nlimits = [-0.2, 0.3]",
-            );
+        let text = GOOD.replace("\"mm\"", "\"m\"").replace(
+            "type = \"revolute\"\naxis = [0, 1, 0]\npoint = [200.0, 0.0, 161.0]",
+            "type = \"prismatic\"\naxis = [0, 1, 0]\nlimits = [-0.2, 0.3]",
+        );
         let r = Robot::from_toml_str(&text).unwrap();
         let j = &r.joints[1];
         assert_eq!(j.kind, JointKind::Prismatic);
@@ -887,7 +933,9 @@ point = [238.0, 0.0, 640.0]
         // 25 mm of travel moves the marker 25 mm along y, whatever the first joint does after
         let p0 = r.tool_point(&[0.4, 0.0]);
         let p1 = r.tool_point(&[0.4, 25.0]);
-        let moved = r.joints[0].motion(0.4).transform_vector(&Vector3::new(0.0, 25.0, 0.0));
+        let moved = r.joints[0]
+            .motion(0.4)
+            .transform_vector(&Vector3::new(0.0, 25.0, 0.0));
         assert!((p1 - p0 - moved).norm() < 1e-9, "{}", p1 - p0);
         let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
         assert_eq!(back.joints[1].kind, JointKind::Prismatic);

@@ -54,7 +54,12 @@ pub struct UrdfChain {
     pub marker: Vector3<f64>,
 }
 
-fn triple(node: roxmltree::Node, attr: &str, default: [f64; 3], joint: &str) -> Result<Vector3<f64>, UrdfError> {
+fn triple(
+    node: roxmltree::Node,
+    attr: &str,
+    default: [f64; 3],
+    joint: &str,
+) -> Result<Vector3<f64>, UrdfError> {
     let Some(text) = node.attribute(attr) else {
         return Ok(Vector3::from(default));
     };
@@ -64,12 +69,18 @@ fn triple(node: roxmltree::Node, attr: &str, default: [f64; 3], joint: &str) -> 
         .collect::<Result<_, _>>()
         .map_err(|_| UrdfError::Joint {
             joint: joint.into(),
-            message: format!("<{} {attr}=\"{text}\">: not three numbers", node.tag_name().name()),
+            message: format!(
+                "<{} {attr}=\"{text}\">: not three numbers",
+                node.tag_name().name()
+            ),
         })?;
     if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
         return Err(UrdfError::Joint {
             joint: joint.into(),
-            message: format!("<{} {attr}=\"{text}\">: not three finite numbers", node.tag_name().name()),
+            message: format!(
+                "<{} {attr}=\"{text}\">: not three finite numbers",
+                node.tag_name().name()
+            ),
         });
     }
     Ok(Vector3::new(v[0], v[1], v[2]))
@@ -104,7 +115,10 @@ pub fn from_urdf_str(
             return Err(UrdfError::NoLink(l.into()));
         }
     }
-    let joints: Vec<roxmltree::Node> = root.children().filter(|n| n.has_tag_name("joint")).collect();
+    let joints: Vec<roxmltree::Node> = root
+        .children()
+        .filter(|n| n.has_tag_name("joint"))
+        .collect();
     let child_link = |j: &roxmltree::Node, tag: &str| {
         j.children()
             .find(|c| c.has_tag_name(tag))
@@ -154,7 +168,10 @@ pub fn from_urdf_str(
         }
         let origin = j.children().find(|c| c.has_tag_name("origin"));
         let (xyz, rpy) = match origin {
-            Some(o) => (triple(o, "xyz", [0.0; 3], &jname)? * 1000.0, triple(o, "rpy", [0.0; 3], &jname)?),
+            Some(o) => (
+                triple(o, "xyz", [0.0; 3], &jname)? * 1000.0,
+                triple(o, "rpy", [0.0; 3], &jname)?,
+            ),
             None => (Vector3::zeros(), Vector3::zeros()),
         };
         let axis = match j.children().find(|c| c.has_tag_name("axis")) {
@@ -356,7 +373,7 @@ pub fn calibrated_urdf(
             }
         }
     }
-    edits.sort_by(|a, b| b.0.start.cmp(&a.0.start));
+    edits.sort_by_key(|e| std::cmp::Reverse(e.0.start));
     let mut out = text.to_string();
     for (range, new) in edits {
         out.replace_range(range, &new);

@@ -48,7 +48,13 @@ fn session_of(
         let theta = random_config(rng, nominal);
         let reached: Vec<f64> = theta
             .iter()
-            .map(|t| t + if joint_sigma_deg > 0.0 { jn.sample(rng) } else { 0.0 })
+            .map(|t| {
+                t + if joint_sigma_deg > 0.0 {
+                    jn.sample(rng)
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let c = truth.tool_point(&reached);
         let noise = if centre_sigma > 0.0 {
@@ -124,7 +130,11 @@ fn parallel_axis_robots_reach_the_exact_centre_reference() {
         ("UR-like", presets::ur_like(), 101),
         ("UR-like", presets::ur_like(), 102),
         ("UR-like", presets::ur_like(), 103),
-        ("random 6R", random_robot(&mut ChaCha8Rng::seed_from_u64(5), 6), 104),
+        (
+            "random 6R",
+            random_robot(&mut ChaCha8Rng::seed_from_u64(5), 6),
+            104,
+        ),
         ("youBot", presets::youbot(), 105),
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -149,19 +159,37 @@ fn parallel_axis_robots_reach_the_exact_centre_reference() {
             cal.accuracy.predicted_rms,
             cal.noise.positioning_sigma
         );
-        eprintln!("  candidates {:?}", cal.candidates.iter().map(|c| (c.tau, (c.cv_rms * 1e4).round() / 1e4)).collect::<Vec<_>>());
-        assert!(cal.accuracy.improved, "{name}: a 1 mrad / 0.5 mm robot must be improved");
+        eprintln!(
+            "  candidates {:?}",
+            cal.candidates
+                .iter()
+                .map(|c| (c.tau, (c.cv_rms * 1e4).round() / 1e4))
+                .collect::<Vec<_>>()
+        );
+        assert!(
+            cal.accuracy.improved,
+            "{name}: a 1 mrad / 0.5 mm robot must be improved"
+        );
         assert!(ours < nom / 20.0, "{name}: {ours} vs nominal {nom}");
         let ratio = cal.accuracy.predicted_rms / cal.accuracy.calibrated_rms;
-        assert!((1.0 / 1.5..=1.5).contains(&ratio), "{name}: predicted/achieved {ratio:.2}");
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&ratio),
+            "{name}: predicted/achieved {ratio:.2}"
+        );
         if name == "UR-like" {
-            assert_eq!(cal.identification.rank, 21, "the rank at the estimate, not the nominal's 19");
+            assert_eq!(
+                cal.identification.rank, 21,
+                "the rank at the estimate, not the nominal's 19"
+            );
             worst_ur = worst_ur.max(ours / refr);
         } else {
             assert!(ours / refr <= 2.0, "{name}: {ours} vs reference {refr}");
         }
     }
-    assert!(worst_ur <= 1.2, "worst UR-like ratio to the reference {worst_ur:.2}");
+    assert!(
+        worst_ur <= 1.2,
+        "worst UR-like ratio to the reference {worst_ur:.2}"
+    );
 }
 
 /// Issue 11: a lift (prismatic, 0…600 mm) under the UR-like arm and a random arm with a
@@ -182,8 +210,13 @@ fn prismatic_robots_reach_the_exact_centre_reference() {
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let s = session(&nominal, 40, 0.0015, 0.003, &mut rng);
-        let cal = calibrate(&nominal, &s.scans, &all_pairs(s.scans.len()), &CalibrateOptions::default())
-            .unwrap();
+        let cal = calibrate(
+            &nominal,
+            &s.scans,
+            &all_pairs(s.scans.len()),
+            &CalibrateOptions::default(),
+        )
+        .unwrap();
         let ours = held_out_rms(&cal.robot, &s);
         let refr = held_out_rms(&reference(&nominal, &s), &s);
         let nom = held_out_rms(&nominal, &s);
@@ -198,8 +231,15 @@ fn prismatic_robots_reach_the_exact_centre_reference() {
         );
         assert!(cal.accuracy.improved, "{}", nominal.name);
         assert_eq!(cal.identification.rank, rank, "{}", nominal.name);
-        assert!(ours < nom / 20.0, "{}: {ours} vs nominal {nom}", nominal.name);
-        assert_eq!(cal.robot.joints.iter().filter(|j| j.is_prismatic()).count(), 1);
+        assert!(
+            ours < nom / 20.0,
+            "{}: {ours} vs nominal {nom}",
+            nominal.name
+        );
+        assert_eq!(
+            cal.robot.joints.iter().filter(|j| j.is_prismatic()).count(),
+            1
+        );
         worst = worst.max(ours / refr);
     }
     assert!(worst <= 1.2, "worst ratio to the reference {worst:.2}");
@@ -233,7 +273,10 @@ fn predicted_accuracy_follows_the_residuals_not_the_prior() {
             cal.noise.source,
             cal.noise.dof
         );
-        assert!((1.0 / 1.5..=1.5).contains(&ratio), "seed {seed}: ×{ratio:.2}");
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&ratio),
+            "seed {seed}: ×{ratio:.2}"
+        );
         assert_eq!(cal.noise.source, "residuals");
     }
 }
@@ -264,7 +307,11 @@ fn combination_sigma_matches_monte_carlo_scatter() {
             .iter()
             .map(|sc| {
                 let reached: Vec<f64> = sc.theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
-                let noise = Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+                let noise = Vector3::new(
+                    cn.sample(&mut rng),
+                    cn.sample(&mut rng),
+                    cn.sample(&mut rng),
+                );
                 ScanCentre {
                     centre: base.truth.tool_point(&reached) + noise,
                     ..sc.clone()
@@ -272,9 +319,8 @@ fn combination_sigma_matches_monte_carlo_scatter() {
             })
             .collect();
         let cal = calibrate(&nominal, &scans, &pairs, &opts).unwrap();
-        let vs = fixed.get_or_insert_with(|| {
-            cal.combinations.iter().map(|c| c.vector.clone()).collect()
-        });
+        let vs = fixed
+            .get_or_insert_with(|| cal.combinations.iter().map(|c| c.vector.clone()).collect());
         let x = calib::identify::deviation(&nominal, &cal.identification.robot);
         let scales = calib::model::column_scales(&nominal);
         let xs: Vec<f64> = x.iter().zip(&scales).map(|(d, s)| d / s).collect();
@@ -284,7 +330,11 @@ fn combination_sigma_matches_monte_carlo_scatter() {
                 cs[(a, b)] /= scales[a] * scales[b];
             }
         }
-        values.push(vs.iter().map(|v| v.iter().zip(&xs).map(|(a, b)| a * b).sum()).collect());
+        values.push(
+            vs.iter()
+                .map(|v| v.iter().zip(&xs).map(|(a, b)| a * b).sum())
+                .collect(),
+        );
         stds.push(
             vs.iter()
                 .map(|v| {
@@ -297,10 +347,13 @@ fn combination_sigma_matches_monte_carlo_scatter() {
     for j in 0..values[0].len() {
         let col: Vec<f64> = values.iter().map(|v| v[j]).collect();
         let mean = col.iter().sum::<f64>() / runs as f64;
-        let scatter = (col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (runs - 1) as f64).sqrt();
+        let scatter =
+            (col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (runs - 1) as f64).sqrt();
         let reported = stds.iter().map(|s| s[j]).sum::<f64>() / runs as f64;
         let ratio = reported / scatter;
-        eprintln!("combination {j}: reported σ {reported:.5} mm, scatter {scatter:.5} mm (×{ratio:.2})");
+        eprintln!(
+            "combination {j}: reported σ {reported:.5} mm, scatter {scatter:.5} mm (×{ratio:.2})"
+        );
         // 60 runs: the scatter itself is known to ±9% (1σ)
         assert!((0.7..=1.4).contains(&ratio), "combination {j}: ×{ratio:.2}");
     }
@@ -313,7 +366,13 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
     let nominal = presets::ur_like();
     let mut rng = ChaCha8Rng::seed_from_u64(401);
     let s = session(&nominal, 30, 0.002, 0.002, &mut rng);
-    let without = calibrate(&nominal, &s.scans, &all_pairs(30), &CalibrateOptions::default()).unwrap();
+    let without = calibrate(
+        &nominal,
+        &s.scans,
+        &all_pairs(30),
+        &CalibrateOptions::default(),
+    )
+    .unwrap();
     // five rescans of scan 0's pose (one with joint 1 wrapped by +360°), two of scan 1's
     let jn = Normal::new(0.0, 0.002f64.to_radians()).unwrap();
     let cn = Normal::new(0.0, 0.002).unwrap();
@@ -325,7 +384,11 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
             if c == 0 {
                 theta[0] += std::f64::consts::TAU;
             }
-            let noise = Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+            let noise = Vector3::new(
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+            );
             scans.push(ScanCentre {
                 theta,
                 centre: s.truth.tool_point(&reached) + noise,
@@ -338,17 +401,36 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
     let groups = repeat_groups(&scans);
     assert_eq!(groups.len(), 2, "{groups:?}");
     let n = scans.len();
-    let with = calibrate(&nominal, &scans, &all_pairs(n), &CalibrateOptions::default()).unwrap();
+    let with = calibrate(
+        &nominal,
+        &scans,
+        &all_pairs(n),
+        &CalibrateOptions::default(),
+    )
+    .unwrap();
     assert_eq!(with.repeats.len(), 2);
     // RP by hand for the first group
     let g = &with.repeats[0];
     assert_eq!(g.scans.len(), 6);
-    let bary = g.scans.iter().map(|&i| scans[i].centre).sum::<Vector3<f64>>() / 6.0;
-    let l: Vec<f64> = g.scans.iter().map(|&i| (scans[i].centre - bary).norm()).collect();
+    let bary = g
+        .scans
+        .iter()
+        .map(|&i| scans[i].centre)
+        .sum::<Vector3<f64>>()
+        / 6.0;
+    let l: Vec<f64> = g
+        .scans
+        .iter()
+        .map(|&i| (scans[i].centre - bary).norm())
+        .collect();
     let lm = l.iter().sum::<f64>() / 6.0;
     let sl = (l.iter().map(|x| (x - lm).powi(2)).sum::<f64>() / 5.0).sqrt();
     assert!((g.rp - (lm + 3.0 * sl)).abs() < 1e-12);
-    assert!(g.rp > 0.0 && g.rp < 0.2, "RP {} mm for ~0.04 mm of positioning noise", g.rp);
+    assert!(
+        g.rp > 0.0 && g.rp < 0.2,
+        "RP {} mm for ~0.04 mm of positioning noise",
+        g.rp
+    );
     // same model within noise: the two differ on held-out pairs by less than either's error
     let a = held_out_rms(&without.robot, &s);
     let b = held_out_rms(&with.robot, &s);
@@ -367,12 +449,21 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
     };
     eprintln!("held-out RMS without repeats {a:.4}, with {b:.4}, between the two {diff:.4} mm; RP {:.4} mm", g.rp);
     assert!(diff < a.max(b), "{diff} vs {a}, {b}");
-    assert!(with.pairs.len() < n * (n - 1) / 2, "repeat pairs are not fitted");
+    assert!(
+        with.pairs.len() < n * (n - 1) / 2,
+        "repeat pairs are not fitted"
+    );
     // the repeats' own repeatability: joint noise only (the simulated robot has no unmodelled
     // error), so close to the residuals' positioning noise, from 3·(5 + 2) degrees of freedom
-    let r = with.noise.repeat_sigma.expect("repeats give a repeatability");
+    let r = with
+        .noise
+        .repeat_sigma
+        .expect("repeats give a repeatability");
     assert_eq!(with.noise.repeat_dof, 21.0);
-    eprintln!("repeatability from the repeats {r:.4} mm, positioning noise from the residuals {:.4} mm", with.noise.positioning_sigma);
+    eprintln!(
+        "repeatability from the repeats {r:.4} mm, positioning noise from the residuals {:.4} mm",
+        with.noise.positioning_sigma
+    );
     assert!(r > 0.3 * with.noise.positioning_sigma && r < 3.0 * with.noise.positioning_sigma);
     assert!(without.noise.repeat_sigma.is_none());
 }
@@ -388,7 +479,13 @@ fn never_worse_than_the_nominal() {
         // the true robot is the nominal (to 1 µm, 1 µrad), 12 scans with 0.5 mm of noise
         let truth = perturbed(&mut rng, &nominal, 1e-6, 1e-3);
         let s = session_of(truth, &nominal, 12, 0.0, 0.5, &mut rng);
-        let cal = calibrate(&nominal, &s.scans, &all_pairs(12), &CalibrateOptions::default()).unwrap();
+        let cal = calibrate(
+            &nominal,
+            &s.scans,
+            &all_pairs(12),
+            &CalibrateOptions::default(),
+        )
+        .unwrap();
         let a = &cal.accuracy;
         eprintln!(
             "seed {seed}: cv nominal {:.4} calibrated {:.4} improved {} τ {:?}",
@@ -397,14 +494,22 @@ fn never_worse_than_the_nominal() {
         // the true robot is the nominal: any change is for the worse on fresh configurations
         let result = held_out_rms(&cal.robot, &s);
         let truth = held_out_rms(&nominal, &s);
-        eprintln!("  held-out against the true robot: result {result:.4} mm, nominal {truth:.4} mm");
+        eprintln!(
+            "  held-out against the true robot: result {result:.4} mm, nominal {truth:.4} mm"
+        );
         if !a.improved {
             not_improved += 1;
             assert_eq!(cal.robot.to_toml_string(), nominal.to_toml_string());
         }
-        assert!(result <= truth * 1.1 + 1e-3, "seed {seed}: made the robot worse: {result} mm against {truth} mm");
+        assert!(
+            result <= truth * 1.1 + 1e-3,
+            "seed {seed}: made the robot worse: {result} mm against {truth} mm"
+        );
     }
-    assert_eq!(not_improved, 6, "noise alone must not look like a calibration");
+    assert_eq!(
+        not_improved, 6,
+        "noise alone must not look like a calibration"
+    );
 }
 
 /// Issue 10, frames: scans in two instrument frames (a rigid motion apart) calibrate as the same
@@ -422,28 +527,63 @@ fn frames_keep_distances_and_folds_within_each_instrument_station() {
         .scans
         .iter()
         .enumerate()
-        .map(|(i, sc)| if i < 20 { sc.clone() } else { ScanCentre { centre: r * sc.centre + t, frame: 1, ..sc.clone() } })
+        .map(|(i, sc)| {
+            if i < 20 {
+                sc.clone()
+            } else {
+                ScanCentre {
+                    centre: r * sc.centre + t,
+                    frame: 1,
+                    ..sc.clone()
+                }
+            }
+        })
         .collect();
-    let within: Vec<(usize, usize)> = all_pairs(40).into_iter().filter(|&(a, b)| (a < 20) == (b < 20)).collect();
+    let within: Vec<(usize, usize)> = all_pairs(40)
+        .into_iter()
+        .filter(|&(a, b)| (a < 20) == (b < 20))
+        .collect();
     let opts = CalibrateOptions::default();
     let one_cal = calibrate(&nominal, &s.scans, &within, &opts).unwrap();
     let two_cal = calibrate(&nominal, &two, &within, &opts).unwrap();
     // the same fitted distances: the same model
-    let (e1, e2) = (held_out_rms(&one_cal.robot, &s), held_out_rms(&two_cal.robot, &s));
-    assert!((e1 - e2).abs() <= 1e-6 * e1.max(1e-9) + 1e-9, "{e1} vs {e2}");
+    let (e1, e2) = (
+        held_out_rms(&one_cal.robot, &s),
+        held_out_rms(&two_cal.robot, &s),
+    );
+    assert!(
+        (e1 - e2).abs() <= 1e-6 * e1.max(1e-9) + 1e-9,
+        "{e1} vs {e2}"
+    );
     // left-out pairs are scored within a frame only; in one frame the pairs across the halves
     // are real distances and are scored too
-    assert!(two_cal.held_out.iter().all(|p| two[p.a].frame == two[p.b].frame));
+    assert!(two_cal
+        .held_out
+        .iter()
+        .all(|p| two[p.a].frame == two[p.b].frame));
     assert!(one_cal.held_out.iter().any(|p| (p.a < 20) != (p.b < 20)));
     assert!(two_cal.accuracy.pairs < one_cal.accuracy.pairs);
-    assert!(two_cal.accuracy.improved && two_cal.accuracy.calibrated_rms < two_cal.accuracy.nominal_rms / 10.0);
+    assert!(
+        two_cal.accuracy.improved
+            && two_cal.accuracy.calibrated_rms < two_cal.accuracy.nominal_rms / 10.0
+    );
     // from-first in each frame: both anchors (0 and 20) are never left out
-    let ff: Vec<(usize, usize)> = (1..20).map(|j| (0, j)).chain((21..40).map(|j| (20, j))).collect();
+    let ff: Vec<(usize, usize)> = (1..20)
+        .map(|j| (0, j))
+        .chain((21..40).map(|j| (20, j)))
+        .collect();
     let thetas: Vec<Vec<f64>> = two.iter().map(|sc| sc.theta.clone()).collect();
     let folds = calib::calibrate::fold_assignment(&thetas, 5, &ff);
     assert_eq!((folds[0], folds[20]), (None, None));
-    assert!(folds.iter().enumerate().all(|(i, f)| f.is_some() == (i != 0 && i != 20)));
+    assert!(folds
+        .iter()
+        .enumerate()
+        .all(|(i, f)| f.is_some() == (i != 0 && i != 20)));
     // a pair across frames means nothing and is refused
     let e = calibrate(&nominal, &two, &[(0, 1), (3, 25)], &opts).unwrap_err();
-    assert!(e.to_string().contains("pair 1 joins scans 3 and 25 of different frames"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("pair 1 joins scans 3 and 25 of different frames"),
+        "{e}"
+    );
 }

@@ -123,23 +123,42 @@ fn prismatic_robots_match_finite_differences() {
             "{} ({} params): {}",
             r.name,
             n_params(&r),
-            ranks.iter().map(|(m, k)| format!("{} {k}", m.name())).collect::<Vec<_>>().join(", ")
+            ranks
+                .iter()
+                .map(|(m, k)| format!("{} {k}", m.name()))
+                .collect::<Vec<_>>()
+                .join(", ")
         ));
         // the two translations of each prismatic axis are named as unidentifiable
         let a = analyze(&r, &pairs::generate(&r, Method::Random, np, &mut rng));
-        let named = a.null_directions.iter().filter(|d| d.contains("a prismatic axis is a direction")).count();
-        assert_eq!(named, 2 * kinds.iter().filter(|k| **k == P).count(), "{:?}", a.null_directions);
+        let named = a
+            .null_directions
+            .iter()
+            .filter(|d| d.contains("a prismatic axis is a direction"))
+            .count();
+        assert_eq!(
+            named,
+            2 * kinds.iter().filter(|k| **k == P).count(),
+            "{:?}",
+            a.null_directions
+        );
     }
     // the lift under a UR-like arm: the arm's parallel axes cost what they cost without the lift
     let lift = presets::lift_ur();
     let arm = presets::ur_like();
     let with = checked_rank(&lift, Method::Random, 8 * n_params(&lift), 5);
     let without = checked_rank(&arm, Method::Random, 8 * n_params(&arm), 5);
-    lines.push(format!("{}: random {with}; the arm alone {without}", lift.name));
+    lines.push(format!(
+        "{}: random {with}; the arm alone {without}",
+        lift.name
+    ));
     for l in &lines {
         eprintln!("{l}");
     }
-    assert!(with <= without + 2, "a lift adds at most its direction: {with} vs {without}");
+    assert!(
+        with <= without + 2,
+        "a lift adds at most its direction: {with} vs {without}"
+    );
 }
 
 #[test]

@@ -72,7 +72,8 @@ fn analytic_rank(robot: &Robot, ps: &[(Vec<f64>, Vec<f64>, usize)]) -> usize {
 fn fd_rank(robot: &Robot, ps: &[(Vec<f64>, Vec<f64>, usize)]) -> usize {
     let h = 1e-4;
     let l = model::characteristic_length(robot);
-    let mut variants: Vec<Box<dyn Fn(&Robot, f64) -> Robot>> = Vec::new();
+    type Variant = Box<dyn Fn(&Robot, f64) -> Robot>;
+    let mut variants: Vec<Variant> = Vec::new();
     for i in 0..robot.dof() {
         for k in 0..4 {
             variants.push(Box::new(move |r: &Robot, t: f64| {
@@ -237,7 +238,10 @@ fn three_markers_calibrate_at_least_as_well_as_the_tool_alone() {
     );
     assert!(all.accuracy.improved);
     // the markers of a pose share its positioning error: the prediction counts it once
-    assert!((1.0 / 1.5..=1.5).contains(&ratio), "predicted / cross-validated {ratio:.2}");
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&ratio),
+        "predicted / cross-validated {ratio:.2}"
+    );
     assert!(e_all <= 1.2 * e_alone, "{e_all} vs {e_alone}");
     assert!(err(&all.robot, 1) < e_nom / 5.0 && err(&all.robot, 2) < e_nom / 5.0);
     // the calibrated robot keeps its markers through robot.toml
@@ -265,7 +269,10 @@ fn analysis_and_planning_measure_every_marker_within_each_station() {
     let a1 = calib::analyze(&tool, &generated);
     assert_eq!(a3.pairs, 360, "one row per pair and marker");
     assert_eq!(a3.rank, fd_rank(&robot, &rows));
-    eprintln!("UR-like, random pairs: tool alone rank {}, three markers {}", a1.rank, a3.rank);
+    eprintln!(
+        "UR-like, random pairs: tool alone rank {}, three markers {}",
+        a1.rank, a3.rank
+    );
     assert_eq!((a1.rank, a3.rank), (19, 27));
 
     for frames in [1, 2, 3] {
@@ -284,7 +291,9 @@ fn analysis_and_planning_measure_every_marker_within_each_station() {
         };
         let pairs = layout.index_pairs(12);
         // consecutive blocks, pairs never across stations
-        assert!(pairs.iter().all(|&(i, j)| layout.frame_of(i) == layout.frame_of(j)));
+        assert!(pairs
+            .iter()
+            .all(|&(i, j)| layout.frame_of(i) == layout.frame_of(j)));
         let per_station = 12 / frames;
         assert_eq!(pairs.len(), frames * per_station * (per_station - 1) / 2);
         let c = &plan.configurations;

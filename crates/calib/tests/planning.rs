@@ -601,7 +601,9 @@ fn following_the_suggested_configurations_needs_fewer_scans_than_random_ones() {
                 .iter()
                 .map(|&(a, b)| {
                     let (ta, tb) = (&validation[a], &validation[b]);
-                    (calib::predicted_distance(&id.robot, ta, tb) - calib::predicted_distance(&truth, ta, tb)).powi(2)
+                    (calib::predicted_distance(&id.robot, ta, tb)
+                        - calib::predicted_distance(&truth, ta, tb))
+                    .powi(2)
                 })
                 .sum();
             (ss / vp.len() as f64).sqrt()
@@ -633,7 +635,14 @@ fn following_the_suggested_configurations_needs_fewer_scans_than_random_ones() {
         }
         counts.push((needed[0], needed[1]));
     }
-    let med = |k: usize| median(counts.iter().map(|c| if k == 0 { c.0 } else { c.1 } as f64).collect());
+    let med = |k: usize| {
+        median(
+            counts
+                .iter()
+                .map(|c| if k == 0 { c.0 } else { c.1 } as f64)
+                .collect(),
+        )
+    };
     let (ms, mr) = (med(0), med(1));
     let fewer = counts.iter().filter(|(a, b)| a < b).count();
     eprintln!("scans to a held-out error ≤ {target} mm over 20 sessions: suggested median {ms}, random median {mr}; suggested fewer in {fewer}, counts {counts:?}");

@@ -13,11 +13,16 @@ use calib::Robot;
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 fn data_dir(name: &str) -> Option<PathBuf> {
-    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/real").join(name);
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/real")
+        .join(name);
     if d.is_dir() {
         Some(d)
     } else {
-        eprintln!("skipped: {} absent (a clone of the project alone; CI has it)", d.display());
+        eprintln!(
+            "skipped: {} absent (a clone of the project alone; CI has it)",
+            d.display()
+        );
         None
     }
 }
@@ -25,7 +30,12 @@ fn data_dir(name: &str) -> Option<PathBuf> {
 fn csv(path: &std::path::Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header = lines.next().unwrap().split(',').map(|s| s.trim().to_string()).collect();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .collect();
     let rows = lines
         .map(|l| l.split(',').map(|x| x.trim().parse().unwrap()).collect())
         .collect();
@@ -33,7 +43,9 @@ fn csv(path: &std::path::Path) -> (Vec<String>, Vec<Vec<f64>>) {
 }
 
 fn all_pairs(n: usize) -> Vec<(usize, usize)> {
-    (0..n).flat_map(|a| (a + 1..n).map(move |b| (a, b))).collect()
+    (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .collect()
 }
 
 fn rms_on(robot: &Robot, scans: &[ScanCentre]) -> f64 {
@@ -60,7 +72,13 @@ fn hidden_scan_check(name: &str, nominal: &Robot, scans: &[ScanCentre]) {
             .filter(|(i, _)| i % 4 != offset)
             .map(|(_, s)| s.clone())
             .collect();
-        let cal = calibrate(nominal, &seen, &all_pairs(seen.len()), &CalibrateOptions::default()).unwrap();
+        let cal = calibrate(
+            nominal,
+            &seen,
+            &all_pairs(seen.len()),
+            &CalibrateOptions::default(),
+        )
+        .unwrap();
         let before = rms_on(nominal, &hidden);
         let after = rms_on(&cal.robot, &hidden);
         let a = &cal.accuracy;
@@ -70,9 +88,15 @@ fn hidden_scan_check(name: &str, nominal: &Robot, scans: &[ScanCentre]) {
             cal.identification.rank, cal.noise.positioning_sigma, cal.noise.dof
         );
         // never worse than the nominal on scans it did not see (5% for the few hidden pairs)
-        assert!(after <= before * 1.05, "{name} split {offset}: {after} vs nominal {before}");
+        assert!(
+            after <= before * 1.05,
+            "{name} split {offset}: {after} vs nominal {before}"
+        );
         let ratio = a.predicted_rms / a.calibrated_rms;
-        assert!((1.0 / 1.5..=1.5).contains(&ratio), "{name} split {offset}: predicted ×{ratio:.2}");
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&ratio),
+            "{name} split {offset}: predicted ×{ratio:.2}"
+        );
         if !a.improved {
             assert_eq!(cal.robot.to_toml_string(), nominal.to_toml_string());
         }
@@ -81,12 +105,19 @@ fn hidden_scan_check(name: &str, nominal: &Robot, scans: &[ScanCentre]) {
 
 #[test]
 fn ur10_calibration_is_never_worse_than_nominal_on_hidden_scans() {
-    let Some(dir) = data_dir("figaroh-ur10-camera") else { return };
+    let Some(dir) = data_dir("figaroh-ur10-camera") else {
+        return;
+    };
     let urdf = std::fs::read_to_string(dir.join("ur10_robot.urdf")).unwrap();
     // the camera origin in tool0 as SOURCE.md fitted it (the mount is not recorded)
-    let nominal = from_urdf_str(&urdf, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1))
-        .unwrap()
-        .robot;
+    let nominal = from_urdf_str(
+        &urdf,
+        "base_link",
+        "tool0",
+        Vector3::new(-32.5, -123.4, 6.1),
+    )
+    .unwrap()
+    .robot;
     let (header, rows) = csv(&dir.join("calibration.csv"));
     let col = |n: &str| header.iter().position(|h| h == n).unwrap();
     let joints: Vec<usize> = nominal.joint_names().iter().map(|n| col(n)).collect();
@@ -109,19 +140,37 @@ fn ur10_calibration_is_never_worse_than_nominal_on_hidden_scans() {
 
 #[test]
 fn talos_calibration_is_never_worse_than_nominal_on_hidden_scans() {
-    let Some(dir) = data_dir("figaroh-talos-mocap") else { return };
+    let Some(dir) = data_dir("figaroh-talos-mocap") else {
+        return;
+    };
     let urdf = std::fs::read_to_string(dir.join("talos_full_v2.urdf")).unwrap();
-    let nominal = from_urdf_str(&urdf, "base_link", "arm_left_7_link", Vector3::new(-60.0, 2.0, -71.6))
-        .unwrap()
-        .robot;
+    let nominal = from_urdf_str(
+        &urdf,
+        "base_link",
+        "arm_left_7_link",
+        Vector3::new(-60.0, 2.0, -71.6),
+    )
+    .unwrap()
+    .robot;
     let (header, rows) = csv(&dir.join("qualisys_2022-03-15-1354_left_static_postures.csv"));
-    let col = |n: &str| header.iter().position(|h| h == n).unwrap_or_else(|| panic!("{n}"));
+    let col = |n: &str| {
+        header
+            .iter()
+            .position(|h| h == n)
+            .unwrap_or_else(|| panic!("{n}"))
+    };
     let joints: Vec<usize> = nominal.joint_names().iter().map(|n| col(n)).collect();
     // the end effector in the waist body (fixed to base_link): R_waistᵀ (p_ee − p_waist)
     let scans: Vec<ScanCentre> = rows
         .iter()
         .map(|v| {
-            let p = |b: &str| Vector3::new(v[col(&format!("{b}_x"))], v[col(&format!("{b}_y"))], v[col(&format!("{b}_z"))]);
+            let p = |b: &str| {
+                Vector3::new(
+                    v[col(&format!("{b}_x"))],
+                    v[col(&format!("{b}_y"))],
+                    v[col(&format!("{b}_z"))],
+                )
+            };
             let q = UnitQuaternion::from_quaternion(Quaternion::new(
                 v[col("waist_qw")],
                 v[col("waist_qx")],

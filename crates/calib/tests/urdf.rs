@@ -11,11 +11,16 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn real(path: &str) -> Option<String> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/real").join(path);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/real")
+        .join(path);
     match std::fs::read_to_string(&p) {
         Ok(t) => Some(t),
         Err(_) => {
-            eprintln!("skipped: {} absent (a clone of the project alone; CI has it)", p.display());
+            eprintln!(
+                "skipped: {} absent (a clone of the project alone; CI has it)",
+                p.display()
+            );
             None
         }
     }
@@ -52,8 +57,12 @@ fn scan_joints(text: &str) -> Vec<J> {
         };
         let body = &block[..block.find("</joint>").unwrap_or(block.len())];
         let tag = |t: &str| {
-            body.find(&format!("<{t} "))
-                .map(|i| format!(" {}", &body[i + t.len() + 1..i + body[i..].find('>').unwrap()]))
+            body.find(&format!("<{t} ")).map(|i| {
+                format!(
+                    " {}",
+                    &body[i + t.len() + 1..i + body[i..].find('>').unwrap()]
+                )
+            })
         };
         let origin = tag("origin");
         joints.push(J {
@@ -61,9 +70,17 @@ fn scan_joints(text: &str) -> Vec<J> {
             name: attr(&head, "name").unwrap(),
             parent: attr(&tag("parent").unwrap(), "link").unwrap(),
             child: attr(&tag("child").unwrap(), "link").unwrap(),
-            xyz: origin.as_ref().and_then(|o| attr(o, "xyz")).map_or(Vector3::zeros(), |s| triple(&s)),
-            rpy: origin.as_ref().and_then(|o| attr(o, "rpy")).map_or(Vector3::zeros(), |s| triple(&s)),
-            axis: tag("axis").and_then(|a| attr(&a, "xyz")).map_or(Vector3::x(), |s| triple(&s)),
+            xyz: origin
+                .as_ref()
+                .and_then(|o| attr(o, "xyz"))
+                .map_or(Vector3::zeros(), |s| triple(&s)),
+            rpy: origin
+                .as_ref()
+                .and_then(|o| attr(o, "rpy"))
+                .map_or(Vector3::zeros(), |s| triple(&s)),
+            axis: tag("axis")
+                .and_then(|a| attr(&a, "xyz"))
+                .map_or(Vector3::x(), |s| triple(&s)),
         });
     }
     joints
@@ -77,7 +94,13 @@ fn homogeneous(rot: Rotation3<f64>, t: Vector3<f64>) -> Matrix4<f64> {
 }
 
 /// Marker position (mm) at joint values `q` (movable joints in chain order) by homogeneous FK.
-fn chain_fk(joints: &[J], base: &str, tip: &str, q: &[f64], marker: Vector3<f64>) -> (Vector3<f64>, Vec<String>) {
+fn chain_fk(
+    joints: &[J],
+    base: &str,
+    tip: &str,
+    q: &[f64],
+    marker: Vector3<f64>,
+) -> (Vector3<f64>, Vec<String>) {
     let mut path = Vec::new();
     let mut link = tip.to_string();
     while link != base {
@@ -126,24 +149,60 @@ fn check(text: &str, base: &str, tip: &str, marker: Vector3<f64>, dof: usize) {
 
 #[test]
 fn ur10_urdf_matches_an_independent_chain() {
-    let Some(text) = real("figaroh-ur10-camera/ur10_robot.urdf") else { return };
-    check(&text, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1), 6);
+    let Some(text) = real("figaroh-ur10-camera/ur10_robot.urdf") else {
+        return;
+    };
+    check(
+        &text,
+        "base_link",
+        "tool0",
+        Vector3::new(-32.5, -123.4, 6.1),
+        6,
+    );
     // SOURCE.md: the camera at (−32.5, −123.4, 6.1) mm in tool0 is at (1216.8, 296.8, −62.5) at home
-    let c = from_urdf_str(&text, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1)).unwrap();
-    assert!((c.robot.tool - Vector3::new(1216.8, 296.8, -62.5)).norm() < 0.2, "{}", c.robot.tool);
+    let c = from_urdf_str(
+        &text,
+        "base_link",
+        "tool0",
+        Vector3::new(-32.5, -123.4, 6.1),
+    )
+    .unwrap();
+    assert!(
+        (c.robot.tool - Vector3::new(1216.8, 296.8, -62.5)).norm() < 0.2,
+        "{}",
+        c.robot.tool
+    );
     let lim = c.robot.joints[0].limits.unwrap();
     assert!(lim.0 < -6.0 && lim.1 > 6.0, "±2π from the URDF: {lim:?}");
 }
 
 #[test]
 fn talos_urdf_matches_an_independent_chain() {
-    let Some(text) = real("figaroh-talos-mocap/talos_full_v2.urdf") else { return };
-    check(&text, "base_link", "arm_left_7_link", Vector3::new(-60.0, 2.0, -71.6), 9);
-    let c = from_urdf_str(&text, "base_link", "arm_left_7_link", Vector3::new(-60.0, 2.0, -71.6)).unwrap();
+    let Some(text) = real("figaroh-talos-mocap/talos_full_v2.urdf") else {
+        return;
+    };
+    check(
+        &text,
+        "base_link",
+        "arm_left_7_link",
+        Vector3::new(-60.0, 2.0, -71.6),
+        9,
+    );
+    let c = from_urdf_str(
+        &text,
+        "base_link",
+        "arm_left_7_link",
+        Vector3::new(-60.0, 2.0, -71.6),
+    )
+    .unwrap();
     assert_eq!(c.robot.joints[0].name, "torso_1_joint");
     assert_eq!(c.robot.joints[8].name, "arm_left_7_joint");
     // SOURCE.md: that marker is at (−55.1, 296.0, −258.0) mm at home
-    assert!((c.robot.tool - Vector3::new(-55.1, 296.0, -258.0)).norm() < 0.2, "{}", c.robot.tool);
+    assert!(
+        (c.robot.tool - Vector3::new(-55.1, 296.0, -258.0)).norm() < 0.2,
+        "{}",
+        c.robot.tool
+    );
 }
 
 const SMALL: &str = r#"<?xml version="1.0"?>
@@ -177,10 +236,14 @@ fn prismatic_urdf_joint_is_read_with_its_travel() {
     let c = from_urdf_str(&text, "base", "tip", Vector3::zeros()).unwrap();
     assert_eq!(c.robot.joints[0].kind, calib::robot::JointKind::Prismatic);
     assert_eq!(c.robot.joints[0].limits, Some((0.0, 500.0)));
-    let no_limit = text.replace(r#"<limit lower="0" upper="0.5" effort="1" velocity="1"/>"#, "");
+    let no_limit = text.replace(
+        r#"<limit lower="0" upper="0.5" effort="1" velocity="1"/>"#,
+        "",
+    );
     let e = from_urdf_str(&no_limit, "base", "tip", Vector3::zeros()).unwrap_err();
     assert!(
-        e.to_string().starts_with("joint \"lift\": <limit lower upper>: missing"),
+        e.to_string()
+            .starts_with("joint \"lift\": <limit lower upper>: missing"),
         "{e}"
     );
 }
@@ -202,10 +265,16 @@ fn urdf_errors_name_the_joint_or_link() {
         r#"<axis xyz="0 1 0"/><mimic joint="j1"/></joint>"#,
     );
     let e = from_urdf_str(&mimic, "base", "tip", Vector3::zeros()).unwrap_err();
-    assert!(matches!(&e, UrdfError::Joint { joint, .. } if joint == "j2"), "{e}");
+    assert!(
+        matches!(&e, UrdfError::Joint { joint, .. } if joint == "j2"),
+        "{e}"
+    );
     let floating = SMALL.replace(r#"type="continuous""#, r#"type="floating""#);
     let e = from_urdf_str(&floating, "base", "tip", Vector3::zeros()).unwrap_err();
-    assert!(e.to_string().starts_with("joint \"j2\": type \"floating\""), "{e}");
+    assert!(
+        e.to_string().starts_with("joint \"j2\": type \"floating\""),
+        "{e}"
+    );
     let e = from_urdf_str(SMALL, "base", "nowhere", Vector3::zeros()).unwrap_err();
     assert_eq!(e, UrdfError::NoLink("nowhere".into()));
     let e = from_urdf_str(SMALL, "tip", "base", Vector3::zeros()).unwrap_err();
@@ -214,7 +283,10 @@ fn urdf_errors_name_the_joint_or_link() {
     assert!(matches!(e, UrdfError::Xml(_)), "{e}");
     let bad = SMALL.replace(r#"xyz="0.2 0 0""#, r#"xyz="0.2 zero 0""#);
     let e = from_urdf_str(&bad, "base", "tip", Vector3::zeros()).unwrap_err();
-    assert!(e.to_string().contains("j2") && e.to_string().contains("0.2 zero 0"), "{e}");
+    assert!(
+        e.to_string().contains("j2") && e.to_string().contains("0.2 zero 0"),
+        "{e}"
+    );
 }
 
 /// Issue 11 "URDF out": the written URDF's forward kinematics (independent homogeneous-transform
@@ -234,12 +306,22 @@ fn check_written(text: &str, base: &str, tip: &str, marker: Vector3<f64>, seed: 
         let (p, _) = chain_fk(&joints, base, tip, &q, written.marker);
         worst = worst.max((calibrated.tool_point(&q) - p).norm());
     }
-    eprintln!("{base} → {tip}: written URDF against the calibrated model: {worst:.2e} mm (marker {:?})", written.marker);
+    eprintln!(
+        "{base} → {tip}: written URDF against the calibrated model: {worst:.2e} mm (marker {:?})",
+        written.marker
+    );
     assert!(worst < 1e-6, "{worst} mm");
     let links = |t: &str| -> Vec<String> {
-        t.split("<link ").skip(1).map(|b| b[..b.find("</link>").unwrap_or(b.find("/>").unwrap())].to_string()).collect()
+        t.split("<link ")
+            .skip(1)
+            .map(|b| b[..b.find("</link>").unwrap_or(b.find("/>").unwrap())].to_string())
+            .collect()
     };
-    assert_eq!(links(text), links(&written.text), "links are kept byte for byte");
+    assert_eq!(
+        links(text),
+        links(&written.text),
+        "links are kept byte for byte"
+    );
     // and the written file reads back with the calibrated kinematics
     let back = from_urdf_str(&written.text, base, tip, written.marker).unwrap();
     let q = vec![0.5; dof];
@@ -249,12 +331,30 @@ fn check_written(text: &str, base: &str, tip: &str, marker: Vector3<f64>, seed: 
 #[test]
 fn calibrated_urdf_reproduces_the_calibrated_model() {
     check_written(SMALL, "base", "tip", Vector3::new(10.0, 0.0, 5.0), 1);
-    check_written(&small_on_a_lift(), "base", "tip", Vector3::new(10.0, 0.0, 5.0), 4);
+    check_written(
+        &small_on_a_lift(),
+        "base",
+        "tip",
+        Vector3::new(10.0, 0.0, 5.0),
+        4,
+    );
     if let Some(t) = real("figaroh-ur10-camera/ur10_robot.urdf") {
-        check_written(&t, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1), 2);
+        check_written(
+            &t,
+            "base_link",
+            "tool0",
+            Vector3::new(-32.5, -123.4, 6.1),
+            2,
+        );
     }
     if let Some(t) = real("figaroh-talos-mocap/talos_full_v2.urdf") {
         // the tip is the child of the last movable joint: the marker takes the correction
-        check_written(&t, "base_link", "arm_left_7_link", Vector3::new(-60.0, 2.0, -71.6), 3);
+        check_written(
+            &t,
+            "base_link",
+            "arm_left_7_link",
+            Vector3::new(-60.0, 2.0, -71.6),
+            3,
+        );
     }
 }

@@ -35,7 +35,11 @@ pub fn print_table(report: &serde_json::Value) -> Result<()> {
         report["robot"].as_str().unwrap_or("robot"),
         report["joints"],
         markers,
-        if markers == 1 { "" } else { "s (every pair measures each)" },
+        if markers == 1 {
+            ""
+        } else {
+            "s (every pair measures each)"
+        },
         report["parameters"]
     )?;
     writeln!(

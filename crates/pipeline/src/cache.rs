@@ -49,7 +49,10 @@ pub fn is_own_temp(file_name: &str) -> bool {
         return false;
     };
     let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
-    !name.is_empty() && ids.split_once('-').is_some_and(|(p, n)| digits(p) && digits(n))
+    !name.is_empty()
+        && ids
+            .split_once('-')
+            .is_some_and(|(p, n)| digits(p) && digits(n))
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

@@ -93,7 +93,11 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
         orientation: opts.orientation,
     };
     // table units per code unit, joint by joint (prismatic values in the robot's length unit)
-    let per: Vec<f64> = nominal.joints.iter().map(|j| 1.0 / units.to_internal(j)).collect();
+    let per: Vec<f64> = nominal
+        .joints
+        .iter()
+        .map(|j| 1.0 / units.to_internal(j))
+        .collect();
     for id in &ids {
         for row in &rows[id] {
             done.targets += 1;
@@ -137,7 +141,9 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
             for ((a, b), j) in c.theta.iter().zip(theta).zip(&nominal.joints) {
                 // the largest change reads in the angle unit; a prismatic joint's is not an angle
                 if !j.is_prismatic() {
-                    done.largest_change = done.largest_change.max((a - b).abs() / units.angle.to_rad());
+                    done.largest_change = done
+                        .largest_change
+                        .max((a - b).abs() / units.angle.to_rad());
                 }
             }
             let _ = writeln!(

@@ -242,7 +242,9 @@ pub fn build(
                 for set in [Set::Train, Set::Validation] {
                     let members: Vec<&UsableScan> = scans
                         .iter()
-                        .filter(|s| s.frame == frame && s.marker == marker && set_of(&s.scan) == set)
+                        .filter(|s| {
+                            s.frame == frame && s.marker == marker && set_of(&s.scan) == set
+                        })
                         .collect();
                     for (i, j) in index_pairs(members.len(), rule) {
                         pairs.push((members[i], members[j]));
@@ -295,13 +297,7 @@ pub fn build(
     (rows, notes)
 }
 
-/// mean |e|, RMS and max |e| of a set of errors.
-#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
-pub struct ErrorStats {
-    pub mean: f64,
-    pub rms: f64,
-    pub max: f64,
-}
+pub use crate::identification::ErrorStats;
 
 impl ErrorStats {
     pub fn of(errors: impl Iterator<Item = f64>) -> Option<ErrorStats> {

@@ -98,7 +98,11 @@ fn to_text(t: &DhTable) -> String {
         let _ = writeln!(
             s,
             "{:<16} {:>12.6} {:>12.6} {:>12.6} {:>12.6} {:>12.6}",
-            if l.kind == "prismatic" { format!("{} (P)", l.joint) } else { l.joint.clone() },
+            if l.kind == "prismatic" {
+                format!("{} (P)", l.joint)
+            } else {
+                l.joint.clone()
+            },
             l.theta_offset.to_degrees(),
             l.d,
             l.a,
@@ -193,42 +197,38 @@ fn offsets(args: &ExportArgs, quiet: bool) -> Result<()> {
     let path = args.from.join("identification.json");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("{}: cannot read", path.display()))?;
-    let json: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    let o = &json["joint_offsets"];
-    let Some(per_joint) = o["offsets_deg"].as_object() else {
+    // the one schema of identification.json, this key of it
+    #[derive(serde::Deserialize)]
+    struct Offsets {
+        #[serde(default)]
+        joint_offsets: Option<crate::identification::JointOffsets>,
+    }
+    let read: Offsets = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an identification.json", path.display()))?;
+    let Some(o) = read.joint_offsets else {
         bail!(
             "{}: no `joint_offsets` (made by an older pipeline: run `pipeline run` again)",
             path.display()
         );
     };
-    let empty = serde_json::Map::new();
-    let per_prismatic = o["offsets_mm"].as_object().unwrap_or(&empty);
-    let num = |k: &str| o[k].as_f64().unwrap_or(f64::NAN);
-    let shift: Vec<f64> = o["marker_shift"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
-        .unwrap_or_default();
     let mut s = String::from(
         "# joint-zero corrections, written by `pipeline export --offsets`: commanded θ, the robot is\n# where the nominal model is at θ + offset; command θ − offset to reach the nominal's θ\nangle_unit = \"deg\"\nlength_unit = \"mm\"\n\n[offsets]\n",
     );
     let mut text_out = String::from(
         "joint offsets (deg; commanded θ, the robot is where the nominal is at θ + offset)\n",
     );
-    for (name, v) in per_joint {
-        let v = v.as_f64().unwrap_or(f64::NAN);
+    for (name, &v) in &o.offsets_deg {
         let _ = writeln!(s, "{} = {v:?}", toml::Value::String(name.clone()));
         let _ = writeln!(text_out, "{name:<16} {v:>12.6}");
     }
-    if !per_prismatic.is_empty() {
+    if !o.offsets_mm.is_empty() {
         let _ = writeln!(s, "\n[offsets_mm]\n# prismatic joints: commanded d, the robot is where the nominal is at d + offset (mm)");
-        for (name, v) in per_prismatic {
-            let v = v.as_f64().unwrap_or(f64::NAN);
+        for (name, &v) in &o.offsets_mm {
             let _ = writeln!(s, "{} = {v:?}", toml::Value::String(name.clone()));
             let _ = writeln!(text_out, "{name:<16} {v:>12.6} mm (prismatic)");
         }
     }
-    if shift.len() == 3 {
+    if let Some(shift) = o.marker_shift {
         let _ = writeln!(s, "\n[tool]\n# the marker point's change at home, base frame (the controller's tool)\nshift = [{:?}, {:?}, {:?}]", shift[0], shift[1], shift[2]);
         let _ = writeln!(
             text_out,
@@ -239,12 +239,12 @@ fn offsets(args: &ExportArgs, quiet: bool) -> Result<()> {
     let _ = writeln!(
         s,
         "\n[accuracy]\n# cross-validated distance RMS on the calibration's left-out pairs, mm\noffsets_rms = {:?}\nnominal_rms = {:?}\nfull_model_rms = {:?}\ncaptured = {:?}",
-        num("cv_rms"), num("nominal_rms"), num("full_rms"), num("captured")
+        o.cv_rms, o.nominal_rms, o.full_rms, o.captured
     );
     let _ = writeln!(
         text_out,
         "cross-validated distance RMS: offsets {:.4} mm, nominal {:.4} mm, full model {:.4} mm ({:.0}% of the calibration's reduction of the mean square error)",
-        num("cv_rms"), num("nominal_rms"), num("full_rms"), 100.0 * num("captured")
+        o.cv_rms, o.nominal_rms, o.full_rms, 100.0 * o.captured
     );
     let out = args
         .out

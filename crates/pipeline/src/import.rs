@@ -62,26 +62,40 @@ pub struct ChainArgs {
 
 /// A robot model file: a robot.toml, or a URDF with the chain flags. Returns the robot, the
 /// file's text, and for a URDF the `[urdf]` table of session.toml that says the same.
-pub fn load_robot(path: &Path, chain: &ChainArgs) -> Result<(calib::Robot, String, Option<String>)> {
+pub fn load_robot(
+    path: &Path,
+    chain: &ChainArgs,
+) -> Result<(calib::Robot, String, Option<String>)> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read the robot model", path.display()))?;
-    let is_urdf = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+    let is_urdf = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
     if !is_urdf {
         if chain.base_link.is_some() || chain.tip_link.is_some() || chain.marker.is_some() {
             bail!("--base-link, --tip-link and --marker are for a URDF robot; a robot.toml has its [tool] point");
         }
-        let robot = calib::Robot::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let robot = calib::Robot::from_toml_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         return Ok((robot, text, None));
     }
     let (Some(base), Some(tip)) = (&chain.base_link, &chain.tip_link) else {
-        bail!("{} is a URDF: give --base-link and --tip-link (and --marker, mm in the tip link)", path.display());
+        bail!(
+            "{} is a URDF: give --base-link and --tip-link (and --marker, mm in the tip link)",
+            path.display()
+        );
     };
     let marker = chain.marker.clone().unwrap_or_else(|| vec![0.0; 3]);
     if marker.len() != 3 || marker.iter().any(|v| !v.is_finite()) {
         bail!("--marker: {marker:?} is not three finite numbers (mm)");
     }
-    let urdf = calib::urdf::from_urdf_str(&text, base, tip, Vector3::new(marker[0], marker[1], marker[2]))
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let urdf = calib::urdf::from_urdf_str(
+        &text,
+        base,
+        tip,
+        Vector3::new(marker[0], marker[1], marker[2]),
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let table = format!(
         "\n[urdf]\nbase_link = \"{}\"\ntip_link = \"{}\"\nmarker = [{}, {}, {}]\n",
         toml_escape(base),

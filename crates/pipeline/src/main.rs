@@ -13,6 +13,7 @@ mod commit;
 mod compensate;
 mod distances;
 mod export;
+mod identification;
 mod import;
 mod markers;
 mod plan;
@@ -331,7 +332,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             seed,
             json,
         } => {
-            let (model, _) = robot_model(robot_file, &chain, robot.as_deref(), cli.quiet, session::AngleUnit::Deg)?;
+            let (model, _) = robot_model(
+                robot_file,
+                &chain,
+                robot.as_deref(),
+                cli.quiet,
+                session::AngleUnit::Deg,
+            )?;
             let report = analyze::analyze(&model, pairs, seed);
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
@@ -357,9 +364,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             point_to_point,
             max_iterations,
             json,
-            unit: unit
-                .parse()
-                .map_err(|e| anyhow::anyhow!("--unit: {e}"))?,
+            unit: unit.parse().map_err(|e| anyhow::anyhow!("--unit: {e}"))?,
         }),
         Command::Plan {
             robot_file,
@@ -447,7 +452,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             commit::recover(&out_dir)?;
             // the report is made beside copies of its tables, then replaces the old one whole
             let mut staged = commit::Commit::begin(&out_dir)?;
-            for name in ["markers.parquet", "distances.parquet", "identification.json"] {
+            for name in [
+                "markers.parquet",
+                "distances.parquet",
+                "identification.json",
+            ] {
                 let from = out_dir.join(name);
                 let to = staged.staging_dir().join(name);
                 std::fs::copy(&from, &to)

@@ -198,7 +198,9 @@ pub fn choose_by_motion(
                 return Vec::new();
             }
             let own = if r.ok() { Candidate::of_row(r) } else { None };
-            own.into_iter().chain(r.alternatives.iter().cloned()).collect()
+            own.into_iter()
+                .chain(r.alternatives.iter().cloned())
+                .collect()
         })
         .collect();
     // (each row's own marker: a marker plate's spheres move as their own points do)
@@ -377,7 +379,10 @@ fn run_job(
             return Ok(JobResult {
                 scan: job.scan.clone(),
                 rel: job.rel.clone(),
-                rows: per_marker(session, MarkerRow::flagged(&job.scan, Some(job.rel.clone()), status)),
+                rows: per_marker(
+                    session,
+                    MarkerRow::flagged(&job.scan, Some(job.rel.clone()), status),
+                ),
                 fingerprint: None,
                 fitted: false,
             });
@@ -459,7 +464,9 @@ pub fn fit_scan(
     };
     let mut rows = Vec::with_capacity(spheres.len());
     for (marker, radius) in spheres {
-        let mut row = fit_one(scan, rel, points, session, template, origin, radius, &flagged);
+        let mut row = fit_one(
+            scan, rel, points, session, template, origin, radius, &flagged,
+        );
         row.marker = marker;
         row.points = Some(points.len() as i64);
         row.dropped_non_finite = Some(read.dropped_non_finite as i64);

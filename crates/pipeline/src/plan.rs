@@ -32,11 +32,20 @@ pub fn parse_method(s: &str) -> Result<CandidateMethod> {
 pub fn plan(args: &PlanArgs) -> Result<planning::Plan> {
     let plan =
         planning::plan(&args.robot, &args.options).map_err(|e| anyhow::anyhow!("plan: {e}"))?;
-    let per: Vec<f64> = args.robot.joints.iter().map(|j| 1.0 / args.units.to_internal(j)).collect();
+    let per: Vec<f64> = args
+        .robot
+        .joints
+        .iter()
+        .map(|j| 1.0 / args.units.to_internal(j))
+        .collect();
     let mut csv = format!("scan,{}\n", args.robot.joint_names().join(","));
     let ids = scan_ids(&args.options);
     for (id, theta) in ids.iter().zip(&plan.configurations) {
-        let values: Vec<String> = theta.iter().zip(&per).map(|(t, f)| format!("{:.6}", t * f)).collect();
+        let values: Vec<String> = theta
+            .iter()
+            .zip(&per)
+            .map(|(t, f)| format!("{:.6}", t * f))
+            .collect();
         csv.push_str(&format!("{id},{}\n", values.join(",")));
     }
     write_atomic(&args.out, csv.as_bytes())

@@ -83,8 +83,14 @@ mod tests {
 
     #[test]
     fn unpadded_ids_sort_as_numbers_and_padded_ones_as_before() {
-        assert_eq!(sorted_ids(&["10", "2", "1", "100", "9"]), ["1", "2", "9", "10", "100"]);
-        assert_eq!(sorted_ids(&["0010", "0002", "0001"]), ["0001", "0002", "0010"]);
+        assert_eq!(
+            sorted_ids(&["10", "2", "1", "100", "9"]),
+            ["1", "2", "9", "10", "100"]
+        );
+        assert_eq!(
+            sorted_ids(&["0010", "0002", "0001"]),
+            ["0001", "0002", "0010"]
+        );
         assert_eq!(
             sorted_ids(&["pose10", "pose2", "pose1b", "pose1a", "a"]),
             ["a", "pose1a", "pose1b", "pose2", "pose10"]
@@ -105,8 +111,8 @@ mod tests {
     #[test]
     fn the_order_is_total_on_awkward_ids() {
         let ids = [
-            "", "0", "00", "1", "01", "a", "a1", "a01", "a1b", "ab", "1a", "a-1", "a.2", "10", "9x",
-            "x9", "é", "é1", "1é", "-",
+            "", "0", "00", "1", "01", "a", "a1", "a01", "a1b", "ab", "1a", "a-1", "a.2", "10",
+            "9x", "x9", "é", "é1", "1é", "-",
         ];
         for a in ids {
             assert_eq!(cmp(a, a), Ordering::Equal);

@@ -413,7 +413,10 @@ impl Session {
             ("scans", &config.scans),
         ] {
             if value.trim().is_empty() {
-                return Err(field(key, "empty: give a path relative to the session folder".into()));
+                return Err(field(
+                    key,
+                    "empty: give a path relative to the session folder".into(),
+                ));
             }
         }
 
@@ -470,7 +473,10 @@ impl Session {
         };
         // the cache key of the robot: its file and how it was read
         let robot_toml = match &config.urdf {
-            Some(u) => format!("{robot_toml}\n[urdf] {} {} {:?}", u.base_link, u.tip_link, u.marker),
+            Some(u) => format!(
+                "{robot_toml}\n[urdf] {} {} {:?}",
+                u.base_link, u.tip_link, u.marker
+            ),
             None => robot_toml,
         };
 
@@ -487,7 +493,8 @@ impl Session {
         } else {
             list_scans(&scans_dir)?
         };
-        if config.marker.kind == MarkerKind::Sphere && radius_mm.is_none() && !scan_files.is_empty() {
+        if config.marker.kind == MarkerKind::Sphere && radius_mm.is_none() && !scan_files.is_empty()
+        {
             return Err(field(
                 "marker.radius",
                 format!(
@@ -580,7 +587,9 @@ pub const MAX_JOINT_REPEATABILITY_DEG: f64 = 10.0;
 
 /// A point given in the scanner's unit: finite and within [`MAX_LENGTH_MM`].
 fn check_point(p: &[f64; 3], scale: f64) -> std::result::Result<(), String> {
-    if p.iter().all(|v| v.is_finite() && (v * scale).abs() <= MAX_LENGTH_MM) {
+    if p.iter()
+        .all(|v| v.is_finite() && (v * scale).abs() <= MAX_LENGTH_MM)
+    {
         Ok(())
     } else {
         Err(format!(
@@ -625,7 +634,7 @@ impl JointUnits {
     }
 
     /// Factor from a table value of `joint` to the code's value (rad or mm).
-    pub fn to_internal(&self, joint: &calib::robot::Joint) -> f64 {
+    pub fn to_internal(self, joint: &calib::robot::Joint) -> f64 {
         if joint.is_prismatic() {
             self.length_mm
         } else {
@@ -660,10 +669,16 @@ fn sphere_markers(
             .unwrap_or_default());
     }
     if m.kind != MarkerKind::Sphere {
-        return Err(("marker.radii".into(), "only sphere markers have radii".into()));
+        return Err((
+            "marker.radii".into(),
+            "only sphere markers have radii".into(),
+        ));
     }
     let Some(tool_r) = radius_mm else {
-        return Err(("marker.radius".into(), "missing: `radii` adds markers to the tool sphere's radius".into()));
+        return Err((
+            "marker.radius".into(),
+            "missing: `radii` adds markers to the tool sphere's radius".into(),
+        ));
     };
     let mut out = vec![(calib::robot::TOOL_MARKER.to_string(), tool_r)];
     for (name, &r) in &m.radii {
@@ -678,7 +693,10 @@ fn sphere_markers(
             ));
         }
         if !(r.is_finite() && r > 0.0 && r * scale <= MAX_LENGTH_MM) {
-            return Err((f, format!("{r} is not a length in (0, {}]", MAX_LENGTH_MM / scale)));
+            return Err((
+                f,
+                format!("{r} is not a length in (0, {}]", MAX_LENGTH_MM / scale),
+            ));
         }
         out.push((name.clone(), r * scale));
     }
@@ -714,7 +732,9 @@ pub fn read_joints(
 ) -> Result<BTreeMap<String, Vec<JointsRow>>> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
-    let label = path.file_name().map_or_else(|| "joints.csv".into(), |n| n.to_string_lossy());
+    let label = path
+        .file_name()
+        .map_or_else(|| "joints.csv".into(), |n| n.to_string_lossy());
     parse_joints(&bytes, robot, units, &label)
         .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))
 }
@@ -839,12 +859,15 @@ pub fn list_scans(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
             .path();
         if path.is_dir() {
             // a hidden folder (.git, an editor's) is not a station
-            if path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+            if path
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+            {
                 continue;
             }
-            for sub in std::fs::read_dir(&path)
-                .with_context(|| format!("{}: cannot read the scanner station folder", path.display()))?
-            {
+            for sub in std::fs::read_dir(&path).with_context(|| {
+                format!("{}: cannot read the scanner station folder", path.display())
+            })? {
                 paths.push(
                     sub.with_context(|| format!("{}: cannot list", path.display()))?
                         .path(),
@@ -887,7 +910,13 @@ mod tests {
         let text = format!(
             "\u{feff}scan,{names}\r\n0001,1,2,3,4,5\r\n0002,1,x,3,4,5\r\n0003,1,2,3,4,500\r\n"
         );
-        let rows = parse_joints(text.as_bytes(), &robot, &JointUnits::mm(AngleUnit::Deg), "joints.csv").unwrap();
+        let rows = parse_joints(
+            text.as_bytes(),
+            &robot,
+            &JointUnits::mm(AngleUnit::Deg),
+            "joints.csv",
+        )
+        .unwrap();
         assert_eq!(
             rows["0001"][0].theta.as_ref().unwrap()[1],
             2f64.to_radians()
@@ -902,13 +931,24 @@ mod tests {
         // issue 12 (fuzz): a byte that is not UTF-8 in one row made the whole table unreadable
         let mut bytes = format!("scan,{names}\n0001,1,2,3,4,5\n0002,1,").into_bytes();
         bytes.extend_from_slice(b"2\xff,3,4,5\n");
-        let rows = parse_joints(&bytes, &robot, &JointUnits::mm(AngleUnit::Deg), "joints.csv").unwrap();
+        let rows = parse_joints(
+            &bytes,
+            &robot,
+            &JointUnits::mm(AngleUnit::Deg),
+            "joints.csv",
+        )
+        .unwrap();
         assert!(rows["0001"][0].theta.is_ok());
         let bad = rows["0002"][0].theta.as_ref().unwrap_err();
         assert!(bad.contains("is not a number"), "{bad}");
-        let wrong = parse_joints(b"scan,j1\n", &robot, &JointUnits::mm(AngleUnit::Deg), "joints.csv")
-            .unwrap_err()
-            .to_string();
+        let wrong = parse_joints(
+            b"scan,j1\n",
+            &robot,
+            &JointUnits::mm(AngleUnit::Deg),
+            "joints.csv",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(wrong.contains("make the first line"), "{wrong}");
     }
 }

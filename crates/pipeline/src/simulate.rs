@@ -226,8 +226,9 @@ impl OwnFiles {
         }
         for rel in own.iter().filter(|r| !planned.contains(r)) {
             let p = out.join(rel);
-            std::fs::remove_file(&p)
-                .with_context(|| format!("{}: cannot remove the old simulated file", p.display()))?;
+            std::fs::remove_file(&p).with_context(|| {
+                format!("{}: cannot remove the old simulated file", p.display())
+            })?;
         }
         // the new manifest names every file before it is written: a killed simulate leaves
         // nothing that a later --force would mistake for the user's
@@ -280,7 +281,11 @@ pub fn perturb(nominal: &Robot, rng: &mut impl Rng) -> (Robot, Vec<f64>) {
     r.tool += d * rng.random_range(0.7..1.3);
     // (a prismatic joint's offset is the same share of its travel: 0.2° ↔ 0.06%)
     let normal = Normal::new(0.0, 0.2f64.to_radians()).expect("σ > 0");
-    let offsets: Vec<f64> = r.joints.iter().map(|j| j.step_like(normal.sample(rng))).collect();
+    let offsets: Vec<f64> = r
+        .joints
+        .iter()
+        .map(|j| j.step_like(normal.sample(rng)))
+        .collect();
     (r.with_home_offsets(&offsets), offsets)
 }
 

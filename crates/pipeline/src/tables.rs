@@ -146,7 +146,9 @@ pub fn distances_frame(rows: &[DistanceRow], marker_names: &[String]) -> Result<
         ),
         Column::new(
             "marker".into(),
-            rows.iter().map(|r| marker_names[r.marker].as_str()).collect::<Vec<_>>(),
+            rows.iter()
+                .map(|r| marker_names[r.marker].as_str())
+                .collect::<Vec<_>>(),
         ),
         Column::new("measured".into(), f(|r| r.measured)),
         Column::new("nominal".into(), f(|r| r.nominal)),

@@ -660,7 +660,11 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
     let tmp = tempfile::tempdir().unwrap();
     let (out, ident) = run_centres(&tmp.path().join("tracker"), &nominal, &ids, &theta, &csv);
     assert_eq!(ident["scans"]["used"].as_u64().unwrap(), 72);
-    assert_eq!(ident["scans"]["poses"].as_u64().unwrap(), 24, "72 rows, 24 poses");
+    assert_eq!(
+        ident["scans"]["poses"].as_u64().unwrap(),
+        24,
+        "72 rows, 24 poses"
+    );
     assert_eq!(
         ident["parameters"].as_u64().unwrap() as usize,
         calib::model::n_params(&nominal)
@@ -676,8 +680,12 @@ fn a_three_marker_tracker_session_matches_the_reference_on_its_centres() {
     let written = calibrated(&out);
     assert_eq!(written.marker_names(), names);
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(report.contains("Distance error by frame (instrument station, fixture placement) and marker"));
-    assert!(report.contains("<td class=\"code\">smr3</td>"), "a row per marker");
+    assert!(report
+        .contains("Distance error by frame (instrument station, fixture placement) and marker"));
+    assert!(
+        report.contains("<td class=\"code\">smr3</td>"),
+        "a row per marker"
+    );
     let e_nominal = held_out_error(&nominal, &truth, 4);
     let e = held_out_error(&written, &truth, 4);
     let e_ref = held_out_error(&reference(&nominal, &scans), &truth, 4);
@@ -715,9 +723,18 @@ fn a_tracker_session_planned_in_two_stations_runs_as_planned() {
         plan_path.to_str().unwrap(),
     ]);
     eprintln!("{said}");
-    assert!(said.contains("station s1: scans s1-0001 … s1-0010 (10 scans"), "{said}");
-    assert!(said.contains("station s2: scans s2-0011 … s2-0020 (10 scans"), "{said}");
-    assert!(said.contains("each configuration measures 3 marker points: tool, smr2, smr3"), "{said}");
+    assert!(
+        said.contains("station s1: scans s1-0001 … s1-0010 (10 scans"),
+        "{said}"
+    );
+    assert!(
+        said.contains("station s2: scans s2-0011 … s2-0020 (10 scans"),
+        "{said}"
+    );
+    assert!(
+        said.contains("each configuration measures 3 marker points: tool, smr2, smr3"),
+        "{said}"
+    );
     let expected: f64 = said
         .split("expected validation distance RMS after calibration: ")
         .nth(1)
@@ -730,7 +747,12 @@ fn a_tracker_session_planned_in_two_stations_runs_as_planned() {
     for line in plan.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         ids.push(f[0].to_string());
-        theta.push(f[1..].iter().map(|v| v.parse::<f64>().unwrap().to_radians()).collect::<Vec<f64>>());
+        theta.push(
+            f[1..]
+                .iter()
+                .map(|v| v.parse::<f64>().unwrap().to_radians())
+                .collect::<Vec<f64>>(),
+        );
     }
     // the tracker at two stations, 0.01 mm noise, 0.0015° joint repeatability
     let mut rng = ChaCha8Rng::seed_from_u64(33);
@@ -744,24 +766,46 @@ fn a_tracker_session_planned_in_two_stations_runs_as_planned() {
         let (r, t) = stations[usize::from(frame == "s2")];
         let reached: Vec<f64> = q.iter().map(|v| v + jn.sample(&mut rng)).collect();
         for (m, name) in nominal.marker_names().iter().enumerate() {
-            let noise = Vector3::new(cn.sample(&mut rng), cn.sample(&mut rng), cn.sample(&mut rng));
+            let noise = Vector3::new(
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+                cn.sample(&mut rng),
+            );
             let p = (r.inverse() * (truth.marker_at(&reached, m) + noise - t)) / 1000.0;
             let _ = writeln!(csv, "{id},{frame},{name},{:.9},{:.9},{:.9}", p.x, p.y, p.z);
         }
     }
     let dir = tmp.path().join("planned");
-    write_session(&dir, &nominal, &joints_csv(&nominal, &ids, &theta), &csv, "");
+    write_session(
+        &dir,
+        &nominal,
+        &joints_csv(&nominal, &ids, &theta),
+        &csv,
+        "",
+    );
     let out = dir.with_extension("out");
-    run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"]);
+    run_ok(&[
+        "run",
+        dir.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
     let ident = read_json(&out.join("identification.json"));
     // every marker's pairs within each station: 3 × 2 × C(10, 2)
     let frames = str_column(&out.join("distances.parquet"), "frame");
     assert_eq!(frames.len(), 3 * 2 * 45);
-    assert_eq!(frames.iter().filter(|f| f.as_deref() == Some("s1")).count(), 3 * 45);
+    assert_eq!(
+        frames.iter().filter(|f| f.as_deref() == Some("s1")).count(),
+        3 * 45
+    );
     let achieved = ident["accuracy"]["calibrated_rms"].as_f64().unwrap();
     let held_out = held_out_error(&calibrated(&out), &truth, 6);
     eprintln!("planned in two stations: expected {expected:.4} mm, cross-validated {achieved:.4} mm, held-out (tool) against the truth {held_out:.4} mm, nominal {:.4} mm", ident["accuracy"]["nominal_rms"]);
     assert_eq!(ident["accuracy"]["improved"], true);
     let ratio = expected / achieved;
-    assert!((1.0 / 1.5..=1.5).contains(&ratio), "plan expected {expected} mm, the run found {achieved} mm");
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&ratio),
+        "plan expected {expected} mm, the run found {achieved} mm"
+    );
 }

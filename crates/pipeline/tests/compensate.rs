@@ -78,7 +78,12 @@ fn compensated_targets_put_the_calibrated_marker_where_the_nominal_said() {
         if scan == "bad" {
             assert!(f.last().unwrap().contains("bad row (line 18)"), "{f:?}");
             // the status names the targets file, not joints.csv
-            assert!(f.last().unwrap().contains("targets.csv column a3: 'x' is not a number"), "{f:?}");
+            assert!(
+                f.last()
+                    .unwrap()
+                    .contains("targets.csv column a3: 'x' is not a number"),
+                "{f:?}"
+            );
             continue;
         }
         assert_eq!(f.last().unwrap(), "ok", "{scan}: {f:?}");

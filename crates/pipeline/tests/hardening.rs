@@ -38,8 +38,18 @@ fn huber_minus_one_and_other_out_of_range_options_name_file_key_and_range() {
     let tmp = tempfile::tempdir().unwrap();
     let base = simulate(tmp.path(), 12, 31, &[]);
     let cases = [
-        ("identification", "huber = -1", "identification.huber", "> 0"),
-        ("identification", "huber = nan", "identification.huber", "> 0"),
+        (
+            "identification",
+            "huber = -1",
+            "identification.huber",
+            "> 0",
+        ),
+        (
+            "identification",
+            "huber = nan",
+            "identification.huber",
+            "> 0",
+        ),
         ("identification", "huber = 0", "identification.huber", "> 0"),
         (
             "identification",
@@ -266,7 +276,11 @@ fn report_takes_the_run_lock() {
 fn byte_identical_plys_under_two_ids_have_their_own_cache_entries() {
     let tmp = tempfile::tempdir().unwrap();
     let session = simulate(tmp.path(), 12, 35, &[]);
-    std::fs::copy(session.join("scans/0001.ply"), session.join("scans/0002.ply")).unwrap();
+    std::fs::copy(
+        session.join("scans/0001.ply"),
+        session.join("scans/0002.ply"),
+    )
+    .unwrap();
     let out = tmp.path().join("out");
     let first = run_ok(&run_args(&session, &out));
     assert!(first.contains("markers fitted this run: 12"), "{first}");
@@ -352,7 +366,11 @@ fn chain_pairing_of_unpadded_ids_joins_2_before_10() {
 fn from_first_anchor_is_named_and_never_moves_silently() {
     let tmp = tempfile::tempdir().unwrap();
     let session = simulate(tmp.path(), 24, 38, &[]);
-    with_key(&session, "measurement", "pairs = \"from-first\"\nvalidation = 0.1");
+    with_key(
+        &session,
+        "measurement",
+        "pairs = \"from-first\"\nvalidation = 0.1",
+    );
     let out = tmp.path().join("out");
     let stdout = run_ok(&run_args(&session, &out));
     assert!(stdout.contains("anchor 0001"), "{stdout}");
@@ -417,7 +435,10 @@ fn scanner_length_unit_cm_is_read_as_robot_toml_reads_it() {
         assert_eq!(status, status_cm, "{scan}");
         if let (Some(c), Some(d)) = (c, c_cm) {
             let e = ((c[0] - d[0]).powi(2) + (c[1] - d[1]).powi(2) + (c[2] - d[2]).powi(2)).sqrt();
-            assert!(e < 1e-3, "{scan}: centres {c:?} (mm) and {d:?} (cm file) differ by {e} mm");
+            assert!(
+                e < 1e-3,
+                "{scan}: centres {c:?} (mm) and {d:?} (cm file) differ by {e} mm"
+            );
         }
     }
 }
@@ -459,7 +480,10 @@ fn simulate_joints_honours_the_joint_unit_plan_wrote() {
     ];
     // radians read as degrees would be a session near the home pose: refused, naming the option
     let err = run_fails(&base);
-    assert!(err.contains("joints.csv") && err.contains("--joint-unit"), "{err}");
+    assert!(
+        err.contains("joints.csv") && err.contains("--joint-unit"),
+        "{err}"
+    );
     let truth = tmp.path().join("truth.json");
     let mut args = base.to_vec();
     args.extend(["--joint-unit", "rad", "--truth", truth.to_str().unwrap()]);

@@ -90,7 +90,11 @@ fn a_run_killed_at_any_write_leaves_the_old_outputs_or_the_new_ones() {
             }
             // the next command completes the commit before anything reads the outputs
             run_ok(&["report", out.to_str().unwrap(), "-q"]);
-            assert_eq!(outputs(&out), new, "step {n}: report did not complete the commit");
+            assert_eq!(
+                outputs(&out),
+                new,
+                "step {n}: report did not complete the commit"
+            );
         } else {
             assert!(
                 state == old || state == new,
@@ -108,7 +112,10 @@ fn a_run_killed_at_any_write_leaves_the_old_outputs_or_the_new_ones() {
     }
     eprintln!("killed at {kills} points, {in_renames} of them inside the commit's renames");
     assert!(kills >= 8, "only {kills} kill points");
-    assert!(in_renames >= 3, "no kill landed in the renames ({in_renames})");
+    assert!(
+        in_renames >= 3,
+        "no kill landed in the renames ({in_renames})"
+    );
 }
 
 #[test]
@@ -169,7 +176,10 @@ fn an_unwritable_output_folder_fails_naming_it_and_changes_nothing() {
     std::fs::remove_file(out.join("report.html")).unwrap();
     std::fs::create_dir(out.join("report.html")).unwrap();
     let err = run_fails(&run_args(&new_session, &out));
-    assert!(err.contains("report.html") && err.contains("folder"), "{err}");
+    assert!(
+        err.contains("report.html") && err.contains("folder"),
+        "{err}"
+    );
     let mut expected = old.clone();
     expected.remove("report.html");
     assert_eq!(outputs(&out), expected);

@@ -9,7 +9,7 @@ use common::{read_json, run_fails};
 use nalgebra::{Matrix4, Point3, Vector3, Vector4};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use registration::synthetic::{render_marker_scene, MarkerScene};
+use registration::{render_marker_scene, MarkerScene};
 
 /// The plate's second sphere, 70 mm from the tool sphere at home (base frame).
 const PLATE_OFFSET: [f64; 3] = [0.0, 70.0, -10.0];

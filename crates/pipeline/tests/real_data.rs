@@ -20,7 +20,11 @@ use rand_chacha::ChaCha8Rng;
 /// `c`, seen from the origin, with Gaussian noise `noise` along the line of sight.
 fn cap_ply(c: Vector3<f64>, r: f64, n: usize, noise: f64, rng: &mut ChaCha8Rng) -> String {
     let d = (-c).normalize();
-    let a = if d.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let a = if d.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     let e1 = d.cross(&a).normalize();
     let e2 = d.cross(&e1);
     let mut out = format!(
@@ -43,9 +47,13 @@ fn cap_ply(c: Vector3<f64>, r: f64, n: usize, noise: f64, rng: &mut ChaCha8Rng) 
 
 #[test]
 fn ur10_urdf_session_never_makes_the_robot_worse_and_says_why() {
-    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/real/figaroh-ur10-camera");
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/real/figaroh-ur10-camera");
     if !data.join("calibration.csv").is_file() {
-        eprintln!("skipped: {} absent (a clone of the project alone; CI has it)", data.display());
+        eprintln!(
+            "skipped: {} absent (a clone of the project alone; CI has it)",
+            data.display()
+        );
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
@@ -63,10 +71,18 @@ fn ur10_urdf_session_never_makes_the_robot_worse_and_says_why() {
         let _ = writeln!(
             joints,
             "{id},{}",
-            v[6..12].iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
+            v[6..12]
+                .iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
         );
         let centre = Vector3::new(v[0], v[1], v[2]) * 1000.0;
-        std::fs::write(session.join(format!("scans/{id}.ply")), cap_ply(centre, 12.7, 3000, 0.01, &mut rng)).unwrap();
+        std::fs::write(
+            session.join(format!("scans/{id}.ply")),
+            cap_ply(centre, 12.7, 3000, 0.01, &mut rng),
+        )
+        .unwrap();
     }
     std::fs::write(session.join("joints.csv"), joints).unwrap();
     std::fs::write(
@@ -81,40 +97,78 @@ fn ur10_urdf_session_never_makes_the_robot_worse_and_says_why() {
     )
     .unwrap();
     let out = tmp.path().join("out");
-    let stdout = run_ok(&["run", session.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stdout = run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     eprintln!("{stdout}");
     let ident = read_json(&out.join("identification.json"));
     assert_eq!(ident["scans"]["used"], 23, "every synthetic cap is found");
     let acc = &ident["accuracy"];
     let before = ident["validation"]["before"]["rms"].as_f64().unwrap();
     let after = ident["validation"]["after"]["rms"].as_f64().unwrap();
-    eprintln!("UR10 through the pipeline: hidden scans {before:.3} → {after:.3} mm; accuracy {acc}");
-    assert!(after <= before * 1.05, "hidden scans: {after} mm against the nominal's {before} mm");
+    eprintln!(
+        "UR10 through the pipeline: hidden scans {before:.3} → {after:.3} mm; accuracy {acc}"
+    );
+    assert!(
+        after <= before * 1.05,
+        "hidden scans: {after} mm against the nominal's {before} mm"
+    );
     let summary = read_json(&out.join("summary.json"));
     let verdict = summary["verdict"].as_str().unwrap();
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
     if acc["improved"] == false {
         assert!(verdict.starts_with("Not improved"), "{verdict}");
-        assert!(verdict.contains("calibrated_robot.toml is the nominal robot"), "{verdict}");
+        assert!(
+            verdict.contains("calibrated_robot.toml is the nominal robot"),
+            "{verdict}"
+        );
         assert!(verdict.contains("More scans"), "{verdict}");
         assert!(stdout.contains("NOT IMPROVED"), "{stdout}");
         // the written robot is the nominal: same FK at every scan
-        let written = calib::Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap();
+        let written = calib::Robot::from_toml_str(
+            &std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap(),
+        )
+        .unwrap();
         let urdf = std::fs::read_to_string(data.join("ur10_robot.urdf")).unwrap();
-        let nominal = calib::urdf::from_urdf_str(&urdf, "base_link", "tool0", Vector3::new(-32.5, -123.4, 6.1)).unwrap().robot;
+        let nominal = calib::urdf::from_urdf_str(
+            &urdf,
+            "base_link",
+            "tool0",
+            Vector3::new(-32.5, -123.4, 6.1),
+        )
+        .unwrap()
+        .robot;
         let q = [0.3, -1.0, 1.2, 0.4, -0.5, 2.0];
         assert!((written.tool_point(&q) - nominal.tool_point(&q)).norm() < 1e-9);
     } else {
         assert!(verdict.starts_with("Calibrated"), "{verdict}");
     }
-    assert!(report.contains(&html_escape(verdict)), "the report leads with the verdict");
+    assert!(
+        report.contains(&html_escape(verdict)),
+        "the report leads with the verdict"
+    );
     // calibrated_robot.urdf: its kinematics to the marker are calibrated_robot.toml's
-    let toml = calib::Robot::from_toml_str(&std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap()).unwrap();
+    let toml = calib::Robot::from_toml_str(
+        &std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap(),
+    )
+    .unwrap();
     let written = std::fs::read_to_string(out.join("calibrated_robot.urdf")).unwrap();
     let m = &ident["urdf"]["calibrated_marker"];
-    let marker = Vector3::new(m[0].as_f64().unwrap(), m[1].as_f64().unwrap(), m[2].as_f64().unwrap());
-    let back = calib::urdf::from_urdf_str(&written, "base_link", "tool0", marker).unwrap().robot;
-    for q in [[0.3, -1.0, 1.2, 0.4, -0.5, 2.0], [-2.0, 0.5, -0.3, 1.9, 2.2, -1.1]] {
+    let marker = Vector3::new(
+        m[0].as_f64().unwrap(),
+        m[1].as_f64().unwrap(),
+        m[2].as_f64().unwrap(),
+    );
+    let back = calib::urdf::from_urdf_str(&written, "base_link", "tool0", marker)
+        .unwrap()
+        .robot;
+    for q in [
+        [0.3, -1.0, 1.2, 0.4, -0.5, 2.0],
+        [-2.0, 0.5, -0.3, 1.9, 2.2, -1.1],
+    ] {
         assert!((back.tool_point(&q) - toml.tool_point(&q)).norm() < 1e-6);
     }
     assert!(report.contains("Accuracy, model choice and noise"));
@@ -122,5 +176,9 @@ fn ur10_urdf_session_never_makes_the_robot_worse_and_says_why() {
 }
 
 fn html_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;").replace('\'', "&#39;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&#39;")
 }

@@ -445,12 +445,21 @@ fn pairing_rules_and_explicit_pairs() {
     let ident = read_json(&out.join("identification.json"));
     let acc = &ident["accuracy"];
     assert_eq!(acc["improved"], true, "{acc}");
-    assert!(ident["folds"].get("0001").is_none(), "the anchor has no fold");
-    let (nominal, calibrated) = (acc["nominal_rms"].as_f64().unwrap(), acc["calibrated_rms"].as_f64().unwrap());
+    assert!(
+        ident["folds"].get("0001").is_none(),
+        "the anchor has no fold"
+    );
+    let (nominal, calibrated) = (
+        acc["nominal_rms"].as_f64().unwrap(),
+        acc["calibrated_rms"].as_f64().unwrap(),
+    );
     // (with the anchor left out in one fold of five, that fold would score as the nominal and
     // calibrated_rms could not fall below √(1/5) = 0.45 of the nominal; 19 pairs for 17
     // combinations leave the fits of 4-scans-short folds weak, hence no tighter bound)
-    assert!(calibrated < 0.2 * nominal, "from-first cross-validated {nominal} → {calibrated} mm");
+    assert!(
+        calibrated < 0.2 * nominal,
+        "from-first cross-validated {nominal} → {calibrated} mm"
+    );
 
     // explicit pairs: all pairs of the first ten scans, plus one naming a scan that does not exist
     let mut csv = String::from("scan_a,scan_b\n");
@@ -576,5 +585,8 @@ fn repeated_poses_are_data_not_errors() {
     assert_eq!(ident["accuracy"]["improved"], true);
     // every pair of usable scans is in the table; the 6 repeat pairs carry no weight in the fit
     let n_used = ident["scans"]["used"].as_u64().unwrap() as usize;
-    assert_eq!(ident["training"]["pairs"].as_u64().unwrap() as usize, n_used * (n_used - 1) / 2);
+    assert_eq!(
+        ident["training"]["pairs"].as_u64().unwrap() as usize,
+        n_used * (n_used - 1) / 2
+    );
 }

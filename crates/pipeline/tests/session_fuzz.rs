@@ -171,7 +171,10 @@ fn option_mutation(dir: &Path, rng: &mut ChaCha8Rng) -> String {
     let value = match key {
         "pairs" => format!(
             "\"{}\"",
-            pick(rng, &["all", "from-first", "chain", "pairs.csv", "nope", ""])
+            pick(
+                rng,
+                &["all", "from-first", "chain", "pairs.csv", "nope", ""]
+            )
         ),
         "anchor" => format!(
             "\"{}\"",
@@ -248,8 +251,14 @@ fn text_mutation(dir: &Path, rng: &mut ChaCha8Rng) -> String {
             lines.swap(i, j);
             ("lines swapped", join(&lines))
         }
-        4 | 5 => ("number replaced", replace_token(&text, rng, true).into_bytes()),
-        6 => ("string replaced", replace_token(&text, rng, false).into_bytes()),
+        4 | 5 => (
+            "number replaced",
+            replace_token(&text, rng, true).into_bytes(),
+        ),
+        6 => (
+            "string replaced",
+            replace_token(&text, rng, false).into_bytes(),
+        ),
         7 => {
             let line = fill(pick(rng, KEY_LINES), rng);
             let at = rng.random_range(0..=lines.len());
@@ -442,7 +451,9 @@ fn error_kind(line: &str, case: &Path) -> String {
     let rest = rest.replace(&case.to_string_lossy().to_string(), "");
     let (file, message) = rest.split_once(": ").unwrap_or(("?", &rest));
     let file = file.trim_start_matches('/');
-    let file = if file.starts_with("session/scans") || file.starts_with("session/") && !file.contains('.') {
+    let file = if file.starts_with("session/scans")
+        || file.starts_with("session/") && !file.contains('.')
+    {
         "session/<scans or folder>"
     } else {
         file
@@ -482,12 +493,28 @@ fn check_outputs(out: &Path) -> Result<(), String> {
     let val = pairs.len() as u64 - train;
     let n = |v: &serde_json::Value| v.as_u64();
     let checks = [
-        ("identification scans.total", n(&ident["scans"]["total"]), total),
-        ("identification scans.used", n(&ident["scans"]["used"]), used),
+        (
+            "identification scans.total",
+            n(&ident["scans"]["total"]),
+            total,
+        ),
+        (
+            "identification scans.used",
+            n(&ident["scans"]["used"]),
+            used,
+        ),
         ("summary scans.total", n(&summary["scans"]["total"]), total),
         ("summary scans.used", n(&summary["scans"]["used"]), used),
-        ("identification training.pairs", n(&ident["training"]["pairs"]), train),
-        ("summary training.pairs", n(&summary["training"]["pairs"]), train),
+        (
+            "identification training.pairs",
+            n(&ident["training"]["pairs"]),
+            train,
+        ),
+        (
+            "summary training.pairs",
+            n(&summary["training"]["pairs"]),
+            train,
+        ),
     ];
     for (what, got, expected) in checks {
         if got != Some(expected) {
@@ -509,7 +536,11 @@ fn check_outputs(out: &Path) -> Result<(), String> {
 fn fuzz(cases: usize, seed: u64) {
     let tmp = tempfile::tempdir().unwrap();
     let only = std::env::var("FUZZ_ONLY").is_ok();
-    let tmp_path = if only { tmp.keep() } else { tmp.path().to_path_buf() };
+    let tmp_path = if only {
+        tmp.keep()
+    } else {
+        tmp.path().to_path_buf()
+    };
     let tmp = TmpPath(tmp_path);
     let base = simulate(tmp.path(), 12, 40, &["--cap-points", "400"]);
     let base_out = tmp.path().join("base_out");
@@ -534,13 +565,18 @@ fn fuzz(cases: usize, seed: u64) {
                     }
                     k = o;
                 }
-                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                let mut rng = ChaCha8Rng::seed_from_u64(
+                    seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                );
                 let case = tmp.path().join(format!("case{k}"));
                 let session = case.join("session");
                 let out = case.join("out");
                 copy_tree(&base, &session);
                 // the base run's cache: unchanged scans are not fitted again
-                copy_tree(&base_out.join(".pipeline/markers"), &out.join(".pipeline/markers"));
+                copy_tree(
+                    &base_out.join(".pipeline/markers"),
+                    &out.join(".pipeline/markers"),
+                );
                 let applied = mutate(&session, &mut rng);
                 let o = bin()
                     .args(run_args(&session, &out))

@@ -9,7 +9,7 @@ use common::{centre_error, read_json, str_column};
 use nalgebra::Point3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use registration::synthetic::{render_marker_scene, MarkerScene};
+use registration::{render_marker_scene, MarkerScene};
 
 #[test]
 fn a_static_sphere_of_the_marker_radius_is_never_taken_for_the_marker() {

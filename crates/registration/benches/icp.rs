@@ -8,7 +8,7 @@ use std::sync::LazyLock;
 use divan::Bencher;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
 use registration::{
-    estimate_normals, icp, icp::icp_to_target, read_ply, IcpMethod, IcpOptions, IcpTarget, KdTree,
+    estimate_normals, icp, icp_to_target, read_ply, IcpMethod, IcpOptions, IcpTarget, KdTree,
     LengthUnit, RobustKernel,
 };
 

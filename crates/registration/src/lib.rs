@@ -1,11 +1,16 @@
 //! Scan ingest and registration: PLY I/O, kd-tree neighbourhoods, sphere and template marker
 //! fitting, ICP. Pure: no file-system work beyond reading/writing PLY.
+//!
+//! The public items are the ones listed below, each from its module (the modules themselves
+//! are private, so every item has one path): PLY and XYZ reading and PLY writing; the sphere
+//! marker fit and its reference estimator; synthetic scenes for tests and `pipeline simulate`;
+//! the kd-tree, normals, ICP and the template marker.
 
 // ---- PLY, synthetic scenes, sphere marker ----
-pub mod ply;
-pub mod sphere;
+mod ply;
+mod sphere;
 mod sphere_vote;
-pub mod synthetic;
+mod synthetic;
 pub use ply::{
     read_ply, read_ply_bytes, read_ply_bytes_with, write_ply_binary, LengthUnit, PlyError,
     PlyErrorKind, PlyRead, PlyScalar, PointCloud, ReadPath, UnknownLengthUnit,
@@ -19,17 +24,21 @@ pub use synthetic::{
 };
 
 // ---- kd-tree, normals, ICP, template marker ----
-pub mod icp;
-pub mod kdtree;
-pub mod normals;
-pub mod template;
-pub mod xyz;
+mod icp;
+mod kdtree;
+mod normals;
+mod template;
+mod xyz;
 pub use icp::{
-    icp, icp_to_target, IcpError, IcpMethod, IcpOptions, IcpResult, IcpTarget, RobustKernel,
+    evaluate, icp, icp_to_target, IcpError, IcpMethod, IcpOptions, IcpResult, IcpTarget,
+    RobustKernel,
 };
 pub use kdtree::{KdTree, Neighbour};
-pub use normals::{estimate_normals, estimate_normals_towards, orient_towards};
+pub use normals::{
+    estimate_normals, estimate_normals_towards, orient_towards, smallest_eigenvector,
+};
 pub use template::{
-    locate_template, SearchRegion, TemplateError, TemplateFit, TemplateMarker, TemplateOptions,
+    locate_template, orientations, SearchRegion, TemplateError, TemplateFit, TemplateMarker,
+    TemplateOptions,
 };
 pub use xyz::{read_xyz, read_xyz_str, XyzError, XyzRead};

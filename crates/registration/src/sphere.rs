@@ -10,19 +10,25 @@
 //!    not on the number of points, and its success not on the support fraction. If no peak
 //!    survives the verification, the RANSAC detector of the first versions (minimal samples on
 //!    a random subsample) is tried as a fallback (`ransac_fallback`).
-//! 2. Verification and refinement of each candidate, on every point within `r/4` of its
-//!    sphere: the robust spread σ̂ (1.4826·MAD) of the line-of-sight residuals
-//!    `(|p − c| − r) / cos θ` (θ the incidence angle: scanner noise is along the line of
-//!    sight, its radial part is cos θ of it) sets the inlier band (`outlier_sigma` σ̂), then Levenberg–Marquardt on the geometric residual with r
-//!    known, repeated until the band is stable. Points seen beyond `max_incidence_deg` from the
-//!    sphere normal, or whose normal component towards the scanner, r·cos θ, is below 3σ̂
-//!    (the grazing cut scales with the noise), are not used. The noise `σ̂` is re-measured at
-//!    the final centre on a band of twice the inlier band and reported (`SphereFit::noise`).
+//! 2. Verification and refinement of each candidate, on every point near its sphere (within
+//!    `r/4`, and within twice the inlier band where the noise is larger). Scanner noise moves
+//!    a point along its ray from the scanner, so each point is measured along its ray: its
+//!    residual is how far it lies from where the ray meets the sphere, and its incidence
+//!    angle θ is the ray's, which the noise does not change. The robust spread σ̂
+//!    (1.4826·MAD) of these residuals sets the inlier band (`outlier_sigma` σ̂), then
+//!    Levenberg–Marquardt on the same residuals with r known (their least squares are the
+//!    maximum likelihood of line-of-sight noise), repeated until the band is stable. Rays that
+//!    meet the sphere beyond `max_incidence_deg`, or whose normal component towards the
+//!    scanner, r·cos θ, is below 3σ̂ (the grazing cut scales with the noise), are not used.
+//!    The noise `σ̂` is re-measured at the final centre on a band of twice the inlier band and
+//!    reported (`SphereFit::noise`). (The cheap first check on voxel centroids, whose noise
+//!    is averaged and has no direction, uses the geometric residual `|p − c| − r` instead.)
 //! 3. Acceptance: at least `min_inliers` (or the `min_support` hint) points; a cap half-angle
 //!    of at least `min_cap_half_angle_deg`; points that cover a cap, not a strip (the two
 //!    spreads of their directions across the line of sight within 1 : 0.15); a line-of-sight
 //!    noise around the free-radius sphere at most 3× the scan's surface noise (median over the
-//!    voxels of their plane-fit spread / cos incidence, measured while thinning); a sphere that explains the points better than a plane (plane RMS ≥
+//!    voxels of their plane-fit spread / cos incidence, measured while thinning; not used when
+//!    it reads near the voxel's own spread, which it cannot exceed); a sphere that explains the points better than a plane (plane RMS ≥
 //!    1.1 × sphere RMS: the curvature shows above the noise) and better than the best cylinder
 //!    (the same 1.1, on at most 1000 of the inliers: a link or a cable of about the marker's
 //!    radius is curved one way only); residuals that look like noise
@@ -33,7 +39,8 @@
 //!    information on the centre); the runner-up makes the scan ambiguous only when it scores
 //!    at least `second_sphere_ratio` of the best (a true tie): the status then gives both
 //!    positions; otherwise the runner-ups are listed in `SphereFit::other_spheres`.
-//! 5. Uncertainty: centre covariance `σ̂² (JᵀJ)⁻¹` with `σ̂² = Σ res² / (n − 3)`; the free
+//! 5. Uncertainty: centre covariance `σ̂² (JᵀJ)⁻¹` of the line-of-sight residuals with
+//!    `σ̂² = Σ res² / (n − 3)`; the free
 //!    radius gets its own σ from the 4-parameter fit, and a free radius beyond
 //!    max(`free_radius_sigmas` σ, `free_radius_floor` · r, 5σ̂²/r) from the stated one is flagged
 //!    (`SphereFit::radius_mismatch`).
@@ -289,7 +296,18 @@ pub fn fit_sphere_marker(
     coarse.min_inliers = 8;
     coarse.min_support = None;
     coarse.free_radius = true;
-    let noise_floor = noise_floor.or_else(|| knn_noise_floor(pts, &opts.scanner_origin));
+    // (voxel centroids of a noisy cap lie on a smaller sphere: averaging across the noise
+    // pulls them inwards, by up to ~25% of the radius when the noise is as large as the
+    // voxel; the full check holds the stated bound)
+    coarse.max_free_radius_deviation = opts.max_free_radius_deviation.map(|d| 2.0 * d);
+    // a voxel's points span at most the voxel, so its spread reads at most ~0.29 voxel whatever
+    // the noise: a floor near that is only a lower bound (noise as large as the voxel), and
+    // there is no floor to hold a sphere's noise against
+    let noise_floor = match noise_floor {
+        Some(f) if f >= FLOOR_SATURATION * settings.voxel => None,
+        Some(f) => Some(f),
+        None => knn_noise_floor(pts, &opts.scanner_origin),
+    };
     let verify = |c: Point3<f64>| -> Result<SphereFit, CandidateError> {
         let first = refine(&votes.thinned, c, &coarse, noise_floor, None, true)?;
         let band = opts.outlier_sigma.max(1.0) * first.noise;
@@ -607,59 +625,122 @@ const STEP_TOL: f64 = 1e-9;
 /// … or the cost decreased by less than this fraction.
 const COST_RTOL: f64 = 1e-12;
 
-/// Cost, JᵀJ and Jᵀr of the geometric residuals `|p − c| − r` at (c, r), in one pass. The
+/// Smallest cos θ (θ ≈ 87°) a ray residual is taken at; a point whose ray grazes or misses a
+/// trial sphere counts its geometric distance to it.
+const RAY_COS_FLOOR: f64 = 0.05;
+
+/// The residuals a fit minimises.
+#[derive(Clone, Copy)]
+enum Residuals<'a> {
+    /// `|p − c| − r`
+    Geometric,
+    /// Along each point's ray from the scanner origin ([`sight_residual`]), with the rays'
+    /// unit directions (one per point, [`unit_rays`]).
+    AlongRays(&'a Point3<f64>, &'a [Vector3<f64>]),
+}
+
+/// Unit direction of each point's ray from `o` (zero for a point at `o`).
+fn unit_rays(pts: &[Point3<f64>], o: &Point3<f64>) -> Vec<Vector3<f64>> {
+    pts.iter()
+        .map(|p| (p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros))
+        .collect()
+}
+
+/// A least-squares solution: centre, radius, and the cost and JᵀJ there.
+struct Solution {
+    center: Point3<f64>,
+    radius: f64,
+    cost: f64,
+    jtj: Matrix4<f64>,
+}
+
+/// `|p − c| − r` and its gradient in (c, r); None at the centre itself.
+fn geometric_residual(p: &Point3<f64>, c: &Point3<f64>, r: f64) -> Option<(f64, Vector4<f64>)> {
+    let d = p - c;
+    let n = d.norm();
+    (n > 0.0).then(|| {
+        let u = d / n;
+        (n - r, Vector4::new(-u.x, -u.y, -u.z, -1.0))
+    })
+}
+
+/// Cost, JᵀJ and Jᵀr of the residuals at (c, r), in one pass. With `origin` None the geometric
+/// residuals `|p − c| − r`; with the scanner origin, the residuals along each point's line of
+/// sight ([`sight_residual`]: the scanner's noise itself, so their least squares are its
+/// maximum likelihood, without the σ²/r bias of the geometric residuals near the rim). The
 /// parameters are (c, r); with the radius known (`free` false) only the top-left 3×3 block and
-/// the first three entries are filled.
+/// the first three entries are used.
 fn normal_equations(
     pts: &[Point3<f64>],
     c: &Point3<f64>,
     r: f64,
     free: bool,
+    residuals: Residuals,
 ) -> (f64, Matrix4<f64>, Vector4<f64>) {
-    // unique entries of the symmetric JᵀJ, with J = (−u, −1): uuᵀ, u, n
-    let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    let (mut sx, mut sy, mut sz, mut cnt) = (0.0, 0.0, 0.0, 0.0);
-    let (mut gx, mut gy, mut gz, mut gr) = (0.0, 0.0, 0.0, 0.0);
+    let mut jtj = Matrix4::zeros();
+    let mut jtr = Vector4::zeros();
     let mut f = 0.0;
-    for p in pts {
-        let d = p - c;
-        let n = d.norm();
-        if n == 0.0 {
-            continue;
-        }
-        let (ux, uy, uz) = (d.x / n, d.y / n, d.z / n);
-        let res = n - r;
-        xx += ux * ux;
-        xy += ux * uy;
-        xz += ux * uz;
-        yy += uy * uy;
-        yz += uy * uz;
-        zz += uz * uz;
-        gx -= ux * res;
-        gy -= uy * res;
-        gz -= uz * res;
+    for (i, p) in pts.iter().enumerate() {
+        // residual and its gradient in (c, r)
+        let (res, g) = match residuals {
+            Residuals::Geometric => match geometric_residual(p, c, r) {
+                Some(rg) => rg,
+                None => continue,
+            },
+            Residuals::AlongRays(o, rays) => {
+                // t_hit = u·(c − o) − √(r² − b²); ∂/∂c = u + w / (r cos θ), ∂/∂r = −1 / cos θ
+                // with w = (c − o) − (u·(c − o)) u, the ray's closest approach to c
+                let u = rays[i];
+                let s = (p - o).dot(&u);
+                let oc = c - o;
+                let t_mid = u.dot(&oc);
+                let w = oc - u * t_mid;
+                let cos2 = 1.0 - w.norm_squared() / (r * r);
+                if cos2 < RAY_COS_FLOOR * RAY_COS_FLOOR {
+                    // the ray grazes or misses this trial sphere: the point's distance to it
+                    // (so that a sphere cannot escape its points by letting their rays miss)
+                    match geometric_residual(p, c, r) {
+                        Some(rg) => rg,
+                        None => continue,
+                    }
+                } else {
+                    let cos = cos2.sqrt();
+                    let gc = u + w / (r * cos);
+                    (
+                        t_mid - r * cos - s,
+                        Vector4::new(gc.x, gc.y, gc.z, -1.0 / cos),
+                    )
+                }
+            }
+        };
+        let g = if free {
+            g
+        } else {
+            Vector4::new(g.x, g.y, g.z, 0.0)
+        };
+        jtj += g * g.transpose();
+        jtr += g * res;
         f += res * res;
-        if free {
-            sx += ux;
-            sy += uy;
-            sz += uz;
-            cnt += 1.0;
-            gr -= res;
-        }
     }
-    let jtj = Matrix4::new(
-        xx, xy, xz, sx, //
-        xy, yy, yz, sy, //
-        xz, yz, zz, sz, //
-        sx, sy, sz, cnt,
-    );
-    (f, jtj, Vector4::new(gx, gy, gz, gr))
+    (f, jtj, jtr)
 }
 
-/// Levenberg–Marquardt on the geometric residuals; `free`: the radius is estimated too.
-fn lm(pts: &[Point3<f64>], c0: Point3<f64>, r0: f64, free: bool) -> (Point3<f64>, f64) {
+/// Levenberg–Marquardt on the residuals of [`normal_equations`]; `free`: the radius is
+/// estimated too.
+fn lm(
+    pts: &[Point3<f64>],
+    c0: Point3<f64>,
+    r0: f64,
+    free: bool,
+    origin: Option<&Point3<f64>>,
+) -> Solution {
+    let rays = origin.map(|o| unit_rays(pts, o));
+    let residuals = match (origin, &rays) {
+        (Some(o), Some(u)) => Residuals::AlongRays(o, u),
+        _ => Residuals::Geometric,
+    };
     let (mut c, mut r) = (c0, r0);
-    let (mut f, mut jtj, mut jtr) = normal_equations(pts, &c, r, free);
+    let (mut f, mut jtj, mut jtr) = normal_equations(pts, &c, r, free, residuals);
     let mut lambda = 1e-4;
     for _ in 0..50 {
         let mut accepted = false;
@@ -681,9 +762,15 @@ fn lm(pts: &[Point3<f64>], c0: Point3<f64>, r0: f64, free: bool) -> (Point3<f64>
                     .map(|s| Vector4::new(s.x, s.y, s.z, 0.0))
             };
             let Some(step) = step else { break };
+            // (a step this small is rounding: at the minimum, evaluating it only rejects it
+            // again and again with a growing damping)
+            if step.norm() <= STEP_TOL {
+                done = true;
+                break;
+            }
             let cn = c + step.xyz();
             let rn = r + step.w;
-            let (fnew, jn, gn) = normal_equations(pts, &cn, rn, free);
+            let (fnew, jn, gn) = normal_equations(pts, &cn, rn, free, residuals);
             if fnew <= f {
                 done = step.norm() <= STEP_TOL || f - fnew <= COST_RTOL * f;
                 (c, r, f, jtj, jtr) = (cn, rn, fnew, jn, gn);
@@ -697,17 +784,22 @@ fn lm(pts: &[Point3<f64>], c0: Point3<f64>, r0: f64, free: bool) -> (Point3<f64>
             break;
         }
     }
-    (c, r)
+    Solution {
+        center: c,
+        radius: r,
+        cost: f,
+        jtj,
+    }
 }
 
-/// Levenberg–Marquardt on `|p − c| − r` with r known; returns the centre.
-fn lm_known_radius(pts: &[Point3<f64>], r: f64, c0: Point3<f64>) -> Point3<f64> {
-    lm(pts, c0, r, false).0
-}
-
-/// LM with a free radius; returns (centre, radius).
-fn lm_free_radius(pts: &[Point3<f64>], c0: Point3<f64>, r0: f64) -> (Point3<f64>, f64) {
-    lm(pts, c0, r0, true)
+/// LM with r known; returns the centre.
+fn lm_known_radius(
+    pts: &[Point3<f64>],
+    r: f64,
+    c0: Point3<f64>,
+    origin: Option<&Point3<f64>>,
+) -> Point3<f64> {
+    lm(pts, c0, r, false, origin).center
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -719,9 +811,32 @@ fn median(v: &mut [f64]) -> f64 {
     *m
 }
 
-/// Residual of `p` along the line of sight: `(|p − c| − r) / cos θ`, with θ the incidence
-/// angle between the sphere normal and the line of sight (scanner noise is along the line of
-/// sight; its radial part is cos θ of it). None when θ is beyond the cut (`cos θ < cos_max`).
+/// What the points of a fit are: the scan's own points (their noise along their rays) or
+/// voxel centroids of them (the coarse check).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Points {
+    Raw,
+    Centroids,
+}
+
+/// Where the points were seen from, and what they are: how [`sight_residual`] measures them.
+#[derive(Clone, Copy, Debug)]
+struct Sight<'a> {
+    origin: &'a Point3<f64>,
+    kind: Points,
+}
+
+/// Residual of `p` along the line of sight: how far `p` lies in front of the sphere (c, r) along
+/// its own ray from the scanner, `t_hit − |p − o|`, positive outside. Scanner noise moves a
+/// point along its ray, so the ray and its incidence angle θ on the sphere
+/// (`cos θ = √(1 − b²/r²)`, b the ray's distance from c) do not depend on the noise: a cut on θ
+/// keeps or drops a point whatever its noise (a cut on the angle of the noisy point itself keeps
+/// those pushed towards the scanner near the rim, and pulls the centre towards it). None when
+/// the ray misses the sphere or θ is beyond the cut (`cos θ < cos_max`).
+///
+/// Voxel centroids ([`Points::Centroids`]) average their points' noise away and keep no
+/// direction: for them the geometric residual over the cosine of the incidence at the point
+/// itself, `(|p − c| − r) / cos θ`.
 #[inline]
 fn sight_residual(
     p: &Point3<f64>,
@@ -729,19 +844,41 @@ fn sight_residual(
     r: f64,
     o: &Point3<f64>,
     cos_max: f64,
+    kind: Points,
 ) -> Option<f64> {
-    let d = p - c;
-    let n = d.norm();
-    let sight = o - p;
-    let s = sight.norm();
-    if n == 0.0 || s == 0.0 {
+    if kind == Points::Centroids {
+        let d = p - c;
+        let n = d.norm();
+        let sight = o - p;
+        let s = sight.norm();
+        if n == 0.0 || s == 0.0 {
+            return None;
+        }
+        let cos = d.dot(&sight) / (n * s);
+        if cos < cos_max || cos <= 0.0 {
+            return None;
+        }
+        return Some((n - r) / cos);
+    }
+    let ray = p - o;
+    let s = ray.norm();
+    if s == 0.0 || r <= 0.0 {
         return None;
     }
-    let cos = d.dot(&sight) / (n * s);
-    if cos < cos_max || cos <= 0.0 {
+    let u = ray / s;
+    let oc = c - o;
+    let t_mid = u.dot(&oc);
+    let b2 = (oc.norm_squared() - t_mid * t_mid).max(0.0);
+    let cos2 = 1.0 - b2 / (r * r);
+    if cos2 <= 0.0 {
         return None;
     }
-    Some((n - r) / cos)
+    let cos = cos2.sqrt();
+    if cos < cos_max {
+        return None;
+    }
+    // the near intersection of the ray with the sphere
+    Some(t_mid - r * cos - s)
 }
 
 /// Points whose line-of-sight residual is within `band` of the sphere (c, r) and whose
@@ -751,13 +888,15 @@ fn select(
     c: &Point3<f64>,
     r: f64,
     band: f64,
-    o: &Point3<f64>,
+    sight: Sight,
     cos_max: f64,
     out: &mut Vec<Point3<f64>>,
 ) {
     out.clear();
     for p in near {
-        if sight_residual(p, c, r, o, cos_max).is_some_and(|e| e.abs() <= band) {
+        if sight_residual(p, c, r, sight.origin, cos_max, sight.kind)
+            .is_some_and(|e| e.abs() <= band)
+        {
             out.push(*p);
         }
     }
@@ -769,13 +908,13 @@ fn visible_residuals(
     c: &Point3<f64>,
     r: f64,
     band: f64,
-    o: &Point3<f64>,
+    sight: Sight,
     cos_max: f64,
     out: &mut Vec<f64>,
 ) {
     out.clear();
     for p in pts {
-        if let Some(e) = sight_residual(p, c, r, o, cos_max) {
+        if let Some(e) = sight_residual(p, c, r, sight.origin, cos_max, sight.kind) {
             if e.abs() <= band {
                 out.push(e);
             }
@@ -794,6 +933,10 @@ fn robust_spread(res: &mut [f64]) -> (f64, f64) {
     }
     (med, 1.4826 * median(res))
 }
+
+/// A voxel noise floor at or above this share of the voxel is saturated (a uniform spread
+/// across the voxel reads 1/√12 ≈ 0.29 of it).
+const FLOOR_SATURATION: f64 = 0.2;
 
 /// Largest ratio of a sphere's residual RMS to the scan's surface noise floor.
 const MAX_NOISE_RATIO: f64 = 3.0;
@@ -1003,6 +1146,16 @@ fn refine(
 ) -> Result<SphereFit, CandidateError> {
     let r = opts.radius;
     let o = opts.scanner_origin;
+    // the fits minimise the residuals along the line of sight, where the scanner's noise is;
+    // voxel centroids (the coarse check) average their points, so their error has no
+    // direction: geometric residuals there
+    let kind = if coarse {
+        Points::Centroids
+    } else {
+        Points::Raw
+    };
+    let fit_origin = (kind == Points::Raw).then_some(&o);
+    let sight = Sight { origin: &o, kind };
     let k = opts.outlier_sigma.max(1.0);
     let cos_max = opts.max_incidence_deg.clamp(0.0, 90.0).to_radians().cos();
     // grazing cut: r·cos θ ≥ 3σ̂, and θ ≤ max_incidence
@@ -1024,15 +1177,18 @@ fn refine(
 
     // every point within reach of the candidate's sphere (one pass over the cloud)
     let reach = 0.25 * r;
-    let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
-    let near: Vec<Point3<f64>> = points
-        .iter()
-        .filter(|p| {
-            let d2 = (*p - c0).norm_squared();
-            d2 >= lo2 && d2 <= hi2
-        })
-        .copied()
-        .collect();
+    let gather = |c: &Point3<f64>, reach: f64| -> Vec<Point3<f64>> {
+        let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
+        points
+            .iter()
+            .filter(|p| {
+                let d2 = (*p - c).norm_squared();
+                d2 >= lo2 && d2 <= hi2
+            })
+            .copied()
+            .collect()
+    };
+    let mut near = gather(&c0, reach);
     // the rounds that settle the centre and the band run on at most ~6000 of these points;
     // the final fit uses all of them
     let step = near.len().div_ceil(6000).max(1);
@@ -1040,7 +1196,7 @@ fn refine(
 
     // initial band from the spread of the residuals at the candidate
     let mut res: Vec<f64> = Vec::with_capacity(near_sub.len());
-    visible_residuals(&near_sub, &c0, r, reach, &o, cos_max, &mut res);
+    visible_residuals(&near_sub, &c0, r, reach, sight, cos_max, &mut res);
     if res.len() * step < min_inl {
         return Err(few(res.len() * step));
     }
@@ -1054,13 +1210,16 @@ fn refine(
     let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
     let mut last_len: Option<usize> = None;
     for _round in 0..12 {
-        select(&near_sub, &c, r, band, &o, cos_cut(sigma), &mut inl);
+        select(&near_sub, &c, r, band, sight, cos_cut(sigma), &mut inl);
         if inl.len() * step < min_inl {
             return Err(few(inl.len() * step));
         }
-        c = lm_known_radius(&inl, r, c);
+        c = lm_known_radius(&inl, r, c, fit_origin);
         res.clear();
-        res.extend(inl.iter().filter_map(|p| sight_residual(p, &c, r, &o, 0.0)));
+        res.extend(
+            inl.iter()
+                .filter_map(|p| sight_residual(p, &c, r, &o, 0.0, kind)),
+        );
         let (m, s) = robust_spread(&mut res);
         sigma = s.max(1e-9);
         // the band follows the noise: at most 3× narrower or 2× wider a round
@@ -1074,19 +1233,27 @@ fn refine(
         }
     }
     // the noise, measured at the settled centre on twice the band (≈ 6σ̂: the tails of the
-    // noise are in, most clutter is not), then the final inliers at outlier_sigma of it
-    visible_residuals(&near, &c, r, 2.0 * band, &o, cos_cut(sigma), &mut res);
+    // noise are in, most clutter is not), then the final inliers at outlier_sigma of it. A
+    // point within E of the sphere along its ray is within E of it radially, so the shell
+    // must reach that far: where the noise is a large part of the radius (σ > r/24) the
+    // points are gathered again (a shell narrower than the band would keep more of the
+    // points pushed inwards than outwards at the sides of the cap, and bias the fit; voxel
+    // centroids carry no such noise)
+    if kind == Points::Raw && 2.0 * band > reach {
+        near = gather(&c, (2.0 * band).min(r));
+    }
+    visible_residuals(&near, &c, r, 2.0 * band, sight, cos_cut(sigma), &mut res);
     let (m, noise) = robust_spread(&mut res);
     let band = (m.abs() + k * noise).max(1e-6);
-    select(&near, &c, r, band, &o, cos_cut(noise), &mut inl);
+    select(&near, &c, r, band, sight, cos_cut(noise), &mut inl);
     if inl.len() < min_inl {
         return Err(few(inl.len()));
     }
-    c = lm_known_radius(&inl, r, c);
+    let fit = lm(&inl, c, r, false, fit_origin);
+    c = fit.center;
 
     // statistics on the final inliers
     let n = inl.len();
-    let mut jtj = Matrix3::zeros();
     let mut ss = 0.0;
     let axis = (o - c).try_normalize(0.0).unwrap_or_else(Vector3::z);
     let mut cosines: Vec<f64> = Vec::with_capacity(n);
@@ -1094,18 +1261,20 @@ fn refine(
     for p in &inl {
         let d = p - c;
         let dn = d.norm();
-        let u = d / dn;
-        jtj += u * u.transpose();
         ss += (dn - r).powi(2);
-        cosines.push(u.dot(&axis));
+        cosines.push(d.dot(&axis) / dn);
         mean += p.coords;
     }
     mean /= n as f64;
     let rms = (ss / n as f64).sqrt();
-    let sigma2 = ss / (n as f64 - 3.0).max(1.0);
-    let covariance = jtj
+    // the centre's covariance from the residuals the fit minimised (along the rays for the
+    // scan's points)
+    let covariance = fit
+        .jtj
+        .fixed_view::<3, 3>(0, 0)
+        .into_owned()
         .try_inverse()
-        .map(|m| m * sigma2)
+        .map(|m| m * (fit.cost / (n as f64 - 3.0).max(1.0)))
         .ok_or_else(|| reject("degenerate point set".into(), n))?;
     // 99th percentile of the angle = 1st percentile of its cosine
     let kk = ((n - 1) as f64 * 0.01).round() as usize;
@@ -1156,7 +1325,11 @@ fn refine(
     } else {
         (nrm.transpose() * cov * nrm)[(0, 0)].max(0.0).sqrt()
     };
-    if plane_rms < 1.1 * rms {
+    // (on voxel centroids, whose noise is smoothed but uneven, only a plane that fits better
+    // than the sphere rules a candidate out before the full check)
+    // (on voxel centroids, whose noise is smoothed but uneven, only a plane that fits better
+    // than the sphere rules a candidate out before the full check)
+    if plane_rms < if coarse { 1.0 } else { 1.1 } * rms {
         return Err(reject(
             format!("a plane fits the points as well (RMS {plane_rms:.3} mm vs {rms:.3} mm)"),
             n,
@@ -1164,12 +1337,14 @@ fn refine(
     }
     let mut free_center = c;
     let (free_radius, free_radius_sigma) = if opts.free_radius {
-        let (cf, rf) = lm_free_radius(&inl, c, r);
-        free_center = cf;
-        let (f, jtj4, _) = normal_equations(&inl, &cf, rf, true);
-        let s2 = f / (n as f64 - 4.0).max(1.0);
-        let sr = jtj4.try_inverse().map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
-        (Some(rf), sr)
+        let free = lm(&inl, c, r, true, fit_origin);
+        free_center = free.center;
+        let s2 = free.cost / (n as f64 - 4.0).max(1.0);
+        let sr = free
+            .jtj
+            .try_inverse()
+            .map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
+        (Some(free.radius), sr)
     } else {
         (None, None)
     };
@@ -1180,7 +1355,9 @@ fn refine(
         // the free fit's noise along the line of sight, like the floor
         let mut e: Vec<f64> = inl
             .iter()
-            .filter_map(|p| sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0))
+            .filter_map(|p| {
+                sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0, kind)
+            })
             .collect();
         let noise_free = robust_spread(&mut e).1;
         // (the voxel centroids of the coarse check carry curvature and centre errors: a
@@ -1246,7 +1423,10 @@ fn refine(
         // RMS needs no more, and the fit's cost stays independent of the support)
         let stride = n.div_ceil(CYLINDER_POINTS).max(1);
         let sub: Vec<Point3<f64>> = inl.iter().step_by(stride).copied().collect();
-        let sphere_rms = (sub.iter().map(|p| ((p - c).norm() - r).powi(2)).sum::<f64>()
+        let sphere_rms = (sub
+            .iter()
+            .map(|p| ((p - c).norm() - r).powi(2))
+            .sum::<f64>()
             / sub.len() as f64)
             .sqrt();
         let cyl = [smallest, largest, axis]
@@ -1297,5 +1477,5 @@ pub fn fit_center_known_radius(
     radius: f64,
     start: Point3<f64>,
 ) -> Point3<f64> {
-    lm_known_radius(pts, radius, start)
+    lm_known_radius(pts, radius, start, None)
 }

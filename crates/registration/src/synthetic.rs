@@ -241,8 +241,10 @@ pub struct CellClutter {
 
 #[derive(Clone, Debug)]
 enum Primitive {
-    /// centre, two half-axes (in-plane vectors)
+    /// centre, two half-axes (in-plane vectors): a thin patch, seen from both sides
     Rect(Point3<f64>, Vector3<f64>, Vector3<f64>),
+    /// a face of a solid (a box): as `Rect`, seen only from the side of its normal a × b
+    Face(Point3<f64>, Vector3<f64>, Vector3<f64>),
     /// base centre, axis (with length), radius
     Cylinder(Point3<f64>, Vector3<f64>, f64),
 }
@@ -250,14 +252,14 @@ enum Primitive {
 impl Primitive {
     fn area(&self) -> f64 {
         match self {
-            Primitive::Rect(_, a, b) => 4.0 * a.norm() * b.norm(),
+            Primitive::Rect(_, a, b) | Primitive::Face(_, a, b) => 4.0 * a.norm() * b.norm(),
             Primitive::Cylinder(_, ax, r) => std::f64::consts::TAU * r * ax.norm(),
         }
     }
     /// A surface point and its normal, uniform by area.
     fn sample<R: Rng>(&self, rng: &mut R) -> (Point3<f64>, Vector3<f64>) {
         match self {
-            Primitive::Rect(c, a, b) => {
+            Primitive::Rect(c, a, b) | Primitive::Face(c, a, b) => {
                 let p = c
                     + a * (2.0 * rng.random::<f64>() - 1.0)
                     + b * (2.0 * rng.random::<f64>() - 1.0);
@@ -320,8 +322,8 @@ pub fn render_cell_clutter<R: Rng>(cell: &CellClutter, rng: &mut R) -> Vec<Point
         let half = [e, f, g].map(|a| a * h * (0.05 + 0.2 * rng.random::<f64>()));
         for k in 0..3 {
             let (a, b) = (half[(k + 1) % 3], half[(k + 2) % 3]);
-            prims.push(Primitive::Rect(c + half[k], a, b));
-            prims.push(Primitive::Rect(c - half[k], b, a));
+            prims.push(Primitive::Face(c + half[k], a, b));
+            prims.push(Primitive::Face(c - half[k], b, a));
         }
     }
     for _ in 0..cell.cylinders {
@@ -349,7 +351,8 @@ pub fn render_cell_clutter<R: Rng>(cell: &CellClutter, rng: &mut R) -> Vec<Point
         let k = cum.partition_point(|&c| c < t).min(prims.len() - 1);
         let (p, n) = prims[k].sample(rng);
         let sight = o - p;
-        // boxes and cylinders show the faces turned to the scanner; plane patches both sides
+        // boxes and cylinders show the faces turned to the scanner (a box's far faces are
+        // behind its near ones); plane patches both sides
         if !matches!(prims[k], Primitive::Rect(..)) && n.dot(&sight) <= 0.0 {
             continue;
         }

@@ -291,7 +291,7 @@ fn errors_are_typed() {
 fn reported_rmse_and_fitness_match_a_fresh_evaluation() {
     // the passes reuse the last correspondences to tighten the query bound; the answer must be
     // what fresh bounded queries give at the final transform
-    use registration::icp::evaluate;
+    use registration::evaluate;
     use registration::IcpTarget;
     let target = target_grid();
     let (mut source, truth) = source_cloud(4000, 0.03, 12);
@@ -321,7 +321,7 @@ fn reported_rmse_and_fitness_match_a_fresh_evaluation() {
 
 #[test]
 fn prepared_target_with_given_normals() {
-    use registration::normals::estimate_normals;
+    use registration::estimate_normals;
     use registration::{icp_to_target, IcpTarget};
     let target = target_grid();
     let (source, truth) = source_cloud(2000, 0.01, 14);

@@ -5,7 +5,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use registration::estimate_normals;
-use registration::normals::{estimate_normals_towards, smallest_eigenvector};
+use registration::{estimate_normals_towards, smallest_eigenvector};
 
 #[test]
 fn noisy_tilted_plane() {

@@ -223,6 +223,92 @@ fn two_mm_noise_on_a_50_mm_sphere() {
     assert_ratio("2 mm noise, r 50 mm", detection_and_accuracy(&spec, 10, 3));
 }
 
+/// Noise a sixth of the radius (2 mm on a 12.7 mm sphere, the noise as large as the detector's
+/// voxel): nearly every marker found, none where there is none, and the centre no worse than
+/// the reference fit on the clean cap.
+#[test]
+fn two_mm_noise_on_a_12_7_mm_sphere() {
+    let spec = Spec {
+        radius: 12.7,
+        cap_points: 2000,
+        support: 0.02,
+        noise: 2.0,
+        second: None,
+        second_radius: None,
+        hidden: false,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let (mut found, mut se, mut se_ref) = (0, 0.0, 0.0);
+    let trials = 10;
+    for t in 0..trials {
+        let scan = render(&spec, &mut rng);
+        match fit_sphere_marker(&scan.points, &opts(spec.radius)) {
+            Ok(fit) => {
+                let e = (fit.center - scan.center).norm();
+                assert!(
+                    e < 0.1 * spec.radius,
+                    "scene {t}: another centre, {e:.1} mm off"
+                );
+                found += 1;
+                se += e * e;
+                let reference = fit_center_known_radius(&scan.cap, spec.radius, scan.center);
+                se_ref += (reference - scan.center).norm_squared();
+            }
+            Err(e) => eprintln!("scene {t}: {e}"),
+        }
+    }
+    assert!(found >= trials - 1, "{found} of {trials} found");
+    assert_ratio("2 mm noise, r 12.7 mm", (se.sqrt(), se_ref.sqrt()));
+    let hidden = Spec {
+        hidden: true,
+        ..spec
+    };
+    for t in 0..trials {
+        let scan = render(&hidden, &mut rng);
+        let res = fit_sphere_marker(&scan.points, &opts(spec.radius));
+        assert!(res.is_err(), "scene {t} without a marker: {res:?}");
+    }
+}
+
+/// The scanner's noise moves points along their rays: near the rim of the cap, a cut on the
+/// angle of the noisy point itself keeps more of the points pushed towards the scanner, which
+/// pulls the centre towards it (by ~0.6 mm = 5% of r at σ = r/6). With the cut on the ray, the
+/// centre along the line of sight, the measured noise and the free radius are unbiased.
+#[test]
+fn no_pull_towards_the_scanner_at_high_noise() {
+    let (r, noise) = (12.7, 2.0);
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let trials = 30;
+    let (mut along, mut along2, mut noise_sum, mut radius_sum) = (0.0, 0.0, 0.0, 0.0);
+    for t in 0..trials {
+        let center = random_center(&mut rng, r);
+        let cap = render_marker_scene(&cap_only(center, r, 2000, noise, None), &mut rng);
+        let fit = fit_sphere_marker(&cap, &opts(r)).unwrap_or_else(|e| panic!("cap {t}: {e}"));
+        let a = (fit.center - center).dot(&center.coords.normalize());
+        along += a;
+        along2 += a * a;
+        noise_sum += fit.noise;
+        radius_sum += fit.free_radius.unwrap();
+    }
+    let n = trials as f64;
+    let mean = along / n;
+    let se = ((along2 / n - mean * mean) / (n - 1.0)).sqrt();
+    assert!(
+        mean.abs() < 3.0 * se + 0.02,
+        "centre along the line of sight off by {mean:.3} ± {se:.3} mm"
+    );
+    let mean_noise = noise_sum / n;
+    assert!(
+        (mean_noise / noise - 1.0).abs() < 0.05,
+        "noise {mean_noise:.3} mm for {noise}"
+    );
+    let mean_radius = radius_sum / n;
+    assert!(
+        (mean_radius / r - 1.0).abs() < 0.03,
+        "free radius {mean_radius:.2} mm for {r}"
+    );
+}
+
 #[test]
 fn small_and_large_spheres() {
     for (r, noise, seed) in [(5.0, 0.01, 4), (150.0, 0.2, 5)] {
@@ -287,10 +373,23 @@ fn a_sphere_of_another_radius_is_never_taken_for_the_marker() {
             let scan = render(&spec, &mut rng);
             match fit_sphere_marker(&scan.points, &opts(12.7)) {
                 Ok(fit) => {
-                    assert!(!spec.hidden, "×{factor}: a {:.1} mm sphere taken for the 12.7 mm marker at {:?}", 12.7 * factor, fit.center);
-                    assert!((fit.center - scan.center).norm() < 0.01, "×{factor} scan {t}: {:?} vs {:?}", fit.center, scan.center);
+                    assert!(
+                        !spec.hidden,
+                        "×{factor}: a {:.1} mm sphere taken for the 12.7 mm marker at {:?}",
+                        12.7 * factor,
+                        fit.center
+                    );
+                    assert!(
+                        (fit.center - scan.center).norm() < 0.01,
+                        "×{factor} scan {t}: {:?} vs {:?}",
+                        fit.center,
+                        scan.center
+                    );
                 }
-                Err(e) => assert!(spec.hidden, "×{factor} scan {t} ({k}): marker not found: {e}"),
+                Err(e) => assert!(
+                    spec.hidden,
+                    "×{factor} scan {t} ({k}): marker not found: {e}"
+                ),
             }
         }
     }
@@ -338,6 +437,7 @@ fn no_false_detection_without_a_marker() {
         (12.7, 0.2, 9),
         (50.0, 2.0, 10),
         (5.0, 0.01, 11),
+        (12.7, 2.0, 12),
     ] {
         let spec = Spec {
             radius: r,
@@ -403,6 +503,11 @@ fn sweep() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(20);
+    // SWEEP_SEED=K: other scenes of every kind (held out: the default ones built the tests)
+    let seed0: u64 = std::env::var("SWEEP_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1000);
     // (label, radius, noise, support, total points, second sphere as a fraction of the cap)
     let mut rows: Vec<(String, f64, f64, f64, usize, Option<f64>)> = Vec::new();
     for s in [0.002, 0.005, 0.02, 0.1, 0.5] {
@@ -412,7 +517,8 @@ fn sweep() {
         rows.push(("noise".into(), 12.7, n, 0.02, 100_000, None));
     }
     for r in [5.0, 50.0, 150.0] {
-        rows.push(("radius".into(), r, 0.02 * r / 12.7, 0.02, 100_000, None));
+        let noise: f64 = (0.02 * r / 12.7 * 1e4_f64).round() / 1e4;
+        rows.push(("radius".into(), r, noise, 0.02, 100_000, None));
     }
     rows.push(("radius, 2 mm noise".into(), 50.0, 2.0, 0.05, 100_000, None));
     for n in [1_000usize, 10_000, 1_000_000, 5_000_000] {
@@ -437,7 +543,7 @@ fn sweep() {
             second_radius: None,
             hidden: false,
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(1000 + i as u64);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed0 + i as u64);
         let (mut found, mut tie, mut wrong) = (0, 0, 0);
         let (mut se, mut se_ref, mut nref) = (0.0, 0.0, 0usize);
         let mut time = 0.0;
@@ -521,6 +627,7 @@ fn export_scenes() {
         ("s2", 12.7, 0.02, 0.02, 100_000usize, 10usize),
         ("s05", 12.7, 0.02, 0.005, 1_000_000, 5),
         ("n2", 50.0, 2.0, 0.05, 100_000, 10),
+        ("n2s", 12.7, 2.0, 0.02, 100_000, 10),
     ];
     for (name, r, noise, support, total, n) in cases {
         let cap = (support * total as f64).round() as usize;

@@ -4,7 +4,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use registration::template::orientations;
+use registration::orientations;
 use registration::{locate_template, SearchRegion, TemplateError, TemplateMarker, TemplateOptions};
 
 #[path = "template_scene.rs"]

@@ -235,7 +235,7 @@ fn stats_rows(p: &mut Page, name: &str, s: Option<&SetSummary>) {
             );
         }
         None => {
-            let _ = write!(p.html, "<tr><th scope=\"row\">{name}</th><td class=\"num\">0</td><td colspan=\"5\" class=\"muted\">no pairs</td></tr>\n");
+            let _ = writeln!(p.html, "<tr><th scope=\"row\">{name}</th><td class=\"num\">0</td><td colspan=\"5\" class=\"muted\">no pairs</td></tr>");
         }
     }
 }
@@ -248,13 +248,13 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
     };
     p.push("<h3>Accuracy, model choice and noise</h3>\n");
     let tau = id.model_choice.as_ref().and_then(|m| m.tau_mm);
-    let _ = write!(
+    let _ = writeln!(
         p.html,
         "<p>The final model is fitted on every usable scan. Its accuracy is measured by {}-fold \
          cross-validation grouped by scan: each fold's scans are left out of a fit and the pairs \
          among them ({} in all) are predicted by it. Nominal {} mm, calibrated {} mm, predicted by \
          the noise model {} mm. Tikhonov prior toward the nominal: {} (chosen by the same \
-         cross-validation).</p>\n",
+         cross-validation).</p>",
         a.folds,
         a.pairs,
         mm(a.nominal_rms),
@@ -265,12 +265,16 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
     if let Some(m) = &id.model_choice {
         if !m.candidates.is_empty() {
             let cap = p.table_caption("Cross-validated distance RMS of each candidate, mm.");
-            let _ = write!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>τ (mm)</th><th class=\"num\">RMS</th></tr></thead><tbody>\n");
-            let _ = write!(p.html, "<tr><td>nominal</td><td class=\"num\">{}</td></tr>\n", mm(a.nominal_rms));
+            let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>τ (mm)</th><th class=\"num\">RMS</th></tr></thead><tbody>");
+            let _ = writeln!(
+                p.html,
+                "<tr><td>nominal</td><td class=\"num\">{}</td></tr>",
+                mm(a.nominal_rms)
+            );
             for c in &m.candidates {
-                let _ = write!(
+                let _ = writeln!(
                     p.html,
-                    "<tr><td>{}</td><td class=\"num\">{}</td></tr>\n",
+                    "<tr><td>{}</td><td class=\"num\">{}</td></tr>",
                     c.tau.map_or("∞ (none)".to_owned(), sig),
                     mm(c.cv_rms)
                 );
@@ -287,15 +291,19 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
                 o.offsets_deg
                     .get(&j.name)
                     .map(|v| format!("{} {}°", esc(&j.name), fixed(*v, 4)))
-                    .or_else(|| o.offsets_mm.get(&j.name).map(|v| format!("{} {} mm", esc(&j.name), fixed(*v, 4))))
+                    .or_else(|| {
+                        o.offsets_mm
+                            .get(&j.name)
+                            .map(|v| format!("{} {} mm", esc(&j.name), fixed(*v, 4)))
+                    })
             })
             .collect();
-        let _ = write!(
+        let _ = writeln!(
             p.html,
             "<p>Joint offsets alone (for controllers that accept nothing else; with the marker \
              point as the tool): {}. Cross-validated on the same pairs {} mm, against {} mm for \
              the nominal and {} mm for the full model: {}% of the calibration's reduction of the \
-             mean square error.</p>\n",
+             mean square error.</p>",
             list.join(", "),
             mm(o.cv_rms),
             mm(o.nominal_rms),
@@ -304,20 +312,20 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
         );
     }
     if let Some(n) = &id.noise {
-        let _ = write!(
+        let _ = writeln!(
             p.html,
             "<p>Noise model ({}; {} effective degrees of freedom): positioning {} mm per coordinate \
-             (joint repeatability and unmodelled errors), centre measurement {} mm.</p>\n",
+             (joint repeatability and unmodelled errors), centre measurement {} mm.</p>",
             esc(&n.source),
             fixed(n.dof, 0),
             mm(n.positioning_sigma),
             mm(n.measurement_sigma)
         );
         if let Some(r) = n.repeat_sigma {
-            let _ = write!(
+            let _ = writeln!(
                 p.html,
                 "<p>The repeated poses alone give {} mm per coordinate of repeatability ({} degrees \
-                 of freedom){}.</p>\n",
+                 of freedom){}.</p>",
                 sig(r),
                 fixed(n.repeat_dof, 0),
                 if r < 0.5 * n.positioning_sigma {
@@ -330,17 +338,17 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
     }
     if let Some(r) = &id.repeatability {
         if let Some(rp) = r.rp_max {
-            let _ = write!(
+            let _ = writeln!(
                 p.html,
-                "<p>Repeated poses: {} groups; ISO 9283 positional repeatability RP = l̄ + 3·S_l up to {} mm.</p>\n",
+                "<p>Repeated poses: {} groups; ISO 9283 positional repeatability RP = l̄ + 3·S_l up to {} mm.</p>",
                 r.groups.len(),
                 mm(rp)
             );
             p.push("<ul class=\"dirs small\">\n");
             for g in &r.groups {
-                let _ = write!(
+                let _ = writeln!(
                     p.html,
-                    "<li>scans {}: RP {} mm</li>\n",
+                    "<li>scans {}: RP {} mm</li>",
                     esc(&g.scans.join(", ")),
                     mm(g.rp)
                 );
@@ -351,9 +359,9 @@ fn accuracy_details(p: &mut Page, inp: &Inputs) {
 }
 
 fn kpi(p: &mut Page, key: &str, value: &str, detail: &str) {
-    let _ = write!(
+    let _ = writeln!(
         p.html,
-        "<div class=\"kpi\"><div class=\"k\">{key}</div><div class=\"v\">{value}</div><div class=\"d\">{detail}</div></div>\n"
+        "<div class=\"kpi\"><div class=\"k\">{key}</div><div class=\"v\">{value}</div><div class=\"d\">{detail}</div></div>"
     );
 }
 
@@ -366,9 +374,9 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         Level::Poor => "poor",
         Level::Unknown => "unknown",
     };
-    let _ = write!(
+    let _ = writeln!(
         p.html,
-        "<div class=\"verdict {level}\" role=\"status\">{}</div>\n",
+        "<div class=\"verdict {level}\" role=\"status\">{}</div>",
         esc(&s.verdict)
     );
 
@@ -388,7 +396,11 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         kpi(
             p,
             "result",
-            if a.improved { "calibrated" } else { "nominal kept" },
+            if a.improved {
+                "calibrated"
+            } else {
+                "nominal kept"
+            },
             &format!(
                 "{}× on left-out scans",
                 factor(a.nominal_rms / a.calibrated_rms.max(1e-300))
@@ -493,19 +505,19 @@ fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
             .iter()
             .map(|(m, (t, v))| format!("{} {t} + {v}", esc(m)))
             .collect();
-        let _ = write!(
+        let _ = writeln!(
             p.html,
-            "<p class=\"muted\">Pairs by measurement mode (training + validation): {}.</p>\n",
+            "<p class=\"muted\">Pairs by measurement mode (training + validation): {}.</p>",
             list.join("; ")
         );
     }
 
-    let _ = write!(
+    let _ = writeln!(
         p.html,
         "<p class=\"caveat\"><b>What distances can and cannot tell.</b> The marker distances do not change when the \
          whole robot is moved rigidly, so they fix the kinematic model only up to a rigid motion of its base: the \
          calibrated model ({robot}) reproduces the distances between tool positions, not the base's absolute pose. \
-         {r} of {n} parameter combinations are identifiable; the others are held at their nominal values.</p>\n",
+         {r} of {n} parameter combinations are identifiable; the others are held at their nominal values.</p>",
         robot = esc(&id.robot),
         r = s.rank,
         n = s.parameters,
@@ -535,10 +547,10 @@ fn convergence_section(p: &mut Page, inp: &Inputs) -> Result<()> {
          <th class=\"num\">mean</th><th class=\"num\">RMS</th><th class=\"num\">step norm</th><th class=\"num\">λ</th></tr></thead>\n<tbody>\n"
     );
     for it in iters {
-        let _ = write!(
+        let _ = writeln!(
             p.html,
             "<tr><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
-             <td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+             <td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
             it.iteration,
             mm(it.max),
             mm(it.mean),
@@ -658,9 +670,9 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
             .filter(|q| q.joint.is_none())
             .map(|q| format!("{} = {} ± {}", esc(&q.name), sig(q.value), opt(q.std, sig)))
             .collect();
-        let _ = write!(
+        let _ = writeln!(
             p.html,
-            "<p>Marker point (tool, at home): nominal ({}) mm, identified ({}) mm, moved {} mm.{}</p>\n",
+            "<p>Marker point (tool, at home): nominal ({}) mm, identified ({}) mm, moved {} mm.{}</p>",
             vec3(&tool.nominal, mm),
             vec3(&tool.calibrated, mm),
             mm(norm),
@@ -674,9 +686,14 @@ fn screws_section(p: &mut Page, inp: &Inputs) {
 /// With several frames or markers: the left-out distance error of each (frame, marker), so a
 /// station, a fixture placement or a reflector that does worse than the others shows.
 fn groups_table(p: &mut Page, inp: &Inputs) {
-    let mut groups: Vec<(String, String, Vec<f64>, Vec<f64>, usize)> = Vec::new();
+    // (frame, marker, errors before, errors after, pairs)
+    type Group = (String, String, Vec<f64>, Vec<f64>, usize);
+    let mut groups: Vec<Group> = Vec::new();
     for x in &inp.pairs {
-        let (f, m) = (x.frame.clone().unwrap_or_default(), x.marker.clone().unwrap_or_default());
+        let (f, m) = (
+            x.frame.clone().unwrap_or_default(),
+            x.marker.clone().unwrap_or_default(),
+        );
         let k = match groups.iter().position(|g| g.0 == f && g.1 == m) {
             Some(k) => k,
             None => {
@@ -698,14 +715,14 @@ fn groups_table(p: &mut Page, inp: &Inputs) {
     let cap = p.table_caption(
         "Distance error by frame (instrument station, fixture placement) and marker: pairs, and the cross-validated RMS of the nominal and the calibrated model on the left-out pairs of each, mm.",
     );
-    let _ = write!(
+    let _ = writeln!(
         p.html,
-        "{cap}<div class=\"scroll\"><table><thead><tr><th>frame</th><th>marker</th><th class=\"num\">pairs</th><th class=\"num\">left out</th><th class=\"num\">nominal</th><th class=\"num\">calibrated</th></tr></thead><tbody>\n"
+        "{cap}<div class=\"scroll\"><table><thead><tr><th>frame</th><th>marker</th><th class=\"num\">pairs</th><th class=\"num\">left out</th><th class=\"num\">nominal</th><th class=\"num\">calibrated</th></tr></thead><tbody>"
     );
     for (f, m, before, cv, n) in &groups {
-        let _ = write!(
+        let _ = writeln!(
             p.html,
-            "<tr><td class=\"code\">{}</td><td class=\"code\">{}</td><td class=\"num\">{n}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+            "<tr><td class=\"code\">{}</td><td class=\"code\">{}</td><td class=\"num\">{n}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
             esc(f),
             esc(m),
             cv.len(),
@@ -725,14 +742,14 @@ fn dh_table(p: &mut Page, inp: &Inputs) {
         "The calibrated robot as modified DH parameters (Craig; Hayati's β for nearly parallel axes), θ = q + θ offset; mm, degrees. Its forward kinematics match the model within {} mm. `pipeline export --dh` or `--mdh` writes it with the base transform and the tool.",
         sig(t.max_error_mm)
     ));
-    let _ = write!(
+    let _ = writeln!(
         p.html,
-        "{cap}<div class=\"scroll\"><table><thead><tr><th>joint</th><th class=\"num\">θ offset</th><th class=\"num\">d</th><th class=\"num\">a</th><th class=\"num\">α</th><th class=\"num\">β</th></tr></thead><tbody>\n"
+        "{cap}<div class=\"scroll\"><table><thead><tr><th>joint</th><th class=\"num\">θ offset</th><th class=\"num\">d</th><th class=\"num\">a</th><th class=\"num\">α</th><th class=\"num\">β</th></tr></thead><tbody>"
     );
     for l in &t.links {
-        let _ = write!(
+        let _ = writeln!(
             p.html,
-            "<tr><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+            "<tr><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
             // a prismatic joint's value adds to d, not θ
             if l.kind == "prismatic" { format!("{} (prismatic: q adds to d)", esc(&l.joint)) } else { esc(&l.joint) },
             fixed(l.theta_offset_deg, 4),
@@ -744,10 +761,14 @@ fn dh_table(p: &mut Page, inp: &Inputs) {
     }
     p.push("</tbody></table></div>\n");
     if !t.beta_pairs.is_empty() {
-        let pairs: Vec<String> = t.beta_pairs.iter().map(|(a, b)| format!("{}–{}", esc(a), esc(b))).collect();
-        let _ = write!(
+        let pairs: Vec<String> = t
+            .beta_pairs
+            .iter()
+            .map(|(a, b)| format!("{}–{}", esc(a), esc(b)))
+            .collect();
+        let _ = writeln!(
             p.html,
-            "<p>Nearly parallel axes {}: a controller without Hayati's β cannot express them.</p>\n",
+            "<p>Nearly parallel axes {}: a controller without Hayati's β cannot express them.</p>",
             pairs.join(", ")
         );
     }
@@ -780,7 +801,7 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
     } else {
         p.push("<h3>Unidentifiable directions of this session</h3>\n<ul class=\"dirs\">\n");
         for d in &id.null_directions {
-            let _ = write!(p.html, "<li>{}</li>\n", esc(d));
+            let _ = writeln!(p.html, "<li>{}</li>", esc(d));
         }
         p.push("</ul>\n");
     }
@@ -839,10 +860,10 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
                 own.concat()
             ),
         };
-        let _ = write!(
+        let _ = writeln!(
             p.html,
             "<tr><th scope=\"row\">{}</th><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
-             <td class=\"num\">{}</td><td class=\"num\">{}</td><td>{dirs}</td></tr>\n",
+             <td class=\"num\">{}</td><td class=\"num\">{}</td><td>{dirs}</td></tr>",
             esc(name),
             m.pairs,
             m.parameters,
@@ -875,9 +896,9 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
             Some(false) => "no",
             None => "—",
         };
-        let _ = write!(
+        let _ = writeln!(
             p.html,
-            "<tr><td>{joint}</td><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{ident}</td></tr>\n",
+            "<tr><td>{joint}</td><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{ident}</td></tr>",
             esc(&q.name),
             sig(q.value),
             opt(q.std, sig),
@@ -899,9 +920,9 @@ fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
                 .iter()
                 .map(|(n, w)| format!("{} {}", sig(*w), esc(n)))
                 .collect();
-            let _ = write!(
+            let _ = writeln!(
                 p.html,
-                "<tr><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>\n",
+                "<tr><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
                 i + 1,
                 sci(c.singular_value),
                 sig(c.value),
@@ -970,10 +991,10 @@ fn residuals_section(p: &mut Page, inp: &Inputs, s: &Summary) -> Result<()> {
          <th class=\"num\">σ</th><th class=\"num\">|after| / σ</th></tr></thead>\n<tbody>\n"
     );
     for x in &worst {
-        let _ = write!(
+        let _ = writeln!(
             p.html,
             "<tr><td class=\"code\">{}</td><td class=\"code\">{}</td><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
-             <td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+             <td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
             esc(&x.scan_a),
             esc(&x.scan_b),
             esc(x.mode.as_deref().unwrap_or("—")),
@@ -1006,9 +1027,9 @@ pub fn marker_order(markers: &[Marker]) -> Vec<&Marker> {
 
 fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     p.push("<section id=\"markers\">\n<h2>Markers</h2>\n");
-    let _ = write!(
+    let _ = writeln!(
         p.html,
-        "<p>{} scans, {} used, {} flagged. A flagged scan is not used; its status says why.</p>\n",
+        "<p>{} scans, {} used, {} flagged. A flagged scan is not used; its status says why.</p>",
         s.scans.total, s.scans.used, s.scans.flagged
     );
     // frames (instrument stations, fixture placements): distances are formed within each
@@ -1028,9 +1049,9 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
             .iter()
             .map(|(f, n, ok)| format!("<span class=\"code\">{}</span> ({ok} of {n} used)", esc(f)))
             .collect();
-        let _ = write!(
+        let _ = writeln!(
             p.html,
-            "<p>{} frames (instrument stations or fixture placements); distances join only centres of one frame: {}.</p>\n",
+            "<p>{} frames (instrument stations or fixture placements); distances join only centres of one frame: {}.</p>",
             frames.len(),
             list.join(", ")
         );
@@ -1052,11 +1073,11 @@ fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
             (None, Some(n)) => format!("— / {n}"),
             (None, None) => "—".to_owned(),
         };
-        let _ = write!(
+        let _ = writeln!(
             p.html,
             "<tr{cls}><td class=\"code\">{scan}</td><td class=\"status\">{status}</td><td>{source}</td><td class=\"code\">{frame}</td><td>{set}</td><td class=\"num\">{x}</td>\
              <td class=\"num\">{y}</td><td class=\"num\">{z}</td><td class=\"num\">{sigma}</td><td class=\"num\">{rms}</td>\
-             <td class=\"num\">{counts}</td><td class=\"num\">{cap}</td><td class=\"num\">{free}</td></tr>\n",
+             <td class=\"num\">{counts}</td><td class=\"num\">{cap}</td><td class=\"num\">{free}</td></tr>",
             cls = if m.is_ok() { "" } else { " class=\"flag\"" },
             scan = esc(&m.scan),
             status = esc(&m.status),

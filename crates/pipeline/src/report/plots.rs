@@ -167,7 +167,8 @@ fn with_legend<'b>(
 /// nominal). Linear like the paper; logarithmic when the error falls by more than 30×, so that the
 /// later iterations stay readable.
 pub fn iterations(iters: &[Iteration]) -> Result<String> {
-    let series: [(RGBColor, fn(&Iteration) -> Option<f64>); 3] = [
+    type Series = (RGBColor, fn(&Iteration) -> Option<f64>);
+    let series: [Series; 3] = [
         (C_MAX, |i| Some(i.max)),
         (C_MEAN, |i| Some(i.mean)),
         (C_RMS, |i| i.rms),

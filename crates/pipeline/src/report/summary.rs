@@ -285,9 +285,15 @@ fn accuracy_verdict(
     let (level, words) = if q <= 1.5 {
         (Level::Good, "as the noise model predicts")
     } else if q <= 3.0 {
-        (Level::Fair, "above what the noise model predicts: some error is not explained")
+        (
+            Level::Fair,
+            "above what the noise model predicts: some error is not explained",
+        )
     } else {
-        (Level::Poor, "far above what the noise model predicts: the model or some scans are wrong")
+        (
+            Level::Poor,
+            "far above what the noise model predicts: the model or some scans are wrong",
+        )
     };
     let mut text = format!(
         "Calibrated: {} mm distance RMS on scans left out of the fit (nominal {} mm, {}× \

@@ -290,12 +290,7 @@ pub fn rewrite_ply(
     let read = registration::read_ply(from, registration::LengthUnit::Millimetre).unwrap();
     let points = f(read.cloud.points);
     let mut bytes = Vec::new();
-    registration::ply::write_ply_binary(
-        &mut bytes,
-        &points,
-        None,
-        registration::ply::PlyScalar::F64,
-    )
-    .unwrap();
+    registration::write_ply_binary(&mut bytes, &points, None, registration::PlyScalar::F64)
+        .unwrap();
     std::fs::write(to, bytes).unwrap();
 }

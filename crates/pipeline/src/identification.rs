@@ -1,0 +1,440 @@
+//! identification.json: its one schema. `pipeline run` writes it (the identification stage
+//! caches the body, the run adds the set statistics, the pairing, the prediction and the URDF
+//! chain), `pipeline report` reads it, and `export --offsets` reads its `joint_offsets`. The
+//! file's keys are the contract of ../shared/SESSION_FORMAT.md (extended in
+//! docs/session-format.md): add, never rename or drop.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// JSON has no NaN: writers emit `null` for it, which reads back as NaN (shown as "—").
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// mean |e|, RMS and max |e| of a set of errors (mm).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq)]
+pub struct ErrorStats {
+    #[serde(deserialize_with = "nan_if_null")]
+    pub mean: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub rms: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct SetStats {
+    pub pairs: usize,
+    pub before: ErrorStats,
+    pub after: ErrorStats,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Iteration {
+    pub iteration: usize,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub mean: f64,
+    #[serde(default)]
+    pub rms: Option<f64>,
+    #[serde(default)]
+    pub step_norm: Option<f64>,
+    #[serde(default)]
+    pub lambda: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Parameter {
+    #[serde(default)]
+    pub joint: Option<usize>,
+    pub name: String,
+    /// identified − nominal: mm for translations and the marker point, rad for rotations
+    #[serde(deserialize_with = "nan_if_null")]
+    pub value: f64,
+    #[serde(default)]
+    pub std: Option<f64>,
+    #[serde(default)]
+    pub identifiable: Option<bool>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Screw {
+    /// `revolute` or `prismatic`
+    #[serde(default)]
+    pub kind: String,
+    /// the axis direction (= w for a revolute joint) and a point on it, mm
+    #[serde(default)]
+    pub axis: [f64; 3],
+    #[serde(default)]
+    pub point: [f64; 3],
+    /// the screw (v, w), eq. (2): v = −w × q; a prismatic joint's is (axis, 0)
+    pub w: [f64; 3],
+    pub v: [f64; 3],
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct JointChange {
+    pub name: String,
+    pub nominal: Screw,
+    pub calibrated: Screw,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub tilt_deg: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub shift_mm: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Tool {
+    pub nominal: [f64; 3],
+    pub calibrated: [f64; 3],
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Method {
+    pub pairs: usize,
+    pub parameters: usize,
+    pub rank: usize,
+    #[serde(default)]
+    pub threshold: Option<f64>,
+    #[serde(default)]
+    pub singular_values: Vec<f64>,
+    #[serde(default)]
+    pub smallest_kept: Option<f64>,
+    #[serde(default)]
+    pub largest_dropped: Option<f64>,
+    #[serde(default)]
+    pub null_directions: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
+pub struct ScanCounts {
+    pub total: usize,
+    pub used: usize,
+    pub flagged: usize,
+    /// distinct scans (poses) among the used rows: fewer than `used` when a scan measures
+    /// several markers
+    #[serde(default)]
+    pub poses: Option<usize>,
+}
+
+/// identification.json, whole: the run writes it ([`crate::run`]), the report reads it.
+/// Fields an older file may lack read as their default; `None` fields marked so are left out
+/// when written (the file has no such key then), the others are written as `null`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Identification {
+    pub robot: String,
+    pub joints: usize,
+    pub parameters: usize,
+    pub rank: usize,
+    /// parameters determined alone by the data
+    #[serde(default)]
+    pub identifiable_parameters: Option<usize>,
+    /// = `accuracy.improved`
+    #[serde(default)]
+    pub improved: Option<bool>,
+    /// the cross-validation fold of each scan id
+    #[serde(default)]
+    pub folds: BTreeMap<String, usize>,
+    #[serde(default)]
+    pub markers: Vec<MarkerPoint>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pairing: Option<PairingInfo>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prediction: Option<PredictionInfo>,
+    /// a URDF robot's chain and marker
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub urdf: Option<UrdfInfo>,
+    #[serde(default)]
+    pub threshold: Option<f64>,
+    #[serde(default)]
+    pub singular_values: Vec<f64>,
+    #[serde(default)]
+    pub smallest_kept: Option<f64>,
+    #[serde(default)]
+    pub largest_dropped: Option<f64>,
+    #[serde(default)]
+    pub converged: Option<bool>,
+    #[serde(default)]
+    pub iterations: Vec<Iteration>,
+    #[serde(default)]
+    pub parameter_list: Vec<Parameter>,
+    #[serde(default)]
+    pub null_directions: Vec<String>,
+    #[serde(default)]
+    pub joint_changes: Vec<JointChange>,
+    #[serde(default)]
+    pub tool: Option<Tool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<SetStats>,
+    /// `null` without a validation set
+    #[serde(default)]
+    pub validation: Option<SetStats>,
+    #[serde(default)]
+    pub methods: BTreeMap<String, Method>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scans: Option<ScanCounts>,
+    /// observability indices of the training scans (planning model)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observability: Option<Observability>,
+    /// cross-validated accuracy (the contract's `accuracy`), read with calib's own type
+    #[serde(default)]
+    pub accuracy: Option<calib::Accuracy>,
+    #[serde(default)]
+    pub noise: Option<calib::NoiseModel>,
+    #[serde(default)]
+    pub model_choice: Option<ModelChoice>,
+    #[serde(default)]
+    pub repeatability: Option<Repeatability>,
+    #[serde(default)]
+    pub combinations: Vec<Combination>,
+    #[serde(default)]
+    pub joint_offsets: Option<JointOffsets>,
+    #[serde(default)]
+    pub modified_dh: Option<ModifiedDh>,
+}
+
+/// The joint-offsets-only calibration (identification.json `joint_offsets`).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct JointOffsets {
+    pub offsets_deg: BTreeMap<String, f64>,
+    /// prismatic joints' offsets (mm)
+    #[serde(default)]
+    pub offsets_mm: BTreeMap<String, f64>,
+    /// the marker point's change at home, mm
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker_shift: Option<[f64; 3]>,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub cv_rms: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub nominal_rms: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub full_rms: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub captured: f64,
+}
+
+/// The calibrated robot's modified DH table (identification.json `modified_dh`).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct ModifiedDh {
+    pub links: Vec<DhRow>,
+    /// the marker point in the last frame, mm
+    #[serde(default)]
+    pub tool: [f64; 3],
+    /// base_from_frame0, row-major 4×4, mm
+    #[serde(default)]
+    pub base: [[f64; 4]; 4],
+    #[serde(default)]
+    pub beta_pairs: Vec<(String, String)>,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max_error_mm: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct DhRow {
+    pub joint: String,
+    /// `revolute` or `prismatic` (q adds to d)
+    #[serde(default)]
+    pub kind: String,
+    pub theta_offset_deg: f64,
+    pub d: f64,
+    pub a: f64,
+    pub alpha_deg: f64,
+    pub beta_deg: f64,
+}
+
+/// One identifiable combination (scaled coordinates, mm).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Combination {
+    pub singular_value: f64,
+    pub value: f64,
+    pub std: f64,
+    /// (parameter name, weight), largest first
+    pub terms: Vec<(String, f64)>,
+}
+
+impl Identification {
+    /// Joints named in the terms of the `k` least determined combinations, in joint order.
+    pub fn weakest_joints(&self, k: usize) -> Vec<String> {
+        let mut found = std::collections::BTreeSet::new();
+        for c in self.combinations.iter().rev().take(k) {
+            for (name, _) in &c.terms {
+                if let Some(i) = self
+                    .joint_changes
+                    .iter()
+                    .position(|j| name.starts_with(&format!("{} ", j.name)))
+                {
+                    found.insert(i);
+                }
+            }
+        }
+        found
+            .into_iter()
+            .map(|i| self.joint_changes[i].name.clone())
+            .collect()
+    }
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct ModelChoice {
+    pub tau_mm: Option<f64>,
+    #[serde(default)]
+    pub candidates: Vec<Candidate>,
+    #[serde(default)]
+    pub rule: String,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Candidate {
+    pub tau: Option<f64>,
+    pub cv_rms: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Repeatability {
+    #[serde(default)]
+    pub groups: Vec<RepeatGroup>,
+    pub rp_max: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct RepeatGroup {
+    pub scans: Vec<String>,
+    /// mean distance of the centres from their barycentre and its σ, mm
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub mean_l: f64,
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub s_l: f64,
+    pub rp: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct Observability {
+    pub o1: f64,
+    pub o3: f64,
+    pub o4: f64,
+    pub o5: f64,
+    pub rank: usize,
+    /// pairs with a non-zero nominal distance
+    #[serde(default)]
+    pub pairs: usize,
+}
+
+/// A marker point, nominal and calibrated (tool frame, mm).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct MarkerPoint {
+    pub name: String,
+    pub nominal: [f64; 3],
+    pub calibrated: [f64; 3],
+}
+
+/// How the scans were paired (session.toml `[measurement] pairs`) and the pairs left out.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct PairingInfo {
+    pub rule: String,
+    pub explicit_unusable: usize,
+    pub explicit_crossing: usize,
+    pub explicit_cross_frame: usize,
+    /// `from-first`: the anchor scan, and the validation set's
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_anchor: Option<Option<String>>,
+}
+
+/// The accuracy the noise model predicts, and from what.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct PredictionInfo {
+    pub validation_rms: Option<f64>,
+    pub source: String,
+    pub marker_sigma: Option<f64>,
+    pub joint_repeatability_deg: f64,
+}
+
+/// A URDF robot: the chain calibrated and its marker (tip frame, mm).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct UrdfInfo {
+    pub base_link: String,
+    pub tip_link: String,
+    pub marker: [f64; 3],
+    pub calibrated_marker: [f64; 3],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::Value;
+
+    /// Every key of `view`, at every depth, is in `file` with the same value (`path`: where).
+    fn assert_read_as_written(view: &Value, file: &Value, path: &str) {
+        match (view, file) {
+            (Value::Object(v), Value::Object(f)) => {
+                for (k, vv) in v {
+                    let fv = f
+                        .get(k)
+                        .unwrap_or_else(|| panic!("`{path}.{k}` is in one and not in the other"));
+                    assert_read_as_written(vv, fv, &format!("{path}.{k}"));
+                }
+            }
+            (Value::Array(v), Value::Array(f)) => {
+                assert_eq!(v.len(), f.len(), "`{path}`: array length");
+                for (i, (vv, fv)) in v.iter().zip(f).enumerate() {
+                    assert_read_as_written(vv, fv, &format!("{path}[{i}]"));
+                }
+            }
+            _ => assert_eq!(view, file, "`{path}`: another value"),
+        }
+    }
+
+    /// The schema against what a real run writes: read back and written again, identification.json
+    /// is the same, key for key and value for value (a key the schema lacks would be dropped, a
+    /// renamed one would read as its default); and the contract's required keys
+    /// (SESSION_FORMAT.md) are there.
+    #[test]
+    fn a_real_run_reads_back_as_written() {
+        let session =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/raw/session1");
+        let out = tempfile::tempdir().unwrap();
+        crate::run::run(&crate::run::RunOptions {
+            session,
+            out: Some(out.path().to_path_buf()),
+            jobs: 2,
+            force: false,
+            quiet: true,
+            verbose: false,
+        })
+        .unwrap();
+        let text = std::fs::read_to_string(out.path().join("identification.json")).unwrap();
+        let file: Value = serde_json::from_str(&text).unwrap();
+        let read: Identification = serde_json::from_str(&text).unwrap();
+        let view = serde_json::to_value(&read).unwrap();
+        assert_read_as_written(&view, &file, "identification");
+        assert_read_as_written(&file, &view, "identification (written again)");
+        // SESSION_FORMAT.md: at least these
+        for key in [
+            "rank",
+            "parameters",
+            "singular_values",
+            "iterations",
+            "parameter_list",
+        ] {
+            assert!(file.get(key).is_some(), "{key}");
+        }
+        assert!(file["parameter_list"][0].get("std").is_some());
+        for key in [
+            "nominal_rms",
+            "calibrated_rms",
+            "predicted_rms",
+            "folds",
+            "improved",
+        ] {
+            assert!(file["accuracy"].get(key).is_some(), "accuracy.{key}");
+        }
+    }
+}
