@@ -260,22 +260,6 @@ fn other_pairings_plan_and_stay_identifiable() {
 }
 
 #[test]
-fn names_parse() {
-    for c in Criterion::ALL {
-        assert_eq!(c.name().parse::<Criterion>().unwrap(), c);
-    }
-    assert_eq!("O4".parse::<Criterion>().unwrap(), Criterion::O4);
-    assert!("o2".parse::<Criterion>().is_err());
-    for m in CandidateMethod::ALL {
-        assert_eq!(m.name().parse::<CandidateMethod>().unwrap(), m);
-    }
-    assert!("grid".parse::<CandidateMethod>().is_err());
-    for p in Pairing::ALL {
-        assert_eq!(p.name().parse::<Pairing>().unwrap(), p);
-    }
-}
-
-#[test]
 fn plans_are_deterministic_for_a_seed() {
     let robot = presets::youbot();
     let opts = PlanOptions {

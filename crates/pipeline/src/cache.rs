@@ -383,17 +383,25 @@ mod tests {
     /// A new module of `calib` must join the identification key (see run.rs).
     #[test]
     fn identification_key_covers_every_calib_source_file() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/src");
-        for entry in fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.extension().is_some_and(|e| e == "rs") {
-                let text = fs::read_to_string(&path).unwrap();
-                assert!(
-                    crate::run::IDENTIFICATION_SOURCES.contains(&text.as_str()),
-                    "{} is not in IDENTIFICATION_SOURCES",
-                    path.display()
-                );
+        let mut dirs = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/src")];
+        let mut seen = 0;
+        while let Some(dir) = dirs.pop() {
+            for entry in fs::read_dir(&dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.is_dir() {
+                    dirs.push(path);
+                } else if path.extension().is_some_and(|e| e == "rs") {
+                    seen += 1;
+                    let text = fs::read_to_string(&path).unwrap();
+                    assert!(
+                        crate::run::IDENTIFICATION_SOURCES.contains(&text.as_str()),
+                        "{} is not in IDENTIFICATION_SOURCES",
+                        path.display()
+                    );
+                }
             }
         }
+        // a calib file that is in the list twice, or a listed file that is gone, shows here
+        assert_eq!(seen, crate::run::IDENTIFICATION_SOURCES.len() - 2);
     }
 }

@@ -31,10 +31,10 @@ pub struct MocapArgs {
     pub reference: Option<String>,
     /// length unit of the table's positions: mm, cm, m or in
     #[arg(long, default_value = "m")]
-    pub length_unit: String,
+    pub length_unit: units::LengthUnit,
     /// unit of the table's joint values: deg or rad
     #[arg(long, default_value = "rad")]
-    pub joint_unit: String,
+    pub joint_unit: AngleUnit,
     /// the column that names each posture (default: its row number, from 1)
     #[arg(long)]
     pub id_column: Option<String>,
@@ -116,14 +116,8 @@ pub struct Imported {
 }
 
 pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
-    let length: units::LengthUnit = args
-        .length_unit
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--length-unit: {e}"))?;
-    let joint_unit: AngleUnit = args
-        .joint_unit
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
+    let length = args.length_unit;
+    let joint_unit = args.joint_unit;
     let robot_name = args
         .robot
         .file_name()

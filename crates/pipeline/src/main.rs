@@ -3,6 +3,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
+use calib::planning::{CandidateMethod, Criterion, Pairing};
 use clap::{Parser, Subcommand};
 
 mod align;
@@ -103,7 +104,7 @@ enum Command {
         max_iterations: usize,
         /// length unit of the files (mm, cm, m or in); distances given and printed are in it
         #[arg(long, default_value = "mm")]
-        unit: String,
+        unit: units::LengthUnit,
         #[arg(long)]
         json: bool,
     },
@@ -122,18 +123,18 @@ enum Command {
         /// candidate configurations to choose from
         #[arg(long, default_value_t = 100)]
         candidates: usize,
-        /// observability index to maximise: o1, o3, o4 or o5
-        #[arg(long, default_value = "o1")]
-        criterion: String,
-        /// candidates: random, paper (the paper's measurement scheme) or mixed
-        #[arg(long, default_value = "random")]
-        method: String,
+        /// observability index to maximise
+        #[arg(long, value_enum, ignore_case = true, default_value_t = Criterion::O1)]
+        criterion: Criterion,
+        /// where the candidates come from (paper: the paper's measurement scheme)
+        #[arg(long, value_enum, default_value_t = CandidateMethod::Random)]
+        method: CandidateMethod,
         /// kept off every joint limit, degrees
         #[arg(long, default_value_t = 5.0)]
         margin: f64,
-        /// pairs the run will use: all, from-first or chain
-        #[arg(long, default_value = "all")]
-        pairs: String,
+        /// pairs the run will use
+        #[arg(long, value_enum, default_value_t = Pairing::All)]
+        pairs: Pairing,
         /// instrument stations (scanner or tracker placements, fixture placements) the scans are
         /// split into, in consecutive blocks; distances only within a station. With more than
         /// one, scan ids are `s<station>-<nnnn>` (scans/s1/…, or centres.csv frame s1)
@@ -150,7 +151,7 @@ enum Command {
         seed: u64,
         /// unit of the angles written: deg or rad
         #[arg(long, default_value = "deg")]
-        joint_unit: String,
+        joint_unit: session::AngleUnit,
         /// the joints.csv to write
         #[arg(long)]
         out: PathBuf,
@@ -364,7 +365,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             point_to_point,
             max_iterations,
             json,
-            unit: unit.parse().map_err(|e| anyhow::anyhow!("--unit: {e}"))?,
+            unit,
         }),
         Command::Plan {
             robot_file,
@@ -383,23 +384,18 @@ fn dispatch(cli: Cli) -> Result<()> {
             joint_unit,
             out,
         } => {
-            let unit: session::AngleUnit = joint_unit
-                .parse()
-                .map_err(|e| anyhow::anyhow!("--joint-unit: {e}"))?;
             let (robot, units) =
-                robot_model(robot_file, &chain, robot.as_deref(), cli.quiet, unit)?;
+                robot_model(robot_file, &chain, robot.as_deref(), cli.quiet, joint_unit)?;
             let args = plan::PlanArgs {
                 robot,
                 options: calib::planning::PlanOptions {
                     scans,
                     candidates,
-                    criterion: plan::parse_criterion(&criterion)?,
-                    method: plan::parse_method(&method)?,
+                    criterion,
+                    method,
                     margin: margin.to_radians(),
                     seed,
-                    pairing: pairs.parse().map_err(|_| {
-                        anyhow::anyhow!("--pairs: \"{pairs}\" is not all, from-first or chain")
-                    })?,
+                    pairing: pairs,
                     frames,
                     noise_sigma: noise,
                     joint_sigma: joint_noise_deg.to_radians(),
@@ -506,5 +502,57 @@ fn robot_model(
         (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
         (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
         (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The planner's option names: each printed name (plan output, defaults in --help) is the
+    /// one the command line takes, and no other word is taken.
+    #[test]
+    fn planning_options_parse_from_their_printed_names() {
+        let parse = |args: &[&str]| {
+            Cli::try_parse_from(
+                ["pipeline", "plan", "--robot", "youbot", "--out", "x.csv"]
+                    .iter()
+                    .chain(args),
+            )
+        };
+        for c in Criterion::ALL {
+            let cli = parse(&["--criterion", &c.to_string()]).unwrap();
+            assert!(matches!(cli.command, Command::Plan { criterion, .. } if criterion == c));
+        }
+        let cli = parse(&["--criterion", "O4"]).unwrap();
+        assert!(matches!(
+            cli.command,
+            Command::Plan {
+                criterion: Criterion::O4,
+                ..
+            }
+        ));
+        assert!(parse(&["--criterion", "o2"]).is_err());
+        for m in CandidateMethod::ALL {
+            let cli = parse(&["--method", &m.to_string()]).unwrap();
+            assert!(matches!(cli.command, Command::Plan { method, .. } if method == m));
+        }
+        assert!(parse(&["--method", "grid"]).is_err());
+        for p in Pairing::ALL {
+            let cli = parse(&["--pairs", &p.to_string()]).unwrap();
+            assert!(matches!(cli.command, Command::Plan { pairs, .. } if pairs == p));
+        }
+        assert!(parse(&["--joint-unit", "grad"]).is_err());
+        let cli = parse(&[]).unwrap();
+        assert!(matches!(
+            cli.command,
+            Command::Plan {
+                criterion: Criterion::O1,
+                method: CandidateMethod::Random,
+                pairs: Pairing::All,
+                joint_unit: session::AngleUnit::Deg,
+                ..
+            }
+        ));
     }
 }

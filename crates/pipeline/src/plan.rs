@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use calib::planning::{self, CandidateMethod, Criterion, PlanOptions};
+use calib::planning::{self, PlanOptions};
 use calib::Robot;
 
 use crate::cache::write_atomic;
@@ -15,16 +15,6 @@ pub struct PlanArgs {
     pub out: PathBuf,
     /// units of the written joints table
     pub units: JointUnits,
-}
-
-pub fn parse_criterion(s: &str) -> Result<Criterion> {
-    s.parse()
-        .map_err(|_| anyhow::anyhow!("--criterion: \"{s}\" is not o1, o3, o4 or o5"))
-}
-
-pub fn parse_method(s: &str) -> Result<CandidateMethod> {
-    s.parse()
-        .map_err(|_| anyhow::anyhow!("--method: \"{s}\" is not random, paper or mixed"))
 }
 
 /// Writes joints.csv (scan ids 0001…, angles in `units.angle`, prismatic values in the robot's

@@ -52,7 +52,7 @@ pub struct SimulateOptions {
     /// unit of the angles in the --joints file (`plan --joint-unit`); the session written uses it
     /// too. Without it, a file whose every angle lies within ±π is refused as ambiguous.
     #[arg(long)]
-    pub joint_unit: Option<String>,
+    pub joint_unit: Option<AngleUnit>,
     /// write into a folder that is not empty: replaces only the files an earlier `simulate`
     /// wrote there (its manifest, `.pipeline-simulate/manifest.json`), never another file
     #[arg(long)]
@@ -356,9 +356,9 @@ fn place_scanner(robot: &Robot, configs: &[Vec<f64>], rng: &mut impl Rng) -> Iso
 /// The unit of a --joints file: as given, else degrees unless every angle lies within ±π (then the
 /// file may be radians, e.g. `plan --joint-unit rad`, and reading it as degrees would silently
 /// give a session at nearly the home pose).
-fn planned_unit(path: &Path, given: Option<&str>) -> Result<AngleUnit> {
+fn planned_unit(path: &Path, given: Option<AngleUnit>) -> Result<AngleUnit> {
     if let Some(u) = given {
-        return u.parse().map_err(|e| anyhow::anyhow!("--joint-unit: {e}"));
+        return Ok(u);
     }
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read the joints table", path.display()))?;
@@ -404,13 +404,8 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let (truth_robot, offsets) = perturb(&nominal, &mut rng);
     check_options(opts)?;
     let unit = match &opts.joints {
-        Some(path) => planned_unit(path, opts.joint_unit.as_deref())?,
-        None => opts
-            .joint_unit
-            .as_deref()
-            .map(|u| u.parse().map_err(|e| anyhow::anyhow!("--joint-unit: {e}")))
-            .transpose()?
-            .unwrap_or(AngleUnit::Deg),
+        Some(path) => planned_unit(path, opts.joint_unit)?,
+        None => opts.joint_unit.unwrap_or(AngleUnit::Deg),
     };
     let units = crate::session::JointUnits::of_robot_toml(unit, &nominal_text);
     let (ids, configs) = match &opts.joints {

@@ -1,0 +1,278 @@
+//! The linearized covariance of the identified parameters and the held-out distance RMS it
+//! implies, from per-scan marker and joint noise.
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+
+use super::{Layout, Pairing, Prediction};
+use crate::identifiability::Spectrum;
+use crate::model::{self, DistanceModel};
+use crate::robot::Robot;
+
+/// Marker point and `∂p/∂θᵢ = wᵢ' × (p − qᵢ')` (axis i moved by the joints before it).
+fn point_and_joint_columns(
+    robot: &Robot,
+    theta: &[f64],
+    marker: usize,
+) -> (Vector3<f64>, Vec<Vector3<f64>>) {
+    let mut g = crate::se3::Rigid::identity();
+    let mut axes = Vec::with_capacity(robot.dof());
+    for (j, &t) in robot.joints.iter().zip(theta) {
+        axes.push((g.transform_vector(&j.axis), g.transform_point(&j.point)));
+        g = g.compose(&j.motion(t));
+    }
+    let p = g.transform_point(&robot.marker_point(marker));
+    // a prismatic joint's value is a length: its repeatability is not the angle `joint_sigma`,
+    // so it adds no column (the noise model estimates what remains from the residuals)
+    let cols = axes
+        .iter()
+        .zip(&robot.joints)
+        .map(|((w, q), j)| {
+            if j.is_prismatic() {
+                Vector3::zeros()
+            } else {
+                w.cross(&(p - q))
+            }
+        })
+        .collect();
+    (p, cols)
+}
+
+/// Covariance (mm²) of the measured marker centre of one scan: `σ² I + σ_θ² J_θ J_θᵀ`.
+fn scan_covariance(robot: &Robot, theta: &[f64], noise: f64, joint: f64) -> Matrix3<f64> {
+    marker_covariance(robot, theta, 0, noise, joint)
+}
+
+/// [`scan_covariance`] of marker point `marker`.
+fn marker_covariance(
+    robot: &Robot,
+    theta: &[f64],
+    marker: usize,
+    noise: f64,
+    joint: f64,
+) -> Matrix3<f64> {
+    let (_, cols) = point_and_joint_columns(robot, theta, marker);
+    let mut c = Matrix3::identity() * (noise * noise);
+    for col in cols {
+        c += col * col.transpose() * (joint * joint);
+    }
+    c
+}
+
+/// Standard deviation (mm) of the measured distance between the marker centres at `a` and `b`
+/// under the noise model of [`predict`]: `sqrt(uᵀ (Σ_a + Σ_b) u)`, `Σ = σ² I + σ_θ² J_θ J_θᵀ`
+/// (the weight `1/σ²` the pipeline gives the pair). 0 when the two marker positions coincide.
+pub fn distance_std(
+    robot: &Robot,
+    a: &[f64],
+    b: &[f64],
+    noise_sigma: f64,
+    joint_sigma: f64,
+) -> f64 {
+    let d = robot.tool_point(b) - robot.tool_point(a);
+    let l = d.norm();
+    if l == 0.0 {
+        return 0.0;
+    }
+    let u = d / l;
+    let c = scan_covariance(robot, a, noise_sigma, joint_sigma)
+        + scan_covariance(robot, b, noise_sigma, joint_sigma);
+    (u.transpose() * c * u)[(0, 0)].max(0.0).sqrt()
+}
+
+struct PairRows {
+    /// (point a, point b) index: scan × markers + marker
+    idx: Vec<(usize, usize)>,
+    /// scaled Jacobian rows
+    rows: Vec<Vec<f64>>,
+    /// unit vectors from a to b
+    u: Vec<Vector3<f64>>,
+    /// variance of the measured distance
+    var: Vec<f64>,
+}
+
+/// The rows of the pairs `layout` forms, one per marker point (`cov[s × markers + m]`: the
+/// covariance of scan s's marker m).
+fn pair_rows(
+    robot: &Robot,
+    dm: &mut DistanceModel,
+    configurations: &[Vec<f64>],
+    cov: &[Matrix3<f64>],
+    layout: Layout,
+) -> PairRows {
+    let nm = robot.n_markers();
+    let scales = model::column_scales(robot);
+    let p = scales.len();
+    let mut out = PairRows {
+        idx: vec![],
+        rows: vec![],
+        u: vec![],
+        var: vec![],
+    };
+    let mut row = vec![0.0; p];
+    for (i, j) in layout.index_pairs(configurations.len()) {
+        let (a, b) = (&configurations[i], &configurations[j]);
+        let (sa, sb) = (dm.cache(a), dm.cache(b));
+        for mk in 0..nm {
+            let d = dm.distance_and_row_marker(a, b, mk, &mut row);
+            if d <= 1e-9 {
+                continue;
+            }
+            let u = (dm.marker_point_sc(&sb, mk) - dm.marker_point_sc(&sa, mk)) / d; // eq. (19)
+            let (pa, pb) = (i * nm + mk, j * nm + mk);
+            out.var
+                .push((u.transpose() * (cov[pa] + cov[pb]) * u)[(0, 0)]);
+            out.rows
+                .push(row.iter().zip(&scales).map(|(x, s)| x * s).collect());
+            out.u.push(u);
+            out.idx.push((pa, pb));
+        }
+    }
+    out
+}
+
+/// Expected accuracy of calibrating `robot` from scans at `configurations` (rad) paired by
+/// `pairing`, each marker centre measured with isotropic noise `noise_sigma` (mm per coordinate)
+/// and each configuration reached with joint repeatability `joint_sigma` (rad per joint), the
+/// distances weighted by `1/var` as the pipeline does; validated on the pairs `pairing` forms
+/// among the held-out `validation` configurations. Linearized at the nominal robot; see
+/// [`Prediction`] and `docs/planning.md`.
+pub fn predict(
+    robot: &Robot,
+    configurations: &[Vec<f64>],
+    pairing: Pairing,
+    noise_sigma: f64,
+    joint_sigma: f64,
+    validation: &[Vec<f64>],
+) -> Prediction {
+    let layout = Layout::single(pairing, configurations.len());
+    predict_in(
+        robot,
+        configurations,
+        layout,
+        noise_sigma,
+        joint_sigma,
+        validation,
+    )
+}
+
+/// [`predict`] with the training pairs of `layout` (stations) and every marker point of the robot
+/// measured in each pair (the markers of one scan treated as independent measurements); the
+/// held-out pairs are `layout.pairing` among `validation` in one station.
+pub fn predict_in(
+    robot: &Robot,
+    configurations: &[Vec<f64>],
+    layout: Layout,
+    noise_sigma: f64,
+    joint_sigma: f64,
+    validation: &[Vec<f64>],
+) -> Prediction {
+    let p = model::n_params(robot);
+    let scales = model::column_scales(robot);
+    let mut dm = DistanceModel::new(robot);
+    let nm = robot.n_markers();
+    let covs = |configs: &[Vec<f64>]| -> Vec<Matrix3<f64>> {
+        configs
+            .iter()
+            .flat_map(|t| {
+                (0..nm).map(move |mk| marker_covariance(robot, t, mk, noise_sigma, joint_sigma))
+            })
+            .collect()
+    };
+    let cov = covs(configurations);
+    let train = pair_rows(robot, &mut dm, configurations, &cov, layout);
+    let m = train.rows.len();
+    // weights 1/var (unit weights when there is no noise at all)
+    let w: Vec<f64> = train
+        .var
+        .iter()
+        .map(|&v| if v > 0.0 { 1.0 / v } else { 1.0 })
+        .collect();
+    let mut c_full = DMatrix::<f64>::zeros(p, p); // sandwich covariance, scaled coordinates
+    let mut c_ind = DMatrix::<f64>::zeros(p, p); // (JᵀWJ)⁺
+    let mut rank = 0;
+    if m > 0 {
+        let jw = DMatrix::from_fn(m, p, |r, c| train.rows[r][c] * w[r].sqrt());
+        let spec = Spectrum::new(jw);
+        rank = spec.rank().0;
+        // P = V_k Σ_k⁻² V_kᵀ = (JᵀWJ)⁺
+        let vk = spec.v.columns(0, rank).into_owned();
+        let inv: DVector<f64> =
+            DVector::from_fn(rank, |i, _| 1.0 / (spec.sigma[i] * spec.sigma[i]));
+        let pinv = &vk * DMatrix::from_diagonal(&inv) * vk.transpose();
+        // B = Jᵀ W D (p × 3N, N measured points): d l_r = u_rᵀ (e_b − e_a)
+        let n = cov.len();
+        let mut b = DMatrix::<f64>::zeros(p, 3 * n);
+        for (r, &wr) in w.iter().enumerate() {
+            let (ia, ib) = train.idx[r];
+            let u = train.u[r];
+            for c in 0..p {
+                let g = train.rows[r][c] * wr;
+                for k in 0..3 {
+                    b[(c, 3 * ib + k)] += g * u[k];
+                    b[(c, 3 * ia + k)] -= g * u[k];
+                }
+            }
+        }
+        // B Σ_e Bᵀ with Σ_e block-diagonal, one 3M × 3M block per scan: the M marker points of
+        // a scan share its joint errors (σ_θ² J_m J_m'ᵀ between markers m, m'), their
+        // instrument noise is independent
+        let mut mid = DMatrix::<f64>::zeros(p, p);
+        for (s, t) in configurations.iter().enumerate() {
+            let cols: Vec<Vec<Vector3<f64>>> = (0..nm)
+                .map(|mk| point_and_joint_columns(robot, t, mk).1)
+                .collect();
+            let sc = DMatrix::from_fn(3 * nm, 3 * nm, |i, j| {
+                let (mi, mj) = (i / 3, j / 3);
+                let joint: f64 = cols[mi]
+                    .iter()
+                    .zip(&cols[mj])
+                    .map(|(a, b)| a[i % 3] * b[j % 3])
+                    .sum();
+                let own = if i == j {
+                    noise_sigma * noise_sigma
+                } else {
+                    0.0
+                };
+                own + joint_sigma * joint_sigma * joint
+            });
+            let bs = b.columns(3 * nm * s, 3 * nm);
+            mid += bs * sc * bs.transpose();
+        }
+        c_full = &pinv * mid * &pinv;
+        c_ind = pinv;
+    }
+    let parameter_std: Vec<f64> = (0..p)
+        .map(|c| c_full[(c, c)].max(0.0).sqrt() * scales[c])
+        .collect();
+    let vcov = covs(validation);
+    let val = pair_rows(
+        robot,
+        &mut dm,
+        validation,
+        &vcov,
+        Layout::single(layout.pairing, validation.len()),
+    );
+    let nv = val.rows.len();
+    let (mut s_full, mut s_ind, mut s_meas) = (0.0, 0.0, 0.0);
+    for (g, var) in val.rows.iter().zip(&val.var) {
+        let g = DVector::from_column_slice(g);
+        s_full += (g.transpose() * &c_full * &g)[(0, 0)] + var;
+        s_ind += (g.transpose() * &c_ind * &g)[(0, 0)] + var;
+        s_meas += var;
+    }
+    let rms = |s: f64| {
+        if nv > 0 {
+            (s / nv as f64).sqrt()
+        } else {
+            f64::NAN
+        }
+    };
+    Prediction {
+        parameter_std,
+        validation_rms: rms(s_full),
+        validation_rms_independent: rms(s_ind),
+        measurement_rms: rms(s_meas),
+        validation_pairs: nv,
+        rank,
+    }
+}
