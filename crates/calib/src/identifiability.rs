@@ -355,12 +355,7 @@ fn null_space_in_words_in(
             .filter(|&k| rows[(r, k)].abs() > 1e-3)
             .map(|k| (k, nat[k] / big))
             .collect();
-        terms.sort_by(|a, b| {
-            b.1.abs()
-                .partial_cmp(&a.1.abs())
-                .unwrap()
-                .then(a.0.cmp(&b.0))
-        });
+        terms.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
         let shown = terms.len().min(6);
         let mut s = String::new();
         for (t, &(k, c)) in terms[..shown].iter().enumerate() {

@@ -68,7 +68,7 @@ fn subscript(n: usize) -> String {
     const D: [char; 10] = ['₀', '₁', '₂', '₃', '₄', '₅', '₆', '₇', '₈', '₉'];
     n.to_string()
         .chars()
-        .map(|c| D[c.to_digit(10).unwrap() as usize])
+        .map(|c| D[c.to_digit(10).expect("a number's digits") as usize])
         .collect()
 }
 

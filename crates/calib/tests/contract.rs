@@ -1,5 +1,6 @@
 //! The API that crates/pipeline calls, used exactly as in the contract (compile-time check plus
 //! a few behavioural ones).
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 #![allow(clippy::type_complexity)]
 use std::str::FromStr;
 

@@ -1,4 +1,5 @@
 //! Identification: the done-when checks of the issue, and its options.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 mod common;
 

@@ -2,6 +2,7 @@
 //! fixture placements, scanner stations as `scans/<frame>/`), and the real TALOS motion-capture
 //! session built by `pipeline import-mocap` from ../shared at run time (skips, saying so, when
 //! the shared data are absent).
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 mod common;
 

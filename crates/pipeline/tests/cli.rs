@@ -1,4 +1,5 @@
 //! `pipeline analyze` and `pipeline align` as a user calls them.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 mod common;
 
 use common::*;

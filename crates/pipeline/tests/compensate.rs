@@ -2,6 +2,7 @@
 //! corrected so that the calibrated model puts the marker where the nominal said, checked with
 //! calib's own forward kinematics; a bad row is kept with its reason; a missing calibrated robot
 //! is an error that says what to do.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 mod common;
 

@@ -1,6 +1,7 @@
 //! Issue 12, one regression test per case of the issue, each named after it: inputs that crashed
 //! a run, destroyed a file or were silently misread. Every test here failed on the main branch
 //! before the fix (see docs/reliability.md).
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 mod common;
 
 use std::io::{BufRead, BufReader};

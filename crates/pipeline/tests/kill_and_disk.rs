@@ -13,6 +13,7 @@
 //! the first write to the last; `PIPELINE_FAULT=enospc-at:N` fails the N-th write as a full disk
 //! would. Running as root, a read-only folder cannot be made with chmod; the unwritable cases
 //! tested are an output path under a regular file and a folder in the way of an output file.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 mod common;
 
 use std::collections::BTreeMap;

@@ -2,6 +2,7 @@
 //! in a robot.toml in metres, so that the lift's joints.csv column is in metres too. The session
 //! is simulated, run, exported as DH, planned and compensated; every joint value that crosses a
 //! file is checked in its unit, and the calibrated model against the simulator's truth.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 mod common;
 

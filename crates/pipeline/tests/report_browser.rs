@@ -4,6 +4,7 @@
 //!
 //! Without /usr/bin/chromium (or $CHROMIUM) the test fails when CI=true and is skipped otherwise;
 //! `.ci/install-chromium.sh` installs it.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 #[path = "fixtures/report/fixture.rs"]
 mod fixture;
 

@@ -1,5 +1,6 @@
 //! `pipeline run` end to end, as a technician uses it: the committed sample against its truth,
 //! idempotence, adding a scan, a killed run, broken scans, cache invalidation, fatal errors.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 mod common;
 
 use std::path::Path;

@@ -13,6 +13,7 @@
 //! Fixed seed. `FUZZ_CASES` overrides the number of cases; `FUZZ_REPORT=path` writes the tally
 //! (cases, exit codes, errors by kind) as JSON. The long variant is `#[ignore]`d:
 //! `cargo test -p pipeline --test session_fuzz -- --ignored` (10 000 cases; docs/reliability.md).
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 mod common;
 
 use std::collections::BTreeMap;

@@ -1,4 +1,5 @@
 //! PCA normals on surfaces with known normals.
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use rand::{Rng, SeedableRng};

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 mod ply_common;
 
 use std::path::{Path, PathBuf};

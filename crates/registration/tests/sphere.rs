@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 use nalgebra::{Matrix3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
