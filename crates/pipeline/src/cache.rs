@@ -356,7 +356,7 @@ impl Cache {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -383,25 +383,39 @@ mod tests {
     /// A new module of `calib` must join the identification key (see run.rs).
     #[test]
     fn identification_key_covers_every_calib_source_file() {
-        let mut dirs = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/src")];
+        let seen = assert_every_source_listed(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/src"),
+            crate::run::IDENTIFICATION_SOURCES,
+            &[],
+        );
+        // a file listed twice, or a listed file that is gone, shows here (the list also holds
+        // the run's two files and identification.rs)
+        assert_eq!(seen, crate::run::IDENTIFICATION_SOURCES.len() - 3);
+    }
+
+    /// Asserts that every `.rs` file under `dir` (subfolders too, but the file names in `skip`)
+    /// is one of `sources` (a stage's `include_str!` list, part of its cache key); returns how
+    /// many files it checked.
+    pub(crate) fn assert_every_source_listed(dir: &Path, sources: &[&str], skip: &[&str]) -> usize {
+        let mut dirs = vec![dir.to_path_buf()];
         let mut seen = 0;
         while let Some(dir) = dirs.pop() {
             for entry in fs::read_dir(&dir).unwrap() {
                 let path = entry.unwrap().path();
+                let name = path.file_name().unwrap().to_string_lossy().into_owned();
                 if path.is_dir() {
                     dirs.push(path);
-                } else if path.extension().is_some_and(|e| e == "rs") {
+                } else if name.ends_with(".rs") && !skip.contains(&name.as_str()) {
                     seen += 1;
                     let text = fs::read_to_string(&path).unwrap();
                     assert!(
-                        crate::run::IDENTIFICATION_SOURCES.contains(&text.as_str()),
-                        "{} is not in IDENTIFICATION_SOURCES",
+                        sources.contains(&text.as_str()),
+                        "{} is not in the stage's source list",
                         path.display()
                     );
                 }
             }
         }
-        // a calib file that is in the list twice, or a listed file that is gone, shows here
-        assert_eq!(seen, crate::run::IDENTIFICATION_SOURCES.len() - 2);
+        seen
     }
 }

@@ -18,7 +18,11 @@ const MARKER_SOURCES: &[&str] = &[
     include_str!("markers.rs"),
     include_str!("../../registration/src/lib.rs"),
     include_str!("../../registration/src/ply.rs"),
-    include_str!("../../registration/src/sphere.rs"),
+    include_str!("../../registration/src/sphere/mod.rs"),
+    include_str!("../../registration/src/sphere/checks.rs"),
+    include_str!("../../registration/src/sphere/detect.rs"),
+    include_str!("../../registration/src/sphere/lsq.rs"),
+    include_str!("../../registration/src/sphere/refine.rs"),
     include_str!("../../registration/src/template.rs"),
     include_str!("../../registration/src/icp.rs"),
     include_str!("../../registration/src/kdtree.rs"),
@@ -587,20 +591,13 @@ mod tests {
     /// stale marker rows in every cache.
     #[test]
     fn marker_key_covers_every_registration_source_file() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../registration/src");
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.extension().is_some_and(|e| e == "rs")
-                && path.file_name().is_some_and(|n| n != "synthetic.rs")
-            {
-                let text = std::fs::read_to_string(&path).unwrap();
-                assert!(
-                    MARKER_SOURCES.contains(&text.as_str()),
-                    "{} is not in MARKER_SOURCES",
-                    path.display()
-                );
-            }
-        }
+        let seen = crate::cache::tests::assert_every_source_listed(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../registration/src"),
+            MARKER_SOURCES,
+            &["synthetic.rs"],
+        );
+        // the list also holds markers.rs and units' lib.rs
+        assert_eq!(seen, MARKER_SOURCES.len() - 2);
     }
 
     #[test]

@@ -1,0 +1,456 @@
+//! Stage 3: the calibration, its cache key and identification.json's body.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use calib::{Identification, Measurement, Method, Robot};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::cache::KeyBuilder;
+use crate::distances::{DistanceRow, Pairing, Set, UsableScan};
+use crate::identification::{self as file};
+use crate::session::Session;
+
+/// Bump when identification (or what identification.json holds) changes.
+pub const IDENTIFICATION_STAGE_VERSION: u32 = 2;
+/// The identification stage's code (calib, this file and the run's, which write
+/// identification.json's body, and its schema) is part of its key, so that a fixed solver never answers from an old
+/// cache entry.
+pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
+    include_str!("mod.rs"),
+    include_str!("identify_stage.rs"),
+    include_str!("../identification.rs"),
+    include_str!("../../../calib/src/calibrate.rs"),
+    include_str!("../../../calib/src/compensate.rs"),
+    include_str!("../../../calib/src/dh.rs"),
+    include_str!("../../../calib/src/gauss_newton.rs"),
+    include_str!("../../../calib/src/identifiability.rs"),
+    include_str!("../../../calib/src/identify.rs"),
+    include_str!("../../../calib/src/lib.rs"),
+    include_str!("../../../calib/src/linalg.rs"),
+    include_str!("../../../calib/src/model.rs"),
+    include_str!("../../../calib/src/offsets.rs"),
+    include_str!("../../../calib/src/pairs.rs"),
+    include_str!("../../../calib/src/planning/mod.rs"),
+    include_str!("../../../calib/src/planning/candidates.rs"),
+    include_str!("../../../calib/src/planning/indices.rs"),
+    include_str!("../../../calib/src/planning/prediction.rs"),
+    include_str!("../../../calib/src/planning/selection.rs"),
+    include_str!("../../../calib/src/presets.rs"),
+    include_str!("../../../calib/src/robot.rs"),
+    include_str!("../../../calib/src/se3.rs"),
+    include_str!("../../../calib/src/synthetic.rs"),
+    include_str!("../../../calib/src/urdf.rs"),
+];
+
+/// Stage 3's cache key: the code, the robot, the options, the pairing, and every scan and
+/// pair the calibration sees (what it computes from, and nothing else).
+pub(super) fn identification_key(
+    session: &Session,
+    cal_opts: &calib::CalibrateOptions,
+    pairing: &Pairing,
+    cal_scans: &[&UsableScan],
+    pairs: &[DistanceRow],
+) -> String {
+    let mut key = KeyBuilder::new("identification", IDENTIFICATION_STAGE_VERSION)
+        .code(IDENTIFICATION_SOURCES)
+        .part("robot", session.robot_toml.as_bytes())
+        .part("options", format!("{cal_opts:?}").as_bytes())
+        .part("pairing", pairing.key().as_bytes());
+    for s in cal_scans {
+        key = key.part(
+            "scan",
+            format!(
+                "{}|{}|{}|{:?}|{:?}|{:?}",
+                s.scan,
+                s.frame,
+                s.marker,
+                s.theta,
+                s.center.as_slice(),
+                s.covariance.as_slice()
+            )
+            .as_bytes(),
+        );
+    }
+    for p in pairs {
+        key = key.part(
+            "pair",
+            format!(
+                "{}|{}|{:?}|{:?}|{:e}|{:e}|{}",
+                p.scan_a,
+                p.scan_b,
+                p.theta_a,
+                p.theta_b,
+                p.measured,
+                p.sigma,
+                p.set.name()
+            )
+            .as_bytes(),
+        );
+    }
+    key.finish()
+}
+
+/// What the identification stage leaves in the cache: the calibrated model and the body of
+/// identification.json (set statistics are added from the distance rows on every run).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub(super) struct StoredIdentification {
+    pub(super) calibrated_toml: String,
+    pub(super) rank: usize,
+    pub(super) parameters: usize,
+    pub(super) json: file::Identification,
+    pub(super) accuracy: Option<calib::Accuracy>,
+    /// per fitted pair ([`pair_key`]): the noise model's σ and the left-out residual
+    pub(super) pair_info: BTreeMap<String, PairInfo>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub(super) struct PairInfo {
+    pub(super) sigma: Option<f64>,
+    pub(super) cv_residual: Option<f64>,
+}
+
+pub(super) fn pair_key(a: &str, b: &str, marker: usize) -> String {
+    if marker == 0 {
+        format!("{a}\u{1f}{b}")
+    } else {
+        format!("{a}\u{1f}{b}\u{1f}{marker}")
+    }
+}
+
+/// A prior of the positioning noise per coordinate (mm) from the joint repeatability σ (deg):
+/// `σθ · L · √(n/3)`, every joint moving the marker by about the characteristic length `L`.
+pub(super) fn positioning_prior(robot: &Robot, joint_repeatability_deg: f64) -> Option<f64> {
+    // an angle's repeatability: the revolute joints only (a prismatic joint's is a length)
+    let revolute = robot.joints.iter().filter(|j| !j.is_prismatic()).count();
+    (joint_repeatability_deg > 0.0 && revolute > 0).then(|| {
+        joint_repeatability_deg.to_radians()
+            * calib::model::characteristic_length(robot)
+            * (revolute as f64 / 3.0).sqrt()
+    })
+}
+
+pub(super) fn identify_stage(
+    session: &Session,
+    scans: &[&UsableScan],
+    fit_pairs: &[(usize, usize)],
+    rows: &[DistanceRow],
+    opts: &calib::CalibrateOptions,
+) -> Result<StoredIdentification> {
+    let nominal = &session.robot;
+    // frames by order of first appearance
+    let mut frames: Vec<&str> = Vec::new();
+    for s in scans {
+        if !frames.contains(&s.frame.as_str()) {
+            frames.push(&s.frame);
+        }
+    }
+    let centres: Vec<calib::ScanCentre> = scans
+        .iter()
+        .map(|s| calib::ScanCentre {
+            theta: s.theta.clone(),
+            centre: s.center,
+            covariance: s.covariance,
+            frame: frames.iter().position(|f| *f == s.frame).expect("listed"),
+            marker: s.marker,
+        })
+        .collect();
+    let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
+        .map_err(|e| anyhow::anyhow!("{}: identification: {e}", session.dir.display()))?;
+    let result: &Identification = &cal.identification;
+    let calibrated_toml = cal.robot.to_toml_string();
+    let data: Vec<Measurement> = rows
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| Measurement {
+            theta_a: p.theta_a.clone(),
+            theta_b: p.theta_b.clone(),
+            distance: p.measured,
+            sigma: Some(p.sigma),
+            marker: p.marker,
+        })
+        .collect();
+
+    // the paper's measurement methods, every marker point measured in each pair (one marker
+    // without robot.toml `[[markers]]`), and the session's own (pair, marker) measurements
+    let mut methods = BTreeMap::new();
+    for method in Method::ALL {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
+        methods.insert(
+            method.name().to_string(),
+            analysis_of(&calib::analyze(nominal, &generated), generated.len()),
+        );
+    }
+    let session_pairs: Vec<(calib::Pair, usize)> = data
+        .iter()
+        .map(|m| {
+            let pair = calib::Pair {
+                a: m.theta_a.clone(),
+                b: m.theta_b.clone(),
+            };
+            (pair, m.marker)
+        })
+        .collect();
+    let measured: Vec<(&calib::Pair, usize)> = session_pairs.iter().map(|(p, m)| (p, *m)).collect();
+    methods.insert(
+        "session".into(),
+        analysis_of(
+            &calib::identifiability::analyze_measured(nominal, &measured),
+            session_pairs.len(),
+        ),
+    );
+
+    let joint_changes: Vec<file::JointChange> = nominal
+        .joints
+        .iter()
+        .zip(&cal.robot.joints)
+        .map(|(n, c)| {
+            let tilt = n.axis.angle(&c.axis).to_degrees();
+            // distance of the calibrated axis from the nominal foot point, perpendicular to it
+            // (a prismatic axis is a direction: it has no shift)
+            let d = n.point - c.point;
+            let shift = if n.is_prismatic() {
+                0.0
+            } else {
+                (d - c.axis * c.axis.dot(&d)).norm()
+            };
+            file::JointChange {
+                name: n.name.clone(),
+                nominal: screw_of(n),
+                calibrated: screw_of(c),
+                tilt_deg: tilt,
+                shift_mm: shift,
+            }
+        })
+        .collect();
+    let id_of = |i: usize| scans[i].scan.clone();
+    let mut pair_info: BTreeMap<String, PairInfo> = BTreeMap::new();
+    for (&(a, b), &sigma) in cal.pairs.iter().zip(&cal.pair_sigma) {
+        pair_info.insert(
+            pair_key(&scans[a].scan, &scans[b].scan, scans[a].marker),
+            PairInfo {
+                sigma: Some(sigma),
+                cv_residual: None,
+            },
+        );
+    }
+    for h in &cal.held_out {
+        pair_info
+            .entry(pair_key(
+                &scans[h.a].scan,
+                &scans[h.b].scan,
+                scans[h.a].marker,
+            ))
+            .or_insert(PairInfo {
+                sigma: None,
+                cv_residual: None,
+            })
+            .cv_residual = Some(h.calibrated_residual);
+    }
+    let folds: BTreeMap<String, usize> = cal
+        .fold_of
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| f.map(|f| (id_of(i), f)))
+        .collect();
+    let repeats: Vec<file::RepeatGroup> = cal
+        .repeats
+        .iter()
+        .map(|g| file::RepeatGroup {
+            scans: g.scans.iter().map(|&i| id_of(i)).collect(),
+            mean_l: g.mean_l,
+            s_l: g.s_l,
+            rp: g.rp,
+        })
+        .collect();
+    let estimated = result.estimates.iter().filter(|e| e.identifiable).count();
+    // for controllers: joint offsets alone (cross-validated on the same folds), and the
+    // calibrated robot as a modified DH table (checked against the model like `pipeline export`)
+    let offsets = calib::offsets::cross_validated(nominal, &centres, &cal);
+    // revolute joints' offsets in degrees, prismatic joints' in mm
+    let offsets_in = |prismatic: bool, scale: fn(f64) -> f64| {
+        nominal
+            .joints
+            .iter()
+            .zip(&offsets.offsets)
+            .filter(|(j, _)| j.is_prismatic() == prismatic)
+            .map(|(j, &o)| (j.name.clone(), scale(o)))
+            .collect::<BTreeMap<_, _>>()
+    };
+    let joint_offsets = file::JointOffsets {
+        offsets_deg: offsets_in(false, f64::to_degrees),
+        offsets_mm: offsets_in(true, |o| o),
+        marker_shift: Some(offsets.marker_shift),
+        cv_rms: offsets.cv_rms,
+        nominal_rms: offsets.nominal_rms,
+        full_rms: offsets.full_rms,
+        captured: offsets.captured,
+    };
+    let mdh = calib::dh::modified_dh(&cal.robot);
+    let modified_dh = file::ModifiedDh {
+        links: mdh
+            .links
+            .iter()
+            .map(|l| file::DhRow {
+                joint: l.joint.clone(),
+                kind: l.kind.to_string(),
+                theta_offset_deg: l.theta_offset.to_degrees(),
+                d: l.d,
+                a: l.a,
+                alpha_deg: l.alpha.to_degrees(),
+                beta_deg: l.beta.to_degrees(),
+            })
+            .collect(),
+        tool: mdh.tool,
+        base: mdh.base,
+        beta_pairs: mdh.beta_pairs.clone(),
+        max_error_mm: crate::export::check(&cal.robot, &mdh),
+    };
+    let json = file::Identification {
+        robot: nominal.name.clone(),
+        joints: nominal.dof(),
+        parameters: result.parameters,
+        rank: result.rank,
+        identifiable_parameters: Some(estimated),
+        improved: Some(cal.accuracy.improved),
+        folds,
+        markers: (0..nominal.n_markers())
+            .map(|m| file::MarkerPoint {
+                name: nominal.marker_names()[m].clone(),
+                nominal: v3(&nominal.marker_point(m)),
+                calibrated: v3(&cal.robot.marker_point(m)),
+            })
+            .collect(),
+        threshold: Some(result.threshold),
+        singular_values: result.singular_values.clone(),
+        smallest_kept: result.singular_values.get(result.rank.wrapping_sub(1)).copied(),
+        largest_dropped: result.singular_values.get(result.rank).copied(),
+        converged: Some(result.converged),
+        iterations: result
+            .iterations
+            .iter()
+            .map(|i| file::Iteration {
+                iteration: i.iteration,
+                max: i.max,
+                mean: i.mean,
+                rms: Some(i.rms),
+                step_norm: Some(i.step_norm),
+                lambda: Some(i.lambda),
+            })
+            .collect(),
+        parameter_list: result
+            .estimates
+            .iter()
+            .map(|e| file::Parameter {
+                joint: e.joint,
+                name: e.name.clone(),
+                value: e.value,
+                std: Some(e.std),
+                identifiable: Some(e.identifiable),
+            })
+            .collect(),
+        null_directions: result.null_directions.clone(),
+        joint_changes,
+        tool: Some(file::Tool {
+            nominal: v3(&nominal.tool),
+            calibrated: v3(&cal.robot.tool),
+        }),
+        methods,
+        accuracy: Some(cal.accuracy.clone()),
+        noise: Some(cal.noise.clone()),
+        model_choice: Some(file::ModelChoice {
+            tau_mm: cal.tau,
+            candidates: cal
+                .candidates
+                .iter()
+                .map(|c| file::Candidate {
+                    tau: c.tau,
+                    cv_rms: c.cv_rms,
+                })
+                .collect(),
+            rule: "least Tikhonov shrinkage within one standard error of the best cross-validated candidate; the nominal wins unless a candidate beats it".into(),
+        }),
+        repeatability: Some(file::Repeatability {
+            rp_max: repeats.iter().map(|g| g.rp).reduce(f64::max),
+            groups: repeats,
+        }),
+        combinations: cal
+            .combinations
+            .iter()
+            .map(|c| file::Combination {
+                singular_value: c.singular_value,
+                value: c.value,
+                std: c.std,
+                terms: c.terms.clone(),
+            })
+            .collect(),
+        joint_offsets: Some(joint_offsets),
+        modified_dh: Some(modified_dh),
+        // added on every run from the distance rows
+        training: None,
+        validation: None,
+        scans: None,
+        pairing: None,
+        observability: None,
+        prediction: None,
+        urdf: None,
+    };
+    Ok(StoredIdentification {
+        calibrated_toml,
+        rank: result.rank,
+        parameters: result.parameters,
+        json,
+        accuracy: Some(cal.accuracy.clone()),
+        pair_info,
+    })
+}
+
+pub(super) fn v3(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+pub(super) fn screw_of(j: &calib::Joint) -> file::Screw {
+    // eq. (2): (v, w) = (−w × q, w); a prismatic joint's is (axis, 0)
+    let xi = j.screw();
+    let (v, w) = (
+        xi.fixed_rows::<3>(0).into_owned(),
+        xi.fixed_rows::<3>(3).into_owned(),
+    );
+    file::Screw {
+        kind: j.kind.name().to_string(),
+        axis: v3(&j.axis),
+        point: v3(&j.point),
+        w: v3(&w),
+        v: v3(&v),
+    }
+}
+
+/// identification.json `methods.<name>`: the identifiability of a set of pairs.
+pub(super) fn analysis_of(a: &calib::Identifiability, pairs: usize) -> file::Method {
+    file::Method {
+        pairs,
+        parameters: a.parameters,
+        rank: a.rank,
+        threshold: Some(a.threshold),
+        singular_values: a.singular_values.clone(),
+        smallest_kept: a.smallest_kept,
+        largest_dropped: a.largest_dropped,
+        null_directions: a.null_directions.clone(),
+    }
+}
+
+/// The same as JSON (`pipeline analyze` prints it).
+pub fn analysis_json(a: &calib::Identifiability, pairs: usize) -> Value {
+    serde_json::to_value(analysis_of(a, pairs)).expect("plain data")
+}
+
+/// identification.json's bytes: keys in sorted order at every depth (as `serde_json::Value`
+/// writes them), pretty, a final newline.
+pub(super) fn identification_bytes(ident: &file::Identification) -> Result<Vec<u8>> {
+    let value = serde_json::to_value(ident)?;
+    Ok((serde_json::to_string_pretty(&value)? + "\n").into_bytes())
+}

@@ -1,0 +1,621 @@
+//! `pipeline run SESSION`: markers → distances → identification → report, cached and idempotent.
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use calib::{IdentifyOptions, Method, Robot};
+use nalgebra::{Matrix3, Vector3};
+use rand::SeedableRng;
+
+use crate::cache::{write_if_changed, Cache, KeyBuilder, RunLock};
+use crate::distances::{self, DistanceRow, ErrorStats, Pairing, Set, UsableScan};
+use crate::identification::{
+    Observability, PairingInfo, PredictionInfo, ScanCounts, SetStats, UrdfInfo,
+};
+use crate::markers::MarkerRow;
+use crate::session::Session;
+use crate::tables;
+
+mod identify_stage;
+mod marker_stage;
+
+pub use identify_stage::analysis_json;
+#[cfg(test)]
+pub(crate) use identify_stage::IDENTIFICATION_SOURCES;
+use identify_stage::{
+    identification_bytes, identification_key, identify_stage, pair_key, positioning_prior, v3,
+    StoredIdentification,
+};
+use marker_stage::{marker_stage, MarkerStage};
+
+/// Bump when the report changes.
+pub const REPORT_STAGE_VERSION: u32 = 1;
+/// The report's own code is part of its key, so a changed report is never left stale.
+const REPORT_SOURCES: &[&str] = &[
+    include_str!("../identification.rs"),
+    include_str!("../report/html.rs"),
+    include_str!("../report/input.rs"),
+    include_str!("../report/mod.rs"),
+    include_str!("../report/plots.rs"),
+    include_str!("../report/summary.rs"),
+];
+
+pub struct RunOptions {
+    pub session: PathBuf,
+    pub out: Option<PathBuf>,
+    pub jobs: usize,
+    pub force: bool,
+    pub quiet: bool,
+    pub verbose: bool,
+}
+
+/// What a run did, for the summary and for tests.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub out_dir: PathBuf,
+    pub scans_total: usize,
+    pub scans_used: usize,
+    /// distinct scans (poses) among the used rows (fewer with several markers a scan)
+    pub poses_used: usize,
+    pub flagged: Vec<(String, String)>,
+    /// scans whose marker was fitted in this run (not from the cache)
+    pub fitted: Vec<String>,
+    pub train_pairs: usize,
+    pub validation_pairs: usize,
+    pub rank: usize,
+    pub parameters: usize,
+    pub identification_ran: bool,
+    pub written: Vec<String>,
+    pub train: (ErrorStats, ErrorStats),
+    pub validation: Option<(ErrorStats, ErrorStats)>,
+    /// cross-validated accuracy of the calibration
+    pub accuracy: Option<calib::Accuracy>,
+    /// the anchor scan of `pairs = "from-first"`
+    pub anchor: Option<String>,
+}
+
+/// How the status of a joints row whose scan has not come (yet) begins.
+pub const NO_SCAN_FILE: &str = "no scan file";
+
+/// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
+/// `data/derived/NAME` under the current folder.
+pub fn default_out_dir(session: &Path) -> PathBuf {
+    let abs = session
+        .canonicalize()
+        .unwrap_or_else(|_| session.to_path_buf());
+    let name = abs
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_else(|| "session".into());
+    match abs.parent() {
+        Some(parent) if parent.file_name().is_some_and(|n| n == "raw") => {
+            parent.with_file_name("derived").join(name)
+        }
+        _ => PathBuf::from("data/derived").join(name),
+    }
+}
+
+pub fn run(opts: &RunOptions) -> Result<RunSummary> {
+    let session = Session::load(&opts.session)?;
+    let out_dir = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out_dir(&opts.session));
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let _lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
+    // opened under the lock: a run that held it may have just written the manifest
+    // a run killed in its last renames is completed before anything is read
+    crate::commit::recover(&out_dir)?;
+    let mut cache = Cache::open(&out_dir, opts.force);
+    for dir in [
+        out_dir.clone(),
+        cache.dir.clone(),
+        cache.dir.join("markers"),
+        cache.dir.join("identification"),
+    ] {
+        crate::cache::remove_stale_temps(&dir);
+    }
+
+    // ---- stage 1: markers ----
+    let MarkerStage {
+        rows,
+        fitted,
+        theta_of,
+    } = marker_stage(&session, opts, &mut cache)?;
+
+    // ---- stage 2: distances ----
+    let (usable, anchor) = usable_scans(&session, &rows, &theta_of)?;
+    let mut ids: Vec<String> = usable
+        .iter()
+        .map(|s| s.scan.clone())
+        .filter(|s| Some(s) != anchor.as_ref())
+        .collect();
+    // (a scan with several markers is one scan)
+    ids.sort();
+    ids.dedup();
+    let validation = distances::validation_set(&ids, session.config.measurement.validation);
+    let set_of = |s: &str| -> Option<&'static str> {
+        Some(if validation.contains(s) {
+            "validation"
+        } else {
+            "train"
+        })
+    };
+
+    let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
+    let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
+    let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
+    // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
+    let cal_scans: Vec<&UsableScan> = usable
+        .iter()
+        .filter(|s| !validation.contains(&s.scan))
+        .collect();
+    let index_of: BTreeMap<(&str, usize), usize> = cal_scans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| ((s.scan.as_str(), s.marker), i))
+        .collect();
+    let fit_pairs: Vec<(usize, usize)> = pairs
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| {
+            (
+                index_of[&(p.scan_a.as_str(), p.marker)],
+                index_of[&(p.scan_b.as_str(), p.marker)],
+            )
+        })
+        .collect();
+    // cross-validation folds of the scans the calibration sees (calib's own assignment)
+    let fold_of: BTreeMap<&str, i64> = calib::calibrate::fold_assignment(
+        &cal_scans
+            .iter()
+            .map(|s| s.theta.clone())
+            .collect::<Vec<_>>(),
+        session.config.identification.folds,
+        &fit_pairs,
+    )
+    .into_iter()
+    .zip(&cal_scans)
+    .filter_map(|(f, s)| f.map(|f| (s.scan.as_str(), f as i64)))
+    .collect();
+    // every output goes to staging first and replaces the old ones all at once (commit.rs)
+    let mut commit = crate::commit::Commit::begin(&out_dir)?;
+    let failed_markers = cache.dir.join("failed-run-markers.parquet");
+    let mut markers_df = tables::markers_frame(&rows, set_of, |s| fold_of.get(s).copied())?;
+    let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
+    commit.stage("markers.parquet", &markers_bytes)?;
+
+    let flagged: Vec<(String, String)> = rows
+        .iter()
+        .filter(|r| !r.ok())
+        .map(|r| (r.scan.clone(), r.status.clone()))
+        .collect();
+
+    // the rank a rich set of random pairs reaches is what the data must be able to pin down
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let reference = calib::analyze(
+        &session.robot,
+        &calib::pairs::generate(
+            &session.robot,
+            Method::Random,
+            8 * session.robot.dof() + 20,
+            &mut rng,
+        ),
+    );
+    if n_train < reference.rank {
+        cache.save()?;
+        // the outputs stay those of the last complete run; this run's markers table is kept
+        // aside so that the flagged scans can be looked at
+        write_if_changed(&failed_markers, &markers_bytes)?;
+        bail!(
+            "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
+            session.dir.display(),
+            n_train,
+            usable.len() - validation.len(),
+            flagged.len(),
+            rows.len(),
+            failed_markers.display(),
+            reference.rank,
+            min_scans(reference.rank, &pairing)
+        );
+    }
+
+    // ---- stage 3: identification ----
+    let ident_opts = IdentifyOptions {
+        max_iterations: session.config.identification.max_iterations,
+        huber: session.config.identification.huber,
+        ..IdentifyOptions::default()
+    };
+    let cal_opts = calib::CalibrateOptions {
+        identify: ident_opts.clone(),
+        folds: session.config.identification.folds,
+        positioning_prior: positioning_prior(
+            &session.robot,
+            session.config.measurement.joint_repeatability_deg,
+        ),
+        ..calib::CalibrateOptions::default()
+    };
+    let ident_key = identification_key(&session, &cal_opts, &pairing, &cal_scans, &pairs);
+    let (stored, identification_ran) =
+        match cache.get::<StoredIdentification>("identification", &ident_key) {
+            Some(s) => (s, false),
+            None => {
+                let s = identify_stage(&session, &cal_scans, &fit_pairs, &pairs, &cal_opts)?;
+                cache.put("identification", &ident_key, &s)?;
+                (s, true)
+            }
+        };
+    // the noise model's σ of each fitted pair, and the left-out residual of pairs scored in CV
+    for p in pairs.iter_mut() {
+        if let Some(info) = stored
+            .pair_info
+            .get(&pair_key(&p.scan_a, &p.scan_b, p.marker))
+        {
+            if let Some(sigma) = info.sigma {
+                p.sigma = sigma;
+            }
+            p.cv_residual = info.cv_residual;
+        }
+    }
+    let calibrated =
+        Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
+    for p in pairs.iter_mut() {
+        p.calibrated =
+            calib::model::exact_distance_marker(&calibrated, &p.theta_a, &p.theta_b, p.marker);
+    }
+    let stats = |set: Set, f: fn(&DistanceRow) -> f64| {
+        ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f))
+    };
+    let before = |p: &DistanceRow| p.measured - p.nominal;
+    let after = |p: &DistanceRow| p.measured - p.calibrated;
+    let train_stats = (
+        stats(Set::Train, before).expect("training pairs"),
+        stats(Set::Train, after).expect("training pairs"),
+    );
+    let validation_stats = stats(Set::Validation, before).zip(stats(Set::Validation, after));
+
+    let mut ident = stored.json.clone();
+    let set_stats = |(before, after): (ErrorStats, ErrorStats), pairs: usize| SetStats {
+        pairs,
+        before,
+        after,
+    };
+    ident.training = Some(set_stats(train_stats, n_train));
+    ident.validation = validation_stats.map(|v| set_stats(v, pairs.len() - n_train));
+    let poses = usable
+        .iter()
+        .map(|s| s.scan.as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    ident.scans = Some(ScanCounts {
+        total: rows.len(),
+        used: usable.len(),
+        flagged: flagged.len(),
+        poses: Some(poses),
+    });
+    ident.pairing = Some(PairingInfo {
+        rule: session.config.measurement.pairs.clone(),
+        explicit_unusable: notes.unusable,
+        explicit_crossing: notes.crossing,
+        explicit_cross_frame: notes.cross_frame,
+        anchor: anchor.clone(),
+        validation_anchor: anchor.as_ref().map(|_| {
+            usable
+                .iter()
+                .find(|s| validation.contains(&s.scan))
+                .map(|s| s.scan.clone())
+        }),
+    });
+
+    // observability of the scans used (docs/planning.md), and the accuracy the noise model
+    // estimated from the residuals predicts (the planning model's own prediction needs the
+    // noise the user types, which real sessions do not know: issue 9)
+    if let Some(pp) = pairing.planning() {
+        let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
+        let i = calib::planning::indices(&session.robot, &train_cfg, pp);
+        ident.observability = Some(Observability {
+            o1: i.o1,
+            o3: i.o3,
+            o4: i.o4,
+            o5: i.o5,
+            rank: i.rank,
+            pairs: i.pairs,
+        });
+    }
+    ident.prediction = Some(PredictionInfo {
+        validation_rms: stored.accuracy.as_ref().map(|a| a.predicted_rms),
+        source: "noise model estimated from the residuals (cross-validated pairs)".into(),
+        marker_sigma: ident.noise.as_ref().map(|n| n.measurement_sigma),
+        joint_repeatability_deg: session.config.measurement.joint_repeatability_deg,
+    });
+
+    // a URDF robot: the input URDF with the calibrated joint origins and axes
+    let calibrated_urdf = match &session.urdf {
+        Some((text, chain)) => {
+            let w = calib::urdf::calibrated_urdf(text, chain, &calibrated).map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: calibrated_robot.urdf: {e}",
+                    session.dir.join(&session.config.robot).display()
+                )
+            })?;
+            ident.urdf = Some(UrdfInfo {
+                base_link: chain.base_link.clone(),
+                tip_link: chain.tip_link.clone(),
+                marker: v3(&chain.marker),
+                calibrated_marker: v3(&w.marker),
+            });
+            Some(w.text)
+        }
+        None => None,
+    };
+    let mut distances_df = tables::distances_frame(&pairs, &session.robot.marker_names())?;
+    let mut outputs: Vec<(&str, Vec<u8>)> = vec![
+        (
+            "distances.parquet",
+            tables::parquet_bytes(&mut distances_df)?,
+        ),
+        (
+            "calibrated_robot.toml",
+            stored.calibrated_toml.clone().into_bytes(),
+        ),
+        ("identification.json", identification_bytes(&ident)?),
+    ];
+    if let Some(text) = calibrated_urdf {
+        outputs.push(("calibrated_robot.urdf", text.into_bytes()));
+    }
+    for (name, bytes) in &outputs {
+        commit.stage(name, bytes)?;
+    }
+
+    // ---- stage 4: report ----
+    let written = report_stage(&out_dir, &mut cache, commit, &markers_bytes, &outputs)?;
+    let _ = std::fs::remove_file(&failed_markers);
+    cache.save()?;
+
+    Ok(RunSummary {
+        out_dir,
+        scans_total: rows.len(),
+        scans_used: usable.len(),
+        poses_used: poses,
+        flagged,
+        fitted,
+        train_pairs: n_train,
+        validation_pairs: pairs.len() - n_train,
+        rank: stored.rank,
+        parameters: stored.parameters,
+        identification_ran,
+        written,
+        train: train_stats,
+        validation: validation_stats,
+        accuracy: stored.accuracy.clone(),
+        anchor,
+    })
+}
+
+/// The anchor of `pairs = "from-first"`: `[measurement] anchor`, else the first scan id of the
+/// session (natural order) whatever its status. An anchor that is not usable is an error that
+/// names it: silently pairing everything with another scan would change every distance.
+fn from_first_anchor(session: &Session, rows: &[MarkerRow]) -> Result<Option<String>> {
+    let m = &session.config.measurement;
+    let session_toml = session.dir.join("session.toml");
+    if m.pairs != "from-first" {
+        if let Some(a) = &m.anchor {
+            bail!(
+                "{}: measurement.anchor: \"{a}\" is only for pairs = \"from-first\" (pairs is \"{}\")",
+                session_toml.display(),
+                m.pairs
+            );
+        }
+        return Ok(None);
+    }
+    let (anchor, named) = match &m.anchor {
+        Some(a) => (a.clone(), true),
+        None => match rows.first() {
+            Some(r) => (r.scan.clone(), false),
+            None => return Ok(None),
+        },
+    };
+    let Some(row) = rows.iter().find(|r| r.scan == anchor) else {
+        bail!(
+            "{}: measurement.anchor: \"{anchor}\" is not a scan of the session (no {anchor}.ply in the scans folder and no joints.csv row)",
+            session_toml.display()
+        );
+    };
+    if !row.ok() {
+        bail!(
+            "{}: pairs = \"from-first\": the anchor scan {anchor}{} cannot be used ({}); name another anchor with `anchor = \"<scan id>\"` in [measurement]",
+            session_toml.display(),
+            if named { " (measurement.anchor)" } else { ", the first scan," },
+            row.status
+        );
+    }
+    Ok(Some(anchor))
+}
+
+fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
+    match pairing {
+        Pairing::All => (1..).find(|n| n * (n - 1) / 2 >= pairs_needed).unwrap_or(2),
+        _ => pairs_needed + 1,
+    }
+}
+
+/// Stage 2's scans: the usable marker rows with their joint values, the `from-first` anchor
+/// (named, never held out, never silently another scan) first.
+fn usable_scans(
+    session: &Session,
+    rows: &[MarkerRow],
+    theta_of: &BTreeMap<String, Vec<f64>>,
+) -> Result<(Vec<UsableScan>, Option<String>)> {
+    let mut usable: Vec<UsableScan> = rows
+        .iter()
+        .filter(|r| r.ok())
+        .map(|r| {
+            let c = r.center.expect("ok row has a centre");
+            let cov = r.covariance.unwrap_or([0.0; 9]);
+            UsableScan {
+                scan: r.scan.clone(),
+                frame: r.frame.clone(),
+                marker: session
+                    .robot
+                    .marker_index(&r.marker)
+                    .expect("usable rows name a marker"),
+                center: Vector3::from(c),
+                covariance: Matrix3::from_row_slice(&cov),
+                theta: theta_of[&r.scan].clone(),
+            }
+        })
+        .collect();
+    // from-first: the anchor is named, never held out, and never silently another scan
+    let anchor = from_first_anchor(session, rows)?;
+    if let Some(a) = &anchor {
+        // (every marker of the anchor scan: it anchors each marker's pairs)
+        let (mut front, rest): (Vec<UsableScan>, Vec<UsableScan>) =
+            usable.into_iter().partition(|s| &s.scan == a);
+        front.extend(rest);
+        usable = front;
+    }
+    Ok((usable, anchor))
+}
+
+/// Stage 4: report.html and summary.json, made from the staged outputs when any of them (or
+/// the report's code) changed; then every staged output replaces the old ones at once. Returns
+/// the outputs written ("report.html" for the report's two files).
+fn report_stage(
+    out_dir: &Path,
+    cache: &mut Cache,
+    mut commit: crate::commit::Commit,
+    markers_bytes: &[u8],
+    outputs: &[(&str, Vec<u8>)],
+) -> Result<Vec<String>> {
+    let mut report_key =
+        KeyBuilder::new("report", REPORT_STAGE_VERSION).part("markers", markers_bytes);
+    for (name, bytes) in outputs {
+        report_key = report_key.part(name, bytes);
+    }
+    for source in REPORT_SOURCES {
+        report_key = report_key.part("code", source.as_bytes());
+    }
+    let report_key = report_key.finish();
+    let report_due = !(cache.output_current(out_dir, "report.html", &report_key)
+        && cache.output_current(out_dir, "summary.json", &report_key));
+    if report_due {
+        // from the staged tables: the report always describes the outputs beside it
+        crate::report::write_report(commit.staging_dir())?;
+        commit.adopt("report.html");
+        commit.adopt("summary.json");
+    }
+    let mut written = commit.finish()?;
+    if report_due {
+        cache.record_output(out_dir, "report.html", &report_key)?;
+        cache.record_output(out_dir, "summary.json", &report_key)?;
+    }
+    // "report.html" stands for the report's two files in the summary
+    written.retain(|n| n != "summary.json");
+    if report_due && !written.iter().any(|n| n == "report.html") {
+        written.push("report.html".into());
+    }
+    Ok(written)
+}
+
+fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() || len == 0 {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "markers {bar:30} {pos}/{len} scans  {elapsed_precise} (eta {eta})",
+        )
+        .expect("template"),
+    );
+    bar
+}
+
+pub fn print_summary(s: &RunSummary) {
+    let f = |x: f64| format!("{x:.4}");
+    println!("output: {}", s.out_dir.display());
+    let fitted = match s.fitted.len() {
+        0 => "0".to_string(),
+        n if n <= 5 => format!("{n} ({})", s.fitted.join(", ")),
+        n => n.to_string(),
+    };
+    if let Some(a) = &s.accuracy {
+        if a.improved {
+            println!(
+                "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
+                f(a.calibrated_rms),
+                f(a.nominal_rms),
+                format_args!("{:.1}", a.nominal_rms / a.calibrated_rms),
+                f(a.predicted_rms),
+                a.pairs,
+                a.folds
+            );
+        } else {
+            println!(
+                "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
+                f(a.nominal_rms),
+                f(a.calibrated_rms),
+                a.pairs,
+                a.folds
+            );
+        }
+    }
+    let poses = if s.poses_used != s.scans_used {
+        format!(" [{} poses, several markers each]", s.poses_used)
+    } else {
+        String::new()
+    };
+    println!(
+        "scans: {} used of {} ({} flagged){poses}; markers fitted this run: {fitted}",
+        s.scans_used,
+        s.scans_total,
+        s.flagged.len()
+    );
+    for (scan, why) in &s.flagged {
+        println!("  flagged {scan}: {why}");
+    }
+    println!(
+        "pairs: {} training, {} validation{}",
+        s.train_pairs,
+        s.validation_pairs,
+        match &s.anchor {
+            Some(a) => format!(" (from-first, anchor {a})"),
+            None => String::new(),
+        }
+    );
+    println!(
+        "identifiable rank: {} of {} parameters{}",
+        s.rank,
+        s.parameters,
+        if s.identification_ran {
+            ""
+        } else {
+            " (cached)"
+        }
+    );
+    println!(
+        "training distance RMS: {} mm → {} mm (max {} → {})",
+        f(s.train.0.rms),
+        f(s.train.1.rms),
+        f(s.train.0.max),
+        f(s.train.1.max)
+    );
+    match &s.validation {
+        Some((b, a)) => println!(
+            "validation distance RMS: {} mm → {} mm (max {} → {})",
+            f(b.rms),
+            f(a.rms),
+            f(b.max),
+            f(a.max)
+        ),
+        None => println!("fixed validation set: off (accuracy is cross-validated)"),
+    }
+
+    if s.written.is_empty() {
+        println!("nothing changed: no output rewritten");
+    } else {
+        println!("wrote: {}", s.written.join(", "));
+    }
+}

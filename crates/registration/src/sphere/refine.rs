@@ -1,0 +1,349 @@
+//! Verification and refinement of one candidate centre: the inlier band, the line-of-sight fit,
+//! the acceptance tests, and the uncertainty of the result.
+
+use nalgebra::{Matrix3, Point3, Vector3};
+
+use super::checks::{
+    across, best_cylinder_ss, robust_spread, select, sight_residual, visible_residuals, whiteness,
+    Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO, MIN_CAP_ROUNDNESS, MIN_WHITENESS,
+};
+use super::lsq::{lm, lm_known_radius};
+use super::{CandidateError, SphereError, SphereFit, SphereOptions};
+
+/// Verifies and refines a candidate centre `c0` on `points`. `start_band`: the first inlier
+/// band (line-of-sight mm) when known, else from the spread at `c0`. `coarse`: a first check on
+/// the thinned cloud (voxel centroids are smoothed: no whiteness test, a 4× looser noise-floor
+/// test).
+pub(super) fn refine(
+    points: &[Point3<f64>],
+    c0: Point3<f64>,
+    opts: &SphereOptions,
+    noise_floor: Option<f64>,
+    start_band: Option<f64>,
+    coarse: bool,
+) -> Result<SphereFit, CandidateError> {
+    let r = opts.radius;
+    let o = opts.scanner_origin;
+    // the fits minimise the residuals along the line of sight, where the scanner's noise is;
+    // voxel centroids (the coarse check) average their points, so their error has no
+    // direction: geometric residuals there
+    let kind = if coarse {
+        Points::Centroids
+    } else {
+        Points::Raw
+    };
+    let fit_origin = (kind == Points::Raw).then_some(&o);
+    let sight = Sight { origin: &o, kind };
+    let k = opts.outlier_sigma.max(1.0);
+    let cos_max = opts.max_incidence_deg.clamp(0.0, 90.0).to_radians().cos();
+    // grazing cut: r·cos θ ≥ 3σ̂, and θ ≤ max_incidence
+    let cos_cut = |sigma: f64| cos_max.max((3.0 * sigma / r).min(0.95));
+    let min_inl = opts.min_inliers.max(opts.min_support.unwrap_or(0)).max(4);
+    let few = |n: usize| CandidateError {
+        error: SphereError::Rejected {
+            radius: r,
+            reason: format!("only {n} points on the sphere"),
+        },
+        support: n,
+        geometric: false,
+    };
+    let reject = |reason: String, n: usize| CandidateError {
+        error: SphereError::Rejected { radius: r, reason },
+        support: n,
+        geometric: true,
+    };
+
+    // every point within reach of the candidate's sphere (one pass over the cloud)
+    let reach = 0.25 * r;
+    let gather = |c: &Point3<f64>, reach: f64| -> Vec<Point3<f64>> {
+        let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
+        points
+            .iter()
+            .filter(|p| {
+                let d2 = (*p - c).norm_squared();
+                d2 >= lo2 && d2 <= hi2
+            })
+            .copied()
+            .collect()
+    };
+    let mut near = gather(&c0, reach);
+    // the rounds that settle the centre and the band run on at most ~6000 of these points;
+    // the final fit uses all of them
+    let step = near.len().div_ceil(6000).max(1);
+    let near_sub: Vec<Point3<f64>> = near.iter().step_by(step).copied().collect();
+
+    // initial band from the spread of the residuals at the candidate
+    let mut res: Vec<f64> = Vec::with_capacity(near_sub.len());
+    visible_residuals(&near_sub, &c0, r, reach, sight, cos_max, &mut res);
+    if res.len() * step < min_inl {
+        return Err(few(res.len() * step));
+    }
+    let (m0, s0) = robust_spread(&mut res);
+    let (mut sigma, mut band) = match start_band {
+        Some(b) if b.is_finite() && b > 0.0 => ((b / k).max(1e-9), b.clamp(1e-6, reach)),
+        _ => (s0.max(1e-9), (m0.abs() + 3.5 * s0).clamp(1e-6, reach)),
+    };
+
+    let mut c = c0;
+    let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
+    let mut last_len: Option<usize> = None;
+    for _round in 0..12 {
+        select(&near_sub, &c, r, band, sight, cos_cut(sigma), &mut inl);
+        if inl.len() * step < min_inl {
+            return Err(few(inl.len() * step));
+        }
+        c = lm_known_radius(&inl, r, c, fit_origin);
+        res.clear();
+        res.extend(
+            inl.iter()
+                .filter_map(|p| sight_residual(p, &c, r, &o, 0.0, kind)),
+        );
+        let (m, s) = robust_spread(&mut res);
+        sigma = s.max(1e-9);
+        // the band follows the noise: at most 3× narrower or 2× wider a round
+        let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), (2.0 * band).min(reach));
+        let stable = last_len.is_some_and(|l| l.abs_diff(inl.len()) <= inl.len() / 500)
+            && (new_band - band).abs() <= 0.03 * band;
+        last_len = Some(inl.len());
+        band = new_band;
+        if stable {
+            break;
+        }
+    }
+    // the noise, measured at the settled centre on twice the band (≈ 6σ̂: the tails of the
+    // noise are in, most clutter is not), then the final inliers at outlier_sigma of it. A
+    // point within E of the sphere along its ray is within E of it radially, so the shell
+    // must reach that far: where the noise is a large part of the radius (σ > r/24) the
+    // points are gathered again (a shell narrower than the band would keep more of the
+    // points pushed inwards than outwards at the sides of the cap, and bias the fit; voxel
+    // centroids carry no such noise)
+    if kind == Points::Raw && 2.0 * band > reach {
+        near = gather(&c, (2.0 * band).min(r));
+    }
+    visible_residuals(&near, &c, r, 2.0 * band, sight, cos_cut(sigma), &mut res);
+    let (m, noise) = robust_spread(&mut res);
+    let band = (m.abs() + k * noise).max(1e-6);
+    select(&near, &c, r, band, sight, cos_cut(noise), &mut inl);
+    if inl.len() < min_inl {
+        return Err(few(inl.len()));
+    }
+    let fit = lm(&inl, c, r, false, fit_origin);
+    c = fit.center;
+
+    // statistics on the final inliers
+    let n = inl.len();
+    let mut ss = 0.0;
+    let axis = (o - c).try_normalize(0.0).unwrap_or_else(Vector3::z);
+    let mut cosines: Vec<f64> = Vec::with_capacity(n);
+    let mut mean = Vector3::zeros();
+    for p in &inl {
+        let d = p - c;
+        let dn = d.norm();
+        ss += (dn - r).powi(2);
+        cosines.push(d.dot(&axis) / dn);
+        mean += p.coords;
+    }
+    mean /= n as f64;
+    let rms = (ss / n as f64).sqrt();
+    // the centre's covariance from the residuals the fit minimised (along the rays for the
+    // scan's points)
+    let covariance = fit
+        .jtj
+        .fixed_view::<3, 3>(0, 0)
+        .into_owned()
+        .try_inverse()
+        .map(|m| m * (fit.cost / (n as f64 - 3.0).max(1.0)))
+        .ok_or_else(|| reject("degenerate point set".into(), n))?;
+    // 99th percentile of the angle = 1st percentile of its cosine
+    let kk = ((n - 1) as f64 * 0.01).round() as usize;
+    let (_, cos_k, _) = cosines.select_nth_unstable_by(kk, |a, b| a.total_cmp(b));
+    let cap = cos_k.clamp(-1.0, 1.0).acos().to_degrees();
+    if cap < opts.min_cap_half_angle_deg {
+        return Err(reject(format!("cap half-angle {cap:.1}° too small"), n));
+    }
+    // the points must cover a cap, not a strip (a stem or an edge seen from a wrong centre):
+    // the spread of their directions across the line of sight is not too elongated
+    let (e1, e2) = across(&axis);
+    let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in &inl {
+        let u = (p - c).normalize();
+        let (x, y) = (u.dot(&e1), u.dot(&e2));
+        sx += x;
+        sy += y;
+        sxx += x * x;
+        sxy += x * y;
+        syy += y * y;
+    }
+    let nf = n as f64;
+    let (mx, my) = (sx / nf, sy / nf);
+    let (a11, a12, a22) = (sxx / nf - mx * mx, sxy / nf - mx * my, syy / nf - my * my);
+    let half_tr = 0.5 * (a11 + a22);
+    let disc = (0.25 * (a11 - a22).powi(2) + a12 * a12).sqrt();
+    let elongation = if half_tr + disc > 0.0 {
+        (half_tr - disc) / (half_tr + disc)
+    } else {
+        0.0
+    };
+    if elongation < MIN_CAP_ROUNDNESS {
+        return Err(reject(
+            format!("the points cover a strip, not a cap (roundness {elongation:.2})"),
+            n,
+        ));
+    }
+    // a sphere must explain the points better than a plane: the curvature above the noise
+    let mut cov = Matrix3::zeros();
+    for p in &inl {
+        let d = p.coords - mean;
+        cov += d * d.transpose();
+    }
+    cov /= n as f64;
+    let nrm = crate::normals::smallest_eigenvector(&cov);
+    let plane_rms = if nrm == Vector3::zeros() {
+        0.0
+    } else {
+        (nrm.transpose() * cov * nrm)[(0, 0)].max(0.0).sqrt()
+    };
+    // (on voxel centroids, whose noise is smoothed but uneven, only a plane that fits better
+    // than the sphere rules a candidate out before the full check)
+    // (on voxel centroids, whose noise is smoothed but uneven, only a plane that fits better
+    // than the sphere rules a candidate out before the full check)
+    if plane_rms < if coarse { 1.0 } else { 1.1 } * rms {
+        return Err(reject(
+            format!("a plane fits the points as well (RMS {plane_rms:.3} mm vs {rms:.3} mm)"),
+            n,
+        ));
+    }
+    let mut free_center = c;
+    let (free_radius, free_radius_sigma) = if opts.free_radius {
+        let free = lm(&inl, c, r, true, fit_origin);
+        free_center = free.center;
+        let s2 = free.cost / (n as f64 - 4.0).max(1.0);
+        let sr = free
+            .jtj
+            .try_inverse()
+            .map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
+        (Some(free.radius), sr)
+    } else {
+        (None, None)
+    };
+    // the residuals of a sphere (of the free radius: a wrong stated radius is flagged, not
+    // rejected) are the scanner's noise along the line of sight: far more than the noise of the other
+    // surfaces in the scan means points of other things gathered in a wide band
+    if let Some(floor) = noise_floor {
+        // the free fit's noise along the line of sight, like the floor
+        let mut e: Vec<f64> = inl
+            .iter()
+            .filter_map(|p| {
+                sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0, kind)
+            })
+            .collect();
+        let noise_free = robust_spread(&mut e).1;
+        // (the voxel centroids of the coarse check carry curvature and centre errors: a
+        // looser bound there, it only spares the full check of obvious non-spheres)
+        let ratio = if coarse {
+            4.0 * MAX_NOISE_RATIO
+        } else {
+            MAX_NOISE_RATIO
+        };
+        if noise_free > ratio * floor {
+            return Err(reject(
+                format!(
+                    "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
+                    noise_free / floor
+                ),
+                n,
+            ));
+        }
+    }
+    // the residuals must look like noise: on a sphere (of any radius: the free fit) the
+    // residuals of neighbouring points are independent, on a surface the sphere does not
+    // describe (a stem, an edge) they follow each other
+    let (cw, rw) = match free_radius {
+        Some(rf) if rf.is_finite() => (free_center, rf),
+        _ => (c, r),
+    };
+    let white = if coarse {
+        1.0
+    } else {
+        whiteness(&inl, &cw, rw)
+    };
+    if white < MIN_WHITENESS {
+        return Err(reject(
+            format!(
+                "residuals are not noise (neighbour correlation {:.2})",
+                1.0 - white
+            ),
+            n,
+        ));
+    }
+    if let (Some(fr), Some(max_dev)) = (free_radius, opts.max_free_radius_deviation) {
+        if !fr.is_finite() || (fr - r).abs() > max_dev * r {
+            return Err(reject(format!("free-fit radius {fr:.2} mm"), n));
+        }
+    }
+    // a sphere must explain the points better than a cylinder too (a link or a cable of about
+    // the marker's radius): the best cylinder from either spread direction of the points across
+    // the line of sight (a cylinder patch cut out by the sphere's band is short along the axis)
+    // and from the line of sight
+    if !coarse {
+        // eigenvectors of [[a11, a12], [a12, a22]]: the smaller spread, then the larger
+        let l2 = half_tr - disc;
+        let (x, y) = if a12.abs() > 1e-15 {
+            (a12, l2 - a11)
+        } else if a11 <= a22 {
+            (1.0, 0.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let smallest = (e1 * x + e2 * y).normalize();
+        let largest = axis.cross(&smallest);
+        // (on at most CYLINDER_POINTS of the inliers, a regular stride: the comparison of two
+        // RMS needs no more, and the fit's cost stays independent of the support)
+        let stride = n.div_ceil(CYLINDER_POINTS).max(1);
+        let sub: Vec<Point3<f64>> = inl.iter().step_by(stride).copied().collect();
+        let sphere_rms = (sub
+            .iter()
+            .map(|p| ((p - c).norm() - r).powi(2))
+            .sum::<f64>()
+            / sub.len() as f64)
+            .sqrt();
+        let cyl = [smallest, largest, axis]
+            .iter()
+            .map(|a0| best_cylinder_ss(&sub, &c, a0, r))
+            .fold(f64::INFINITY, f64::min);
+        let cyl_rms = (cyl / sub.len() as f64).sqrt();
+        if cyl_rms < 1.1 * sphere_rms {
+            return Err(reject(
+                format!(
+                    "a cylinder fits the points as well (RMS {cyl_rms:.3} mm vs {sphere_rms:.3} mm)"
+                ),
+                n,
+            ));
+        }
+    }
+    let radius_mismatch = match (free_radius, free_radius_sigma) {
+        (Some(fr), Some(s)) => {
+            // a free radius on a cap under line-of-sight noise comes out low by ~2–3 σ̂²/r
+            // (measured on synthetic caps): the floor covers that bias too
+            let floor = (opts.free_radius_floor * r).max(5.0 * noise * noise / r);
+            (fr - r).abs() > (opts.free_radius_sigmas * s).max(floor)
+        }
+        _ => false,
+    };
+    Ok(SphereFit {
+        center: c,
+        radius: r,
+        free_radius,
+        free_radius_sigma,
+        radius_mismatch,
+        rms,
+        noise,
+        surface_noise: noise_floor,
+        inliers: n,
+        points_total: points.len(),
+        cap_half_angle_deg: cap,
+        covariance,
+        other_spheres: Vec::new(),
+        alternatives: Vec::new(),
+    })
+}
