@@ -34,7 +34,10 @@ pub const REPORT_STAGE_VERSION: u32 = 1;
 /// The report's own code is part of its key, so a changed report is never left stale.
 const REPORT_SOURCES: &[&str] = &[
     include_str!("../identification.rs"),
-    include_str!("../report/html.rs"),
+    include_str!("../report/html/mod.rs"),
+    include_str!("../report/html/model.rs"),
+    include_str!("../report/html/scans.rs"),
+    include_str!("../report/html/summary.rs"),
     include_str!("../report/input.rs"),
     include_str!("../report/mod.rs"),
     include_str!("../report/plots.rs"),
@@ -617,5 +620,20 @@ pub fn print_summary(s: &RunSummary) {
         println!("nothing changed: no output rewritten");
     } else {
         println!("wrote: {}", s.written.join(", "));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// A new file of the report must join the report's key.
+    #[test]
+    fn report_key_covers_every_report_source_file() {
+        let seen = crate::cache::tests::assert_every_source_listed(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src/report"),
+            super::REPORT_SOURCES,
+            &[],
+        );
+        // the list also holds identification.rs
+        assert_eq!(seen, super::REPORT_SOURCES.len() - 1);
     }
 }

@@ -1,0 +1,317 @@
+//! The page's first sections: the verdict, the key figures, and the accuracy behind them.
+
+use std::fmt::Write as _;
+
+use super::model::groups_table;
+use super::{esc, factor, fixed, mm, opt, sig, Page};
+use crate::report::input::Inputs;
+use crate::report::summary::{Level, SetSummary, Summary};
+
+pub(super) fn stats_rows(p: &mut Page, name: &str, s: Option<&SetSummary>) {
+    match s {
+        Some(s) => {
+            let _ = write!(
+                p.html,
+                "<tr><th scope=\"row\" rowspan=\"2\">{name}</th><td class=\"num\" rowspan=\"2\">{}</td><td>before</td>\
+                 <td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\" rowspan=\"2\">{}</td></tr>\n\
+                 <tr><td>after</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>\n",
+                s.pairs,
+                mm(s.before.mean_mm),
+                mm(s.before.rms_mm),
+                mm(s.before.max_mm),
+                opt(s.improvement_rms, |f| format!("{}×", factor(f))),
+                mm(s.after.mean_mm),
+                mm(s.after.rms_mm),
+                mm(s.after.max_mm),
+            );
+        }
+        None => {
+            let _ = writeln!(p.html, "<tr><th scope=\"row\">{name}</th><td class=\"num\">0</td><td colspan=\"5\" class=\"muted\">no pairs</td></tr>");
+        }
+    }
+}
+
+/// How the model was chosen, the noise model and repeatability, in words.
+pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
+    let id = &inp.identification;
+    let Some(a) = &id.accuracy else {
+        return;
+    };
+    p.push("<h3>Accuracy, model choice and noise</h3>\n");
+    let tau = id.model_choice.as_ref().and_then(|m| m.tau_mm);
+    let _ = writeln!(
+        p.html,
+        "<p>The final model is fitted on every usable scan. Its accuracy is measured by {}-fold \
+         cross-validation grouped by scan: each fold's scans are left out of a fit and the pairs \
+         among them ({} in all) are predicted by it. Nominal {} mm, calibrated {} mm, predicted by \
+         the noise model {} mm. Tikhonov prior toward the nominal: {} (chosen by the same \
+         cross-validation).</p>",
+        a.folds,
+        a.pairs,
+        mm(a.nominal_rms),
+        mm(a.calibrated_rms),
+        mm(a.predicted_rms),
+        esc(&tau.map_or("none".to_owned(), |t| format!("τ = {} mm", sig(t))))
+    );
+    if let Some(m) = &id.model_choice {
+        if !m.candidates.is_empty() {
+            let cap = p.table_caption("Cross-validated distance RMS of each candidate, mm.");
+            let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>τ (mm)</th><th class=\"num\">RMS</th></tr></thead><tbody>");
+            let _ = writeln!(
+                p.html,
+                "<tr><td>nominal</td><td class=\"num\">{}</td></tr>",
+                mm(a.nominal_rms)
+            );
+            for c in &m.candidates {
+                let _ = writeln!(
+                    p.html,
+                    "<tr><td>{}</td><td class=\"num\">{}</td></tr>",
+                    c.tau.map_or("∞ (none)".to_owned(), sig),
+                    mm(c.cv_rms)
+                );
+            }
+            p.push("</tbody></table></div>\n");
+        }
+    }
+    groups_table(p, inp);
+    if let Some(o) = &id.joint_offsets {
+        let list: Vec<String> = id
+            .joint_changes
+            .iter()
+            .filter_map(|j| {
+                o.offsets_deg
+                    .get(&j.name)
+                    .map(|v| format!("{} {}°", esc(&j.name), fixed(*v, 4)))
+                    .or_else(|| {
+                        o.offsets_mm
+                            .get(&j.name)
+                            .map(|v| format!("{} {} mm", esc(&j.name), fixed(*v, 4)))
+                    })
+            })
+            .collect();
+        let _ = writeln!(
+            p.html,
+            "<p>Joint offsets alone (for controllers that accept nothing else; with the marker \
+             point as the tool): {}. Cross-validated on the same pairs {} mm, against {} mm for \
+             the nominal and {} mm for the full model: {}% of the calibration's reduction of the \
+             mean square error.</p>",
+            list.join(", "),
+            mm(o.cv_rms),
+            mm(o.nominal_rms),
+            mm(o.full_rms),
+            fixed(100.0 * o.captured, 0)
+        );
+    }
+    if let Some(n) = &id.noise {
+        let _ = writeln!(
+            p.html,
+            "<p>Noise model ({}; {} effective degrees of freedom): positioning {} mm per coordinate \
+             (joint repeatability and unmodelled errors), centre measurement {} mm.</p>",
+            esc(&n.source),
+            fixed(n.dof, 0),
+            mm(n.positioning_sigma),
+            mm(n.measurement_sigma)
+        );
+        if let Some(r) = n.repeat_sigma {
+            let _ = writeln!(
+                p.html,
+                "<p>The repeated poses alone give {} mm per coordinate of repeatability ({} degrees \
+                 of freedom){}.</p>",
+                sig(r),
+                fixed(n.repeat_dof, 0),
+                if r < 0.5 * n.positioning_sigma {
+                    ": much less than the positioning noise of the residuals, which therefore holds errors the model does not describe"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    if let Some(r) = &id.repeatability {
+        if let Some(rp) = r.rp_max {
+            let _ = writeln!(
+                p.html,
+                "<p>Repeated poses: {} groups; ISO 9283 positional repeatability RP = l̄ + 3·S_l up to {} mm.</p>",
+                r.groups.len(),
+                mm(rp)
+            );
+            p.push("<ul class=\"dirs small\">\n");
+            for g in &r.groups {
+                let _ = writeln!(
+                    p.html,
+                    "<li>scans {}: RP {} mm</li>",
+                    esc(&g.scans.join(", ")),
+                    mm(g.rp)
+                );
+            }
+            p.push("</ul>\n");
+        }
+    }
+}
+
+pub(super) fn kpi(p: &mut Page, key: &str, value: &str, detail: &str) {
+    let _ = writeln!(
+        p.html,
+        "<div class=\"kpi\"><div class=\"k\">{key}</div><div class=\"v\">{value}</div><div class=\"d\">{detail}</div></div>"
+    );
+}
+
+pub(super) fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
+    let id = &inp.identification;
+    p.push("<section id=\"summary\">\n");
+    let level = match s.level {
+        Level::Good => "good",
+        Level::Fair => "fair",
+        Level::Poor => "poor",
+        Level::Unknown => "unknown",
+    };
+    let _ = writeln!(
+        p.html,
+        "<div class=\"verdict {level}\" role=\"status\">{}</div>",
+        esc(&s.verdict)
+    );
+
+    p.push("<div class=\"kpis\">\n");
+    if let Some(a) = &s.accuracy {
+        kpi(
+            p,
+            "cross-validated RMS",
+            &format!("{} mm", mm(a.calibrated_rms)),
+            &format!(
+                "nominal {} mm; predicted {} mm; {} folds",
+                mm(a.nominal_rms),
+                mm(a.predicted_rms),
+                a.folds
+            ),
+        );
+        kpi(
+            p,
+            "result",
+            if a.improved {
+                "calibrated"
+            } else {
+                "nominal kept"
+            },
+            &format!(
+                "{}× on left-out scans",
+                factor(a.nominal_rms / a.calibrated_rms.max(1e-300))
+            ),
+        );
+    }
+    match (&s.validation, &s.training) {
+        (Some(v), _) => kpi(
+            p,
+            "validation RMS",
+            &format!("{} mm", mm(v.after.rms_mm)),
+            &format!(
+                "before {} mm; max {} mm",
+                mm(v.before.rms_mm),
+                mm(v.after.max_mm)
+            ),
+        ),
+        (None, Some(t)) => kpi(
+            p,
+            "training RMS",
+            &format!("{} mm", mm(t.after.rms_mm)),
+            &format!("before {} mm; no validation pairs", mm(t.before.rms_mm)),
+        ),
+        (None, None) => kpi(p, "distance error", "—", "no pairs"),
+    }
+    let imp = s
+        .validation
+        .as_ref()
+        .or(s.training.as_ref())
+        .and_then(|x| x.improvement_rms);
+    kpi(
+        p,
+        "improvement",
+        &opt(imp, |f| format!("{}×", factor(f))),
+        if s.validation.is_some() {
+            "validation RMS, before / after"
+        } else {
+            "training RMS, before / after"
+        },
+    );
+    kpi(
+        p,
+        "identifiable",
+        &format!("{} of {}", s.rank, s.parameters),
+        &format!("rank of the Jacobian; {} joints, 4n+3 parameters", s.joints),
+    );
+    // (rows: a scan that measures several markers is a row per marker)
+    let poses = match s.scans.poses {
+        Some(n) if n != s.scans.used => format!("; {n} poses, several markers each"),
+        _ => String::new(),
+    };
+    kpi(
+        p,
+        "scans used",
+        &format!("{} of {}", s.scans.used, s.scans.total),
+        &format!("{} flagged{poses}", s.scans.flagged),
+    );
+    kpi(
+        p,
+        "pairs",
+        &format!(
+            "{} + {}",
+            s.training.as_ref().map_or(0, |t| t.pairs),
+            s.validation.as_ref().map_or(0, |v| v.pairs)
+        ),
+        "training + validation",
+    );
+    let conv = match s.converged {
+        Some(true) => "converged",
+        Some(false) => "not converged",
+        None => "—",
+    };
+    kpi(p, "solver", conv, &format!("{} iterations", s.iterations));
+    p.push("</div>\n");
+
+    let cap = p.table_caption(
+        "Distance error before (nominal model) and after calibration, mm. Mean is of |error|.",
+    );
+    let _ = write!(
+        p.html,
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>set</th><th class=\"num\">pairs</th><th>model</th>\
+         <th class=\"num\">mean</th><th class=\"num\">RMS</th><th class=\"num\">max</th><th class=\"num\">improvement</th></tr></thead>\n<tbody>\n"
+    );
+    stats_rows(p, "training", s.training.as_ref());
+    stats_rows(p, "validation", s.validation.as_ref());
+    p.push("</tbody></table></div>\n");
+
+    // pairs per measurement mode and set
+    let mut modes: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
+    for pair in &inp.pairs {
+        let e = modes
+            .entry(pair.mode.as_deref().unwrap_or("—"))
+            .or_default();
+        if pair.is_validation() {
+            e.1 += 1
+        } else {
+            e.0 += 1
+        }
+    }
+    if !modes.is_empty() {
+        let list: Vec<String> = modes
+            .iter()
+            .map(|(m, (t, v))| format!("{} {t} + {v}", esc(m)))
+            .collect();
+        let _ = writeln!(
+            p.html,
+            "<p class=\"muted\">Pairs by measurement mode (training + validation): {}.</p>",
+            list.join("; ")
+        );
+    }
+
+    let _ = writeln!(
+        p.html,
+        "<p class=\"caveat\"><b>What distances can and cannot tell.</b> The marker distances do not change when the \
+         whole robot is moved rigidly, so they fix the kinematic model only up to a rigid motion of its base: the \
+         calibrated model ({robot}) reproduces the distances between tool positions, not the base's absolute pose. \
+         {r} of {n} parameter combinations are identifiable; the others are held at their nominal values.</p>",
+        robot = esc(&id.robot),
+        r = s.rank,
+        n = s.parameters,
+    );
+    p.push("</section>\n");
+}
