@@ -1,0 +1,384 @@
+//! Cross-validation grouped by scan: the folds, the candidates' left-out errors, the model
+//! choice, and the accuracy the noise model predicts for the left-out pairs.
+
+use nalgebra::DVector;
+use rayon::prelude::*;
+
+use super::noise::{estimate_s2, pair_variance, repeat_groups_of, sandwich, sensitivity};
+use super::{HeldOutPair, Problem, MIN_NOISE_DOF};
+use crate::identify::{fit_robot, identify_from, IdentifyError};
+use crate::model::{self, DistanceModel};
+use crate::robot::Robot;
+
+pub(super) fn ridge_of(tau: f64) -> f64 {
+    if tau.is_finite() {
+        1.0 / (tau * tau)
+    } else {
+        0.0
+    }
+}
+
+/// Standard error (mean-square units) of the difference of two candidates' cross-validated mean
+/// squares, from their per-fold sums of squares (`n` left-out pairs in all): folds, not pairs,
+/// are the independent units (pairs of one fold share scans).
+pub(super) fn paired_se(a: &[f64], b: &[f64], n: usize) -> f64 {
+    let f = a.len();
+    if f < 2 || n == 0 {
+        return 0.0;
+    }
+    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+    let m = d.iter().sum::<f64>() / f as f64;
+    let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f - 1) as f64;
+    (f as f64 * var).sqrt() / n as f64
+}
+
+/// How many standard errors a candidate must beat the nominal by to be used (one-sided ~98%
+/// under a normal approximation): a calibration replaces a robot's model only on clear evidence.
+pub const NOMINAL_MARGIN_SE: f64 = 2.0;
+
+/// The model choice from per-fold sums of squares of the left-out pairs: `fold_ss[t][f]` of
+/// candidate `t`, `nominal[f]` of the nominal, `n` pairs in all. A candidate is eligible when it
+/// beats the nominal by more than [`NOMINAL_MARGIN_SE`] standard errors ([`paired_se`]); among the eligible, the one
+/// with the least Tikhonov shrinkage within one standard error of the best is chosen (a flat
+/// curve keeps the model the data determine; shrinkage is taken when the left-out scans show it
+/// helps). Returns the chosen candidate and whether any was eligible; with none, the best
+/// candidate, not to be used.
+pub(super) fn choose(
+    taus: &[f64],
+    fold_ss: &[Vec<f64>],
+    nominal: &[f64],
+    n: usize,
+) -> (usize, bool) {
+    let total = |v: &[f64]| v.iter().sum::<f64>();
+    let nom = total(nominal);
+    let eligible: Vec<usize> = (0..taus.len())
+        .filter(|&t| {
+            (nom - total(&fold_ss[t])) / n.max(1) as f64
+                > NOMINAL_MARGIN_SE * paired_se(nominal, &fold_ss[t], n)
+        })
+        .collect();
+    let by_total = |a: &usize, b: &usize| total(&fold_ss[*a]).total_cmp(&total(&fold_ss[*b]));
+    let Some(best) = eligible.iter().copied().min_by(by_total) else {
+        let best = (0..taus.len())
+            .min_by(by_total)
+            .expect("at least one candidate");
+        return (best, false);
+    };
+    let chosen = eligible
+        .iter()
+        .copied()
+        .filter(|&t| {
+            (total(&fold_ss[t]) - total(&fold_ss[best])) / n.max(1) as f64
+                <= paired_se(&fold_ss[t], &fold_ss[best], n)
+        })
+        .max_by(|&a, &b| taus[a].total_cmp(&taus[b]))
+        .unwrap_or(best);
+    (chosen, true)
+}
+
+/// The cross-validation fold of each scan (`None`: never left out). A scan that is in every
+/// fitted pair of its connected group of pairs (the anchor of from-first pairs, one per frame)
+/// is never left out, since no fit of that group is possible without it; the scans of one
+/// repeated pose share a fold (a pose is never both fitted and scored); the rest go round-robin
+/// in their order. The fold count is `folds` limited to 2..=⌊units/2⌋, so that every fold has at
+/// least two scans and a pair to score.
+pub fn fold_assignment(
+    thetas: &[Vec<f64>],
+    folds: usize,
+    fit_pairs: &[(usize, usize)],
+) -> Vec<Option<usize>> {
+    let n = thetas.len();
+    let hubs = hubs(n, fit_pairs);
+    let is_hub = |i: usize| hubs.contains(&i);
+    // units: repeat groups, then single scans, in order of their first scan
+    let mut unit_of: Vec<Option<usize>> = vec![None; n];
+    let mut units = 0;
+    let groups = repeat_groups_of(thetas);
+    for i in 0..n {
+        if is_hub(i) || unit_of[i].is_some() {
+            continue;
+        }
+        match groups.iter().find(|g| g.contains(&i)) {
+            Some(g) => {
+                for &j in g {
+                    if !is_hub(j) {
+                        unit_of[j] = Some(units);
+                    }
+                }
+            }
+            None => unit_of[i] = Some(units),
+        }
+        units += 1;
+    }
+    let k = folds.clamp(2, (units / 2).max(2));
+    unit_of.iter().map(|u| u.map(|u| u % k)).collect()
+}
+
+/// The hub of each connected component of the pair graph: its first scan that is in every pair
+/// of the component (removing it leaves the component with nothing to fit), if there is one.
+pub(super) fn hubs(n: usize, pairs: &[(usize, usize)]) -> Vec<usize> {
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut parent: Vec<usize> = (0..n).collect();
+    for &(a, b) in pairs {
+        let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+        parent[ra] = rb;
+    }
+    let roots: Vec<usize> = (0..n).map(|i| root(&mut parent, i)).collect();
+    // a scan is in every pair of its component when its degree is the component's pair count
+    // (pairs are distinct scans; a repeated pair counts twice on both sides)
+    let mut degree = vec![0usize; n];
+    let mut in_component = vec![0usize; n];
+    for &(a, b) in pairs {
+        degree[a] += 1;
+        degree[b] += 1;
+        in_component[roots[a]] += 1;
+    }
+    let mut taken = vec![false; n];
+    let mut out: Vec<usize> = Vec::new();
+    for i in 0..n {
+        let r = roots[i];
+        if in_component[r] > 0 && !taken[r] && degree[i] == in_component[r] {
+            taken[r] = true;
+            out.push(i);
+        }
+    }
+    out
+}
+
+/// One fold: its left-out pairs, the nominal's and each candidate's squared errors on them (same
+/// pair order for all), each candidate's robot.
+struct Fold {
+    test: Vec<(usize, usize)>,
+    sq_nominal: Vec<f64>,
+    sq: Vec<Vec<f64>>,
+    robots: Vec<Option<Robot>>,
+}
+
+/// The cross-validation, grouped by scan, of every candidate Tikhonov strength.
+pub(super) struct CrossValidation {
+    /// the fold of each scan (`None`: never left out)
+    pub(super) fold_of: Vec<Option<usize>>,
+    pub(super) folds: usize,
+    /// the candidates' Tikhonov strengths (∞: none)
+    pub(super) taus: Vec<f64>,
+    /// per fold, per candidate: the fitted robot (None where it could not be fitted)
+    pub(super) fold_fits: Vec<Vec<Option<Robot>>>,
+    /// per fold: its left-out pairs
+    pub(super) fold_tests: Vec<Vec<(usize, usize)>>,
+    /// per candidate, per scored fold: the sum of squared left-out errors
+    pub(super) fold_ss: Vec<Vec<f64>>,
+    /// per scored fold: the nominal's
+    pub(super) fold_nominal: Vec<f64>,
+    /// left-out pairs scored, and folds scored
+    pub(super) scored: usize,
+    pub(super) folds_scored: usize,
+}
+
+/// The fitted pairs of fold `f`'s fit: both scans kept.
+fn fold_train(
+    pairs: &[(usize, usize)],
+    fold_of: &[Option<usize>],
+    f: usize,
+) -> Vec<(usize, usize)> {
+    pairs
+        .iter()
+        .copied()
+        .filter(|&(a, b)| fold_of[a] != Some(f) && fold_of[b] != Some(f))
+        .collect()
+}
+
+/// Every candidate fitted without fold `f`'s scans and scored on the pairs among them.
+fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: usize) -> Fold {
+    let scans = pb.scans;
+    let kept = |i: usize| fold_of[i] != Some(f);
+    let train = fold_train(&pb.pairs, fold_of, f);
+    let left: Vec<usize> = (0..scans.len()).filter(|&i| !kept(i)).collect();
+    // (a fold whose fit is impossible scores nothing, for the nominal as for the candidates)
+    let mut test = Vec::new();
+    for (x, &a) in left.iter().enumerate() {
+        for &b in &left[x + 1..] {
+            if scans[a].frame == scans[b].frame
+                && scans[a].marker == scans[b].marker
+                && pb.informative(a, b)
+            {
+                test.push((a, b));
+            }
+        }
+    }
+    let measured: Vec<f64> = test
+        .iter()
+        .map(|&(a, b)| (scans[b].centre - scans[a].centre).norm())
+        .collect();
+    let nominal_sq: Vec<f64> = test
+        .iter()
+        .zip(&measured)
+        .map(|(&(a, b), d)| (d - (pb.points[b] - pb.points[a]).norm()).powi(2))
+        .collect();
+    let data = pb.data(&train, s2);
+    let mut robots = vec![None; taus.len()];
+    // a candidate that cannot be fitted in a fold scores as the nominal there
+    let mut sq = vec![nominal_sq.clone(); taus.len()];
+    let mut start = pb.nominal.clone();
+    for (t, &tau) in taus.iter().enumerate() {
+        if train.is_empty() {
+            break;
+        }
+        let mut o = pb.opts.identify.clone();
+        o.ridge = ridge_of(tau);
+        let Ok(fitted) = fit_robot(pb.nominal, &start, &data, &o) else {
+            continue;
+        };
+        sq[t] = test
+            .iter()
+            .zip(&measured)
+            .map(|(&(a, b), d)| {
+                let m = scans[a].marker;
+                let pred = (fitted.marker_at(&scans[b].theta, m)
+                    - fitted.marker_at(&scans[a].theta, m))
+                .norm();
+                (d - pred).powi(2)
+            })
+            .collect();
+        start = fitted.clone();
+        robots[t] = Some(fitted);
+    }
+    Fold {
+        test,
+        sq_nominal: nominal_sq,
+        sq,
+        robots,
+    }
+}
+
+/// The folds of the scans ([`fold_assignment`]), every candidate of `opts.tau_grid` fitted and
+/// scored in each (in parallel, gathered in fold order: deterministic).
+pub(super) fn cross_validate(pb: &Problem, s2: f64) -> CrossValidation {
+    let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
+    let fold_of = fold_assignment(&thetas, pb.opts.folds, &pb.pairs);
+    let folds = fold_of.iter().flatten().max().map_or(0, |f| f + 1);
+    let mut taus = pb.opts.tau_grid.clone();
+    if taus.is_empty() {
+        taus.push(f64::INFINITY);
+    }
+    let fold_results: Vec<Fold> = (0..folds)
+        .into_par_iter()
+        .map(|f| run_fold(pb, &fold_of, &taus, s2, f))
+        .collect();
+    let mut cv = CrossValidation {
+        fold_fits: Vec::with_capacity(folds),
+        fold_tests: Vec::with_capacity(folds),
+        fold_ss: vec![Vec::new(); taus.len()],
+        fold_nominal: Vec::new(),
+        scored: 0,
+        folds_scored: 0,
+        fold_of,
+        folds,
+        taus,
+    };
+    for fr in fold_results {
+        // a fold in which no candidate could be fitted is not scored at all
+        if fr.robots.iter().any(|r| r.is_some()) && !fr.test.is_empty() {
+            cv.fold_nominal.push(fr.sq_nominal.iter().sum());
+            for (t, v) in fr.sq.iter().enumerate() {
+                cv.fold_ss[t].push(v.iter().sum());
+            }
+            cv.scored += fr.test.len();
+            cv.folds_scored += 1;
+            cv.fold_fits.push(fr.robots);
+        } else {
+            cv.fold_fits.push(vec![None; cv.taus.len()]);
+        }
+        cv.fold_tests.push(fr.test);
+    }
+    cv
+}
+
+/// What the noise model predicts for the left-out pairs of candidate `best`, fold by fold: the
+/// predicted sum of their squared errors, and each one's nominal and calibrated residual.
+pub(super) fn predict_held_out(
+    pb: &Problem,
+    cv: &CrossValidation,
+    best: usize,
+    s2: f64,
+    ridge: f64,
+) -> Result<(f64, Vec<HeldOutPair>), IdentifyError> {
+    let (nominal, scans) = (pb.nominal, pb.scans);
+    let p = model::n_params(nominal);
+    let scales = model::column_scales(nominal);
+    let prior_s2 = pb.opts.positioning_prior.map(|x| x * x);
+    let most_flexible = (0..cv.taus.len()).find(|&t| !cv.taus[t].is_finite());
+    let predict_fold = |f: usize| -> Result<(f64, Vec<HeldOutPair>), IdentifyError> {
+        let test = &cv.fold_tests[f];
+        let Some(robot) = &cv.fold_fits[f][best] else {
+            return Ok((0.0, Vec::new()));
+        };
+        let train = fold_train(&pb.pairs, &cv.fold_of, f);
+        let train_data = pb.data(&train, s2);
+        // a fit object at the fold's solution for the sensitivity (no iteration)
+        let mut o0 = pb.opts.identify.clone();
+        o0.ridge = ridge;
+        o0.max_iterations = 0;
+        let at = identify_from(nominal, robot, &train_data, &o0)?;
+        let fsens = sensitivity(nominal, &at, scans, &train, &train_data, ridge);
+        // the fold's own positioning noise, from its most flexible fit's residuals (the left-out
+        // scans do not enter it; the weights keep the session's s², which only affects efficiency)
+        let s2f = match most_flexible.and_then(|t| cv.fold_fits[f][t].as_ref()) {
+            Some(flex) => {
+                let mut o1 = pb.opts.identify.clone();
+                o1.ridge = 0.0;
+                o1.max_iterations = 0;
+                let atf = identify_from(nominal, flex, &train_data, &o1)?;
+                let sf = sensitivity(nominal, &atf, scans, &train, &train_data, 0.0);
+                let (e, d) = estimate_s2(&sf, scans);
+                if d >= MIN_NOISE_DOF || prior_s2.is_none() {
+                    e.max(0.0)
+                } else {
+                    s2
+                }
+            }
+            None => s2,
+        };
+        let fcov = sandwich(&fsens, scans, s2f);
+        let mut fdm = DistanceModel::new_in(robot, Some(&at.reference));
+        let mut g = vec![0.0; p];
+        let mut ss = 0.0;
+        let mut out = Vec::with_capacity(test.len());
+        for &(a, b) in test {
+            let d_pred = fdm.distance_and_row_marker(
+                &scans[a].theta,
+                &scans[b].theta,
+                scans[a].marker,
+                &mut g,
+            );
+            let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
+            ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0) + pair_variance(scans, a, b, s2f);
+            let measured = (scans[b].centre - scans[a].centre).norm();
+            let nominal_d = (pb.points[b] - pb.points[a]).norm();
+            out.push(HeldOutPair {
+                a,
+                b,
+                fold: f,
+                nominal_residual: measured - nominal_d,
+                calibrated_residual: measured - d_pred,
+            });
+        }
+        Ok((ss, out))
+    };
+    let predicted: Vec<(f64, Vec<HeldOutPair>)> = (0..cv.folds)
+        .into_par_iter()
+        .map(predict_fold)
+        .collect::<Result<_, _>>()?;
+    let mut predicted_ss = 0.0;
+    let mut held_out = Vec::new();
+    for (ss, pairs_f) in predicted {
+        predicted_ss += ss;
+        held_out.extend(pairs_f);
+    }
+    Ok((predicted_ss, held_out))
+}

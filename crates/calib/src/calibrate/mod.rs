@@ -1,0 +1,454 @@
+//! Calibration from measured marker centres, with honest accuracy:
+//!
+//! - the final model is fitted on every scan given;
+//! - its accuracy comes from k-fold cross-validation grouped by scan: a fold's scans are left
+//!   out of the fit entirely (pairs joining a left-out scan to a kept one are neither fitted nor
+//!   scored) and the fitted model is scored on every pair of left-out scans;
+//! - how much of the model to estimate (the Tikhonov strength toward the nominal, eq. (21) with a
+//!   prior) is chosen by that cross-validation, and the nominal is one of the candidates: when no
+//!   candidate beats it on left-out scans, `improved` is false and the nominal is the result;
+//! - the noise model is estimated from the residuals: each scan's centre is off by its own
+//!   measurement covariance plus an isotropic positioning error of variance `s²` (joint
+//!   repeatability, unmodelled errors), `s²` found by the moment (MINQUE-type) estimator with the
+//!   exact degrees-of-freedom correction of the fit; it sets the weights, the parameter
+//!   covariance (sandwich form, with the correlation of distances that share a scan), and the
+//!   predicted accuracy;
+//! - repeated poses (pairs with zero nominal distance) are not fitted; they give the ISO 9283
+//!   positional repeatability `RP = l̄ + 3 S_l`.
+//!
+//! See `docs/model.md` ("Accuracy, model choice and noise").
+
+mod cv;
+mod noise;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+pub use cv::{fold_assignment, NOMINAL_MARGIN_SE};
+pub use noise::repeat_groups;
+
+use crate::identify::{
+    deviation, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
+    ZERO_DISTANCE,
+};
+use crate::model::{self, DistanceModel};
+use crate::robot::Robot;
+use cv::{choose, cross_validate, predict_held_out, ridge_of};
+use noise::{
+    measurements, noise_model, pair_variance, repeat_variance, repeatability, sandwich, sensitivity,
+};
+
+/// One scan: the commanded joint angles and the measured marker centre.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScanCentre {
+    /// joint angles, rad
+    pub theta: Vec<f64>,
+    /// marker centre in the instrument frame, mm
+    pub centre: Vector3<f64>,
+    /// covariance of the centre measurement, mm² (zeros: unknown, the noise model estimates it)
+    pub covariance: Matrix3<f64>,
+    /// the frame the centre is in (an instrument station, a fixture placement; 0 when there is
+    /// one): distances are formed, fitted and scored only between scans of one frame
+    pub frame: usize,
+    /// the marker point measured: 0 the `[tool]` point, then robot.toml's `[[markers]]`; a
+    /// distance joins two positions of one marker
+    pub marker: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct CalibrateOptions {
+    /// iteration options of each fit (`ridge` is set by the model choice)
+    pub identify: IdentifyOptions,
+    /// number of cross-validation folds (at most the number of scans; at least 2)
+    pub folds: usize,
+    /// a priori positioning noise per coordinate (mm), e.g. from the joint repeatability: the
+    /// start of the noise estimate, and its value when the data have too few degrees of freedom
+    pub positioning_prior: Option<f64>,
+    /// Tikhonov candidates `τ` (mm, scaled coordinates; `f64::INFINITY` = no Tikhonov term):
+    /// the prior spread of each parameter around its nominal value
+    pub tau_grid: Vec<f64>,
+}
+
+impl Default for CalibrateOptions {
+    fn default() -> Self {
+        CalibrateOptions {
+            identify: IdentifyOptions::default(),
+            folds: 5,
+            positioning_prior: None,
+            tau_grid: DEFAULT_TAU_GRID.to_vec(),
+        }
+    }
+}
+
+/// Tikhonov candidates (mm): half-decades from 10 µm to 10 mm, and none.
+pub const DEFAULT_TAU_GRID: [f64; 8] = [0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, f64::INFINITY];
+
+/// Fewest degrees of freedom for the noise estimate to stand on its own (else the prior is used
+/// when there is one).
+pub const MIN_NOISE_DOF: f64 = 5.0;
+
+/// Cross-validated accuracy (the `accuracy` object of identification.json).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Accuracy {
+    /// distance RMS (mm) of the nominal on pairs of left-out scans
+    pub nominal_rms: f64,
+    /// distance RMS (mm) of the model chosen, fitted without them, on the same pairs
+    pub calibrated_rms: f64,
+    /// what the noise model predicts for `calibrated_rms`
+    pub predicted_rms: f64,
+    pub folds: usize,
+    /// left-out pairs scored over all folds
+    pub pairs: usize,
+    /// the chosen model beats the nominal on left-out scans
+    pub improved: bool,
+}
+
+/// The noise model estimated from the data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NoiseModel {
+    /// positioning error per coordinate of each scan's marker (mm): joint repeatability and
+    /// everything the model does not describe
+    pub positioning_sigma: f64,
+    /// RMS over scans of the centre measurement σ per coordinate (mm), from the centre fits
+    pub measurement_sigma: f64,
+    /// effective degrees of freedom of the estimate (0: not estimated)
+    pub dof: f64,
+    /// `residuals` or `prior` (too few degrees of freedom)
+    pub source: String,
+    /// the prior given, mm per coordinate
+    pub prior: Option<f64>,
+    /// repeatability per coordinate (mm) measured by the repeated poses alone, with their own
+    /// centre σ removed: `√(max(0, Σ|cⱼ − c̄|² − Σ(1 − 1/n)tr Σⱼ) / (3 Σ(n − 1)))`; `None`
+    /// without repeats. Much less than `positioning_sigma` means the residuals hold errors the
+    /// model does not describe, not joint noise
+    #[serde(default)]
+    pub repeat_sigma: Option<f64>,
+    /// degrees of freedom of `repeat_sigma`: `3 Σ(n − 1)`
+    #[serde(default)]
+    pub repeat_dof: f64,
+}
+
+/// One candidate of the model choice.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Candidate {
+    /// Tikhonov τ (mm); `None` = no Tikhonov term
+    pub tau: Option<f64>,
+    /// cross-validated distance RMS (mm)
+    pub cv_rms: f64,
+}
+
+/// A repeated pose (ISO 9283 positional repeatability).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RepeatGroup {
+    /// indices of the scans at this pose
+    pub scans: Vec<usize>,
+    /// mean distance of the centres from their barycentre, mm
+    pub mean_l: f64,
+    /// standard deviation of those distances, mm
+    pub s_l: f64,
+    /// `RP = l̄ + 3 S_l`, mm
+    pub rp: f64,
+}
+
+/// An identifiable combination of parameters: a right singular vector of the final weighted
+/// Jacobian (scaled coordinates, mm), its value and σ.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Combination {
+    pub singular_value: f64,
+    /// `vᵀ x`, x the scaled deviation from the nominal, mm
+    pub value: f64,
+    pub std: f64,
+    /// the largest components: (parameter name, weight)
+    pub terms: Vec<(String, f64)>,
+    /// the unit vector itself (scaled coordinates, order of [`model::parameter_names`])
+    #[serde(skip)]
+    pub vector: Vec<f64>,
+}
+
+/// One left-out pair of the cross-validation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HeldOutPair {
+    pub a: usize,
+    pub b: usize,
+    pub fold: usize,
+    /// measured − nominal, mm
+    pub nominal_residual: f64,
+    /// measured − predicted by the chosen model fitted without the fold, mm
+    pub calibrated_residual: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Calibration {
+    /// the fit of the chosen model on every scan (covariance: the sandwich of the noise model)
+    pub identification: Identification,
+    /// the result: `identification.robot` when `improved`, else the nominal
+    pub robot: Robot,
+    pub accuracy: Accuracy,
+    pub noise: NoiseModel,
+    /// the chosen Tikhonov τ (mm; `None`: none)
+    pub tau: Option<f64>,
+    pub candidates: Vec<Candidate>,
+    /// fold of each scan (`None`: never left out, see [`fold_assignment`])
+    pub fold_of: Vec<Option<usize>>,
+    pub held_out: Vec<HeldOutPair>,
+    pub repeats: Vec<RepeatGroup>,
+    pub combinations: Vec<Combination>,
+    /// σ (mm) of each fitted pair's distance under the noise model, in the order of `pairs`
+    pub pair_sigma: Vec<f64>,
+    /// the fitted pairs (repeats removed)
+    pub pairs: Vec<(usize, usize)>,
+}
+
+/// What every step of [`calibrate`] reads: the nominal robot, the scans, the options, the
+/// fitted pairs with a non-zero nominal distance, each scan's nominal marker point, and the
+/// variance floor of the weights.
+pub(super) struct Problem<'a> {
+    pub(super) nominal: &'a Robot,
+    pub(super) scans: &'a [ScanCentre],
+    pub(super) opts: &'a CalibrateOptions,
+    pub(super) pairs: Vec<(usize, usize)>,
+    pub(super) points: Vec<Vector3<f64>>,
+    /// a variance floor far below any real noise, so that exact data still have finite weights
+    pub(super) floor: f64,
+}
+
+impl<'a> Problem<'a> {
+    fn new(
+        nominal: &'a Robot,
+        scans: &'a [ScanCentre],
+        fit_pairs: &[(usize, usize)],
+        opts: &'a CalibrateOptions,
+    ) -> Result<Problem<'a>, IdentifyError> {
+        let dm = DistanceModel::new(nominal);
+        let points: Vec<Vector3<f64>> = scans
+            .iter()
+            .map(|s| dm.marker_point_sc(&dm.cache(&s.theta), s.marker))
+            .collect();
+        let scale = model::characteristic_length(nominal);
+        let mut pb = Problem {
+            nominal,
+            scans,
+            opts,
+            pairs: Vec::new(),
+            points,
+            floor: (1e-9 * scale).powi(2),
+        };
+        pb.pairs = fit_pairs
+            .iter()
+            .copied()
+            .filter(|&(a, b)| pb.informative(a, b))
+            .collect();
+        if pb.pairs.is_empty() {
+            return Err(if fit_pairs.is_empty() {
+                IdentifyError::NoData
+            } else {
+                IdentifyError::ZeroDistance { index: 0 }
+            });
+        }
+        Ok(pb)
+    }
+
+    /// Whether the pair's nominal marker points are apart (a repeated pose's are not).
+    pub(super) fn informative(&self, a: usize, b: usize) -> bool {
+        (self.points[a] - self.points[b]).norm() >= ZERO_DISTANCE
+    }
+
+    /// The weighted distance measurements of `pairs` for the positioning variance `s2`.
+    pub(super) fn data(&self, pairs: &[(usize, usize)], s2: f64) -> Vec<Measurement> {
+        measurements(self.scans, pairs, s2, self.floor)
+    }
+}
+
+/// Every scan's joint count, marker and values are usable, and every fitted pair joins scans
+/// of one frame and one marker.
+fn check_inputs(
+    nominal: &Robot,
+    scans: &[ScanCentre],
+    fit_pairs: &[(usize, usize)],
+) -> Result<(), IdentifyError> {
+    for (index, s) in scans.iter().enumerate() {
+        let bad = if s.theta.len() != nominal.dof() {
+            return Err(IdentifyError::JointCount {
+                index,
+                which: "theta",
+                expected: nominal.dof(),
+                found: s.theta.len(),
+            });
+        } else if s.theta.iter().any(|x| !x.is_finite()) {
+            Some("theta")
+        } else if s.centre.iter().any(|x| !x.is_finite()) {
+            Some("centre")
+        } else if s.covariance.iter().any(|x| !x.is_finite()) {
+            Some("covariance")
+        } else {
+            None
+        };
+        if s.marker >= nominal.n_markers() {
+            return Err(IdentifyError::UnknownMarker {
+                index,
+                marker: s.marker,
+                markers: nominal.n_markers(),
+            });
+        }
+        if let Some(field) = bad {
+            return Err(IdentifyError::NotFinite { index, field });
+        }
+    }
+    if let Some((index, &(a, b))) = fit_pairs
+        .iter()
+        .enumerate()
+        .find(|(_, &(a, b))| scans[a].frame != scans[b].frame)
+    {
+        return Err(IdentifyError::CrossFrame { index, a, b });
+    }
+    if let Some((index, &(a, b))) = fit_pairs
+        .iter()
+        .enumerate()
+        .find(|(_, &(a, b))| scans[a].marker != scans[b].marker)
+    {
+        return Err(IdentifyError::CrossMarker { index, a, b });
+    }
+    Ok(())
+}
+
+/// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
+/// `scans`; pairs of a repeated pose are set aside), with cross-validated model choice and
+/// accuracy. The folds are `scan index mod folds`: give the scans in a stable order.
+pub fn calibrate(
+    nominal: &Robot,
+    scans: &[ScanCentre],
+    fit_pairs: &[(usize, usize)],
+    opts: &CalibrateOptions,
+) -> Result<Calibration, IdentifyError> {
+    check_inputs(nominal, scans, fit_pairs)?;
+    let pb = Problem::new(nominal, scans, fit_pairs, opts)?;
+    let repeats: Vec<RepeatGroup> = repeat_groups(scans)
+        .iter()
+        .map(|g| repeatability(scans, g))
+        .collect();
+    let (repeat_s2, repeat_dof) = repeat_variance(scans);
+    let measurement_sigma = (scans
+        .iter()
+        .map(|s| s.covariance.trace() / 3.0)
+        .sum::<f64>()
+        / scans.len().max(1) as f64)
+        .max(0.0)
+        .sqrt();
+
+    // the noise model at the most flexible model, then the model choice by cross-validation
+    let (s2, dof, source) = noise_model(&pb)?;
+    let cv = cross_validate(&pb, s2);
+    let rms = |s: f64| (s / cv.scored.max(1) as f64).sqrt();
+    let ss: Vec<f64> = cv.fold_ss.iter().map(|v| v.iter().sum()).collect();
+    let candidates: Vec<Candidate> = cv
+        .taus
+        .iter()
+        .zip(&ss)
+        .map(|(&tau, &s)| Candidate {
+            tau: tau.is_finite().then_some(tau),
+            cv_rms: rms(s),
+        })
+        .collect();
+    let (best, improved) = choose(&cv.taus, &cv.fold_ss, &cv.fold_nominal, cv.scored);
+    let nominal_rms = rms(cv.fold_nominal.iter().sum());
+    let tau = cv.taus[best];
+    let ridge = ridge_of(tau);
+
+    // the chosen model on every scan, and what the noise model predicts for the left-out pairs
+    let (final_fit, combinations) = final_fit(&pb, s2, ridge)?;
+    let (predicted_ss, held_out) = predict_held_out(&pb, &cv, best, s2, ridge)?;
+    let accuracy = Accuracy {
+        nominal_rms,
+        calibrated_rms: rms(ss[best]),
+        predicted_rms: rms(predicted_ss),
+        folds: cv.folds_scored,
+        pairs: cv.scored,
+        improved,
+    };
+    let pair_sigma = pb
+        .pairs
+        .iter()
+        .map(|&(a, b)| pair_variance(scans, a, b, s2).sqrt())
+        .collect();
+    let robot = if improved {
+        final_fit.robot.clone()
+    } else {
+        nominal.clone()
+    };
+    Ok(Calibration {
+        identification: final_fit,
+        robot,
+        accuracy,
+        noise: NoiseModel {
+            positioning_sigma: s2.sqrt(),
+            measurement_sigma,
+            dof,
+            source,
+            prior: opts.positioning_prior,
+            repeat_sigma: repeat_s2.map(f64::sqrt),
+            repeat_dof,
+        },
+        tau: tau.is_finite().then_some(tau),
+        candidates,
+        fold_of: cv.fold_of,
+        held_out,
+        repeats,
+        combinations,
+        pair_sigma,
+        pairs: pb.pairs,
+    })
+}
+
+/// The chosen model (Tikhonov weight `ridge`) on every scan: the fit with its sandwich
+/// covariance (natural units) in the estimates, and the combinations of parameters the data
+/// determine (right singular vectors of the scaled, weighted Jacobian).
+fn final_fit(
+    pb: &Problem,
+    s2: f64,
+    ridge: f64,
+) -> Result<(Identification, Vec<Combination>), IdentifyError> {
+    let nominal = pb.nominal;
+    let p = model::n_params(nominal);
+    let names = model::parameter_names(nominal);
+    let scales = model::column_scales(nominal);
+    let data = pb.data(&pb.pairs, s2);
+    let mut o = pb.opts.identify.clone();
+    o.ridge = ridge;
+    let mut fit = identify_from(nominal, nominal, &data, &o)?;
+    let sens = sensitivity(nominal, &fit, pb.scans, &pb.pairs, &data, ridge);
+    let cov_scaled = sandwich(&sens, pb.scans, s2);
+    let mut cov = cov_scaled.clone();
+    for a in 0..p {
+        for b in 0..p {
+            cov[(a, b)] *= scales[a] * scales[b];
+        }
+    }
+    for (q, e) in fit.estimates.iter_mut().enumerate() {
+        e.std = cov[(q, q)].max(0.0).sqrt();
+    }
+    fit.covariance = cov;
+    let x: Vec<f64> = deviation(nominal, &fit.robot)
+        .iter()
+        .zip(&scales)
+        .map(|(d, s)| d / s)
+        .collect();
+    let combinations = (0..sens.v.ncols())
+        .map(|j| {
+            let v = sens.v.column(j);
+            let value = v.iter().zip(&x).map(|(a, b)| a * b).sum();
+            let std = (v.transpose() * &cov_scaled * v)[(0, 0)].max(0.0).sqrt();
+            let mut terms: Vec<(String, f64)> =
+                names.iter().cloned().zip(v.iter().copied()).collect();
+            terms.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+            terms.truncate(3);
+            Combination {
+                singular_value: sens.sigma[j],
+                value,
+                std,
+                terms,
+                vector: v.iter().copied().collect(),
+            }
+        })
+        .collect();
+    Ok((fit, combinations))
+}
