@@ -1,25 +1,24 @@
 //! `pipeline run SESSION`: markers → distances → identification → report, cached and idempotent.
-use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use calib::{IdentifyOptions, Method, Robot};
-use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
 
 use crate::cache::{write_if_changed, Cache, KeyBuilder, RunLock};
-use crate::distances::{self, DistanceRow, ErrorStats, Pairing, Set, UsableScan};
+use crate::distances::{DistanceRow, ErrorStats, Pairing, Set, UsableScan};
 use crate::identification::{
     Observability, PairingInfo, PredictionInfo, ScanCounts, SetStats, UrdfInfo,
 };
-use crate::markers::MarkerRow;
 use crate::session::Session;
 use crate::tables;
 
+mod distance_stage;
 mod identify_stage;
 mod marker_stage;
 
+use distance_stage::{distance_stage, fit_pairs_of, folds_of, DistanceStage};
 pub use identify_stage::analysis_json;
 #[cfg(test)]
 pub(crate) use identify_stage::IDENTIFICATION_SOURCES;
@@ -99,6 +98,10 @@ pub fn default_out_dir(session: &Path) -> PathBuf {
     }
 }
 
+/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram. Longer than the ~80
+/// lines a function here gets, on purpose: each stage is a function of its own, and what stays
+/// is the wiring between them (what each stage's output feeds, the staged outputs, the early
+/// stop on too few pairs), which reads best in one place.
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let session = Session::load(&opts.session)?;
     let out_dir = opts
@@ -129,16 +132,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     } = marker_stage(&session, opts, &mut cache)?;
 
     // ---- stage 2: distances ----
-    let (usable, anchor) = usable_scans(&session, &rows, &theta_of)?;
-    let mut ids: Vec<String> = usable
-        .iter()
-        .map(|s| s.scan.clone())
-        .filter(|s| Some(s) != anchor.as_ref())
-        .collect();
-    // (a scan with several markers is one scan)
-    ids.sort();
-    ids.dedup();
-    let validation = distances::validation_set(&ids, session.config.measurement.validation);
+    let DistanceStage {
+        usable,
+        anchor,
+        validation,
+        pairing,
+        mut pairs,
+        notes,
+        n_train,
+    } = distance_stage(&session, &rows, &theta_of)?;
     let set_of = |s: &str| -> Option<&'static str> {
         Some(if validation.contains(s) {
             "validation"
@@ -146,43 +148,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             "train"
         })
     };
-
-    let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
-    let (mut pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
-    let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
     // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
     let cal_scans: Vec<&UsableScan> = usable
         .iter()
         .filter(|s| !validation.contains(&s.scan))
         .collect();
-    let index_of: BTreeMap<(&str, usize), usize> = cal_scans
-        .iter()
-        .enumerate()
-        .map(|(i, s)| ((s.scan.as_str(), s.marker), i))
-        .collect();
-    let fit_pairs: Vec<(usize, usize)> = pairs
-        .iter()
-        .filter(|p| p.set == Set::Train)
-        .map(|p| {
-            (
-                index_of[&(p.scan_a.as_str(), p.marker)],
-                index_of[&(p.scan_b.as_str(), p.marker)],
-            )
-        })
-        .collect();
-    // cross-validation folds of the scans the calibration sees (calib's own assignment)
-    let fold_of: BTreeMap<&str, i64> = calib::calibrate::fold_assignment(
-        &cal_scans
-            .iter()
-            .map(|s| s.theta.clone())
-            .collect::<Vec<_>>(),
-        session.config.identification.folds,
-        &fit_pairs,
-    )
-    .into_iter()
-    .zip(&cal_scans)
-    .filter_map(|(f, s)| f.map(|f| (s.scan.as_str(), f as i64)))
-    .collect();
+    let fit_pairs = fit_pairs_of(&cal_scans, &pairs);
+    let fold_of = folds_of(&cal_scans, session.config.identification.folds, &fit_pairs);
     // every output goes to staging first and replaces the old ones all at once (commit.rs)
     let mut commit = crate::commit::Commit::begin(&out_dir)?;
     let failed_markers = cache.dir.join("failed-run-markers.parquet");
@@ -196,18 +168,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .map(|r| (r.scan.clone(), r.status.clone()))
         .collect();
 
-    // the rank a rich set of random pairs reaches is what the data must be able to pin down
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let reference = calib::analyze(
-        &session.robot,
-        &calib::pairs::generate(
-            &session.robot,
-            Method::Random,
-            8 * session.robot.dof() + 20,
-            &mut rng,
-        ),
-    );
-    if n_train < reference.rank {
+    let reference_rank = identifiable_rank(&session.robot);
+    if n_train < reference_rank {
         cache.save()?;
         // the outputs stay those of the last complete run; this run's markers table is kept
         // aside so that the flagged scans can be looked at
@@ -220,8 +182,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             flagged.len(),
             rows.len(),
             failed_markers.display(),
-            reference.rank,
-            min_scans(reference.rank, &pairing)
+            reference_rank,
+            min_scans(reference_rank, &pairing)
         );
     }
 
@@ -250,34 +212,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
                 (s, true)
             }
         };
-    // the noise model's σ of each fitted pair, and the left-out residual of pairs scored in CV
-    for p in pairs.iter_mut() {
-        if let Some(info) = stored
-            .pair_info
-            .get(&pair_key(&p.scan_a, &p.scan_b, p.marker))
-        {
-            if let Some(sigma) = info.sigma {
-                p.sigma = sigma;
-            }
-            p.cv_residual = info.cv_residual;
-        }
-    }
-    let calibrated =
-        Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
-    for p in pairs.iter_mut() {
-        p.calibrated =
-            calib::model::exact_distance_marker(&calibrated, &p.theta_a, &p.theta_b, p.marker);
-    }
-    let stats = |set: Set, f: fn(&DistanceRow) -> f64| {
-        ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f))
-    };
-    let before = |p: &DistanceRow| p.measured - p.nominal;
-    let after = |p: &DistanceRow| p.measured - p.calibrated;
-    let train_stats = (
-        stats(Set::Train, before).expect("training pairs"),
-        stats(Set::Train, after).expect("training pairs"),
-    );
-    let validation_stats = stats(Set::Validation, before).zip(stats(Set::Validation, after));
+    let calibrated = apply_calibration(&mut pairs, &stored)?;
+    let train_stats = set_errors(&pairs, Set::Train).expect("training pairs");
+    let validation_stats = set_errors(&pairs, Set::Validation);
 
     let mut ident = stored.json.clone();
     let set_stats = |(before, after): (ErrorStats, ErrorStats), pairs: usize| SetStats {
@@ -315,18 +252,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     // observability of the scans used (docs/planning.md), and the accuracy the noise model
     // estimated from the residuals predicts (the planning model's own prediction needs the
     // noise the user types, which real sessions do not know: issue 9)
-    if let Some(pp) = pairing.planning() {
-        let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
-        let i = calib::planning::indices(&session.robot, &train_cfg, pp);
-        ident.observability = Some(Observability {
-            o1: i.o1,
-            o3: i.o3,
-            o4: i.o4,
-            o5: i.o5,
-            rank: i.rank,
-            pairs: i.pairs,
-        });
-    }
+    ident.observability = observability(&session.robot, &pairing, &cal_scans);
     ident.prediction = Some(PredictionInfo {
         validation_rms: stored.accuracy.as_ref().map(|a| a.predicted_rms),
         source: "noise model estimated from the residuals (cross-validated pairs)".into(),
@@ -334,25 +260,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         joint_repeatability_deg: session.config.measurement.joint_repeatability_deg,
     });
 
-    // a URDF robot: the input URDF with the calibrated joint origins and axes
-    let calibrated_urdf = match &session.urdf {
-        Some((text, chain)) => {
-            let w = calib::urdf::calibrated_urdf(text, chain, &calibrated).map_err(|e| {
-                anyhow::anyhow!(
-                    "{}: calibrated_robot.urdf: {e}",
-                    session.dir.join(&session.config.robot).display()
-                )
-            })?;
-            ident.urdf = Some(UrdfInfo {
-                base_link: chain.base_link.clone(),
-                tip_link: chain.tip_link.clone(),
-                marker: v3(&chain.marker),
-                calibrated_marker: v3(&w.marker),
-            });
-            Some(w.text)
-        }
-        None => None,
-    };
+    let calibrated_urdf = calibrated_urdf(&session, &calibrated, &mut ident)?;
     let mut distances_df = tables::distances_frame(&pairs, &session.robot.marker_names())?;
     let mut outputs: Vec<(&str, Vec<u8>)> = vec![
         (
@@ -397,44 +305,88 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     })
 }
 
-/// The anchor of `pairs = "from-first"`: `[measurement] anchor`, else the first scan id of the
-/// session (natural order) whatever its status. An anchor that is not usable is an error that
-/// names it: silently pairing everything with another scan would change every distance.
-fn from_first_anchor(session: &Session, rows: &[MarkerRow]) -> Result<Option<String>> {
-    let m = &session.config.measurement;
-    let session_toml = session.dir.join("session.toml");
-    if m.pairs != "from-first" {
-        if let Some(a) = &m.anchor {
-            bail!(
-                "{}: measurement.anchor: \"{a}\" is only for pairs = \"from-first\" (pairs is \"{}\")",
-                session_toml.display(),
-                m.pairs
-            );
+/// The rank a rich set of random pairs reaches: what the data must be able to pin down.
+fn identifiable_rank(robot: &Robot) -> usize {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let pairs = calib::pairs::generate(robot, Method::Random, 8 * robot.dof() + 20, &mut rng);
+    calib::analyze(robot, &pairs).rank
+}
+
+/// Each pair's noise-model σ and left-out residual (pairs scored in cross-validation) from
+/// the stored identification, and its distance in the calibrated robot; returns that robot.
+fn apply_calibration(pairs: &mut [DistanceRow], stored: &StoredIdentification) -> Result<Robot> {
+    for p in pairs.iter_mut() {
+        if let Some(info) = stored
+            .pair_info
+            .get(&pair_key(&p.scan_a, &p.scan_b, p.marker))
+        {
+            if let Some(sigma) = info.sigma {
+                p.sigma = sigma;
+            }
+            p.cv_residual = info.cv_residual;
         }
+    }
+    let calibrated =
+        Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
+    for p in pairs.iter_mut() {
+        p.calibrated =
+            calib::model::exact_distance_marker(&calibrated, &p.theta_a, &p.theta_b, p.marker);
+    }
+    Ok(calibrated)
+}
+
+/// The distance errors of a set's pairs before and after calibration (None without pairs).
+fn set_errors(pairs: &[DistanceRow], set: Set) -> Option<(ErrorStats, ErrorStats)> {
+    let stats =
+        |f: fn(&DistanceRow) -> f64| ErrorStats::of(pairs.iter().filter(|p| p.set == set).map(f));
+    let before = |p: &DistanceRow| p.measured - p.nominal;
+    let after = |p: &DistanceRow| p.measured - p.calibrated;
+    stats(before).zip(stats(after))
+}
+
+/// The observability indices of the calibration's scans under the run's pairing (None for
+/// explicit pairs, which the planner does not form).
+fn observability(
+    robot: &Robot,
+    pairing: &Pairing,
+    cal_scans: &[&UsableScan],
+) -> Option<Observability> {
+    let pp = pairing.planning()?;
+    let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
+    let i = calib::planning::indices(robot, &train_cfg, pp);
+    Some(Observability {
+        o1: i.o1,
+        o3: i.o3,
+        o4: i.o4,
+        o5: i.o5,
+        rank: i.rank,
+        pairs: i.pairs,
+    })
+}
+
+/// A URDF robot: the input URDF with the calibrated joint origins and axes (and the chain's
+/// marker before and after in identification.json); None for a robot.toml robot.
+fn calibrated_urdf(
+    session: &Session,
+    calibrated: &Robot,
+    ident: &mut crate::identification::Identification,
+) -> Result<Option<String>> {
+    let Some((text, chain)) = &session.urdf else {
         return Ok(None);
-    }
-    let (anchor, named) = match &m.anchor {
-        Some(a) => (a.clone(), true),
-        None => match rows.first() {
-            Some(r) => (r.scan.clone(), false),
-            None => return Ok(None),
-        },
     };
-    let Some(row) = rows.iter().find(|r| r.scan == anchor) else {
-        bail!(
-            "{}: measurement.anchor: \"{anchor}\" is not a scan of the session (no {anchor}.ply in the scans folder and no joints.csv row)",
-            session_toml.display()
-        );
-    };
-    if !row.ok() {
-        bail!(
-            "{}: pairs = \"from-first\": the anchor scan {anchor}{} cannot be used ({}); name another anchor with `anchor = \"<scan id>\"` in [measurement]",
-            session_toml.display(),
-            if named { " (measurement.anchor)" } else { ", the first scan," },
-            row.status
-        );
-    }
-    Ok(Some(anchor))
+    let w = calib::urdf::calibrated_urdf(text, chain, calibrated).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: calibrated_robot.urdf: {e}",
+            session.dir.join(&session.config.robot).display()
+        )
+    })?;
+    ident.urdf = Some(UrdfInfo {
+        base_link: chain.base_link.clone(),
+        tip_link: chain.tip_link.clone(),
+        marker: v3(&chain.marker),
+        calibrated_marker: v3(&w.marker),
+    });
+    Ok(Some(w.text))
 }
 
 fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
@@ -442,44 +394,6 @@ fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
         Pairing::All => (1..).find(|n| n * (n - 1) / 2 >= pairs_needed).unwrap_or(2),
         _ => pairs_needed + 1,
     }
-}
-
-/// Stage 2's scans: the usable marker rows with their joint values, the `from-first` anchor
-/// (named, never held out, never silently another scan) first.
-fn usable_scans(
-    session: &Session,
-    rows: &[MarkerRow],
-    theta_of: &BTreeMap<String, Vec<f64>>,
-) -> Result<(Vec<UsableScan>, Option<String>)> {
-    let mut usable: Vec<UsableScan> = rows
-        .iter()
-        .filter(|r| r.ok())
-        .map(|r| {
-            let c = r.center.expect("ok row has a centre");
-            let cov = r.covariance.unwrap_or([0.0; 9]);
-            UsableScan {
-                scan: r.scan.clone(),
-                frame: r.frame.clone(),
-                marker: session
-                    .robot
-                    .marker_index(&r.marker)
-                    .expect("usable rows name a marker"),
-                center: Vector3::from(c),
-                covariance: Matrix3::from_row_slice(&cov),
-                theta: theta_of[&r.scan].clone(),
-            }
-        })
-        .collect();
-    // from-first: the anchor is named, never held out, and never silently another scan
-    let anchor = from_first_anchor(session, rows)?;
-    if let Some(a) = &anchor {
-        // (every marker of the anchor scan: it anchors each marker's pairs)
-        let (mut front, rest): (Vec<UsableScan>, Vec<UsableScan>) =
-            usable.into_iter().partition(|s| &s.scan == a);
-        front.extend(rest);
-        usable = front;
-    }
-    Ok((usable, anchor))
 }
 
 /// Stage 4: report.html and summary.json, made from the staged outputs when any of them (or
