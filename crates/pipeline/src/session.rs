@@ -304,12 +304,11 @@ impl Session {
                 calib::robot::toml_error_line(&text, &e)
             )
         })?;
-        let field =
-            |f: &str, msg: String| anyhow::anyhow!("{}: {f}: {msg}", session_path.display());
+        let field = Field(&session_path);
 
         let length_unit: registration::LengthUnit =
             config.scanner.length_unit.parse().map_err(|_| {
-                field(
+                field.err(
                     "scanner.length_unit",
                     format!(
                         "\"{}\" is not {}",
@@ -319,169 +318,25 @@ impl Session {
                 )
             })?;
         let scale = length_unit.to_mm();
-        let radius_mm = match (config.marker.kind, config.marker.radius) {
-            // a centres session without scans needs no sphere (checked below when it has PLYs)
-            (MarkerKind::Sphere, None) if config.centres.is_some() => None,
-            (MarkerKind::Sphere, r) => {
-                let r = r.ok_or_else(|| {
-                    field(
-                        "marker.radius",
-                        "missing: the sphere radius in the scanner's length unit".into(),
-                    )
-                })?;
-                // a marker larger than the scanner's reach is a unit mistake
-                if !(r.is_finite() && r > 0.0 && r * scale <= MAX_LENGTH_MM) {
-                    return Err(field(
-                        "marker.radius",
-                        format!(
-                            "{r} is not a length in (0, {}] {length_unit}",
-                            MAX_LENGTH_MM / scale
-                        ),
-                    ));
-                }
-                Some(r * scale)
-            }
-            (MarkerKind::Template, _) => None,
-        };
-        let template_path = match config.marker.kind {
-            MarkerKind::Template => {
-                let t = config.marker.template.as_ref().ok_or_else(|| {
-                    field(
-                        "marker.template",
-                        "missing: the template PLY of the marker".into(),
-                    )
-                })?;
-                let Some(tp) = config.marker.tool_point else {
-                    return Err(field(
-                        "marker.tool_point",
-                        "missing: the template point that is the tool point".into(),
-                    ));
-                };
-                check_point(&tp, scale).map_err(|m| field("marker.tool_point", m))?;
-                Some(dir.join(t))
-            }
-            MarkerKind::Sphere => None,
-        };
+        let (radius_mm, template_path) = marker_geometry(&config, dir, length_unit, &field)?;
         config
             .marker
             .check_hints()
-            .map_err(|(key, msg)| field(key, msg))?;
+            .map_err(|(key, msg)| field.err(key, msg))?;
         let origin = config.scanner.origin.unwrap_or([0.0; 3]);
-        check_point(&origin, scale).map_err(|m| field("scanner.origin", m))?;
+        check_point(&origin, scale).map_err(|m| field.err("scanner.origin", m))?;
         let origin_mm = origin.map(|v| v * scale);
-        let folds = config.identification.folds;
-        if !(2..=1000).contains(&folds) {
-            return Err(field(
-                "identification.folds",
-                format!("{folds} is not a number of folds in 2..=1000"),
-            ));
-        }
-        let v = config.measurement.validation;
-        if !(0.0..0.9).contains(&v) {
-            return Err(field(
-                "measurement.validation",
-                format!("{v} is not a fraction in [0, 0.9)"),
-            ));
-        }
-        let jr = config.measurement.joint_repeatability_deg;
-        if !(jr.is_finite() && (0.0..=MAX_JOINT_REPEATABILITY_DEG).contains(&jr)) {
-            return Err(field(
-                "measurement.joint_repeatability_deg",
-                format!(
-                    "{jr} is not a standard deviation in [0, {MAX_JOINT_REPEATABILITY_DEG}] degrees"
-                ),
-            ));
-        }
-        let it = config.identification.max_iterations;
-        if !(1..=MAX_ITERATIONS).contains(&it) {
-            return Err(field(
-                "identification.max_iterations",
-                format!("{it} is not a count in [1, {MAX_ITERATIONS}]"),
-            ));
-        }
-        if let Some(h) = config.identification.huber {
-            if !(h.is_finite() && h > 0.0) {
-                return Err(field(
-                    "identification.huber",
-                    format!("{h} is not a threshold > 0 (in units of each distance's σ; leave it out for plain least squares)"),
-                ));
-            }
-        }
-        for (key, value) in [
-            ("robot", &config.robot),
-            ("joints", &config.joints),
-            ("scans", &config.scans),
-        ] {
-            if value.trim().is_empty() {
-                return Err(field(
-                    key,
-                    "empty: give a path relative to the session folder".into(),
-                ));
-            }
-        }
+        check_settings(&config, &field)?;
 
-        let robot_path = dir.join(&config.robot);
-        let robot_toml = std::fs::read_to_string(&robot_path).with_context(|| {
-            format!(
-                "{}: cannot read the robot model named by `robot` in {}",
-                robot_path.display(),
-                session_path.display()
-            )
-        })?;
-        let is_urdf = robot_path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
-        let mut urdf = None;
-        let robot = match (&config.urdf, is_urdf) {
-            (Some(u), true) => {
-                if u.marker.iter().any(|v| !v.is_finite()) {
-                    return Err(field("urdf.marker", "not three finite numbers (mm)".into()));
-                }
-                let chain = calib::urdf::from_urdf_str(
-                    &robot_toml,
-                    &u.base_link,
-                    &u.tip_link,
-                    nalgebra::Vector3::from(u.marker),
-                )
-                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
-                let robot = chain.robot.clone();
-                urdf = Some((robot_toml.clone(), chain));
-                robot
-            }
-            (None, true) => {
-                return Err(field(
-                    "urdf",
-                    format!(
-                        "`robot` names a URDF ({}): add a [urdf] table with base_link, tip_link and marker (mm, in tip_link's frame)",
-                        config.robot
-                    ),
-                ))
-            }
-            (Some(_), false) => {
-                return Err(field(
-                    "urdf",
-                    format!("a [urdf] table, but `robot` ({}) is not a .urdf file", config.robot),
-                ))
-            }
-            (None, false) => Robot::from_toml_str(&robot_toml)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
-        };
-        // prismatic values are in robot.toml's length unit, in mm for a URDF
-        let joint_units = match &config.urdf {
-            Some(_) => JointUnits::mm(config.joint_unit),
-            None => JointUnits::of_robot_toml(config.joint_unit, &robot_toml),
-        };
-        // the cache key of the robot: its file and how it was read
-        let robot_toml = match &config.urdf {
-            Some(u) => format!(
-                "{robot_toml}\n[urdf] {} {} {:?}",
-                u.base_link, u.tip_link, u.marker
-            ),
-            None => robot_toml,
-        };
+        let LoadedRobot {
+            robot,
+            urdf,
+            joint_units,
+            robot_toml,
+        } = load_robot(dir, &config, &field)?;
 
         let spheres = sphere_markers(&config.marker, radius_mm, scale, &robot)
-            .map_err(|(f, msg)| field(&f, msg))?;
+            .map_err(|(f, msg)| field.err(&f, msg))?;
 
         let joints_path = dir.join(&config.joints);
         let joints = read_joints(&joints_path, &robot, &joint_units)?;
@@ -495,7 +350,7 @@ impl Session {
         };
         if config.marker.kind == MarkerKind::Sphere && radius_mm.is_none() && !scan_files.is_empty()
         {
-            return Err(field(
+            return Err(field.err(
                 "marker.radius",
                 format!(
                     "missing: {} has PLY scans; give the sphere radius in the scanner's length unit",
@@ -503,32 +358,9 @@ impl Session {
                 ),
             ));
         }
-        let (centres, centres_file) = match &config.centres {
-            None => (Vec::new(), None),
-            Some(name) => {
-                let unit_name = config.centres_unit.as_deref().unwrap_or("mm");
-                let unit: units::LengthUnit = unit_name.parse().map_err(|_| {
-                    field(
-                        "centres_unit",
-                        format!("\"{unit_name}\" is not {}", units::LengthUnit::expected()),
-                    )
-                })?;
-                let path = dir.join(name);
-                let bytes = std::fs::read(&path).with_context(|| {
-                    format!(
-                        "{}: cannot read the measured centres named by `centres` in {}",
-                        path.display(),
-                        session_path.display()
-                    )
-                })?;
-                // statuses name the file as session.toml does; a fatal error also the folder
-                let rows = crate::centres::parse(&bytes, name, unit)
-                    .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?;
-                (rows, Some(name.replace('\\', "/")))
-            }
-        };
+        let (centres, centres_file) = load_centres(dir, &config, &field)?;
         if config.centres.is_none() && config.centres_unit.is_some() {
-            return Err(field("centres_unit", "given without `centres`".into()));
+            return Err(field.err("centres_unit", "given without `centres`".into()));
         }
         Ok(Session {
             dir: dir.to_path_buf(),
@@ -575,6 +407,238 @@ impl Session {
         ids.dedup();
         ids
     }
+}
+
+/// Errors of session.toml that name the file and the field.
+struct Field<'a>(&'a Path);
+
+impl Field<'_> {
+    fn err(&self, f: &str, msg: String) -> anyhow::Error {
+        anyhow::anyhow!("{}: {f}: {msg}", self.0.display())
+    }
+}
+
+/// The sphere radius (mm) and the template path the `[marker]` table gives.
+fn marker_geometry(
+    config: &SessionConfig,
+    dir: &Path,
+    length_unit: registration::LengthUnit,
+    field: &Field,
+) -> Result<(Option<f64>, Option<PathBuf>)> {
+    let scale = length_unit.to_mm();
+    let radius_mm = match (config.marker.kind, config.marker.radius) {
+        // a centres session without scans needs no sphere (checked below when it has PLYs)
+        (MarkerKind::Sphere, None) if config.centres.is_some() => None,
+        (MarkerKind::Sphere, r) => {
+            let r = r.ok_or_else(|| {
+                field.err(
+                    "marker.radius",
+                    "missing: the sphere radius in the scanner's length unit".into(),
+                )
+            })?;
+            // a marker larger than the scanner's reach is a unit mistake
+            if !(r.is_finite() && r > 0.0 && r * scale <= MAX_LENGTH_MM) {
+                return Err(field.err(
+                    "marker.radius",
+                    format!(
+                        "{r} is not a length in (0, {}] {length_unit}",
+                        MAX_LENGTH_MM / scale
+                    ),
+                ));
+            }
+            Some(r * scale)
+        }
+        (MarkerKind::Template, _) => None,
+    };
+    let template_path = match config.marker.kind {
+        MarkerKind::Template => {
+            let t = config.marker.template.as_ref().ok_or_else(|| {
+                field.err(
+                    "marker.template",
+                    "missing: the template PLY of the marker".into(),
+                )
+            })?;
+            let Some(tp) = config.marker.tool_point else {
+                return Err(field.err(
+                    "marker.tool_point",
+                    "missing: the template point that is the tool point".into(),
+                ));
+            };
+            check_point(&tp, scale).map_err(|m| field.err("marker.tool_point", m))?;
+            Some(dir.join(t))
+        }
+        MarkerKind::Sphere => None,
+    };
+    Ok((radius_mm, template_path))
+}
+
+/// The numeric settings within their ranges, and no empty path.
+fn check_settings(config: &SessionConfig, field: &Field) -> Result<()> {
+    let folds = config.identification.folds;
+    if !(2..=1000).contains(&folds) {
+        return Err(field.err(
+            "identification.folds",
+            format!("{folds} is not a number of folds in 2..=1000"),
+        ));
+    }
+    let v = config.measurement.validation;
+    if !(0.0..0.9).contains(&v) {
+        return Err(field.err(
+            "measurement.validation",
+            format!("{v} is not a fraction in [0, 0.9)"),
+        ));
+    }
+    let jr = config.measurement.joint_repeatability_deg;
+    if !(jr.is_finite() && (0.0..=MAX_JOINT_REPEATABILITY_DEG).contains(&jr)) {
+        return Err(field.err(
+            "measurement.joint_repeatability_deg",
+            format!(
+                "{jr} is not a standard deviation in [0, {MAX_JOINT_REPEATABILITY_DEG}] degrees"
+            ),
+        ));
+    }
+    let it = config.identification.max_iterations;
+    if !(1..=MAX_ITERATIONS).contains(&it) {
+        return Err(field.err(
+            "identification.max_iterations",
+            format!("{it} is not a count in [1, {MAX_ITERATIONS}]"),
+        ));
+    }
+    if let Some(h) = config.identification.huber {
+        if !(h.is_finite() && h > 0.0) {
+            return Err(field.err(
+                "identification.huber",
+                format!("{h} is not a threshold > 0 (in units of each distance's σ; leave it out for plain least squares)"),
+            ));
+        }
+    }
+    for (key, value) in [
+        ("robot", &config.robot),
+        ("joints", &config.joints),
+        ("scans", &config.scans),
+    ] {
+        if value.trim().is_empty() {
+            return Err(field.err(
+                key,
+                "empty: give a path relative to the session folder".into(),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The robot named by `robot`, read as robot.toml or as a URDF chain.
+struct LoadedRobot {
+    robot: Robot,
+    /// a URDF robot: the URDF's text and the chain read from it
+    urdf: Option<(String, calib::urdf::UrdfChain)>,
+    joint_units: JointUnits,
+    /// the cache key of the robot: its file and how it was read
+    robot_toml: String,
+}
+
+fn load_robot(dir: &Path, config: &SessionConfig, field: &Field) -> Result<LoadedRobot> {
+    let session_path = field.0;
+    let robot_path = dir.join(&config.robot);
+    let robot_toml = std::fs::read_to_string(&robot_path).with_context(|| {
+        format!(
+            "{}: cannot read the robot model named by `robot` in {}",
+            robot_path.display(),
+            session_path.display()
+        )
+    })?;
+    let is_urdf = robot_path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+    let mut urdf = None;
+    let robot = match (&config.urdf, is_urdf) {
+        (Some(u), true) => {
+            if u.marker.iter().any(|v| !v.is_finite()) {
+                return Err(field.err("urdf.marker", "not three finite numbers (mm)".into()));
+            }
+            let chain = calib::urdf::from_urdf_str(
+                &robot_toml,
+                &u.base_link,
+                &u.tip_link,
+                nalgebra::Vector3::from(u.marker),
+            )
+            .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?;
+            let robot = chain.robot.clone();
+            urdf = Some((robot_toml.clone(), chain));
+            robot
+        }
+        (None, true) => {
+            return Err(field.err(
+                "urdf",
+                format!(
+                    "`robot` names a URDF ({}): add a [urdf] table with base_link, tip_link and marker (mm, in tip_link's frame)",
+                    config.robot
+                ),
+            ))
+        }
+        (Some(_), false) => {
+            return Err(field.err(
+                "urdf",
+                format!("a [urdf] table, but `robot` ({}) is not a .urdf file", config.robot),
+            ))
+        }
+        (None, false) => Robot::from_toml_str(&robot_toml)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
+    };
+    // prismatic values are in robot.toml's length unit, in mm for a URDF
+    let joint_units = match &config.urdf {
+        Some(_) => JointUnits::mm(config.joint_unit),
+        None => JointUnits::of_robot_toml(config.joint_unit, &robot_toml),
+    };
+    // the cache key of the robot: its file and how it was read
+    let robot_toml = match &config.urdf {
+        Some(u) => format!(
+            "{robot_toml}\n[urdf] {} {} {:?}",
+            u.base_link, u.tip_link, u.marker
+        ),
+        None => robot_toml,
+    };
+    Ok(LoadedRobot {
+        robot,
+        urdf,
+        joint_units,
+        robot_toml,
+    })
+}
+
+/// The centres measured by another instrument (`centres`), and the file's name as the
+/// statuses give it.
+fn load_centres(
+    dir: &Path,
+    config: &SessionConfig,
+    field: &Field,
+) -> Result<(Vec<crate::centres::CentreRow>, Option<String>)> {
+    let session_path = field.0;
+    let centres = match &config.centres {
+        None => (Vec::new(), None),
+        Some(name) => {
+            let unit_name = config.centres_unit.as_deref().unwrap_or("mm");
+            let unit: units::LengthUnit = unit_name.parse().map_err(|_| {
+                field.err(
+                    "centres_unit",
+                    format!("\"{unit_name}\" is not {}", units::LengthUnit::expected()),
+                )
+            })?;
+            let path = dir.join(name);
+            let bytes = std::fs::read(&path).with_context(|| {
+                format!(
+                    "{}: cannot read the measured centres named by `centres` in {}",
+                    path.display(),
+                    session_path.display()
+                )
+            })?;
+            // statuses name the file as session.toml does; a fatal error also the folder
+            let rows = crate::centres::parse(&bytes, name, unit)
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?;
+            (rows, Some(name.replace('\\', "/")))
+        }
+    };
+    Ok(centres)
 }
 
 /// Longest length (mm) a session value may have: 100 m, far beyond any robot cell. Larger values
