@@ -348,6 +348,249 @@ pub fn length_unit(text: &str) -> Option<units::LengthUnit> {
     table.get("length_unit")?.as_str()?.parse().ok()
 }
 
+/// robot.toml's `length_unit` and `angle_unit`: the unit's name and its factors to mm and rad.
+fn units_of(table: &toml::Table) -> Result<(&str, f64, f64), RobotError> {
+    let top = Location::Top;
+    let lunit = string(table, "length_unit", &top)?.ok_or_else(|| {
+        ferr(
+            &top,
+            "length_unit",
+            format!("missing; give {}", units::LengthUnit::expected()),
+        )
+    })?;
+    let lf = length_factor(lunit).ok_or_else(|| {
+        ferr(
+            &top,
+            "length_unit",
+            format!(
+                "unknown unit {lunit:?}; give {}",
+                units::LengthUnit::expected()
+            ),
+        )
+    })?;
+    let aunit = string(table, "angle_unit", &top)?.ok_or_else(|| {
+        ferr(
+            &top,
+            "angle_unit",
+            format!("missing; give {}", units::AngleUnit::expected()),
+        )
+    })?;
+    let af = angle_factor(aunit).ok_or_else(|| {
+        ferr(
+            &top,
+            "angle_unit",
+            format!(
+                "unknown unit {aunit:?}; give {}",
+                units::AngleUnit::expected()
+            ),
+        )
+    })?;
+    Ok((lunit, lf, af))
+}
+
+/// The length unit's name, its factor to mm and the angle unit's factor to rad.
+type Units<'a> = (&'a str, f64, f64);
+
+/// The `k`-th (0-based) `[[joints]]` table; `earlier` are the joints before it (names unique).
+fn parse_joint(
+    jv: &toml::Value,
+    k: usize,
+    earlier: &[Joint],
+    (lunit, lf, af): Units,
+) -> Result<Joint, RobotError> {
+    let mut loc = Location::Joint {
+        index: k + 1,
+        name: None,
+    };
+    let toml::Value::Table(jt) = jv else {
+        return Err(ferr(&loc, "joints", "expected a table"));
+    };
+    // named in the error once the name is known
+    if let Some(toml::Value::String(n)) = jt.get("name") {
+        loc = Location::Joint {
+            index: k + 1,
+            name: Some(n.clone()),
+        };
+    }
+    reject_unknown(jt, JOINT_KEYS, &loc, "a [[joints]] table")?;
+    let jname = string(jt, "name", &loc)?
+        .ok_or_else(|| ferr(&loc, "name", "missing"))?
+        .to_string();
+    loc = Location::Joint {
+        index: k + 1,
+        name: Some(jname.clone()),
+    };
+    if earlier.iter().any(|j| j.name == jname) {
+        return Err(ferr(
+            &loc,
+            "name",
+            "used by an earlier joint; joint names must be unique",
+        ));
+    }
+    let kind = match string(jt, "type", &loc)? {
+        None => {
+            return Err(ferr(
+                &loc,
+                "type",
+                "missing; give \"revolute\" or \"prismatic\"",
+            ))
+        }
+        Some("revolute") => JointKind::Revolute,
+        Some("prismatic") => JointKind::Prismatic,
+        Some(other) => {
+            return Err(ferr(
+                &loc,
+                "type",
+                format!("unknown joint type {other:?}; give \"revolute\" or \"prismatic\""),
+            ))
+        }
+    };
+    let axis = joint_axis(jt, &loc)?;
+    // a prismatic joint's line may be anywhere: its point may be left out
+    let point = match numbers::<3>(jt, "point", &loc, "a point on the axis")? {
+        Some(p) => p,
+        None if kind == JointKind::Prismatic => [0.0; 3],
+        None => {
+            return Err(ferr(
+                &loc,
+                "point",
+                "missing; give a point [x, y, z] on the axis",
+            ))
+        }
+    };
+    let point = Vector3::from(point) * lf;
+    check_extent(&point, &loc, "point", lf, lunit)?;
+    let limits = joint_limits(jt, &loc, kind, (lunit, lf, af))?;
+    Ok(Joint {
+        name: jname,
+        kind,
+        axis,
+        point,
+        limits,
+    })
+}
+
+/// A joint's `axis`: a unit vector (within [`AXIS_UNIT_TOLERANCE`], normalized).
+fn joint_axis(jt: &toml::Table, loc: &Location) -> Result<Vector3<f64>, RobotError> {
+    let axis = numbers::<3>(jt, "axis", loc, "unit direction")?
+        .ok_or_else(|| ferr(loc, "axis", "missing; give a unit vector [x, y, z]"))?;
+    let axis = Vector3::from(axis);
+    let norm = axis.norm();
+    if norm < 1e-12 {
+        return Err(ferr(loc, "axis", "zero vector; give a unit vector"));
+    }
+    if (norm - 1.0).abs() > AXIS_UNIT_TOLERANCE {
+        return Err(ferr(
+            loc,
+            "axis",
+            format!("not a unit vector (norm {norm}); give a unit vector"),
+        ));
+    }
+    let axis = axis / norm;
+    Ok(axis)
+}
+
+/// A joint's `limits` in mm or rad (a prismatic joint must have them: its travel).
+fn joint_limits(
+    jt: &toml::Table,
+    loc: &Location,
+    kind: JointKind,
+    (lunit, lf, af): Units,
+) -> Result<Option<(f64, f64)>, RobotError> {
+    let limits = match numbers::<2>(jt, "limits", loc, "[lower, upper]")? {
+        None => None,
+        Some([lo, hi]) => {
+            if lo >= hi {
+                return Err(ferr(
+                    loc,
+                    "limits",
+                    format!("lower limit {lo} is not below upper limit {hi}"),
+                ));
+            }
+            // a prismatic joint's travel is a length
+            let f = if kind == JointKind::Prismatic { lf } else { af };
+            Some((lo * f, hi * f))
+        }
+    };
+    if kind == JointKind::Prismatic && limits.is_none() {
+        return Err(ferr(
+            loc,
+            "limits",
+            format!("missing; a prismatic joint needs its travel [lower, upper] in {lunit}"),
+        ));
+    }
+    Ok(limits)
+}
+
+/// The `[tool]` table's point (mm): the marker centre at home.
+fn parse_tool(table: &toml::Table, lf: f64, lunit: &str) -> Result<Vector3<f64>, RobotError> {
+    let tool_loc = Location::Tool;
+    let tool = match table.get("tool") {
+        None => {
+            return Err(ferr(
+                &tool_loc,
+                "point",
+                "missing [tool] table with point = [x, y, z] (the marker centre at home)",
+            ))
+        }
+        Some(toml::Value::Table(t)) => {
+            reject_unknown(t, TOOL_KEYS, &tool_loc, "[tool]")?;
+            numbers::<3>(t, "point", &tool_loc, "marker centre at home")?.ok_or_else(|| {
+                ferr(
+                    &tool_loc,
+                    "point",
+                    "missing; give the marker centre [x, y, z] at home",
+                )
+            })?
+        }
+        Some(_) => return Err(ferr(&tool_loc, "tool", "expected a [tool] table")),
+    };
+    let tool = Vector3::from(tool) * lf;
+    check_extent(&tool, &tool_loc, "point", lf, lunit)?;
+    Ok(tool)
+}
+
+/// The `[[markers]]` tables (mm): further markers beside the tool point.
+fn parse_markers(table: &toml::Table, lf: f64, lunit: &str) -> Result<Vec<Marker>, RobotError> {
+    let top = Location::Top;
+    let mut markers: Vec<Marker> = Vec::new();
+    match table.get("markers") {
+        None => {}
+        Some(toml::Value::Array(arr)) => {
+            for (k, mv) in arr.iter().enumerate() {
+                let loc = Location::Marker { index: k + 1 };
+                let toml::Value::Table(mt) = mv else {
+                    return Err(ferr(&loc, "markers", "expected a [[markers]] table"));
+                };
+                reject_unknown(mt, MARKER_KEYS, &loc, "a [[markers]] table")?;
+                let mname = string(mt, "name", &loc)?
+                    .ok_or_else(|| ferr(&loc, "name", "missing"))?
+                    .to_string();
+                if mname == TOOL_MARKER || markers.iter().any(|m| m.name == mname) {
+                    return Err(ferr(
+                        &loc,
+                        "name",
+                        format!("{mname:?} is already a marker (`tool` is the [tool] point); marker names must be unique"),
+                    ));
+                }
+                let point =
+                    numbers::<3>(mt, "point", &loc, "marker centre at home")?.ok_or_else(|| {
+                        ferr(
+                            &loc,
+                            "point",
+                            "missing; give the marker centre [x, y, z] at home",
+                        )
+                    })?;
+                let point = Vector3::from(point) * lf;
+                check_extent(&point, &loc, "point", lf, lunit)?;
+                markers.push(Marker { name: mname, point });
+            }
+        }
+        Some(_) => return Err(ferr(&top, "markers", "expected [[markers]] tables")),
+    }
+    Ok(markers)
+}
+
 impl Robot {
     /// Parse the robot.toml schema of SESSION_FORMAT.md; lengths are converted to mm and angles
     /// to rad. Unknown keys are an error that names the key (see [`TOP_KEYS`], [`JOINT_KEYS`],
@@ -359,40 +602,7 @@ impl Robot {
         let top = Location::Top;
         reject_unknown(&table, TOP_KEYS, &top, "robot.toml")?;
         let name = string(&table, "name", &top)?.unwrap_or("robot").to_string();
-        let lunit = string(&table, "length_unit", &top)?.ok_or_else(|| {
-            ferr(
-                &top,
-                "length_unit",
-                format!("missing; give {}", units::LengthUnit::expected()),
-            )
-        })?;
-        let lf = length_factor(lunit).ok_or_else(|| {
-            ferr(
-                &top,
-                "length_unit",
-                format!(
-                    "unknown unit {lunit:?}; give {}",
-                    units::LengthUnit::expected()
-                ),
-            )
-        })?;
-        let aunit = string(&table, "angle_unit", &top)?.ok_or_else(|| {
-            ferr(
-                &top,
-                "angle_unit",
-                format!("missing; give {}", units::AngleUnit::expected()),
-            )
-        })?;
-        let af = angle_factor(aunit).ok_or_else(|| {
-            ferr(
-                &top,
-                "angle_unit",
-                format!(
-                    "unknown unit {aunit:?}; give {}",
-                    units::AngleUnit::expected()
-                ),
-            )
-        })?;
+        let (lunit, lf, af) = units_of(&table)?;
 
         let joints_v = table.get("joints").ok_or_else(|| {
             ferr(
@@ -409,172 +619,10 @@ impl Robot {
         }
         let mut joints: Vec<Joint> = Vec::with_capacity(jarr.len());
         for (k, jv) in jarr.iter().enumerate() {
-            let mut loc = Location::Joint {
-                index: k + 1,
-                name: None,
-            };
-            let toml::Value::Table(jt) = jv else {
-                return Err(ferr(&loc, "joints", "expected a table"));
-            };
-            // named in the error once the name is known
-            if let Some(toml::Value::String(n)) = jt.get("name") {
-                loc = Location::Joint {
-                    index: k + 1,
-                    name: Some(n.clone()),
-                };
-            }
-            reject_unknown(jt, JOINT_KEYS, &loc, "a [[joints]] table")?;
-            let jname = string(jt, "name", &loc)?
-                .ok_or_else(|| ferr(&loc, "name", "missing"))?
-                .to_string();
-            loc = Location::Joint {
-                index: k + 1,
-                name: Some(jname.clone()),
-            };
-            if joints.iter().any(|j| j.name == jname) {
-                return Err(ferr(
-                    &loc,
-                    "name",
-                    "used by an earlier joint; joint names must be unique",
-                ));
-            }
-            let kind = match string(jt, "type", &loc)? {
-                None => {
-                    return Err(ferr(
-                        &loc,
-                        "type",
-                        "missing; give \"revolute\" or \"prismatic\"",
-                    ))
-                }
-                Some("revolute") => JointKind::Revolute,
-                Some("prismatic") => JointKind::Prismatic,
-                Some(other) => {
-                    return Err(ferr(
-                        &loc,
-                        "type",
-                        format!("unknown joint type {other:?}; give \"revolute\" or \"prismatic\""),
-                    ))
-                }
-            };
-            let axis = numbers::<3>(jt, "axis", &loc, "unit direction")?
-                .ok_or_else(|| ferr(&loc, "axis", "missing; give a unit vector [x, y, z]"))?;
-            let axis = Vector3::from(axis);
-            let norm = axis.norm();
-            if norm < 1e-12 {
-                return Err(ferr(&loc, "axis", "zero vector; give a unit vector"));
-            }
-            if (norm - 1.0).abs() > AXIS_UNIT_TOLERANCE {
-                return Err(ferr(
-                    &loc,
-                    "axis",
-                    format!("not a unit vector (norm {norm}); give a unit vector"),
-                ));
-            }
-            let axis = axis / norm;
-            // a prismatic joint's line may be anywhere: its point may be left out
-            let point = match numbers::<3>(jt, "point", &loc, "a point on the axis")? {
-                Some(p) => p,
-                None if kind == JointKind::Prismatic => [0.0; 3],
-                None => {
-                    return Err(ferr(
-                        &loc,
-                        "point",
-                        "missing; give a point [x, y, z] on the axis",
-                    ))
-                }
-            };
-            let point = Vector3::from(point) * lf;
-            check_extent(&point, &loc, "point", lf, lunit)?;
-            let limits = match numbers::<2>(jt, "limits", &loc, "[lower, upper]")? {
-                None => None,
-                Some([lo, hi]) => {
-                    if lo >= hi {
-                        return Err(ferr(
-                            &loc,
-                            "limits",
-                            format!("lower limit {lo} is not below upper limit {hi}"),
-                        ));
-                    }
-                    // a prismatic joint's travel is a length
-                    let f = if kind == JointKind::Prismatic { lf } else { af };
-                    Some((lo * f, hi * f))
-                }
-            };
-            if kind == JointKind::Prismatic && limits.is_none() {
-                return Err(ferr(
-                    &loc,
-                    "limits",
-                    format!(
-                        "missing; a prismatic joint needs its travel [lower, upper] in {lunit}"
-                    ),
-                ));
-            }
-            joints.push(Joint {
-                name: jname,
-                kind,
-                axis,
-                point,
-                limits,
-            });
+            joints.push(parse_joint(jv, k, &joints, (lunit, lf, af))?);
         }
-        let tool_loc = Location::Tool;
-        let tool = match table.get("tool") {
-            None => {
-                return Err(ferr(
-                    &tool_loc,
-                    "point",
-                    "missing [tool] table with point = [x, y, z] (the marker centre at home)",
-                ))
-            }
-            Some(toml::Value::Table(t)) => {
-                reject_unknown(t, TOOL_KEYS, &tool_loc, "[tool]")?;
-                numbers::<3>(t, "point", &tool_loc, "marker centre at home")?.ok_or_else(|| {
-                    ferr(
-                        &tool_loc,
-                        "point",
-                        "missing; give the marker centre [x, y, z] at home",
-                    )
-                })?
-            }
-            Some(_) => return Err(ferr(&tool_loc, "tool", "expected a [tool] table")),
-        };
-        let tool = Vector3::from(tool) * lf;
-        check_extent(&tool, &tool_loc, "point", lf, lunit)?;
-        let mut markers: Vec<Marker> = Vec::new();
-        match table.get("markers") {
-            None => {}
-            Some(toml::Value::Array(arr)) => {
-                for (k, mv) in arr.iter().enumerate() {
-                    let loc = Location::Marker { index: k + 1 };
-                    let toml::Value::Table(mt) = mv else {
-                        return Err(ferr(&loc, "markers", "expected a [[markers]] table"));
-                    };
-                    reject_unknown(mt, MARKER_KEYS, &loc, "a [[markers]] table")?;
-                    let mname = string(mt, "name", &loc)?
-                        .ok_or_else(|| ferr(&loc, "name", "missing"))?
-                        .to_string();
-                    if mname == TOOL_MARKER || markers.iter().any(|m| m.name == mname) {
-                        return Err(ferr(
-                            &loc,
-                            "name",
-                            format!("{mname:?} is already a marker (`tool` is the [tool] point); marker names must be unique"),
-                        ));
-                    }
-                    let point = numbers::<3>(mt, "point", &loc, "marker centre at home")?
-                        .ok_or_else(|| {
-                            ferr(
-                                &loc,
-                                "point",
-                                "missing; give the marker centre [x, y, z] at home",
-                            )
-                        })?;
-                    let point = Vector3::from(point) * lf;
-                    check_extent(&point, &loc, "point", lf, lunit)?;
-                    markers.push(Marker { name: mname, point });
-                }
-            }
-            Some(_) => return Err(ferr(&top, "markers", "expected [[markers]] tables")),
-        }
+        let tool = parse_tool(&table, lf, lunit)?;
+        let markers = parse_markers(&table, lf, lunit)?;
         Ok(Robot {
             name,
             joints,
