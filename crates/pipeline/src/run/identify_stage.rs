@@ -135,6 +135,10 @@ pub(super) fn positioning_prior(robot: &Robot, joint_repeatability_deg: f64) -> 
     })
 }
 
+/// Stage 3 on a cache miss: `calib::calibrate`, the identifiability of each measurement
+/// method, and identification.json's body. Over ~80 lines on purpose: after the helpers below,
+/// what remains is the struct literal of identification.json, one field per line in the order of
+/// the schema (identification.rs), which is easier to check against it in one piece.
 pub(super) fn identify_stage(
     session: &Session,
     scans: &[&UsableScan],
@@ -143,116 +147,16 @@ pub(super) fn identify_stage(
     opts: &calib::CalibrateOptions,
 ) -> Result<StoredIdentification> {
     let nominal = &session.robot;
-    // frames by order of first appearance
-    let mut frames: Vec<&str> = Vec::new();
-    for s in scans {
-        if !frames.contains(&s.frame.as_str()) {
-            frames.push(&s.frame);
-        }
-    }
-    let centres: Vec<calib::ScanCentre> = scans
-        .iter()
-        .map(|s| calib::ScanCentre {
-            theta: s.theta.clone(),
-            centre: s.center,
-            covariance: s.covariance,
-            frame: frames.iter().position(|f| *f == s.frame).expect("listed"),
-            marker: s.marker,
-        })
-        .collect();
+    let centres = scan_centres(scans);
     let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
         .map_err(|e| anyhow::anyhow!("{}: identification: {e}", session.dir.display()))?;
     let result: &Identification = &cal.identification;
     let calibrated_toml = cal.robot.to_toml_string();
-    let data: Vec<Measurement> = rows
-        .iter()
-        .filter(|p| p.set == Set::Train)
-        .map(|p| Measurement {
-            theta_a: p.theta_a.clone(),
-            theta_b: p.theta_b.clone(),
-            distance: p.measured,
-            sigma: Some(p.sigma),
-            marker: p.marker,
-        })
-        .collect();
+    let methods = methods_of(nominal, rows);
 
-    // the paper's measurement methods, every marker point measured in each pair (one marker
-    // without robot.toml `[[markers]]`), and the session's own (pair, marker) measurements
-    let mut methods = BTreeMap::new();
-    for method in Method::ALL {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
-        methods.insert(
-            method.name().to_string(),
-            analysis_of(&calib::analyze(nominal, &generated), generated.len()),
-        );
-    }
-    let session_pairs: Vec<(calib::Pair, usize)> = data
-        .iter()
-        .map(|m| {
-            let pair = calib::Pair {
-                a: m.theta_a.clone(),
-                b: m.theta_b.clone(),
-            };
-            (pair, m.marker)
-        })
-        .collect();
-    let measured: Vec<(&calib::Pair, usize)> = session_pairs.iter().map(|(p, m)| (p, *m)).collect();
-    methods.insert(
-        "session".into(),
-        analysis_of(
-            &calib::identifiability::analyze_measured(nominal, &measured),
-            session_pairs.len(),
-        ),
-    );
-
-    let joint_changes: Vec<file::JointChange> = nominal
-        .joints
-        .iter()
-        .zip(&cal.robot.joints)
-        .map(|(n, c)| {
-            let tilt = n.axis.angle(&c.axis).to_degrees();
-            // distance of the calibrated axis from the nominal foot point, perpendicular to it
-            // (a prismatic axis is a direction: it has no shift)
-            let d = n.point - c.point;
-            let shift = if n.is_prismatic() {
-                0.0
-            } else {
-                (d - c.axis * c.axis.dot(&d)).norm()
-            };
-            file::JointChange {
-                name: n.name.clone(),
-                nominal: screw_of(n),
-                calibrated: screw_of(c),
-                tilt_deg: tilt,
-                shift_mm: shift,
-            }
-        })
-        .collect();
+    let joint_changes = joint_changes(nominal, &cal.robot);
     let id_of = |i: usize| scans[i].scan.clone();
-    let mut pair_info: BTreeMap<String, PairInfo> = BTreeMap::new();
-    for (&(a, b), &sigma) in cal.pairs.iter().zip(&cal.pair_sigma) {
-        pair_info.insert(
-            pair_key(&scans[a].scan, &scans[b].scan, scans[a].marker),
-            PairInfo {
-                sigma: Some(sigma),
-                cv_residual: None,
-            },
-        );
-    }
-    for h in &cal.held_out {
-        pair_info
-            .entry(pair_key(
-                &scans[h.a].scan,
-                &scans[h.b].scan,
-                scans[h.a].marker,
-            ))
-            .or_insert(PairInfo {
-                sigma: None,
-                cv_residual: None,
-            })
-            .cv_residual = Some(h.calibrated_residual);
-    }
+    let pair_info = pair_info_of(scans, &cal);
     let folds: BTreeMap<String, usize> = cal
         .fold_of
         .iter()
@@ -272,46 +176,8 @@ pub(super) fn identify_stage(
     let estimated = result.estimates.iter().filter(|e| e.identifiable).count();
     // for controllers: joint offsets alone (cross-validated on the same folds), and the
     // calibrated robot as a modified DH table (checked against the model like `pipeline export`)
-    let offsets = calib::offsets::cross_validated(nominal, &centres, &cal);
-    // revolute joints' offsets in degrees, prismatic joints' in mm
-    let offsets_in = |prismatic: bool, scale: fn(f64) -> f64| {
-        nominal
-            .joints
-            .iter()
-            .zip(&offsets.offsets)
-            .filter(|(j, _)| j.is_prismatic() == prismatic)
-            .map(|(j, &o)| (j.name.clone(), scale(o)))
-            .collect::<BTreeMap<_, _>>()
-    };
-    let joint_offsets = file::JointOffsets {
-        offsets_deg: offsets_in(false, f64::to_degrees),
-        offsets_mm: offsets_in(true, |o| o),
-        marker_shift: Some(offsets.marker_shift),
-        cv_rms: offsets.cv_rms,
-        nominal_rms: offsets.nominal_rms,
-        full_rms: offsets.full_rms,
-        captured: offsets.captured,
-    };
-    let mdh = calib::dh::modified_dh(&cal.robot);
-    let modified_dh = file::ModifiedDh {
-        links: mdh
-            .links
-            .iter()
-            .map(|l| file::DhRow {
-                joint: l.joint.clone(),
-                kind: l.kind.to_string(),
-                theta_offset_deg: l.theta_offset.to_degrees(),
-                d: l.d,
-                a: l.a,
-                alpha_deg: l.alpha.to_degrees(),
-                beta_deg: l.beta.to_degrees(),
-            })
-            .collect(),
-        tool: mdh.tool,
-        base: mdh.base,
-        beta_pairs: mdh.beta_pairs.clone(),
-        max_error_mm: crate::export::check(&cal.robot, &mdh),
-    };
+    let joint_offsets = joint_offsets_of(nominal, &centres, &cal);
+    let modified_dh = modified_dh_of(&cal.robot);
     let json = file::Identification {
         robot: nominal.name.clone(),
         joints: nominal.dof(),
@@ -409,6 +275,182 @@ pub(super) fn identify_stage(
         accuracy: Some(cal.accuracy.clone()),
         pair_info,
     })
+}
+
+/// The calibration's scans: frames numbered by order of first appearance.
+fn scan_centres(scans: &[&UsableScan]) -> Vec<calib::ScanCentre> {
+    // frames by order of first appearance
+    let mut frames: Vec<&str> = Vec::new();
+    for s in scans {
+        if !frames.contains(&s.frame.as_str()) {
+            frames.push(&s.frame);
+        }
+    }
+    scans
+        .iter()
+        .map(|s| calib::ScanCentre {
+            theta: s.theta.clone(),
+            centre: s.center,
+            covariance: s.covariance,
+            frame: frames.iter().position(|f| *f == s.frame).expect("listed"),
+            marker: s.marker,
+        })
+        .collect()
+}
+
+/// identification.json `methods`: the paper's measurement methods, every marker point measured
+/// in each pair (one marker without robot.toml `[[markers]]`), and the session's own (pair,
+/// marker) training measurements.
+fn methods_of(nominal: &Robot, rows: &[DistanceRow]) -> BTreeMap<String, file::Method> {
+    let data: Vec<Measurement> = rows
+        .iter()
+        .filter(|p| p.set == Set::Train)
+        .map(|p| Measurement {
+            theta_a: p.theta_a.clone(),
+            theta_b: p.theta_b.clone(),
+            distance: p.measured,
+            sigma: Some(p.sigma),
+            marker: p.marker,
+        })
+        .collect();
+
+    let mut methods = BTreeMap::new();
+    for method in Method::ALL {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let generated = calib::pairs::generate(nominal, method, 8 * nominal.dof() + 20, &mut rng);
+        methods.insert(
+            method.name().to_string(),
+            analysis_of(&calib::analyze(nominal, &generated), generated.len()),
+        );
+    }
+    let session_pairs: Vec<(calib::Pair, usize)> = data
+        .iter()
+        .map(|m| {
+            let pair = calib::Pair {
+                a: m.theta_a.clone(),
+                b: m.theta_b.clone(),
+            };
+            (pair, m.marker)
+        })
+        .collect();
+    let measured: Vec<(&calib::Pair, usize)> = session_pairs.iter().map(|(p, m)| (p, *m)).collect();
+    methods.insert(
+        "session".into(),
+        analysis_of(
+            &calib::identifiability::analyze_measured(nominal, &measured),
+            session_pairs.len(),
+        ),
+    );
+    methods
+}
+
+/// Each joint's nominal and calibrated screw, the tilt of its axis and the shift of its line.
+fn joint_changes(nominal: &Robot, calibrated: &Robot) -> Vec<file::JointChange> {
+    nominal
+        .joints
+        .iter()
+        .zip(&calibrated.joints)
+        .map(|(n, c)| {
+            let tilt = n.axis.angle(&c.axis).to_degrees();
+            // distance of the calibrated axis from the nominal foot point, perpendicular to it
+            // (a prismatic axis is a direction: it has no shift)
+            let d = n.point - c.point;
+            let shift = if n.is_prismatic() {
+                0.0
+            } else {
+                (d - c.axis * c.axis.dot(&d)).norm()
+            };
+            file::JointChange {
+                name: n.name.clone(),
+                nominal: screw_of(n),
+                calibrated: screw_of(c),
+                tilt_deg: tilt,
+                shift_mm: shift,
+            }
+        })
+        .collect()
+}
+
+/// Per fitted pair ([`pair_key`]): the noise model's σ, and the left-out residual of the pairs
+/// scored in cross-validation.
+fn pair_info_of(scans: &[&UsableScan], cal: &calib::Calibration) -> BTreeMap<String, PairInfo> {
+    let mut pair_info: BTreeMap<String, PairInfo> = BTreeMap::new();
+    for (&(a, b), &sigma) in cal.pairs.iter().zip(&cal.pair_sigma) {
+        pair_info.insert(
+            pair_key(&scans[a].scan, &scans[b].scan, scans[a].marker),
+            PairInfo {
+                sigma: Some(sigma),
+                cv_residual: None,
+            },
+        );
+    }
+    for h in &cal.held_out {
+        pair_info
+            .entry(pair_key(
+                &scans[h.a].scan,
+                &scans[h.b].scan,
+                scans[h.a].marker,
+            ))
+            .or_insert(PairInfo {
+                sigma: None,
+                cv_residual: None,
+            })
+            .cv_residual = Some(h.calibrated_residual);
+    }
+    pair_info
+}
+
+/// Joint offsets alone (cross-validated on the calibration's folds): revolute joints' in
+/// degrees, prismatic joints' in mm.
+fn joint_offsets_of(
+    nominal: &Robot,
+    centres: &[calib::ScanCentre],
+    cal: &calib::Calibration,
+) -> file::JointOffsets {
+    let offsets = calib::offsets::cross_validated(nominal, centres, cal);
+    // revolute joints' offsets in degrees, prismatic joints' in mm
+    let offsets_in = |prismatic: bool, scale: fn(f64) -> f64| {
+        nominal
+            .joints
+            .iter()
+            .zip(&offsets.offsets)
+            .filter(|(j, _)| j.is_prismatic() == prismatic)
+            .map(|(j, &o)| (j.name.clone(), scale(o)))
+            .collect::<BTreeMap<_, _>>()
+    };
+    file::JointOffsets {
+        offsets_deg: offsets_in(false, f64::to_degrees),
+        offsets_mm: offsets_in(true, |o| o),
+        marker_shift: Some(offsets.marker_shift),
+        cv_rms: offsets.cv_rms,
+        nominal_rms: offsets.nominal_rms,
+        full_rms: offsets.full_rms,
+        captured: offsets.captured,
+    }
+}
+
+/// The calibrated robot as a modified DH table, with its largest error against the model.
+fn modified_dh_of(calibrated: &Robot) -> file::ModifiedDh {
+    let mdh = calib::dh::modified_dh(calibrated);
+    file::ModifiedDh {
+        links: mdh
+            .links
+            .iter()
+            .map(|l| file::DhRow {
+                joint: l.joint.clone(),
+                kind: l.kind.to_string(),
+                theta_offset_deg: l.theta_offset.to_degrees(),
+                d: l.d,
+                a: l.a,
+                alpha_deg: l.alpha.to_degrees(),
+                beta_deg: l.beta.to_degrees(),
+            })
+            .collect(),
+        tool: mdh.tool,
+        base: mdh.base,
+        beta_pairs: mdh.beta_pairs.clone(),
+        max_error_mm: crate::export::check(calibrated, &mdh),
+    }
 }
 
 pub(super) fn v3(v: &Vector3<f64>) -> [f64; 3] {

@@ -1,0 +1,30 @@
+import re,sys,glob
+# Functions longer than N lines (default 80) in crates/*/src, outside #[cfg(test)] modules.
+# From the repository root: `python3 scripts/long_functions.py [N]` (see CONTRIBUTING.md).
+N=int(sys.argv[1]) if len(sys.argv)>1 else 80
+STR=re.compile(r'r#"[^"]*(?:"(?!#)[^"]*)*"#|"(?:\\.|[^"\\])*"|\'(?:\\.|[^\'\\])\'',re.S)
+out=[]
+for f in glob.glob('crates/*/src/**/*.rs',recursive=True):
+    raw=open(f).read()
+    # blank string and char literals, keeping their newlines
+    raw=STR.sub(lambda m: re.sub(r'[^\n]',' ',m.group(0)),raw)
+    L=raw.split('\n')
+    stop=next((i for i,l in enumerate(L) if l.startswith('#[cfg(test)]') and i+1<len(L) and 'mod ' in L[i+1]),len(L))
+    i=0
+    while i<stop:
+        m=re.match(r'\s*(pub(\([a-z]+\))?\s+)?(const\s+)?fn\s+(\w+)',L[i])
+        if m:
+            depth=0;started=False;j=i
+            while j<len(L):
+                line=L[j].split('//')[0]
+                depth+=line.count('{')-line.count('}')
+                if '{' in line: started=True
+                if started and depth<=0: break
+                if not started and line.rstrip().endswith(';'): break
+                j+=1
+            n=j-i+1
+            if n>N: out.append((n,f,m.group(4),i+1))
+            i=j+1 if started else i+1
+        else: i+=1
+for n,f,name,l in sorted(out,reverse=True): print(n,f+':'+str(l),name)
+print(len(out),'functions over',N)
