@@ -1,14 +1,15 @@
 //! Stage 1: every scan's marker rows.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
 use super::{progress_bar, RunOptions, NO_SCAN_FILE};
 use crate::cache::Cache;
+use crate::centres::CentreRow;
 use crate::markers::{self, MarkerRow, MarkerSettings, ScanJob};
-use crate::session::{MarkerKind, Session};
+use crate::session::{JointsRow, MarkerKind, Session};
 
 /// Stage 1's result.
 pub(super) struct MarkerStage {
@@ -29,31 +30,7 @@ pub(super) fn marker_stage(
     opts: &RunOptions,
     cache: &mut Cache,
 ) -> Result<MarkerStage> {
-    let template = match (session.config.marker.kind, &session.template_path) {
-        (MarkerKind::Template, Some(path)) => {
-            let tp = session.config.marker.tool_point.expect("checked on load");
-            let bytes = std::fs::read(path)
-                .with_context(|| format!("{}: cannot read the template marker", path.display()))?;
-            let template = markers::load_template(&bytes, session.length_unit, tp)
-                .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
-            Some((template, bytes))
-        }
-        _ => None,
-    };
-    let settings = MarkerSettings {
-        kind: session.config.marker.kind,
-        radius_mm: session.radius_mm,
-        spheres: session.spheres.clone(),
-        length_unit: session.config.scanner.length_unit.clone(),
-        origin_mm: session.origin_mm,
-        template: template.as_ref().map(|(_, bytes)| {
-            (
-                crate::cache::hash_bytes(bytes),
-                session.config.marker.tool_point.unwrap_or_default(),
-            )
-        }),
-    };
-    let settings_part = markers::settings_key_part(&settings);
+    let (template, settings_part) = marker_settings(session)?;
 
     // rows keyed by (scan, marker, source); a scan's centre comes from its PLY, else from
     // centres.csv, and every other row of it says why it is not used
@@ -83,114 +60,48 @@ pub(super) fn marker_stage(
             .get(scan.as_str())
             .map(Vec::as_slice)
             .unwrap_or(&[]);
-        let rel = |p: &Path| {
-            p.strip_prefix(&session.dir)
-                .unwrap_or(p)
-                .to_string_lossy()
-                .replace('\\', "/")
-        };
+        let rel = |p: &Path| rel_path(session, p);
         let file = files.first().map(|p| rel(p));
-        let joints_problem = if joint_rows.len() > 1 {
-            let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
-            Some(format!(
-                "duplicate scan id in joints.csv (lines {})",
-                lines.join(", ")
-            ))
-        } else if joint_rows.is_empty() {
-            Some("no joints row: add a row for this scan to joints.csv".to_string())
-        } else {
-            match &joint_rows[0].theta {
-                Err(why) => Some(format!(
-                    "bad joints row (line {}): {why}",
-                    joint_rows[0].line
-                )),
-                Ok(_) => None,
-            }
-        };
+        let joints_problem = joints_problem(joint_rows);
         // the centres.csv rows of this scan: used when it has no PLY
         for c in centre_rows {
-            let mut r = MarkerRow::flagged(&scan, Some(centres_name.clone()), String::new());
-            r.source = markers::SOURCE_CENTRES.into();
-            r.frame = c.frame.clone();
-            r.marker = c.marker.clone();
-            let twins: Vec<String> = centre_rows
-                .iter()
-                .filter(|d| d.marker == c.marker)
-                .map(|d| d.line.to_string())
-                .collect();
-            r.status = if let Some(f) = &file {
-                format!("not used: {f} measures this scan (a scan with a PLY uses the PLY; {centres_name} line {})", c.line)
-            } else if let Some(why) = &joints_problem {
-                why.clone()
-            } else if twins.len() > 1 {
-                format!(
-                    "duplicate row: {centres_name} lines {} give scan {scan} marker {}",
-                    twins.join(", "),
-                    c.marker
-                )
-            } else if session.robot.marker_index(&c.marker).is_none() {
-                format!(
-                    "{centres_name} line {}, column marker: \"{}\" is not a marker of the robot (it has {})",
-                    c.line,
-                    c.marker,
-                    session.robot.marker_names().join(", ")
-                )
-            } else {
-                match &c.value {
-                    Err(why) => why.clone(),
-                    Ok((p, sigma)) => {
-                        r.center = Some(*p);
-                        // no σ given: unknown, the noise model estimates it
-                        r.covariance =
-                            sigma.map(|s| [s * s, 0.0, 0.0, 0.0, s * s, 0.0, 0.0, 0.0, s * s]);
-                        "ok".into()
-                    }
-                }
-            };
+            let r = centre_row(
+                session,
+                &scan,
+                c,
+                centre_rows,
+                file.as_deref(),
+                joints_problem.as_deref(),
+                &centres_name,
+            );
             if r.ok() {
                 if let Ok(theta) = &joint_rows[0].theta {
                     theta_of.insert(scan.clone(), theta.clone());
                 }
                 frame_of_scan.insert(scan.clone(), c.frame.clone());
-            } else {
-                r.center = None;
-                r.covariance = None;
             }
             rows.insert(key_of(&r, c.line), r);
         }
         if files.is_empty() && !centre_rows.is_empty() {
             continue;
         }
-        let flag = |status: String| MarkerRow::flagged(&scan, file.clone(), status);
-        let row = if files.len() > 1 {
-            Some(flag(format!(
-                "duplicate scan id: {} files ({})",
-                files.len(),
-                files.iter().map(|p| rel(p)).collect::<Vec<_>>().join(", ")
-            )))
-        } else if joint_rows.len() != 1 {
-            Some(flag(
-                joints_problem.clone().expect("no or several joints rows"),
-            ))
-        } else if files.is_empty() {
-            Some(flag(format!(
-                "{NO_SCAN_FILE}: joints.csv line {} names it but {}/ has no {scan}.ply{}",
-                joint_rows[0].line,
-                rel(&session.scans_dir),
-                if session.centres_file.is_some() {
-                    format!(" and {centres_name} has no row for it")
-                } else {
-                    String::new()
-                }
-            )))
-        } else if let Some(why) = &joints_problem {
-            Some(flag(why.clone()))
-        } else {
-            let theta = joint_rows[0].theta.clone().expect("checked above");
+        let row = scan_problem(
+            session,
+            &scan,
+            files,
+            joint_rows,
+            joints_problem,
+            &centres_name,
+        )
+        .map(|status| MarkerRow::flagged(&scan, file.clone(), status));
+        if row.is_none() {
+            let theta = joint_rows[0]
+                .theta
+                .clone()
+                .expect("checked by scan_problem");
             theta_of.insert(scan.clone(), theta);
             frame_of_scan.insert(scan.clone(), session.frame_of_file(&files[0]));
-            None
-        };
+        }
         match row {
             Some(mut r) => {
                 if let Some(f) = files.first() {
@@ -236,8 +147,132 @@ pub(super) fn marker_stage(
         }
     }
     cache.manifest.files = files;
-    // scan order (natural), the tool marker first, then the source (a PLY's row first)
     let mut rows: Vec<MarkerRow> = rows.into_values().collect();
+    sort_rows(&mut rows);
+    // several spheres of the radius in a scan: the one that moves as the robot says
+    markers::choose_by_motion(&mut rows, &theta_of, &session.robot);
+
+    Ok(MarkerStage {
+        rows,
+        fitted,
+        theta_of,
+    })
+}
+
+/// Why a scan's joints.csv rows cannot be used (none, several, or a bad one), if they cannot.
+fn joints_problem(joint_rows: &[JointsRow]) -> Option<String> {
+    if joint_rows.len() > 1 {
+        let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
+        Some(format!(
+            "duplicate scan id in joints.csv (lines {})",
+            lines.join(", ")
+        ))
+    } else if joint_rows.is_empty() {
+        Some("no joints row: add a row for this scan to joints.csv".to_string())
+    } else {
+        match &joint_rows[0].theta {
+            Err(why) => Some(format!(
+                "bad joints row (line {}): {why}",
+                joint_rows[0].line
+            )),
+            Ok(_) => None,
+        }
+    }
+}
+
+/// The marker row of one centres.csv row `c` of `scan` (`centre_rows`: all of the scan's;
+/// `file`: the scan's PLY, which takes precedence); an ok row carries the centre and its
+/// covariance, any other says why it is not used.
+fn centre_row(
+    session: &Session,
+    scan: &str,
+    c: &CentreRow,
+    centre_rows: &[&CentreRow],
+    file: Option<&str>,
+    joints_problem: Option<&str>,
+    centres_name: &str,
+) -> MarkerRow {
+    let mut r = MarkerRow::flagged(scan, Some(centres_name.to_string()), String::new());
+    r.source = markers::SOURCE_CENTRES.into();
+    r.frame = c.frame.clone();
+    r.marker = c.marker.clone();
+    let twins: Vec<String> = centre_rows
+        .iter()
+        .filter(|d| d.marker == c.marker)
+        .map(|d| d.line.to_string())
+        .collect();
+    r.status = if let Some(f) = file {
+        format!("not used: {f} measures this scan (a scan with a PLY uses the PLY; {centres_name} line {})", c.line)
+    } else if let Some(why) = joints_problem {
+        why.to_string()
+    } else if twins.len() > 1 {
+        format!(
+            "duplicate row: {centres_name} lines {} give scan {scan} marker {}",
+            twins.join(", "),
+            c.marker
+        )
+    } else if session.robot.marker_index(&c.marker).is_none() {
+        format!(
+            "{centres_name} line {}, column marker: \"{}\" is not a marker of the robot (it has {})",
+            c.line,
+            c.marker,
+            session.robot.marker_names().join(", ")
+        )
+    } else {
+        match &c.value {
+            Err(why) => why.clone(),
+            Ok((p, sigma)) => {
+                r.center = Some(*p);
+                // no σ given: unknown, the noise model estimates it
+                r.covariance = sigma.map(|s| [s * s, 0.0, 0.0, 0.0, s * s, 0.0, 0.0, 0.0, s * s]);
+                "ok".into()
+            }
+        }
+    };
+    if !r.ok() {
+        r.center = None;
+        r.covariance = None;
+    }
+    r
+}
+
+/// The template marker with its file's bytes (`[marker] kind = "template"`), and the marker
+/// settings' part of each scan's cache key.
+type MarkerSetup = (Option<(registration::TemplateMarker, Vec<u8>)>, Vec<u8>);
+
+/// The marker settings of the session's key (`markers::settings_key_part`), and the template
+/// marker with its file's bytes when `[marker] kind = "template"`.
+fn marker_settings(session: &Session) -> Result<MarkerSetup> {
+    let template = match (session.config.marker.kind, &session.template_path) {
+        (MarkerKind::Template, Some(path)) => {
+            let tp = session.config.marker.tool_point.expect("checked on load");
+            let bytes = std::fs::read(path)
+                .with_context(|| format!("{}: cannot read the template marker", path.display()))?;
+            let template = markers::load_template(&bytes, session.length_unit, tp)
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
+            Some((template, bytes))
+        }
+        _ => None,
+    };
+    let settings = MarkerSettings {
+        kind: session.config.marker.kind,
+        radius_mm: session.radius_mm,
+        spheres: session.spheres.clone(),
+        length_unit: session.config.scanner.length_unit.clone(),
+        origin_mm: session.origin_mm,
+        template: template.as_ref().map(|(_, bytes)| {
+            (
+                crate::cache::hash_bytes(bytes),
+                session.config.marker.tool_point.unwrap_or_default(),
+            )
+        }),
+    };
+    let settings_part = markers::settings_key_part(&settings);
+    Ok((template, settings_part))
+}
+
+/// Scan order (natural), the tool marker first, then the source (a PLY's row first).
+fn sort_rows(rows: &mut [MarkerRow]) {
     rows.sort_by(|a, b| {
         let tool = |r: &MarkerRow| r.marker != crate::centres::TOOL_MARKER;
         crate::scan_id::cmp(&a.scan, &b.scan)
@@ -247,12 +282,50 @@ pub(super) fn marker_stage(
                 (a.source != markers::SOURCE_SCAN).cmp(&(b.source != markers::SOURCE_SCAN))
             })
     });
-    // several spheres of the radius in a scan: the one that moves as the robot says
-    markers::choose_by_motion(&mut rows, &theta_of, &session.robot);
+}
 
-    Ok(MarkerStage {
-        rows,
-        fitted,
-        theta_of,
-    })
+/// A path as statuses give it: relative to the session folder, with forward slashes.
+fn rel_path(session: &Session, p: &Path) -> String {
+    p.strip_prefix(&session.dir)
+        .unwrap_or(p)
+        .to_string_lossy()
+        .replace('\\', "/")
+}
+
+/// Why the scan's PLY cannot be fitted (several files, no or bad joints rows, no file), if
+/// it cannot.
+fn scan_problem(
+    session: &Session,
+    scan: &str,
+    files: &[PathBuf],
+    joint_rows: &[JointsRow],
+    joints_problem: Option<String>,
+    centres_name: &str,
+) -> Option<String> {
+    if files.len() > 1 {
+        Some(format!(
+            "duplicate scan id: {} files ({})",
+            files.len(),
+            files
+                .iter()
+                .map(|p| rel_path(session, p))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ))
+    } else if joint_rows.len() != 1 {
+        Some(joints_problem.expect("no or several joints rows"))
+    } else if files.is_empty() {
+        Some(format!(
+            "{NO_SCAN_FILE}: joints.csv line {} names it but {}/ has no {scan}.ply{}",
+            joint_rows[0].line,
+            rel_path(session, &session.scans_dir),
+            if session.centres_file.is_some() {
+                format!(" and {centres_name} has no row for it")
+            } else {
+                String::new()
+            }
+        ))
+    } else {
+        joints_problem
+    }
 }
