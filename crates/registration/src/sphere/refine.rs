@@ -7,13 +7,243 @@ use super::checks::{
     across, best_cylinder_ss, robust_spread, select, sight_residual, visible_residuals, whiteness,
     Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO, MIN_CAP_ROUNDNESS, MIN_WHITENESS,
 };
-use super::lsq::{lm, lm_known_radius};
+use super::lsq::{lm, lm_known_radius, Solution};
 use super::{CandidateError, SphereError, SphereFit, SphereOptions};
+
+/// What the steps of [`refine`] share: the cloud, the stated sphere, and how its points are
+/// measured.
+struct Fitting<'a> {
+    points: &'a [Point3<f64>],
+    r: f64,
+    o: Point3<f64>,
+    /// the scan's own points (residuals along their rays) or voxel centroids (geometric)
+    kind: Points,
+    /// the inlier band in units of the residuals' spread
+    k: f64,
+    /// cos of the largest incidence angle
+    cos_max: f64,
+    min_inl: usize,
+}
+
+impl<'a> Fitting<'a> {
+    fn new(points: &'a [Point3<f64>], opts: &'a SphereOptions, coarse: bool) -> Fitting<'a> {
+        // the fits minimise the residuals along the line of sight, where the scanner's noise is;
+        // voxel centroids (the coarse check) average their points, so their error has no
+        // direction: geometric residuals there
+        let kind = if coarse {
+            Points::Centroids
+        } else {
+            Points::Raw
+        };
+        Fitting {
+            points,
+            r: opts.radius,
+            o: opts.scanner_origin,
+            kind,
+            k: opts.outlier_sigma.max(1.0),
+            cos_max: opts.max_incidence_deg.clamp(0.0, 90.0).to_radians().cos(),
+            min_inl: opts.min_inliers.max(opts.min_support.unwrap_or(0)).max(4),
+        }
+    }
+
+    fn sight(&self) -> Sight<'_> {
+        Sight {
+            origin: &self.o,
+            kind: self.kind,
+        }
+    }
+
+    /// The origin the fits measure along (none for centroids: geometric residuals).
+    fn fit_origin(&self) -> Option<&Point3<f64>> {
+        (self.kind == Points::Raw).then_some(&self.o)
+    }
+
+    /// Grazing cut: r·cos θ ≥ 3σ̂, and θ ≤ max_incidence.
+    fn cos_cut(&self, sigma: f64) -> f64 {
+        self.cos_max.max((3.0 * sigma / self.r).min(0.95))
+    }
+
+    fn few(&self, n: usize) -> CandidateError {
+        CandidateError {
+            error: SphereError::Rejected {
+                radius: self.r,
+                reason: format!("only {n} points on the sphere"),
+            },
+            support: n,
+            geometric: false,
+        }
+    }
+
+    fn reject(&self, reason: String, n: usize) -> CandidateError {
+        CandidateError {
+            error: SphereError::Rejected {
+                radius: self.r,
+                reason,
+            },
+            support: n,
+            geometric: true,
+        }
+    }
+
+    /// Every point within `reach` of the sphere about `c` (one pass over the cloud).
+    fn gather(&self, c: &Point3<f64>, reach: f64) -> Vec<Point3<f64>> {
+        let r = self.r;
+        let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
+        self.points
+            .iter()
+            .filter(|p| {
+                let d2 = (*p - c).norm_squared();
+                d2 >= lo2 && d2 <= hi2
+            })
+            .copied()
+            .collect()
+    }
+
+    /// The rounds that settle the centre and the band, on at most ~6000 of the `near` points
+    /// (the final fit uses all of them): `(centre, band, σ̂)`.
+    fn settle(
+        &self,
+        near: &[Point3<f64>],
+        c0: Point3<f64>,
+        reach: f64,
+        start_band: Option<f64>,
+    ) -> Result<(Point3<f64>, f64, f64), CandidateError> {
+        let (r, k) = (self.r, self.k);
+        let step = near.len().div_ceil(6000).max(1);
+        let near_sub: Vec<Point3<f64>> = near.iter().step_by(step).copied().collect();
+
+        // initial band from the spread of the residuals at the candidate
+        let mut res: Vec<f64> = Vec::with_capacity(near_sub.len());
+        visible_residuals(
+            &near_sub,
+            &c0,
+            r,
+            reach,
+            self.sight(),
+            self.cos_max,
+            &mut res,
+        );
+        if res.len() * step < self.min_inl {
+            return Err(self.few(res.len() * step));
+        }
+        let (m0, s0) = robust_spread(&mut res);
+        let (mut sigma, mut band) = match start_band {
+            Some(b) if b.is_finite() && b > 0.0 => ((b / k).max(1e-9), b.clamp(1e-6, reach)),
+            _ => (s0.max(1e-9), (m0.abs() + 3.5 * s0).clamp(1e-6, reach)),
+        };
+
+        let mut c = c0;
+        let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
+        let mut last_len: Option<usize> = None;
+        for _round in 0..12 {
+            select(
+                &near_sub,
+                &c,
+                r,
+                band,
+                self.sight(),
+                self.cos_cut(sigma),
+                &mut inl,
+            );
+            if inl.len() * step < self.min_inl {
+                return Err(self.few(inl.len() * step));
+            }
+            c = lm_known_radius(&inl, r, c, self.fit_origin());
+            res.clear();
+            res.extend(
+                inl.iter()
+                    .filter_map(|p| sight_residual(p, &c, r, &self.o, 0.0, self.kind)),
+            );
+            let (m, s) = robust_spread(&mut res);
+            sigma = s.max(1e-9);
+            // the band follows the noise: at most 3× narrower or 2× wider a round
+            let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), (2.0 * band).min(reach));
+            let stable = last_len.is_some_and(|l| l.abs_diff(inl.len()) <= inl.len() / 500)
+                && (new_band - band).abs() <= 0.03 * band;
+            last_len = Some(inl.len());
+            band = new_band;
+            if stable {
+                break;
+            }
+        }
+        Ok((c, band, sigma))
+    }
+}
+
+/// The spread of the inliers' directions from the centre across the line of sight: the 2×2
+/// covariance `[[a11, a12], [a12, a22]]` in the basis `e1`, `e2` across `axis` (centre to
+/// scanner), and its eigenvalues `half_tr ± disc`.
+struct Spread {
+    axis: Vector3<f64>,
+    e1: Vector3<f64>,
+    e2: Vector3<f64>,
+    a11: f64,
+    a12: f64,
+    a22: f64,
+    half_tr: f64,
+    disc: f64,
+}
+
+impl Spread {
+    fn of(inl: &[Point3<f64>], c: &Point3<f64>, axis: Vector3<f64>) -> Spread {
+        let (e1, e2) = across(&axis);
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for p in inl {
+            let u = (p - c).normalize();
+            let (x, y) = (u.dot(&e1), u.dot(&e2));
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+            syy += y * y;
+        }
+        let nf = inl.len() as f64;
+        let (mx, my) = (sx / nf, sy / nf);
+        let (a11, a12, a22) = (sxx / nf - mx * mx, sxy / nf - mx * my, syy / nf - my * my);
+        let half_tr = 0.5 * (a11 + a22);
+        let disc = (0.25 * (a11 - a22).powi(2) + a12 * a12).sqrt();
+        Spread {
+            axis,
+            e1,
+            e2,
+            a11,
+            a12,
+            a22,
+            half_tr,
+            disc,
+        }
+    }
+
+    /// Smaller over larger spread: 0 for a strip, 1 for a round cap.
+    fn roundness(&self) -> f64 {
+        if self.half_tr + self.disc > 0.0 {
+            (self.half_tr - self.disc) / (self.half_tr + self.disc)
+        } else {
+            0.0
+        }
+    }
+
+    /// The directions of the smaller and of the larger spread.
+    fn directions(&self) -> (Vector3<f64>, Vector3<f64>) {
+        // eigenvectors of [[a11, a12], [a12, a22]]: the smaller spread, then the larger
+        let l2 = self.half_tr - self.disc;
+        let (x, y) = if self.a12.abs() > 1e-15 {
+            (self.a12, l2 - self.a11)
+        } else if self.a11 <= self.a22 {
+            (1.0, 0.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let smallest = (self.e1 * x + self.e2 * y).normalize();
+        (smallest, self.axis.cross(&smallest))
+    }
+}
 
 /// Verifies and refines a candidate centre `c0` on `points`. `start_band`: the first inlier
 /// band (line-of-sight mm) when known, else from the spread at `c0`. `coarse`: a first check on
 /// the thinned cloud (voxel centroids are smoothed: no whiteness test, a 4× looser noise-floor
-/// test).
+/// test). Over ~80 lines on purpose: the acceptance tests run in a fixed order on the same
+/// inliers and each is a few lines; they read as one list.
 pub(super) fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,
@@ -22,94 +252,11 @@ pub(super) fn refine(
     start_band: Option<f64>,
     coarse: bool,
 ) -> Result<SphereFit, CandidateError> {
-    let r = opts.radius;
-    let o = opts.scanner_origin;
-    // the fits minimise the residuals along the line of sight, where the scanner's noise is;
-    // voxel centroids (the coarse check) average their points, so their error has no
-    // direction: geometric residuals there
-    let kind = if coarse {
-        Points::Centroids
-    } else {
-        Points::Raw
-    };
-    let fit_origin = (kind == Points::Raw).then_some(&o);
-    let sight = Sight { origin: &o, kind };
-    let k = opts.outlier_sigma.max(1.0);
-    let cos_max = opts.max_incidence_deg.clamp(0.0, 90.0).to_radians().cos();
-    // grazing cut: r·cos θ ≥ 3σ̂, and θ ≤ max_incidence
-    let cos_cut = |sigma: f64| cos_max.max((3.0 * sigma / r).min(0.95));
-    let min_inl = opts.min_inliers.max(opts.min_support.unwrap_or(0)).max(4);
-    let few = |n: usize| CandidateError {
-        error: SphereError::Rejected {
-            radius: r,
-            reason: format!("only {n} points on the sphere"),
-        },
-        support: n,
-        geometric: false,
-    };
-    let reject = |reason: String, n: usize| CandidateError {
-        error: SphereError::Rejected { radius: r, reason },
-        support: n,
-        geometric: true,
-    };
-
-    // every point within reach of the candidate's sphere (one pass over the cloud)
+    let f = Fitting::new(points, opts, coarse);
+    let (r, o, k) = (f.r, f.o, f.k);
     let reach = 0.25 * r;
-    let gather = |c: &Point3<f64>, reach: f64| -> Vec<Point3<f64>> {
-        let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
-        points
-            .iter()
-            .filter(|p| {
-                let d2 = (*p - c).norm_squared();
-                d2 >= lo2 && d2 <= hi2
-            })
-            .copied()
-            .collect()
-    };
-    let mut near = gather(&c0, reach);
-    // the rounds that settle the centre and the band run on at most ~6000 of these points;
-    // the final fit uses all of them
-    let step = near.len().div_ceil(6000).max(1);
-    let near_sub: Vec<Point3<f64>> = near.iter().step_by(step).copied().collect();
-
-    // initial band from the spread of the residuals at the candidate
-    let mut res: Vec<f64> = Vec::with_capacity(near_sub.len());
-    visible_residuals(&near_sub, &c0, r, reach, sight, cos_max, &mut res);
-    if res.len() * step < min_inl {
-        return Err(few(res.len() * step));
-    }
-    let (m0, s0) = robust_spread(&mut res);
-    let (mut sigma, mut band) = match start_band {
-        Some(b) if b.is_finite() && b > 0.0 => ((b / k).max(1e-9), b.clamp(1e-6, reach)),
-        _ => (s0.max(1e-9), (m0.abs() + 3.5 * s0).clamp(1e-6, reach)),
-    };
-
-    let mut c = c0;
-    let mut inl: Vec<Point3<f64>> = Vec::with_capacity(near.len());
-    let mut last_len: Option<usize> = None;
-    for _round in 0..12 {
-        select(&near_sub, &c, r, band, sight, cos_cut(sigma), &mut inl);
-        if inl.len() * step < min_inl {
-            return Err(few(inl.len() * step));
-        }
-        c = lm_known_radius(&inl, r, c, fit_origin);
-        res.clear();
-        res.extend(
-            inl.iter()
-                .filter_map(|p| sight_residual(p, &c, r, &o, 0.0, kind)),
-        );
-        let (m, s) = robust_spread(&mut res);
-        sigma = s.max(1e-9);
-        // the band follows the noise: at most 3× narrower or 2× wider a round
-        let new_band = (m.abs() + k * s).clamp((band / 3.0).max(1e-6), (2.0 * band).min(reach));
-        let stable = last_len.is_some_and(|l| l.abs_diff(inl.len()) <= inl.len() / 500)
-            && (new_band - band).abs() <= 0.03 * band;
-        last_len = Some(inl.len());
-        band = new_band;
-        if stable {
-            break;
-        }
-    }
+    let mut near = f.gather(&c0, reach);
+    let (c, band, sigma) = f.settle(&near, c0, reach, start_band)?;
     // the noise, measured at the settled centre on twice the band (≈ 6σ̂: the tails of the
     // noise are in, most clutter is not), then the final inliers at outlier_sigma of it. A
     // point within E of the sphere along its ray is within E of it radially, so the shell
@@ -117,105 +264,67 @@ pub(super) fn refine(
     // points are gathered again (a shell narrower than the band would keep more of the
     // points pushed inwards than outwards at the sides of the cap, and bias the fit; voxel
     // centroids carry no such noise)
-    if kind == Points::Raw && 2.0 * band > reach {
-        near = gather(&c, (2.0 * band).min(r));
+    if f.kind == Points::Raw && 2.0 * band > reach {
+        near = f.gather(&c, (2.0 * band).min(r));
     }
-    visible_residuals(&near, &c, r, 2.0 * band, sight, cos_cut(sigma), &mut res);
+    let mut res = Vec::with_capacity(near.len());
+    visible_residuals(
+        &near,
+        &c,
+        r,
+        2.0 * band,
+        f.sight(),
+        f.cos_cut(sigma),
+        &mut res,
+    );
     let (m, noise) = robust_spread(&mut res);
     let band = (m.abs() + k * noise).max(1e-6);
-    select(&near, &c, r, band, sight, cos_cut(noise), &mut inl);
-    if inl.len() < min_inl {
-        return Err(few(inl.len()));
+    let mut inl = Vec::with_capacity(near.len());
+    select(&near, &c, r, band, f.sight(), f.cos_cut(noise), &mut inl);
+    if inl.len() < f.min_inl {
+        return Err(f.few(inl.len()));
     }
-    let fit = lm(&inl, c, r, false, fit_origin);
-    c = fit.center;
+    let fit = lm(&inl, c, r, false, f.fit_origin());
+    let c = fit.center;
 
     // statistics on the final inliers
     let n = inl.len();
-    let mut ss = 0.0;
     let axis = (o - c).try_normalize(0.0).unwrap_or_else(Vector3::z);
-    let mut cosines: Vec<f64> = Vec::with_capacity(n);
-    let mut mean = Vector3::zeros();
-    for p in &inl {
-        let d = p - c;
-        let dn = d.norm();
-        ss += (dn - r).powi(2);
-        cosines.push(d.dot(&axis) / dn);
-        mean += p.coords;
-    }
-    mean /= n as f64;
-    let rms = (ss / n as f64).sqrt();
-    // the centre's covariance from the residuals the fit minimised (along the rays for the
-    // scan's points)
-    let covariance = fit
-        .jtj
-        .fixed_view::<3, 3>(0, 0)
-        .into_owned()
-        .try_inverse()
-        .map(|m| m * (fit.cost / (n as f64 - 3.0).max(1.0)))
-        .ok_or_else(|| reject("degenerate point set".into(), n))?;
-    // 99th percentile of the angle = 1st percentile of its cosine
-    let kk = ((n - 1) as f64 * 0.01).round() as usize;
-    let (_, cos_k, _) = cosines.select_nth_unstable_by(kk, |a, b| a.total_cmp(b));
-    let cap = cos_k.clamp(-1.0, 1.0).acos().to_degrees();
+    let rms = (inl
+        .iter()
+        .map(|p| ((p - c).norm() - r).powi(2))
+        .sum::<f64>()
+        / n as f64)
+        .sqrt();
+    let covariance =
+        centre_covariance(&fit, n).ok_or_else(|| f.reject("degenerate point set".into(), n))?;
+    let cap = cap_half_angle(&inl, &c, &axis);
     if cap < opts.min_cap_half_angle_deg {
-        return Err(reject(format!("cap half-angle {cap:.1}° too small"), n));
+        return Err(f.reject(format!("cap half-angle {cap:.1}° too small"), n));
     }
     // the points must cover a cap, not a strip (a stem or an edge seen from a wrong centre):
     // the spread of their directions across the line of sight is not too elongated
-    let (e1, e2) = across(&axis);
-    let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for p in &inl {
-        let u = (p - c).normalize();
-        let (x, y) = (u.dot(&e1), u.dot(&e2));
-        sx += x;
-        sy += y;
-        sxx += x * x;
-        sxy += x * y;
-        syy += y * y;
-    }
-    let nf = n as f64;
-    let (mx, my) = (sx / nf, sy / nf);
-    let (a11, a12, a22) = (sxx / nf - mx * mx, sxy / nf - mx * my, syy / nf - my * my);
-    let half_tr = 0.5 * (a11 + a22);
-    let disc = (0.25 * (a11 - a22).powi(2) + a12 * a12).sqrt();
-    let elongation = if half_tr + disc > 0.0 {
-        (half_tr - disc) / (half_tr + disc)
-    } else {
-        0.0
-    };
+    let spread = Spread::of(&inl, &c, axis);
+    let elongation = spread.roundness();
     if elongation < MIN_CAP_ROUNDNESS {
-        return Err(reject(
+        return Err(f.reject(
             format!("the points cover a strip, not a cap (roundness {elongation:.2})"),
             n,
         ));
     }
     // a sphere must explain the points better than a plane: the curvature above the noise
-    let mut cov = Matrix3::zeros();
-    for p in &inl {
-        let d = p.coords - mean;
-        cov += d * d.transpose();
-    }
-    cov /= n as f64;
-    let nrm = crate::normals::smallest_eigenvector(&cov);
-    let plane_rms = if nrm == Vector3::zeros() {
-        0.0
-    } else {
-        (nrm.transpose() * cov * nrm)[(0, 0)].max(0.0).sqrt()
-    };
     // (on voxel centroids, whose noise is smoothed but uneven, only a plane that fits better
     // than the sphere rules a candidate out before the full check)
-    // (on voxel centroids, whose noise is smoothed but uneven, only a plane that fits better
-    // than the sphere rules a candidate out before the full check)
+    let plane_rms = plane_rms(&inl);
     if plane_rms < if coarse { 1.0 } else { 1.1 } * rms {
-        return Err(reject(
+        return Err(f.reject(
             format!("a plane fits the points as well (RMS {plane_rms:.3} mm vs {rms:.3} mm)"),
             n,
         ));
     }
     let mut free_center = c;
     let (free_radius, free_radius_sigma) = if opts.free_radius {
-        let free = lm(&inl, c, r, true, fit_origin);
+        let free = lm(&inl, c, r, true, f.fit_origin());
         free_center = free.center;
         let s2 = free.cost / (n as f64 - 4.0).max(1.0);
         let sr = free
@@ -234,7 +343,7 @@ pub(super) fn refine(
         let mut e: Vec<f64> = inl
             .iter()
             .filter_map(|p| {
-                sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0, kind)
+                sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0, f.kind)
             })
             .collect();
         let noise_free = robust_spread(&mut e).1;
@@ -246,7 +355,7 @@ pub(super) fn refine(
             MAX_NOISE_RATIO
         };
         if noise_free > ratio * floor {
-            return Err(reject(
+            return Err(f.reject(
                 format!(
                     "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
                     noise_free / floor
@@ -268,7 +377,7 @@ pub(super) fn refine(
         whiteness(&inl, &cw, rw)
     };
     if white < MIN_WHITENESS {
-        return Err(reject(
+        return Err(f.reject(
             format!(
                 "residuals are not noise (neighbour correlation {:.2})",
                 1.0 - white
@@ -278,47 +387,12 @@ pub(super) fn refine(
     }
     if let (Some(fr), Some(max_dev)) = (free_radius, opts.max_free_radius_deviation) {
         if !fr.is_finite() || (fr - r).abs() > max_dev * r {
-            return Err(reject(format!("free-fit radius {fr:.2} mm"), n));
+            return Err(f.reject(format!("free-fit radius {fr:.2} mm"), n));
         }
     }
-    // a sphere must explain the points better than a cylinder too (a link or a cable of about
-    // the marker's radius): the best cylinder from either spread direction of the points across
-    // the line of sight (a cylinder patch cut out by the sphere's band is short along the axis)
-    // and from the line of sight
     if !coarse {
-        // eigenvectors of [[a11, a12], [a12, a22]]: the smaller spread, then the larger
-        let l2 = half_tr - disc;
-        let (x, y) = if a12.abs() > 1e-15 {
-            (a12, l2 - a11)
-        } else if a11 <= a22 {
-            (1.0, 0.0)
-        } else {
-            (0.0, 1.0)
-        };
-        let smallest = (e1 * x + e2 * y).normalize();
-        let largest = axis.cross(&smallest);
-        // (on at most CYLINDER_POINTS of the inliers, a regular stride: the comparison of two
-        // RMS needs no more, and the fit's cost stays independent of the support)
-        let stride = n.div_ceil(CYLINDER_POINTS).max(1);
-        let sub: Vec<Point3<f64>> = inl.iter().step_by(stride).copied().collect();
-        let sphere_rms = (sub
-            .iter()
-            .map(|p| ((p - c).norm() - r).powi(2))
-            .sum::<f64>()
-            / sub.len() as f64)
-            .sqrt();
-        let cyl = [smallest, largest, axis]
-            .iter()
-            .map(|a0| best_cylinder_ss(&sub, &c, a0, r))
-            .fold(f64::INFINITY, f64::min);
-        let cyl_rms = (cyl / sub.len() as f64).sqrt();
-        if cyl_rms < 1.1 * sphere_rms {
-            return Err(reject(
-                format!(
-                    "a cylinder fits the points as well (RMS {cyl_rms:.3} mm vs {sphere_rms:.3} mm)"
-                ),
-                n,
-            ));
+        if let Some(reason) = cylinder_explains(&inl, &c, r, &spread) {
+            return Err(f.reject(reason, n));
         }
     }
     let radius_mismatch = match (free_radius, free_radius_sigma) {
@@ -345,5 +419,79 @@ pub(super) fn refine(
         covariance,
         other_spheres: Vec::new(),
         alternatives: Vec::new(),
+    })
+}
+
+/// The centre's covariance from the residuals the fit minimised (along the rays for the scan's
+/// points); None for a degenerate point set.
+fn centre_covariance(fit: &Solution, n: usize) -> Option<Matrix3<f64>> {
+    fit.jtj
+        .fixed_view::<3, 3>(0, 0)
+        .into_owned()
+        .try_inverse()
+        .map(|m| m * (fit.cost / (n as f64 - 3.0).max(1.0)))
+}
+
+/// The 99th percentile of the inliers' angle from `axis` at the centre (degrees).
+fn cap_half_angle(inl: &[Point3<f64>], c: &Point3<f64>, axis: &Vector3<f64>) -> f64 {
+    let mut cosines: Vec<f64> = inl
+        .iter()
+        .map(|p| {
+            let d = p - c;
+            d.dot(axis) / d.norm()
+        })
+        .collect();
+    // 99th percentile of the angle = 1st percentile of its cosine
+    let kk = ((inl.len() - 1) as f64 * 0.01).round() as usize;
+    let (_, cos_k, _) = cosines.select_nth_unstable_by(kk, |a, b| a.total_cmp(b));
+    cos_k.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The RMS distance of the points from their best plane.
+fn plane_rms(inl: &[Point3<f64>]) -> f64 {
+    let n = inl.len() as f64;
+    let mean = inl.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    for p in inl {
+        let d = p.coords - mean;
+        cov += d * d.transpose();
+    }
+    cov /= n;
+    let nrm = crate::normals::smallest_eigenvector(&cov);
+    if nrm == Vector3::zeros() {
+        0.0
+    } else {
+        (nrm.transpose() * cov * nrm)[(0, 0)].max(0.0).sqrt()
+    }
+}
+
+/// A sphere must explain the points better than a cylinder too (a link or a cable of about the
+/// marker's radius): the best cylinder from either spread direction of the points across the
+/// line of sight (a cylinder patch cut out by the sphere's band is short along the axis) and
+/// from the line of sight. The reason to reject, if one fits as well.
+fn cylinder_explains(
+    inl: &[Point3<f64>],
+    c: &Point3<f64>,
+    r: f64,
+    spread: &Spread,
+) -> Option<String> {
+    let (smallest, largest) = spread.directions();
+    // (on at most CYLINDER_POINTS of the inliers, a regular stride: the comparison of two
+    // RMS needs no more, and the fit's cost stays independent of the support)
+    let stride = inl.len().div_ceil(CYLINDER_POINTS).max(1);
+    let sub: Vec<Point3<f64>> = inl.iter().step_by(stride).copied().collect();
+    let sphere_rms = (sub
+        .iter()
+        .map(|p| ((p - c).norm() - r).powi(2))
+        .sum::<f64>()
+        / sub.len() as f64)
+        .sqrt();
+    let cyl = [smallest, largest, spread.axis]
+        .iter()
+        .map(|a0| best_cylinder_ss(&sub, c, a0, r))
+        .fold(f64::INFINITY, f64::min);
+    let cyl_rms = (cyl / sub.len() as f64).sqrt();
+    (cyl_rms < 1.1 * sphere_rms).then(|| {
+        format!("a cylinder fits the points as well (RMS {cyl_rms:.3} mm vs {sphere_rms:.3} mm)")
     })
 }
