@@ -380,7 +380,7 @@ pub(crate) mod tests {
         assert!(is_own_temp(".a.pipeline-1-2.tmp"));
     }
 
-    /// A new module of `calib` must join the identification key (see run.rs).
+    /// A new module of `calib` must join the identification key (`run::identify_stage`).
     #[test]
     fn identification_key_covers_every_calib_source_file() {
         let seen = assert_every_source_listed(
