@@ -75,6 +75,23 @@ pub(super) fn sight_residual(
     Some(t_mid - r * cos - s)
 }
 
+/// The points within `band` of the sphere (c, r) along the line of sight whose incidence angle
+/// is within the cone, with their residuals.
+fn within_band<'a>(
+    pts: &'a [Point3<f64>],
+    c: &'a Point3<f64>,
+    r: f64,
+    band: f64,
+    sight: Sight<'a>,
+    cos_max: f64,
+) -> impl Iterator<Item = (&'a Point3<f64>, f64)> + 'a {
+    pts.iter().filter_map(move |p| {
+        sight_residual(p, c, r, sight.origin, cos_max, sight.kind)
+            .filter(|e| e.abs() <= band)
+            .map(|e| (p, e))
+    })
+}
+
 /// Points whose line-of-sight residual is within `band` of the sphere (c, r) and whose
 /// incidence angle is within the cone.
 pub(super) fn select(
@@ -87,13 +104,7 @@ pub(super) fn select(
     out: &mut Vec<Point3<f64>>,
 ) {
     out.clear();
-    for p in near {
-        if sight_residual(p, c, r, sight.origin, cos_max, sight.kind)
-            .is_some_and(|e| e.abs() <= band)
-        {
-            out.push(*p);
-        }
-    }
+    out.extend(within_band(near, c, r, band, sight, cos_max).map(|(p, _)| *p));
 }
 
 /// Line-of-sight residuals of the points passing the incidence cut and within `band`.
@@ -107,13 +118,7 @@ pub(super) fn visible_residuals(
     out: &mut Vec<f64>,
 ) {
     out.clear();
-    for p in pts {
-        if let Some(e) = sight_residual(p, c, r, sight.origin, cos_max, sight.kind) {
-            if e.abs() <= band {
-                out.push(e);
-            }
-        }
-    }
+    out.extend(within_band(pts, c, r, band, sight, cos_max).map(|(_, e)| e));
 }
 
 /// Robust location and scale of residuals: (median, 1.4826 · median |res − median|).
