@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use super::noise::{estimate_s2, pair_variance, repeat_groups_of, sandwich, sensitivity};
 use super::{HeldOutPair, Problem, MIN_NOISE_DOF};
 use crate::identify::{fit_robot, identify_from, IdentifyError};
-use crate::model::{self, DistanceModel};
+use crate::model::DistanceModel;
 use crate::robot::Robot;
 
 pub(super) fn ridge_of(tau: f64) -> f64 {
@@ -309,8 +309,7 @@ pub(super) fn predict_held_out(
     ridge: f64,
 ) -> Result<(f64, Vec<HeldOutPair>), IdentifyError> {
     let (nominal, scans) = (pb.nominal, pb.scans);
-    let p = model::n_params(nominal);
-    let scales = model::column_scales(nominal);
+    let (p, scales) = (pb.scales.len(), &pb.scales);
     let prior_s2 = pb.opts.positioning_prior.map(|x| x * x);
     let most_flexible = (0..cv.taus.len()).find(|&t| !cv.taus[t].is_finite());
     let predict_fold = |f: usize| -> Result<(f64, Vec<HeldOutPair>), IdentifyError> {
@@ -356,7 +355,7 @@ pub(super) fn predict_held_out(
                 scans[a].marker,
                 &mut g,
             );
-            let gs = DVector::from_iterator(p, g.iter().zip(&scales).map(|(x, s)| x * s));
+            let gs = DVector::from_iterator(p, g.iter().zip(scales).map(|(x, s)| x * s));
             ss += (gs.transpose() * &fcov * &gs)[(0, 0)].max(0.0) + pair_variance(scans, a, b, s2f);
             let measured = (scans[b].centre - scans[a].centre).norm();
             let nominal_d = (pb.points[b] - pb.points[a]).norm();

@@ -210,6 +210,8 @@ pub(super) struct Problem<'a> {
     pub(super) points: Vec<Vector3<f64>>,
     /// a variance floor far below any real noise, so that exact data still have finite weights
     pub(super) floor: f64,
+    /// the parameters' column scales (`model::column_scales`): scaled to natural units
+    pub(super) scales: Vec<f64>,
 }
 
 impl<'a> Problem<'a> {
@@ -232,6 +234,7 @@ impl<'a> Problem<'a> {
             pairs: Vec::new(),
             points,
             floor: (1e-9 * scale).powi(2),
+            scales: model::column_scales(nominal),
         };
         pb.pairs = fit_pairs
             .iter()
@@ -407,10 +410,9 @@ fn final_fit(
     s2: f64,
     ridge: f64,
 ) -> Result<(Identification, Vec<Combination>), IdentifyError> {
-    let nominal = pb.nominal;
-    let p = model::n_params(nominal);
+    let (nominal, scales) = (pb.nominal, &pb.scales);
+    let p = scales.len();
     let names = model::parameter_names(nominal);
-    let scales = model::column_scales(nominal);
     let data = pb.data(&pb.pairs, s2);
     let mut o = pb.opts.identify.clone();
     o.ridge = ridge;
@@ -429,7 +431,7 @@ fn final_fit(
     fit.covariance = cov;
     let x: Vec<f64> = deviation(nominal, &fit.robot)
         .iter()
-        .zip(&scales)
+        .zip(scales)
         .map(|(d, s)| d / s)
         .collect();
     let combinations = (0..sens.v.ncols())

@@ -60,8 +60,7 @@ pub(super) fn marker_stage(
             .get(scan.as_str())
             .map(Vec::as_slice)
             .unwrap_or(&[]);
-        let rel = |p: &Path| rel_path(session, p);
-        let file = files.first().map(|p| rel(p));
+        let file = files.first().map(|p| rel_path(session, p));
         let joints_problem = joints_problem(joint_rows);
         // the centres.csv rows of this scan: used when it has no PLY
         for c in centre_rows {
