@@ -13,7 +13,8 @@ use crate::session::{MarkerKind, Session};
 
 /// The code of the marker stage (this file and the registration crate it calls): part of every
 /// marker key, so that a change of the fitting code is never answered from an old cache entry.
-/// A test checks that every source file of `registration` (but `synthetic.rs`) is listed.
+/// A test checks that every source file of `registration` (but the simulators' `synthetic.rs`
+/// and `raycast.rs`) is listed.
 const MARKER_SOURCES: &[&str] = &[
     include_str!("markers.rs"),
     include_str!("../../registration/src/lib.rs"),
@@ -23,7 +24,13 @@ const MARKER_SOURCES: &[&str] = &[
     include_str!("../../registration/src/sphere/detect.rs"),
     include_str!("../../registration/src/sphere/lsq.rs"),
     include_str!("../../registration/src/sphere/refine.rs"),
-    include_str!("../../registration/src/template.rs"),
+    include_str!("../../registration/src/template/mod.rs"),
+    include_str!("../../registration/src/template/cad.rs"),
+    include_str!("../../registration/src/template/checks.rs"),
+    include_str!("../../registration/src/template/marker.rs"),
+    include_str!("../../registration/src/template/ppf.rs"),
+    include_str!("../../registration/src/template/surface.rs"),
+    include_str!("../../registration/src/mesh.rs"),
     include_str!("../../registration/src/icp.rs"),
     include_str!("../../registration/src/kdtree.rs"),
     include_str!("../../registration/src/normals.rs"),
@@ -531,11 +538,12 @@ fn fit_one(
                     file: Some(rel.to_string()),
                     status: "ok".into(),
                     center: Some([fit.center.x, fit.center.y, fit.center.z]),
-                    // ICP gives no covariance: isotropic σ²/N per axis from the residual (approximate)
-                    covariance: Some(row_major(
-                        &(nalgebra::Matrix3::identity()
-                            * (fit.rmse * fit.rmse / fit.inliers.max(1) as f64)),
-                    )),
+                    // a CAD template's surface fit has its covariance; ICP on a point
+                    // template gives none: isotropic σ²/N per axis from the residual (approximate)
+                    covariance: Some(row_major(&fit.covariance.unwrap_or_else(|| {
+                        nalgebra::Matrix3::identity()
+                            * (fit.rmse * fit.rmse / fit.inliers.max(1) as f64)
+                    }))),
                     rms: Some(fit.rmse),
                     inliers: Some(fit.inliers as i64),
                     points: None,
@@ -569,18 +577,28 @@ fn seed_for(scan: &str) -> u64 {
     u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
-/// The template marker of a template session, from its PLY bytes (scanner length unit).
+/// The template marker of a template session, from its file's bytes (scanner length unit):
+/// a CAD mesh (STL, or PLY with faces) whose surface the final fit uses, or a PLY point cloud
+/// of the marker.
 pub fn load_template(
     bytes: &[u8],
     unit: LengthUnit,
     tool_point: [f64; 3],
 ) -> Result<registration::TemplateMarker> {
-    let read = registration::read_ply_bytes(bytes, unit).map_err(|e| anyhow::anyhow!("{e}"))?;
     let s = unit.to_mm();
-    Ok(registration::TemplateMarker {
-        points: read.cloud.points,
-        tool_point: Point3::new(tool_point[0] * s, tool_point[1] * s, tool_point[2] * s),
-    })
+    let tool = Point3::new(tool_point[0] * s, tool_point[1] * s, tool_point[2] * s);
+    match registration::Mesh::from_bytes(bytes, unit) {
+        Ok(mesh) => Ok(registration::TemplateMarker::from_mesh(&mesh, tool)?),
+        Err(registration::MeshError::NoFaces) => {
+            let read =
+                registration::read_ply_bytes(bytes, unit).map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(registration::TemplateMarker::from_points(
+                read.cloud.points,
+                tool,
+            ))
+        }
+        Err(e) => Err(e.into()),
+    }
 }
 
 #[cfg(test)]
@@ -594,7 +612,7 @@ mod tests {
         let seen = crate::cache::tests::assert_every_source_listed(
             &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../registration/src"),
             MARKER_SOURCES,
-            &["synthetic.rs"],
+            &["synthetic.rs", "raycast.rs"],
         );
         // the list also holds markers.rs and units' lib.rs
         assert_eq!(seen, MARKER_SOURCES.len() - 2);

@@ -455,7 +455,8 @@ fn marker_geometry(
             let t = config.marker.template.as_ref().ok_or_else(|| {
                 field.err(
                     "marker.template",
-                    "missing: the template PLY of the marker".into(),
+                    "missing: the marker template (an STL or PLY mesh, or a PLY point cloud)"
+                        .into(),
                 )
             })?;
             let Some(tp) = config.marker.tool_point else {

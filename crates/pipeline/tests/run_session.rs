@@ -493,12 +493,10 @@ fn pairing_rules_and_explicit_pairs() {
     );
 }
 
-/// A template marker (the whole sphere as a point cloud in its own frame, tool point at its
-/// centre) located by ICP instead of the sphere fit.
-/// Ignored by default: template location takes ~1.5 s a scan in release and ~35 s in the dev
-/// profile (measured: 349 s for 10 scans); run with `cargo test -p pipeline -- --ignored`.
+/// A point template (the whole sphere as a point cloud in its own frame, tool point at its
+/// centre): located by point-pair features and ICP instead of the sphere fit. ~13 s in the dev profile (it took 349 s before the PPF table was dense and
+/// built once per session).
 #[test]
-#[ignore = "slow: template location, ~35 s per scan in the dev profile"]
 fn template_marker_sessions_run_end_to_end() {
     use nalgebra::Point3;
     let tmp = tempfile::tempdir().unwrap();
@@ -541,6 +539,58 @@ fn template_marker_sessions_run_end_to_end() {
             "scan {id}: template centre {err:.4} mm from the truth"
         );
     }
+}
+
+/// Issue 14: a CAD-template session (`simulate --marker-mesh demo`: the asymmetric block on a
+/// stem and flange, ray-cast, so the stem and the flange hide the marker in some poses) runs end
+/// to end: every centre it keeps is on the true tool point (no decoy fit on the flange passes),
+/// every scan showing a good part of the marker is kept, and the calibration reaches the
+/// simulator's truth on left-out scans.
+#[test]
+fn cad_template_sessions_run_end_to_end() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(
+        tmp.path(),
+        30,
+        9,
+        &["--marker-mesh", "demo", "--cap-points", "8000"],
+    );
+    let toml = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    assert!(
+        toml.contains("kind = \"template\"") && toml.contains("marker.stl"),
+        "{toml}"
+    );
+    let out = tmp.path().join("out");
+    let stdout = run_ok(&run_args(&session, &out));
+    let truth = read_json(&tmp.path().join("truth.json"));
+    let m = markers(&out);
+    let (mut kept, mut clear) = (0, 0);
+    for s in truth["scans"].as_array().unwrap() {
+        let id = s["scan"].as_str().unwrap();
+        let visible = s["marker_points"].as_u64().unwrap();
+        let (status, c) = &m[id];
+        if status == "ok" {
+            kept += 1;
+            let err = centre_error(s, c.unwrap());
+            assert!(
+                err < 0.1,
+                "scan {id}: template centre {err:.4} mm from the truth"
+            );
+        }
+        if visible >= 2500 {
+            clear += 1;
+            assert_eq!(status, "ok", "scan {id}: {visible} marker points in view");
+        }
+    }
+    assert!(
+        clear >= 15 && kept >= 20,
+        "{clear} clear views, {kept} kept"
+    );
+    let ident = read_json(&out.join("identification.json"));
+    let cv = &ident["accuracy"];
+    assert_eq!(cv["improved"], true, "{stdout}");
+    let rms = cv["calibrated_rms"].as_f64().unwrap();
+    assert!(rms < 0.05, "cross-validated distance RMS {rms} mm");
 }
 
 /// Issue 9 (a repeated pose aborted the run): joints rows with the same angles (rescans, an

@@ -175,6 +175,21 @@ impl KdTree {
             .collect()
     }
 
+    /// Indices of all points within `radius` (inclusive), in no particular order, into `out`
+    /// (cleared first).
+    pub fn within_indices_into(&self, q: &Point3<f64>, radius: f64, out: &mut Vec<usize>) {
+        out.clear();
+        let Some(tree) = self.tree.as_ref() else {
+            return;
+        };
+        let res = tree
+            .query(&arr(q))
+            .within::<SquaredEuclidean<f64>>(radius * radius)
+            .unsorted()
+            .execute();
+        out.extend(res.into_iter().map(|r| r.item as usize));
+    }
+
     /// Number of points within `radius` (inclusive).
     pub fn count_within(&self, q: &Point3<f64>, radius: f64) -> usize {
         let Some(tree) = self.tree.as_ref() else {

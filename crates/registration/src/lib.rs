@@ -4,7 +4,8 @@
 //! The public items are the ones listed below, each from its module (the modules themselves
 //! are private, so every item has one path): PLY and XYZ reading and PLY writing; the sphere
 //! marker fit and its reference estimator; synthetic scenes for tests and `pipeline simulate`;
-//! the kd-tree, normals, ICP and the template marker.
+//! the kd-tree, normals, ICP and the template marker (from points or a CAD mesh:
+//! STL or PLY with faces); ray-cast scenes of parry shapes for the simulator.
 
 // ---- PLY, synthetic scenes, sphere marker ----
 mod ply;
@@ -26,7 +27,9 @@ pub use synthetic::{
 // ---- kd-tree, normals, ICP, template marker ----
 mod icp;
 mod kdtree;
+mod mesh;
 mod normals;
+mod raycast;
 mod template;
 mod xyz;
 pub use icp::{
@@ -34,9 +37,11 @@ pub use icp::{
     RobustKernel,
 };
 pub use kdtree::{KdTree, Neighbour};
+pub use mesh::{Mesh, MeshError};
 pub use normals::{
     estimate_normals, estimate_normals_towards, orient_towards, smallest_eigenvector,
 };
+pub use raycast::{demo_marker_mesh, render_raycast, RaycastScene, SceneShape};
 pub use template::{
     locate_template, orientations, SearchRegion, TemplateError, TemplateFit, TemplateMarker,
     TemplateOptions,

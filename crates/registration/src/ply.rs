@@ -143,7 +143,7 @@ pub fn read_ply_bytes_with(
 // ---------------------------------------------------------------------------------------------
 // header
 
-fn clean_message(msg: &str) -> String {
+pub(crate) fn clean_message(msg: &str) -> String {
     let mut s: String = msg.split_whitespace().collect::<Vec<_>>().join(" ");
     if s.len() > 200 {
         let mut cut = 200;

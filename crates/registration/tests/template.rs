@@ -87,10 +87,7 @@ fn empty_region_and_wrong_object_are_reported() {
     });
     let r = locate_template(&s, &t, &opts);
     assert!(matches!(r, Err(TemplateError::NotFound { .. })), "{r:?}");
-    let tiny = TemplateMarker {
-        points: vec![Point3::origin(); 3],
-        tool_point: Point3::origin(),
-    };
+    let tiny = TemplateMarker::from_points(vec![Point3::origin(); 3], Point3::origin());
     assert!(matches!(
         locate_template(&s, &tiny, &opts),
         Err(TemplateError::EmptyTemplate(3))
@@ -152,10 +149,7 @@ fn a_symmetric_template_is_reported_ambiguous() {
             })
             .collect()
     };
-    let t = TemplateMarker {
-        points: on_sphere(4000),
-        tool_point: Point3::new(4.0, 0.0, 0.0),
-    };
+    let t = TemplateMarker::from_points(on_sphere(4000), Point3::new(4.0, 0.0, 0.0));
     let truth = pose();
     let scan: Vec<Point3<f64>> = on_sphere(6000)
         .into_iter()
@@ -173,10 +167,8 @@ fn a_symmetric_template_is_reported_ambiguous() {
         "{r:?}"
     );
     // with the tool point at the centre the pose is still ambiguous but the centre is not
-    let t0 = TemplateMarker {
-        tool_point: Point3::origin(),
-        ..t
-    };
+    let mut t0 = t.clone();
+    t0.tool_point = Point3::origin();
     let fit = locate_template(&scan, &t0, &opts).unwrap();
     assert!(
         (fit.center - truth * Point3::origin()).norm() < 0.05,

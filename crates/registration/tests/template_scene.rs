@@ -46,13 +46,13 @@ pub fn sample_surface(
 
 pub fn template() -> TemplateMarker {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    TemplateMarker {
-        points: sample_surface(4000, &mut rng)
+    TemplateMarker::from_points(
+        sample_surface(4000, &mut rng)
             .into_iter()
             .map(|(p, _)| p)
             .collect(),
-        tool_point: Point3::from(TOOL),
-    }
+        Point3::from(TOOL),
+    )
 }
 
 pub fn ray_hits_sphere_before(o: &Point3<f64>, p: &Point3<f64>, c: &Point3<f64>, r: f64) -> bool {

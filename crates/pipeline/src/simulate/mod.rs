@@ -11,8 +11,13 @@ use rand_distr::{Distribution, Normal};
 use registration::{Background, MarkerScene, PlyScalar, Stem};
 use serde::Serialize;
 
-use crate::cache::{hash_bytes, write_atomic, RunLock};
+use crate::cache::write_atomic;
 use crate::session::AngleUnit;
+
+mod own_files;
+mod template;
+
+use own_files::OwnFiles;
 
 /// simulate's own folder in the session it writes: its manifest and lock.
 pub const OWN_DIR: &str = ".pipeline-simulate";
@@ -40,9 +45,15 @@ pub struct SimulateOptions {
     /// scanner noise along the line of sight, mm (σ)
     #[arg(long, default_value_t = 0.02)]
     pub noise: f64,
-    /// points on the visible cap of the marker
+    /// points on the visible cap of the marker (with --marker-mesh: about six times as many
+    /// rays over a field 2.5 marker diameters wide)
     #[arg(long, default_value_t = 8000)]
     pub cap_points: usize,
+    /// a CAD-template marker instead of the sphere: `demo` (an asymmetric 40 × 30 × 24 mm
+    /// block) or a mesh file in mm (STL, or PLY with faces) whose origin is the tool point.
+    /// Scans are ray-cast against the marker, its stem, the flange and a wall.
+    #[arg(long)]
+    pub marker_mesh: Option<String>,
     /// joint repeatability, degrees (σ)
     #[arg(long, default_value_t = 0.001)]
     pub joint_noise_deg: f64,
@@ -113,6 +124,9 @@ pub struct TruthScan {
     /// true marker centre in the scanner frame (mm)
     pub center_scanner: [f64; 3],
     pub defect: Option<Defect>,
+    /// --marker-mesh: scan points on the marker (the rest: stem, flange, wall)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub marker_points: Option<usize>,
 }
 
 #[derive(Serialize)]
@@ -155,114 +169,6 @@ fn check_options(o: &SimulateOptions) -> Result<()> {
         bail!("--scans: {} is more than 100000", o.scans);
     }
     Ok(())
-}
-
-/// The files `simulate` wrote into an output folder, by path relative to it, with their blake3
-/// hash (`None`: being written). Only these are ever replaced or removed; a file that is not in
-/// the manifest, or whose bytes changed since, belongs to the user and is never touched.
-#[derive(serde::Serialize, serde::Deserialize, Default)]
-struct OwnManifest {
-    files: std::collections::BTreeMap<String, Option<String>>,
-}
-
-struct OwnFiles {
-    out: PathBuf,
-    manifest: OwnManifest,
-    _lock: RunLock,
-}
-
-impl OwnFiles {
-    fn manifest_path(out: &Path) -> PathBuf {
-        out.join(OWN_DIR).join("manifest.json")
-    }
-
-    /// Checks the folder and takes it over: refuses a folder with anything in it unless `force`,
-    /// then refuses any file to be written that is not simulate's own, and removes simulate's
-    /// own files of an earlier session that this one does not write again.
-    fn open(out: &Path, planned: &[String], force: bool) -> Result<OwnFiles> {
-        let lock = RunLock::acquire(&out.join(OWN_DIR), true)?;
-        let path = Self::manifest_path(out);
-        let old: OwnManifest = match std::fs::read(&path) {
-            Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| {
-                format!("{}: not a manifest of `pipeline simulate`", path.display())
-            })?,
-            Err(_) => OwnManifest::default(),
-        };
-        let others: Vec<String> = std::fs::read_dir(out)
-            .with_context(|| format!("{}: cannot list", out.display()))?
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().to_string())
-            .filter(|n| n != OWN_DIR)
-            .collect();
-        if !others.is_empty() && !force {
-            bail!(
-                "{}: the folder is not empty ({}{}): give a new or empty folder, or --force to replace the files an earlier `pipeline simulate` wrote there (no other file is touched)",
-                out.display(),
-                others.iter().take(3).cloned().collect::<Vec<_>>().join(", "),
-                if others.len() > 3 { ", …" } else { "" }
-            );
-        }
-        // which of the old files are still simulate's own (unchanged since written)
-        let mut own = std::collections::BTreeSet::new();
-        for (rel, hash) in &old.files {
-            match (std::fs::read(out.join(rel)), hash) {
-                (Ok(bytes), Some(h)) if &hash_bytes(&bytes) == h => {
-                    own.insert(rel.clone());
-                }
-                (Ok(_), None) => {
-                    own.insert(rel.clone());
-                }
-                _ => {}
-            }
-        }
-        for rel in planned {
-            let p = out.join(rel);
-            if std::fs::symlink_metadata(&p).is_ok() && !own.contains(rel) {
-                bail!(
-                    "{}: exists and is not a file an earlier `pipeline simulate` wrote (or it was changed since): not replacing it; move it away or give another --out",
-                    p.display()
-                );
-            }
-        }
-        for rel in own.iter().filter(|r| !planned.contains(r)) {
-            let p = out.join(rel);
-            std::fs::remove_file(&p).with_context(|| {
-                format!("{}: cannot remove the old simulated file", p.display())
-            })?;
-        }
-        // the new manifest names every file before it is written: a killed simulate leaves
-        // nothing that a later --force would mistake for the user's
-        let mut manifest = OwnManifest::default();
-        for rel in planned {
-            manifest.files.insert(rel.clone(), None);
-        }
-        let files = OwnFiles {
-            out: out.to_path_buf(),
-            manifest,
-            _lock: lock,
-        };
-        files.save()?;
-        Ok(files)
-    }
-
-    fn write(&mut self, rel: &str, bytes: &[u8]) -> Result<()> {
-        write_atomic(&self.out.join(rel), bytes)?;
-        self.manifest
-            .files
-            .insert(rel.to_string(), Some(hash_bytes(bytes)));
-        Ok(())
-    }
-
-    fn save(&self) -> Result<()> {
-        write_atomic(
-            &Self::manifest_path(&self.out),
-            &serde_json::to_vec_pretty(&self.manifest)?,
-        )
-    }
-
-    fn finish(self) -> Result<()> {
-        self.save()
-    }
 }
 
 /// A robot with realistic errors: each axis tilted 0.2–0.5° about a direction perpendicular to
@@ -398,6 +304,9 @@ fn read_planned(
     Ok((ids, configs))
 }
 
+/// Writes the session folder and returns its truth. (Over 80 lines: one pass over the scans
+/// that draws each one's joint noise, defect and scene from the one seeded generator in a
+/// fixed order, which is what makes a session reproducible byte for byte.)
 pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let (nominal, nominal_text) = opts.robot.load()?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
@@ -425,6 +334,11 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         }
     };
     let scanner_from_base = place_scanner(&truth_robot, &configs, &mut rng);
+    let mesh_marker = opts
+        .marker_mesh
+        .as_deref()
+        .map(template::MeshMarker::load)
+        .transpose()?;
 
     if opts.defects >= ids.len() {
         bail!(
@@ -467,6 +381,9 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         .map(|(_, id)| format!("scans/{id}.ply"))
         .collect();
     planned.extend(["session.toml", "robot.toml", "joints.csv"].map(String::from));
+    if let Some(m) = &mesh_marker {
+        planned.push(m.file_name.clone());
+    }
     let mut own = OwnFiles::open(&opts.out, &planned, opts.force)?;
     std::fs::create_dir_all(&scans_dir)
         .with_context(|| format!("{}: cannot create", scans_dir.display()))?;
@@ -485,34 +402,24 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         let centre_base = truth_robot.tool_point(&theta_true);
         let centre = scanner_from_base * Point3::from(centre_base);
         let stem_tip = scanner_from_base * Point3::from(stem_robot.tool_point(&theta_true));
-        let sight = centre.coords.normalize();
-        let scene = MarkerScene {
-            center: centre,
-            radius: opts.radius,
-            scanner_origin: Point3::origin(),
-            cap_points: if defect == Some(Defect::MarkerHidden) {
-                0
-            } else {
-                opts.cap_points
-            },
-            max_incidence_deg: 75.0,
-            noise_sigma: opts.noise,
-            stem: Some(Stem {
-                direction: (stem_tip - centre).normalize(),
-                length: 60.0,
-                radius: 4.0,
-                points: opts.cap_points / 5,
-            }),
-            background: Some(Background {
-                point: centre + sight * 150.0,
-                normal: -sight,
-                half_size: 90.0,
-                points: opts.cap_points * 3 / 2,
-            }),
-            stray_points: opts.cap_points / 20,
-            stray_half_size: 60.0,
+        let (points, marker_points) = match &mesh_marker {
+            Some(marker) => {
+                let home = template::home_pose(&truth_robot.tool, &to_axis);
+                let scanner_from_template = scanner_from_base
+                    * template::isometry_of(&truth_robot.pose(&theta_true))
+                    * home;
+                let (points, on) = template::render(
+                    marker,
+                    &scanner_from_template,
+                    6 * opts.cap_points,
+                    opts.noise,
+                    defect == Some(Defect::MarkerHidden),
+                    &mut rng,
+                );
+                (points, Some(on))
+            }
+            None => (sphere_scan(opts, centre, stem_tip, defect, &mut rng), None),
         };
-        let points = registration::render_marker_scene(&scene, &mut rng);
         let mut bytes = Vec::new();
         registration::write_ply_binary(&mut bytes, &points, None, PlyScalar::F32)?;
         match defect {
@@ -541,18 +448,16 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             theta_true,
             center_scanner: [centre.x, centre.y, centre.z],
             defect,
+            marker_points,
         });
     }
-    let session_toml = format!(
-        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"{unit}\"\n\n[marker]\nkind = \"sphere\"\nradius = {radius}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ): a prior of the noise model, which is estimated from the residuals\njoint_repeatability_deg = {joint}\n",
-        seed = opts.seed,
-        radius = opts.radius,
-        joint = opts.joint_noise_deg,
-        unit = unit.name(),
-    );
+    let session_toml = session_toml(opts, unit, mesh_marker.as_ref());
     own.write("session.toml", session_toml.as_bytes())?;
     own.write("robot.toml", nominal_text.as_bytes())?;
     own.write("joints.csv", joints_csv.as_bytes())?;
+    if let Some(m) = &mesh_marker {
+        own.write(&m.file_name, &m.bytes)?;
+    }
     own.finish()?;
 
     let m = scanner_from_base.to_homogeneous();
@@ -573,4 +478,63 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         )?;
     }
     Ok(truth)
+}
+
+/// The session.toml of a simulated session.
+fn session_toml(
+    opts: &SimulateOptions,
+    unit: AngleUnit,
+    mesh_marker: Option<&template::MeshMarker>,
+) -> String {
+    let marker_toml = match mesh_marker {
+        Some(m) => format!(
+            "kind = \"template\"\ntemplate = \"{}\"\ntool_point = [0.0, 0.0, 0.0]",
+            m.file_name
+        ),
+        None => format!("kind = \"sphere\"\nradius = {}", opts.radius),
+    };
+    format!(
+        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"{unit}\"\n\n[marker]\n{marker_toml}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ): a prior of the noise model, which is estimated from the residuals\njoint_repeatability_deg = {joint}\n",
+        seed = opts.seed,
+        joint = opts.joint_noise_deg,
+        unit = unit.name(),
+    )
+}
+
+/// One scan of the sphere marker (hand-sampled cap, stem, background and strays).
+fn sphere_scan(
+    opts: &SimulateOptions,
+    centre: Point3<f64>,
+    stem_tip: Point3<f64>,
+    defect: Option<Defect>,
+    rng: &mut impl Rng,
+) -> Vec<Point3<f64>> {
+    let sight = centre.coords.normalize();
+    let scene = MarkerScene {
+        center: centre,
+        radius: opts.radius,
+        scanner_origin: Point3::origin(),
+        cap_points: if defect == Some(Defect::MarkerHidden) {
+            0
+        } else {
+            opts.cap_points
+        },
+        max_incidence_deg: 75.0,
+        noise_sigma: opts.noise,
+        stem: Some(Stem {
+            direction: (stem_tip - centre).normalize(),
+            length: 60.0,
+            radius: 4.0,
+            points: opts.cap_points / 5,
+        }),
+        background: Some(Background {
+            point: centre + sight * 150.0,
+            normal: -sight,
+            half_size: 90.0,
+            points: opts.cap_points * 3 / 2,
+        }),
+        stray_points: opts.cap_points / 20,
+        stray_half_size: 60.0,
+    };
+    registration::render_marker_scene(&scene, rng)
 }
