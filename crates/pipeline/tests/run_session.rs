@@ -591,6 +591,19 @@ fn cad_template_sessions_run_end_to_end() {
     assert_eq!(cv["improved"], true, "{stdout}");
     let rms = cv["calibrated_rms"].as_f64().unwrap();
     assert!(rms < 0.05, "cross-validated distance RMS {rms} mm");
+
+    // a broken mesh stops the run with the file and the place in it
+    let stl = session.join("marker.stl");
+    std::fs::write(
+        &stl,
+        "solid m\n facet normal 0 0 1\n  outer loop\n   vertex 0 0\n",
+    )
+    .unwrap();
+    let err = run_fails(&run_args(&session, &tmp.path().join("out2")));
+    assert!(
+        err.contains("marker.stl") && err.contains("line 4") && err.contains("vertex"),
+        "{err}"
+    );
 }
 
 /// Issue 9 (a repeated pose aborted the run): joints rows with the same angles (rescans, an

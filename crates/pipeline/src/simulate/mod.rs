@@ -127,6 +127,9 @@ pub struct TruthScan {
     /// --marker-mesh: scan points on the marker (the rest: stem, flange, wall)
     #[serde(skip_serializing_if = "Option::is_none")]
     pub marker_points: Option<usize>,
+    /// --marker-mesh: the marker's true pose, 4×4 row-major (mm)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scanner_from_template: Option<[[f64; 4]; 4]>,
 }
 
 #[derive(Serialize)]
@@ -402,7 +405,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         let centre_base = truth_robot.tool_point(&theta_true);
         let centre = scanner_from_base * Point3::from(centre_base);
         let stem_tip = scanner_from_base * Point3::from(stem_robot.tool_point(&theta_true));
-        let (points, marker_points) = match &mesh_marker {
+        let (points, marker_points, true_pose) = match &mesh_marker {
             Some(marker) => {
                 let home = template::home_pose(&truth_robot.tool, &to_axis);
                 let scanner_from_template = scanner_from_base
@@ -416,9 +419,15 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
                     defect == Some(Defect::MarkerHidden),
                     &mut rng,
                 );
-                (points, Some(on))
+                let m = scanner_from_template.to_homogeneous();
+                let pose = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
+                (points, Some(on), Some(pose))
             }
-            None => (sphere_scan(opts, centre, stem_tip, defect, &mut rng), None),
+            None => (
+                sphere_scan(opts, centre, stem_tip, defect, &mut rng),
+                None,
+                None,
+            ),
         };
         let mut bytes = Vec::new();
         registration::write_ply_binary(&mut bytes, &points, None, PlyScalar::F32)?;
@@ -449,6 +458,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             center_scanner: [centre.x, centre.y, centre.z],
             defect,
             marker_points,
+            scanner_from_template: true_pose,
         });
     }
     let session_toml = session_toml(opts, unit, mesh_marker.as_ref());

@@ -59,13 +59,7 @@ impl MeshMarker {
 /// the stem leaves from) along `stem_direction`.
 pub fn home_pose(tool: &Vector3<f64>, stem_direction: &Vector3<f64>) -> Isometry3<f64> {
     let z = -stem_direction.normalize();
-    let helper = if z.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let x = helper.cross(&z).normalize();
-    let y = z.cross(&x);
+    let (x, y) = calib::model::perpendicular_basis(&z); // x × y = z
     let rot = Rotation3::from_basis_unchecked(&[x, y, z]);
     Isometry3::from_parts(
         Translation3::from(*tool),

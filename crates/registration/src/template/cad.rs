@@ -4,11 +4,12 @@
 //! (the scanner must not have seen through the marker) and the edge check (the scanned
 //! surface must not go on past the marker's edges).
 
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use parry3d_f64::shape::TriMesh;
 
 use super::{
     checks, point_spacing, surface, TemplateError, TemplateFit, TemplateMarker, TemplateOptions,
+    CONFIDENT_FITNESS,
 };
 use crate::icp::IcpOptions;
 
@@ -30,22 +31,33 @@ pub(super) fn finish(
     schedule: &IcpOptions,
     mut fit: TemplateFit,
 ) -> Result<TemplateFit, TemplateError> {
-    // correspondences out to the last ICP stage; the Tukey weights settle the noise band
-    let reach = *schedule.max_distances.last().unwrap_or(&1.0);
-    let Some(s) = surface::fit_to_surface(
-        crop,
-        mesh,
-        &fit.transform,
-        &template.tool_point,
-        reach,
-        opts.icp.max_iterations.min(20),
-    ) else {
+    // correspondences out to the stage before the last ICP stage (the coarse stages may leave
+    // a face a stage's distance off); the graduated Tukey weights settle the noise band
+    let d = &schedule.max_distances;
+    let reach = d
+        .len()
+        .checked_sub(2)
+        .map_or_else(|| *d.last().unwrap_or(&1.0), |k| d[k]);
+    let surface_fit = |start: &Isometry3<f64>| {
+        surface::fit_to_surface(
+            crop,
+            mesh,
+            start,
+            &template.tool_point,
+            reach,
+            opts.icp.max_iterations.min(20),
+        )
+    };
+    let Some(mut s) = surface_fit(&fit.transform) else {
         return Err(TemplateError::NotFound {
             best_fitness_pct: 100.0 * fit.fitness,
             needed_pct: 100.0 * opts.min_fitness,
             crop: crop.len(),
         });
     };
+    if (s.explained as f64) < CONFIDENT_FITNESS * crop.len() as f64 {
+        s = best_basin(s, 0.05 * template.extent().1, &surface_fit);
+    }
     fit.transform = s.scan_from_template;
     fit.center = s.scan_from_template * template.tool_point;
     fit.rmse = s.rms;
@@ -62,6 +74,53 @@ pub(super) fn finish(
             crop: crop.len(),
         });
     }
+    refuse_contradicted(scan, crop, template, opts, mesh, &mut fit)?;
+    Ok(fit)
+}
+
+/// A fit that leaves much of its crop off the surface may sit in a neighbouring basin (the ICP
+/// on samples can stop a face a millimetre along its edge, where the points still lie on the
+/// face): restarts shifted by `step` along each template axis, the one that puts the most
+/// points on the surface kept, in rounds while one improves (a basin or two away at most).
+fn best_basin(
+    mut s: surface::SurfaceFit,
+    step: f64,
+    surface_fit: &dyn Fn(&Isometry3<f64>) -> Option<surface::SurfaceFit>,
+) -> surface::SurfaceFit {
+    let shifts = [
+        Vector3::x(),
+        -Vector3::x(),
+        Vector3::y(),
+        -Vector3::y(),
+        Vector3::z(),
+        -Vector3::z(),
+    ];
+    for _ in 0..4 {
+        let before = s.explained;
+        for axis in shifts {
+            let start = s.scan_from_template * Translation3::from(axis * step);
+            if let Some(t) = surface_fit(&start) {
+                if t.explained > s.explained {
+                    s = t;
+                }
+            }
+        }
+        if s.explained == before {
+            break;
+        }
+    }
+    s
+}
+
+/// The free-space and edge checks of a fitted CAD template (`fit.seen_through` is set).
+fn refuse_contradicted(
+    scan: &[Point3<f64>],
+    crop: &[Point3<f64>],
+    template: &TemplateMarker,
+    opts: &TemplateOptions,
+    mesh: &TriMesh,
+    fit: &mut TemplateFit,
+) -> Result<(), TemplateError> {
     let (tc, r) = template.extent();
     let normals = template.normals(opts.normal_neighbours);
     let sight = checks::Sight {
@@ -99,5 +158,5 @@ pub(super) fn finish(
             pct: 100.0 * continuing,
         });
     }
-    Ok(fit)
+    Ok(())
 }

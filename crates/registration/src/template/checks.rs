@@ -132,6 +132,8 @@ pub(super) fn free_space(
 pub(super) struct Continuation {
     pub on_surface: usize,
     pub continuing: usize,
+    /// Off the surface but within `reach` of it, not continuing a face: near misses.
+    pub near: usize,
 }
 
 /// The edge check of a CAD-template fit: a marker ends where its faces end (beyond them the
@@ -150,7 +152,7 @@ pub(super) fn continuation(
     use parry3d_f64::shape::FeatureId;
     use rayon::prelude::*;
     let template_from_scan = scan_from_template.inverse();
-    let (on, cont) = crop
+    let (on, cont, near) = crop
         .par_iter()
         .map(|p| {
             let q = template_from_scan * p;
@@ -158,19 +160,27 @@ pub(super) fn continuation(
             let d = q - proj.point;
             let dist = d.norm();
             if dist <= band {
-                return (1usize, 0usize);
+                return (1usize, 0usize, 0usize);
+            }
+            if dist > reach {
+                return (0, 0, 0);
             }
             let FeatureId::Face(i) = feature else {
-                return (0, 0);
+                return (0, 0, 0);
             };
             let Some(n) = mesh.triangle(i % mesh.num_triangles() as u32).normal() else {
-                return (0, 0);
+                return (0, 0, 0);
             };
-            (0, usize::from(dist <= reach && n.dot(&d).abs() <= band))
+            if n.dot(&d).abs() <= band {
+                (0, 1, 0)
+            } else {
+                (0, 0, 1)
+            }
         })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
     Continuation {
         on_surface: on,
         continuing: cont,
+        near,
     }
 }

@@ -192,7 +192,7 @@ pub enum TemplateError {
 const COARSE_POINTS: usize = 600;
 /// A detected pose whose fit matches at least this fraction of its crop is taken without
 /// refining the runners-up of the vote.
-const CONFIDENT_FITNESS: f64 = 0.8;
+pub(super) const CONFIDENT_FITNESS: f64 = 0.8;
 /// Crop points aligned to a CAD template's samples before its surface fit.
 const FINE_POINTS: usize = 1200;
 

@@ -96,6 +96,7 @@ pub(super) fn fit_to_surface(
     let floor = 1e-3;
     let mut iterations = 0;
     let mut last = None;
+    let mut cut = 2.0 * max_distance;
     for it in 0..max_iterations.max(1) {
         iterations = it + 1;
         let rs = residuals(crop, mesh, &template_from_scan, &centre, max_distance);
@@ -103,7 +104,11 @@ pub(super) fn fit_to_surface(
             return None;
         }
         let sigma = robust_scale(&rs, floor);
-        let c = TUKEY_C * sigma;
+        // graduated: the Tukey cut starts at the reach and halves each iteration down to the
+        // noise band, so that a face left a millimetre off by the coarse stages is pulled in
+        // rather than cut off (a fixed cut at 4.7σ holds the pose in the nearest basin)
+        cut = (cut * 0.5).max(TUKEY_C * sigma);
+        let c = cut;
         let (mut h, mut g) = (Matrix6::zeros(), Vector6::zeros());
         let (mut wsum, mut wr2, mut n_in, mut r2) = (0.0, 0.0, 0usize, 0.0);
         for (r, j, _) in &rs {
@@ -140,9 +145,9 @@ pub(super) fn fit_to_surface(
             n_in,
             explained,
         ));
-        // converged when the step moves the tool point by less than 10 nm
+        // converged when the step moves the tool point by less than 10 nm at the final cut
         let omega = Vector3::new(delta[0], delta[1], delta[2]);
-        if (omega.cross(&(tool_point - centre)) + tau).norm() < 1e-5 {
+        if cut <= TUKEY_C * sigma && (omega.cross(&(tool_point - centre)) + tau).norm() < 1e-5 {
             break;
         }
     }
