@@ -145,9 +145,11 @@ pub struct TemplateFit {
     pub transform: Isometry3<f64>,
     /// The tool point in the scan frame: `transform · tool_point`.
     pub center: Point3<f64>,
-    /// RMS distance of the matched crop points to the template (finest stage).
+    /// RMS distance of the matched crop points to the template (finest stage; for a CAD
+    /// template, of the surface fit's inliers to the surface).
     pub rmse: f64,
-    /// Fraction of crop points matched at the finest stage.
+    /// Fraction of crop points matched at the finest stage (for a CAD template: within 3σ of
+    /// its surface).
     pub fitness: f64,
     /// Crop points matched.
     pub inliers: usize,
