@@ -41,6 +41,8 @@ pub enum MeshError {
     Empty,
     #[error("a PLY without faces: a point cloud, not a mesh")]
     NoFaces,
+    #[error("not a usable triangle mesh: {0}")]
+    Invalid(String),
 }
 
 impl Mesh {
@@ -88,7 +90,7 @@ impl Mesh {
             self.triangles.clone(),
             TriMeshFlags::empty(),
         )
-        .map_err(|e| MeshError::Ply(format!("{e}")))
+        .map_err(|e| MeshError::Invalid(e.to_string()))
     }
 
     /// Total surface area (mm²).

@@ -135,28 +135,25 @@ pub fn render_raycast<R: Rng>(
                 + v * (-scene.half_width + (j + 0.5) * step);
             let dir = target.coords.normalize();
             let ray = Ray::new(Point3::origin(), dir);
-            let mut best: Option<(f64, PointSource, Vector3<f64>)> = None;
+            // the first surface on the ray: its distance, source, and whether it returns a
+            // point (not when seen too obliquely: the ray stops there all the same)
+            let mut first: Option<(f64, PointSource, bool)> = None;
             for s in &scene.shapes {
                 if let Some(hit) =
                     s.shape
                         .cast_ray_and_get_normal(&s.scanner_from_shape, &ray, f64::MAX, true)
                 {
-                    if best.as_ref().is_none_or(|b| hit.time_of_impact < b.0) {
-                        best = Some((hit.time_of_impact, s.source, dir));
-                        let cos = -hit.normal.dot(&dir);
-                        if cos.abs() < cos_max {
-                            // seen too obliquely: the ray stops here but returns no point
-                            best = Some((hit.time_of_impact, PointSource::Stray, Vector3::zeros()));
-                        }
+                    if first.is_none_or(|f| hit.time_of_impact < f.0) {
+                        let returns = hit.normal.dot(&dir).abs() >= cos_max;
+                        first = Some((hit.time_of_impact, s.source, returns));
                     }
                 }
             }
-            best
+            first.filter(|f| f.2).map(|(t, source, _)| (t, source, dir))
         })
         .collect();
     hits.into_iter()
         .flatten()
-        .filter(|(_, _, dir)| dir.norm_squared() > 0.0)
         .map(|(t, source, dir)| {
             let noise = if scene.noise_sigma > 0.0 {
                 scene.noise_sigma * gaussian(rng)

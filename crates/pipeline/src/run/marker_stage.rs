@@ -248,7 +248,7 @@ fn marker_settings(session: &Session) -> Result<MarkerSetup> {
             let bytes = std::fs::read(path)
                 .with_context(|| format!("{}: cannot read the template marker", path.display()))?;
             let template = markers::load_template(&bytes, session.length_unit, tp)
-                .map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
+                .map_err(|e| anyhow::anyhow!("{}: [marker] template: {e:#}", path.display()))?;
             Some((template, bytes))
         }
         _ => None,

@@ -22,6 +22,8 @@ pub struct TemplateMarker {
     /// The CAD surface ([`TemplateMarker::from_mesh`]): the final fit is point-to-surface
     /// against it; `points` are samples of it for the coarse stages.
     pub(super) surface: Option<Arc<TriMesh>>,
+    /// Centroid of `points` and their largest distance from it (the points never change).
+    extent: (Point3<f64>, f64),
     /// Normals of `points` and the point-pair-feature model, built on first use and shared by
     /// every scan located with this template.
     prepared: Arc<OnceLock<Prepared>>,
@@ -40,6 +42,7 @@ impl TemplateMarker {
     /// A template from surface points (e.g. a scan of the marker), normals estimated.
     pub fn from_points(points: Vec<Point3<f64>>, tool_point: Point3<f64>) -> Self {
         Self {
+            extent: extent(&points),
             points,
             tool_point,
             surface: None,
@@ -60,6 +63,7 @@ impl TemplateMarker {
             ppf: OnceLock::new(),
         });
         Ok(Self {
+            extent: extent(&points),
             points,
             tool_point,
             surface: Some(Arc::new(trimesh)),
@@ -83,7 +87,7 @@ impl TemplateMarker {
 
     /// Centroid and the largest distance of a template point from it.
     pub fn extent(&self) -> (Point3<f64>, f64) {
-        extent(&self.points)
+        self.extent
     }
 
     /// The template's normals: cached, unless they were estimated with another neighbour count.
@@ -132,7 +136,7 @@ impl TemplateMarker {
     }
 }
 
-pub(super) fn extent(points: &[Point3<f64>]) -> (Point3<f64>, f64) {
+fn extent(points: &[Point3<f64>]) -> (Point3<f64>, f64) {
     let c = centroid(points);
     let r = points.iter().map(|p| (p - c).norm()).fold(0.0, f64::max);
     (c, r)

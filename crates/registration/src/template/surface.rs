@@ -89,10 +89,7 @@ pub(super) fn fit_to_surface(
 ) -> Option<SurfaceFit> {
     const TUKEY_C: f64 = 4.685;
     let mut template_from_scan = start.inverse();
-    let centre = {
-        let s = crop.iter().fold(Vector3::zeros(), |s, p| s + p.coords);
-        template_from_scan * Point3::from(s / crop.len().max(1) as f64)
-    };
+    let centre = template_from_scan * super::centroid(crop);
     let floor = 1e-3;
     let mut iterations = 0;
     let mut last = None;
