@@ -56,9 +56,11 @@ pub struct Compensated {
     /// the orientation was matched too (six joints or more, away from a singularity); when
     /// false only the marker position was
     pub orientation_matched: bool,
+    /// the iteration met its tolerance
     pub converged: bool,
     /// every corrected value is inside its joint limits
     pub within_limits: bool,
+    /// Newton steps taken
     pub iterations: usize,
 }
 

@@ -44,6 +44,7 @@ pub struct DhLink {
     /// modified DH: the link before the joint (frame k−1 to the joint's axis); standard DH: the
     /// link after it
     pub a: f64,
+    /// twist about the common normal, rad
     pub alpha: f64,
     /// Hayati's rotation about y, rad (0 unless the pair is nearly parallel)
     pub beta: f64,
@@ -54,6 +55,7 @@ pub struct DhLink {
 pub struct DhTable {
     /// `modified` (Craig) or `standard`
     pub convention: &'static str,
+    /// one link per joint, base first
     pub links: Vec<DhLink>,
     /// base_from_frame0, row-major 4×4, mm
     pub base: [[f64; 4]; 4],

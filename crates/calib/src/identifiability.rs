@@ -31,7 +31,9 @@ pub struct Identifiability {
     pub singular_values: Vec<f64>,
     /// the rank threshold τ ([`rank_threshold`])
     pub threshold: f64,
+    /// smallest singular value counted in the rank
     pub smallest_kept: Option<f64>,
+    /// largest singular value left out of the rank
     pub largest_dropped: Option<f64>,
     /// the null space in words, one entry per null dimension
     pub null_directions: Vec<String>,
@@ -268,7 +270,7 @@ pub fn null_space_in_words(robot: &Robot, null: &DMatrix<f64>) -> Vec<(String, V
 }
 
 /// [`describe_null_space`] of a null space in the frames that follow `reference`
-/// ([`model::AxisFrame::all`]), as [`crate::identify`] reports it at an identified robot.
+/// ([`model::AxisFrame::all`]), as [`identify`](crate::identify()) reports it at an identified robot.
 pub fn describe_null_space_in(
     robot: &Robot,
     reference: &[model::AxisFrame],

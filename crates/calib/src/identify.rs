@@ -13,6 +13,7 @@ use crate::robot::Robot;
 pub struct Measurement {
     /// joint angles, rad
     pub theta_a: Vec<f64>,
+    /// joint angles of the second configuration, rad
     pub theta_b: Vec<f64>,
     /// measured distance, mm
     pub distance: f64,
@@ -24,6 +25,7 @@ pub struct Measurement {
 }
 
 #[derive(Clone, Debug)]
+/// Options of [`identify`].
 pub struct IdentifyOptions {
     /// at most this many Gauss–Newton steps
     pub max_iterations: usize,
@@ -58,10 +60,13 @@ impl Default for IdentifyOptions {
 /// Distance errors after one iteration (0 = nominal).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct IterationStats {
+    /// 0 at the start values, then one per step
     pub iteration: usize,
     /// max, mean and RMS of |measured − predicted| over the data, mm
     pub max: f64,
+    /// mean |measured − predicted|, mm
     pub mean: f64,
+    /// RMS of measured − predicted, mm
     pub rms: f64,
     /// length of the step taken (scaled coordinates, mm)
     pub step_norm: f64,
@@ -86,19 +91,26 @@ pub struct ParameterEstimate {
 }
 
 #[derive(Clone, Debug)]
+/// What [`identify`] found: the identified robot, the rank and the estimates with their σ.
 pub struct Identification {
     /// the identified robot (nominal names and limits; each point is the point of the identified
     /// axis nearest the nominal point)
     pub robot: Robot,
+    /// number of error parameters (4 per joint, 3 per marker point)
     pub parameters: usize,
+    /// numerical rank of the identification Jacobian
     pub rank: usize,
     /// singular values of the scaled, weighted Jacobian at the solution, descending
     pub singular_values: Vec<f64>,
     /// rank threshold used
     pub threshold: f64,
+    /// the residual statistics at the start and after each step
     pub iterations: Vec<IterationStats>,
+    /// each parameter's deviation from the nominal with its σ
     pub estimates: Vec<ParameterEstimate>,
+    /// the Jacobian's null space in words, one entry per direction
     pub null_directions: Vec<String>,
+    /// the step fell below the tolerance before the iteration limit
     pub converged: bool,
     /// measured − predicted by the identified robot, per measurement, mm
     pub residuals: Vec<f64>,
@@ -113,36 +125,80 @@ pub struct Identification {
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
+/// Why [`identify`] refused its input or failed.
 pub enum IdentifyError {
     #[error("no measurements")]
+    /// no measurement was given
     NoData,
     #[error(
         "measurement {index}: {which} has {found} joint angles, the robot has {expected} joints"
     )]
+    /// a configuration has the wrong number of joint values
     JointCount {
+        /// the measurement, 0-based
         index: usize,
+        /// `theta_a` or `theta_b`
         which: &'static str,
+        /// the robot's joint count
         expected: usize,
+        /// the values given
         found: usize,
     },
     #[error("measurement {index}: {field} is not a finite number")]
-    NotFinite { index: usize, field: &'static str },
+    /// a value of the measurement is NaN or infinite
+    NotFinite {
+        /// the measurement, 0-based
+        index: usize,
+        /// the field that is not finite
+        field: &'static str,
+    },
     #[error("measurement {index}: sigma must be positive (got {sigma})")]
-    BadSigma { index: usize, sigma: f64 },
+    /// a measurement's σ is not positive
+    BadSigma {
+        /// the measurement, 0-based
+        index: usize,
+        /// the σ given, mm
+        sigma: f64,
+    },
     #[error("every measurement (the first is {index}) pairs two configurations that put the marker at the same place in the nominal model: no distance information")]
-    ZeroDistance { index: usize },
+    /// every pair has the marker at one place in the nominal model
+    ZeroDistance {
+        /// the first measurement, 0-based
+        index: usize,
+    },
     #[error("the identification diverged (non-finite residuals)")]
+    /// the iteration produced non-finite residuals
     Diverged,
     #[error("measurement {index}: marker {marker}, but the robot has {markers} marker points (the tool and its [[markers]])")]
+    /// a measurement names a marker point the robot does not have
     UnknownMarker {
+        /// the measurement, 0-based
         index: usize,
+        /// the marker named
         marker: usize,
+        /// the robot's marker points
         markers: usize,
     },
     #[error("pair {index} joins scans {a} and {b} of different markers: a distance is between two positions of one marker")]
-    CrossMarker { index: usize, a: usize, b: usize },
+    /// a pair joins two different markers
+    CrossMarker {
+        /// the pair, 0-based
+        index: usize,
+        /// its first scan
+        a: usize,
+        /// its second scan
+        b: usize,
+    },
     #[error("pair {index} joins scans {a} and {b} of different frames (instrument stations or fixture placements): their distance means nothing")]
-    CrossFrame { index: usize, a: usize, b: usize },
+    /// a pair joins two different frames
+    CrossFrame {
+        /// the pair, 0-based
+        index: usize,
+        /// its first scan
+        a: usize,
+        /// its second scan
+        b: usize,
+    },
 }
 
 /// Distance between the marker centres at `a` and `b` (mm), exact FK (eq. 3).

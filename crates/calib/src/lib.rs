@@ -3,6 +3,25 @@
 //!
 //! All lengths are millimetres and all angles radians; conversions happen in
 //! [`Robot::from_toml_str`] / [`Robot::to_toml_string`]. See `docs/model.md`.
+//!
+//! The public modules, in the order the pipeline uses them:
+//!
+//! - [`robot`]: [`Robot`], its joints and marker points, forward kinematics, robot.toml;
+//!   [`urdf`]: a URDF chain as a robot, and the calibrated URDF; [`presets`]: built-in robots.
+//! - [`se3`]: hat/vee, exponential, logarithm, adjoint, the rigid motion `Rigid`.
+//! - [`model`]: the adjoint error parameters and the distance-error Jacobian (eq. 6–21).
+//! - [`pairs`]: the paper's measurement methods ([`Method`], [`Pair`]).
+//! - [`identifiability`]: the rank and null space of the Jacobian ([`analyze`]).
+//! - [`identify`](mod@identify): Gauss–Newton / Levenberg–Marquardt identification ([`identify()`]).
+//! - [`calibrate`](mod@calibrate): identification with cross-validated model choice, a noise model and the
+//!   accuracy on left-out scans ([`calibrate()`]); [`offsets`]: joint offsets only.
+//! - [`planning`]: which configurations to scan, and the accuracy to expect.
+//! - [`dh`]: Denavit–Hartenberg export; [`compensate`]: corrected joint targets.
+//! - [`synthetic`]: random directions and configurations (random and perturbed robots with the
+//!   `testing` feature, for tests and benchmarks).
+//!
+//! The items most callers need are re-exported at the top.
+#![warn(missing_docs)]
 
 pub mod calibrate;
 pub mod compensate;
@@ -10,7 +29,7 @@ pub mod dh;
 mod gauss_newton;
 pub mod identifiability;
 pub mod identify;
-pub mod linalg;
+mod linalg;
 pub mod model;
 pub mod offsets;
 pub mod pairs;

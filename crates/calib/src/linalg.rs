@@ -11,11 +11,12 @@ use nalgebra::DMatrix;
 /// Thin SVD `a = U diag(s) Vᵀ` of an `m × n` matrix with `m ≥ n`, singular values descending
 /// (ties keep column order). Columns of `U` for zero singular values are zero.
 pub struct JacobiSvd {
+    /// left singular vectors, one column per singular value
     pub u: DMatrix<f64>,
+    /// singular values, descending
     pub s: Vec<f64>,
+    /// right singular vectors, one column per singular value
     pub v: DMatrix<f64>,
-    /// Jacobi sweeps used
-    pub sweeps: usize,
 }
 
 /// Rotate columns `i < j` of a column-major `rows`-row buffer by `(c, s)`.
@@ -36,15 +37,14 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// One-sided Jacobi SVD of `a` (accurate for the small singular values the rank depends on).
 pub fn jacobi_svd(mut a: DMatrix<f64>) -> JacobiSvd {
     let (m, n) = a.shape();
     assert!(m >= n, "jacobi_svd needs at least as many rows as columns");
     let mut v = DMatrix::<f64>::identity(n, n);
     let eps = f64::EPSILON;
     let mut sq = vec![0.0; n]; // squared column norms, updated by each rotation
-    let mut sweeps = 0;
     for _sweep in 0..80 {
-        sweeps += 1;
         let data = a.as_mut_slice();
         for (j, q) in sq.iter_mut().enumerate() {
             let col = &data[j * m..(j + 1) * m];
@@ -94,12 +94,7 @@ pub fn jacobi_svd(mut a: DMatrix<f64>) -> JacobiSvd {
         }
         vs.set_column(c, &v.column(j));
     }
-    JacobiSvd {
-        u,
-        s,
-        v: vs,
-        sweeps,
-    }
+    JacobiSvd { u, s, v: vs }
 }
 
 #[cfg(test)]

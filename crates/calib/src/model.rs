@@ -37,14 +37,20 @@ pub fn n_params(robot: &Robot) -> usize {
 /// Kind of one parameter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ParamKind {
+    /// translation of the axis along its first perpendicular (`eps[0]`), mm
     TranslationEps,
+    /// translation of the axis along its second perpendicular (`eps[1]`), mm
     TranslationSigma,
+    /// rotation of the axis about its first perpendicular, rad
     RotationEps,
+    /// rotation of the axis about its second perpendicular, rad
     RotationSigma,
+    /// coordinate 0, 1 or 2 of a marker point's home position, mm
     Tool(usize),
 }
 
 impl ParamKind {
+    /// The joint (`None` for a marker parameter) and kind of parameter `k` of a robot with `dof` joints.
     pub fn of_index(k: usize, dof: usize) -> (Option<usize>, ParamKind) {
         if k < PER_JOINT * dof {
             let kind = match k % PER_JOINT {
@@ -167,13 +173,16 @@ pub struct AxisFrame {
     pub w: Vector3<f64>,
     /// foot point: the point of the axis closest to the origin
     pub foot: Vector3<f64>,
+    /// first unit direction perpendicular to `w`
     pub eps: Vector3<f64>,
+    /// second unit direction perpendicular to `w`: `w × eps`
     pub sigma: Vector3<f64>,
     /// a prismatic joint (translation along `w`; `foot` carries no information)
     pub prismatic: bool,
 }
 
 impl AxisFrame {
+    /// The frame of `joint`'s axis (its foot point and perpendicular directions).
     pub fn of(joint: &crate::robot::Joint) -> AxisFrame {
         let w = joint.axis;
         let (eps, sigma) = perpendicular_basis(&w);
@@ -453,6 +462,7 @@ pub struct DistanceModel {
 }
 
 impl DistanceModel {
+    /// The model of `robot` measured at its tool point.
     pub fn new(robot: &Robot) -> DistanceModel {
         DistanceModel::new_in(robot, None)
     }
@@ -473,10 +483,12 @@ impl DistanceModel {
         }
     }
 
+    /// number of joints
     pub fn dof(&self) -> usize {
         self.frames.len()
     }
 
+    /// number of error parameters: 4 per joint, 3 per marker point
     pub fn n_params(&self) -> usize {
         PER_JOINT * self.frames.len() + TOOL_PARAMS * self.points.len()
     }
@@ -486,6 +498,7 @@ impl DistanceModel {
         self.points.len()
     }
 
+    /// each joint's axis frame, base first
     pub fn frames(&self) -> &[AxisFrame] {
         &self.frames
     }

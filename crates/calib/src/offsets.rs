@@ -23,6 +23,7 @@ pub struct OffsetsReport {
     pub cv_rms: f64,
     /// of the nominal's and the full model's on the same pairs
     pub nominal_rms: f64,
+    /// distance RMS of the fully calibrated model on the same pairs, mm
     pub full_rms: f64,
     /// share of the full calibration's reduction of the mean square error that the offsets
     /// give: `(nominal² − offsets²) / (nominal² − full²)`

@@ -11,7 +11,9 @@ use crate::robot::Robot;
 /// Two joint configurations (rad) whose marker centres give one measured distance.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pair {
+    /// joint values of the first configuration, rad (mm for a prismatic joint)
     pub a: Vec<f64>,
+    /// joint values of the second configuration
     pub b: Vec<f64>,
 }
 
@@ -31,6 +33,7 @@ pub enum Method {
 }
 
 impl Method {
+    /// every method, in the paper's order
     pub const ALL: [Method; 5] = [
         Method::RotateJoint,
         Method::FromInitial,
@@ -39,6 +42,7 @@ impl Method {
         Method::Random,
     ];
 
+    /// the name the command line and the files use (`rotate-joint`, …)
     pub fn name(&self) -> &'static str {
         match self {
             Method::RotateJoint => "rotate-joint",
@@ -58,6 +62,7 @@ impl fmt::Display for Method {
 
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("unknown measurement method {0:?}; expected one of rotate-joint, from-initial, adjacent-locked, combined, random")]
+/// A method name that is not one of [`Method::ALL`].
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {

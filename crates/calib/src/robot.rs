@@ -12,11 +12,14 @@ use crate::se3::{self, Rigid};
 #[non_exhaustive]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JointKind {
+    /// turns about its axis (value in rad)
     Revolute,
+    /// slides along its axis (value in mm)
     Prismatic,
 }
 
 impl JointKind {
+    /// the name robot.toml uses: `revolute` or `prismatic`
     pub fn name(&self) -> &'static str {
         match self {
             JointKind::Revolute => "revolute",
@@ -37,7 +40,9 @@ impl JointKind {
 /// (the screw is `ξ = (v, w)` with `v = −w × q`, eq. (1)–(2)).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Joint {
+    /// the joint's name (robot.toml `name`, or `joint<i>`)
     pub name: String,
+    /// revolute or prismatic
     pub kind: JointKind,
     /// unit direction of the axis at home
     pub axis: Vector3<f64>,
@@ -57,6 +62,7 @@ impl Joint {
         }
     }
 
+    /// whether the joint slides rather than turns
     pub fn is_prismatic(&self) -> bool {
         self.kind == JointKind::Prismatic
     }
@@ -105,7 +111,9 @@ impl Joint {
 /// A serial robot: joints base to tip, and the marker centre (tool point) at home, mm.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Robot {
+    /// the robot's name (robot.toml `name`)
     pub name: String,
+    /// the joints, base first
     pub joints: Vec<Joint>,
     /// marker centre at the home configuration, mm (the marker called `tool`, index 0)
     pub tool: Vector3<f64>,
@@ -116,6 +124,7 @@ pub struct Robot {
 /// A further marker point on the tip (robot.toml `[[markers]]`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Marker {
+    /// the marker's name (`tool` for index 0)
     pub name: String,
     /// centre at the home configuration, mm
     pub point: Vector3<f64>,
@@ -130,11 +139,21 @@ pub enum Location {
     /// a top-level key
     Top,
     /// `[[joints]]` number `index` (1-based) and its name if known
-    Joint { index: usize, name: Option<String> },
+    /// `[[joints]]` number `index` (1-based) and its name if known
+    Joint {
+        /// 1-based, as the file counts
+        index: usize,
+        /// the joint's `name`, when it has one
+        name: Option<String>,
+    },
     /// the `[tool]` table
     Tool,
     /// `[[markers]]` number `index` (1-based)
-    Marker { index: usize },
+    /// `[[markers]]` number `index` (1-based)
+    Marker {
+        /// 1-based, as the file counts
+        index: usize,
+    },
 }
 
 impl fmt::Display for Location {
@@ -156,11 +175,16 @@ impl fmt::Display for Location {
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum RobotError {
     #[error("not valid TOML: {0}")]
+    /// the text is not TOML
     Syntax(String),
     #[error("{location}: {field}: {message}")]
+    /// a field is missing or wrong
     Field {
+        /// the table the field is in
         location: Location,
+        /// the field's name
         field: String,
+        /// what is wrong with it
         message: String,
     },
 }
@@ -193,8 +217,11 @@ pub const TOP_KEYS: &[&str] = &[
     "tool",
     "markers",
 ];
+/// the keys a `[[joints]]` table may have
 pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
+/// the keys the `[tool]` table may have
 pub const TOOL_KEYS: &[&str] = &["point"];
+/// the keys a `[[markers]]` table may have
 pub const MARKER_KEYS: &[&str] = &["name", "point"];
 
 /// Unknown keys are an error naming the key (a typo such as `limit` for `limits` would otherwise
@@ -701,10 +728,12 @@ impl Robot {
         s
     }
 
+    /// number of joints
     pub fn dof(&self) -> usize {
         self.joints.len()
     }
 
+    /// the joints' names, base first
     pub fn joint_names(&self) -> Vec<String> {
         self.joints.iter().map(|j| j.name.clone()).collect()
     }

@@ -8,11 +8,14 @@ use nalgebra::{Matrix3, Matrix4, Matrix6, Vector3, Vector6};
 /// A rigid motion `x ↦ rot * x + trans` (an element of SE(3)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Rigid {
+    /// rotation part, `R`
     pub rot: Matrix3<f64>,
+    /// translation part, `t` (mm)
     pub trans: Vector3<f64>,
 }
 
 impl Rigid {
+    /// the identity transform
     pub fn identity() -> Rigid {
         Rigid {
             rot: Matrix3::identity(),
@@ -30,6 +33,7 @@ impl Rigid {
     }
 
     #[inline]
+    /// the inverse transform, `(Rᵀ, −Rᵀt)`
     pub fn inverse(&self) -> Rigid {
         let rt = self.rot.transpose();
         Rigid {
@@ -39,11 +43,13 @@ impl Rigid {
     }
 
     #[inline]
+    /// `R p + t`
     pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.rot * p + self.trans
     }
 
     #[inline]
+    /// `R v` (a direction: no translation)
     pub fn transform_vector(&self, v: &Vector3<f64>) -> Vector3<f64> {
         self.rot * v
     }

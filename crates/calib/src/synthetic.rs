@@ -1,10 +1,16 @@
-//! Synthetic robots and configurations for tests, benchmarks and simulations (seeded RNG).
+//! Random directions and configurations (seeded RNG), for the simulator and the pair generators;
+//! with the `testing` feature (or in calib's own tests) also random and perturbed robots for tests
+//! and benchmarks.
 
 use nalgebra::Vector3;
 use rand::Rng;
 
-use crate::model::{n_params, perturb, ParamKind};
-use crate::robot::{Joint, JointKind, Robot};
+use crate::robot::Robot;
+#[cfg(any(test, feature = "testing"))]
+use crate::{
+    model::{n_params, perturb, ParamKind},
+    robot::{Joint, JointKind},
+};
 
 /// A random unit vector, uniform on the sphere (rejection sampling in the unit ball).
 pub fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
@@ -24,12 +30,14 @@ pub fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
 /// A random serial robot with `n` revolute joints: random axis directions, axis points a random
 /// walk of 80–250 mm steps from the origin, the marker 100–200 mm beyond the last axis point,
 /// limits ±170°.
+#[cfg(any(test, feature = "testing"))]
 pub fn random_robot(rng: &mut impl Rng, n: usize) -> Robot {
     random_robot_with(rng, &vec![JointKind::Revolute; n])
 }
 
 /// [`random_robot`] with the given joint kinds, base to tip; a prismatic joint travels
 /// −200…300 mm along its random direction.
+#[cfg(any(test, feature = "testing"))]
 pub fn random_robot_with(rng: &mut impl Rng, kinds: &[JointKind]) -> Robot {
     let mut p = Vector3::zeros();
     let mut joints = Vec::with_capacity(kinds.len());
@@ -74,6 +82,7 @@ pub fn random_config(rng: &mut impl Rng, robot: &Robot) -> Vec<f64> {
 
 /// The robot with every parameter perturbed uniformly in `±angle` (rad, rotations) and `±length`
 /// (mm, translations and marker), applied exactly by the adjoint (eq. 6).
+#[cfg(any(test, feature = "testing"))]
 pub fn perturbed(rng: &mut impl Rng, robot: &Robot, angle: f64, length: f64) -> Robot {
     let k: Vec<f64> = (0..n_params(robot))
         .map(|c| {

@@ -12,27 +12,45 @@ use nalgebra::{Rotation3, Vector3};
 use crate::robot::{Joint, JointKind, Robot};
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
+/// Why a URDF could not be read as a chain.
 pub enum UrdfError {
     #[error("not XML: {0}")]
+    /// the text is not XML
     Xml(String),
     #[error("no <robot> element at the top")]
+    /// the top element is not `<robot>`
     NotRobot,
     #[error("link \"{0}\" is not in the URDF")]
+    /// a link named is not in the file
     NoLink(String),
     #[error("no chain of joints leads from \"{base}\" to \"{tip}\"")]
-    NoChain { base: String, tip: String },
+    /// no joints lead from the base link to the tip link
+    NoChain {
+        /// the base link
+        base: String,
+        /// the tip link
+        tip: String,
+    },
     #[error("joint \"{joint}\": {message}")]
-    Joint { joint: String, message: String },
+    /// a joint of the chain is malformed
+    Joint {
+        /// the joint's name
+        joint: String,
+        /// what is wrong with it
+        message: String,
+    },
 }
 
 /// One joint of the chain from base_link to tip_link, as the URDF gives it (for writing back).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ChainJoint {
+    /// the joint's name
     pub name: String,
     /// `revolute`, `continuous`, `prismatic` or `fixed`
     pub kind: String,
     /// origin in the parent link's frame: xyz (mm) and rpy (rad)
     pub xyz: Vector3<f64>,
+    /// see `xyz`
     pub rpy: Vector3<f64>,
     /// unit axis in the joint frame
     pub axis: Vector3<f64>,
@@ -48,7 +66,9 @@ pub struct UrdfChain {
     pub robot: Robot,
     /// every joint from base_link to tip_link, fixed ones included
     pub chain: Vec<ChainJoint>,
+    /// the link the chain starts at
     pub base_link: String,
+    /// the link the chain ends at
     pub tip_link: String,
     /// the marker in tip_link's frame, mm
     pub marker: Vector3<f64>,

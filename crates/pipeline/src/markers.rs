@@ -14,7 +14,7 @@ use crate::session::{MarkerKind, Session};
 /// The code of the marker stage (this file and the registration crate it calls): part of every
 /// marker key, so that a change of the fitting code is never answered from an old cache entry.
 /// A test checks that every source file of `registration` (but the simulators' `synthetic.rs`
-/// and `raycast.rs`) is listed.
+/// and `raycast.rs`, and the tests' `cell_clutter.rs`) is listed.
 const MARKER_SOURCES: &[&str] = &[
     include_str!("markers.rs"),
     include_str!("../../registration/src/lib.rs"),
@@ -612,7 +612,7 @@ mod tests {
         let seen = crate::cache::tests::assert_every_source_listed(
             &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../registration/src"),
             MARKER_SOURCES,
-            &["synthetic.rs", "raycast.rs"],
+            &["synthetic.rs", "raycast.rs", "cell_clutter.rs"],
         );
         // the list also holds markers.rs and units' lib.rs
         assert_eq!(seen, MARKER_SOURCES.len() - 2);

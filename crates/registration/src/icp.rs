@@ -46,11 +46,20 @@ pub enum RobustKernel {
     /// Plain least squares (weight 1).
     L2,
     /// w = 1 for |r| ≤ k, k/|r| beyond.
-    Huber { k: f64 },
+    Huber {
+        /// the threshold, in the residual's unit (mm)
+        k: f64,
+    },
     /// w = (1 − (r/k)²)² for |r| ≤ k, 0 beyond.
-    Tukey { k: f64 },
+    Tukey {
+        /// the threshold, in the residual's unit (mm)
+        k: f64,
+    },
     /// w = 1 / (1 + (r/k)²).
-    Cauchy { k: f64 },
+    Cauchy {
+        /// the scale, in the residual's unit (mm)
+        k: f64,
+    },
 }
 
 impl RobustKernel {
@@ -88,11 +97,13 @@ impl RobustKernel {
 /// ICP settings. Lengths are in the clouds' unit (mm in this crate).
 #[derive(Clone, Debug)]
 pub struct IcpOptions {
+    /// Point-to-point or point-to-plane.
     pub method: IcpMethod,
     /// Maximum correspondence distance per stage, coarse → fine (non-empty, positive).
     pub max_distances: Vec<f64>,
     /// Iteration cap per stage.
     pub max_iterations: usize,
+    /// Weights of the residuals.
     pub kernel: RobustKernel,
     /// Convergence: increment rotation below this (rad) ...
     pub rotation_tolerance: f64,
@@ -146,22 +157,37 @@ pub struct IcpResult {
 }
 
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
+/// Why ICP could not run or converge.
 pub enum IcpError {
     #[error("ICP: the source cloud is empty")]
+    /// the source has no points
     EmptySource,
     #[error("ICP: the target cloud is empty")]
+    /// the target has no points
     EmptyTarget,
     #[error("ICP: invalid options: {0}")]
+    /// an option is out of its range
     InvalidOptions(String),
     #[error("ICP: target normals: {given} given for {points} points")]
-    NormalsMismatch { given: usize, points: usize },
+    /// the target's normals do not match its points
+    NormalsMismatch {
+        /// normals given
+        given: usize,
+        /// target points
+        points: usize,
+    },
     #[error("ICP: only {found} correspondences within {max_distance} (at least {needed} needed)")]
+    /// too few source points have a target point within reach
     TooFewCorrespondences {
+        /// pairs found
         found: usize,
+        /// pairs needed
         needed: usize,
+        /// the correspondence distance of the stage
         max_distance: f64,
     },
     #[error("ICP: degenerate geometry, the update is not determined")]
+    /// the normal equations are singular (a plane, a line)
     Degenerate,
 }
 
@@ -198,7 +224,7 @@ impl<'a> IcpTarget<'a> {
         Ok(t)
     }
 
-    /// Estimates normals by PCA of the `k` nearest neighbours (see [`crate::normals`]).
+    /// Estimates normals by PCA of the `k` nearest neighbours.
     pub fn estimate_normals(&mut self, k: usize) {
         self.normals = Some(Cow::Owned(estimate_normals_with_tree(
             self.points,
@@ -207,14 +233,17 @@ impl<'a> IcpTarget<'a> {
         )));
     }
 
+    /// The target's points.
     pub fn points(&self) -> &[Point3<f64>] {
         self.points
     }
 
+    /// The target's kd-tree.
     pub fn tree(&self) -> &KdTree {
         &self.tree
     }
 
+    /// The target's normals, when point-to-plane needs them.
     pub fn normals(&self) -> Option<&[Vector3<f64>]> {
         self.normals.as_deref()
     }

@@ -20,7 +20,9 @@ pub struct KdTree {
 /// One neighbour: its index in the cloud the tree was built from, and its squared distance.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Neighbour {
+    /// Index of the point in the cloud the tree was built from.
     pub index: usize,
+    /// Squared distance to the query, mm².
     pub distance_sq: f64,
 }
 
@@ -52,10 +54,12 @@ impl KdTree {
         }
     }
 
+    /// Number of points in the tree.
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// Whether the tree holds no point.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }

@@ -6,6 +6,7 @@
 //! marker fit and its reference estimator; synthetic scenes for tests and `pipeline simulate`;
 //! the kd-tree, normals, ICP and the template marker (from points or a CAD mesh:
 //! STL or PLY with faces); ray-cast scenes of parry shapes for the simulator.
+#![warn(missing_docs)]
 
 // ---- PLY, synthetic scenes, sphere marker ----
 mod ply;
@@ -20,9 +21,13 @@ pub use sphere::{
     fit_center_known_radius, fit_sphere_marker, SphereError, SphereFit, SphereOptions,
 };
 pub use synthetic::{
-    render_cell_clutter, render_marker_scene, render_marker_scene_labelled, Background,
-    CellClutter, MarkerScene, PointSource, Stem,
+    render_marker_scene, render_marker_scene_labelled, Background, MarkerScene, PointSource, Stem,
 };
+// a robot cell's clutter, for the tests and benchmarks of marker finding
+#[cfg(any(test, feature = "testing"))]
+mod cell_clutter;
+#[cfg(any(test, feature = "testing"))]
+pub use cell_clutter::{render_cell_clutter, CellClutter};
 
 // ---- kd-tree, normals, ICP, template marker ----
 mod icp;

@@ -16,7 +16,9 @@ use crate::ply::LengthUnit;
 /// An indexed triangle mesh (mm).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
+    /// The vertices, mm (welded: each position once).
     pub vertices: Vec<Point3<f64>>,
+    /// The triangles, as indices into `vertices`.
     pub triangles: Vec<[u32; 3]>,
 }
 
@@ -24,24 +26,35 @@ pub struct Mesh {
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum MeshError {
     #[error("not a mesh: neither a PLY with faces nor an STL file")]
+    /// neither a PLY with faces nor an STL
     UnknownFormat,
     #[error("STL: {0}")]
+    /// an STL file is malformed
     Stl(String),
     #[error("PLY mesh: {0}")]
+    /// a PLY mesh is malformed
     Ply(String),
     #[error("face {face}: vertex index {index} is out of range ({vertices} vertices)")]
+    /// a face names a vertex that does not exist
     BadIndex {
+        /// the face, 0-based
         face: usize,
+        /// the index given
         index: i64,
+        /// vertices in the file
         vertices: usize,
     },
     #[error("vertex {0}: coordinate is not finite")]
+    /// a vertex coordinate is NaN or infinite
     NonFinite(usize),
     #[error("the mesh has no triangle of non-zero area")]
+    /// no triangle has a non-zero area
     Empty,
     #[error("a PLY without faces: a point cloud, not a mesh")]
+    /// a PLY with vertices but no faces
     NoFaces,
     #[error("not a usable triangle mesh: {0}")]
+    /// parry refused the triangles
     Invalid(String),
 }
 

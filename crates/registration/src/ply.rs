@@ -28,6 +28,7 @@ pub use units::{LengthUnit, UnknownLengthUnit};
 /// Points (mm) and optional unit normals.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PointCloud {
+    /// The points, mm.
     pub points: Vec<Point3<f64>>,
     /// Present when the file has `nx`, `ny` and `nz`; same length as `points`.
     pub normals: Option<Vec<Vector3<f64>>>,
@@ -36,6 +37,7 @@ pub struct PointCloud {
 /// Result of reading a PLY file.
 #[derive(Clone, Debug)]
 pub struct PlyRead {
+    /// The finite points read (and their normals).
     pub cloud: PointCloud,
     /// Vertex count declared by the header (= points read + `dropped_non_finite`).
     pub header_vertex_count: usize,
@@ -47,39 +49,55 @@ pub struct PlyRead {
 #[derive(Debug, thiserror::Error)]
 pub enum PlyErrorKind {
     #[error("cannot read: {0}")]
+    /// the file could not be read
     Io(#[from] io::Error),
     #[error("empty file")]
+    /// the file has no bytes
     Empty,
     #[error("not a PLY file (does not start with a 'ply' line)")]
+    /// the first line is not `ply`
     NotPly,
     #[error("malformed header: {0}")]
+    /// the header is malformed
     Header(String),
     #[error("no 'vertex' element in the header")]
+    /// the header declares no `vertex` element
     NoVertexElement,
     #[error("vertex element has no '{0}' property")]
+    /// the vertex element lacks `x`, `y` or `z`
     MissingCoordinate(&'static str),
     #[error("vertex property '{0}' is a list; coordinates must be scalars")]
+    /// a coordinate is declared as a list
     ListCoordinate(&'static str),
     #[error(
         "header declares {declared} '{element}' records (at least {needed} bytes) but only \
          {available} bytes follow the header"
     )]
+    /// an element count the bytes after the header could not hold
     CountExceedsFile {
+        /// the element's name
         element: String,
+        /// the count the header declares
         declared: usize,
+        /// bytes that count needs
         needed: u128,
+        /// bytes after the header
         available: usize,
     },
     #[error("truncated payload: {0}")]
+    /// the payload ends before the declared elements
     Truncated(String),
     #[error("malformed payload: {0}")]
+    /// the payload cannot be parsed
     Payload(String),
 }
 
 /// A PLY reading error; its Display names the file when there is one.
 #[derive(Debug)]
 pub struct PlyError {
+    /// The file, when the error came from one.
     pub path: Option<PathBuf>,
+    /// What went wrong.
     pub kind: PlyErrorKind,
 }
 
@@ -637,7 +655,9 @@ fn decode_same<const BE: bool, const N: usize, F: Fn([u8; N]) -> f64>(
 /// Scalar type of the coordinates written by [`write_ply_binary`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PlyScalar {
+    /// 4-byte floats
     F32,
+    /// 8-byte floats
     F64,
 }
 

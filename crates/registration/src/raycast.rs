@@ -20,7 +20,9 @@ use crate::synthetic::{gaussian, orthonormal_pair, PointSource};
 /// One rigid shape of a scene.
 #[derive(Clone)]
 pub struct SceneShape {
+    /// Where the shape is, in the scanner frame.
     pub scanner_from_shape: Isometry3<f64>,
+    /// The shape (parry).
     pub shape: SharedShape,
     /// What the points on it are (the marker's are [`PointSource::Cap`]).
     pub source: PointSource,
@@ -99,9 +101,13 @@ impl SceneShape {
 /// rays that spans `2·half_width` mm at the distance of `look_at`.
 #[derive(Clone, Debug)]
 pub struct RaycastScene {
+    /// The shapes in the scene.
     pub shapes: Vec<SceneShape>,
+    /// The point the scanner looks at (the centre of its image).
     pub look_at: Point3<f64>,
+    /// Half the width of the image at `look_at`, mm.
     pub half_width: f64,
+    /// Pixels along each side of the image (rays: the square of it).
     pub pixels: usize,
     /// A surface seen at more than this angle between its normal and the ray returns nothing
     /// (degrees; structured light loses the pattern at grazing angles).

@@ -12,18 +12,28 @@ use crate::ply::{LengthUnit, PointCloud};
 #[derive(Debug, thiserror::Error)]
 pub enum XyzError {
     #[error("{path}: {source}")]
+    /// the file could not be read
     Io {
+        /// the file
         path: PathBuf,
         #[source]
+        /// what the system said
         source: std::io::Error,
     },
     #[error("line {line}: {reason}")]
-    Parse { line: usize, reason: String },
+    /// a line is not three numbers
+    Parse {
+        /// 1-based
+        line: usize,
+        /// what is wrong with it
+        reason: String,
+    },
 }
 
 /// What [`read_xyz`] read.
 #[derive(Clone, Debug)]
 pub struct XyzRead {
+    /// The finite points read.
     pub cloud: PointCloud,
     /// Lines with a non-finite coordinate (not in `cloud`).
     pub dropped_non_finite: usize,

@@ -1,6 +1,7 @@
 //! Length and angle units: the one parser every reader uses (robot.toml in `calib`, PLY files in
 //! `registration`, session.toml, joints.csv and the CLI in `pipeline`), so that a unit accepted in
 //! one file is accepted, with the same meaning, in every other.
+#![warn(missing_docs)]
 use std::fmt;
 use std::str::FromStr;
 
@@ -9,13 +10,18 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 /// A length unit. Internally every length is millimetres.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum LengthUnit {
+    /// `mm`
     Millimetre,
+    /// `cm`
     Centimetre,
+    /// `m`
     Metre,
+    /// `in` (25.4 mm)
     Inch,
 }
 
 impl LengthUnit {
+    /// every length unit, in the order they are listed in messages
     pub const ALL: [LengthUnit; 4] = [
         LengthUnit::Millimetre,
         LengthUnit::Centimetre,
@@ -52,11 +58,14 @@ impl LengthUnit {
 /// An angle unit. Internally every angle is radians.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum AngleUnit {
+    /// `deg`
     Deg,
+    /// `rad`
     Rad,
 }
 
 impl AngleUnit {
+    /// every angle unit, in the order they are listed in messages
     pub const ALL: [AngleUnit; 2] = [AngleUnit::Deg, AngleUnit::Rad];
 
     /// Factor that converts an angle in this unit to radians.

@@ -56,6 +56,7 @@ pub struct ScanCentre {
 }
 
 #[derive(Clone, Debug)]
+/// Options of [`calibrate`].
 pub struct CalibrateOptions {
     /// iteration options of each fit (`ridge` is set by the model choice)
     pub identify: IdentifyOptions,
@@ -96,6 +97,7 @@ pub struct Accuracy {
     pub calibrated_rms: f64,
     /// what the noise model predicts for `calibrated_rms`
     pub predicted_rms: f64,
+    /// folds the scans were split into
     pub folds: usize,
     /// left-out pairs scored over all folds
     pub pairs: usize,
@@ -154,9 +156,11 @@ pub struct RepeatGroup {
 /// Jacobian (scaled coordinates, mm), its value and σ.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Combination {
+    /// its singular value (scaled, weighted Jacobian)
     pub singular_value: f64,
     /// `vᵀ x`, x the scaled deviation from the nominal, mm
     pub value: f64,
+    /// σ of `value` under the noise model, mm
     pub std: f64,
     /// the largest components: (parameter name, weight)
     pub terms: Vec<(String, f64)>,
@@ -168,8 +172,11 @@ pub struct Combination {
 /// One left-out pair of the cross-validation.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct HeldOutPair {
+    /// index of the first scan
     pub a: usize,
+    /// index of the second scan
     pub b: usize,
+    /// the fold both scans were left out in
     pub fold: usize,
     /// measured − nominal, mm
     pub nominal_residual: f64,
@@ -178,20 +185,27 @@ pub struct HeldOutPair {
 }
 
 #[derive(Clone, Debug)]
+/// What [`calibrate`] found: the model chosen, its accuracy on left-out scans and its noise model.
 pub struct Calibration {
     /// the fit of the chosen model on every scan (covariance: the sandwich of the noise model)
     pub identification: Identification,
     /// the result: `identification.robot` when `improved`, else the nominal
     pub robot: Robot,
+    /// cross-validated accuracy of the chosen model against the nominal
     pub accuracy: Accuracy,
+    /// the noise model estimated from the residuals (and the repeats)
     pub noise: NoiseModel,
     /// the chosen Tikhonov τ (mm; `None`: none)
     pub tau: Option<f64>,
+    /// every model candidate with its cross-validated RMS
     pub candidates: Vec<Candidate>,
     /// fold of each scan (`None`: never left out, see [`fold_assignment`])
     pub fold_of: Vec<Option<usize>>,
+    /// each left-out pair of the cross-validation
     pub held_out: Vec<HeldOutPair>,
+    /// the repeated poses
     pub repeats: Vec<RepeatGroup>,
+    /// the identifiable combinations of parameters, largest singular value first
     pub combinations: Vec<Combination>,
     /// σ (mm) of each fitted pair's distance under the noise model, in the order of `pairs`
     pub pair_sigma: Vec<f64>,

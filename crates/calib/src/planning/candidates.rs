@@ -90,7 +90,7 @@ fn paper_round(home: &[f64], limits: &[(f64, f64, f64)], rng: &mut impl Rng) -> 
     out
 }
 
-/// The candidate pool of [`plan`] (rad), all within the limits minus `opts.margin`.
+/// The candidate pool of [`plan`](super::plan) (rad), all within the limits minus `opts.margin`.
 /// `Random`: `candidates` uniform draws. `Paper`: home (0, clamped into the reduced range), then
 /// rounds of the section 2.2 scheme with fresh angles, truncated to `candidates`. `Mixed`: home and
 /// one round, then uniform draws up to `candidates`.

@@ -9,7 +9,7 @@
 //! - Selection by greedy addition (D-optimal) then exchange passes on the chosen index (DETMAX
 //!   style, Mitchell 1974; Fedorov exchange), with low-rank updates of `JᵀJ` in the reduced space.
 //! - Prediction: the linearized covariance of the weighted least-squares estimate that
-//!   [`crate::identify`] computes, from per-scan marker and joint noise, and the RMS of held-out
+//!   [`identify`](crate::identify()) computes, from per-scan marker and joint noise, and the RMS of held-out
 //!   distance errors it implies. See `docs/planning.md`.
 
 use std::fmt;
@@ -44,7 +44,9 @@ pub enum Criterion {
 }
 
 impl Criterion {
+    /// every criterion, in the order they are printed
     pub const ALL: [Criterion; 4] = [Criterion::O1, Criterion::O3, Criterion::O4, Criterion::O5];
+    /// the name printed and taken (`O1`, …)
     pub fn name(&self) -> &'static str {
         match self {
             Criterion::O1 => "o1",
@@ -74,11 +76,13 @@ pub enum CandidateMethod {
 }
 
 impl CandidateMethod {
+    /// every candidate method, in the order they are printed
     pub const ALL: [CandidateMethod; 3] = [
         CandidateMethod::Random,
         CandidateMethod::Paper,
         CandidateMethod::Mixed,
     ];
+    /// the name printed and taken (`random`, …)
     pub fn name(&self) -> &'static str {
         match self {
             CandidateMethod::Random => "random",
@@ -108,7 +112,9 @@ pub enum Pairing {
 }
 
 impl Pairing {
+    /// every pairing, in the order they are printed
     pub const ALL: [Pairing; 3] = [Pairing::All, Pairing::FromFirst, Pairing::Chain];
+    /// the name printed and taken (`all`, …)
     pub fn name(&self) -> &'static str {
         match self {
             Pairing::All => "all",
@@ -164,8 +170,11 @@ impl fmt::Display for Pairing {
 /// station.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Layout {
+    /// which pairs of scans are measured
     pub pairing: Pairing,
+    /// stations the scans are split into (consecutive blocks)
     pub frames: usize,
+    /// number of scans
     pub scans: usize,
 }
 
@@ -219,16 +228,21 @@ impl Layout {
 }
 
 #[derive(Clone, Debug)]
+/// Options of [`plan`].
 pub struct PlanOptions {
     /// number of configurations to scan
     pub scans: usize,
     /// size of the candidate pool
     pub candidates: usize,
+    /// the observability index maximised
     pub criterion: Criterion,
+    /// where the candidate configurations come from
     pub method: CandidateMethod,
     /// rad, kept off each joint limit
     pub margin: f64,
+    /// seed of the candidate pool and the noise draws
     pub seed: u64,
+    /// which pairs of scans the run will use
     pub pairing: Pairing,
     /// instrument stations the scans are split into (consecutive blocks; pairs within each)
     pub frames: usize,
@@ -274,6 +288,7 @@ pub struct Indices {
 }
 
 impl Indices {
+    /// the value of criterion `c`
     pub fn get(&self, c: Criterion) -> f64 {
         match c {
             Criterion::O1 => self.o1,
@@ -308,9 +323,11 @@ pub struct Prediction {
 }
 
 #[derive(Clone, Debug)]
+/// The configurations chosen, their observability and their predicted accuracy.
 pub struct Plan {
     /// rad, in selection order (scan 0001 first)
     pub configurations: Vec<Vec<f64>>,
+    /// the observability indices of the chosen set
     pub indices: Indices,
     /// with all planned configurations as training scans and [`Plan::validation`] as held-out
     pub prediction: Prediction,
@@ -325,29 +342,53 @@ pub struct Plan {
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
+/// Why [`plan`] refused its options.
 pub enum PlanError {
     #[error("at least 2 scans are needed (asked for {0})")]
+    /// fewer than 2 scans asked for
     TooFewScans(usize),
     #[error("{scans} scans cannot be chosen from {candidates} candidates; raise the number of candidates")]
-    TooFewCandidates { scans: usize, candidates: usize },
+    /// more scans asked for than candidates
+    TooFewCandidates {
+        /// scans asked for
+        scans: usize,
+        /// candidates asked for
+        candidates: usize,
+    },
     #[error("joint {joint} ({name:?}): its range ({lo_deg:.1}° … {hi_deg:.1}°) is not wider than twice the margin of {margin_deg:.1}°; lower the margin")]
+    /// a joint's range is not wider than twice the margin
     MarginTooLarge {
+        /// the joint, 0-based
         joint: usize,
+        /// its name
         name: String,
+        /// its lower limit, degrees
         lo_deg: f64,
+        /// its upper limit, degrees
         hi_deg: f64,
+        /// the margin, degrees
         margin_deg: f64,
     },
     #[error("the margin must be a finite non-negative angle (got {0} rad)")]
+    /// the margin is negative or not finite (rad)
     BadMargin(f64),
     #[error("at most {max} candidates are supported (asked for {0}); the pool stores one row per pair", max = MAX_CANDIDATES)]
+    /// more candidates than [`MAX_CANDIDATES`]
     TooManyCandidates(usize),
     #[error("noise_sigma and joint_sigma must be finite and non-negative")]
+    /// a noise σ is negative or not finite
     BadNoise,
     #[error("the candidates carry no information: every pair has the same marker position")]
+    /// every candidate pair has the marker at one place
     NoInformation,
     #[error("{frames} stations for {scans} scans: each station needs at least 2 scans (1 ≤ frames ≤ scans/2)")]
-    BadFrames { frames: usize, scans: usize },
+    /// a station would have fewer than 2 scans
+    BadFrames {
+        /// stations asked for
+        frames: usize,
+        /// scans asked for
+        scans: usize,
+    },
 }
 
 /// Largest candidate pool [`plan`] accepts: the pool keeps one reduced Jacobian row per pair

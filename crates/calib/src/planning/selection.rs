@@ -306,7 +306,7 @@ fn select(pool: &Pool, layout: Layout, criterion: Criterion) -> (Vec<usize>, usi
 
 /// Plan the scans: candidates ([`candidates`]), selection maximizing `opts.criterion` over the
 /// pairs `opts.pairing` forms (greedy addition, then exchange passes), the indices of the chosen
-/// set ([`indices`]) and the expected accuracy ([`predict`]) against
+/// set ([`indices`](super::indices)) and the expected accuracy ([`predict`](super::predict)) against
 /// [`VALIDATION_CONFIGURATIONS`] random held-out configurations within the same reduced limits.
 /// Deterministic for a seed.
 pub fn plan(robot: &Robot, opts: &PlanOptions) -> Result<Plan, PlanError> {

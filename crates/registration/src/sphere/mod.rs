@@ -127,6 +127,7 @@ pub struct SphereOptions {
 }
 
 impl SphereOptions {
+    /// The defaults for a sphere marker of `radius` mm.
     pub fn new(radius: f64) -> Self {
         SphereOptions {
             radius,
@@ -160,6 +161,7 @@ impl SphereOptions {
 /// Fitted sphere marker.
 #[derive(Clone, Debug)]
 pub struct SphereFit {
+    /// The fitted centre, mm, in the scan frame.
     pub center: Point3<f64>,
     /// The radius the centre was fitted with (the known radius).
     pub radius: f64,
@@ -180,7 +182,9 @@ pub struct SphereFit {
     /// (median over the surfaces' voxels, or k-nearest-neighbour planes for sparse scans);
     /// None when the scan has too few surface patches to tell.
     pub surface_noise: Option<f64>,
+    /// Points within the inlier band of the fitted sphere.
     pub inliers: usize,
+    /// Points given to the fit.
     pub points_total: usize,
     /// 99th percentile of the angle at the centre between the inliers and the direction to
     /// the scanner.
@@ -198,31 +202,47 @@ pub struct SphereFit {
 #[derive(Clone, Debug, thiserror::Error)]
 pub enum SphereError {
     #[error("invalid sphere radius {0}")]
+    /// the radius is not a positive finite length
     InvalidRadius(f64),
     #[error("too few points ({0})")]
+    /// the scan has too few points to fit
     TooFewPoints(usize),
     #[error(
         "no sphere of radius {radius:.2} mm found (best support {:.0}% of {points} points)",
         support * 100.0
     )]
+    /// no sphere of the radius is supported well enough
     NotFound {
+        /// the marker radius, mm
         radius: f64,
+        /// the best support found, as a share of `points`
         support: f64,
+        /// points searched
         points: usize,
     },
     #[error(
         "{count} spheres of radius {radius:.2} mm found, equally good: at {}",
         fmt_centers(centers)
     )]
+    /// several spheres of the radius are equally well supported
     Multiple {
+        /// how many
         count: usize,
+        /// the marker radius, mm
         radius: f64,
+        /// their centres, mm
         centers: Vec<Point3<f64>>,
         /// the fits of the tied spheres, in the order of `centers`
         fits: Vec<SphereFit>,
     },
     #[error("sphere of radius {radius:.2} mm found but rejected: {reason}")]
-    Rejected { radius: f64, reason: String },
+    /// a sphere was found but a check refused it
+    Rejected {
+        /// the marker radius, mm
+        radius: f64,
+        /// the check that refused it, in words
+        reason: String,
+    },
 }
 
 fn fmt_centers(centers: &[Point3<f64>]) -> String {

@@ -40,12 +40,25 @@ pub use marker::TemplateMarker;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum SearchRegion {
     /// Points within `radius` of `center` (scan frame).
-    Ball { center: Point3<f64>, radius: f64 },
+    /// Points within `radius` of `center` (scan frame).
+    Ball {
+        /// centre, mm
+        center: Point3<f64>,
+        /// radius, mm
+        radius: f64,
+    },
     /// Points inside the axis-aligned box.
-    Box { min: Point3<f64>, max: Point3<f64> },
+    /// Points inside the axis-aligned box.
+    Box {
+        /// lowest corner, mm
+        min: Point3<f64>,
+        /// highest corner, mm
+        max: Point3<f64>,
+    },
 }
 
 impl SearchRegion {
+    /// Whether `p` lies in the region.
     pub fn contains(&self, p: &Point3<f64>) -> bool {
         match self {
             SearchRegion::Ball { center, radius } => (p - center).norm_squared() <= radius * radius,
@@ -55,6 +68,7 @@ impl SearchRegion {
 }
 
 #[derive(Clone, Debug)]
+/// Options of [`locate_template`].
 pub struct TemplateOptions {
     /// The crop of the scan that holds the marker; `None`: detection (or the whole scan if
     /// `detect` is false).
@@ -168,26 +182,53 @@ pub struct TemplateFit {
 }
 
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
+/// Why a template marker was not found or was refused.
 pub enum TemplateError {
     #[error("the template has too few points ({0})")]
+    /// the template has too few points
     EmptyTemplate(usize),
     #[error("too few scan points in the search region ({found}, at least {needed} needed)")]
-    TooFewPoints { found: usize, needed: usize },
+    /// the search region holds too few scan points
+    TooFewPoints {
+        /// points in the region
+        found: usize,
+        /// points needed
+        needed: usize,
+    },
     #[error("template not found (best: {best_fitness_pct:.0}% of {crop} points matched, {needed_pct:.0}% needed)")]
+    /// no pose put enough of the crop on the template
     NotFound {
+        /// the best share of crop points on the template, %
         best_fitness_pct: f64,
+        /// the share needed, %
         needed_pct: f64,
+        /// points in the crop
         crop: usize,
     },
     #[error(
         "template pose ambiguous: equally good fits put the tool point {distance:.2} mm apart"
     )]
-    Ambiguous { distance: f64 },
+    /// equally good poses disagree about the tool point
+    Ambiguous {
+        /// how far apart they put it, mm
+        distance: f64,
+    },
     #[error("template pose refused: the scanner saw through {pct:.0}% of the marker surface facing it ({tested} samples tested)")]
-    SeenThrough { pct: f64, tested: usize },
+    /// the scanner saw points behind the marker's front
+    SeenThrough {
+        /// share of the front seen through, %
+        pct: f64,
+        /// front samples tested
+        tested: usize,
+    },
     #[error("template pose refused: the scanned surface continues past the marker's edge ({pct:.0}% as many points as on the marker): a larger object, not the marker")]
-    SurfaceContinues { pct: f64 },
+    /// the scanned surface goes on past the marker's edges
+    SurfaceContinues {
+        /// points past the edges, % of those on the marker
+        pct: f64,
+    },
     #[error("template alignment failed: {0}")]
+    /// the alignment itself failed
     Icp(#[from] IcpError),
 }
 
