@@ -39,7 +39,9 @@ const REPORT_SOURCES: &[&str] = &[
     include_str!("../report/html/summary.rs"),
     include_str!("../report/input.rs"),
     include_str!("../report/mod.rs"),
-    include_str!("../report/plots.rs"),
+    include_str!("../report/plots/mod.rs"),
+    include_str!("../report/plots/errors.rs"),
+    include_str!("../report/plots/rank.rs"),
     include_str!("../report/summary.rs"),
 ];
 

@@ -1,12 +1,19 @@
 //! Iterative identification: Gauss–Newton with Levenberg–Marquardt damping on the distance-error
 //! model of eq. (21), steps restricted to the identifiable subspace, exact adjoint update (eq. 6).
 
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use crate::identifiability::{describe_null_space_in, Spectrum};
-use crate::model::{self, AxisFrame, DistanceModel, ParamKind};
+use crate::model::{self, AxisFrame, ParamKind};
 use crate::robot::Robot;
+
+mod cost;
+mod data;
+pub use cost::deviation;
+use cost::{objective, penalty, residuals, stats, weighted_jacobian};
+pub use data::ZERO_DISTANCE;
+use data::{validate, Configurations};
 
 /// One measured distance between the marker centres at two configurations.
 #[derive(Clone, Debug, PartialEq)]
@@ -206,236 +213,9 @@ pub fn predicted_distance(robot: &Robot, a: &[f64], b: &[f64]) -> f64 {
     model::exact_distance(robot, a, b)
 }
 
-/// Checks the data; returns which measurements carry distance information (a pair whose two
-/// configurations put the nominal marker at one place, a repeated pose, has none: it is kept
-/// out of the fit, and its residual still reported).
-fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool>, IdentifyError> {
-    if data.is_empty() {
-        return Err(IdentifyError::NoData);
-    }
-    let n = nominal.dof();
-    let m = DistanceModel::new(nominal);
-    for (index, d) in data.iter().enumerate() {
-        for (which, t) in [("theta_a", &d.theta_a), ("theta_b", &d.theta_b)] {
-            if t.len() != n {
-                return Err(IdentifyError::JointCount {
-                    index,
-                    which,
-                    expected: n,
-                    found: t.len(),
-                });
-            }
-            if t.iter().any(|x| !x.is_finite()) {
-                return Err(IdentifyError::NotFinite {
-                    index,
-                    field: which,
-                });
-            }
-        }
-        if !d.distance.is_finite() {
-            return Err(IdentifyError::NotFinite {
-                index,
-                field: "distance",
-            });
-        }
-        if let Some(s) = d.sigma {
-            if !(s > 0.0 && s.is_finite()) {
-                return Err(IdentifyError::BadSigma { index, sigma: s });
-            }
-        }
-        if d.marker >= nominal.n_markers() {
-            return Err(IdentifyError::UnknownMarker {
-                index,
-                marker: d.marker,
-                markers: nominal.n_markers(),
-            });
-        }
-    }
-    let point = |t: &[f64], marker: usize| m.marker_point_sc(&m.cache(t), marker);
-    let informative: Vec<bool> = data
-        .iter()
-        .map(|d| {
-            (point(&d.theta_a, d.marker) - point(&d.theta_b, d.marker)).norm() >= ZERO_DISTANCE
-        })
-        .collect();
-    if !informative.iter().any(|&x| x) {
-        return Err(IdentifyError::ZeroDistance { index: 0 });
-    }
-    Ok(informative)
-}
-
 /// Relative gain `Σ gⱼ²/(sⱼ² + μ)` of a full Gauss–Newton step below which the estimate is a
 /// minimum (first-order optimality in the kept span).
 pub const GAIN_TOLERANCE: f64 = 1e-12;
-
-/// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.
-pub const ZERO_DISTANCE: f64 = 1e-6;
-
-/// The distinct (configuration, marker) points of the data, configurations as cached pairs
-/// ([`DistanceModel::cache`]: the joint kinds never change during an identification),
-/// and each measurement's two points as indices into them: a scan that is in many pairs is
-/// evaluated once.
-struct Configurations {
-    sin_cos: Vec<Vec<(f64, f64)>>,
-    marker: Vec<usize>,
-    pairs: Vec<(usize, usize)>,
-}
-
-impl Configurations {
-    fn of(data: &[Measurement], robot: &Robot) -> Configurations {
-        let dm = DistanceModel::new(robot);
-        let mut index: std::collections::HashMap<(Vec<u64>, usize), usize> = Default::default();
-        let mut sin_cos = Vec::new();
-        let mut marker = Vec::new();
-        let mut id = |theta: &[f64], m: usize| {
-            let key: Vec<u64> = theta.iter().map(|t| t.to_bits()).collect();
-            *index.entry((key, m)).or_insert_with(|| {
-                sin_cos.push(dm.cache(theta));
-                marker.push(m);
-                sin_cos.len() - 1
-            })
-        };
-        let pairs = data
-            .iter()
-            .map(|d| (id(&d.theta_a, d.marker), id(&d.theta_b, d.marker)))
-            .collect();
-        Configurations {
-            sin_cos,
-            marker,
-            pairs,
-        }
-    }
-
-    fn points(&self, robot: &Robot) -> Vec<Vector3<f64>> {
-        let m = DistanceModel::new(robot);
-        self.sin_cos
-            .iter()
-            .zip(&self.marker)
-            .map(|(sc, &k)| m.marker_point_sc(sc, k))
-            .collect()
-    }
-}
-
-fn residuals(robot: &Robot, data: &[Measurement], cfg: &Configurations, out: &mut [f64]) {
-    let pts = cfg.points(robot);
-    for ((o, d), &(a, b)) in out.iter_mut().zip(data).zip(&cfg.pairs) {
-        *o = d.distance - (pts[b] - pts[a]).norm();
-    }
-}
-
-/// Statistics over the measurements that are fitted (`used`).
-fn stats(
-    iteration: usize,
-    r: &[f64],
-    used: &[bool],
-    step_norm: f64,
-    lambda: f64,
-) -> IterationStats {
-    let r: Vec<f64> = r
-        .iter()
-        .zip(used)
-        .filter(|(_, &u)| u)
-        .map(|(x, _)| *x)
-        .collect();
-    let n = r.len() as f64;
-    let max = r.iter().fold(0.0f64, |s, x| s.max(x.abs()));
-    let mean = r.iter().map(|x| x.abs()).sum::<f64>() / n;
-    let rms = (r.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
-    IterationStats {
-        iteration,
-        max,
-        mean,
-        rms,
-        step_norm,
-        lambda,
-    }
-}
-
-/// Huber objective and IRLS row scales for residuals `r` with base weights `bw` (1/σ).
-fn objective(r: &[f64], bw: &[f64], huber: Option<f64>, row_scale: Option<&mut [f64]>) -> f64 {
-    let mut f = 0.0;
-    let mut rs = row_scale;
-    for (i, (&ri, &wi)) in r.iter().zip(bw).enumerate() {
-        let e = ri * wi;
-        let (rho, omega) = match huber {
-            Some(k) if e.abs() > k => (2.0 * k * e.abs() - k * k, k / e.abs()),
-            _ => (e * e, 1.0),
-        };
-        f += rho;
-        if let Some(s) = rs.as_deref_mut() {
-            s[i] = wi * omega.sqrt();
-        }
-    }
-    f
-}
-
-/// Jacobian rows scaled by `row_scale`, columns by `col_scale`, in the frames that follow
-/// `reference`: each configuration's point Jacobian once, then each pair's row
-/// `uᵀ (J_b − J_a)` (eq. 18–21).
-fn weighted_jacobian(
-    robot: &Robot,
-    reference: &[AxisFrame],
-    cfg: &Configurations,
-    col_scale: &[f64],
-    row_scale: &[f64],
-) -> DMatrix<f64> {
-    let mut dm = DistanceModel::new_in(robot, Some(reference));
-    let p = dm.n_params();
-    let mut jacs = vec![0.0; 3 * p * cfg.sin_cos.len()];
-    let pts: Vec<Vector3<f64>> = cfg
-        .sin_cos
-        .iter()
-        .zip(&cfg.marker)
-        .zip(jacs.chunks_mut(3 * p))
-        .map(|((sc, &k), j)| dm.point_jacobian_marker_sc(sc, k, j))
-        .collect();
-    let m = row_scale.len();
-    let mut jac = DMatrix::zeros(m, p);
-    for (r, (&w, &(a, b))) in row_scale.iter().zip(&cfg.pairs).enumerate() {
-        let d = pts[b] - pts[a];
-        let dist = d.norm();
-        if w == 0.0 || dist == 0.0 {
-            continue;
-        }
-        let u = d / dist; // eq. (19)
-        let (ja, jb) = (
-            &jacs[3 * p * a..3 * p * (a + 1)],
-            &jacs[3 * p * b..3 * p * (b + 1)],
-        );
-        for c in 0..p {
-            let g = u.x * (jb[c] - ja[c])
-                + u.y * (jb[p + c] - ja[p + c])
-                + u.z * (jb[2 * p + c] - ja[2 * p + c]);
-            jac[(r, c)] = g * col_scale[c] * w;
-        }
-    }
-    jac
-}
-
-/// Deviation of `robot` from `nominal` (natural units: mm, rad), in the nominal's frames: per
-/// joint the [`model::axis_offset`] of its axis, then each marker point's displacement.
-pub fn deviation(nominal: &Robot, robot: &Robot) -> Vec<f64> {
-    let mut out = Vec::with_capacity(model::n_params(nominal));
-    for (n, j) in nominal.joints.iter().zip(&robot.joints) {
-        out.extend(model::axis_offset(&AxisFrame::of(n), j));
-    }
-    for m in 0..nominal.n_markers() {
-        out.extend((robot.marker_point(m) - nominal.marker_point(m)).iter());
-    }
-    out
-}
-
-/// `μ ‖x‖²` of the Tikhonov term, `x` the scaled deviation from the nominal.
-fn penalty(nominal: &Robot, robot: &Robot, scales: &[f64], ridge: f64) -> (f64, DVector<f64>) {
-    let x = DVector::from_iterator(
-        scales.len(),
-        deviation(nominal, robot)
-            .iter()
-            .zip(scales)
-            .map(|(d, s)| d / s),
-    );
-    (ridge * x.norm_squared(), x)
-}
 
 /// The identified robot as exported: each axis through the point nearest the nominal point,
 /// the nominal's names and limits.

@@ -1,0 +1,243 @@
+//! session.toml as written: its tables, their defaults and the keys each takes.
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// `session.toml`, as written by the technician. Unknown keys are rejected so that a typo
+/// (`raduis = 12.7`) is an error naming the key instead of a silently ignored setting.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionConfig {
+    pub robot: String,
+    pub joints: String,
+    /// PLY scans folder; `scans/<frame>/` subfolders are scanner stations (default `scans`; it
+    /// may be missing when `centres` is given)
+    #[serde(default = "default_scans")]
+    pub scans: String,
+    pub joint_unit: AngleUnit,
+    /// how scans find the marker (may be left out when every centre comes from `centres`)
+    #[serde(default)]
+    pub marker: MarkerConfig,
+    #[serde(default)]
+    pub scanner: ScannerConfig,
+    /// measured centres (SESSION_FORMAT.md, "Measured centres"): a CSV relative to the session
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centres: Option<String>,
+    /// length unit of centres.csv (default `mm`)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centres_unit: Option<String>,
+    #[serde(default)]
+    pub measurement: MeasurementConfig,
+    #[serde(default)]
+    pub identification: IdentificationConfig,
+    /// `[urdf]`: which chain of a URDF `robot` is the arm and where its marker is
+    pub urdf: Option<UrdfConfig>,
+}
+
+/// `[urdf]` (SESSION_FORMAT.md, "A URDF robot").
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfConfig {
+    pub base_link: String,
+    pub tip_link: String,
+    /// marker centre in tip_link's frame, mm (default the origin)
+    #[serde(default)]
+    pub marker: [f64; 3],
+}
+
+/// `joint_unit`: the workspace's one angle-unit parser (the same names as robot.toml's `angle_unit`).
+pub use units::AngleUnit;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MarkerKind {
+    Sphere,
+    Template,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarkerConfig {
+    #[serde(default = "default_kind")]
+    pub kind: MarkerKind,
+    /// sphere radius, scanner length unit
+    pub radius: Option<f64>,
+    /// template marker: PLY of the marker, relative to the session folder
+    pub template: Option<String>,
+    /// template marker: the template's point that is the tool point (template coordinates)
+    pub tool_point: Option<[f64; 3]>,
+    /// sphere hints for hard scenes (all optional): search box corners, scanner frame and
+    /// length unit …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_min: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_max: Option<[f64; 3]>,
+    /// … distance window [near, far] from the scanner origin, scanner length unit …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<[f64; 2]>,
+    /// … fewest points on the marker
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_support: Option<usize>,
+    /// further robot.toml `[[markers]]` seen in the same scans as spheres of these radii (scanner
+    /// length unit): a marker plate, reflectors of several sizes
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub radii: BTreeMap<String, f64>,
+}
+
+fn default_kind() -> MarkerKind {
+    MarkerKind::Sphere
+}
+fn default_scans() -> String {
+    "scans".into()
+}
+
+impl Default for MarkerConfig {
+    fn default() -> Self {
+        MarkerConfig {
+            kind: MarkerKind::Sphere,
+            radius: None,
+            template: None,
+            tool_point: None,
+            crop_min: None,
+            crop_max: None,
+            range: None,
+            min_support: None,
+            radii: BTreeMap::new(),
+        }
+    }
+}
+
+impl MarkerConfig {
+    /// Checks the hints: finite, min < max, both crop corners or none; `Err((key, message))`.
+    pub fn check_hints(&self) -> std::result::Result<(), (&'static str, String)> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        match (self.crop_min, self.crop_max) {
+            (None, None) => {}
+            (Some(_), None) => {
+                return Err(("marker.crop_max", "missing: crop_min is given".into()))
+            }
+            (None, Some(_)) => {
+                return Err(("marker.crop_min", "missing: crop_max is given".into()))
+            }
+            (Some(lo), Some(hi)) => {
+                if !finite(&lo) {
+                    return Err(("marker.crop_min", format!("{lo:?} is not finite")));
+                }
+                if !finite(&hi) {
+                    return Err(("marker.crop_max", format!("{hi:?} is not finite")));
+                }
+                if let Some(k) = (0..3).find(|&k| lo[k] >= hi[k]) {
+                    return Err((
+                        "marker.crop_max",
+                        format!(
+                            "{hi:?} is not above crop_min {lo:?} along {}",
+                            ["x", "y", "z"][k]
+                        ),
+                    ));
+                }
+            }
+        }
+        if let Some([near, far]) = self.range {
+            if !(near.is_finite() && far.is_finite() && near >= 0.0 && near < far) {
+                return Err((
+                    "marker.range",
+                    format!("[{near}, {far}] is not a window [near, far] with 0 ≤ near < far"),
+                ));
+            }
+        }
+        if self.min_support == Some(0) {
+            return Err(("marker.min_support", "0 is not a number of points".into()));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScannerConfig {
+    #[serde(default = "default_length_unit")]
+    pub length_unit: String,
+    pub origin: Option<[f64; 3]>,
+}
+
+fn default_length_unit() -> String {
+    "mm".into()
+}
+
+impl Default for ScannerConfig {
+    fn default() -> Self {
+        ScannerConfig {
+            length_unit: default_length_unit(),
+            origin: None,
+        }
+    }
+}
+
+/// `[measurement]`: which pairs of scans make the distances, and how many scans are held out.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasurementConfig {
+    /// "all", "from-first", "chain", or a CSV file (relative to the session) with `scan_a,scan_b`
+    #[serde(default = "default_pairs")]
+    pub pairs: String,
+    /// fraction of the usable scans held out of everything, a fixed validation set (0, the
+    /// default: every scan is fitted and the accuracy is cross-validated)
+    #[serde(default = "default_validation")]
+    pub validation: f64,
+    /// joint repeatability (σ, degrees): an optional prior of the noise model, which is
+    /// estimated from the residuals
+    #[serde(default)]
+    pub joint_repeatability_deg: f64,
+    /// `pairs = "from-first"`: the scan every other is paired with (default: the first scan id)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor: Option<String>,
+}
+
+fn default_pairs() -> String {
+    "all".into()
+}
+fn default_validation() -> f64 {
+    0.0
+}
+
+impl Default for MeasurementConfig {
+    fn default() -> Self {
+        Self {
+            pairs: default_pairs(),
+            validation: default_validation(),
+            joint_repeatability_deg: 0.0,
+            anchor: None,
+        }
+    }
+}
+
+/// `[identification]`: options of the least-squares identification.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentificationConfig {
+    #[serde(default = "default_iterations")]
+    pub max_iterations: usize,
+    /// Huber threshold in units of the distance σ (robust loss by IRLS); none = plain least squares
+    pub huber: Option<f64>,
+    /// cross-validation folds (grouped by scan), at least 2
+    #[serde(default = "default_folds")]
+    pub folds: usize,
+}
+
+fn default_folds() -> usize {
+    5
+}
+
+fn default_iterations() -> usize {
+    20
+}
+
+impl Default for IdentificationConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: default_iterations(),
+            huber: None,
+            folds: default_folds(),
+        }
+    }
+}
