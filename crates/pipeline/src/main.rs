@@ -70,121 +70,137 @@ enum Command {
     /// tip, optionally a reference body on the base)
     ImportMocap(import::MocapArgs),
     /// Identifiability of a robot under each measurement method
-    Analyze {
-        /// robot.toml or a URDF (with --base-link, --tip-link), or use --robot youbot
-        robot_file: Option<PathBuf>,
-        #[command(flatten)]
-        chain: import::ChainArgs,
-        /// built-in preset: youbot
-        #[arg(long)]
-        robot: Option<String>,
-        /// pairs per method
-        #[arg(long, default_value_t = 60)]
-        pairs: usize,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        #[arg(long)]
-        json: bool,
-    },
+    Analyze(AnalyzeCommand),
     /// Align SOURCE onto TARGET by ICP and print the transform (source to target)
-    Align {
-        source: PathBuf,
-        target: PathBuf,
-        /// 4×4 row-major initial transform, source to target
-        #[arg(long)]
-        init: Option<PathBuf>,
-        /// correspondence distance(s), coarse to fine, in the files' unit
-        #[arg(long = "max-distance", num_args = 1..)]
-        max_distance: Vec<f64>,
-        /// point-to-point instead of point-to-plane
-        #[arg(long)]
-        point_to_point: bool,
-        /// iterations per stage
-        #[arg(long, default_value_t = 30)]
-        max_iterations: usize,
-        /// length unit of the files (mm, cm, m or in); distances given and printed are in it
-        #[arg(long, default_value = "mm")]
-        unit: units::LengthUnit,
-        #[arg(long)]
-        json: bool,
-    },
+    Align(AlignCommand),
     /// Choose the joint configurations to scan, and predict the accuracy they give
-    Plan {
-        /// robot.toml or a URDF (with --base-link, --tip-link), or use --robot youbot
-        robot_file: Option<PathBuf>,
-        #[command(flatten)]
-        chain: import::ChainArgs,
-        /// built-in preset: youbot
-        #[arg(long)]
-        robot: Option<String>,
-        /// configurations to choose
-        #[arg(long, default_value_t = 32)]
-        scans: usize,
-        /// candidate configurations to choose from
-        #[arg(long, default_value_t = 100)]
-        candidates: usize,
-        /// observability index to maximise
-        #[arg(long, value_enum, ignore_case = true, default_value_t = Criterion::O1)]
-        criterion: Criterion,
-        /// where the candidates come from (paper: the paper's measurement scheme)
-        #[arg(long, value_enum, default_value_t = CandidateMethod::Random)]
-        method: CandidateMethod,
-        /// kept off every joint limit, degrees
-        #[arg(long, default_value_t = 5.0)]
-        margin: f64,
-        /// pairs the run will use
-        #[arg(long, value_enum, default_value_t = Pairing::All)]
-        pairs: Pairing,
-        /// instrument stations (scanner or tracker placements, fixture placements) the scans are
-        /// split into, in consecutive blocks; distances only within a station. With more than
-        /// one, scan ids are `s<station>-<nnnn>` (scans/s1/…, or centres.csv frame s1)
-        #[arg(long, default_value_t = 1)]
-        frames: usize,
-        /// σ of each coordinate of a fitted marker centre, mm (a 12.7 mm sphere fitted to ~5000
-        /// points with 0.02 mm scanner noise gives about 0.002 mm)
-        #[arg(long, default_value_t = 0.002)]
-        noise: f64,
-        /// joint repeatability, degrees (σ)
-        #[arg(long, default_value_t = 0.001)]
-        joint_noise_deg: f64,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// unit of the angles written: deg or rad
-        #[arg(long, default_value = "deg")]
-        joint_unit: session::AngleUnit,
-        /// the joints.csv to write
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Plan(PlanCommand),
     /// Watch a session folder as it fills: each scan judged as it lands, the accuracy so far and
     /// the next configuration to scan (Ctrl-C to stop)
-    Watch {
-        /// the session folder (session.toml, robot.toml, joints.csv, scans/)
-        session: PathBuf,
-        /// output folder (default: data/derived/<session name>)
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// "enough" once the predicted distance RMS is at most this, mm
-        #[arg(long)]
-        target_rms: Option<f64>,
-        /// a file is taken once its size and time have not changed for this long, ms
-        #[arg(long, default_value_t = 1000)]
-        settle_ms: u64,
-        /// how often the folder is looked at, ms
-        #[arg(long, default_value_t = 200)]
-        poll_ms: u64,
-        /// candidate configurations the next one is chosen from
-        #[arg(long, default_value_t = 100)]
-        candidates: usize,
-        /// marker-fitting workers
-        #[arg(long, default_value_t = default_jobs())]
-        jobs: usize,
-    },
+    Watch(WatchCommand),
     /// Regenerate report.html and summary.json of an output folder from its tables
     Report {
         /// output folder of `pipeline run` (holds markers.parquet, distances.parquet, identification.json)
         out_dir: PathBuf,
     },
+}
+
+/// The options of `pipeline analyze`.
+#[derive(clap::Args)]
+struct AnalyzeCommand {
+    /// robot.toml or a URDF (with --base-link, --tip-link), or use --robot youbot
+    robot_file: Option<PathBuf>,
+    #[command(flatten)]
+    chain: import::ChainArgs,
+    /// built-in preset: youbot
+    #[arg(long)]
+    robot: Option<String>,
+    /// pairs per method
+    #[arg(long, default_value_t = 60)]
+    pairs: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long)]
+    json: bool,
+}
+
+/// The options of `pipeline align`.
+#[derive(clap::Args)]
+struct AlignCommand {
+    source: PathBuf,
+    target: PathBuf,
+    /// 4×4 row-major initial transform, source to target
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// correspondence distance(s), coarse to fine, in the files' unit
+    #[arg(long = "max-distance", num_args = 1..)]
+    max_distance: Vec<f64>,
+    /// point-to-point instead of point-to-plane
+    #[arg(long)]
+    point_to_point: bool,
+    /// iterations per stage
+    #[arg(long, default_value_t = 30)]
+    max_iterations: usize,
+    /// length unit of the files (mm, cm, m or in); distances given and printed are in it
+    #[arg(long, default_value = "mm")]
+    unit: units::LengthUnit,
+    #[arg(long)]
+    json: bool,
+}
+
+/// The options of `pipeline plan`.
+#[derive(clap::Args)]
+struct PlanCommand {
+    /// robot.toml or a URDF (with --base-link, --tip-link), or use --robot youbot
+    robot_file: Option<PathBuf>,
+    #[command(flatten)]
+    chain: import::ChainArgs,
+    /// built-in preset: youbot
+    #[arg(long)]
+    robot: Option<String>,
+    /// configurations to choose
+    #[arg(long, default_value_t = 32)]
+    scans: usize,
+    /// candidate configurations to choose from
+    #[arg(long, default_value_t = 100)]
+    candidates: usize,
+    /// observability index to maximise
+    #[arg(long, value_enum, ignore_case = true, default_value_t = Criterion::O1)]
+    criterion: Criterion,
+    /// where the candidates come from (paper: the paper's measurement scheme)
+    #[arg(long, value_enum, default_value_t = CandidateMethod::Random)]
+    method: CandidateMethod,
+    /// kept off every joint limit, degrees
+    #[arg(long, default_value_t = 5.0)]
+    margin: f64,
+    /// pairs the run will use
+    #[arg(long, value_enum, default_value_t = Pairing::All)]
+    pairs: Pairing,
+    /// instrument stations (scanner or tracker placements, fixture placements) the scans are
+    /// split into, in consecutive blocks; distances only within a station. With more than
+    /// one, scan ids are `s<station>-<nnnn>` (scans/s1/…, or centres.csv frame s1)
+    #[arg(long, default_value_t = 1)]
+    frames: usize,
+    /// σ of each coordinate of a fitted marker centre, mm (a 12.7 mm sphere fitted to ~5000
+    /// points with 0.02 mm scanner noise gives about 0.002 mm)
+    #[arg(long, default_value_t = 0.002)]
+    noise: f64,
+    /// joint repeatability, degrees (σ)
+    #[arg(long, default_value_t = 0.001)]
+    joint_noise_deg: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// unit of the angles written: deg or rad
+    #[arg(long, default_value = "deg")]
+    joint_unit: session::AngleUnit,
+    /// the joints.csv to write
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// The options of `pipeline watch`.
+#[derive(clap::Args)]
+struct WatchCommand {
+    /// the session folder (session.toml, robot.toml, joints.csv, scans/)
+    session: PathBuf,
+    /// output folder (default: data/derived/<session name>)
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// "enough" once the predicted distance RMS is at most this, mm
+    #[arg(long)]
+    target_rms: Option<f64>,
+    /// a file is taken once its size and time have not changed for this long, ms
+    #[arg(long, default_value_t = 1000)]
+    settle_ms: u64,
+    /// how often the folder is looked at, ms
+    #[arg(long, default_value_t = 200)]
+    poll_ms: u64,
+    /// candidate configurations the next one is chosen from
+    #[arg(long, default_value_t = 100)]
+    candidates: usize,
+    /// marker-fitting workers
+    #[arg(long, default_value_t = default_jobs())]
+    jobs: usize,
 }
 
 fn default_jobs() -> usize {
@@ -262,209 +278,198 @@ fn main() -> ExitCode {
 }
 
 fn dispatch(cli: Cli) -> Result<()> {
+    let quiet = cli.quiet;
     match cli.command {
         Command::Run {
             session,
             out,
             jobs,
             force,
-        } => {
-            let opts = run::RunOptions {
-                session,
-                out,
-                jobs,
-                force,
-                quiet: cli.quiet,
-                verbose: cli.verbose,
-            };
-            let summary = run::run(&opts)?;
-            if !cli.quiet {
-                run::print_summary(&summary);
-            }
-            Ok(())
-        }
-        Command::Simulate(opts) => {
-            let truth = simulate::simulate(&opts)?;
-            if !cli.quiet {
-                println!(
-                    "wrote {} scans to {}",
-                    truth.scans.len(),
-                    opts.out.display()
-                );
-            }
-            Ok(())
-        }
-        Command::Export(args) => export::run(&args, cli.quiet),
-        Command::Compensate(args) => {
-            let done = compensate::run(&args)?;
-            if !cli.quiet {
-                println!(
-                    "compensated {} targets ({}): largest change {:.4} {}; {} not converged, {} outside the joint limits, {} bad rows; wrote {}",
-                    done.targets,
-                    if done.orientation { "marker position and tool orientation" } else { "marker position" },
-                    done.largest_change,
-                    done.unit,
-                    done.not_converged,
-                    done.outside_limits,
-                    done.bad_rows,
-                    args.out.display()
-                );
-            }
-            Ok(())
-        }
-        Command::ImportMocap(args) => {
-            let done = import::import_mocap(&args)?;
-            if !cli.quiet {
-                println!(
-                    "wrote {} postures ({} incomplete, flagged by the run) in frame `{}` to {}",
-                    done.postures,
-                    done.incomplete,
-                    done.frame,
-                    args.out.display()
-                );
-            }
-            Ok(())
-        }
-        Command::Analyze {
-            robot_file,
-            chain,
-            robot,
-            pairs,
-            seed,
-            json,
-        } => {
-            let (model, _) = robot_model(
-                robot_file,
-                &chain,
-                robot.as_deref(),
-                cli.quiet,
-                session::AngleUnit::Deg,
-            )?;
-            let report = analyze::analyze(&model, pairs, seed);
-            if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-                Ok(())
-            } else {
-                analyze::print_table(&report)
-            }
-        }
-        Command::Align {
-            source,
-            target,
-            init,
-            max_distance,
-            point_to_point,
-            max_iterations,
-            unit,
-            json,
-        } => align::align(&align::AlignArgs {
-            source: &source,
-            target: &target,
-            init: init.as_deref(),
-            max_distances: max_distance,
-            point_to_point,
-            max_iterations,
-            json,
-            unit,
-        }),
-        Command::Plan {
-            robot_file,
-            chain,
-            robot,
-            scans,
-            candidates,
-            criterion,
-            method,
-            margin,
-            pairs,
-            frames,
-            noise,
-            joint_noise_deg,
-            seed,
-            joint_unit,
-            out,
-        } => {
-            let (robot, units) =
-                robot_model(robot_file, &chain, robot.as_deref(), cli.quiet, joint_unit)?;
-            let args = plan::PlanArgs {
-                robot,
-                options: calib::planning::PlanOptions {
-                    scans,
-                    candidates,
-                    criterion,
-                    method,
-                    margin: margin.to_radians(),
-                    seed,
-                    pairing: pairs,
-                    frames,
-                    noise_sigma: noise,
-                    joint_sigma: joint_noise_deg.to_radians(),
-                },
-                out,
-                units,
-            };
-            let result = plan::plan(&args)?;
-            if !cli.quiet {
-                plan::print(&result, &args);
-            }
-            Ok(())
-        }
-        Command::Watch {
+        } => run_command(&run::RunOptions {
             session,
             out,
-            target_rms,
-            settle_ms,
-            poll_ms,
-            candidates,
             jobs,
-        } => {
-            if let Some(t) = target_rms {
-                if !(t.is_finite() && t > 0.0) {
-                    anyhow::bail!("--target-rms: {t} is not a positive length (mm)");
-                }
-            }
-            watch::watch(&watch::WatchArgs {
-                session,
-                out,
-                target_rms,
-                settle: std::time::Duration::from_millis(settle_ms),
-                poll: std::time::Duration::from_millis(poll_ms.max(10)),
-                jobs,
-                candidates,
-            })
-        }
-        Command::Report { out_dir } => {
-            if !out_dir.is_dir() {
-                anyhow::bail!(
-                    "{}: not a folder (give the output folder of `pipeline run`)",
-                    out_dir.display()
-                );
-            }
-            // a run writing there now would give a report of half old, half new tables
-            let _lock = cache::RunLock::acquire_existing(&out_dir.join(".pipeline"), cli.quiet)?;
-            if _lock.is_none() {
-                return report::write_report(&out_dir);
-            }
-            commit::recover(&out_dir)?;
-            // the report is made beside copies of its tables, then replaces the old one whole
-            let mut staged = commit::Commit::begin(&out_dir)?;
-            for name in [
-                "markers.parquet",
-                "distances.parquet",
-                "identification.json",
-            ] {
-                let from = out_dir.join(name);
-                let to = staged.staging_dir().join(name);
-                std::fs::copy(&from, &to)
-                    .with_context(|| format!("{}: cannot read", from.display()))?;
-            }
-            report::write_report(staged.staging_dir())?;
-            staged.adopt("report.html");
-            staged.adopt("summary.json");
-            staged.finish()?;
-            Ok(())
+            force,
+            quiet,
+            verbose: cli.verbose,
+        }),
+        Command::Simulate(opts) => simulate_command(&opts, quiet),
+        Command::Export(args) => export::run(&args, quiet),
+        Command::Compensate(args) => compensate_command(&args, quiet),
+        Command::ImportMocap(args) => import_command(&args, quiet),
+        Command::Analyze(args) => analyze_command(args, quiet),
+        Command::Align(args) => align::align(&align::AlignArgs {
+            source: &args.source,
+            target: &args.target,
+            init: args.init.as_deref(),
+            max_distances: args.max_distance,
+            point_to_point: args.point_to_point,
+            max_iterations: args.max_iterations,
+            json: args.json,
+            unit: args.unit,
+        }),
+        Command::Plan(args) => plan_command(args, quiet),
+        Command::Watch(args) => watch_command(args),
+        Command::Report { out_dir } => report_command(&out_dir, quiet),
+    }
+}
+
+/// `pipeline run`, and its summary unless `--quiet`.
+fn run_command(opts: &run::RunOptions) -> Result<()> {
+    let summary = run::run(opts)?;
+    if !opts.quiet {
+        run::print_summary(&summary);
+    }
+    Ok(())
+}
+
+/// `pipeline simulate`.
+fn simulate_command(opts: &simulate::SimulateOptions, quiet: bool) -> Result<()> {
+    let truth = simulate::simulate(opts)?;
+    if !quiet {
+        println!(
+            "wrote {} scans to {}",
+            truth.scans.len(),
+            opts.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// `pipeline compensate`.
+fn compensate_command(args: &compensate::CompensateArgs, quiet: bool) -> Result<()> {
+    let done = compensate::run(args)?;
+    if !quiet {
+        println!(
+            "compensated {} targets ({}): largest change {:.4} {}; {} not converged, {} outside the joint limits, {} bad rows; wrote {}",
+            done.targets,
+            if done.orientation { "marker position and tool orientation" } else { "marker position" },
+            done.largest_change,
+            done.unit,
+            done.not_converged,
+            done.outside_limits,
+            done.bad_rows,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// `pipeline import-mocap`.
+fn import_command(args: &import::MocapArgs, quiet: bool) -> Result<()> {
+    let done = import::import_mocap(args)?;
+    if !quiet {
+        println!(
+            "wrote {} postures ({} incomplete, flagged by the run) in frame `{}` to {}",
+            done.postures,
+            done.incomplete,
+            done.frame,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// `pipeline analyze`: a table, or JSON with `--json`.
+fn analyze_command(args: AnalyzeCommand, quiet: bool) -> Result<()> {
+    let (model, _) = robot_model(
+        args.robot_file,
+        &args.chain,
+        args.robot.as_deref(),
+        quiet,
+        session::AngleUnit::Deg,
+    )?;
+    let report = analyze::analyze(&model, args.pairs, args.seed);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        Ok(())
+    } else {
+        analyze::print_table(&report)
+    }
+}
+
+/// `pipeline plan`: the options in the code's units (rad), the plan, and what it predicts.
+fn plan_command(args: PlanCommand, quiet: bool) -> Result<()> {
+    let (robot, units) = robot_model(
+        args.robot_file,
+        &args.chain,
+        args.robot.as_deref(),
+        quiet,
+        args.joint_unit,
+    )?;
+    let plan_args = plan::PlanArgs {
+        robot,
+        options: calib::planning::PlanOptions {
+            scans: args.scans,
+            candidates: args.candidates,
+            criterion: args.criterion,
+            method: args.method,
+            margin: args.margin.to_radians(),
+            seed: args.seed,
+            pairing: args.pairs,
+            frames: args.frames,
+            noise_sigma: args.noise,
+            joint_sigma: args.joint_noise_deg.to_radians(),
+        },
+        out: args.out,
+        units,
+    };
+    let result = plan::plan(&plan_args)?;
+    if !quiet {
+        plan::print(&result, &plan_args);
+    }
+    Ok(())
+}
+
+/// `pipeline watch` (runs until interrupted).
+fn watch_command(args: WatchCommand) -> Result<()> {
+    if let Some(t) = args.target_rms {
+        if !(t.is_finite() && t > 0.0) {
+            anyhow::bail!("--target-rms: {t} is not a positive length (mm)");
         }
     }
+    watch::watch(&watch::WatchArgs {
+        session: args.session,
+        out: args.out,
+        target_rms: args.target_rms,
+        settle: std::time::Duration::from_millis(args.settle_ms),
+        poll: std::time::Duration::from_millis(args.poll_ms.max(10)),
+        jobs: args.jobs,
+        candidates: args.candidates,
+    })
+}
+
+/// `pipeline report`: report.html and summary.json made again from an output folder's tables,
+/// under the run lock, beside copies of the tables, replacing the old ones whole.
+fn report_command(out_dir: &std::path::Path, quiet: bool) -> Result<()> {
+    if !out_dir.is_dir() {
+        anyhow::bail!(
+            "{}: not a folder (give the output folder of `pipeline run`)",
+            out_dir.display()
+        );
+    }
+    // a run writing there now would give a report of half old, half new tables
+    let _lock = cache::RunLock::acquire_existing(&out_dir.join(".pipeline"), quiet)?;
+    if _lock.is_none() {
+        return report::write_report(out_dir);
+    }
+    commit::recover(out_dir)?;
+    // the report is made beside copies of its tables, then replaces the old one whole
+    let mut staged = commit::Commit::begin(out_dir)?;
+    for name in [
+        "markers.parquet",
+        "distances.parquet",
+        "identification.json",
+    ] {
+        let from = out_dir.join(name);
+        let to = staged.staging_dir().join(name);
+        std::fs::copy(&from, &to).with_context(|| format!("{}: cannot read", from.display()))?;
+    }
+    report::write_report(staged.staging_dir())?;
+    staged.adopt("report.html");
+    staged.adopt("summary.json");
+    staged.finish()?;
+    Ok(())
 }
 
 /// Says, for a robot with `[[markers]]`, that analysis and planning measure every marker point in
@@ -522,37 +527,41 @@ mod tests {
         };
         for c in Criterion::ALL {
             let cli = parse(&["--criterion", &c.to_string()]).unwrap();
-            assert!(matches!(cli.command, Command::Plan { criterion, .. } if criterion == c));
+            assert!(
+                matches!(cli.command, Command::Plan(PlanCommand { criterion, .. }) if criterion == c)
+            );
         }
         let cli = parse(&["--criterion", "O4"]).unwrap();
         assert!(matches!(
             cli.command,
-            Command::Plan {
+            Command::Plan(PlanCommand {
                 criterion: Criterion::O4,
                 ..
-            }
+            })
         ));
         assert!(parse(&["--criterion", "o2"]).is_err());
         for m in CandidateMethod::ALL {
             let cli = parse(&["--method", &m.to_string()]).unwrap();
-            assert!(matches!(cli.command, Command::Plan { method, .. } if method == m));
+            assert!(
+                matches!(cli.command, Command::Plan(PlanCommand { method, .. }) if method == m)
+            );
         }
         assert!(parse(&["--method", "grid"]).is_err());
         for p in Pairing::ALL {
             let cli = parse(&["--pairs", &p.to_string()]).unwrap();
-            assert!(matches!(cli.command, Command::Plan { pairs, .. } if pairs == p));
+            assert!(matches!(cli.command, Command::Plan(PlanCommand { pairs, .. }) if pairs == p));
         }
         assert!(parse(&["--joint-unit", "grad"]).is_err());
         let cli = parse(&[]).unwrap();
         assert!(matches!(
             cli.command,
-            Command::Plan {
+            Command::Plan(PlanCommand {
                 criterion: Criterion::O1,
                 method: CandidateMethod::Random,
                 pairs: Pairing::All,
                 joint_unit: session::AngleUnit::Deg,
                 ..
-            }
+            })
         ));
     }
 }

@@ -1,19 +1,18 @@
 //! Iterative identification: Gauss–Newton with Levenberg–Marquardt damping on the distance-error
 //! model of eq. (21), steps restricted to the identifiable subspace, exact adjoint update (eq. 6).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 use serde::Serialize;
 
-use crate::identifiability::{describe_null_space_in, Spectrum};
-use crate::model::{self, AxisFrame, ParamKind};
+use crate::model::{self, AxisFrame};
 use crate::robot::Robot;
 
 mod cost;
 mod data;
+mod solve;
 pub use cost::deviation;
-use cost::{objective, penalty, residuals, stats, weighted_jacobian};
 pub use data::ZERO_DISTANCE;
-use data::{validate, Configurations};
+use solve::Problem;
 
 /// One measured distance between the marker centres at two configurations.
 #[derive(Clone, Debug, PartialEq)]
@@ -277,188 +276,11 @@ fn identify_impl(
     opts: &IdentifyOptions,
     analyse: bool,
 ) -> Result<Identification, IdentifyError> {
-    let informative = validate(nominal, data)?;
-    let m = data.len();
-    let p = model::n_params(nominal);
-    let scales = model::column_scales(nominal);
-    let reference: Vec<AxisFrame> = nominal.joints.iter().map(AxisFrame::of).collect();
-    let ridge = opts.ridge.max(0.0);
-    let base_w: Vec<f64> = data
-        .iter()
-        .zip(&informative)
-        .map(|(d, &i)| {
-            if i {
-                d.sigma.map_or(1.0, |s| 1.0 / s)
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    let mut row_scale = vec![1.0; m];
-    let cfg = Configurations::of(data, nominal);
-
-    let mut current = start.clone();
-    let mut r = vec![0.0; m];
-    residuals(&current, data, &cfg, &mut r);
-    let mut iterations = vec![stats(0, &r, &informative, 0.0, 0.0)];
-    // the objective's rounding level: residuals of exact data are a few ulps of the distances
-    let floor: f64 = data
-        .iter()
-        .zip(&base_w)
-        .map(|(d, w)| (8.0 * f64::EPSILON * d.distance * w).powi(2))
-        .sum();
-    let mut lambda = opts.initial_lambda;
-    let mut converged = false;
-    let mut candidate_r = vec![0.0; m];
-    let mut prev_v: Option<DMatrix<f64>> = None;
-
-    for it in 1..=opts.max_iterations {
-        let (pen0, x) = penalty(nominal, &current, &scales, ridge);
-        let f0 = objective(&r, &base_w, opts.huber, Some(&mut row_scale)) + pen0;
-        if !f0.is_finite() {
-            return Err(IdentifyError::Diverged);
-        }
-        let jac = weighted_jacobian(&current, &reference, &cfg, &scales, &row_scale);
-        // SVD at the current estimate, warm-started from the previous iteration's V
-        let spec = Spectrum::new_warm(jac, prev_v.as_ref());
-        let k_rule = spec.rank().0;
-        let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
-        let weighted_r = DVector::from_iterator(m, r.iter().zip(&row_scale).map(|(a, b)| a * b));
-        let c = spec.left_coordinates(&weighted_r);
-        // gradient of the objective along each kept direction (the Tikhonov term pulls toward 0)
-        let g: Vec<f64> = (0..k)
-            .map(|j| spec.sigma[j] * c[j] - ridge * spec.v.column(j).dot(&x))
-            .collect();
-        let s1sq = spec.sigma[0] * spec.sigma[0];
-        // what a full Gauss–Newton step would gain: ~0 at a minimum (Jᵀr ⟂ the kept span)
-        let gain: f64 = (0..k)
-            .map(|j| g[j] * g[j] / (spec.sigma[j] * spec.sigma[j] + ridge).max(1e-300))
-            .sum();
-        // first-order optimality: the best step along the kept span gains nothing
-        if gain <= GAIN_TOLERANCE * f0 + floor {
-            converged = true;
-            break;
-        }
-        let mut accepted = None;
-        for _ in 0..16 {
-            // minimum-norm LM step in the span of the k leading right singular vectors
-            let mut step = DVector::zeros(p);
-            for (j, gj) in g.iter().enumerate() {
-                let s = spec.sigma[j];
-                step.axpy(gj / (s * s + ridge + lambda * s1sq), &spec.v.column(j), 1.0);
-            }
-            let natural: Vec<f64> = step.iter().zip(&scales).map(|(x, s)| x * s).collect();
-            let candidate = model::perturb_in(&current, &natural, Some(&reference));
-            residuals(&candidate, data, &cfg, &mut candidate_r);
-            let f1 = objective(&candidate_r, &base_w, opts.huber, None)
-                + penalty(nominal, &candidate, &scales, ridge).0;
-            if f1.is_finite() && f1 <= f0 {
-                accepted = Some((candidate, step.norm(), lambda));
-                lambda = (lambda / 10.0).max(1e-15);
-                break;
-            }
-            lambda = (lambda * 10.0).max(1e-12);
-        }
-        let Some((candidate, step_norm, used_lambda)) = accepted else {
-            // no step lowers the objective: a minimum to rounding only if the gradient says
-            // so (a step that fails for another reason is not convergence)
-            converged = gain <= 1e3 * GAIN_TOLERANCE * f0 + floor;
-            break;
-        };
-        current = candidate;
-        prev_v = Some(spec.v);
-        std::mem::swap(&mut r, &mut candidate_r);
-        iterations.push(stats(it, &r, &informative, step_norm, used_lambda));
-        // a short step is convergence only when the damping did not make it short
-        if step_norm < opts.tolerance && used_lambda <= 1e-6 {
-            converged = true;
-            break;
-        }
-    }
-
-    if !analyse {
-        return Ok(Identification {
-            robot: exported(&current, nominal),
-            parameters: p,
-            rank: 0,
-            singular_values: Vec::new(),
-            threshold: 0.0,
-            iterations,
-            estimates: Vec::new(),
-            null_directions: Vec::new(),
-            converged,
-            residuals: r,
-            covariance: DMatrix::zeros(0, 0),
-            reference,
-        });
-    }
-    // final analysis at the solution
-    objective(&r, &base_w, opts.huber, Some(&mut row_scale));
-    let jac = weighted_jacobian(&current, &reference, &cfg, &scales, &row_scale);
-    let spec = Spectrum::new_warm(jac, prev_v.as_ref());
-    let (k_rule, threshold) = spec.rank();
-    let k = opts.fixed_rank.map_or(k_rule, |f| f.min(p));
-    let fitted = informative.iter().filter(|&&i| i).count();
-    let chi2: f64 = r
-        .iter()
-        .zip(&row_scale)
-        .map(|(a, b)| (a * b) * (a * b))
-        .sum();
-    let s2 = if fitted > k {
-        chi2 / (fitted - k) as f64
+    let problem = Problem::new(nominal, data, opts)?;
+    let iterated = problem.iterate(start)?;
+    Ok(if analyse {
+        problem.analyse(iterated)
     } else {
-        f64::NAN
-    };
-    // covariance in scaled coordinates: s² V_k diag(s²/(s² + μ)²) V_kᵀ (the Tikhonov estimate's
-    // sandwich with independent distances), then natural units D C D
-    let vk = spec.v.columns(0, k);
-    let gains = DVector::from_iterator(
-        k,
-        (0..k).map(|j| {
-            let sj = spec.sigma[j] * spec.sigma[j];
-            sj / ((sj + ridge) * (sj + ridge))
-        }),
-    );
-    let mut cov = vk * DMatrix::from_diagonal(&gains) * vk.transpose();
-    for a in 0..p {
-        for b in 0..p {
-            cov[(a, b)] *= s2 * scales[a] * scales[b];
-        }
-    }
-    let var: Vec<f64> = (0..p).map(|q| cov[(q, q)]).collect();
-    let null = spec.null_basis(k);
-    let names = model::parameter_names(nominal);
-    let values = deviation(nominal, &current);
-    let estimates = (0..p)
-        .map(|q| {
-            let (joint, _) = ParamKind::of_index(q, nominal.dof());
-            let value = values[q];
-            let in_null = null.row(q).norm_squared();
-            ParameterEstimate {
-                joint,
-                name: names[q].clone(),
-                value,
-                std: var[q].sqrt(),
-                identifiable: in_null < 1e-6,
-            }
-        })
-        .collect();
-    // the null vectors are in the frames that follow the nominal's
-    let null_directions = describe_null_space_in(&current, &reference, &null);
-
-    let robot = exported(&current, nominal);
-    Ok(Identification {
-        robot,
-        parameters: p,
-        rank: k,
-        singular_values: spec.sigma.iter().copied().collect(),
-        threshold,
-        iterations,
-        estimates,
-        null_directions,
-        converged,
-        residuals: r,
-        covariance: cov,
-        reference,
+        problem.robot_only(iterated)
     })
 }

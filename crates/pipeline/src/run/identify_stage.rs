@@ -33,6 +33,7 @@ pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("../../../calib/src/identify/mod.rs"),
     include_str!("../../../calib/src/identify/cost.rs"),
     include_str!("../../../calib/src/identify/data.rs"),
+    include_str!("../../../calib/src/identify/solve.rs"),
     include_str!("../../../calib/src/lib.rs"),
     include_str!("../../../calib/src/linalg.rs"),
     include_str!("../../../calib/src/model/mod.rs"),

@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use crate::cache::{write_if_changed, Cache, KeyBuilder, RunLock};
 use crate::distances::{DistanceRow, ErrorStats, Pairing, Set, UsableScan};
 use crate::identification::{
-    Observability, PairingInfo, PredictionInfo, ScanCounts, SetStats, UrdfInfo,
+    Identification, Observability, PairingInfo, PredictionInfo, ScanCounts, SetStats, UrdfInfo,
 };
 use crate::session::Session;
 use crate::tables;
@@ -100,31 +100,13 @@ pub fn default_out_dir(session: &Path) -> PathBuf {
     }
 }
 
-/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram. Longer than the ~80
-/// lines a function here gets, on purpose: each stage is a function of its own, and what stays
-/// is the wiring between them (what each stage's output feeds, the staged outputs, the early
-/// stop on too few pairs), which reads best in one place.
+/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram. (Over 80 lines: each
+/// stage is a function of its own, and what stays is the wiring between them, what each stage's
+/// output feeds, the staged outputs, the early stop on too few pairs, which reads best in one
+/// place.)
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let session = Session::load(&opts.session)?;
-    let out_dir = opts
-        .out
-        .clone()
-        .unwrap_or_else(|| default_out_dir(&opts.session));
-    std::fs::create_dir_all(&out_dir)
-        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
-    let _lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
-    // opened under the lock: a run that held it may have just written the manifest
-    // a run killed in its last renames is completed before anything is read
-    crate::commit::recover(&out_dir)?;
-    let mut cache = Cache::open(&out_dir, opts.force);
-    for dir in [
-        out_dir.clone(),
-        cache.dir.clone(),
-        cache.dir.join("markers"),
-        cache.dir.join("identification"),
-    ] {
-        crate::cache::remove_stale_temps(&dir);
-    }
+    let (out_dir, _lock, mut cache) = open_output(opts)?;
 
     // ---- stage 1: markers ----
     let MarkerStage {
@@ -143,13 +125,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         notes,
         n_train,
     } = distance_stage(&session, &rows, &theta_of)?;
-    let set_of = |s: &str| -> Option<&'static str> {
-        Some(if validation.contains(s) {
-            "validation"
-        } else {
-            "train"
-        })
-    };
     // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
     let cal_scans: Vec<&UsableScan> = usable
         .iter()
@@ -160,8 +135,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     // every output goes to staging first and replaces the old ones all at once (commit.rs)
     let mut commit = crate::commit::Commit::begin(&out_dir)?;
     let failed_markers = cache.dir.join("failed-run-markers.parquet");
-    let mut markers_df = tables::markers_frame(&rows, set_of, |s| fold_of.get(s).copied())?;
-    let markers_bytes = tables::parquet_bytes(&mut markers_df)?;
+    let markers_bytes = markers_table(&rows, &validation, &fold_of)?;
     commit.stage("markers.parquet", &markers_bytes)?;
 
     let flagged: Vec<(String, String)> = rows
@@ -177,43 +151,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         // aside so that the flagged scans can be looked at
         write_if_changed(&failed_markers, &markers_bytes)?;
         bail!(
-            "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
+            "{}: only {n_train} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {reference_rank} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
             session.dir.display(),
-            n_train,
             usable.len() - validation.len(),
             flagged.len(),
             rows.len(),
             failed_markers.display(),
-            reference_rank,
             min_scans(reference_rank, &pairing)
         );
     }
 
     // ---- stage 3: identification ----
-    let ident_opts = IdentifyOptions {
-        max_iterations: session.config.identification.max_iterations,
-        huber: session.config.identification.huber,
-        ..IdentifyOptions::default()
-    };
-    let cal_opts = calib::CalibrateOptions {
-        identify: ident_opts.clone(),
-        folds: session.config.identification.folds,
-        positioning_prior: positioning_prior(
-            &session.robot,
-            session.config.measurement.joint_repeatability_deg,
-        ),
-        ..calib::CalibrateOptions::default()
-    };
-    let ident_key = identification_key(&session, &cal_opts, &pairing, &cal_scans, &pairs);
-    let (stored, identification_ran) =
-        match cache.get::<StoredIdentification>("identification", &ident_key) {
-            Some(s) => (s, false),
-            None => {
-                let s = identify_stage(&session, &cal_scans, &fit_pairs, &pairs, &cal_opts)?;
-                cache.put("identification", &ident_key, &s)?;
-                (s, true)
-            }
-        };
+    let (stored, identification_ran) = cached_identification(
+        &session, &mut cache, &pairing, &cal_scans, &fit_pairs, &pairs,
+    )?;
     let calibrated = apply_calibration(&mut pairs, &stored)?;
     let train_stats = set_errors(&pairs, Set::Train).expect("training pairs");
     let validation_stats = set_errors(&pairs, Set::Validation);
@@ -237,50 +188,28 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         flagged: flagged.len(),
         poses: Some(poses),
     });
-    ident.pairing = Some(PairingInfo {
-        rule: session.config.measurement.pairs.clone(),
-        explicit_unusable: notes.unusable,
-        explicit_crossing: notes.crossing,
-        explicit_cross_frame: notes.cross_frame,
-        anchor: anchor.clone(),
-        validation_anchor: anchor.as_ref().map(|_| {
-            usable
-                .iter()
-                .find(|s| validation.contains(&s.scan))
-                .map(|s| s.scan.clone())
-        }),
-    });
-
+    ident.pairing = Some(pairing_info(
+        &session,
+        &notes,
+        &anchor,
+        &usable,
+        &validation,
+    ));
     // observability of the scans used (docs/planning.md), and the accuracy the noise model
     // estimated from the residuals predicts (the planning model's own prediction needs the
     // noise the user types, which real sessions do not know: issue 9)
     ident.observability = observability(&session.robot, &pairing, &cal_scans);
-    ident.prediction = Some(PredictionInfo {
-        validation_rms: stored.accuracy.as_ref().map(|a| a.predicted_rms),
-        source: "noise model estimated from the residuals (cross-validated pairs)".into(),
-        marker_sigma: ident.noise.as_ref().map(|n| n.measurement_sigma),
-        joint_repeatability_deg: session.config.measurement.joint_repeatability_deg,
-    });
+    ident.prediction = Some(prediction_info(&session, &stored, &ident));
 
     let calibrated_urdf = calibrated_urdf(&session, &calibrated, &mut ident)?;
-    let mut distances_df = tables::distances_frame(&pairs, &session.robot.marker_names())?;
-    let mut outputs: Vec<(&str, Vec<u8>)> = vec![
-        (
-            "distances.parquet",
-            tables::parquet_bytes(&mut distances_df)?,
-        ),
-        (
-            "calibrated_robot.toml",
-            stored.calibrated_toml.clone().into_bytes(),
-        ),
-        ("identification.json", identification_bytes(&ident)?),
-    ];
-    if let Some(text) = calibrated_urdf {
-        outputs.push(("calibrated_robot.urdf", text.into_bytes()));
-    }
-    for (name, bytes) in &outputs {
-        commit.stage(name, bytes)?;
-    }
+    let outputs = stage_outputs(
+        &mut commit,
+        &session,
+        &pairs,
+        &stored,
+        &ident,
+        calibrated_urdf,
+    )?;
 
     // ---- stage 4: report ----
     let written = report_stage(&out_dir, &mut cache, commit, &markers_bytes, &outputs)?;
@@ -305,6 +234,154 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         accuracy: stored.accuracy.clone(),
         anchor,
     })
+}
+
+/// markers.parquet's bytes: each row with its set (`train` or `validation`) and its fold.
+fn markers_table(
+    rows: &[crate::markers::MarkerRow],
+    validation: &std::collections::BTreeSet<String>,
+    fold_of: &std::collections::BTreeMap<&str, i64>,
+) -> Result<Vec<u8>> {
+    let set_of = |s: &str| -> Option<&'static str> {
+        Some(if validation.contains(s) {
+            "validation"
+        } else {
+            "train"
+        })
+    };
+    let mut markers_df = tables::markers_frame(rows, set_of, |s| fold_of.get(s).copied())?;
+    tables::parquet_bytes(&mut markers_df)
+}
+
+/// The output folder (created), the run lock on it, and its cache, after completing a run killed
+/// in its last renames and removing the temporary files of killed runs.
+fn open_output(opts: &RunOptions) -> Result<(PathBuf, RunLock, Cache)> {
+    let out_dir = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out_dir(&opts.session));
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
+    // opened under the lock: a run that held it may have just written the manifest
+    // a run killed in its last renames is completed before anything is read
+    crate::commit::recover(&out_dir)?;
+    let cache = Cache::open(&out_dir, opts.force);
+    for dir in [
+        out_dir.clone(),
+        cache.dir.clone(),
+        cache.dir.join("markers"),
+        cache.dir.join("identification"),
+    ] {
+        crate::cache::remove_stale_temps(&dir);
+    }
+    Ok((out_dir, lock, cache))
+}
+
+/// Stage 3 through its cache: the stored identification of these scans, pairs and options, or a
+/// new one (and whether it ran).
+fn cached_identification(
+    session: &Session,
+    cache: &mut Cache,
+    pairing: &Pairing,
+    cal_scans: &[&UsableScan],
+    fit_pairs: &[(usize, usize)],
+    pairs: &[DistanceRow],
+) -> Result<(StoredIdentification, bool)> {
+    let ident_opts = IdentifyOptions {
+        max_iterations: session.config.identification.max_iterations,
+        huber: session.config.identification.huber,
+        ..IdentifyOptions::default()
+    };
+    let cal_opts = calib::CalibrateOptions {
+        identify: ident_opts,
+        folds: session.config.identification.folds,
+        positioning_prior: positioning_prior(
+            &session.robot,
+            session.config.measurement.joint_repeatability_deg,
+        ),
+        ..calib::CalibrateOptions::default()
+    };
+    let ident_key = identification_key(session, &cal_opts, pairing, cal_scans, pairs);
+    Ok(
+        match cache.get::<StoredIdentification>("identification", &ident_key) {
+            Some(s) => (s, false),
+            None => {
+                let s = identify_stage(session, cal_scans, fit_pairs, pairs, &cal_opts)?;
+                cache.put("identification", &ident_key, &s)?;
+                (s, true)
+            }
+        },
+    )
+}
+
+/// identification.json's `pairing`: the rule, what the explicit pairs could not use, the anchors.
+fn pairing_info(
+    session: &Session,
+    notes: &crate::distances::PairNotes,
+    anchor: &Option<String>,
+    usable: &[UsableScan],
+    validation: &std::collections::BTreeSet<String>,
+) -> PairingInfo {
+    PairingInfo {
+        rule: session.config.measurement.pairs.clone(),
+        explicit_unusable: notes.unusable,
+        explicit_crossing: notes.crossing,
+        explicit_cross_frame: notes.cross_frame,
+        anchor: anchor.clone(),
+        validation_anchor: anchor.as_ref().map(|_| {
+            usable
+                .iter()
+                .find(|s| validation.contains(&s.scan))
+                .map(|s| s.scan.clone())
+        }),
+    }
+}
+
+/// identification.json's `prediction`: what the noise model estimated from the residuals
+/// predicts for left-out pairs.
+fn prediction_info(
+    session: &Session,
+    stored: &StoredIdentification,
+    ident: &Identification,
+) -> PredictionInfo {
+    PredictionInfo {
+        validation_rms: stored.accuracy.as_ref().map(|a| a.predicted_rms),
+        source: "noise model estimated from the residuals (cross-validated pairs)".into(),
+        marker_sigma: ident.noise.as_ref().map(|n| n.measurement_sigma),
+        joint_repeatability_deg: session.config.measurement.joint_repeatability_deg,
+    }
+}
+
+/// Stage 3's output files, staged: distances.parquet, calibrated_robot.toml,
+/// identification.json and, for a URDF robot, calibrated_robot.urdf.
+fn stage_outputs(
+    commit: &mut crate::commit::Commit,
+    session: &Session,
+    pairs: &[DistanceRow],
+    stored: &StoredIdentification,
+    ident: &Identification,
+    calibrated_urdf: Option<String>,
+) -> Result<Vec<(&'static str, Vec<u8>)>> {
+    let mut distances_df = tables::distances_frame(pairs, &session.robot.marker_names())?;
+    let mut outputs: Vec<(&'static str, Vec<u8>)> = vec![
+        (
+            "distances.parquet",
+            tables::parquet_bytes(&mut distances_df)?,
+        ),
+        (
+            "calibrated_robot.toml",
+            stored.calibrated_toml.clone().into_bytes(),
+        ),
+        ("identification.json", identification_bytes(ident)?),
+    ];
+    if let Some(text) = calibrated_urdf {
+        outputs.push(("calibrated_robot.urdf", text.into_bytes()));
+    }
+    for (name, bytes) in &outputs {
+        commit.stage(name, bytes)?;
+    }
+    Ok(outputs)
 }
 
 /// The rank a rich set of random pairs reaches: what the data must be able to pin down.
