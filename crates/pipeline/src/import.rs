@@ -115,9 +115,151 @@ pub struct Imported {
     pub frame: String,
 }
 
+/// The columns of a motion-capture table that an import reads.
+struct Columns {
+    /// the robot's joints, in its order
+    joints: Vec<usize>,
+    /// the tracked body's x, y, z
+    body: Vec<usize>,
+    /// the reference body's x, y, z, qx, qy, qz, qw
+    reference: Option<Vec<usize>>,
+    /// the posture names
+    id: Option<usize>,
+}
+
+impl Columns {
+    /// The columns `args` and the robot's joints name, each found in `header` (an error names
+    /// the column missing and what it was for).
+    fn find(
+        header: &[String],
+        args: &MocapArgs,
+        joint_names: &[String],
+        file: &str,
+    ) -> Result<Columns> {
+        let col = |name: &str, why: &str| -> Result<usize> {
+            header
+                .iter()
+                .position(|h| h == name)
+                .with_context(|| format!("{file}: line 1: no column `{name}` ({why})"))
+        };
+        let axes = |body: &str, names: &[&str], why: &str| -> Result<Vec<usize>> {
+            names
+                .iter()
+                .map(|a| col(&format!("{body}_{a}"), why))
+                .collect()
+        };
+        Ok(Columns {
+            joints: joint_names
+                .iter()
+                .map(|n| col(n, "a joint of the robot"))
+                .collect::<Result<_>>()?,
+            body: axes(&args.body, &["x", "y", "z"], "--body position")?,
+            reference: match &args.reference {
+                Some(r) => Some(axes(
+                    r,
+                    &["x", "y", "z", "qx", "qy", "qz", "qw"],
+                    "--reference pose",
+                )?),
+                None => None,
+            },
+            id: match &args.id_column {
+                Some(c) => Some(col(c, "--id-column")?),
+                None => None,
+            },
+        })
+    }
+}
+
+/// One posture of the table: its joint values and the tracked body's position (mm, in the
+/// reference body's frame when there is one). Empty and NaN cells (tracking lost) are NaN: the
+/// run flags the posture.
+fn posture(
+    record: &csv::StringRecord,
+    header: &[String],
+    cols: &Columns,
+    args: &MocapArgs,
+    place: &str,
+) -> Result<(Vec<f64>, Vector3<f64>)> {
+    let num = |c: usize| -> Result<f64> {
+        let text = record.get(c).unwrap_or("");
+        if text.is_empty() {
+            return Ok(f64::NAN);
+        }
+        text.parse::<f64>()
+            .with_context(|| format!("{place}, column {}: \"{text}\" is not a number", header[c]))
+    };
+    let theta: Vec<f64> = cols.joints.iter().map(|&c| num(c)).collect::<Result<_>>()?;
+    let to_mm = args.length_unit.to_mm();
+    let b = &cols.body;
+    let p = Vector3::new(num(b[0])?, num(b[1])?, num(b[2])?) * to_mm;
+    let p = match &cols.reference {
+        None => p,
+        Some(r) => {
+            let t = Vector3::new(num(r[0])?, num(r[1])?, num(r[2])?) * to_mm;
+            let q = Quaternion::new(num(r[6])?, num(r[3])?, num(r[4])?, num(r[5])?);
+            if q.norm() > 0.0 && q.coords.iter().all(|v| v.is_finite()) {
+                // lab_from_reference = (R, t): p_in_reference = Rᵀ (p_in_lab − t)
+                UnitQuaternion::from_quaternion(q).inverse() * (p - t)
+            } else {
+                Vector3::repeat(f64::NAN)
+            }
+        }
+    };
+    if p.iter().any(|v| v.is_finite() && v.abs() > MAX_LENGTH_MM) {
+        bail!(
+            "{place}: a position beyond {} m: is --length-unit {} right?",
+            MAX_LENGTH_MM / 1000.0,
+            args.length_unit
+        );
+    }
+    Ok((theta, p))
+}
+
+/// The posture's name: the id column's, or its number; a plain name, each once.
+fn posture_id(
+    record: &csv::StringRecord,
+    id_col: Option<usize>,
+    postures: usize,
+    seen: &mut BTreeMap<String, usize>,
+    file: &str,
+    line: usize,
+) -> Result<String> {
+    let id = match id_col {
+        Some(c) => record.get(c).unwrap_or("").to_string(),
+        None => (postures + 1).to_string(),
+    };
+    if id.is_empty() || id.contains([',', '"', '\n']) {
+        bail!("{file}: line {line}: the id column gives \"{id}\": a posture needs a plain, non-empty name");
+    }
+    if let Some(first) = seen.insert(id.clone(), line) {
+        bail!("{file}: lines {first} and {line} have the same id \"{id}\"");
+    }
+    Ok(id)
+}
+
+/// A value as the tables write it: `digits` decimals, or `NaN`.
+fn fixed_or_nan(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "NaN".into()
+    }
+}
+
+/// The imported session's session.toml: the tables, the robot copy, the URDF chain if any.
+fn session_toml(args: &MocapArgs, robot_name: &str, urdf_table: Option<String>) -> String {
+    format!(
+        "# written by `pipeline import-mocap` from {}\nrobot = \"{}\"\njoints = \"joints.csv\"\njoint_unit = \"{}\"\ncentres = \"centres.csv\"\ncentres_unit = \"mm\"\n{}",
+        toml_escape(&args.table.display().to_string()),
+        toml_escape(robot_name),
+        args.joint_unit.name(),
+        urdf_table.unwrap_or_default()
+    )
+}
+
+/// `pipeline import-mocap`: the table's postures into joints.csv and centres.csv, with a
+/// session.toml and a copy of the robot beside them.
 pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
-    let length = args.length_unit;
-    let joint_unit = args.joint_unit;
     let robot_name = args
         .robot
         .file_name()
@@ -140,35 +282,7 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         .iter()
         .map(String::from)
         .collect();
-    let col = |name: &str, why: &str| -> Result<usize> {
-        header
-            .iter()
-            .position(|h| h == name)
-            .with_context(|| format!("{file}: line 1: no column `{name}` ({why})"))
-    };
-    let joint_cols: Vec<usize> = joint_names
-        .iter()
-        .map(|n| col(n, "a joint of the robot"))
-        .collect::<Result<_>>()?;
-    let axes = |body: &str, names: &[&str], why: &str| -> Result<Vec<usize>> {
-        names
-            .iter()
-            .map(|a| col(&format!("{body}_{a}"), why))
-            .collect()
-    };
-    let body_cols = axes(&args.body, &["x", "y", "z"], "--body position")?;
-    let reference_cols = match &args.reference {
-        Some(r) => Some(axes(
-            r,
-            &["x", "y", "z", "qx", "qy", "qz", "qw"],
-            "--reference pose",
-        )?),
-        None => None,
-    };
-    let id_col = match &args.id_column {
-        Some(c) => Some(col(c, "--id-column")?),
-        None => None,
-    };
+    let cols = Columns::find(&header, args, &joint_names, &file)?;
     let frame = args.reference.clone().unwrap_or_else(|| "lab".into());
 
     let mut joints_csv = format!("scan,{}\n", joint_names.join(","));
@@ -181,81 +295,25 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         if record.iter().all(|f| f.is_empty()) {
             continue;
         }
-        let id = match id_col {
-            Some(c) => record.get(c).unwrap_or("").to_string(),
-            None => (postures + 1).to_string(),
-        };
-        if id.is_empty() || id.contains([',', '"', '\n']) {
-            bail!("{file}: line {line}: the id column gives \"{id}\": a posture needs a plain, non-empty name");
-        }
-        if let Some(first) = seen.insert(id.clone(), line) {
-            bail!("{file}: lines {first} and {line} have the same id \"{id}\"");
-        }
-        let num = |c: usize| -> Result<f64> {
-            let text = record.get(c).unwrap_or("");
-            // empty and NaN cells (tracking lost) are kept as NaN: the run flags the posture
-            if text.is_empty() {
-                return Ok(f64::NAN);
-            }
-            text.parse::<f64>().with_context(|| {
-                format!(
-                    "{file}: line {line}, column {}: \"{text}\" is not a number",
-                    header[c]
-                )
-            })
-        };
-        let theta: Vec<f64> = joint_cols.iter().map(|&c| num(c)).collect::<Result<_>>()?;
-        let to_mm = length.to_mm();
-        let p = Vector3::new(num(body_cols[0])?, num(body_cols[1])?, num(body_cols[2])?) * to_mm;
-        let p = match &reference_cols {
-            None => p,
-            Some(r) => {
-                let t = Vector3::new(num(r[0])?, num(r[1])?, num(r[2])?) * to_mm;
-                let q = Quaternion::new(num(r[6])?, num(r[3])?, num(r[4])?, num(r[5])?);
-                if q.norm() > 0.0 && q.coords.iter().all(|v| v.is_finite()) {
-                    // lab_from_reference = (R, t): p_in_reference = Rᵀ (p_in_lab − t)
-                    UnitQuaternion::from_quaternion(q).inverse() * (p - t)
-                } else {
-                    Vector3::repeat(f64::NAN)
-                }
-            }
-        };
-        if p.iter().any(|v| v.is_finite() && v.abs() > MAX_LENGTH_MM) {
-            bail!(
-                "{file}: line {line}: a position beyond {} m: is --length-unit {} right?",
-                MAX_LENGTH_MM / 1000.0,
-                args.length_unit
-            );
-        }
+        let id = posture_id(&record, cols.id, postures, &mut seen, &file, line)?;
+        let (theta, p) = posture(
+            &record,
+            &header,
+            &cols,
+            args,
+            &format!("{file}: line {line}"),
+        )?;
         if !(p.iter().all(|v| v.is_finite()) && theta.iter().all(|v| v.is_finite())) {
             incomplete += 1;
         }
-        let fmt = |v: f64| {
-            if v.is_finite() {
-                format!("{v:.6}")
-            } else {
-                "NaN".into()
-            }
-        };
-        let _ = writeln!(
-            joints_csv,
-            "{id},{}",
-            theta
-                .iter()
-                .map(|&v| if v.is_finite() {
-                    format!("{v:.12}")
-                } else {
-                    "NaN".into()
-                })
-                .collect::<Vec<_>>()
-                .join(",")
-        );
+        let values: Vec<String> = theta.iter().map(|&v| fixed_or_nan(v, 12)).collect();
+        let _ = writeln!(joints_csv, "{id},{}", values.join(","));
         let _ = writeln!(
             centres_csv,
             "{id},{frame},{},{},{}",
-            fmt(p.x),
-            fmt(p.y),
-            fmt(p.z)
+            fixed_or_nan(p.x, 6),
+            fixed_or_nan(p.y, 6),
+            fixed_or_nan(p.z, 6)
         );
         postures += 1;
     }
@@ -263,13 +321,7 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         bail!("{file}: no postures (only a header)");
     }
 
-    let session_toml = format!(
-        "# written by `pipeline import-mocap` from {}\nrobot = \"{}\"\njoints = \"joints.csv\"\njoint_unit = \"{}\"\ncentres = \"centres.csv\"\ncentres_unit = \"mm\"\n{}",
-        toml_escape(&args.table.display().to_string()),
-        toml_escape(&robot_name),
-        joint_unit.name(),
-        urdf_table.unwrap_or_default()
-    );
+    let session_toml = session_toml(args, &robot_name, urdf_table);
     write_session(
         &args.out,
         args.force,

@@ -284,22 +284,10 @@ struct CandidateError {
     geometric: bool,
 }
 
-/// Finds the sphere marker of radius `opts.radius` in a scan and fits its centre.
-pub fn fit_sphere_marker(
-    points: &[Point3<f64>],
-    opts: &SphereOptions,
-) -> Result<SphereFit, SphereError> {
+/// The vote's settings from the options: voxel r/4 and cell r/3 unless given.
+fn vote_settings(opts: &SphereOptions) -> VoteSettings {
     let r = opts.radius;
-    if !(r.is_finite() && r > 0.0) {
-        return Err(SphereError::InvalidRadius(r));
-    }
-    let min_points = opts.min_inliers.max(4);
-    if points.len() < min_points {
-        return Err(SphereError::TooFewPoints(points.len()));
-    }
-    let pts = apply_hints(points, opts);
-    let pts: &[Point3<f64>] = &pts;
-    let settings = VoteSettings {
+    VoteSettings {
         radius: r,
         origin: opts.scanner_origin,
         voxel: if opts.voxel > 0.0 {
@@ -316,11 +304,11 @@ pub fn fit_sphere_marker(
         // first is a sphere: a cap of a few points per voxel may rank below clutter peaks)
         max_candidates: RESERVE_FACTOR * opts.max_candidates.max(1),
         max_points: opts.vote_max_points.max(1000),
-    };
-    let votes = vote_candidates(pts, &settings);
-    let (candidates, noise_floor) = (&votes.candidates, votes.noise_floor);
-    // a first check of a candidate on the thinned cloud (cheap: one point per voxel); only
-    // those that pass are verified on every point, from the centre found there
+    }
+}
+
+/// The options of a candidate's first check, on the thinned cloud.
+fn coarse_options(opts: &SphereOptions) -> SphereOptions {
     let mut coarse = opts.clone();
     coarse.min_inliers = 8;
     coarse.min_support = None;
@@ -329,6 +317,130 @@ pub fn fit_sphere_marker(
     // pulls them inwards, by up to ~25% of the radius when the noise is as large as the
     // voxel; the full check holds the stated bound)
     coarse.max_free_radius_deviation = opts.max_free_radius_deviation.map(|d| 2.0 * d);
+    coarse
+}
+
+/// The spheres accepted so far (one per place: of two within half a radius, the one with
+/// more inliers) and the most telling refusal.
+struct Found {
+    radius: f64,
+    fits: Vec<SphereFit>,
+    best_err: Option<CandidateError>,
+}
+
+impl Found {
+    fn new(radius: f64) -> Found {
+        Found {
+            radius,
+            fits: Vec::new(),
+            best_err: None,
+        }
+    }
+
+    /// Keeps a candidate's fit, or its refusal if it says more than the one kept (a geometric
+    /// refusal before one for lack of points, then the larger support).
+    fn take(&mut self, result: Result<SphereFit, CandidateError>) {
+        match result {
+            Ok(fit) => {
+                if let Some(a) = self
+                    .fits
+                    .iter_mut()
+                    .find(|a| (a.center - fit.center).norm() < 0.5 * self.radius)
+                {
+                    if fit.inliers > a.inliers {
+                        *a = fit;
+                    }
+                } else {
+                    self.fits.push(fit);
+                }
+            }
+            Err(e) => {
+                let better = match &self.best_err {
+                    None => true,
+                    Some(b) => (e.geometric, e.support) > (b.geometric, b.support),
+                };
+                if better {
+                    self.best_err = Some(e);
+                }
+            }
+        }
+    }
+
+    /// The marker: the accepted sphere with the most information on its centre, the others as
+    /// alternatives; an error if none was accepted or two are equally good. `searched` points
+    /// were searched of the `given` ones.
+    fn verdict(
+        self,
+        opts: &SphereOptions,
+        searched: usize,
+        given: usize,
+    ) -> Result<SphereFit, SphereError> {
+        let r = self.radius;
+        let mut accepted = self.fits;
+        if accepted.is_empty() {
+            return Err(match self.best_err {
+                Some(CandidateError {
+                    error,
+                    geometric: true,
+                    ..
+                }) => error,
+                other => SphereError::NotFound {
+                    radius: r,
+                    support: other.map_or(0.0, |e| e.support as f64 / searched.max(1) as f64),
+                    points: given,
+                },
+            });
+        }
+        // rank by the information on the centre
+        let score = |f: &SphereFit| f.inliers as f64 / f.rms.max(1e-12).powi(2);
+        accepted.sort_by(|a, b| score(b).total_cmp(&score(a)));
+        if accepted.len() >= 2 {
+            let (a, b) = (&accepted[0], &accepted[1]);
+            if score(b) >= opts.second_sphere_ratio * score(a) {
+                let mut fits: Vec<SphereFit> = accepted.drain(..2).collect();
+                for f in &mut fits {
+                    f.points_total = given;
+                }
+                return Err(SphereError::Multiple {
+                    count: 2,
+                    radius: r,
+                    centers: fits.iter().map(|f| f.center).collect(),
+                    fits,
+                });
+            }
+        }
+        let mut fit = accepted.remove(0);
+        for f in &mut accepted {
+            f.points_total = given;
+        }
+        fit.other_spheres = accepted.iter().map(|f| f.center).collect();
+        fit.alternatives = accepted;
+        fit.points_total = given;
+        Ok(fit)
+    }
+}
+
+/// Finds the sphere marker of radius `opts.radius` in a scan and fits its centre.
+pub fn fit_sphere_marker(
+    points: &[Point3<f64>],
+    opts: &SphereOptions,
+) -> Result<SphereFit, SphereError> {
+    let r = opts.radius;
+    if !(r.is_finite() && r > 0.0) {
+        return Err(SphereError::InvalidRadius(r));
+    }
+    let min_points = opts.min_inliers.max(4);
+    if points.len() < min_points {
+        return Err(SphereError::TooFewPoints(points.len()));
+    }
+    let pts = apply_hints(points, opts);
+    let pts: &[Point3<f64>] = &pts;
+    let settings = vote_settings(opts);
+    let votes = vote_candidates(pts, &settings);
+    let (candidates, noise_floor) = (&votes.candidates, votes.noise_floor);
+    // a first check of a candidate on the thinned cloud (cheap: one point per voxel); only
+    // those that pass are verified on every point, from the centre found there
+    let coarse = coarse_options(opts);
     // a voxel's points span at most the voxel, so its spread reads at most ~0.29 voxel whatever
     // the noise: a floor near that is only a lower bound (noise as large as the voxel), and
     // there is no floor to hold a sphere's noise against
@@ -342,29 +454,7 @@ pub fn fit_sphere_marker(
         let band = opts.outlier_sigma.max(1.0) * first.noise;
         refine(pts, first.center, opts, noise_floor, Some(band), false)
     };
-    let mut accepted: Vec<SphereFit> = Vec::new();
-    let mut best_err: Option<CandidateError> = None;
-    let keep_err = |e: CandidateError, best: &mut Option<CandidateError>| {
-        let better = match best {
-            None => true,
-            Some(b) => (e.geometric, e.support) > (b.geometric, b.support),
-        };
-        if better {
-            *best = Some(e);
-        }
-    };
-    let push = |fit: SphereFit, accepted: &mut Vec<SphereFit>| {
-        if let Some(a) = accepted
-            .iter_mut()
-            .find(|a| (a.center - fit.center).norm() < 0.5 * r)
-        {
-            if fit.inliers > a.inliers {
-                *a = fit;
-            }
-        } else {
-            accepted.push(fit);
-        }
-    };
+    let mut found = Found::new(r);
     // the strongest peak first; the others (in parallel) only if they could rival it: a
     // sphere as well seen as an accepted one has comparable votes
     let first_peaks = candidates.len().min(opts.max_candidates.max(1));
@@ -378,76 +468,28 @@ pub fn fit_sphere_marker(
             .map(|c| verify(c.center))
             .collect();
         for rr in std::iter::once(r0).chain(others) {
-            match rr {
-                Ok(fit) => push(fit, &mut accepted),
-                Err(e) => keep_err(e, &mut best_err),
-            }
+            found.take(rr);
         }
     }
-    if accepted.is_empty() && !reserve.is_empty() {
+    if found.fits.is_empty() && !reserve.is_empty() {
         let more: Vec<_> = reserve.par_iter().map(|c| verify(c.center)).collect();
         for rr in more {
-            match rr {
-                Ok(fit) => push(fit, &mut accepted),
-                Err(e) => keep_err(e, &mut best_err),
-            }
+            found.take(rr);
         }
     }
-    if accepted.is_empty() && opts.ransac_fallback {
+    if found.fits.is_empty() && opts.ransac_fallback {
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
         let det = detect(pts, opts, &mut rng);
         if let Some(best) = det.best {
             let support = best.support as f64 / det.sample_len as f64;
             if best.support >= 10 && support >= opts.min_support_fraction {
                 for h in std::iter::once(best).chain(det.second) {
-                    match refine(pts, h.center, opts, noise_floor, None, false) {
-                        Ok(fit) => push(fit, &mut accepted),
-                        Err(e) => keep_err(e, &mut best_err),
-                    }
+                    found.take(refine(pts, h.center, opts, noise_floor, None, false));
                 }
             }
         }
     }
-    if accepted.is_empty() {
-        return Err(match best_err {
-            Some(CandidateError {
-                error,
-                geometric: true,
-                ..
-            }) => error,
-            other => SphereError::NotFound {
-                radius: r,
-                support: other.map_or(0.0, |e| e.support as f64 / pts.len().max(1) as f64),
-                points: points.len(),
-            },
-        });
-    }
-    // rank by the information on the centre
-    let score = |f: &SphereFit| f.inliers as f64 / f.rms.max(1e-12).powi(2);
-    accepted.sort_by(|a, b| score(b).total_cmp(&score(a)));
-    if accepted.len() >= 2 {
-        let (a, b) = (&accepted[0], &accepted[1]);
-        if score(b) >= opts.second_sphere_ratio * score(a) {
-            let mut fits: Vec<SphereFit> = accepted.drain(..2).collect();
-            for f in &mut fits {
-                f.points_total = points.len();
-            }
-            return Err(SphereError::Multiple {
-                count: 2,
-                radius: r,
-                centers: fits.iter().map(|f| f.center).collect(),
-                fits,
-            });
-        }
-    }
-    let mut fit = accepted.remove(0);
-    for f in &mut accepted {
-        f.points_total = points.len();
-    }
-    fit.other_spheres = accepted.iter().map(|f| f.center).collect();
-    fit.alternatives = accepted;
-    fit.points_total = points.len();
-    Ok(fit)
+    found.verdict(opts, pts.len(), points.len())
 }
 
 /// Known-radius geometric fit of the centre from a starting point, on the given points only
