@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 
 use super::summary::accuracy_details;
 use super::{deg, esc, factor, fixed, mm, opt, ordered_methods, sci, sig, vec3, Page};
-use crate::report::input::Inputs;
+use crate::report::input::{Identification, Inputs};
 use crate::report::plots;
 
 pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
@@ -34,6 +34,20 @@ pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
          <th class=\"num\">v<sub>y</sub> mm</th><th class=\"num\">v<sub>z</sub> mm</th><th class=\"num\">tilt °</th>\
          <th class=\"num\">shift mm</th><th>corrections ± σ</th></tr></thead>\n<tbody>\n"
     );
+    screw_rows(p, id);
+    if id.joint_changes.is_empty() {
+        p.push("<tr><td colspan=\"11\" class=\"muted\">no joint changes recorded</td></tr>\n");
+    }
+    p.push("</tbody></table></div>\n");
+
+    marker_point_note(p, id);
+    dh_table(p, inp);
+    p.push("</section>\n");
+}
+
+/// The rows of the screws table: per joint, nominal and identified screw, tilt, shift and the
+/// joint's parameter corrections.
+fn screw_rows(p: &mut Page, id: &Identification) {
     for (j, jc) in id.joint_changes.iter().enumerate() {
         let params: Vec<String> = id
             .parameter_list
@@ -78,11 +92,10 @@ pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
             params = if params.is_empty() { "—".to_owned() } else { params.join("<br>") },
         );
     }
-    if id.joint_changes.is_empty() {
-        p.push("<tr><td colspan=\"11\" class=\"muted\">no joint changes recorded</td></tr>\n");
-    }
-    p.push("</tbody></table></div>\n");
+}
 
+/// The marker point, nominal and identified, and its parameters.
+fn marker_point_note(p: &mut Page, id: &Identification) {
     if let Some(tool) = &id.tool {
         let d = [
             tool.calibrated[0] - tool.nominal[0],
@@ -105,8 +118,6 @@ pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
             if params.is_empty() { String::new() } else { format!(" Parameters: <span class=\"code\">{}</span>.", params.join("; ")) },
         );
     }
-    dh_table(p, inp);
-    p.push("</section>\n");
 }
 
 /// With several frames or markers: the left-out distance error of each (frame, marker), so a
@@ -200,9 +211,24 @@ pub(super) fn dh_table(p: &mut Page, inp: &Inputs) {
     }
 }
 
+/// The identifiability section: the spectrum and rank cut, the null space, the accuracy details,
+/// the methods compared, every parameter and the identifiable combinations.
 pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> {
     let id = &inp.identification;
     p.push("<section id=\"identifiability\">\n<h2>Identifiability</h2>\n");
+    singular_values_figure(p, id)?;
+    directions_and_observability(p, id);
+    accuracy_details(p, inp);
+
+    methods_part(p, inp)?;
+    parameters_table(p, id);
+    combinations_table(p, id);
+    p.push("</section>\n");
+    Ok(())
+}
+
+/// The singular values of the identification Jacobian and the rank cut.
+fn singular_values_figure(p: &mut Page, id: &Identification) -> Result<()> {
     let svg = plots::singular_values(&id.singular_values, id.rank, id.threshold)?;
     let gap = match (id.smallest_kept, id.largest_dropped) {
         (Some(k), Some(d)) if d > 0.0 => format!(" The gap at the cut is {}×.", sig(k / d)),
@@ -222,6 +248,11 @@ pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> 
             opt(id.largest_dropped, sci),
         ),
     );
+    Ok(())
+}
+
+/// The session's unidentifiable directions in words, and the observability of its scans.
+fn directions_and_observability(p: &mut Page, id: &Identification) {
     if id.null_directions.is_empty() {
         p.push("<p>No unidentifiable directions were reported for this session.</p>\n");
     } else {
@@ -244,8 +275,12 @@ pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> 
             o.rank
         );
     }
-    accuracy_details(p, inp);
+}
 
+/// The measurement methods compared: their singular values, and a table of their ranks and
+/// null directions (those the session shares only referred to).
+fn methods_part(p: &mut Page, inp: &Inputs) -> Result<()> {
+    let id = &inp.identification;
     let methods = ordered_methods(inp);
     let svg = plots::methods(&methods)?;
     p.figure(
@@ -303,6 +338,11 @@ pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> 
     }
     p.push("</tbody></table></div>\n");
 
+    Ok(())
+}
+
+/// Every parameter's correction, σ and identifiability.
+fn parameters_table(p: &mut Page, id: &Identification) {
     let cap = p.table_caption("All parameters: correction identified − nominal and its σ (mm for translations and the marker point, rad for rotations).");
     let _ = write!(
         p.html,
@@ -331,6 +371,10 @@ pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> 
         );
     }
     p.push("</tbody></table></div>\n");
+}
+
+/// The identifiable combinations of parameters, their values and σ.
+fn combinations_table(p: &mut Page, id: &Identification) {
     if !id.combinations.is_empty() {
         let cap = p.table_caption(
             "Identifiable combinations (right singular vectors of the weighted Jacobian at the estimate, scaled coordinates: mm, rotations × L): value, σ from the noise model (distances that share a scan correlated), and the largest terms.",
@@ -359,6 +403,4 @@ pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> 
         }
         p.push("</tbody></table></div>\n");
     }
-    p.push("</section>\n");
-    Ok(())
 }

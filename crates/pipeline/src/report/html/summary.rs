@@ -4,7 +4,7 @@ use std::fmt::Write as _;
 
 use super::model::groups_table;
 use super::{esc, factor, fixed, mm, opt, sig, Page};
-use crate::report::input::Inputs;
+use crate::report::input::{Identification, Inputs};
 use crate::report::summary::{Level, SetSummary, Summary};
 
 pub(super) fn stats_rows(p: &mut Page, name: &str, s: Option<&SetSummary>) {
@@ -53,6 +53,14 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
         mm(a.predicted_rms),
         esc(&tau.map_or("none".to_owned(), |t| format!("τ = {} mm", sig(t))))
     );
+    candidates_table(p, id, a.nominal_rms);
+    groups_table(p, inp);
+    joint_offsets_note(p, id);
+    noise_notes(p, id);
+}
+
+/// The cross-validated RMS of each model candidate, the nominal first.
+fn candidates_table(p: &mut Page, id: &Identification, nominal_rms: f64) {
     if let Some(m) = &id.model_choice {
         if !m.candidates.is_empty() {
             let cap = p.table_caption("Cross-validated distance RMS of each candidate, mm.");
@@ -60,7 +68,7 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
             let _ = writeln!(
                 p.html,
                 "<tr><td>nominal</td><td class=\"num\">{}</td></tr>",
-                mm(a.nominal_rms)
+                mm(nominal_rms)
             );
             for c in &m.candidates {
                 let _ = writeln!(
@@ -73,7 +81,10 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
             p.push("</tbody></table></div>\n");
         }
     }
-    groups_table(p, inp);
+}
+
+/// The joint offsets alone and how much of the calibration they capture.
+fn joint_offsets_note(p: &mut Page, id: &Identification) {
     if let Some(o) = &id.joint_offsets {
         let list: Vec<String> = id
             .joint_changes
@@ -102,6 +113,10 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
             fixed(100.0 * o.captured, 0)
         );
     }
+}
+
+/// The noise model and the repeatability of the repeated poses.
+fn noise_notes(p: &mut Page, id: &Identification) {
     if let Some(n) = &id.noise {
         let _ = writeln!(
             p.html,
@@ -171,67 +186,39 @@ pub(super) fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
         esc(&s.verdict)
     );
 
-    p.push("<div class=\"kpis\">\n");
-    if let Some(a) = &s.accuracy {
-        kpi(
-            p,
-            "cross-validated RMS",
-            &format!("{} mm", mm(a.calibrated_rms)),
-            &format!(
-                "nominal {} mm; predicted {} mm; {} folds",
-                mm(a.nominal_rms),
-                mm(a.predicted_rms),
-                a.folds
-            ),
-        );
-        kpi(
-            p,
-            "result",
-            if a.improved {
-                "calibrated"
-            } else {
-                "nominal kept"
-            },
-            &format!(
-                "{}× on left-out scans",
-                factor(a.nominal_rms / a.calibrated_rms.max(1e-300))
-            ),
-        );
-    }
-    match (&s.validation, &s.training) {
-        (Some(v), _) => kpi(
-            p,
-            "validation RMS",
-            &format!("{} mm", mm(v.after.rms_mm)),
-            &format!(
-                "before {} mm; max {} mm",
-                mm(v.before.rms_mm),
-                mm(v.after.max_mm)
-            ),
-        ),
-        (None, Some(t)) => kpi(
-            p,
-            "training RMS",
-            &format!("{} mm", mm(t.after.rms_mm)),
-            &format!("before {} mm; no validation pairs", mm(t.before.rms_mm)),
-        ),
-        (None, None) => kpi(p, "distance error", "—", "no pairs"),
-    }
-    let imp = s
-        .validation
-        .as_ref()
-        .or(s.training.as_ref())
-        .and_then(|x| x.improvement_rms);
-    kpi(
-        p,
-        "improvement",
-        &opt(imp, |f| format!("{}×", factor(f))),
-        if s.validation.is_some() {
-            "validation RMS, before / after"
-        } else {
-            "training RMS, before / after"
-        },
+    key_figures(p, s);
+    let cap = p.table_caption(
+        "Distance error before (nominal model) and after calibration, mm. Mean is of |error|.",
     );
+    let _ = write!(
+        p.html,
+        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>set</th><th class=\"num\">pairs</th><th>model</th>\
+         <th class=\"num\">mean</th><th class=\"num\">RMS</th><th class=\"num\">max</th><th class=\"num\">improvement</th></tr></thead>\n<tbody>\n"
+    );
+    stats_rows(p, "training", s.training.as_ref());
+    stats_rows(p, "validation", s.validation.as_ref());
+    p.push("</tbody></table></div>\n");
+
+    pairs_by_mode(p, inp);
+    let _ = writeln!(
+        p.html,
+        "<p class=\"caveat\"><b>What distances can and cannot tell.</b> The marker distances do not change when the \
+         whole robot is moved rigidly, so they fix the kinematic model only up to a rigid motion of its base: the \
+         calibrated model ({robot}) reproduces the distances between tool positions, not the base's absolute pose. \
+         {r} of {n} parameter combinations are identifiable; the others are held at their nominal values.</p>",
+        robot = esc(&id.robot),
+        r = s.rank,
+        n = s.parameters,
+    );
+    p.push("</section>\n");
+}
+
+/// The key figures, one box each: accuracy, result, errors, improvement, rank, scans, pairs,
+/// solver.
+fn key_figures(p: &mut Page, s: &Summary) {
+    p.push("<div class=\"kpis\">\n");
+    accuracy_figures(p, s);
+    error_figures(p, s);
     kpi(
         p,
         "identifiable",
@@ -266,19 +253,78 @@ pub(super) fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     };
     kpi(p, "solver", conv, &format!("{} iterations", s.iterations));
     p.push("</div>\n");
+}
 
-    let cap = p.table_caption(
-        "Distance error before (nominal model) and after calibration, mm. Mean is of |error|.",
-    );
-    let _ = write!(
-        p.html,
-        "{cap}<div class=\"scroll\"><table>\n<thead><tr><th>set</th><th class=\"num\">pairs</th><th>model</th>\
-         <th class=\"num\">mean</th><th class=\"num\">RMS</th><th class=\"num\">max</th><th class=\"num\">improvement</th></tr></thead>\n<tbody>\n"
-    );
-    stats_rows(p, "training", s.training.as_ref());
-    stats_rows(p, "validation", s.validation.as_ref());
-    p.push("</tbody></table></div>\n");
+/// The cross-validated accuracy and whether the calibration was kept.
+fn accuracy_figures(p: &mut Page, s: &Summary) {
+    if let Some(a) = &s.accuracy {
+        kpi(
+            p,
+            "cross-validated RMS",
+            &format!("{} mm", mm(a.calibrated_rms)),
+            &format!(
+                "nominal {} mm; predicted {} mm; {} folds",
+                mm(a.nominal_rms),
+                mm(a.predicted_rms),
+                a.folds
+            ),
+        );
+        kpi(
+            p,
+            "result",
+            if a.improved {
+                "calibrated"
+            } else {
+                "nominal kept"
+            },
+            &format!(
+                "{}× on left-out scans",
+                factor(a.nominal_rms / a.calibrated_rms.max(1e-300))
+            ),
+        );
+    }
+}
 
+/// The distance error after calibration and the improvement, on validation pairs if any.
+fn error_figures(p: &mut Page, s: &Summary) {
+    match (&s.validation, &s.training) {
+        (Some(v), _) => kpi(
+            p,
+            "validation RMS",
+            &format!("{} mm", mm(v.after.rms_mm)),
+            &format!(
+                "before {} mm; max {} mm",
+                mm(v.before.rms_mm),
+                mm(v.after.max_mm)
+            ),
+        ),
+        (None, Some(t)) => kpi(
+            p,
+            "training RMS",
+            &format!("{} mm", mm(t.after.rms_mm)),
+            &format!("before {} mm; no validation pairs", mm(t.before.rms_mm)),
+        ),
+        (None, None) => kpi(p, "distance error", "—", "no pairs"),
+    }
+    let imp = s
+        .validation
+        .as_ref()
+        .or(s.training.as_ref())
+        .and_then(|x| x.improvement_rms);
+    kpi(
+        p,
+        "improvement",
+        &opt(imp, |f| format!("{}×", factor(f))),
+        if s.validation.is_some() {
+            "validation RMS, before / after"
+        } else {
+            "training RMS, before / after"
+        },
+    );
+}
+
+/// How many pairs each measurement mode gave, training + validation.
+fn pairs_by_mode(p: &mut Page, inp: &Inputs) {
     // pairs per measurement mode and set
     let mut modes: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
     for pair in &inp.pairs {
@@ -302,16 +348,4 @@ pub(super) fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
             list.join("; ")
         );
     }
-
-    let _ = writeln!(
-        p.html,
-        "<p class=\"caveat\"><b>What distances can and cannot tell.</b> The marker distances do not change when the \
-         whole robot is moved rigidly, so they fix the kinematic model only up to a rigid motion of its base: the \
-         calibrated model ({robot}) reproduces the distances between tool positions, not the base's absolute pose. \
-         {r} of {n} parameter combinations are identifiable; the others are held at their nominal values.</p>",
-        robot = esc(&id.robot),
-        r = s.rank,
-        n = s.parameters,
-    );
-    p.push("</section>\n");
 }
