@@ -124,6 +124,53 @@ fn perpendicular(z: &Vector3<f64>, hint: &Vector3<f64>) -> Vector3<f64> {
 pub fn modified_dh(robot: &Robot) -> DhTable {
     let n = robot.dof();
     let l = model::characteristic_length(robot);
+    let (frames, meets, beta_pair) = dh_frames(robot, l);
+    // frame 0 of the table = frame of joint 1 at home (a₀ = α₀ = β₀ = 0, d₁ = 0, θ₁ offset = 0)
+    let f0 = frames[0];
+    let mut base = Matrix4::identity();
+    base.fixed_view_mut::<3, 3>(0, 0).copy_from(&f0.rot);
+    base.fixed_view_mut::<3, 1>(0, 3).copy_from(&f0.o);
+    let mut links = Vec::with_capacity(n);
+    let names = robot.joint_names();
+    for k in 0..n {
+        let (a, alpha, beta, offset, d) = if k == 0 {
+            (0.0, 0.0, 0.0, 0.0, 0.0)
+        } else {
+            link_parameters(frames[k - 1], frames[k], meets[k - 1], beta_pair[k - 1])
+        };
+        links.push(DhLink {
+            joint: names[k].clone(),
+            kind: robot.joints[k].kind.name(),
+            theta_offset: offset,
+            d,
+            a,
+            alpha,
+            beta,
+        });
+    }
+    let mut table = DhTable {
+        convention: "modified",
+        links,
+        base: to_rows(&base),
+        tool: [0.0; 3],
+        beta_pairs: (0..n.saturating_sub(1))
+            .filter(|&k| beta_pair[k])
+            .map(|k| (names[k].clone(), names[k + 1].clone()))
+            .collect(),
+    };
+    // the marker in the last frame, from the table's own chain at home
+    let home = forward(&table, &vec![0.0; n]);
+    let inv = home.try_inverse().expect("rigid");
+    let t = inv * Vector4::new(robot.tool.x, robot.tool.y, robot.tool.z, 1.0);
+    table.tool = [t.x, t.y, t.z];
+    table
+}
+
+/// The frames of the modified DH table, one per joint (origin on its axis, z along it); per pair
+/// of consecutive joints the point where frame k's x line meets axis k+1, and whether the pair
+/// takes Hayati's β (nearly parallel axes). `l`: the robot's characteristic length.
+fn dh_frames(robot: &Robot, l: f64) -> (Vec<Frame>, Vec<Vector3<f64>>, Vec<bool>) {
+    let n = robot.dof();
     let axes: Vec<(Vector3<f64>, Vector3<f64>)> =
         robot.joints.iter().map(|j| (j.point, j.axis)).collect();
     // frame k (0-based joint k): origin on axis k, z along it
@@ -201,63 +248,34 @@ pub fn modified_dh(robot: &Robot) -> DhTable {
         arrive = meet;
         x_prev = x;
     }
-    // frame 0 of the table = frame of joint 1 at home (a₀ = α₀ = β₀ = 0, d₁ = 0, θ₁ offset = 0)
-    let f0 = frames[0];
-    let mut base = Matrix4::identity();
-    base.fixed_view_mut::<3, 3>(0, 0).copy_from(&f0.rot);
-    base.fixed_view_mut::<3, 1>(0, 3).copy_from(&f0.o);
-    let mut links = Vec::with_capacity(n);
-    let names = robot.joint_names();
-    for k in 0..n {
-        let (a, alpha, beta, offset, d) = if k == 0 {
-            (0.0, 0.0, 0.0, 0.0, 0.0)
-        } else {
-            let (fp, fk) = (frames[k - 1], frames[k]);
-            let meet = meets[k - 1];
-            let a = (meet - fp.o).norm();
-            // z_k in frame k−1 coordinates: Rx(α) Ry(β) e_z = (sin β, −sin α cos β, cos α cos β)
-            let zl = fp.rot.transpose() * fk.rot.column(2);
-            let beta = if beta_pair[k - 1] {
-                zl.x.clamp(-1.0, 1.0).asin()
-            } else {
-                0.0
-            };
-            let alpha = (-zl.y).atan2(zl.z);
-            // x after Rx(α) Ry(β), in base coordinates; θ offset: from it to x_k about z_k
-            let r_ab = fp.rot * (rx(alpha) * ry(beta)).fixed_view::<3, 3>(0, 0);
-            let x2 = r_ab.column(0).into_owned();
-            let xk = fk.rot.column(0).into_owned();
-            let zk = fk.rot.column(2).into_owned();
-            let offset = x2.cross(&xk).dot(&zk).atan2(x2.dot(&xk));
-            let d = (fk.o - meet).dot(&zk);
-            (a, alpha, beta, offset, d)
-        };
-        links.push(DhLink {
-            joint: names[k].clone(),
-            kind: robot.joints[k].kind.name(),
-            theta_offset: offset,
-            d,
-            a,
-            alpha,
-            beta,
-        });
-    }
-    let mut table = DhTable {
-        convention: "modified",
-        links,
-        base: to_rows(&base),
-        tool: [0.0; 3],
-        beta_pairs: (0..n.saturating_sub(1))
-            .filter(|&k| beta_pair[k])
-            .map(|k| (names[k].clone(), names[k + 1].clone()))
-            .collect(),
+    (frames, meets, beta_pair)
+}
+
+/// Link k's parameters `(a, α, β, θ offset, d)` from frame k−1 (`fp`), frame k (`fk`) and where
+/// frame k−1's x line meets axis k; β only for a `hayati` pair.
+fn link_parameters(
+    fp: Frame,
+    fk: Frame,
+    meet: Vector3<f64>,
+    hayati: bool,
+) -> (f64, f64, f64, f64, f64) {
+    let a = (meet - fp.o).norm();
+    // z_k in frame k−1 coordinates: Rx(α) Ry(β) e_z = (sin β, −sin α cos β, cos α cos β)
+    let zl = fp.rot.transpose() * fk.rot.column(2);
+    let beta = if hayati {
+        zl.x.clamp(-1.0, 1.0).asin()
+    } else {
+        0.0
     };
-    // the marker in the last frame, from the table's own chain at home
-    let home = forward(&table, &vec![0.0; n]);
-    let inv = home.try_inverse().expect("rigid");
-    let t = inv * Vector4::new(robot.tool.x, robot.tool.y, robot.tool.z, 1.0);
-    table.tool = [t.x, t.y, t.z];
-    table
+    let alpha = (-zl.y).atan2(zl.z);
+    // x after Rx(α) Ry(β), in base coordinates; θ offset: from it to x_k about z_k
+    let r_ab = fp.rot * (rx(alpha) * ry(beta)).fixed_view::<3, 3>(0, 0);
+    let x2 = r_ab.column(0).into_owned();
+    let xk = fk.rot.column(0).into_owned();
+    let zk = fk.rot.column(2).into_owned();
+    let offset = x2.cross(&xk).dot(&zk).atan2(x2.dot(&xk));
+    let d = (fk.o - meet).dot(&zk);
+    (a, alpha, beta, offset, d)
 }
 
 /// The standard DH table (rows `Rz(θ) Tz(d) Tx(a) Rx(α) Ry(β)`) of the same frames.

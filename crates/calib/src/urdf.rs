@@ -139,6 +139,42 @@ pub fn from_urdf_str(
         .children()
         .filter(|n| n.has_tag_name("joint"))
         .collect();
+    let path = chain_path(&joints, base_link, tip_link)?;
+
+    let mut chain = Vec::with_capacity(path.len());
+    let mut out = Vec::new();
+    let mut rot = Rotation3::identity();
+    let mut pos = Vector3::zeros();
+    for j in path {
+        chain.push(chain_joint(j, &mut rot, &mut pos, &mut out)?);
+    }
+    if out.is_empty() {
+        return Err(UrdfError::NoChain {
+            base: base_link.into(),
+            tip: tip_link.into(),
+        });
+    }
+    Ok(UrdfChain {
+        robot: Robot {
+            name,
+            joints: out,
+            tool: pos + rot * marker_in_tip,
+            markers: Vec::new(),
+        },
+        chain,
+        base_link: base_link.into(),
+        tip_link: tip_link.into(),
+        marker: marker_in_tip,
+    })
+}
+
+/// The joints from `base_link` to `tip_link`, base first: the walk up from the tip through each
+/// link's parent joint (a URDF is a tree).
+fn chain_path<'a, 'input>(
+    joints: &[roxmltree::Node<'a, 'input>],
+    base_link: &str,
+    tip_link: &str,
+) -> Result<Vec<roxmltree::Node<'a, 'input>>, UrdfError> {
     let child_link = |j: &roxmltree::Node, tag: &str| {
         j.children()
             .find(|c| c.has_tag_name(tag))
@@ -171,98 +207,92 @@ pub fn from_urdf_str(
         }
     }
     path.reverse();
+    Ok(path)
+}
 
-    let mut chain = Vec::with_capacity(path.len());
-    let mut out = Vec::new();
-    let mut rot = Rotation3::identity();
-    let mut pos = Vector3::zeros();
-    for j in path {
-        let jname = j.attribute("name").unwrap_or("?").to_string();
-        let kind = j.attribute("type").unwrap_or("").to_string();
-        let err = |message: String| UrdfError::Joint {
-            joint: jname.clone(),
-            message,
-        };
-        if j.children().any(|c| c.has_tag_name("mimic")) {
-            return Err(err("a mimic joint: its angle follows another joint's, which a calibration of independent joints cannot model".into()));
+/// One joint of the chain, its origin composed onto `rot`, `pos` (base_link_from_joint); a
+/// movable joint is added to `out`.
+fn chain_joint(
+    j: roxmltree::Node,
+    rot: &mut Rotation3<f64>,
+    pos: &mut Vector3<f64>,
+    out: &mut Vec<Joint>,
+) -> Result<ChainJoint, UrdfError> {
+    let jname = j.attribute("name").unwrap_or("?").to_string();
+    let kind = j.attribute("type").unwrap_or("").to_string();
+    let err = |message: String| UrdfError::Joint {
+        joint: jname.clone(),
+        message,
+    };
+    if j.children().any(|c| c.has_tag_name("mimic")) {
+        return Err(err("a mimic joint: its angle follows another joint's, which a calibration of independent joints cannot model".into()));
+    }
+    let origin = j.children().find(|c| c.has_tag_name("origin"));
+    let (xyz, rpy) = match origin {
+        Some(o) => (
+            triple(o, "xyz", [0.0; 3], &jname)? * 1000.0,
+            triple(o, "rpy", [0.0; 3], &jname)?,
+        ),
+        None => (Vector3::zeros(), Vector3::zeros()),
+    };
+    let axis = match j.children().find(|c| c.has_tag_name("axis")) {
+        Some(a) => triple(a, "xyz", [1.0, 0.0, 0.0], &jname)?,
+        None => Vector3::x(),
+    };
+    *pos += *rot * xyz;
+    *rot *= rpy_rotation(&rpy);
+    let movable = match kind.as_str() {
+        "fixed" => None,
+        "revolute" | "continuous" | "prismatic" => {
+            if axis.norm() < 1e-9 {
+                return Err(err("<axis xyz> is zero".into()));
+            }
+            let prismatic = kind == "prismatic";
+            let limits = if kind != "continuous" {
+                joint_limits(j, prismatic).map_err(err)?
+            } else {
+                None
+            };
+            out.push(Joint {
+                name: jname.clone(),
+                kind: if prismatic { JointKind::Prismatic } else { JointKind::Revolute },
+                axis: (*rot * axis).normalize(),
+                point: *pos,
+                limits,
+            });
+            Some(out.len() - 1)
         }
-        let origin = j.children().find(|c| c.has_tag_name("origin"));
-        let (xyz, rpy) = match origin {
-            Some(o) => (
-                triple(o, "xyz", [0.0; 3], &jname)? * 1000.0,
-                triple(o, "rpy", [0.0; 3], &jname)?,
-            ),
-            None => (Vector3::zeros(), Vector3::zeros()),
-        };
-        let axis = match j.children().find(|c| c.has_tag_name("axis")) {
-            Some(a) => triple(a, "xyz", [1.0, 0.0, 0.0], &jname)?,
-            None => Vector3::x(),
-        };
-        pos += rot * xyz;
-        rot *= rpy_rotation(&rpy);
-        let movable = match kind.as_str() {
-            "fixed" => None,
-            "revolute" | "continuous" | "prismatic" => {
-                if axis.norm() < 1e-9 {
-                    return Err(err("<axis xyz> is zero".into()));
-                }
-                let prismatic = kind == "prismatic";
-                let limits = if kind != "continuous" {
-                    let lim = j.children().find(|c| c.has_tag_name("limit"));
-                    let get = |a: &str| lim.and_then(|l| l.attribute(a)).map(|v| v.parse::<f64>());
-                    // URDF limits are rad, or m for a prismatic joint (mm inside)
-                    let f = if prismatic { 1000.0 } else { 1.0 };
-                    match (get("lower"), get("upper")) {
-                        (Some(Ok(lo)), Some(Ok(hi))) if lo < hi => Some((lo * f, hi * f)),
-                        (None, None) if !prismatic => None,
-                        (None, None) => return Err(err("<limit lower upper>: missing; a prismatic joint needs its travel (m)".into())),
-                        _ => return Err(err("<limit lower upper>: not two numbers with lower < upper".into())),
-                    }
-                } else {
-                    None
-                };
-                out.push(Joint {
-                    name: jname.clone(),
-                    kind: if prismatic { JointKind::Prismatic } else { JointKind::Revolute },
-                    axis: (rot * axis).normalize(),
-                    point: pos,
-                    limits,
-                });
-                Some(out.len() - 1)
-            }
-            other => {
-                return Err(err(format!(
-                    "type \"{other}\": only revolute, continuous, prismatic and fixed joints can be calibrated (floating and planar joints have no single axis)"
-                )))
-            }
-        };
-        chain.push(ChainJoint {
-            name: jname.clone(),
-            kind,
-            xyz,
-            rpy,
-            axis: axis.normalize(),
-            movable,
-        });
-    }
-    if out.is_empty() {
-        return Err(UrdfError::NoChain {
-            base: base_link.into(),
-            tip: tip_link.into(),
-        });
-    }
-    Ok(UrdfChain {
-        robot: Robot {
-            name,
-            joints: out,
-            tool: pos + rot * marker_in_tip,
-            markers: Vec::new(),
-        },
-        chain,
-        base_link: base_link.into(),
-        tip_link: tip_link.into(),
-        marker: marker_in_tip,
+        other => {
+            return Err(err(format!(
+                "type \"{other}\": only revolute, continuous, prismatic and fixed joints can be calibrated (floating and planar joints have no single axis)"
+            )))
+        }
+    };
+    Ok(ChainJoint {
+        name: jname.clone(),
+        kind,
+        xyz,
+        rpy,
+        axis: axis.normalize(),
+        movable,
     })
+}
+
+/// A revolute or prismatic joint's `<limit lower upper>` (rad, or mm for a prismatic joint);
+/// `None` for a revolute joint without one. Errors: the message.
+fn joint_limits(j: roxmltree::Node, prismatic: bool) -> Result<Option<(f64, f64)>, String> {
+    let lim = j.children().find(|c| c.has_tag_name("limit"));
+    let get = |a: &str| lim.and_then(|l| l.attribute(a)).map(|v| v.parse::<f64>());
+    // URDF limits are rad, or m for a prismatic joint (mm inside)
+    let f = if prismatic { 1000.0 } else { 1.0 };
+    match (get("lower"), get("upper")) {
+        (Some(Ok(lo)), Some(Ok(hi))) if lo < hi => Ok(Some((lo * f, hi * f))),
+        (None, None) if !prismatic => Ok(None),
+        (None, None) => {
+            Err("<limit lower upper>: missing; a prismatic joint needs its travel (m)".into())
+        }
+        _ => Err("<limit lower upper>: not two numbers with lower < upper".into()),
+    }
 }
 
 /// What [`calibrated_urdf`] wrote.
@@ -303,6 +333,18 @@ pub fn calibrated_urdf(
             ),
         });
     }
+    let (new_xyz, new_axis, marker) = new_joint_frames(chain, calibrated);
+    let out = with_new_frames(text, chain, &new_xyz, &new_axis)?;
+    Ok(CalibratedUrdf { text: out, marker })
+}
+
+/// The chain's joints moved onto the calibrated axes: each joint's new origin (xyz, mm, parent
+/// frame) and, for a movable joint, its new axis (joint frame); and the marker point in the tip
+/// link after the marker's change is absorbed.
+fn new_joint_frames(
+    chain: &UrdfChain,
+    calibrated: &Robot,
+) -> (Vec<Vector3<f64>>, Vec<Option<Vector3<f64>>>, Vector3<f64>) {
     // new origins (xyz, mm, parent frame) and axes (joint frame) of the chain's joints
     let mut rot = Rotation3::identity();
     let mut pos = Vector3::zeros();
@@ -355,6 +397,16 @@ pub fn calibrated_urdf(
         None => chain.marker + rot.inverse() * delta,
     };
 
+    (new_xyz, new_axis, marker)
+}
+
+/// `text` with the chain's joint origins (`xyz`) and axes replaced, and nothing else changed.
+fn with_new_frames(
+    text: &str,
+    chain: &UrdfChain,
+    new_xyz: &[Vector3<f64>],
+    new_axis: &[Option<Vector3<f64>>],
+) -> Result<String, UrdfError> {
     // write the changes into the text, last first so that earlier byte ranges stay valid
     let doc = roxmltree::Document::parse(text).map_err(|e| UrdfError::Xml(e.to_string()))?;
     let root = doc.root_element();
@@ -398,5 +450,5 @@ pub fn calibrated_urdf(
     for (range, new) in edits {
         out.replace_range(range, &new);
     }
-    Ok(CalibratedUrdf { text: out, marker })
+    Ok(out)
 }
