@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use calib::compensate::{compensate, CompensateOptions};
+use calib::compensate::{compensate, CompensateOptions, Compensated};
 use calib::Robot;
 
 use crate::session::Session;
@@ -42,9 +42,47 @@ pub struct Done {
     pub orientation: bool,
 }
 
-pub fn run(args: &CompensateArgs) -> Result<Done> {
-    let session = Session::load(&args.session)?;
-    let nominal = &session.robot;
+impl Done {
+    /// A compensated target's status, counted.
+    fn status(&mut self, c: &Compensated, outside: &[&str]) -> String {
+        if !c.converged {
+            self.not_converged += 1;
+            format!(
+                "not converged: {:.6} mm from the nominal's position",
+                c.position_error
+            )
+        } else if !outside.is_empty() {
+            self.outside_limits += 1;
+            format!("outside the joint limits: {}", outside.join(" "))
+        } else {
+            "ok".to_string()
+        }
+    }
+}
+
+/// A compensated target's line: its values in the table's units (`per`: table units per code
+/// unit), its errors and its status.
+fn write_compensated(out: &mut String, id: &str, c: &Compensated, per: &[f64], status: &str) {
+    let _ = writeln!(
+        out,
+        "{id},{},{:.9},{:.9},{},{},{},{status}",
+        c.theta
+            .iter()
+            .zip(per)
+            .map(|(t, f)| format!("{:.12}", t * f))
+            .collect::<Vec<_>>()
+            .join(","),
+        c.position_error,
+        c.orientation_error.to_degrees(),
+        c.orientation_matched,
+        c.converged,
+        c.within_limits,
+    );
+}
+
+/// The calibrated robot of `--calibrated`, or of the session's output folder; its joints must be
+/// the session robot's.
+fn load_calibrated(args: &CompensateArgs, nominal: &Robot) -> Result<Robot> {
     let calibrated_path = args.calibrated.clone().unwrap_or_else(|| {
         crate::run::default_out_dir(&args.session).join("calibrated_robot.toml")
     });
@@ -64,6 +102,29 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
             nominal.joint_names().join(", ")
         );
     }
+    Ok(calibrated)
+}
+
+/// The joints the compensated values put outside their limits, by name.
+fn outside_limits<'a>(calibrated: &'a Robot, theta: &[f64]) -> Vec<&'a str> {
+    calibrated
+        .joints
+        .iter()
+        .zip(theta)
+        .filter(|(j, t)| {
+            j.limits
+                .is_some_and(|(lo, hi)| **t < lo - 1e-9 || **t > hi + 1e-9)
+        })
+        .map(|(j, _)| j.name.as_str())
+        .collect()
+}
+
+/// `pipeline compensate`: each target row compensated, written with its errors and a status; a
+/// bad row is written as such, not dropped.
+pub fn run(args: &CompensateArgs) -> Result<Done> {
+    let session = Session::load(&args.session)?;
+    let nominal = &session.robot;
+    let calibrated = load_calibrated(args, nominal)?;
     let units = session.joint_units;
     let bytes = std::fs::read(&args.targets)
         .with_context(|| format!("{}: cannot read the targets", args.targets.display()))?;
@@ -116,28 +177,8 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
                 }
             };
             let c = compensate(nominal, &calibrated, theta, &opts);
-            let outside: Vec<&str> = calibrated
-                .joints
-                .iter()
-                .zip(&c.theta)
-                .filter(|(j, t)| {
-                    j.limits
-                        .is_some_and(|(lo, hi)| **t < lo - 1e-9 || **t > hi + 1e-9)
-                })
-                .map(|(j, _)| j.name.as_str())
-                .collect();
-            let status = if !c.converged {
-                done.not_converged += 1;
-                format!(
-                    "not converged: {:.6} mm from the nominal's position",
-                    c.position_error
-                )
-            } else if !outside.is_empty() {
-                done.outside_limits += 1;
-                format!("outside the joint limits: {}", outside.join(" "))
-            } else {
-                "ok".to_string()
-            };
+            let outside = outside_limits(&calibrated, &c.theta);
+            let status = done.status(&c, &outside);
             for ((a, b), j) in c.theta.iter().zip(theta).zip(&nominal.joints) {
                 // the largest change reads in the angle unit; a prismatic joint's is not an angle
                 if !j.is_prismatic() {
@@ -146,21 +187,7 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
                         .max((a - b).abs() / units.angle.to_rad());
                 }
             }
-            let _ = writeln!(
-                out,
-                "{id},{},{:.9},{:.9},{},{},{},{status}",
-                c.theta
-                    .iter()
-                    .zip(&per)
-                    .map(|(t, f)| format!("{:.12}", t * f))
-                    .collect::<Vec<_>>()
-                    .join(","),
-                c.position_error,
-                c.orientation_error.to_degrees(),
-                c.orientation_matched,
-                c.converged,
-                c.within_limits,
-            );
+            write_compensated(&mut out, id, &c, &per, &status);
         }
     }
     crate::cache::write_atomic(&args.out, out.as_bytes())?;

@@ -6,6 +6,8 @@ use polars::prelude::{Column, DataFrame, ParquetCompression, ParquetWriter};
 use crate::distances::DistanceRow;
 use crate::markers::MarkerRow;
 
+/// markers.parquet: a row per marker row, the columns of SESSION_FORMAT.md and docs/outputs.md;
+/// `set_of` and `fold_of` give a usable row's set and fold.
 pub fn markers_frame(
     rows: &[MarkerRow],
     set_of: impl Fn(&str) -> Option<&'static str>,
@@ -29,43 +31,21 @@ pub fn markers_frame(
                 .map(|c| ((c[0] + c[4] + c[8]).max(0.0) / 3.0).sqrt())
         })
         .collect();
+    // a column of one value per row
+    macro_rules! col {
+        ($name:expr, $value:expr) => {
+            Column::new($name.into(), rows.iter().map($value).collect::<Vec<_>>())
+        };
+    }
     let columns = vec![
-        Column::new(
-            "scan".into(),
-            rows.iter().map(|r| r.scan.as_str()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "file".into(),
-            rows.iter().map(|r| r.file.as_deref()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "status".into(),
-            rows.iter().map(|r| r.status.as_str()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "source".into(),
-            rows.iter().map(|r| r.source.as_str()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "frame".into(),
-            rows.iter().map(|r| r.frame.as_str()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "marker".into(),
-            rows.iter().map(|r| r.marker.as_str()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "set".into(),
-            rows.iter()
-                .map(|r| if r.ok() { set_of(&r.scan) } else { None })
-                .collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "fold".into(),
-            rows.iter()
-                .map(|r| if r.ok() { fold_of(&r.scan) } else { None })
-                .collect::<Vec<_>>(),
-        ),
+        col!("scan", |r| r.scan.as_str()),
+        col!("file", |r| r.file.as_deref()),
+        col!("status", |r| r.status.as_str()),
+        col!("source", |r| r.source.as_str()),
+        col!("frame", |r| r.frame.as_str()),
+        col!("marker", |r| r.marker.as_str()),
+        col!("set", |r| if r.ok() { set_of(&r.scan) } else { None }),
+        col!("fold", |r| if r.ok() { fold_of(&r.scan) } else { None }),
         Column::new("x".into(), coord(0)),
         Column::new("y".into(), coord(1)),
         Column::new("z".into(), coord(2)),
@@ -73,56 +53,20 @@ pub fn markers_frame(
         Column::new("sigma_y".into(), sd(1)),
         Column::new("sigma_z".into(), sd(2)),
         Column::new("sigma".into(), sigma),
-        Column::new("rms".into(), rows.iter().map(|r| r.rms).collect::<Vec<_>>()),
-        Column::new(
-            "inliers".into(),
-            rows.iter().map(|r| r.inliers).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "points".into(),
-            rows.iter().map(|r| r.points).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "dropped_non_finite".into(),
-            rows.iter()
-                .map(|r| r.dropped_non_finite)
-                .collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "free_radius".into(),
-            rows.iter().map(|r| r.free_radius).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "cap_half_angle_deg".into(),
-            rows.iter()
-                .map(|r| r.cap_half_angle_deg)
-                .collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "noise".into(),
-            rows.iter().map(|r| r.noise).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "free_radius_sigma".into(),
-            rows.iter().map(|r| r.free_radius_sigma).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "radius_flag".into(),
-            rows.iter().map(|r| r.radius_flag).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "spheres".into(),
-            rows.iter()
-                .map(|r| {
-                    (r.source == crate::markers::SOURCE_SCAN && r.file.is_some())
-                        .then(|| (r.alternatives.len() + usize::from(r.center.is_some())) as i64)
-                })
-                .collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "choice".into(),
-            rows.iter().map(|r| r.choice.as_deref()).collect::<Vec<_>>(),
-        ),
+        col!("rms", |r| r.rms),
+        col!("inliers", |r| r.inliers),
+        col!("points", |r| r.points),
+        col!("dropped_non_finite", |r| r.dropped_non_finite),
+        col!("free_radius", |r| r.free_radius),
+        col!("cap_half_angle_deg", |r| r.cap_half_angle_deg),
+        col!("noise", |r| r.noise),
+        col!("free_radius_sigma", |r| r.free_radius_sigma),
+        col!("radius_flag", |r| r.radius_flag),
+        col!("spheres", |r| {
+            (r.source == crate::markers::SOURCE_SCAN && r.file.is_some())
+                .then(|| (r.alternatives.len() + usize::from(r.center.is_some())) as i64)
+        }),
+        col!("choice", |r| r.choice.as_deref()),
     ];
     DataFrame::new(n, columns).context("markers table")
 }

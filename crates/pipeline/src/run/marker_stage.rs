@@ -31,11 +31,76 @@ pub(super) fn marker_stage(
     cache: &mut Cache,
 ) -> Result<MarkerStage> {
     let (template, settings_part) = marker_settings(session)?;
+    let Planned {
+        mut rows,
+        jobs,
+        theta_of,
+        frame_of_scan,
+    } = plan_jobs(session);
 
-    // rows keyed by (scan, marker, source); a scan's centre comes from its PLY, else from
-    // centres.csv, and every other row of it says why it is not used
-    // (the centres line keeps duplicate rows apart: every row of the input is reported)
-    let mut rows: BTreeMap<(String, String, String, usize), MarkerRow> = BTreeMap::new();
+    let progress = progress_bar(jobs.len() as u64, opts.quiet);
+    let results = markers::run_jobs(
+        jobs,
+        session,
+        &settings_part,
+        template.as_ref().map(|(t, _)| t),
+        cache,
+        opts.jobs,
+        &progress,
+    )?;
+    progress.finish_and_clear();
+    let mut files = BTreeMap::new();
+    let mut fitted = Vec::new();
+    for r in results {
+        if let Some(fp) = r.fingerprint {
+            files.insert(r.rel.clone(), fp);
+        }
+        if r.fitted {
+            fitted.push(r.scan.clone());
+        }
+        // one row per sphere marker of the scan (the tool first)
+        for mut row in r.rows {
+            if opts.verbose {
+                eprintln!("{} {}: {}", row.scan, row.marker, row.status);
+            }
+            row.frame = frame_of_scan.get(&row.scan).cloned().unwrap_or_default();
+            rows.insert(row_key(&row, 0), row);
+        }
+    }
+    cache.manifest.files = files;
+    let mut rows: Vec<MarkerRow> = rows.into_values().collect();
+    sort_rows(&mut rows);
+    // several spheres of the radius in a scan: the one that moves as the robot says
+    markers::choose_by_motion(&mut rows, &theta_of, &session.robot);
+
+    Ok(MarkerStage {
+        rows,
+        fitted,
+        theta_of,
+    })
+}
+
+/// A marker row's place: (scan, marker, source, line); the centres line keeps duplicate rows
+/// apart, so that every row of the input is reported.
+type RowKey = (String, String, String, usize);
+
+fn row_key(r: &MarkerRow, line: usize) -> RowKey {
+    (r.scan.clone(), r.marker.clone(), r.source.clone(), line)
+}
+
+/// What stage 1 knows before fitting: the rows already decided, the scans to fit, each usable
+/// scan's joint values and frame.
+struct Planned {
+    rows: BTreeMap<RowKey, MarkerRow>,
+    jobs: Vec<ScanJob>,
+    theta_of: BTreeMap<String, Vec<f64>>,
+    frame_of_scan: BTreeMap<String, String>,
+}
+
+/// Every scan's rows that need no fit, and a job for each scan to fit: a scan's centre comes
+/// from its PLY, else from centres.csv, and every other row of it says why it is not used.
+fn plan_jobs(session: &Session) -> Planned {
+    let mut rows: BTreeMap<RowKey, MarkerRow> = BTreeMap::new();
     let mut jobs = Vec::new();
     let mut theta_of: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut frame_of_scan: BTreeMap<String, String> = BTreeMap::new();
@@ -47,8 +112,6 @@ pub(super) fn marker_stage(
     for c in &session.centres {
         centres_of.entry(c.scan.as_str()).or_default().push(c);
     }
-    let key_of =
-        |r: &MarkerRow, line: usize| (r.scan.clone(), r.marker.clone(), r.source.clone(), line);
     for scan in session.scan_ids() {
         let files = session
             .scan_files
@@ -79,7 +142,7 @@ pub(super) fn marker_stage(
                 }
                 frame_of_scan.insert(scan.clone(), c.frame.clone());
             }
-            rows.insert(key_of(&r, c.line), r);
+            rows.insert(row_key(&r, c.line), r);
         }
         if files.is_empty() && !centre_rows.is_empty() {
             continue;
@@ -106,7 +169,7 @@ pub(super) fn marker_stage(
                 if let Some(f) = files.first() {
                     r.frame = session.frame_of_file(f);
                 }
-                rows.insert(key_of(&r, 0), r);
+                rows.insert(row_key(&r, 0), r);
             }
             None => jobs.push(ScanJob {
                 scan: scan.clone(),
@@ -116,46 +179,12 @@ pub(super) fn marker_stage(
         }
     }
 
-    let progress = progress_bar(jobs.len() as u64, opts.quiet);
-    let results = markers::run_jobs(
-        jobs,
-        session,
-        &settings_part,
-        template.as_ref().map(|(t, _)| t),
-        cache,
-        opts.jobs,
-        &progress,
-    )?;
-    progress.finish_and_clear();
-    let mut files = BTreeMap::new();
-    let mut fitted = Vec::new();
-    for r in results {
-        if let Some(fp) = r.fingerprint {
-            files.insert(r.rel.clone(), fp);
-        }
-        if r.fitted {
-            fitted.push(r.scan.clone());
-        }
-        // one row per sphere marker of the scan (the tool first)
-        for mut row in r.rows {
-            if opts.verbose {
-                eprintln!("{} {}: {}", row.scan, row.marker, row.status);
-            }
-            row.frame = frame_of_scan.get(&row.scan).cloned().unwrap_or_default();
-            rows.insert(key_of(&row, 0), row);
-        }
-    }
-    cache.manifest.files = files;
-    let mut rows: Vec<MarkerRow> = rows.into_values().collect();
-    sort_rows(&mut rows);
-    // several spheres of the radius in a scan: the one that moves as the robot says
-    markers::choose_by_motion(&mut rows, &theta_of, &session.robot);
-
-    Ok(MarkerStage {
+    Planned {
         rows,
-        fitted,
+        jobs,
         theta_of,
-    })
+        frame_of_scan,
+    }
 }
 
 /// Why a scan's joints.csv rows cannot be used (none, several, or a bad one), if they cannot.
