@@ -338,13 +338,13 @@ pub fn calibrated_urdf(
     Ok(CalibratedUrdf { text: out, marker })
 }
 
+/// Each joint's new origin, its new axis if it moves, and the marker point in the tip link.
+type NewFrames = (Vec<Vector3<f64>>, Vec<Option<Vector3<f64>>>, Vector3<f64>);
+
 /// The chain's joints moved onto the calibrated axes: each joint's new origin (xyz, mm, parent
 /// frame) and, for a movable joint, its new axis (joint frame); and the marker point in the tip
 /// link after the marker's change is absorbed.
-fn new_joint_frames(
-    chain: &UrdfChain,
-    calibrated: &Robot,
-) -> (Vec<Vector3<f64>>, Vec<Option<Vector3<f64>>>, Vector3<f64>) {
+fn new_joint_frames(chain: &UrdfChain, calibrated: &Robot) -> NewFrames {
     // new origins (xyz, mm, parent frame) and axes (joint frame) of the chain's joints
     let mut rot = Rotation3::identity();
     let mut pos = Vector3::zeros();

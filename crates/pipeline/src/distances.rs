@@ -181,6 +181,109 @@ pub struct PairNotes {
     pub cross_frame: usize,
 }
 
+/// The explicit pairs: a distance for every marker both scans measured, within one frame and one
+/// set; what could not be used is counted.
+fn named_pairs<'a>(
+    scans: &'a [UsableScan],
+    named: &[(String, String)],
+    set_of: &dyn Fn(&str) -> Set,
+) -> (Vec<(&'a UsableScan, &'a UsableScan)>, PairNotes) {
+    let mut notes = PairNotes::default();
+    let mut pairs = Vec::new();
+    // a named pair is a distance for every marker both scans measured
+    let mut by_id: BTreeMap<&str, Vec<&UsableScan>> = BTreeMap::new();
+    for s in scans {
+        by_id.entry(s.scan.as_str()).or_default().push(s);
+    }
+    for (a, b) in named {
+        let (Some(la), Some(lb)) = (by_id.get(a.as_str()), by_id.get(b.as_str())) else {
+            notes.unusable += 1;
+            continue;
+        };
+        let mut any = false;
+        for x in la {
+            let Some(y) = lb.iter().find(|y| y.marker == x.marker) else {
+                continue;
+            };
+            any = true;
+            if x.frame != y.frame {
+                notes.cross_frame += 1;
+            } else if set_of(a) != set_of(b) {
+                notes.crossing += 1;
+            } else {
+                pairs.push((*x, *y));
+            }
+        }
+        if !any {
+            notes.unusable += 1;
+        }
+    }
+    (pairs, notes)
+}
+
+/// The pairs a rule forms within each frame, marker (in order of the first scan) and set.
+fn rule_pairs<'a>(
+    scans: &'a [UsableScan],
+    rule: &Pairing,
+    set_of: &dyn Fn(&str) -> Set,
+) -> Vec<(&'a UsableScan, &'a UsableScan)> {
+    let mut pairs = Vec::new();
+    // the rule applies within each frame and marker (in order of the first scan) and
+    // each set
+    let mut groups: Vec<(&str, usize)> = Vec::new();
+    for s in scans {
+        if !groups.contains(&(s.frame.as_str(), s.marker)) {
+            groups.push((&s.frame, s.marker));
+        }
+    }
+    for (frame, marker) in groups {
+        for set in [Set::Train, Set::Validation] {
+            let members: Vec<&UsableScan> = scans
+                .iter()
+                .filter(|s| s.frame == frame && s.marker == marker && set_of(&s.scan) == set)
+                .collect();
+            for (i, j) in index_pairs(members.len(), rule) {
+                pairs.push((members[i], members[j]));
+            }
+        }
+    }
+    pairs
+}
+
+/// The distance row of a pair: measured, nominal, σ of the measured distance to first order,
+/// and the paper's measurement mode it follows.
+fn distance_row(a: &UsableScan, b: &UsableScan, set: Set, nominal: &Robot) -> DistanceRow {
+    let d = b.center - a.center;
+    let measured = d.norm();
+    let u = if measured > 0.0 {
+        d / measured
+    } else {
+        Vector3::x()
+    };
+    // σ of |c_b − c_a| to first order: uᵀ (Σ_a + Σ_b) u
+    let var = (u.transpose() * (a.covariance + b.covariance) * u)[(0, 0)];
+    let sigma = var.max(1e-12).sqrt();
+    let mode = calib::pairs::classify(&a.theta, &b.theta, 1e-6)
+        .map(|m| m.name())
+        .unwrap_or("free")
+        .to_string();
+    DistanceRow {
+        scan_a: a.scan.clone(),
+        scan_b: b.scan.clone(),
+        frame: a.frame.clone(),
+        marker: a.marker,
+        theta_a: a.theta.clone(),
+        theta_b: b.theta.clone(),
+        measured,
+        nominal: calib::model::exact_distance_marker(nominal, &a.theta, &b.theta, a.marker),
+        sigma,
+        mode,
+        set,
+        calibrated: f64::NAN,
+        cv_residual: None,
+    }
+}
+
 /// Builds the distance rows of the usable scans (sorted by scan id): training pairs among the
 /// training scans, validation pairs among the held-out ones; a pair never joins the two sets.
 pub fn build(
@@ -189,7 +292,6 @@ pub fn build(
     pairing: &Pairing,
     nominal: &Robot,
 ) -> (Vec<DistanceRow>, PairNotes) {
-    let mut notes = PairNotes::default();
     let set_of = |s: &str| {
         if validation.contains(s) {
             Set::Validation
@@ -197,95 +299,13 @@ pub fn build(
             Set::Train
         }
     };
-    let mut pairs: Vec<(&UsableScan, &UsableScan)> = Vec::new();
-    match pairing {
-        Pairing::Explicit(named) => {
-            // a named pair is a distance for every marker both scans measured
-            let mut by_id: BTreeMap<&str, Vec<&UsableScan>> = BTreeMap::new();
-            for s in scans {
-                by_id.entry(s.scan.as_str()).or_default().push(s);
-            }
-            for (a, b) in named {
-                let (Some(la), Some(lb)) = (by_id.get(a.as_str()), by_id.get(b.as_str())) else {
-                    notes.unusable += 1;
-                    continue;
-                };
-                let mut any = false;
-                for x in la {
-                    let Some(y) = lb.iter().find(|y| y.marker == x.marker) else {
-                        continue;
-                    };
-                    any = true;
-                    if x.frame != y.frame {
-                        notes.cross_frame += 1;
-                    } else if set_of(a) != set_of(b) {
-                        notes.crossing += 1;
-                    } else {
-                        pairs.push((x, y));
-                    }
-                }
-                if !any {
-                    notes.unusable += 1;
-                }
-            }
-        }
-        rule => {
-            // the rule applies within each frame and marker (in order of the first scan) and
-            // each set
-            let mut groups: Vec<(&str, usize)> = Vec::new();
-            for s in scans {
-                if !groups.contains(&(s.frame.as_str(), s.marker)) {
-                    groups.push((&s.frame, s.marker));
-                }
-            }
-            for (frame, marker) in groups {
-                for set in [Set::Train, Set::Validation] {
-                    let members: Vec<&UsableScan> = scans
-                        .iter()
-                        .filter(|s| {
-                            s.frame == frame && s.marker == marker && set_of(&s.scan) == set
-                        })
-                        .collect();
-                    for (i, j) in index_pairs(members.len(), rule) {
-                        pairs.push((members[i], members[j]));
-                    }
-                }
-            }
-        }
-    }
+    let (pairs, notes) = match pairing {
+        Pairing::Explicit(named) => named_pairs(scans, named, &set_of),
+        rule => (rule_pairs(scans, rule, &set_of), PairNotes::default()),
+    };
     let mut rows: Vec<DistanceRow> = pairs
         .into_iter()
-        .map(|(a, b)| {
-            let d = b.center - a.center;
-            let measured = d.norm();
-            let u = if measured > 0.0 {
-                d / measured
-            } else {
-                Vector3::x()
-            };
-            // σ of |c_b − c_a| to first order: uᵀ (Σ_a + Σ_b) u
-            let var = (u.transpose() * (a.covariance + b.covariance) * u)[(0, 0)];
-            let sigma = var.max(1e-12).sqrt();
-            let mode = calib::pairs::classify(&a.theta, &b.theta, 1e-6)
-                .map(|m| m.name())
-                .unwrap_or("free")
-                .to_string();
-            DistanceRow {
-                scan_a: a.scan.clone(),
-                scan_b: b.scan.clone(),
-                frame: a.frame.clone(),
-                marker: a.marker,
-                theta_a: a.theta.clone(),
-                theta_b: b.theta.clone(),
-                measured,
-                nominal: calib::model::exact_distance_marker(nominal, &a.theta, &b.theta, a.marker),
-                sigma,
-                mode,
-                set: set_of(&a.scan),
-                calibrated: f64::NAN,
-                cv_residual: None,
-            }
-        })
+        .map(|(a, b)| distance_row(a, b, set_of(&a.scan), nominal))
         .collect();
     rows.sort_by(|x, y| {
         x.set

@@ -166,19 +166,18 @@ pub fn watch(args: &WatchArgs) -> Result<()> {
     }
 }
 
-/// One run on the settled folder and what it says.
-fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> Result<()> {
-    let started = SystemTime::now();
-    let result = run::run(&RunOptions {
-        session: args.session.clone(),
-        out: Some(out_dir.to_path_buf()),
-        jobs: args.jobs,
-        force: false,
-        quiet: true,
-        verbose: false,
-    });
+/// Says each scan's new verdict (once: `said` keeps what was said) from this run's markers table
+/// (the outputs' when the run completed, else the one it kept aside); returns the joints rows
+/// still waiting for their scans, and the scans used, in order.
+fn report_scans(
+    result: &Result<run::RunSummary>,
+    out_dir: &Path,
+    started: SystemTime,
+    said: &mut Said,
+    log: &mut Log,
+) -> Result<(usize, Vec<String>)> {
     // this run's markers table: the outputs' when it completed, else the one it kept aside
-    let table = match &result {
+    let table = match result {
         Ok(_) => Some(out_dir.join("markers.parquet")),
         Err(_) => {
             let aside = out_dir.join(".pipeline/failed-run-markers.parquet");
@@ -229,6 +228,21 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
             }
         }
     }
+    Ok((waiting, taken_scans))
+}
+
+/// One run on the settled folder and what it says.
+fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> Result<()> {
+    let started = SystemTime::now();
+    let result = run::run(&RunOptions {
+        session: args.session.clone(),
+        out: Some(out_dir.to_path_buf()),
+        jobs: args.jobs,
+        force: false,
+        quiet: true,
+        verbose: false,
+    });
+    let (waiting, taken_scans) = report_scans(&result, out_dir, started, said, log)?;
     let session = Session::load(&args.session)?;
     // the configurations of the scans used, in scan order
     let taken: Vec<Vec<f64>> = taken_scans

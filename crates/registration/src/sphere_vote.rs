@@ -270,23 +270,12 @@ pub(crate) struct Votes {
     pub thinned: Vec<Point3<f64>>,
 }
 
-/// Candidate centres by normal voting.
-pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes {
-    let r = s.radius;
-    let th = thin(points, s.voxel, s.max_points, &s.origin);
+/// Each thinned point's vote: the point one radius inside the surface along its normal (turned
+/// towards the scanner at `origin`); none for a stray, a line, or a surface seen edge-on.
+fn cast_votes(th: &Thinned, origin: &Point3<f64>, r: f64) -> Vec<Point3<f64>> {
     let pts = &th.points;
-    let floor = th.noise_floor;
-    if pts.len() < 4 {
-        return Votes {
-            candidates: Vec::new(),
-            noise_floor: floor,
-            thinned: th.points,
-        };
-    }
-    let o = s.origin;
     // normals and votes, in parallel
-    let votes: Vec<Point3<f64>> = pts
-        .par_iter()
+    pts.par_iter()
         .map_init(
             || Vec::with_capacity(125),
             |idx, p| {
@@ -304,7 +293,7 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes
                 if planarity < 0.05 {
                     return None;
                 }
-                let sight = o - p;
+                let sight = origin - p;
                 let dist = sight.norm();
                 if dist == 0.0 {
                     return None;
@@ -320,19 +309,17 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes
             },
         )
         .flatten()
-        .collect();
-    if votes.is_empty() {
-        return Votes {
-            candidates: Vec::new(),
-            noise_floor: floor,
-            thinned: th.points,
-        };
-    }
+        .collect()
+}
+
+/// The vote peaks: cells of side `cell` scored by the votes in their 3×3×3 block, best first,
+/// at least 3 votes, at most `max_candidates`, no two within `r`.
+fn peaks(votes: &[Point3<f64>], cell: f64, r: f64, max_candidates: usize) -> Vec<Candidate> {
     // accumulator: count and sum per cell
-    let inv = 1.0 / s.cell;
+    let inv = 1.0 / cell;
     let mut acc: KeyMap<(u32, Vector3<f64>)> = KeyMap::default();
     acc.reserve(votes.len());
-    for v in &votes {
+    for v in votes {
         let (i, j, k) = cell_of(v, inv);
         if let Some(key) = pack(i, j, k) {
             let e = acc.entry(key).or_insert((0, Vector3::zeros()));
@@ -371,7 +358,7 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes
     scored.sort_unstable_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
     let mut out: Vec<Candidate> = Vec::new();
     for (cnt, _, c) in scored {
-        if out.len() >= s.max_candidates || cnt < 3 {
+        if out.len() >= max_candidates || cnt < 3 {
             break;
         }
         let c = Point3::from(c);
@@ -382,6 +369,31 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes
             });
         }
     }
+    out
+}
+
+/// Candidate centres by normal voting.
+pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes {
+    let r = s.radius;
+    let th = thin(points, s.voxel, s.max_points, &s.origin);
+    let pts = &th.points;
+    let floor = th.noise_floor;
+    if pts.len() < 4 {
+        return Votes {
+            candidates: Vec::new(),
+            noise_floor: floor,
+            thinned: th.points,
+        };
+    }
+    let votes = cast_votes(&th, &s.origin, r);
+    if votes.is_empty() {
+        return Votes {
+            candidates: Vec::new(),
+            noise_floor: floor,
+            thinned: th.points,
+        };
+    }
+    let out = peaks(&votes, s.cell, r, s.max_candidates);
     Votes {
         candidates: out,
         noise_floor: floor,

@@ -130,6 +130,118 @@ fn pair_rows(
     out
 }
 
+/// The covariance of every marker point of every configuration, configuration by configuration.
+fn marker_covariances(
+    robot: &Robot,
+    configs: &[Vec<f64>],
+    noise_sigma: f64,
+    joint_sigma: f64,
+) -> Vec<Matrix3<f64>> {
+    let nm = robot.n_markers();
+    configs
+        .iter()
+        .flat_map(|t| {
+            (0..nm).map(move |mk| marker_covariance(robot, t, mk, noise_sigma, joint_sigma))
+        })
+        .collect()
+}
+
+/// The predicted distance RMS on the held-out pairs.
+struct HeldOut {
+    /// with the sandwich covariance of the parameters
+    rms_full: f64,
+    /// with the parameters' errors taken as independent of the pairs' noise
+    rms_independent: f64,
+    /// the measurement noise alone
+    rms_measurement: f64,
+    /// held-out pairs
+    pairs: usize,
+}
+
+impl HeldOut {
+    /// The pairs `pairing` forms among `validation` (one station), each predicted with the
+    /// parameter covariances `(c_full, c_ind)` and the noise `(noise_sigma, joint_sigma)`.
+    fn predict(
+        robot: &Robot,
+        dm: &mut DistanceModel,
+        validation: &[Vec<f64>],
+        pairing: Pairing,
+        (noise_sigma, joint_sigma): (f64, f64),
+        (c_full, c_ind): (&DMatrix<f64>, &DMatrix<f64>),
+    ) -> HeldOut {
+        let vcov = marker_covariances(robot, validation, noise_sigma, joint_sigma);
+        let val = pair_rows(
+            robot,
+            dm,
+            validation,
+            &vcov,
+            Layout::single(pairing, validation.len()),
+        );
+        let nv = val.rows.len();
+        let (mut s_full, mut s_ind, mut s_meas) = (0.0, 0.0, 0.0);
+        for (g, var) in val.rows.iter().zip(&val.var) {
+            let g = DVector::from_column_slice(g);
+            s_full += (g.transpose() * c_full * &g)[(0, 0)] + var;
+            s_ind += (g.transpose() * c_ind * &g)[(0, 0)] + var;
+            s_meas += var;
+        }
+        let rms = |s: f64| {
+            if nv > 0 {
+                (s / nv as f64).sqrt()
+            } else {
+                f64::NAN
+            }
+        };
+        HeldOut {
+            rms_full: rms(s_full),
+            rms_independent: rms(s_ind),
+            rms_measurement: rms(s_meas),
+            pairs: nv,
+        }
+    }
+}
+
+/// `B = Jᵀ W D` (p × 3N, N measured points): how each measured point moves the weighted normal
+/// equations; `d l_r = u_rᵀ (e_b − e_a)` (eq. 19).
+fn weighted_sensitivity(train: &PairRows, w: &[f64], p: usize, n: usize) -> DMatrix<f64> {
+    let mut b = DMatrix::<f64>::zeros(p, 3 * n);
+    for (r, &wr) in w.iter().enumerate() {
+        let (ia, ib) = train.idx[r];
+        let u = train.u[r];
+        for c in 0..p {
+            let g = train.rows[r][c] * wr;
+            for k in 0..3 {
+                b[(c, 3 * ib + k)] += g * u[k];
+                b[(c, 3 * ia + k)] -= g * u[k];
+            }
+        }
+    }
+    b
+}
+
+/// The 3M × 3M covariance of one scan's M marker points: they share its joint errors
+/// (σ_θ² J_m J_m'ᵀ between markers m, m'), their instrument noise is independent.
+fn scan_noise(robot: &Robot, theta: &[f64], noise_sigma: f64, joint_sigma: f64) -> DMatrix<f64> {
+    let nm = robot.n_markers();
+    let cols: Vec<Vec<Vector3<f64>>> = (0..nm)
+        .map(|mk| point_and_joint_columns(robot, theta, mk).1)
+        .collect();
+    DMatrix::from_fn(3 * nm, 3 * nm, |i, j| {
+        let (mi, mj) = (i / 3, j / 3);
+        let joint: f64 = cols[mi]
+            .iter()
+            .zip(&cols[mj])
+            .map(|(a, b)| a[i % 3] * b[j % 3])
+            .sum();
+        let own = if i == j {
+            noise_sigma * noise_sigma
+        } else {
+            0.0
+        };
+        own + joint_sigma * joint_sigma * joint
+    })
+}
+
 /// Expected accuracy of calibrating `robot` from scans at `configurations` (rad) paired by
 /// `pairing`, each marker centre measured with isotropic noise `noise_sigma` (mm per coordinate)
 /// and each configuration reached with joint repeatability `joint_sigma` (rad per joint), the
@@ -170,15 +282,7 @@ pub fn predict_in(
     let scales = model::column_scales(robot);
     let mut dm = DistanceModel::new(robot);
     let nm = robot.n_markers();
-    let covs = |configs: &[Vec<f64>]| -> Vec<Matrix3<f64>> {
-        configs
-            .iter()
-            .flat_map(|t| {
-                (0..nm).map(move |mk| marker_covariance(robot, t, mk, noise_sigma, joint_sigma))
-            })
-            .collect()
-    };
-    let cov = covs(configurations);
+    let cov = marker_covariances(robot, configurations, noise_sigma, joint_sigma);
     let train = pair_rows(robot, &mut dm, configurations, &cov, layout);
     let m = train.rows.len();
     // weights 1/var (unit weights when there is no noise at all)
@@ -199,42 +303,13 @@ pub fn predict_in(
         let inv: DVector<f64> =
             DVector::from_fn(rank, |i, _| 1.0 / (spec.sigma[i] * spec.sigma[i]));
         let pinv = &vk * DMatrix::from_diagonal(&inv) * vk.transpose();
-        // B = Jᵀ W D (p × 3N, N measured points): d l_r = u_rᵀ (e_b − e_a)
-        let n = cov.len();
-        let mut b = DMatrix::<f64>::zeros(p, 3 * n);
-        for (r, &wr) in w.iter().enumerate() {
-            let (ia, ib) = train.idx[r];
-            let u = train.u[r];
-            for c in 0..p {
-                let g = train.rows[r][c] * wr;
-                for k in 0..3 {
-                    b[(c, 3 * ib + k)] += g * u[k];
-                    b[(c, 3 * ia + k)] -= g * u[k];
-                }
-            }
-        }
+        let b = weighted_sensitivity(&train, &w, p, cov.len());
         // B Σ_e Bᵀ with Σ_e block-diagonal, one 3M × 3M block per scan: the M marker points of
         // a scan share its joint errors (σ_θ² J_m J_m'ᵀ between markers m, m'), their
         // instrument noise is independent
         let mut mid = DMatrix::<f64>::zeros(p, p);
         for (s, t) in configurations.iter().enumerate() {
-            let cols: Vec<Vec<Vector3<f64>>> = (0..nm)
-                .map(|mk| point_and_joint_columns(robot, t, mk).1)
-                .collect();
-            let sc = DMatrix::from_fn(3 * nm, 3 * nm, |i, j| {
-                let (mi, mj) = (i / 3, j / 3);
-                let joint: f64 = cols[mi]
-                    .iter()
-                    .zip(&cols[mj])
-                    .map(|(a, b)| a[i % 3] * b[j % 3])
-                    .sum();
-                let own = if i == j {
-                    noise_sigma * noise_sigma
-                } else {
-                    0.0
-                };
-                own + joint_sigma * joint_sigma * joint
-            });
+            let sc = scan_noise(robot, t, noise_sigma, joint_sigma);
             let bs = b.columns(3 * nm * s, 3 * nm);
             mid += bs * sc * bs.transpose();
         }
@@ -244,35 +319,20 @@ pub fn predict_in(
     let parameter_std: Vec<f64> = (0..p)
         .map(|c| c_full[(c, c)].max(0.0).sqrt() * scales[c])
         .collect();
-    let vcov = covs(validation);
-    let val = pair_rows(
+    let held_out = HeldOut::predict(
         robot,
         &mut dm,
         validation,
-        &vcov,
-        Layout::single(layout.pairing, validation.len()),
+        layout.pairing,
+        (noise_sigma, joint_sigma),
+        (&c_full, &c_ind),
     );
-    let nv = val.rows.len();
-    let (mut s_full, mut s_ind, mut s_meas) = (0.0, 0.0, 0.0);
-    for (g, var) in val.rows.iter().zip(&val.var) {
-        let g = DVector::from_column_slice(g);
-        s_full += (g.transpose() * &c_full * &g)[(0, 0)] + var;
-        s_ind += (g.transpose() * &c_ind * &g)[(0, 0)] + var;
-        s_meas += var;
-    }
-    let rms = |s: f64| {
-        if nv > 0 {
-            (s / nv as f64).sqrt()
-        } else {
-            f64::NAN
-        }
-    };
     Prediction {
         parameter_std,
-        validation_rms: rms(s_full),
-        validation_rms_independent: rms(s_ind),
-        measurement_rms: rms(s_meas),
-        validation_pairs: nv,
+        validation_rms: held_out.rms_full,
+        validation_rms_independent: held_out.rms_independent,
+        measurement_rms: held_out.rms_measurement,
+        validation_pairs: held_out.pairs,
         rank,
     }
 }
