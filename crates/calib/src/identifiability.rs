@@ -282,6 +282,8 @@ pub fn describe_null_space_in(
         .collect()
 }
 
+/// The null space in words, each with its natural-unit vector: the rigid motions it holds, then
+/// the single parameters in it, then the rest as combinations.
 fn null_space_in_words_in(
     robot: &Robot,
     reference: Option<&[model::AxisFrame]>,
@@ -349,40 +351,52 @@ fn null_space_in_words_in(
         })
         .collect();
     for pv in pivots {
-        let r = pv / p;
-        // natural units: k = k_scaled · scale; normalize the largest natural term to 1
-        let nat: Vec<f64> = (0..p).map(|k| rows[(r, k)] * scales[k]).collect();
-        let big = nat.iter().fold(0.0f64, |s, x| s.max(x.abs()));
-        let mut terms: Vec<(usize, f64)> = (0..p)
-            .filter(|&k| rows[(r, k)].abs() > 1e-3)
-            .map(|k| (k, nat[k] / big))
-            .collect();
-        terms.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
-        let shown = terms.len().min(6);
-        let mut s = String::new();
-        for (t, &(k, c)) in terms[..shown].iter().enumerate() {
-            if t == 0 {
-                if terms.len() == 1 {
-                    s.push_str(&words[k]);
-                    continue;
-                }
-                s.push_str(&format!("{} {} {}", fmt_coef(c), units[k], words[k]));
-            } else {
-                let sign = if c < 0.0 { "−" } else { "+" };
-                s.push_str(&format!(
-                    " {sign} {} {} {}",
-                    fmt_coef(c.abs()),
-                    units[k],
-                    words[k]
-                ));
-            }
-        }
-        if terms.len() > shown {
-            s.push_str(&format!(" + {} smaller terms", terms.len() - shown));
-        }
-        out.push((s, nat.iter().map(|x| x / big).collect()));
+        out.push(combination_in_words(&rows, pv / p, &scales, &words, &units));
     }
     out
+}
+
+/// Row `r` of the row-reduced projector as a combination in words: natural units, the largest
+/// term normalised to 1, at most six terms shown; and its natural-unit vector.
+fn combination_in_words(
+    rows: &DMatrix<f64>,
+    r: usize,
+    scales: &[f64],
+    words: &[String],
+    units: &[&str],
+) -> (String, Vec<f64>) {
+    let p = scales.len();
+    // natural units: k = k_scaled · scale; normalize the largest natural term to 1
+    let nat: Vec<f64> = (0..p).map(|k| rows[(r, k)] * scales[k]).collect();
+    let big = nat.iter().fold(0.0f64, |s, x| s.max(x.abs()));
+    let mut terms: Vec<(usize, f64)> = (0..p)
+        .filter(|&k| rows[(r, k)].abs() > 1e-3)
+        .map(|k| (k, nat[k] / big))
+        .collect();
+    terms.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+    let shown = terms.len().min(6);
+    let mut s = String::new();
+    for (t, &(k, c)) in terms[..shown].iter().enumerate() {
+        if t == 0 {
+            if terms.len() == 1 {
+                s.push_str(&words[k]);
+                continue;
+            }
+            s.push_str(&format!("{} {} {}", fmt_coef(c), units[k], words[k]));
+        } else {
+            let sign = if c < 0.0 { "−" } else { "+" };
+            s.push_str(&format!(
+                " {sign} {} {} {}",
+                fmt_coef(c.abs()),
+                units[k],
+                words[k]
+            ));
+        }
+    }
+    if terms.len() > shown {
+        s.push_str(&format!(" + {} smaller terms", terms.len() - shown));
+    }
+    (s, nat.iter().map(|x| x / big).collect())
 }
 
 fn fmt_coef(c: f64) -> String {

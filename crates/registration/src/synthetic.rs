@@ -88,25 +88,39 @@ pub fn render_marker_scene_labelled<R: Rng>(
     scene: &MarkerScene,
     rng: &mut R,
 ) -> Vec<(Point3<f64>, PointSource)> {
-    let o = scene.scanner_origin;
-    let c = scene.center;
-    let r = scene.radius;
     let mut out = Vec::with_capacity(
         scene.cap_points
             + scene.stem.as_ref().map_or(0, |s| s.points)
             + scene.background.as_ref().map_or(0, |b| b.points)
             + scene.stray_points,
     );
-    let noisy = |p: Point3<f64>, rng: &mut R| -> Point3<f64> {
-        let sight = p - o;
-        let d = sight.norm();
-        if d == 0.0 || scene.noise_sigma == 0.0 {
-            return p;
-        }
-        p + sight / d * (scene.noise_sigma * gaussian(rng))
-    };
+    cap_points(scene, rng, &mut out);
+    if let Some(stem) = &scene.stem {
+        stem_points(scene, stem, rng, &mut out);
+    }
+    if let Some(bg) = &scene.background {
+        background_points(scene, bg, rng, &mut out);
+    }
+    stray_points(scene, rng, &mut out);
+    out.shuffle(rng);
+    out
+}
 
-    // ---- cap: uniform by area over the part of the sphere seen within max_incidence
+/// `p` moved along its line of sight by the scene's noise.
+fn noisy<R: Rng>(scene: &MarkerScene, p: Point3<f64>, rng: &mut R) -> Point3<f64> {
+    let sight = p - scene.scanner_origin;
+    let d = sight.norm();
+    if d == 0.0 || scene.noise_sigma == 0.0 {
+        return p;
+    }
+    p + sight / d * (scene.noise_sigma * gaussian(rng))
+}
+
+/// Cap: uniform by area over the part of the sphere seen within max_incidence.
+fn cap_points<R: Rng>(scene: &MarkerScene, rng: &mut R, out: &mut Vec<(Point3<f64>, PointSource)>) {
+    let o = scene.scanner_origin;
+    let c = scene.center;
+    let r = scene.radius;
     let to_scanner = o - c;
     let dist = to_scanner.norm();
     if scene.cap_points > 0 && dist > r && r > 0.0 {
@@ -130,57 +144,80 @@ pub fn render_marker_scene_labelled<R: Rng>(
             if n.dot(&sight) < cos_max_inc * sight.norm() {
                 continue;
             }
-            out.push((noisy(p, rng), PointSource::Cap));
+            out.push((noisy(scene, p, rng), PointSource::Cap));
             made += 1;
         }
     }
+}
 
-    // ---- stem: cylinder from the sphere surface outwards, outer surface facing the scanner
-    if let Some(stem) = &scene.stem {
-        let dn = stem.direction.norm();
-        if stem.points > 0 && dn > 0.0 && stem.radius > 0.0 && stem.length > 0.0 {
-            let a = stem.direction / dn;
-            let (u, v) = orthonormal_pair(&a);
-            let start = (r * r - stem.radius * stem.radius).max(0.0).sqrt();
-            let mut made = 0;
-            let mut attempts = 0usize;
-            while made < stem.points && attempts < 100 * stem.points + 1000 {
-                attempts += 1;
-                let t = start + stem.length * rng.random::<f64>();
-                let phi = std::f64::consts::TAU * rng.random::<f64>();
-                let radial = u * phi.cos() + v * phi.sin();
-                let p = c + a * t + radial * stem.radius;
-                if radial.dot(&(o - p)) <= 0.0 || hidden_by_sphere(&o, &p, &c, r) {
-                    continue;
-                }
-                out.push((noisy(p, rng), PointSource::Stem));
-                made += 1;
+/// Stem: cylinder from the sphere surface outwards, outer surface facing the scanner.
+fn stem_points<R: Rng>(
+    scene: &MarkerScene,
+    stem: &Stem,
+    rng: &mut R,
+    out: &mut Vec<(Point3<f64>, PointSource)>,
+) {
+    let o = scene.scanner_origin;
+    let c = scene.center;
+    let r = scene.radius;
+    let dn = stem.direction.norm();
+    if stem.points > 0 && dn > 0.0 && stem.radius > 0.0 && stem.length > 0.0 {
+        let a = stem.direction / dn;
+        let (u, v) = orthonormal_pair(&a);
+        let start = (r * r - stem.radius * stem.radius).max(0.0).sqrt();
+        let mut made = 0;
+        let mut attempts = 0usize;
+        while made < stem.points && attempts < 100 * stem.points + 1000 {
+            attempts += 1;
+            let t = start + stem.length * rng.random::<f64>();
+            let phi = std::f64::consts::TAU * rng.random::<f64>();
+            let radial = u * phi.cos() + v * phi.sin();
+            let p = c + a * t + radial * stem.radius;
+            if radial.dot(&(o - p)) <= 0.0 || hidden_by_sphere(&o, &p, &c, r) {
+                continue;
             }
+            out.push((noisy(scene, p, rng), PointSource::Stem));
+            made += 1;
         }
     }
+}
 
-    // ---- background plane patch (two-sided), minus the sphere's shadow
-    if let Some(bg) = &scene.background {
-        let nn = bg.normal.norm();
-        if bg.points > 0 && nn > 0.0 && bg.half_size > 0.0 {
-            let (u, v) = orthonormal_pair(&(bg.normal / nn));
-            let mut made = 0;
-            let mut attempts = 0usize;
-            while made < bg.points && attempts < 100 * bg.points + 1000 {
-                attempts += 1;
-                let a = bg.half_size * (2.0 * rng.random::<f64>() - 1.0);
-                let b = bg.half_size * (2.0 * rng.random::<f64>() - 1.0);
-                let p = bg.point + u * a + v * b;
-                if hidden_by_sphere(&o, &p, &c, r) {
-                    continue;
-                }
-                out.push((noisy(p, rng), PointSource::Background));
-                made += 1;
+/// Background plane patch (two-sided), minus the sphere's shadow.
+fn background_points<R: Rng>(
+    scene: &MarkerScene,
+    bg: &Background,
+    rng: &mut R,
+    out: &mut Vec<(Point3<f64>, PointSource)>,
+) {
+    let o = scene.scanner_origin;
+    let c = scene.center;
+    let r = scene.radius;
+    let nn = bg.normal.norm();
+    if bg.points > 0 && nn > 0.0 && bg.half_size > 0.0 {
+        let (u, v) = orthonormal_pair(&(bg.normal / nn));
+        let mut made = 0;
+        let mut attempts = 0usize;
+        while made < bg.points && attempts < 100 * bg.points + 1000 {
+            attempts += 1;
+            let a = bg.half_size * (2.0 * rng.random::<f64>() - 1.0);
+            let b = bg.half_size * (2.0 * rng.random::<f64>() - 1.0);
+            let p = bg.point + u * a + v * b;
+            if hidden_by_sphere(&o, &p, &c, r) {
+                continue;
             }
+            out.push((noisy(scene, p, rng), PointSource::Background));
+            made += 1;
         }
     }
+}
 
-    // ---- strays: uniform in a cube around the centre (no noise model needed)
+/// Strays: uniform in a cube around the centre (no noise model needed).
+fn stray_points<R: Rng>(
+    scene: &MarkerScene,
+    rng: &mut R,
+    out: &mut Vec<(Point3<f64>, PointSource)>,
+) {
+    let c = scene.center;
     for _ in 0..scene.stray_points {
         let h = scene.stray_half_size;
         let d = Vector3::new(
@@ -190,9 +227,6 @@ pub fn render_marker_scene_labelled<R: Rng>(
         );
         out.push((c + d, PointSource::Stray));
     }
-
-    out.shuffle(rng);
-    out
 }
 
 /// True when the segment from the scanner `o` to `p` enters the ball (c, r) before reaching

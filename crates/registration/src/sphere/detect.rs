@@ -103,6 +103,45 @@ pub(super) fn circumcircle(
     Some((q, rho, w / w2.sqrt()))
 }
 
+impl Detection {
+    /// Keeps `hyp` as the best hypothesis or the best one more than `r` from it.
+    fn consider(&mut self, hyp: Hypothesis, r: f64) {
+        let (c, s) = (hyp.center, hyp.support);
+        match self.best {
+            None => self.best = Some(hyp),
+            Some(b) if s > b.support => {
+                if (b.center - c).norm() > r {
+                    self.second = Some(b);
+                } else if self.second.is_some_and(|s2| (s2.center - c).norm() <= r) {
+                    self.second = None;
+                }
+                self.best = Some(hyp);
+            }
+            Some(b) => {
+                if (b.center - c).norm() > r && self.second.is_none_or(|s2| s > s2.support) {
+                    self.second = Some(hyp);
+                }
+            }
+        }
+    }
+}
+
+/// At most `n` of the finite `points`, drawn at random when there are more.
+fn subsample(points: &[Point3<f64>], n: usize, rng: &mut ChaCha8Rng) -> Vec<Point3<f64>> {
+    let finite = |p: &Point3<f64>| p.coords.iter().all(|v| v.is_finite());
+    if points.len() > n {
+        rand::seq::index::sample(rng, points.len(), n)
+            .into_iter()
+            .map(|i| points[i])
+            .filter(finite)
+            .collect()
+    } else {
+        points.iter().copied().filter(finite).collect()
+    }
+}
+
+/// RANSAC on a random subsample: circles through three nearby points lifted to spheres of the
+/// radius on the side away from the scanner, scored by the points of the near cap.
 pub(super) fn detect(
     points: &[Point3<f64>],
     opts: &SphereOptions,
@@ -111,16 +150,7 @@ pub(super) fn detect(
     let r = opts.radius;
     let tau = opts.ransac_threshold.max(1e-9);
     let o = opts.scanner_origin;
-    let finite = |p: &Point3<f64>| p.coords.iter().all(|v| v.is_finite());
-    let sample: Vec<Point3<f64>> = if points.len() > opts.detect_sample.max(16) {
-        rand::seq::index::sample(rng, points.len(), opts.detect_sample.max(16))
-            .into_iter()
-            .map(|i| points[i])
-            .filter(finite)
-            .collect()
-    } else {
-        points.iter().copied().filter(finite).collect()
-    };
+    let sample = subsample(points, opts.detect_sample.max(16), rng);
     let m = sample.len();
     let mut det = Detection {
         best: None,
@@ -182,26 +212,13 @@ pub(super) fn detect(
         };
         let c = q + away * h;
         let s = score(&c);
-        let hyp = Hypothesis {
-            center: c,
-            support: s,
-        };
-        match det.best {
-            None => det.best = Some(hyp),
-            Some(b) if s > b.support => {
-                if (b.center - c).norm() > r {
-                    det.second = Some(b);
-                } else if det.second.is_some_and(|s2| (s2.center - c).norm() <= r) {
-                    det.second = None;
-                }
-                det.best = Some(hyp);
-            }
-            Some(b) => {
-                if (b.center - c).norm() > r && det.second.is_none_or(|s2| s > s2.support) {
-                    det.second = Some(hyp);
-                }
-            }
-        }
+        det.consider(
+            Hypothesis {
+                center: c,
+                support: s,
+            },
+            r,
+        );
     }
     det
 }
