@@ -1,6 +1,7 @@
 //! The figures of the errors: over the iterations, per pair before and after, and their
 //! histograms.
 use anyhow::Result;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -11,17 +12,15 @@ use super::{
 };
 use crate::report::input::{Iteration, Pair};
 
-/// Like the paper's Fig. 3: max, mean and RMS distance error over the iterations (iteration 0 =
-/// nominal). Linear like the paper; logarithmic when the error falls by more than 30×, so that the
-/// later iterations stay readable.
-pub fn iterations(iters: &[Iteration]) -> Result<String> {
+/// The max, mean and RMS error of each iteration, as (colour, points) curves.
+fn iteration_curves(iters: &[Iteration]) -> Vec<(RGBColor, Vec<(f64, f64)>)> {
     type Series = (RGBColor, fn(&Iteration) -> Option<f64>);
     let series: [Series; 3] = [
         (C_MAX, |i| Some(i.max)),
         (C_MEAN, |i| Some(i.mean)),
         (C_RMS, |i| i.rms),
     ];
-    let curves: Vec<(RGBColor, Vec<(f64, f64)>)> = series
+    series
         .iter()
         .map(|(c, get)| {
             (
@@ -36,7 +35,11 @@ pub fn iterations(iters: &[Iteration]) -> Result<String> {
                     .collect(),
             )
         })
-        .collect();
+        .collect()
+}
+
+/// The smallest positive and the largest value of the curves.
+fn positive_range(curves: &[(RGBColor, Vec<(f64, f64)>)]) -> (f64, f64) {
     let y_hi = curves
         .iter()
         .flat_map(|(_, p)| p.iter().map(|q| q.1))
@@ -46,6 +49,15 @@ pub fn iterations(iters: &[Iteration]) -> Result<String> {
         .flat_map(|(_, p)| p.iter().map(|q| q.1))
         .filter(|v| *v > 0.0)
         .fold(f64::INFINITY, f64::min);
+    (y_lo, y_hi)
+}
+
+/// Like the paper's Fig. 3: max, mean and RMS distance error over the iterations (iteration 0 =
+/// nominal). Linear like the paper; logarithmic when the error falls by more than 30×, so that the
+/// later iterations stay readable.
+pub fn iterations(iters: &[Iteration]) -> Result<String> {
+    let curves = iteration_curves(iters);
+    let (y_lo, y_hi) = positive_range(&curves);
     let log = y_hi > 0.0 && y_lo.is_finite() && y_hi / y_lo > 30.0;
     let n = iters.iter().map(|i| i.iteration).max().unwrap_or(0).max(1) as f64;
     svg(|root| {
@@ -195,30 +207,50 @@ pub(super) fn pair_panel(
         ))
         .map_err(err)?;
     if n_train > 0 && n_train < ordered.len() {
-        let x = n_train as f64 - 0.5;
-        chart
-            .draw_series(DashedLineSeries::new(
-                [(x, lo), (x, hi)],
-                6,
-                4,
-                INK.stroke_width(1),
-            ))
-            .map_err(err)?;
-        if !after {
-            let style = (FONT, 15).into_font().color(&INK);
-            let right = style.pos(Pos::new(HPos::Right, VPos::Top));
-            let left = style.pos(Pos::new(HPos::Left, VPos::Top));
-            chart
-                .draw_series([
-                    EmptyElement::at((x, hi)) + Text::new("training", (-8, 2), right),
-                    EmptyElement::at((x, hi)) + Text::new("validation", (8, 2), left),
-                ])
-                .map_err(err)?;
-        }
+        draw_set_split(&mut chart, n_train as f64 - 0.5, (lo, hi), after)?;
     }
-    let r = if ordered.len() > 400 { 2 } else { 3 };
+    draw_pair_points(&mut chart, &vals, n_train, after)?;
+    Ok(())
+}
+
+/// A pair figure's chart: pair number against error, mm.
+type PairChart<'a, 'b> =
+    ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The dashed line between training and validation pairs at `x`, labelled in the upper panel.
+fn draw_set_split(chart: &mut PairChart, x: f64, (lo, hi): (f64, f64), after: bool) -> Result<()> {
+    chart
+        .draw_series(DashedLineSeries::new(
+            [(x, lo), (x, hi)],
+            6,
+            4,
+            INK.stroke_width(1),
+        ))
+        .map_err(err)?;
+    if !after {
+        let style = (FONT, 15).into_font().color(&INK);
+        let right = style.pos(Pos::new(HPos::Right, VPos::Top));
+        let left = style.pos(Pos::new(HPos::Left, VPos::Top));
+        chart
+            .draw_series([
+                EmptyElement::at((x, hi)) + Text::new("training", (-8, 2), right),
+                EmptyElement::at((x, hi)) + Text::new("validation", (8, 2), left),
+            ])
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// The pairs' errors: open before calibration, filled after (training and validation coloured).
+fn draw_pair_points(
+    chart: &mut PairChart,
+    vals: &[f64],
+    n_train: usize,
+    after: bool,
+) -> Result<()> {
+    let r = if vals.len() > 400 { 2 } else { 3 };
     if after {
-        for (color, range) in [(C_TRAIN, 0..n_train), (C_VALID, n_train..ordered.len())] {
+        for (color, range) in [(C_TRAIN, 0..n_train), (C_VALID, n_train..vals.len())] {
             chart
                 .draw_series(range.map(|i| Circle::new((i as f64, vals[i]), r, color.filled())))
                 .map_err(err)?;

@@ -1,6 +1,7 @@
 //! The figures of identifiability: the Jacobian's singular values and the rank cut, and the
 //! methods compared.
 use anyhow::Result;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
@@ -72,30 +73,7 @@ pub fn singular_values(sv: &[f64], rank: usize, threshold: Option<f64>) -> Resul
             )
             .map_err(err)?;
         if pts.len() > rank {
-            chart
-                .draw_series(
-                    pts.iter()
-                        .skip(rank)
-                        .map(|&p| Circle::new(p, 4, C_MAX.stroke_width(2))),
-                )
-                .map_err(err)?;
-            let x = rank as f64 + 0.5;
-            chart
-                .draw_series(DashedLineSeries::new(
-                    [(x, lo), (x, hi)],
-                    6,
-                    4,
-                    C_MAX.stroke_width(1),
-                ))
-                .map_err(err)?;
-            let style = (FONT, 15)
-                .into_font()
-                .color(&C_MAX)
-                .pos(Pos::new(HPos::Right, VPos::Top));
-            chart
-                .draw_series([EmptyElement::at((x, hi))
-                    + Text::new(format!("rank cut: {rank}"), (-8, 2), style)])
-                .map_err(err)?;
+            draw_rank_cut(&mut chart, &pts, rank, (lo, hi))?;
         }
         if sv.is_empty() {
             body.draw_text("no singular values recorded", &note_style(), (280, 150))
@@ -119,17 +97,7 @@ pub fn methods(methods: &[(&str, &crate::report::input::Method)]) -> Result<Stri
             })
             .collect();
         let body = with_legend(root, &items)?;
-        let curves: Vec<Vec<f64>> = methods
-            .iter()
-            .map(|(_, m)| {
-                let top = m.singular_values.iter().copied().fold(0.0f64, f64::max);
-                let top = if top > 0.0 { top } else { 1.0 };
-                m.singular_values
-                    .iter()
-                    .map(|s| (s / top).max(1e-16))
-                    .collect()
-            })
-            .collect();
+        let curves = relative_curves(methods);
         let n = curves.iter().map(Vec::len).max().unwrap_or(0).max(1) as f64;
         let lo = curves.iter().flatten().copied().fold(1.0f64, f64::min) / 3.0;
         let mut chart = ChartBuilder::on(&body)
@@ -154,33 +122,7 @@ pub fn methods(methods: &[(&str, &crate::report::input::Method)]) -> Result<Stri
             .draw()
             .map_err(err)?;
         for (k, ((_, m), curve)) in methods.iter().zip(&curves).enumerate() {
-            let color = PALETTE[k % PALETTE.len()];
-            let pts: Vec<(f64, f64)> = curve
-                .iter()
-                .enumerate()
-                .map(|(i, &s)| (i as f64 + 1.0, s))
-                .collect();
-            chart
-                .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
-                .map_err(err)?;
-            // kept values filled, dropped ones hollow
-            chart
-                .draw_series(pts.iter().enumerate().map(|(i, &p)| {
-                    let style = if i < m.rank {
-                        color.filled()
-                    } else {
-                        WHITE.filled()
-                    };
-                    Circle::new(p, 3, style)
-                }))
-                .map_err(err)?;
-            chart
-                .draw_series(
-                    pts.iter()
-                        .skip(m.rank)
-                        .map(|&p| Circle::new(p, 3, color.stroke_width(1))),
-                )
-                .map_err(err)?;
+            draw_method(&mut chart, curve, m.rank, PALETTE[k % PALETTE.len()])?;
         }
         if methods.is_empty() {
             body.draw_text("no per-method analysis recorded", &note_style(), (260, 150))
@@ -188,4 +130,89 @@ pub fn methods(methods: &[(&str, &crate::report::input::Method)]) -> Result<Stri
         }
         Ok(())
     })
+}
+
+/// A log-scale chart of singular values against their index.
+type LogChart<'a, 'b> =
+    ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, LogCoord<f64>>>;
+
+/// The dropped singular values (hollow) and the dashed, labelled rank cut.
+fn draw_rank_cut(
+    chart: &mut LogChart,
+    pts: &[(f64, f64)],
+    rank: usize,
+    (lo, hi): (f64, f64),
+) -> Result<()> {
+    chart
+        .draw_series(
+            pts.iter()
+                .skip(rank)
+                .map(|&p| Circle::new(p, 4, C_MAX.stroke_width(2))),
+        )
+        .map_err(err)?;
+    let x = rank as f64 + 0.5;
+    chart
+        .draw_series(DashedLineSeries::new(
+            [(x, lo), (x, hi)],
+            6,
+            4,
+            C_MAX.stroke_width(1),
+        ))
+        .map_err(err)?;
+    let style = (FONT, 15)
+        .into_font()
+        .color(&C_MAX)
+        .pos(Pos::new(HPos::Right, VPos::Top));
+    chart
+        .draw_series([
+            EmptyElement::at((x, hi)) + Text::new(format!("rank cut: {rank}"), (-8, 2), style)
+        ])
+        .map_err(err)?;
+    Ok(())
+}
+
+/// Each method's singular values relative to its largest (at least 10⁻¹⁶).
+fn relative_curves(methods: &[(&str, &crate::report::input::Method)]) -> Vec<Vec<f64>> {
+    methods
+        .iter()
+        .map(|(_, m)| {
+            let top = m.singular_values.iter().copied().fold(0.0f64, f64::max);
+            let top = if top > 0.0 { top } else { 1.0 };
+            m.singular_values
+                .iter()
+                .map(|s| (s / top).max(1e-16))
+                .collect()
+        })
+        .collect()
+}
+
+/// One method's curve: kept values filled, dropped ones hollow.
+fn draw_method(chart: &mut LogChart, curve: &[f64], rank: usize, color: RGBColor) -> Result<()> {
+    let pts: Vec<(f64, f64)> = curve
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| (i as f64 + 1.0, s))
+        .collect();
+    chart
+        .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
+        .map_err(err)?;
+    // kept values filled, dropped ones hollow
+    chart
+        .draw_series(pts.iter().enumerate().map(|(i, &p)| {
+            let style = if i < rank {
+                color.filled()
+            } else {
+                WHITE.filled()
+            };
+            Circle::new(p, 3, style)
+        }))
+        .map_err(err)?;
+    chart
+        .draw_series(
+            pts.iter()
+                .skip(rank)
+                .map(|&p| Circle::new(p, 3, color.stroke_width(1))),
+        )
+        .map_err(err)?;
+    Ok(())
 }
