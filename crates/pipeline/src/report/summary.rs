@@ -135,6 +135,7 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// The headline numbers and the verdict of an output folder's tables.
     pub fn new(inp: &Inputs) -> Self {
         let id = &inp.identification;
         let train: Vec<&Pair> = inp.pairs.iter().filter(|p| !p.is_validation()).collect();
@@ -166,27 +167,7 @@ impl Summary {
             },
         };
 
-        let mut fit_rms: Vec<f64> = inp
-            .markers
-            .iter()
-            .filter(|m| m.is_ok())
-            .filter_map(|m| m.rms)
-            .collect();
-        fit_rms.sort_by(f64::total_cmp);
-        let scanner_noise_mm = match fit_rms.len() {
-            0 => None,
-            n if n % 2 == 1 => Some(fit_rms[n / 2]),
-            n => Some(0.5 * (fit_rms[n / 2 - 1] + fit_rms[n / 2])),
-        };
-        let noise_pairs = if valid.is_empty() { &train } else { &valid };
-        let sig: Vec<f64> = noise_pairs.iter().filter_map(|p| p.sigma).collect();
-        let distance_sigma_mm = (!sig.is_empty())
-            .then(|| (sig.iter().map(|s| s * s).sum::<f64>() / sig.len() as f64).sqrt());
-        let noise = match (scanner_noise_mm, distance_sigma_mm) {
-            (Some(n), _) if n > 0.0 => Some(Noise::Scanner(n)),
-            (_, Some(s)) if s > 0.0 => Some(Noise::Fits(s)),
-            _ => None,
-        };
+        let (scanner_noise_mm, distance_sigma_mm, noise) = noise_levels(inp, &train, &valid);
 
         let (level, verdict) = match &id.accuracy {
             Some(a) => accuracy_verdict(a, id.noise.as_ref(), &id.weakest_joints(3), id.converged),
@@ -220,6 +201,38 @@ impl Summary {
             null_directions: id.null_directions.clone(),
         }
     }
+}
+
+/// The noise the errors are judged against: the median sphere-fit residual of the usable markers
+/// (the scanner's noise), the RMS σ of the distances (validation pairs if any), and which of them
+/// is the level.
+fn noise_levels(
+    inp: &Inputs,
+    train: &[&Pair],
+    valid: &[&Pair],
+) -> (Option<f64>, Option<f64>, Option<Noise>) {
+    let mut fit_rms: Vec<f64> = inp
+        .markers
+        .iter()
+        .filter(|m| m.is_ok())
+        .filter_map(|m| m.rms)
+        .collect();
+    fit_rms.sort_by(f64::total_cmp);
+    let scanner_noise_mm = match fit_rms.len() {
+        0 => None,
+        n if n % 2 == 1 => Some(fit_rms[n / 2]),
+        n => Some(0.5 * (fit_rms[n / 2 - 1] + fit_rms[n / 2])),
+    };
+    let noise_pairs = if valid.is_empty() { train } else { valid };
+    let sig: Vec<f64> = noise_pairs.iter().filter_map(|p| p.sigma).collect();
+    let distance_sigma_mm = (!sig.is_empty())
+        .then(|| (sig.iter().map(|s| s * s).sum::<f64>() / sig.len() as f64).sqrt());
+    let noise = match (scanner_noise_mm, distance_sigma_mm) {
+        (Some(n), _) if n > 0.0 => Some(Noise::Scanner(n)),
+        (_, Some(s)) if s > 0.0 => Some(Noise::Fits(s)),
+        _ => None,
+    };
+    (scanner_noise_mm, distance_sigma_mm, noise)
 }
 
 /// The noise level the validation error is judged against.

@@ -529,6 +529,30 @@ fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
     bar
 }
 
+/// The headline: the cross-validated accuracy, or that the nominal was kept.
+fn print_accuracy(a: &calib::Accuracy) {
+    let f = |x: f64| format!("{x:.4}");
+    if a.improved {
+        println!(
+            "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
+            f(a.calibrated_rms),
+            f(a.nominal_rms),
+            format_args!("{:.1}", a.nominal_rms / a.calibrated_rms),
+            f(a.predicted_rms),
+            a.pairs,
+            a.folds
+        );
+    } else {
+        println!(
+            "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
+            f(a.nominal_rms),
+            f(a.calibrated_rms),
+            a.pairs,
+            a.folds
+        );
+    }
+}
+
 pub fn print_summary(s: &RunSummary) {
     let f = |x: f64| format!("{x:.4}");
     println!("output: {}", s.out_dir.display());
@@ -538,25 +562,7 @@ pub fn print_summary(s: &RunSummary) {
         n => n.to_string(),
     };
     if let Some(a) = &s.accuracy {
-        if a.improved {
-            println!(
-                "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
-                f(a.calibrated_rms),
-                f(a.nominal_rms),
-                format_args!("{:.1}", a.nominal_rms / a.calibrated_rms),
-                f(a.predicted_rms),
-                a.pairs,
-                a.folds
-            );
-        } else {
-            println!(
-                "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
-                f(a.nominal_rms),
-                f(a.calibrated_rms),
-                a.pairs,
-                a.folds
-            );
-        }
+        print_accuracy(a);
     }
     let poses = if s.poses_used != s.scans_used {
         format!(" [{} poses, several markers each]", s.poses_used)

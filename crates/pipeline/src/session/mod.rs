@@ -44,35 +44,13 @@ pub struct Session {
 pub const DEFAULT_SCAN_FRAME: &str = "scanner";
 
 impl Session {
+    /// Reads and checks a session folder; every error names the file and the field.
     pub fn load(dir: &Path) -> Result<Session> {
         let session_path = dir.join("session.toml");
-        let text = std::fs::read_to_string(&session_path).with_context(|| {
-            format!(
-                "{}: cannot read the session file (is {} a session folder?)",
-                session_path.display(),
-                dir.display()
-            )
-        })?;
-        let config: SessionConfig = toml::from_str(&text).map_err(|e| {
-            anyhow::anyhow!(
-                "{}: {}",
-                session_path.display(),
-                calib::robot::toml_error_line(&text, &e)
-            )
-        })?;
+        let config = read_config(dir, &session_path)?;
         let field = Field(&session_path);
 
-        let length_unit: registration::LengthUnit =
-            config.scanner.length_unit.parse().map_err(|_| {
-                field.err(
-                    "scanner.length_unit",
-                    format!(
-                        "\"{}\" is not {}",
-                        config.scanner.length_unit,
-                        registration::LengthUnit::expected()
-                    ),
-                )
-            })?;
+        let length_unit = scanner_unit(&config, &field)?;
         let scale = length_unit.to_mm();
         let (radius_mm, template_path) = marker_geometry(&config, dir, length_unit, &field)?;
         config
@@ -163,6 +141,38 @@ impl Session {
         ids.dedup();
         ids
     }
+}
+
+/// session.toml, parsed (unknown keys refused).
+fn read_config(dir: &Path, session_path: &Path) -> Result<SessionConfig> {
+    let text = std::fs::read_to_string(session_path).with_context(|| {
+        format!(
+            "{}: cannot read the session file (is {} a session folder?)",
+            session_path.display(),
+            dir.display()
+        )
+    })?;
+    toml::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: {}",
+            session_path.display(),
+            calib::robot::toml_error_line(&text, &e)
+        )
+    })
+}
+
+/// `[scanner] length_unit`.
+fn scanner_unit(config: &SessionConfig, field: &Field) -> Result<registration::LengthUnit> {
+    config.scanner.length_unit.parse().map_err(|_| {
+        field.err(
+            "scanner.length_unit",
+            format!(
+                "\"{}\" is not {}",
+                config.scanner.length_unit,
+                registration::LengthUnit::expected()
+            ),
+        )
+    })
 }
 
 /// Errors of session.toml that name the file and the field.

@@ -6,7 +6,7 @@ use nalgebra::{
 use rayon::prelude::*;
 
 use super::{IcpError, IcpOptions, RobustKernel};
-use crate::kdtree::KdTree;
+use crate::kdtree::{KdTree, Neighbour};
 
 /// An error unless the pass found enough correspondences for its update (at least
 /// `min_correspondences`, and 6 for point-to-plane, 3 for point-to-point).
@@ -97,6 +97,29 @@ impl Pass {
 pub(super) const CHUNK: usize = 2048;
 pub(super) const NO_MATCH: u32 = u32::MAX;
 
+/// Adds a point-to-plane row `j = (pc × n, n)` with weight `w` and residual `r` to the packed
+/// upper triangle of `JᵀWJ` and to `JᵀWr`.
+#[inline]
+fn add_plane_row(
+    jtj: &mut [f64; 21],
+    jtr: &mut Vector6<f64>,
+    a: &Vector3<f64>,
+    n: &Vector3<f64>,
+    w: f64,
+    r: f64,
+) {
+    let j = [a.x, a.y, a.z, n.x, n.y, n.z];
+    let mut k = 0;
+    for row in 0..6 {
+        let wj = w * j[row];
+        for jc in &j[row..] {
+            jtj[k] += wj * jc;
+            k += 1;
+        }
+        jtr[row] += wj * r;
+    }
+}
+
 impl Ctx<'_> {
     /// One correspondence pass at `transform` with bounded nearest-neighbour queries.
     ///
@@ -123,19 +146,7 @@ impl Ctx<'_> {
                 let mut jtj = [0.0f64; 21];
                 for (s, prev) in chunk.iter().zip(prev.iter_mut()) {
                     let p = transform * s;
-                    let mut found = None;
-                    if *prev != NO_MATCH {
-                        let d_sq = (self.target[*prev as usize] - p).norm_squared();
-                        if d_sq <= max_sq {
-                            // slack for rounding differences with the tree's distance
-                            let bound = (d_sq * (1.0 + 1e-9) + 1e-300).min(max_sq);
-                            found = self.tree.nearest_within_sq(&p, bound);
-                        }
-                    }
-                    if found.is_none() {
-                        found = self.tree.nearest_within_sq(&p, max_sq);
-                    }
-                    let Some(nb) = found else {
+                    let Some(nb) = self.nearest(&p, *prev, max_sq) else {
                         *prev = NO_MATCH;
                         continue;
                     };
@@ -152,17 +163,7 @@ impl Ctx<'_> {
                             if w == 0.0 {
                                 continue;
                             }
-                            let a = pc.cross(&n);
-                            let j = [a.x, a.y, a.z, n.x, n.y, n.z];
-                            let mut k = 0;
-                            for row in 0..6 {
-                                let wj = w * j[row];
-                                for jc in &j[row..] {
-                                    jtj[k] += wj * jc;
-                                    k += 1;
-                                }
-                                acc.jtr[row] += wj * r;
-                            }
+                            add_plane_row(&mut jtj, &mut acc.jtr, &pc.cross(&n), &n, w, r);
                         }
                         None => {
                             let w = self.kernel.weight(nb.distance_sq.sqrt(), max_distance);
@@ -193,6 +194,25 @@ impl Ctx<'_> {
             total.add(p);
         }
         total
+    }
+
+    /// The nearest target point within `max_sq` of `p` (squared mm); `prev`, the last pass's
+    /// correspondence, bounds the query when it is still within reach.
+    #[inline]
+    fn nearest(&self, p: &Point3<f64>, prev: u32, max_sq: f64) -> Option<Neighbour> {
+        let mut found = None;
+        if prev != NO_MATCH {
+            let d_sq = (self.target[prev as usize] - p).norm_squared();
+            if d_sq <= max_sq {
+                // slack for rounding differences with the tree's distance
+                let bound = (d_sq * (1.0 + 1e-9) + 1e-300).min(max_sq);
+                found = self.tree.nearest_within_sq(p, bound);
+            }
+        }
+        if found.is_none() {
+            found = self.tree.nearest_within_sq(p, max_sq);
+        }
+        found
     }
 
     /// The increment (applied on the left of the current transform).
