@@ -29,7 +29,7 @@ for f in glob.glob('crates/*/src/**/*.rs',recursive=True):
             while k>=0 and L[k].strip().startswith('#['): k-=1
             doc=[]
             while k>=0 and L[k].strip().startswith('///'): doc.append(L[k]); k-=1
-            reason=re.search(r'Over ~?80 lines',' '.join(' '.join(doc).replace('///','').split())) is not None
+            reason=re.search(r'(?i)over ~?80 lines',' '.join(' '.join(doc).replace('///','').split())) is not None
             if n>N: out.append((n,f,m.group(4),i+1,reason))
             i=j+1 if started else i+1
         else: i+=1

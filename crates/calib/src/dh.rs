@@ -166,6 +166,25 @@ pub fn modified_dh(robot: &Robot) -> DhTable {
     table
 }
 
+/// The foot on axis k (`pk + s zk`) of the common normal with the axis through `pk + r` along
+/// `zn`; `None` for parallel axes.
+fn common_normal_foot(
+    pk: Vector3<f64>,
+    zk: Vector3<f64>,
+    zn: Vector3<f64>,
+    r: Vector3<f64>,
+) -> Option<Vector3<f64>> {
+    if zk.cross(&zn).norm() > 1e-12 {
+        // closest points of two lines: pk + s zk, pn + t zn
+        let b = zk.dot(&zn);
+        let (dk, dn) = (zk.dot(&r), zn.dot(&r));
+        let s = (dk - b * dn) / (1.0 - b * b);
+        Some(pk + zk * s)
+    } else {
+        None
+    }
+}
+
 /// The frames of the modified DH table, one per joint (origin on its axis, z along it); per pair
 /// of consecutive joints the point where frame k's x line meets axis k+1, and whether the pair
 /// takes Hayati's β (nearly parallel axes). `l`: the robot's characteristic length.
@@ -194,15 +213,7 @@ fn dh_frames(robot: &Robot, l: f64) -> (Vec<Frame>, Vec<Vector3<f64>>, Vec<bool>
         // common normal between axis k and axis k+1
         let w = zk.cross(&zn);
         let r = pn - pk;
-        let foot_k = if w.norm() > 1e-12 {
-            // closest points of two lines: pk + s zk, pn + t zn
-            let b = zk.dot(&zn);
-            let (dk, dn) = (zk.dot(&r), zn.dot(&r));
-            let s = (dk - b * dn) / (1.0 - b * b);
-            Some(pk + zk * s)
-        } else {
-            None
-        };
+        let foot_k = common_normal_foot(pk, zk, zn, r);
         // nearly parallel: within PARALLEL_ANGLE, where the common normal's foot moves by
         // (offset)/sin(angle) for a change of the tilt; or a foot farther than the robot's size
         let parallel = match foot_k {

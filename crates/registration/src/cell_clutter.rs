@@ -85,8 +85,9 @@ fn random_unit<R: Rng>(rng: &mut R) -> Vector3<f64> {
     }
 }
 
-/// Renders [`CellClutter`] (not shuffled; points in the order the primitives were drawn).
-pub fn render_cell_clutter<R: Rng>(cell: &CellClutter, rng: &mut R) -> Vec<Point3<f64>> {
+/// The cell's primitives, drawn at random in its cube: plane patches roughly facing the scanner,
+/// boxes (six faces each) and cylinders.
+fn primitives<R: Rng>(cell: &CellClutter, rng: &mut R) -> Vec<Primitive> {
     let h = cell.half_size;
     let o = cell.scanner_origin;
     let in_cube = |rng: &mut R| {
@@ -128,6 +129,13 @@ pub fn render_cell_clutter<R: Rng>(cell: &CellClutter, rng: &mut R) -> Vec<Point
         let r = h * (0.02 + 0.1 * rng.random::<f64>());
         prims.push(Primitive::Cylinder(c - ax * 0.5, ax, r));
     }
+    prims
+}
+
+/// Renders [`CellClutter`] (not shuffled; points in the order the primitives were drawn).
+pub fn render_cell_clutter<R: Rng>(cell: &CellClutter, rng: &mut R) -> Vec<Point3<f64>> {
+    let o = cell.scanner_origin;
+    let prims = primitives(cell, rng);
     let mut out = Vec::with_capacity(cell.points);
     if prims.is_empty() || cell.points == 0 {
         return out;

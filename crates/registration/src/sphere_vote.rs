@@ -116,6 +116,48 @@ struct VoxelSums {
     n: u32,
 }
 
+/// The scan's surface noise along the line of sight: the median over voxels of at least 8
+/// points on a plane seen not too obliquely of their spread across the plane / cos(incidence);
+/// `None` with fewer than 30 such voxels.
+fn noise_floor(sums: &[VoxelSums], origin: &Point3<f64>) -> Option<f64> {
+    let mut spreads: Vec<f64> = Vec::new();
+    for v in sums {
+        if v.n < 8 {
+            continue;
+        }
+        let n = v.n as f64;
+        let m = v.s / n;
+        let ss = v.ss;
+        let c = Matrix3::new(
+            ss[0] / n - m.x * m.x,
+            ss[1] / n - m.x * m.y,
+            ss[2] / n - m.x * m.z,
+            ss[1] / n - m.x * m.y,
+            ss[3] / n - m.y * m.y,
+            ss[4] / n - m.y * m.z,
+            ss[2] / n - m.x * m.z,
+            ss[4] / n - m.y * m.z,
+            ss[5] / n - m.z * m.z,
+        );
+        if let Some((nrm, planarity)) = pca_of(&c) {
+            let sight = origin - Point3::from(v.first + m);
+            let cos = nrm.dot(&sight).abs() / sight.norm().max(1e-300);
+            if planarity >= 0.1 && cos >= 0.3 {
+                spreads.push((nrm.transpose() * c * nrm)[(0, 0)].max(0.0).sqrt() / cos);
+            }
+        }
+    }
+    if spreads.len() >= 30 {
+        let mid = spreads.len() / 2;
+        let (_, m, _) = spreads.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+        Some(*m)
+    } else {
+        None
+    }
+}
+
+/// The cloud thinned to one point per voxel (the centroid of at most `max_points` points taken
+/// evenly), with the voxels' keys and the surface noise measured on the way.
 pub(crate) fn thin(
     points: &[Point3<f64>],
     voxel: f64,
@@ -155,40 +197,7 @@ pub(crate) fn thin(
             v.n += 1;
         }
     }
-    let mut spreads: Vec<f64> = Vec::new();
-    for v in &sums {
-        if v.n < 8 {
-            continue;
-        }
-        let n = v.n as f64;
-        let m = v.s / n;
-        let ss = v.ss;
-        let c = Matrix3::new(
-            ss[0] / n - m.x * m.x,
-            ss[1] / n - m.x * m.y,
-            ss[2] / n - m.x * m.z,
-            ss[1] / n - m.x * m.y,
-            ss[3] / n - m.y * m.y,
-            ss[4] / n - m.y * m.z,
-            ss[2] / n - m.x * m.z,
-            ss[4] / n - m.y * m.z,
-            ss[5] / n - m.z * m.z,
-        );
-        if let Some((nrm, planarity)) = pca_of(&c) {
-            let sight = origin - Point3::from(v.first + m);
-            let cos = nrm.dot(&sight).abs() / sight.norm().max(1e-300);
-            if planarity >= 0.1 && cos >= 0.3 {
-                spreads.push((nrm.transpose() * c * nrm)[(0, 0)].max(0.0).sqrt() / cos);
-            }
-        }
-    }
-    let noise_floor = if spreads.len() >= 30 {
-        let mid = spreads.len() / 2;
-        let (_, m, _) = spreads.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-        Some(*m)
-    } else {
-        None
-    };
+    let noise_floor = noise_floor(&sums, origin);
     let points = sums
         .into_iter()
         .map(|v| Point3::from(v.first + v.s / v.n as f64))

@@ -328,6 +328,17 @@ fn check_inputs(
     Ok(())
 }
 
+/// RMS over scans of the centre measurement σ per coordinate (mm), from the centre fits.
+fn measurement_sigma(scans: &[ScanCentre]) -> f64 {
+    (scans
+        .iter()
+        .map(|s| s.covariance.trace() / 3.0)
+        .sum::<f64>()
+        / scans.len().max(1) as f64)
+        .max(0.0)
+        .sqrt()
+}
+
 /// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
 /// `scans`; pairs of a repeated pose are set aside), with cross-validated model choice and
 /// accuracy. The folds are `scan index mod folds`: give the scans in a stable order.
@@ -344,13 +355,7 @@ pub fn calibrate(
         .map(|g| repeatability(scans, g))
         .collect();
     let (repeat_s2, repeat_dof) = repeat_variance(scans);
-    let measurement_sigma = (scans
-        .iter()
-        .map(|s| s.covariance.trace() / 3.0)
-        .sum::<f64>()
-        / scans.len().max(1) as f64)
-        .max(0.0)
-        .sqrt();
+    let measurement_sigma = measurement_sigma(scans);
 
     // the noise model at the most flexible model, then the model choice by cross-validation
     let (s2, dof, source) = noise_model(&pb)?;

@@ -69,6 +69,33 @@ pub const MOTION_CHOICE_RATIO: f64 = 3.0;
 /// Fewest other scans of the frame to judge a scan's spheres against.
 pub const MOTION_CHOICE_MIN_SCANS: usize = 3;
 
+/// How far a sphere `c` of a scan whose nominal marker point is `pi` is from moving as the robot
+/// says: the median over the `others` scans of |distance to the nearest sphere there − nominal
+/// distance|, mm.
+fn motion_mismatch(
+    c: &Candidate,
+    pi: nalgebra::Vector3<f64>,
+    others: &[usize],
+    spheres: &[Vec<Candidate>],
+    nominal_point: &[Option<nalgebra::Vector3<f64>>],
+) -> f64 {
+    let dist = |a: &[f64; 3], b: &[f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let mut e: Vec<f64> = others
+        .iter()
+        .map(|&j| {
+            let d = (pi - nominal_point[j].expect("joints")).norm();
+            spheres[j]
+                .iter()
+                .map(|cj| (dist(&c.center, &cj.center) - d).abs())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    e.sort_by(f64::total_cmp);
+    e[e.len() / 2]
+}
+
 /// The choice across the session among several spheres of the stated radius in one scan (a
 /// second sphere in the cell, a round object): the marker moves as the nominal robot says, a
 /// static sphere does not. For each sphere of a scan, the median over the other scans of its
@@ -102,9 +129,6 @@ pub fn choose_by_motion(
             theta_of.get(&r.scan).map(|t| nominal.marker_at(t, m))
         })
         .collect();
-    let dist = |a: &[f64; 3], b: &[f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
     for i in 0..rows.len() {
         let Some(pi) = nominal_point[i] else { continue };
         if spheres[i].len() < 2 {
@@ -124,20 +148,7 @@ pub fn choose_by_motion(
         let mut scores: Vec<(f64, usize)> = spheres[i]
             .iter()
             .enumerate()
-            .map(|(k, c)| {
-                let mut e: Vec<f64> = others
-                    .iter()
-                    .map(|&j| {
-                        let d = (pi - nominal_point[j].expect("joints")).norm();
-                        spheres[j]
-                            .iter()
-                            .map(|cj| (dist(&c.center, &cj.center) - d).abs())
-                            .fold(f64::INFINITY, f64::min)
-                    })
-                    .collect();
-                e.sort_by(f64::total_cmp);
-                (e[e.len() / 2], k)
-            })
+            .map(|(k, c)| (motion_mismatch(c, pi, &others, &spheres, &nominal_point), k))
             .collect();
         scores.sort_by(|a, b| a.0.total_cmp(&b.0));
         let ((best, k), (next, _)) = (scores[0], scores[1]);

@@ -90,6 +90,7 @@ fn row_key(r: &MarkerRow, line: usize) -> RowKey {
 
 /// What stage 1 knows before fitting: the rows already decided, the scans to fit, each usable
 /// scan's joint values and frame.
+#[derive(Default)]
 struct Planned {
     rows: BTreeMap<RowKey, MarkerRow>,
     jobs: Vec<ScanJob>,
@@ -100,10 +101,7 @@ struct Planned {
 /// Every scan's rows that need no fit, and a job for each scan to fit: a scan's centre comes
 /// from its PLY, else from centres.csv, and every other row of it says why it is not used.
 fn plan_jobs(session: &Session) -> Planned {
-    let mut rows: BTreeMap<RowKey, MarkerRow> = BTreeMap::new();
-    let mut jobs = Vec::new();
-    let mut theta_of: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-    let mut frame_of_scan: BTreeMap<String, String> = BTreeMap::new();
+    let mut planned = Planned::default();
     let centres_name = session
         .centres_file
         .clone()
@@ -136,13 +134,7 @@ fn plan_jobs(session: &Session) -> Planned {
                 joints_problem.as_deref(),
                 &centres_name,
             );
-            if r.ok() {
-                if let Ok(theta) = &joint_rows[0].theta {
-                    theta_of.insert(scan.clone(), theta.clone());
-                }
-                frame_of_scan.insert(scan.clone(), c.frame.clone());
-            }
-            rows.insert(row_key(&r, c.line), r);
+            planned.add_centre(r, c, joint_rows);
         }
         if files.is_empty() && !centre_rows.is_empty() {
             continue;
@@ -161,29 +153,39 @@ fn plan_jobs(session: &Session) -> Planned {
                 .theta
                 .clone()
                 .expect("checked by scan_problem");
-            theta_of.insert(scan.clone(), theta);
-            frame_of_scan.insert(scan.clone(), session.frame_of_file(&files[0]));
+            planned.theta_of.insert(scan.clone(), theta);
+            planned
+                .frame_of_scan
+                .insert(scan.clone(), session.frame_of_file(&files[0]));
         }
         match row {
             Some(mut r) => {
                 if let Some(f) = files.first() {
                     r.frame = session.frame_of_file(f);
                 }
-                rows.insert(row_key(&r, 0), r);
+                planned.rows.insert(row_key(&r, 0), r);
             }
-            None => jobs.push(ScanJob {
+            None => planned.jobs.push(ScanJob {
                 scan: scan.clone(),
                 path: files[0].clone(),
                 rel: file.clone().expect("one file"),
             }),
         }
     }
+    planned
+}
 
-    Planned {
-        rows,
-        jobs,
-        theta_of,
-        frame_of_scan,
+impl Planned {
+    /// A centres.csv row of a scan; a usable one gives the scan its joint values and frame.
+    fn add_centre(&mut self, row: MarkerRow, centre: &CentreRow, joint_rows: &[JointsRow]) {
+        if row.ok() {
+            if let Ok(theta) = &joint_rows[0].theta {
+                self.theta_of.insert(row.scan.clone(), theta.clone());
+            }
+            self.frame_of_scan
+                .insert(row.scan.clone(), centre.frame.clone());
+        }
+        self.rows.insert(row_key(&row, centre.line), row);
     }
 }
 
