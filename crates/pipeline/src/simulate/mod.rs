@@ -307,6 +307,113 @@ fn read_planned(
     Ok((ids, configs))
 }
 
+/// The scan ids and commanded configurations: those of `--joints`, or `--scans` random ones.
+fn configurations(
+    opts: &SimulateOptions,
+    nominal: &Robot,
+    units: &crate::session::JointUnits,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
+    match &opts.joints {
+        Some(path) => read_planned(path, nominal, units),
+        None => {
+            if opts.scans < 2 {
+                bail!(
+                    "--scans: {} is too few: a distance needs two scans",
+                    opts.scans
+                );
+            }
+            let configs = random_configurations(nominal, opts.scans, rng);
+            Ok((
+                (1..=opts.scans).map(|i| format!("{i:04}")).collect(),
+                configs,
+            ))
+        }
+    }
+}
+
+/// The direction the stem leaves the marker: towards the last joint axis (or along it, for a
+/// marker on the axis).
+fn stem_direction(nominal: &Robot, truth_robot: &Robot) -> Vector3<f64> {
+    let last = nominal.joints.last().expect("a robot has joints");
+    let d = last.point - truth_robot.tool;
+    let perp = d - last.axis * last.axis.dot(&d);
+    if perp.norm() > 1.0 {
+        perp.normalize()
+    } else {
+        -last.axis
+    }
+}
+
+/// The files the simulation writes (a scan whose defect is a missing PLY has none).
+fn planned_files(
+    ids: &[String],
+    defect_slots: &[usize],
+    mesh_marker: Option<&template::MeshMarker>,
+) -> Vec<String> {
+    let mut planned: Vec<String> = ids
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| {
+            defect_slots
+                .iter()
+                .position(|s| s == i)
+                .is_none_or(|k| k % 3 != 2)
+        })
+        .map(|(_, id)| format!("scans/{id}.ply"))
+        .collect();
+    planned.extend(["session.toml", "robot.toml", "joints.csv"].map(String::from));
+    if let Some(m) = mesh_marker {
+        planned.push(m.file_name.clone());
+    }
+    planned
+}
+
+/// A CAD marker's scan, ray-cast, and which points are on the marker.
+fn template_scan(
+    opts: &SimulateOptions,
+    marker: &template::MeshMarker,
+    scanner_from_template: &Isometry3<f64>,
+    defect: Option<Defect>,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<Point3<f64>>, usize) {
+    template::render(
+        marker,
+        scanner_from_template,
+        6 * opts.cap_points,
+        opts.noise,
+        defect == Some(Defect::MarkerHidden),
+        rng,
+    )
+}
+
+/// A rigid transform as its 4×4 matrix, row by row.
+fn rows_of(g: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = g.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+/// A scan's joints.csv line: planned angles keep their digits (shortest round trip), random ones
+/// are 0.001° steps; prismatic values in robot.toml's length unit, shortest round trip.
+fn joints_line(
+    opts: &SimulateOptions,
+    id: &str,
+    theta: &[f64],
+    nominal: &Robot,
+    units: &crate::session::JointUnits,
+) -> String {
+    let degs: Vec<String> = theta
+        .iter()
+        .zip(&nominal.joints)
+        .map(|(t, j)| match opts.joints {
+            _ if j.is_prismatic() => format!("{:?}", t / units.length_mm),
+            Some(_) => format!("{:?}", t / units.angle.to_rad()),
+            None => format!("{:.3}", t.to_degrees()),
+        })
+        .collect();
+    format!("{id},{}\n", degs.join(","))
+}
+
 /// Writes the session folder and returns its truth. (Over 80 lines: one pass over the scans
 /// that draws each one's joint noise, defect and scene from the one seeded generator in a
 /// fixed order, which is what makes a session reproducible byte for byte.)
@@ -320,22 +427,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         None => opts.joint_unit.unwrap_or(AngleUnit::Deg),
     };
     let units = crate::session::JointUnits::of_robot_toml(unit, &nominal_text);
-    let (ids, configs) = match &opts.joints {
-        Some(path) => read_planned(path, &nominal, &units)?,
-        None => {
-            if opts.scans < 2 {
-                bail!(
-                    "--scans: {} is too few: a distance needs two scans",
-                    opts.scans
-                );
-            }
-            let configs = random_configurations(&nominal, opts.scans, &mut rng);
-            (
-                (1..=opts.scans).map(|i| format!("{i:04}")).collect(),
-                configs,
-            )
-        }
-    };
+    let (ids, configs) = configurations(opts, &nominal, &units, &mut rng)?;
     let scanner_from_base = place_scanner(&truth_robot, &configs, &mut rng);
     let mesh_marker = opts
         .marker_mesh
@@ -354,17 +446,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let step = (ids.len() / (opts.defects + 1)).max(1);
     let defect_slots: Vec<usize> = (0..opts.defects).map(|k| (k + 1) * step - 1).collect();
     let joint_noise = Normal::new(0.0, opts.joint_noise_deg.to_radians().max(1e-15)).expect("σ");
-    // the stem leaves the sphere towards the last joint axis (or along it, for a marker on the axis)
-    let last = nominal.joints.last().expect("a robot has joints");
-    let to_axis = {
-        let d = last.point - truth_robot.tool;
-        let perp = d - last.axis * last.axis.dot(&d);
-        if perp.norm() > 1.0 {
-            perp.normalize()
-        } else {
-            -last.axis
-        }
-    };
+    let to_axis = stem_direction(&nominal, &truth_robot);
     let stem_robot = Robot {
         tool: truth_robot.tool + to_axis * 40.0,
         markers: Vec::new(),
@@ -372,21 +454,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     };
 
     let scans_dir = opts.out.join("scans");
-    let mut planned: Vec<String> = ids
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| {
-            defect_slots
-                .iter()
-                .position(|s| s == i)
-                .is_none_or(|k| k % 3 != 2)
-        })
-        .map(|(_, id)| format!("scans/{id}.ply"))
-        .collect();
-    planned.extend(["session.toml", "robot.toml", "joints.csv"].map(String::from));
-    if let Some(m) = &mesh_marker {
-        planned.push(m.file_name.clone());
-    }
+    let planned = planned_files(&ids, &defect_slots, mesh_marker.as_ref());
     let mut own = OwnFiles::open(&opts.out, &planned, opts.force)?;
     std::fs::create_dir_all(&scans_dir)
         .with_context(|| format!("{}: cannot create", scans_dir.display()))?;
@@ -407,21 +475,12 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         let stem_tip = scanner_from_base * Point3::from(stem_robot.tool_point(&theta_true));
         let (points, marker_points, true_pose) = match &mesh_marker {
             Some(marker) => {
-                let home = template::home_pose(&truth_robot.tool, &to_axis);
                 let scanner_from_template = scanner_from_base
                     * template::isometry_of(&truth_robot.pose(&theta_true))
-                    * home;
-                let (points, on) = template::render(
-                    marker,
-                    &scanner_from_template,
-                    6 * opts.cap_points,
-                    opts.noise,
-                    defect == Some(Defect::MarkerHidden),
-                    &mut rng,
-                );
-                let m = scanner_from_template.to_homogeneous();
-                let pose = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
-                (points, Some(on), Some(pose))
+                    * template::home_pose(&truth_robot.tool, &to_axis);
+                let (points, on) =
+                    template_scan(opts, marker, &scanner_from_template, defect, &mut rng);
+                (points, Some(on), Some(rows_of(&scanner_from_template)))
             }
             None => (
                 sphere_scan(opts, centre, stem_tip, defect, &mut rng),
@@ -439,18 +498,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         if defect != Some(Defect::MissingScan) {
             own.write(&format!("scans/{id}.ply"), &bytes)?;
         }
-        // planned angles keep their digits (shortest round trip); random ones are 0.001° steps
-        // (prismatic values in robot.toml's length unit, shortest round trip)
-        let degs: Vec<String> = theta
-            .iter()
-            .zip(&nominal.joints)
-            .map(|(t, j)| match opts.joints {
-                _ if j.is_prismatic() => format!("{:?}", t / units.length_mm),
-                Some(_) => format!("{:?}", t / unit.to_rad()),
-                None => format!("{:.3}", t.to_degrees()),
-            })
-            .collect();
-        joints_csv.push_str(&format!("{id},{}\n", degs.join(",")));
+        joints_csv.push_str(&joints_line(opts, id, theta, &nominal, &units));
         truth_scans.push(TruthScan {
             scan: id.clone(),
             theta_commanded: theta.clone(),
@@ -470,12 +518,11 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     }
     own.finish()?;
 
-    let m = scanner_from_base.to_homogeneous();
     let truth = Truth {
         seed: opts.seed,
         true_robot_toml: truth_robot.to_toml_string(),
         home_offsets_rad: offsets,
-        scanner_from_base: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
+        scanner_from_base: rows_of(&scanner_from_base),
         noise_sigma_mm: opts.noise,
         joint_noise_deg: opts.joint_noise_deg,
         radius_mm: opts.radius,

@@ -99,6 +99,100 @@ impl<'a> Fitting<'a> {
             .collect()
     }
 
+    /// The final inliers at `outlier_sigma` of the noise, the noise measured at the settled
+    /// centre `c` on twice the settled `band` (≈ 6σ̂: the tails of the noise are in, most
+    /// clutter is not). A point within E of the sphere along its ray is within E of it
+    /// radially, so the shell `near` must reach that far (a shell narrower than the band would
+    /// keep more of the points pushed inwards than outwards at the sides of the cap, and bias
+    /// the fit; voxel centroids carry no such noise).
+    fn final_inliers(
+        &self,
+        near: &[Point3<f64>],
+        c: &Point3<f64>,
+        band: f64,
+        sigma: f64,
+    ) -> Result<(Vec<Point3<f64>>, f64), CandidateError> {
+        let r = self.r;
+        let mut res = Vec::with_capacity(near.len());
+        visible_residuals(
+            near,
+            c,
+            r,
+            2.0 * band,
+            self.sight(),
+            self.cos_cut(sigma),
+            &mut res,
+        );
+        let (m, noise) = robust_spread(&mut res);
+        let band = (m.abs() + self.k * noise).max(1e-6);
+        let mut inl = Vec::with_capacity(near.len());
+        select(
+            near,
+            c,
+            r,
+            band,
+            self.sight(),
+            self.cos_cut(noise),
+            &mut inl,
+        );
+        if inl.len() < self.min_inl {
+            return Err(self.few(inl.len()));
+        }
+        Ok((inl, noise))
+    }
+
+    /// The free-radius fit from `c`: its centre, radius and the radius's σ.
+    fn free_fit(
+        &self,
+        inl: &[Point3<f64>],
+        c: Point3<f64>,
+    ) -> (Point3<f64>, Option<f64>, Option<f64>) {
+        let free = lm(inl, c, self.r, true, self.fit_origin());
+        let s2 = free.cost / (inl.len() as f64 - 4.0).max(1.0);
+        let sr = free
+            .jtj
+            .try_inverse()
+            .map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
+        (free.center, Some(free.radius), sr)
+    }
+
+    /// The residuals of the sphere (`free_center`, `free_radius`: a wrong stated radius is
+    /// flagged, not rejected) are the scanner's noise along the line of sight: far more than the
+    /// noise `floor` of the other surfaces in the scan means points of other things gathered in
+    /// a wide band.
+    fn check_noise(
+        &self,
+        inl: &[Point3<f64>],
+        free_center: &Point3<f64>,
+        free_radius: f64,
+        floor: f64,
+        coarse: bool,
+    ) -> Result<(), CandidateError> {
+        // the free fit's noise along the line of sight, like the floor
+        let mut e: Vec<f64> = inl
+            .iter()
+            .filter_map(|p| sight_residual(p, free_center, free_radius, &self.o, 0.0, self.kind))
+            .collect();
+        let noise_free = robust_spread(&mut e).1;
+        // (the voxel centroids of the coarse check carry curvature and centre errors: a
+        // looser bound there, it only spares the full check of obvious non-spheres)
+        let ratio = if coarse {
+            4.0 * MAX_NOISE_RATIO
+        } else {
+            MAX_NOISE_RATIO
+        };
+        if noise_free > ratio * floor {
+            return Err(self.reject(
+                format!(
+                    "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
+                    noise_free / floor
+                ),
+                inl.len(),
+            ));
+        }
+        Ok(())
+    }
+
     /// The rounds that settle the centre and the band, on at most ~6000 of the `near` points
     /// (the final fit uses all of them): `(centre, band, σ̂)`.
     fn settle(
@@ -253,37 +347,16 @@ pub(super) fn refine(
     coarse: bool,
 ) -> Result<SphereFit, CandidateError> {
     let f = Fitting::new(points, opts, coarse);
-    let (r, o, k) = (f.r, f.o, f.k);
+    let (r, o) = (f.r, f.o);
     let reach = 0.25 * r;
+    // (where the noise is a large part of the radius, σ > r/24, the points are gathered again
+    // at twice the settled band: see `final_inliers`)
     let mut near = f.gather(&c0, reach);
     let (c, band, sigma) = f.settle(&near, c0, reach, start_band)?;
-    // the noise, measured at the settled centre on twice the band (≈ 6σ̂: the tails of the
-    // noise are in, most clutter is not), then the final inliers at outlier_sigma of it. A
-    // point within E of the sphere along its ray is within E of it radially, so the shell
-    // must reach that far: where the noise is a large part of the radius (σ > r/24) the
-    // points are gathered again (a shell narrower than the band would keep more of the
-    // points pushed inwards than outwards at the sides of the cap, and bias the fit; voxel
-    // centroids carry no such noise)
     if f.kind == Points::Raw && 2.0 * band > reach {
         near = f.gather(&c, (2.0 * band).min(r));
     }
-    let mut res = Vec::with_capacity(near.len());
-    visible_residuals(
-        &near,
-        &c,
-        r,
-        2.0 * band,
-        f.sight(),
-        f.cos_cut(sigma),
-        &mut res,
-    );
-    let (m, noise) = robust_spread(&mut res);
-    let band = (m.abs() + k * noise).max(1e-6);
-    let mut inl = Vec::with_capacity(near.len());
-    select(&near, &c, r, band, f.sight(), f.cos_cut(noise), &mut inl);
-    if inl.len() < f.min_inl {
-        return Err(f.few(inl.len()));
-    }
+    let (inl, noise) = f.final_inliers(&near, &c, band, sigma)?;
     let fit = lm(&inl, c, r, false, f.fit_origin());
     let c = fit.center;
 
@@ -322,47 +395,16 @@ pub(super) fn refine(
             n,
         ));
     }
-    let mut free_center = c;
-    let (free_radius, free_radius_sigma) = if opts.free_radius {
-        let free = lm(&inl, c, r, true, f.fit_origin());
-        free_center = free.center;
-        let s2 = free.cost / (n as f64 - 4.0).max(1.0);
-        let sr = free
-            .jtj
-            .try_inverse()
-            .map(|m| (m[(3, 3)] * s2).max(0.0).sqrt());
-        (Some(free.radius), sr)
+    let (free_center, free_radius, free_radius_sigma) = if opts.free_radius {
+        f.free_fit(&inl, c)
     } else {
-        (None, None)
+        (c, None, None)
     };
     // the residuals of a sphere (of the free radius: a wrong stated radius is flagged, not
     // rejected) are the scanner's noise along the line of sight: far more than the noise of the other
     // surfaces in the scan means points of other things gathered in a wide band
     if let Some(floor) = noise_floor {
-        // the free fit's noise along the line of sight, like the floor
-        let mut e: Vec<f64> = inl
-            .iter()
-            .filter_map(|p| {
-                sight_residual(p, &free_center, free_radius.unwrap_or(r), &o, 0.0, f.kind)
-            })
-            .collect();
-        let noise_free = robust_spread(&mut e).1;
-        // (the voxel centroids of the coarse check carry curvature and centre errors: a
-        // looser bound there, it only spares the full check of obvious non-spheres)
-        let ratio = if coarse {
-            4.0 * MAX_NOISE_RATIO
-        } else {
-            MAX_NOISE_RATIO
-        };
-        if noise_free > ratio * floor {
-            return Err(f.reject(
-                format!(
-                    "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
-                    noise_free / floor
-                ),
-                n,
-            ));
-        }
+        f.check_noise(&inl, &free_center, free_radius.unwrap_or(r), floor, coarse)?;
     }
     // the residuals must look like noise: on a sphere (of any radius: the free fit) the
     // residuals of neighbouring points are independent, on a surface the sphere does not
@@ -395,15 +437,7 @@ pub(super) fn refine(
             return Err(f.reject(reason, n));
         }
     }
-    let radius_mismatch = match (free_radius, free_radius_sigma) {
-        (Some(fr), Some(s)) => {
-            // a free radius on a cap under line-of-sight noise comes out low by ~2–3 σ̂²/r
-            // (measured on synthetic caps): the floor covers that bias too
-            let floor = (opts.free_radius_floor * r).max(5.0 * noise * noise / r);
-            (fr - r).abs() > (opts.free_radius_sigmas * s).max(floor)
-        }
-        _ => false,
-    };
+    let radius_mismatch = radius_mismatch(opts, free_radius, free_radius_sigma, noise);
     Ok(SphereFit {
         center: c,
         radius: r,
@@ -420,6 +454,25 @@ pub(super) fn refine(
         other_spheres: Vec::new(),
         alternatives: Vec::new(),
     })
+}
+
+/// Whether the free radius disagrees with the stated one beyond
+/// max(`free_radius_sigmas` σ, the floor); a free radius on a cap under line-of-sight noise comes
+/// out low by ~2–3 σ̂²/r (measured on synthetic caps): the floor covers that bias too.
+fn radius_mismatch(
+    opts: &SphereOptions,
+    free_radius: Option<f64>,
+    free_radius_sigma: Option<f64>,
+    noise: f64,
+) -> bool {
+    let r = opts.radius;
+    match (free_radius, free_radius_sigma) {
+        (Some(fr), Some(s)) => {
+            let floor = (opts.free_radius_floor * r).max(5.0 * noise * noise / r);
+            (fr - r).abs() > (opts.free_radius_sigmas * s).max(floor)
+        }
+        _ => false,
+    }
 }
 
 /// The centre's covariance from the residuals the fit minimised (along the rays for the scan's
