@@ -141,10 +141,79 @@ pub(super) fn positioning_prior(robot: &Robot, joint_repeatability_deg: f64) -> 
     })
 }
 
+// identification.json's records from calib's results (identification.rs is the schema)
+impl From<&calib::IterationStats> for file::Iteration {
+    fn from(i: &calib::IterationStats) -> Self {
+        file::Iteration {
+            iteration: i.iteration,
+            max: i.max,
+            mean: i.mean,
+            rms: Some(i.rms),
+            step_norm: Some(i.step_norm),
+            lambda: Some(i.lambda),
+        }
+    }
+}
+
+impl From<&calib::ParameterEstimate> for file::Parameter {
+    fn from(e: &calib::ParameterEstimate) -> Self {
+        file::Parameter {
+            joint: e.joint,
+            name: e.name.clone(),
+            value: e.value,
+            std: Some(e.std),
+            identifiable: Some(e.identifiable),
+        }
+    }
+}
+
+impl From<&calib::calibrate::Candidate> for file::Candidate {
+    fn from(c: &calib::calibrate::Candidate) -> Self {
+        file::Candidate {
+            tau: c.tau,
+            cv_rms: c.cv_rms,
+        }
+    }
+}
+
+impl From<&calib::calibrate::Combination> for file::Combination {
+    fn from(c: &calib::calibrate::Combination) -> Self {
+        file::Combination {
+            singular_value: c.singular_value,
+            value: c.value,
+            std: c.std,
+            terms: c.terms.clone(),
+        }
+    }
+}
+
+impl file::RepeatGroup {
+    /// A repeated pose, its scans named by `id_of` (scan index → id).
+    fn of(g: &calib::calibrate::RepeatGroup, id_of: impl Fn(usize) -> String) -> Self {
+        file::RepeatGroup {
+            scans: g.scans.iter().map(|&i| id_of(i)).collect(),
+            mean_l: g.mean_l,
+            s_l: g.s_l,
+            rp: g.rp,
+        }
+    }
+}
+
+/// Every marker point, nominal and calibrated.
+fn marker_points(nominal: &Robot, calibrated: &Robot) -> Vec<file::MarkerPoint> {
+    (0..nominal.n_markers())
+        .map(|m| file::MarkerPoint {
+            name: nominal.marker_names()[m].clone(),
+            nominal: v3(&nominal.marker_point(m)),
+            calibrated: v3(&calibrated.marker_point(m)),
+        })
+        .collect()
+}
+
 /// Stage 3 on a cache miss: `calib::calibrate`, the identifiability of each measurement
-/// method, and identification.json's body. Over ~80 lines on purpose: after the helpers below,
-/// what remains is the struct literal of identification.json, one field per line in the order of
-/// the schema (identification.rs), which is easier to check against it in one piece.
+/// method, and identification.json's body. (Over 80 lines: after the helpers above and below,
+/// what remains is the struct literal of identification.json, one field per line in the order
+/// of the schema, identification.rs, which is easier to check against it in one piece.)
 pub(super) fn identify_stage(
     session: &Session,
     scans: &[&UsableScan],
@@ -172,12 +241,7 @@ pub(super) fn identify_stage(
     let repeats: Vec<file::RepeatGroup> = cal
         .repeats
         .iter()
-        .map(|g| file::RepeatGroup {
-            scans: g.scans.iter().map(|&i| id_of(i)).collect(),
-            mean_l: g.mean_l,
-            s_l: g.s_l,
-            rp: g.rp,
-        })
+        .map(|g| file::RepeatGroup::of(g, id_of))
         .collect();
     let estimated = result.estimates.iter().filter(|e| e.identifiable).count();
     // for controllers: joint offsets alone (cross-validated on the same folds), and the
@@ -192,41 +256,14 @@ pub(super) fn identify_stage(
         identifiable_parameters: Some(estimated),
         improved: Some(cal.accuracy.improved),
         folds,
-        markers: (0..nominal.n_markers())
-            .map(|m| file::MarkerPoint {
-                name: nominal.marker_names()[m].clone(),
-                nominal: v3(&nominal.marker_point(m)),
-                calibrated: v3(&cal.robot.marker_point(m)),
-            })
-            .collect(),
+        markers: marker_points(nominal, &cal.robot),
         threshold: Some(result.threshold),
         singular_values: result.singular_values.clone(),
         smallest_kept: result.singular_values.get(result.rank.wrapping_sub(1)).copied(),
         largest_dropped: result.singular_values.get(result.rank).copied(),
         converged: Some(result.converged),
-        iterations: result
-            .iterations
-            .iter()
-            .map(|i| file::Iteration {
-                iteration: i.iteration,
-                max: i.max,
-                mean: i.mean,
-                rms: Some(i.rms),
-                step_norm: Some(i.step_norm),
-                lambda: Some(i.lambda),
-            })
-            .collect(),
-        parameter_list: result
-            .estimates
-            .iter()
-            .map(|e| file::Parameter {
-                joint: e.joint,
-                name: e.name.clone(),
-                value: e.value,
-                std: Some(e.std),
-                identifiable: Some(e.identifiable),
-            })
-            .collect(),
+        iterations: result.iterations.iter().map(file::Iteration::from).collect(),
+        parameter_list: result.estimates.iter().map(file::Parameter::from).collect(),
         null_directions: result.null_directions.clone(),
         joint_changes,
         tool: Some(file::Tool {
@@ -238,30 +275,14 @@ pub(super) fn identify_stage(
         noise: Some(cal.noise.clone()),
         model_choice: Some(file::ModelChoice {
             tau_mm: cal.tau,
-            candidates: cal
-                .candidates
-                .iter()
-                .map(|c| file::Candidate {
-                    tau: c.tau,
-                    cv_rms: c.cv_rms,
-                })
-                .collect(),
+            candidates: cal.candidates.iter().map(file::Candidate::from).collect(),
             rule: "least Tikhonov shrinkage within one standard error of the best cross-validated candidate; the nominal wins unless a candidate beats it".into(),
         }),
         repeatability: Some(file::Repeatability {
             rp_max: repeats.iter().map(|g| g.rp).reduce(f64::max),
             groups: repeats,
         }),
-        combinations: cal
-            .combinations
-            .iter()
-            .map(|c| file::Combination {
-                singular_value: c.singular_value,
-                value: c.value,
-                std: c.std,
-                terms: c.terms.clone(),
-            })
-            .collect(),
+        combinations: cal.combinations.iter().map(file::Combination::from).collect(),
         joint_offsets: Some(joint_offsets),
         modified_dh: Some(modified_dh),
         // added on every run from the distance rows
