@@ -88,9 +88,9 @@ pub fn align(args: &AlignArgs) -> Result<()> {
     opts.max_iterations = args.max_iterations;
     let mut result =
         registration::icp(&source, &target, &init, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
-    result.transform.translation.vector /= to_mm;
+    result.target_from_source.translation.vector /= to_mm;
     result.rmse /= to_mm;
-    let m = result.transform.to_homogeneous();
+    let m = result.target_from_source.to_homogeneous();
     let rows: Vec<[f64; 4]> = (0..4)
         .map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]])
         .collect();

@@ -44,7 +44,7 @@ fn main() {
         let err = b
             .source
             .iter()
-            .map(|p| (r.transform * p - b.truth * p).norm())
+            .map(|p| (r.target_from_source * p - b.truth * p).norm())
             .sum::<f64>()
             / b.source.len() as f64;
         println!(

@@ -78,7 +78,7 @@ fn bun045_to_bun000_point_to_plane_coarse_to_fine() {
         ..IcpOptions::default()
     };
     let res = icp(&source, &target, &init, &opts).unwrap();
-    let err = mean_displacement(&source, &res.transform, &truth);
+    let err = mean_displacement(&source, &res.target_from_source, &truth);
     eprintln!(
         "start {start_err:.3} mm -> {err:.4} mm, rmse {:.4} fitness {:.4} iterations {} converged {}",
         res.rmse, res.fitness, res.iterations, res.converged

@@ -98,7 +98,7 @@ fn point_to_point_recovers_the_transform_of_a_subset() {
         ..IcpOptions::default()
     };
     let r = icp(&source, &target, &init, &opts).unwrap();
-    let err = pose_error(&r.transform, &truth, &source);
+    let err = pose_error(&r.target_from_source, &truth, &source);
     assert!(err < 0.02, "max error {err} mm, {r:?}");
     assert!(r.fitness > 0.99 && r.rmse < 0.03, "{r:?}");
 }
@@ -117,7 +117,7 @@ fn point_to_plane_and_point_to_point_on_a_resampled_surface() {
             ..IcpOptions::default()
         };
         let r = icp(&source, &target, &init, &opts).unwrap();
-        let err = pose_error(&r.transform, &truth, &source);
+        let err = pose_error(&r.target_from_source, &truth, &source);
         // grid spacing 0.42 mm: point-to-point is limited by the sampling (and crawls along
         // the surface), point-to-plane is not
         let tol = if method == IcpMethod::PointToPlane {
@@ -153,7 +153,7 @@ fn correspondences_are_bounded_by_the_maximum_distance() {
     let r = icp(&source, &target, &offset(&truth, 1.0, 0.5), &opts).unwrap();
     assert_eq!(r.correspondences, 2000);
     assert!((r.fitness - 0.8).abs() < 1e-12, "{r:?}");
-    assert!(pose_error(&r.transform, &truth, &source) < 0.02);
+    assert!(pose_error(&r.target_from_source, &truth, &source) < 0.02);
 }
 
 #[test]
@@ -176,7 +176,7 @@ fn robust_kernel_resists_outliers_inside_the_bound() {
             ..IcpOptions::default()
         };
         let r = icp(&source, &target, &init, &opts).unwrap();
-        pose_error(&r.transform, &truth, &source)
+        pose_error(&r.target_from_source, &truth, &source)
     };
     let l2 = run(RobustKernel::L2);
     let tukey = run(RobustKernel::Tukey { k: 0.4 });
@@ -199,7 +199,7 @@ fn coarse_to_fine_reaches_what_a_fine_threshold_alone_cannot() {
         ..IcpOptions::default()
     };
     let ok_fine = icp(&source, &target, &init, &fine_only)
-        .map(|r| pose_error(&r.transform, &truth, &source) < 0.05)
+        .map(|r| pose_error(&r.target_from_source, &truth, &source) < 0.05)
         .unwrap_or(false);
     assert!(
         !ok_fine,
@@ -210,7 +210,10 @@ fn coarse_to_fine_reaches_what_a_fine_threshold_alone_cannot() {
         ..IcpOptions::default()
     };
     let r = icp(&source, &target, &init, &schedule).unwrap();
-    assert!(pose_error(&r.transform, &truth, &source) < 0.02, "{r:?}");
+    assert!(
+        pose_error(&r.target_from_source, &truth, &source) < 0.02,
+        "{r:?}"
+    );
 }
 
 #[test]
@@ -221,7 +224,10 @@ fn results_are_reproducible_bit_for_bit() {
     let opts = IcpOptions::default();
     let a = icp(&source, &target, &init, &opts).unwrap();
     let b = icp(&source, &target, &init, &opts).unwrap();
-    assert_eq!(a.transform.to_homogeneous(), b.transform.to_homogeneous());
+    assert_eq!(
+        a.target_from_source.to_homogeneous(),
+        b.target_from_source.to_homogeneous()
+    );
     assert_eq!(
         (a.rmse, a.fitness, a.iterations),
         (b.rmse, b.fitness, b.iterations)
@@ -239,7 +245,7 @@ fn zero_iterations_reports_the_start() {
     };
     let r = icp(&source, &target, &truth, &opts).unwrap();
     assert_eq!(r.iterations, 0);
-    assert_eq!(r.transform, truth);
+    assert_eq!(r.target_from_source, truth);
     assert_eq!(r.fitness, 1.0);
     assert!(r.rmse < 0.6);
 }
@@ -308,7 +314,7 @@ fn reported_rmse_and_fitness_match_a_fresh_evaluation() {
     };
     let r = icp(&source, &target, &offset(&truth, 3.0, 2.0), &opts).unwrap();
     let t = IcpTarget::new(&target);
-    let (rmse, fitness, count) = evaluate(&source, &t, &r.transform, 0.4);
+    let (rmse, fitness, count) = evaluate(&source, &t, &r.target_from_source, 0.4);
     assert_eq!(count, r.correspondences);
     assert!(
         (rmse - r.rmse).abs() < 1e-12 && fitness == r.fitness,
@@ -335,7 +341,10 @@ fn prepared_target_with_given_normals() {
     let init = offset(&truth, 3.0, 2.0);
     let opts = IcpOptions::default();
     let a = icp_to_target(&source, &t, &init, &opts).unwrap();
-    assert!(pose_error(&a.transform, &truth, &source) < 0.02, "{a:?}");
+    assert!(
+        pose_error(&a.target_from_source, &truth, &source) < 0.02,
+        "{a:?}"
+    );
     // zero normals carry no point-to-plane information: with all of them zero there is no
     // update to compute
     let zeros = vec![Vector3::zeros(); target.len()];

@@ -33,7 +33,7 @@ fn located_in_a_region_without_a_prior() {
     assert!(fit.fitness > 0.8 && fit.rmse < 0.3, "{fit:?}");
     assert_eq!(fit.hypotheses, opts.orientations);
     // the orientation is right too, not only the tool point
-    let rot_err = (fit.transform.rotation.inverse() * truth.rotation).angle();
+    let rot_err = (fit.scan_from_template.rotation.inverse() * truth.rotation).angle();
     assert!(
         rot_err < 0.2f64.to_radians(),
         "rotation error {rot_err} rad"

@@ -142,8 +142,8 @@ impl Default for IcpOptions {
 /// Outcome of [`icp`].
 #[derive(Clone, Debug)]
 pub struct IcpResult {
-    /// Maps source points onto the target: `target_from_source`.
-    pub transform: Isometry3<f64>,
+    /// Maps source points onto the target.
+    pub target_from_source: Isometry3<f64>,
     /// RMS point-to-point distance of the final correspondences.
     pub rmse: f64,
     /// Fraction of source points with a correspondence within the finest distance.
@@ -328,7 +328,7 @@ pub fn icp_to_target(
     }
     let pass = last.expect("validated: at least one stage");
     Ok(IcpResult {
-        transform,
+        target_from_source: transform,
         rmse: pass.rmse(),
         fitness: pass.fitness(source.len()),
         iterations,

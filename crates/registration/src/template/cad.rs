@@ -48,7 +48,7 @@ pub(super) fn finish(
             opts.icp.max_iterations.min(20),
         )
     };
-    let Some(mut s) = surface_fit(&fit.transform) else {
+    let Some(mut s) = surface_fit(&fit.scan_from_template) else {
         return Err(TemplateError::NotFound {
             best_fitness_pct: 100.0 * fit.fitness,
             needed_pct: 100.0 * opts.min_fitness,
@@ -58,7 +58,7 @@ pub(super) fn finish(
     if (s.explained as f64) < CONFIDENT_FITNESS * crop.len() as f64 {
         s = best_basin(s, 0.05 * template.extent().1, &surface_fit);
     }
-    fit.transform = s.scan_from_template;
+    fit.scan_from_template = s.scan_from_template;
     fit.center = s.scan_from_template * template.tool_point;
     fit.rmse = s.rms;
     fit.inliers = s.inliers;
@@ -133,15 +133,15 @@ fn refuse_contradicted(
         &sight,
         &template.points,
         &normals,
-        &fit.transform,
-        &(fit.transform * tc),
+        &fit.scan_from_template,
+        &(fit.scan_from_template * tc),
         r,
     );
     let fraction = free.seen_through_fraction();
     let cont = checks::continuation(
         crop,
         mesh,
-        &fit.transform,
+        &fit.scan_from_template,
         3.0 * fit.rmse.max(1e-3),
         0.3 * r,
     );

@@ -155,9 +155,9 @@ impl TemplateOptions {
 /// A located template marker.
 #[derive(Clone, Debug)]
 pub struct TemplateFit {
-    /// `scan_from_template`.
-    pub transform: Isometry3<f64>,
-    /// The tool point in the scan frame: `transform · tool_point`.
+    /// Maps template points into the scan.
+    pub scan_from_template: Isometry3<f64>,
+    /// The tool point in the scan frame: `scan_from_template · tool_point`.
     pub center: Point3<f64>,
     /// RMS distance of the matched crop points to the template (finest stage; for a CAD
     /// template, of the surface fit's inliers to the surface).
@@ -346,7 +346,7 @@ fn rank_hypotheses(
             .collect();
         for (i, res) in results.into_iter().enumerate() {
             match res {
-                Ok(r) => scored.push((r.fitness, r.rmse, i, r.transform)),
+                Ok(r) => scored.push((r.fitness, r.rmse, i, r.target_from_source)),
                 Err(e) => last_err = Some(e),
             }
         }
@@ -448,11 +448,11 @@ fn locate_in_region(
     if let Some(b) = &best {
         // Another alignment that fits as well but puts the tool point elsewhere: the template
         // is (nearly) symmetric for this view and the centre is not determined.
-        let tool = b.transform.inverse() * template.tool_point;
+        let tool = b.target_from_source.inverse() * template.tool_point;
         let rival = refined
             .iter()
             .filter(|r| r.fitness >= b.fitness - 0.02 && r.rmse <= b.rmse * 1.05)
-            .map(|r| (r.transform.inverse() * template.tool_point - tool).norm())
+            .map(|r| (r.target_from_source.inverse() * template.tool_point - tool).norm())
             .fold(0.0, f64::max);
         if b.fitness >= opts.min_fitness && rival > opts.ambiguity_distance {
             return Err(TemplateError::Ambiguous { distance: rival });
@@ -475,9 +475,9 @@ fn locate_in_region(
             crop: crop.len(),
         });
     }
-    let scan_from_template = best.transform.inverse();
+    let scan_from_template = best.target_from_source.inverse();
     let fit = TemplateFit {
-        transform: scan_from_template,
+        scan_from_template,
         center: scan_from_template * template.tool_point,
         rmse: best.rmse,
         fitness: best.fitness,
