@@ -106,6 +106,27 @@ pub fn render_marker_scene_labelled<R: Rng>(
     out
 }
 
+/// Draws until `n` points are kept or 100 n + 1000 draws are spent: each draw `draw` returns a
+/// point or rejects it (`None`); a kept point gets the scene's line-of-sight noise.
+fn keep_drawing<R: Rng>(
+    scene: &MarkerScene,
+    n: usize,
+    source: PointSource,
+    rng: &mut R,
+    out: &mut Vec<(Point3<f64>, PointSource)>,
+    mut draw: impl FnMut(&mut R) -> Option<Point3<f64>>,
+) {
+    let mut made = 0;
+    let mut attempts = 0usize;
+    while made < n && attempts < 100 * n + 1000 {
+        attempts += 1;
+        if let Some(p) = draw(rng) {
+            out.push((noisy(scene, p, rng), source));
+            made += 1;
+        }
+    }
+}
+
 /// `p` moved along its line of sight by the scene's noise.
 fn noisy<R: Rng>(scene: &MarkerScene, p: Point3<f64>, rng: &mut R) -> Point3<f64> {
     let sight = p - scene.scanner_origin;
@@ -131,10 +152,7 @@ fn cap_points<R: Rng>(scene: &MarkerScene, rng: &mut R, out: &mut Vec<(Point3<f6
         // at a finite distance the incidence grows faster than the polar angle, so sampling
         // polar angles up to max_inc and rejecting covers the visible cap
         let cos_lo = max_inc.cos();
-        let mut made = 0;
-        let mut attempts = 0usize;
-        while made < scene.cap_points && attempts < 100 * scene.cap_points + 1000 {
-            attempts += 1;
+        keep_drawing(scene, scene.cap_points, PointSource::Cap, rng, out, |rng| {
             let ct = cos_lo + (1.0 - cos_lo) * rng.random::<f64>();
             let st = (1.0 - ct * ct).max(0.0).sqrt();
             let phi = std::f64::consts::TAU * rng.random::<f64>();
@@ -142,11 +160,11 @@ fn cap_points<R: Rng>(scene: &MarkerScene, rng: &mut R, out: &mut Vec<(Point3<f6
             let p = c + n * r;
             let sight = o - p;
             if n.dot(&sight) < cos_max_inc * sight.norm() {
-                continue;
+                None
+            } else {
+                Some(p)
             }
-            out.push((noisy(scene, p, rng), PointSource::Cap));
-            made += 1;
-        }
+        });
     }
 }
 
@@ -165,20 +183,17 @@ fn stem_points<R: Rng>(
         let a = stem.direction / dn;
         let (u, v) = orthonormal_pair(&a);
         let start = (r * r - stem.radius * stem.radius).max(0.0).sqrt();
-        let mut made = 0;
-        let mut attempts = 0usize;
-        while made < stem.points && attempts < 100 * stem.points + 1000 {
-            attempts += 1;
+        keep_drawing(scene, stem.points, PointSource::Stem, rng, out, |rng| {
             let t = start + stem.length * rng.random::<f64>();
             let phi = std::f64::consts::TAU * rng.random::<f64>();
             let radial = u * phi.cos() + v * phi.sin();
             let p = c + a * t + radial * stem.radius;
             if radial.dot(&(o - p)) <= 0.0 || hidden_by_sphere(&o, &p, &c, r) {
-                continue;
+                None
+            } else {
+                Some(p)
             }
-            out.push((noisy(scene, p, rng), PointSource::Stem));
-            made += 1;
-        }
+        });
     }
 }
 
@@ -195,19 +210,16 @@ fn background_points<R: Rng>(
     let nn = bg.normal.norm();
     if bg.points > 0 && nn > 0.0 && bg.half_size > 0.0 {
         let (u, v) = orthonormal_pair(&(bg.normal / nn));
-        let mut made = 0;
-        let mut attempts = 0usize;
-        while made < bg.points && attempts < 100 * bg.points + 1000 {
-            attempts += 1;
+        keep_drawing(scene, bg.points, PointSource::Background, rng, out, |rng| {
             let a = bg.half_size * (2.0 * rng.random::<f64>() - 1.0);
             let b = bg.half_size * (2.0 * rng.random::<f64>() - 1.0);
             let p = bg.point + u * a + v * b;
             if hidden_by_sphere(&o, &p, &c, r) {
-                continue;
+                None
+            } else {
+                Some(p)
             }
-            out.push((noisy(scene, p, rng), PointSource::Background));
-            made += 1;
-        }
+        });
     }
 }
 

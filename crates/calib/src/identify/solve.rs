@@ -83,6 +83,11 @@ impl<'a> Problem<'a> {
         })
     }
 
+    /// The weighted, scaled Jacobian of eq. (21) at `current`.
+    fn jacobian(&self, current: &Robot, row_scale: &[f64]) -> DMatrix<f64> {
+        weighted_jacobian(current, &self.reference, &self.cfg, &self.scales, row_scale)
+    }
+
     /// The rank used: the rule's, or `fixed_rank` (at most the parameter count).
     fn kept(&self, k_rule: usize) -> usize {
         self.opts.fixed_rank.map_or(k_rule, |f| f.min(self.p))
@@ -108,13 +113,7 @@ impl<'a> Problem<'a> {
             if !f0.is_finite() {
                 return Err(IdentifyError::Diverged);
             }
-            let jac = weighted_jacobian(
-                &current,
-                &self.reference,
-                &self.cfg,
-                &self.scales,
-                &row_scale,
-            );
+            let jac = self.jacobian(&current, &row_scale);
             // SVD at the current estimate, warm-started from the previous iteration's V
             let spec = Spectrum::new_warm(jac, prev_v.as_ref());
             let (g, gain) = self.gradient(&spec, &r, &row_scale, &x);
@@ -242,13 +241,7 @@ impl<'a> Problem<'a> {
             prev_v,
         } = it;
         objective(&r, &self.base_w, self.opts.huber, Some(&mut row_scale));
-        let jac = weighted_jacobian(
-            &current,
-            &self.reference,
-            &self.cfg,
-            &self.scales,
-            &row_scale,
-        );
+        let jac = self.jacobian(&current, &row_scale);
         let spec = Spectrum::new_warm(jac, prev_v.as_ref());
         let (k_rule, threshold) = spec.rank();
         let k = self.kept(k_rule);

@@ -396,13 +396,6 @@ fn fit_one(
                     }))),
                     rms: Some(fit.rmse),
                     inliers: Some(fit.inliers as i64),
-                    points: None,
-                    dropped_non_finite: None,
-                    free_radius: None,
-                    cap_half_angle_deg: None,
-                    noise: None,
-                    free_radius_sigma: None,
-                    radius_flag: None,
                     ..MarkerRow::flagged(scan, None, String::new())
                 },
                 Err(e) => flagged(format!("no marker: {e}")),

@@ -7,8 +7,8 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::{
-    err, int_fmt, lin_fmt, log_fmt, note_style, padded, svg, svg_sized, with_legend, Mark,
-    C_BEFORE, C_MAX, C_MEAN, C_RMS, C_TRAIN, C_VALID, FONT, GRID_BOLD, INK,
+    err, int_fmt, lin_fmt, log_fmt, note_style, padded, svg, svg_sized, with_legend, HouseStyle,
+    Mark, C_BEFORE, C_MAX, C_MEAN, C_RMS, C_TRAIN, C_VALID, FONT, INK,
 };
 use crate::report::input::{Iteration, Pair};
 
@@ -87,11 +87,7 @@ pub fn iterations(iters: &[Iteration]) -> Result<String> {
                     .x_labels((n as usize + 1).min(11))
                     .x_label_formatter(&int_fmt)
                     .y_label_formatter($yfmt)
-                    .disable_x_mesh()
-                    .light_line_style(TRANSPARENT)
-                    .bold_line_style(GRID_BOLD)
-                    .label_style((FONT, 15).into_font().color(&INK))
-                    .axis_desc_style((FONT, 17).into_font().color(&INK))
+                    .house_style()
                     .draw()
                     .map_err(err)?;
                 for (color, pts) in &curves {
@@ -191,11 +187,7 @@ pub(super) fn pair_panel(
         .x_label_formatter(&int_fmt)
         .y_label_formatter(&yf)
         .y_labels(6)
-        .disable_x_mesh()
-        .light_line_style(TRANSPARENT)
-        .bold_line_style(GRID_BOLD)
-        .label_style((FONT, 15).into_font().color(&INK))
-        .axis_desc_style((FONT, 17).into_font().color(&INK));
+        .house_style();
     if after {
         mesh.x_desc("pair number (training, then validation); measured − model distance");
     }
@@ -330,11 +322,7 @@ pub fn histogram(residuals: &[f64], noise: Option<f64>, what: &str) -> Result<St
             .y_desc("pairs")
             .x_label_formatter(&xf)
             .y_label_formatter(&int_fmt)
-            .disable_x_mesh()
-            .light_line_style(TRANSPARENT)
-            .bold_line_style(GRID_BOLD)
-            .label_style((FONT, 15).into_font().color(&INK))
-            .axis_desc_style((FONT, 17).into_font().color(&INK))
+            .house_style()
             .draw()
             .map_err(err)?;
         let bars = || counts.iter().enumerate().filter(|(_, &c)| c > 0);

@@ -4,6 +4,8 @@
 //! and the browser renders the text. Coordinates are integer pixels and every tick label goes
 //! through a formatter here, so the same data always gives the same bytes.
 use anyhow::{anyhow, Result};
+use plotters::chart::MeshStyle;
+use plotters::coord::ranged1d::Ranged;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -35,6 +37,22 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(23, 162, 184),
     RGBColor(140, 86, 75),
 ];
+
+/// The mesh every figure uses: no vertical grid lines, no light grid, the bold grid in
+/// [`GRID_BOLD`], tick labels and axis descriptions in [`INK`].
+trait HouseStyle {
+    fn house_style(&mut self) -> &mut Self;
+}
+
+impl<X: Ranged, Y: Ranged, DB: DrawingBackend> HouseStyle for MeshStyle<'_, '_, X, Y, DB> {
+    fn house_style(&mut self) -> &mut Self {
+        self.disable_x_mesh()
+            .light_line_style(TRANSPARENT)
+            .bold_line_style(GRID_BOLD)
+            .label_style((FONT, 15).into_font().color(&INK))
+            .axis_desc_style((FONT, 17).into_font().color(&INK))
+    }
+}
 
 fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("drawing a figure: {e}")

@@ -7,8 +7,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::errors::log_clamped;
 use super::{
-    err, int_fmt, log_fmt, note_style, svg, with_legend, Mark, C_MAX, C_RMS, C_TRAIN, FONT,
-    GRID_BOLD, INK, PALETTE,
+    err, int_fmt, log_fmt, note_style, svg, with_legend, HouseStyle, Mark, C_MAX, C_RMS, C_TRAIN,
+    FONT, PALETTE,
 };
 
 /// Singular values of the identification Jacobian, log scale, with the rank cut marked.
@@ -40,11 +40,7 @@ pub fn singular_values(sv: &[f64], rank: usize, threshold: Option<f64>) -> Resul
             .x_labels((v.len() + 1).min(13))
             .x_label_formatter(&int_fmt)
             .y_label_formatter(&log_fmt)
-            .disable_x_mesh()
-            .light_line_style(TRANSPARENT)
-            .bold_line_style(GRID_BOLD)
-            .label_style((FONT, 15).into_font().color(&INK))
-            .axis_desc_style((FONT, 17).into_font().color(&INK))
+            .house_style()
             .draw()
             .map_err(err)?;
         if let Some(t) = threshold {
@@ -114,11 +110,7 @@ pub fn methods(methods: &[(&str, &crate::report::input::Method)]) -> Result<Stri
             .x_labels((n as usize + 1).min(13))
             .x_label_formatter(&int_fmt)
             .y_label_formatter(&log_fmt)
-            .disable_x_mesh()
-            .light_line_style(TRANSPARENT)
-            .bold_line_style(GRID_BOLD)
-            .label_style((FONT, 15).into_font().color(&INK))
-            .axis_desc_style((FONT, 17).into_font().color(&INK))
+            .house_style()
             .draw()
             .map_err(err)?;
         for (k, ((_, m), curve)) in methods.iter().zip(&curves).enumerate() {
