@@ -318,20 +318,3 @@ pub fn build(
 }
 
 pub use crate::identification::ErrorStats;
-
-impl ErrorStats {
-    pub fn of(errors: impl Iterator<Item = f64>) -> Option<ErrorStats> {
-        let (mut n, mut sum, mut sq, mut max) = (0usize, 0.0, 0.0, 0.0f64);
-        for e in errors {
-            n += 1;
-            sum += e.abs();
-            sq += e * e;
-            max = max.max(e.abs());
-        }
-        (n > 0).then(|| ErrorStats {
-            mean: sum / n as f64,
-            rms: (sq / n as f64).sqrt(),
-            max,
-        })
-    }
-}

@@ -28,6 +28,25 @@ pub struct ErrorStats {
     pub max: f64,
 }
 
+impl ErrorStats {
+    /// The statistics of a set of errors (mm); `None` for none. The one place they are computed:
+    /// the run's set statistics and the report's fallback for an older identification.json.
+    pub fn of(errors: impl IntoIterator<Item = f64>) -> Option<ErrorStats> {
+        let (mut n, mut sum, mut sq, mut max) = (0usize, 0.0, 0.0, 0.0f64);
+        for e in errors {
+            n += 1;
+            sum += e.abs();
+            sq += e * e;
+            max = max.max(e.abs());
+        }
+        (n > 0).then(|| ErrorStats {
+            mean: sum / n as f64,
+            rms: (sq / n as f64).sqrt(),
+            max,
+        })
+    }
+}
+
 #[derive(Debug, Clone, Deserialize, Serialize)]
 pub struct SetStats {
     pub pairs: usize,

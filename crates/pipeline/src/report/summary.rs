@@ -3,22 +3,6 @@ use serde::Serialize;
 
 use super::input::{ErrorStats, Inputs, Pair};
 
-/// Distance-error statistics of a set of residuals: mean of |r|, RMS, max |r| (mm).
-pub fn stats(residuals: impl IntoIterator<Item = f64>) -> Option<ErrorStats> {
-    let (mut n, mut sum_abs, mut sum_sq, mut max) = (0usize, 0.0, 0.0, 0.0f64);
-    for r in residuals {
-        n += 1;
-        sum_abs += r.abs();
-        sum_sq += r * r;
-        max = max.max(r.abs());
-    }
-    (n > 0).then(|| ErrorStats {
-        mean: sum_abs / n as f64,
-        rms: (sum_sq / n as f64).sqrt(),
-        max,
-    })
-}
-
 #[derive(Debug, Clone, Serialize)]
 pub struct SetSummary {
     pub pairs: usize,
@@ -67,8 +51,8 @@ impl SetSummary {
         if let Some(s) = ident {
             return Some(SetSummary::new(s.pairs, s.before, s.after));
         }
-        let before = stats(pairs.iter().map(|p| p.residual_before))?;
-        let after = stats(pairs.iter().map(|p| p.residual_after))?;
+        let before = ErrorStats::of(pairs.iter().map(|p| p.residual_before))?;
+        let after = ErrorStats::of(pairs.iter().map(|p| p.residual_after))?;
         Some(SetSummary::new(pairs.len(), before, after))
     }
 }

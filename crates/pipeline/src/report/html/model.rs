@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 
 use super::summary::accuracy_details;
 use super::{deg, esc, factor, fixed, mm, opt, ordered_methods, sci, sig, vec3, Page};
-use crate::report::input::{Identification, Inputs};
+use crate::report::input::{ErrorStats, Identification, Inputs};
 use crate::report::plots;
 
 pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
@@ -148,7 +148,7 @@ pub(super) fn groups_table(p: &mut Page, inp: &Inputs) {
     if groups.len() < 2 {
         return;
     }
-    let rms = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let rms = |v: &[f64]| ErrorStats::of(v.iter().copied()).map_or(0.0, |s| s.rms);
     let cap = p.table_caption(
         "Distance error by frame (instrument station, fixture placement) and marker: pairs, and the cross-validated RMS of the nominal and the calibrated model on the left-out pairs of each, mm.",
     );
