@@ -4,6 +4,17 @@ use nalgebra::Vector3;
 
 use crate::robot::{Joint, JointKind, Robot};
 
+/// The presets a command line may name (`--robot NAME`), in the order they are listed.
+pub const NAMED: [&str; 1] = ["youbot"];
+
+/// The preset `name` names (one of [`NAMED`]), if any: the one place a name becomes a robot.
+pub fn by_name(name: &str) -> Option<Robot> {
+    match name {
+        "youbot" => Some(youbot()),
+        _ => None,
+    }
+}
+
 /// The KUKA youBot arm (5R) with the nominal joint screws `ξⁿ` of Table 1 of Shen et al. (2018),
 /// in mm as printed there (columns `(v, w)`; the point on each axis is `q = w × v`, the point of
 /// the axis closest to the base origin):
@@ -146,5 +157,16 @@ mod tests {
         let back = Robot::from_toml_str(&r.to_toml_string()).unwrap();
         assert_eq!(back.tool, r.tool);
         assert_eq!(back.joints.len(), 5);
+    }
+
+    /// Every name the command line lists is a preset, and no other word is.
+    #[test]
+    fn every_named_preset_resolves_and_nothing_else_does() {
+        for name in NAMED {
+            let robot = by_name(name).expect("a listed preset");
+            assert!(robot.dof() > 0, "{name}");
+        }
+        assert_eq!(by_name("youbot"), Some(youbot()));
+        assert!(by_name("YouBot").is_none() && by_name("").is_none() && by_name("ur").is_none());
     }
 }

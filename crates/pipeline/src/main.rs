@@ -503,8 +503,13 @@ fn robot_model(
             };
             Ok((with_markers_note(robot, quiet), units))
         }
-        (None, Some("youbot")) => Ok((calib::presets::youbot(), session::JointUnits::mm(angle))),
-        (None, Some(other)) => anyhow::bail!("--robot: unknown preset \"{other}\" (known: youbot)"),
+        (None, Some(name)) => match calib::presets::by_name(name) {
+            Some(robot) => Ok((robot, session::JointUnits::mm(angle))),
+            None => anyhow::bail!(
+                "--robot: unknown preset \"{name}\" (known: {})",
+                calib::presets::NAMED.join(", ")
+            ),
+        },
         (Some(_), Some(_)) => anyhow::bail!("give a robot.toml or --robot, not both"),
         (None, None) => anyhow::bail!("give a robot.toml or --robot youbot"),
     }

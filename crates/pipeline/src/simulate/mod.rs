@@ -70,27 +70,26 @@ pub struct SimulateOptions {
     pub force: bool,
 }
 
+/// `--robot`: a built-in preset ([`calib::presets::NAMED`]) or a robot.toml.
 #[derive(Clone)]
 pub enum RobotSource {
-    Youbot,
+    Preset(Robot),
     File(PathBuf),
 }
 
 impl RobotSource {
     pub fn parse(s: &str) -> RobotSource {
-        if s == "youbot" {
-            RobotSource::Youbot
-        } else {
-            RobotSource::File(PathBuf::from(s))
+        match calib::presets::by_name(s) {
+            Some(r) => RobotSource::Preset(r),
+            None => RobotSource::File(PathBuf::from(s)),
         }
     }
 
     pub fn load(&self) -> Result<(Robot, String)> {
         match self {
-            RobotSource::Youbot => {
-                let r = calib::presets::youbot();
+            RobotSource::Preset(r) => {
                 let text = r.to_toml_string();
-                Ok((r, text))
+                Ok((r.clone(), text))
             }
             RobotSource::File(path) => {
                 let text = std::fs::read_to_string(path)
