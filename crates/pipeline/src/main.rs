@@ -209,14 +209,6 @@ fn default_jobs() -> usize {
         .unwrap_or(1)
 }
 
-/// An error chain on one line: `a: b: c`.
-pub fn one_line_error(e: &anyhow::Error) -> String {
-    e.chain()
-        .map(|c| c.to_string())
-        .collect::<Vec<_>>()
-        .join(": ")
-}
-
 /// Exit code of an internal error (a panic): Rust's own, distinct from 1 (an input problem).
 const BUG_EXIT: u8 = 101;
 
@@ -271,7 +263,8 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("error: {}", one_line_error(&e));
+            // `{:#}`: the chain on one line, `a: b: c`
+            eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -152,7 +152,7 @@ pub fn watch(args: &WatchArgs) -> Result<()> {
             if after == last {
                 dirty = false;
                 if let Err(e) = outcome {
-                    let problem = crate::one_line_error(&e);
+                    let problem = format!("{e:#}");
                     if problem != last_problem {
                         log.line(&format!("waiting: {problem}"));
                         last_problem = problem;
@@ -258,9 +258,8 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
         Ok(s) => s,
         Err(e) => {
             log.line(&format!(
-                "{} scans usable{rows_waiting}: not enough yet ({}); next: {}",
+                "{} scans usable{rows_waiting}: not enough yet ({e:#}); next: {}",
                 taken.len(),
-                crate::one_line_error(&e),
                 next_configuration(&session, &taken, args)?
             ));
             return Ok(());

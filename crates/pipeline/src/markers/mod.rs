@@ -236,7 +236,7 @@ fn run_job(
     let (fingerprint, bytes) = match cache.fingerprint(&job.path, &job.rel) {
         Ok(x) => x,
         Err(e) => {
-            let status = format!("unreadable: {}", crate::one_line_error(&e));
+            let status = format!("unreadable: {e:#}");
             return Ok(JobResult {
                 scan: job.scan.clone(),
                 rel: job.rel.clone(),
