@@ -68,17 +68,7 @@ impl KdTree {
     /// never looks outside the ball, so far-away query points cost little.
     #[inline]
     pub fn nearest_within(&self, q: &Point3<f64>, max_distance: f64) -> Option<Neighbour> {
-        let tree = self.tree.as_ref()?;
-        let r2 = max_distance * max_distance;
-        let res = tree
-            .query(&arr(q))
-            .nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::MIN)
-            .within(r2)
-            .execute();
-        res.first().map(|r| Neighbour {
-            index: r.item as usize,
-            distance_sq: r.distance,
-        })
+        self.nearest_within_sq(q, max_distance * max_distance)
     }
 
     /// As [`Self::nearest_within`] with the bound given as a squared distance.
