@@ -116,26 +116,19 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     } = marker_stage(&session, opts, &mut cache)?;
 
     // ---- stage 2: distances ----
-    let DistanceStage {
-        usable,
-        anchor,
-        validation,
-        pairing,
-        mut pairs,
-        notes,
-        n_train,
-    } = distance_stage(&session, &rows, &theta_of)?;
+    let mut ds = distance_stage(&session, &rows, &theta_of)?;
     // the scans the calibration sees (the fixed validation set, if any, is kept out of it)
-    let cal_scans: Vec<&UsableScan> = usable
+    let cal_scans: Vec<&UsableScan> = ds
+        .usable
         .iter()
-        .filter(|s| !validation.contains(&s.scan))
+        .filter(|s| !ds.validation.contains(&s.scan))
         .collect();
-    let fit_pairs = fit_pairs_of(&cal_scans, &pairs);
+    let fit_pairs = fit_pairs_of(&cal_scans, &ds.pairs);
     let fold_of = folds_of(&cal_scans, session.config.identification.folds, &fit_pairs);
     // every output goes to staging first and replaces the old ones all at once (commit.rs)
     let mut commit = crate::commit::Commit::begin(&out_dir)?;
     let failed_markers = cache.dir.join("failed-run-markers.parquet");
-    let markers_bytes = markers_table(&rows, &validation, &fold_of)?;
+    let markers_bytes = markers_table(&rows, &ds.validation, &fold_of)?;
     commit.stage("markers.parquet", &markers_bytes)?;
 
     let flagged: Vec<(String, String)> = rows
@@ -145,67 +138,52 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .collect();
 
     let reference_rank = identifiable_rank(&session.robot);
-    if n_train < reference_rank {
+    if ds.n_train < reference_rank {
         cache.save()?;
         // the outputs stay those of the last complete run; this run's markers table is kept
         // aside so that the flagged scans can be looked at
         write_if_changed(&failed_markers, &markers_bytes)?;
         bail!(
-            "{}: only {n_train} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {reference_rank} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
+            "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {reference_rank} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
             session.dir.display(),
-            usable.len() - validation.len(),
+            ds.n_train,
+            ds.usable.len() - ds.validation.len(),
             flagged.len(),
             rows.len(),
             failed_markers.display(),
-            min_scans(reference_rank, &pairing)
+            min_scans(reference_rank, &ds.pairing)
         );
     }
 
     // ---- stage 3: identification ----
     let (stored, identification_ran) = cached_identification(
-        &session, &mut cache, &pairing, &cal_scans, &fit_pairs, &pairs,
+        &session,
+        &mut cache,
+        &ds.pairing,
+        &cal_scans,
+        &fit_pairs,
+        &ds.pairs,
     )?;
-    let calibrated = apply_calibration(&mut pairs, &stored)?;
-    let train_stats = set_errors(&pairs, Set::Train).expect("training pairs");
-    let validation_stats = set_errors(&pairs, Set::Validation);
+    let calibrated = apply_calibration(&mut ds.pairs, &stored)?;
+    let train_stats = set_errors(&ds.pairs, Set::Train).expect("training pairs");
+    let validation_stats = set_errors(&ds.pairs, Set::Validation);
 
     let mut ident = stored.json.clone();
-    let set_stats = |(before, after): (ErrorStats, ErrorStats), pairs: usize| SetStats {
-        pairs,
-        before,
-        after,
-    };
-    ident.training = Some(set_stats(train_stats, n_train));
-    ident.validation = validation_stats.map(|v| set_stats(v, pairs.len() - n_train));
-    let poses = usable
-        .iter()
-        .map(|s| s.scan.as_str())
-        .collect::<std::collections::BTreeSet<_>>()
-        .len();
-    ident.scans = Some(ScanCounts {
-        total: rows.len(),
-        used: usable.len(),
-        flagged: flagged.len(),
-        poses: Some(poses),
-    });
-    ident.pairing = Some(pairing_info(
+    let poses = describe_run(
+        &mut ident,
         &session,
-        &notes,
-        &anchor,
-        &usable,
-        &validation,
-    ));
-    // observability of the scans used (docs/planning.md), and the accuracy the noise model
-    // estimated from the residuals predicts (the planning model's own prediction needs the
-    // noise the user types, which real sessions do not know: issue 9)
-    ident.observability = observability(&session.robot, &pairing, &cal_scans);
-    ident.prediction = Some(prediction_info(&session, &stored, &ident));
+        &ds,
+        &cal_scans,
+        (rows.len(), flagged.len()),
+        (train_stats, validation_stats),
+        &stored,
+    );
 
     let calibrated_urdf = calibrated_urdf(&session, &calibrated, &mut ident)?;
     let outputs = stage_outputs(
         &mut commit,
         &session,
-        &pairs,
+        &ds.pairs,
         &stored,
         &ident,
         calibrated_urdf,
@@ -219,12 +197,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     Ok(RunSummary {
         out_dir,
         scans_total: rows.len(),
-        scans_used: usable.len(),
+        scans_used: ds.usable.len(),
         poses_used: poses,
         flagged,
         fitted,
-        train_pairs: n_train,
-        validation_pairs: pairs.len() - n_train,
+        train_pairs: ds.n_train,
+        validation_pairs: ds.pairs.len() - ds.n_train,
         rank: stored.rank,
         parameters: stored.parameters,
         identification_ran,
@@ -232,8 +210,54 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         train: train_stats,
         validation: validation_stats,
         accuracy: stored.accuracy.clone(),
-        anchor,
+        anchor: ds.anchor,
     })
+}
+
+/// identification.json's sections that come from this run's data rather than the cached
+/// identification: the set statistics, the scan counts, the pairing, the observability of the
+/// scans used and the accuracy the noise model predicts. Returns the distinct poses used.
+fn describe_run(
+    ident: &mut Identification,
+    session: &Session,
+    ds: &DistanceStage,
+    cal_scans: &[&UsableScan],
+    (rows, flagged): (usize, usize),
+    (train_stats, validation_stats): ((ErrorStats, ErrorStats), Option<(ErrorStats, ErrorStats)>),
+    stored: &StoredIdentification,
+) -> usize {
+    let set_stats = |(before, after): (ErrorStats, ErrorStats), pairs: usize| SetStats {
+        pairs,
+        before,
+        after,
+    };
+    ident.training = Some(set_stats(train_stats, ds.n_train));
+    ident.validation = validation_stats.map(|v| set_stats(v, ds.pairs.len() - ds.n_train));
+    let poses = ds
+        .usable
+        .iter()
+        .map(|s| s.scan.as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    ident.scans = Some(ScanCounts {
+        total: rows,
+        used: ds.usable.len(),
+        flagged,
+        poses: Some(poses),
+    });
+    ident.pairing = Some(pairing_info(
+        session,
+        &ds.notes,
+        &ds.anchor,
+        &ds.usable,
+        &ds.validation,
+    ));
+    // observability of the scans used (docs/planning.md), and the accuracy the noise model
+    // estimated from the residuals predicts (the planning model's own prediction needs the
+    // noise the user types, which real sessions do not know: issue 9)
+    ident.observability = observability(&session.robot, &ds.pairing, cal_scans);
+    ident.prediction = Some(prediction_info(session, stored, ident));
+    poses
 }
 
 /// markers.parquet's bytes: each row with its set (`train` or `validation`) and its fold.
