@@ -167,8 +167,6 @@ pub fn read_ply_bytes_with(
 }
 
 // ---------------------------------------------------------------------------------------------
-
-// ---------------------------------------------------------------------------------------------
 // ply-rs element types
 
 /// Vertex record filled by `ply-rs-bw` through typed setters (no map, no `Property` values).
@@ -246,6 +244,7 @@ fn payload_error(e: ply_rs_bw::parser::ParseError) -> PlyErrorKind {
 // ---------------------------------------------------------------------------------------------
 // reading
 
+/// Where a vertex record's coordinates (and normals) are, for the fast path.
 struct Layout {
     /// (offset in record, type) of x, y, z
     xyz: [(usize, ScalarType); 3],
