@@ -54,7 +54,7 @@ impl AxisFrame {
         }
     }
 
-    /// The point `x` moved by this joint's value, from its cached [`joint_cache`] pair: a rotation
+    /// The point `x` moved by this joint's value, from its cached [`joint_cache`](super::joint_cache) pair: a rotation
     /// about the axis line (eq. 3), or a translation along the direction.
     #[inline]
     pub fn move_point(&self, (s, c): (f64, f64), x: &Vector3<f64>) -> Vector3<f64> {
