@@ -368,24 +368,6 @@ fn planned_files(
     planned
 }
 
-/// A CAD marker's scan, ray-cast, and which points are on the marker.
-fn template_scan(
-    opts: &SimulateOptions,
-    marker: &template::MeshMarker,
-    scanner_from_template: &Isometry3<f64>,
-    defect: Option<Defect>,
-    rng: &mut ChaCha8Rng,
-) -> (Vec<Point3<f64>>, usize) {
-    template::render(
-        marker,
-        scanner_from_template,
-        6 * opts.cap_points,
-        opts.noise,
-        defect == Some(Defect::MarkerHidden),
-        rng,
-    )
-}
-
 /// A rigid transform as its 4×4 matrix, row by row.
 fn rows_of(g: &Isometry3<f64>) -> [[f64; 4]; 4] {
     let m = g.to_homogeneous();
@@ -477,8 +459,14 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
                 let scanner_from_template = scanner_from_base
                     * template::isometry_of(&truth_robot.pose(&theta_true))
                     * template::home_pose(&truth_robot.tool, &to_axis);
-                let (points, on) =
-                    template_scan(opts, marker, &scanner_from_template, defect, &mut rng);
+                let (points, on) = template::render(
+                    marker,
+                    &scanner_from_template,
+                    6 * opts.cap_points,
+                    opts.noise,
+                    defect == Some(Defect::MarkerHidden),
+                    &mut rng,
+                );
                 (points, Some(on), Some(rows_of(&scanner_from_template)))
             }
             None => (
