@@ -223,12 +223,106 @@ pub fn classify(a: &[f64], b: &[f64], tol: f64) -> Option<Method> {
     None
 }
 
+/// A sparse pair graph of `keys.len()` scans in which every scan has `partners` partners (every
+/// other scan when there are fewer than `partners + 1`): the scans ordered by their key (e.g. a hash
+/// of each scan id, so that the order is random and depends on the ids only), each paired with the
+/// next `⌈partners/2⌉` in that order, cyclically. The graph is connected (the first offset is a
+/// cycle through every scan), its pairs join scans that are neighbours in no other order, and a
+/// scan added later changes only the pairs that span its place in the order. Pairs are
+/// `(i, j)` with `i < j`, sorted, each once; equal keys are ordered by index.
+pub fn random_graph(keys: &[u64], partners: usize) -> Vec<(usize, usize)> {
+    let n = keys.len();
+    let half = partners.div_ceil(2);
+    if n < 2 || half == 0 {
+        return Vec::new();
+    }
+    if 2 * half + 1 >= n {
+        return (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+            .collect();
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&i| (keys[i], i));
+    let mut out: Vec<(usize, usize)> = Vec::with_capacity(n * half);
+    for (pos, &a) in order.iter().enumerate() {
+        for off in 1..=half {
+            let b = order[(pos + off) % n];
+            out.push((a.min(b), a.max(b)));
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
+/// A 64-bit mix of `x` (SplitMix64's finalizer): distinct inputs give distinct, well-spread keys
+/// for [`random_graph`].
+pub fn mix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::presets::youbot;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    /// Every scan has its partners, the graph is connected, and a scan added changes few pairs.
+    #[test]
+    fn random_graph_degrees_connectivity_and_stability() {
+        let keys: Vec<u64> = (0..500u64).map(mix64).collect();
+        for k in [1, 2, 5, 10, 20] {
+            let g = random_graph(&keys, k);
+            let mut degree = vec![0usize; keys.len()];
+            for &(a, b) in &g {
+                assert!(a < b);
+                degree[a] += 1;
+                degree[b] += 1;
+            }
+            let want = 2 * k.div_ceil(2);
+            assert!(degree.iter().all(|&d| d == want), "k {k}: {degree:?}");
+            // connected: a walk over the pairs reaches every scan
+            let mut seen = vec![false; keys.len()];
+            let mut stack = vec![0];
+            seen[0] = true;
+            while let Some(i) = stack.pop() {
+                for &(a, b) in &g {
+                    let j = if a == i {
+                        b
+                    } else if b == i {
+                        a
+                    } else {
+                        continue;
+                    };
+                    if !seen[j] {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&s| s), "k {k}: not connected");
+        }
+        // one scan more: all pairs but those across its place stay (for offsets 1..=5 those are
+        // 1 + 2 + … + 5)
+        let g = random_graph(&keys, 10);
+        let mut more = keys.clone();
+        more.push(mix64(10_000));
+        let g2 = random_graph(&more, 10);
+        let kept = g.iter().filter(|p| g2.contains(p)).count();
+        assert!(
+            g.len() - kept <= 15,
+            "{} of {} pairs changed",
+            g.len() - kept,
+            g.len()
+        );
+        // few scans: every pair, once
+        assert_eq!(random_graph(&keys[..5], 10).len(), 10);
+        assert_eq!(random_graph(&keys[..1], 10), vec![]);
+    }
 
     #[test]
     fn names_round_trip() {

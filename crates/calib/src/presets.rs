@@ -5,12 +5,14 @@ use nalgebra::Vector3;
 use crate::robot::{Joint, JointKind, Robot};
 
 /// The presets a command line may name (`--robot NAME`), in the order they are listed.
-pub const NAMED: [&str; 1] = ["youbot"];
+pub const NAMED: [&str; 3] = ["youbot", "ur-like", "lift-ur"];
 
 /// The preset `name` names (one of [`NAMED`]), if any: the one place a name becomes a robot.
 pub fn by_name(name: &str) -> Option<Robot> {
     match name {
         "youbot" => Some(youbot()),
+        "ur-like" => Some(ur_like()),
+        "lift-ur" => Some(lift_ur()),
         _ => None,
     }
 }

@@ -73,10 +73,28 @@ pub fn validation_set(scans: &[String], fraction: f64) -> BTreeSet<String> {
         .collect()
 }
 
+/// `pairs = "auto"` forms every pair of a frame and marker while they number at most this many
+/// (about 200 scans), and the random pair graph beyond: all pairs cost `n²/2`, the graph `n·k/2`,
+/// and past a few hundred scans all pairs add time, not accuracy (docs/model.md, "Pairing").
+pub const AUTO_ALL_PAIRS: usize = 20_000;
+
+/// Partners of each scan in the random pair graph (`[measurement] partners`): docs/model.md,
+/// "Pairing", has the accuracy against k.
+pub const DEFAULT_PARTNERS: usize = 10;
+
 /// Pairing rule of `[measurement] pairs`.
 #[derive(Debug, Clone)]
 pub enum Pairing {
+    /// every pair while a frame and marker has at most [`AUTO_ALL_PAIRS`], else the random graph
+    Auto {
+        partners: usize,
+    },
     All,
+    /// [`calib::pairs::random_graph`] in the order of each scan id's hash: every scan with
+    /// `partners` partners, connected, deterministic from the ids
+    Random {
+        partners: usize,
+    },
     FromFirst,
     Chain,
     /// explicit pairs (scan_a, scan_b) from a CSV file
@@ -84,43 +102,99 @@ pub enum Pairing {
 }
 
 impl Pairing {
-    /// The planner's rule for the same pairs (none for explicit pairs: no rule forms them).
-    pub fn planning(&self) -> Option<calib::planning::Pairing> {
+    /// The planner's rule for the same pairs (none for explicit pairs and the random graph: no
+    /// planning rule forms them; `auto` is `all` while it forms all pairs).
+    pub fn planning(&self, scans: usize) -> Option<calib::planning::Pairing> {
         match self {
+            Pairing::Auto { .. } if scans * scans.saturating_sub(1) / 2 <= AUTO_ALL_PAIRS => {
+                Some(calib::planning::Pairing::All)
+            }
             Pairing::All => Some(calib::planning::Pairing::All),
             Pairing::FromFirst => Some(calib::planning::Pairing::FromFirst),
             Pairing::Chain => Some(calib::planning::Pairing::Chain),
-            Pairing::Explicit(_) => None,
+            Pairing::Auto { .. } | Pairing::Random { .. } | Pairing::Explicit(_) => None,
         }
     }
 
-    pub fn from_config(value: &str, session_dir: &Path) -> Result<Pairing> {
-        Ok(match value {
+    /// `[measurement] pairs` (and `partners`, for the rules that take it).
+    pub fn from_config(
+        value: &str,
+        partners: Option<usize>,
+        session_dir: &Path,
+    ) -> Result<Pairing> {
+        let session_toml = session_dir.join("session.toml");
+        let k = partners.unwrap_or(DEFAULT_PARTNERS);
+        if !(1..=10_000).contains(&k) {
+            bail!(
+                "{}: measurement.partners: {k} is not a number of partners in 1..=10000",
+                session_toml.display()
+            );
+        }
+        let pairing = match value {
+            "auto" => Pairing::Auto { partners: k },
             "all" => Pairing::All,
+            "random" => Pairing::Random { partners: k },
             "from-first" => Pairing::FromFirst,
             "chain" => Pairing::Chain,
             file => {
                 let path = session_dir.join(file);
                 if !path.is_file() {
                     bail!(
-                        "{}: measurement.pairs: \"{file}\" is not \"all\", \"from-first\", \"chain\" or a CSV file in the session folder",
-                        session_dir.join("session.toml").display()
+                        "{}: measurement.pairs: \"{file}\" is not \"auto\", \"all\", \"random\", \"from-first\", \"chain\" or a CSV file in the session folder",
+                        session_toml.display()
                     );
                 }
                 Pairing::Explicit(read_pairs_csv(&path)?)
             }
-        })
+        };
+        if partners.is_some() && !matches!(pairing, Pairing::Auto { .. } | Pairing::Random { .. }) {
+            bail!(
+                "{}: measurement.partners: only for pairs = \"auto\" or \"random\" (pairs is \"{value}\")",
+                session_toml.display()
+            );
+        }
+        Ok(pairing)
     }
 
     /// A stable text for cache keys.
     pub fn key(&self) -> String {
         match self {
+            Pairing::Auto { partners } => format!("auto/{partners}"),
             Pairing::All => "all".into(),
+            Pairing::Random { partners } => format!("random/{partners}"),
             Pairing::FromFirst => "from-first".into(),
             Pairing::Chain => "chain".into(),
             Pairing::Explicit(p) => p.iter().map(|(a, b)| format!("{a},{b}\n")).collect(),
         }
     }
+}
+
+/// Which rule formed the pairs of one frame and marker (identification.json `pairing.groups`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Formed {
+    All,
+    RandomGraph { partners: usize },
+    FromFirst,
+    Chain,
+}
+
+impl Formed {
+    /// The name identification.json uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Formed::All => "all",
+            Formed::RandomGraph { .. } => "random",
+            Formed::FromFirst => "from-first",
+            Formed::Chain => "chain",
+        }
+    }
+}
+
+/// A random-graph key of a scan id: its blake3 hash's first 8 bytes (the order depends on the
+/// ids only, as the validation set's does).
+fn id_key(id: &str) -> u64 {
+    let h = blake3::hash(id.as_bytes());
+    u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
 fn read_pairs_csv(path: &Path) -> Result<Vec<(String, String)>> {
@@ -158,16 +232,48 @@ fn read_pairs_csv(path: &Path) -> Result<Vec<(String, String)>> {
     Ok(pairs)
 }
 
-/// Index pairs of `n` scans (in scan order) under a pairing rule.
-fn index_pairs(n: usize, pairing: &Pairing) -> Vec<(usize, usize)> {
-    match pairing {
-        Pairing::All => (0..n)
+/// Index pairs of the scans `ids` (in scan order) under a pairing rule, and the rule that formed
+/// them.
+fn index_pairs(ids: &[&str], pairing: &Pairing) -> (Vec<(usize, usize)>, Formed) {
+    let n = ids.len();
+    let all = || {
+        (0..n)
             .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
-            .collect(),
-        Pairing::FromFirst => (1..n).map(|j| (0, j)).collect(),
-        Pairing::Chain => (1..n).map(|j| (j - 1, j)).collect(),
+            .collect()
+    };
+    let graph = |partners: usize| {
+        let keys: Vec<u64> = ids.iter().map(|id| id_key(id)).collect();
+        calib::pairs::random_graph(&keys, partners)
+    };
+    match pairing {
+        Pairing::Auto { partners } if n * n.saturating_sub(1) / 2 > AUTO_ALL_PAIRS => (
+            graph(*partners),
+            Formed::RandomGraph {
+                partners: *partners,
+            },
+        ),
+        Pairing::Auto { .. } | Pairing::All => (all(), Formed::All),
+        Pairing::Random { partners } => (
+            graph(*partners),
+            Formed::RandomGraph {
+                partners: *partners,
+            },
+        ),
+        Pairing::FromFirst => ((1..n).map(|j| (0, j)).collect(), Formed::FromFirst),
+        Pairing::Chain => ((1..n).map(|j| (j - 1, j)).collect(), Formed::Chain),
         Pairing::Explicit(_) => unreachable!("explicit pairs are named"),
     }
+}
+
+/// The pairs one rule formed in one frame, marker and set.
+#[derive(Debug, Clone)]
+pub struct PairGroup {
+    pub frame: String,
+    pub marker: usize,
+    pub set: Set,
+    pub scans: usize,
+    pub pairs: usize,
+    pub formed: Formed,
 }
 
 /// What the pairing left out, for the summary.
@@ -179,6 +285,8 @@ pub struct PairNotes {
     pub crossing: usize,
     /// explicit pairs joining two frames (instrument stations, fixture placements): no distance
     pub cross_frame: usize,
+    /// what formed the pairs of each frame, marker and set (empty for explicit pairs)
+    pub groups: Vec<PairGroup>,
 }
 
 /// The explicit pairs: a distance for every marker both scans measured, within one frame and one
@@ -221,13 +329,15 @@ fn named_pairs<'a>(
     (pairs, notes)
 }
 
-/// The pairs a rule forms within each frame, marker (in order of the first scan) and set.
+/// The pairs a rule forms within each frame, marker (in order of the first scan) and set, and
+/// what formed them in each.
 fn rule_pairs<'a>(
     scans: &'a [UsableScan],
     rule: &Pairing,
     set_of: &dyn Fn(&str) -> Set,
-) -> Vec<(&'a UsableScan, &'a UsableScan)> {
+) -> (Vec<(&'a UsableScan, &'a UsableScan)>, Vec<PairGroup>) {
     let mut pairs = Vec::new();
+    let mut formed = Vec::new();
     // the rule applies within each frame and marker (in order of the first scan) and
     // each set
     let mut groups: Vec<(&str, usize)> = Vec::new();
@@ -242,12 +352,25 @@ fn rule_pairs<'a>(
                 .iter()
                 .filter(|s| s.frame == frame && s.marker == marker && set_of(&s.scan) == set)
                 .collect();
-            for (i, j) in index_pairs(members.len(), rule) {
+            if members.is_empty() {
+                continue;
+            }
+            let ids: Vec<&str> = members.iter().map(|s| s.scan.as_str()).collect();
+            let (index, how) = index_pairs(&ids, rule);
+            formed.push(PairGroup {
+                frame: frame.to_string(),
+                marker,
+                set,
+                scans: members.len(),
+                pairs: index.len(),
+                formed: how,
+            });
+            for (i, j) in index {
                 pairs.push((members[i], members[j]));
             }
         }
     }
-    pairs
+    (pairs, formed)
 }
 
 /// The distance row of a pair: measured, nominal, σ of the measured distance to first order,
@@ -301,7 +424,16 @@ pub fn build(
     };
     let (pairs, notes) = match pairing {
         Pairing::Explicit(named) => named_pairs(scans, named, &set_of),
-        rule => (rule_pairs(scans, rule, &set_of), PairNotes::default()),
+        rule => {
+            let (pairs, groups) = rule_pairs(scans, rule, &set_of);
+            (
+                pairs,
+                PairNotes {
+                    groups,
+                    ..PairNotes::default()
+                },
+            )
+        }
     };
     let mut rows: Vec<DistanceRow> = pairs
         .into_iter()

@@ -356,6 +356,7 @@ pub struct MarkerPoint {
 /// How the scans were paired (session.toml `[measurement] pairs`) and the pairs left out.
 #[derive(Debug, Clone, Deserialize, Serialize)]
 pub struct PairingInfo {
+    /// the rule as session.toml names it (`auto` by default)
     pub rule: String,
     pub explicit_unusable: usize,
     pub explicit_crossing: usize,
@@ -365,6 +366,27 @@ pub struct PairingInfo {
     pub anchor: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation_anchor: Option<Option<String>>,
+    /// pairs formed in all (training and validation)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pairs: Option<usize>,
+    /// what formed the pairs of each frame, marker and set (not for explicit pairs)
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<PairGroupInfo>,
+}
+
+/// The pairs of one frame, marker and set, and the rule that formed them (`all`, `random`,
+/// `from-first`, `chain`).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct PairGroupInfo {
+    pub frame: String,
+    pub marker: String,
+    pub set: String,
+    pub scans: usize,
+    pub pairs: usize,
+    pub formed: String,
+    /// `random`: the partners of every scan
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partners: Option<usize>,
 }
 
 /// The accuracy the noise model predicts, and from what.

@@ -300,10 +300,10 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
 /// The next configuration in the session's joint units, as `name=value` pairs.
 fn next_configuration(session: &Session, taken: &[Vec<f64>], args: &WatchArgs) -> Result<String> {
     // the run's rule (explicit pairs: plan for all pairs)
-    let pairing =
-        crate::distances::Pairing::from_config(&session.config.measurement.pairs, &session.dir)?
-            .planning()
-            .unwrap_or(calib::planning::Pairing::All);
+    let m = &session.config.measurement;
+    let pairing = crate::distances::Pairing::from_config(&m.pairs, m.partners, &session.dir)?
+        .planning(taken.len() + 1)
+        .unwrap_or(calib::planning::Pairing::All);
     let opts = calib::planning::PlanOptions {
         candidates: args.candidates,
         pairing,

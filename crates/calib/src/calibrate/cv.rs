@@ -88,17 +88,26 @@ pub fn fold_assignment(
     fit_pairs: &[(usize, usize)],
 ) -> Vec<Option<usize>> {
     let n = thetas.len();
-    let hubs = hubs(n, fit_pairs);
-    let is_hub = |i: usize| hubs.contains(&i);
+    let mut hub = vec![false; n];
+    for h in hubs(n, fit_pairs) {
+        hub[h] = true;
+    }
+    let is_hub = |i: usize| hub[i];
     // units: repeat groups, then single scans, in order of their first scan
     let mut unit_of: Vec<Option<usize>> = vec![None; n];
     let mut units = 0;
     let groups = repeat_groups_of(thetas);
+    let mut group_of: Vec<Option<usize>> = vec![None; n];
+    for (k, g) in groups.iter().enumerate() {
+        for &j in g {
+            group_of[j] = Some(k);
+        }
+    }
     for i in 0..n {
         if is_hub(i) || unit_of[i].is_some() {
             continue;
         }
-        match groups.iter().find(|g| g.contains(&i)) {
+        match group_of[i].map(|k| &groups[k]) {
             Some(g) => {
                 for &j in g {
                     if !is_hub(j) {
@@ -193,6 +202,57 @@ fn fold_train(
         .collect()
 }
 
+/// Partners of each left-out scan among a fold's left-out scans when there are too many of them
+/// to score every pair (a random pair graph, [`crate::pairs::random_graph`]); the fitted pairs
+/// among them are scored too. Every pair is scored while a frame and marker has at most
+/// `TEST_PARTNERS + 1` left-out scans.
+pub const TEST_PARTNERS: usize = 20;
+
+/// The pairs fold `f` scores: among its left-out scans `left`, within one frame and marker, with
+/// a nominal distance; every pair while few, else a random graph of [`TEST_PARTNERS`] partners
+/// (keys from the scan indices and the fold: deterministic) and the fitted pairs among them.
+fn fold_test_pairs(pb: &Problem, left: &[usize], f: usize) -> Vec<(usize, usize)> {
+    let scans = pb.scans;
+    let mut groups: Vec<((usize, usize), Vec<usize>)> = Vec::new();
+    for &i in left {
+        let key = (scans[i].frame, scans[i].marker);
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, g)) => g.push(i),
+            None => groups.push((key, vec![i])),
+        }
+    }
+    let mut test = Vec::new();
+    for (_, g) in &groups {
+        if g.len() <= TEST_PARTNERS + 1 {
+            for (x, &a) in g.iter().enumerate() {
+                for &b in &g[x + 1..] {
+                    test.push((a, b));
+                }
+            }
+            continue;
+        }
+        let keys: Vec<u64> = g
+            .iter()
+            .map(|&i| crate::pairs::mix64((i as u64) ^ ((f as u64) << 48)))
+            .collect();
+        let mut chosen: std::collections::BTreeSet<(usize, usize)> =
+            crate::pairs::random_graph(&keys, TEST_PARTNERS)
+                .into_iter()
+                .map(|(x, y)| (g[x].min(g[y]), g[x].max(g[y])))
+                .collect();
+        let in_group: std::collections::HashSet<usize> = g.iter().copied().collect();
+        chosen.extend(
+            pb.pairs
+                .iter()
+                .filter(|(a, b)| in_group.contains(a) && in_group.contains(b))
+                .map(|&(a, b)| (a.min(b), a.max(b))),
+        );
+        test.extend(chosen);
+    }
+    test.retain(|&(a, b)| pb.informative(a, b));
+    test
+}
+
 /// Every candidate fitted without fold `f`'s scans and scored on the pairs among them.
 fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: usize) -> Fold {
     let scans = pb.scans;
@@ -200,17 +260,7 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
     let train = fold_train(&pb.pairs, fold_of, f);
     let left: Vec<usize> = (0..scans.len()).filter(|&i| !kept(i)).collect();
     // (a fold whose fit is impossible scores nothing, for the nominal as for the candidates)
-    let mut test = Vec::new();
-    for (x, &a) in left.iter().enumerate() {
-        for &b in &left[x + 1..] {
-            if scans[a].frame == scans[b].frame
-                && scans[a].marker == scans[b].marker
-                && pb.informative(a, b)
-            {
-                test.push((a, b));
-            }
-        }
-    }
+    let test = fold_test_pairs(pb, &left, f);
     let measured: Vec<f64> = test
         .iter()
         .map(|&(a, b)| (scans[b].centre - scans[a].centre).norm())
@@ -225,6 +275,8 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
     // a candidate that cannot be fitted in a fold scores as the nominal there
     let mut sq = vec![nominal_sq.clone(); taus.len()];
     let mut start = pb.nominal.clone();
+    // each left-out scan's marker point under a fitted robot, once per candidate
+    let mut point = vec![nalgebra::Vector3::zeros(); scans.len()];
     for (t, &tau) in taus.iter().enumerate() {
         if train.is_empty() {
             break;
@@ -234,16 +286,13 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
         let Ok(fitted) = fit_robot(pb.nominal, &start, &data, &o) else {
             continue;
         };
+        for &i in &left {
+            point[i] = fitted.marker_at(&scans[i].theta, scans[i].marker);
+        }
         sq[t] = test
             .iter()
             .zip(&measured)
-            .map(|(&(a, b), d)| {
-                let m = scans[a].marker;
-                let pred = (fitted.marker_at(&scans[b].theta, m)
-                    - fitted.marker_at(&scans[a].theta, m))
-                .norm();
-                (d - pred).powi(2)
-            })
+            .map(|(&(a, b), d)| (d - (point[b] - point[a]).norm()).powi(2))
             .collect();
         start = fitted.clone();
         robots[t] = Some(fitted);

@@ -34,21 +34,72 @@ pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
     out
 }
 
+/// The groups of two or more configurations equal within 1e-9 rad after wrapping to (−π, π],
+/// each joining the scans whose configuration equals its first scan's, groups in order of their
+/// first scan. Candidates are found by sorting on the first joint, so that thousands of scans
+/// cost `n log n`, not `n²`.
 pub(super) fn repeat_groups_of(thetas: &[Vec<f64>]) -> Vec<Vec<usize>> {
+    use std::f64::consts::{PI, TAU};
+    const TOL: f64 = 1e-9;
     let wrap = |t: f64| {
-        let w = t.rem_euclid(std::f64::consts::TAU);
-        if w > std::f64::consts::PI {
-            w - std::f64::consts::TAU
+        let w = t.rem_euclid(TAU);
+        if w > PI {
+            w - TAU
         } else {
             w
         }
     };
-    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (wrap(x - y)).abs() < 1e-9);
+    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (wrap(x - y)).abs() < TOL);
+    let n = thetas.len();
+    let first: Vec<f64> = thetas
+        .iter()
+        .map(|t| t.first().map_or(0.0, |&x| wrap(x)))
+        .collect();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| first[a].total_cmp(&first[b]).then(a.cmp(&b)));
+    let mut pos = vec![0; n];
+    for (k, &i) in order.iter().enumerate() {
+        pos[i] = k;
+    }
+    // the scans whose first joint is within TOL of scan i's (across ±π too)
+    let near = |i: usize| -> Vec<usize> {
+        let f = first[i];
+        let close = |j: usize| {
+            let d = (first[j] - f).abs();
+            d < TOL || TAU - d < TOL
+        };
+        let mut out = Vec::new();
+        let mut k = pos[i];
+        while k > 0 && close(order[k - 1]) {
+            k -= 1;
+            out.push(order[k]);
+        }
+        let mut k = pos[i] + 1;
+        while k < n && close(order[k]) {
+            out.push(order[k]);
+            k += 1;
+        }
+        // the other end of the sorted order, when the value is near ±π
+        if f > PI - TOL || f < -PI + TOL {
+            out.extend(order.iter().copied().filter(|&j| j != i && close(j)));
+        }
+        out
+    };
+    let mut group_of_first: Vec<Option<usize>> = vec![None; n];
     let mut groups: Vec<Vec<usize>> = Vec::new();
     for (i, t) in thetas.iter().enumerate() {
-        match groups.iter_mut().find(|g| same(&thetas[g[0]], t)) {
-            Some(g) => g.push(i),
-            None => groups.push(vec![i]),
+        // the earliest group whose first scan is the same pose
+        let found = near(i)
+            .into_iter()
+            .filter(|&j| j < i && same(&thetas[j], t))
+            .filter_map(|j| group_of_first[j])
+            .min();
+        match found {
+            Some(g) => groups[g].push(i),
+            None => {
+                group_of_first[i] = Some(groups.len());
+                groups.push(vec![i]);
+            }
         }
     }
     groups.retain(|g| g.len() > 1);
@@ -128,17 +179,150 @@ pub(super) fn measurements(
 }
 
 /// What the noise model needs of a fit: `H = P Jᵀ W^½ A` (p × 3n, scaled coordinates), so that
-/// the parameter error is `H e` for scan errors `e`, and the diagonal 3×3 blocks of `GᵀG`,
-/// `G = (I − J_w P J_wᵀ) W^½ A` (the weighted residual of scan errors).
+/// the parameter error is `H e` for scan errors `e`, and of `GᵀG`, `G = (I − J_w P J_wᵀ) W^½ A`
+/// (the weighted residual of scan errors), what [`estimate_s2`] reads: its diagonal 3×3 blocks,
+/// the traces of its blocks between the markers of one scan, its trace and its squared
+/// Frobenius norm. `GᵀG` (3n × 3n) is never formed: it is `BᵀB + Kᵀ D K` with `B = W^½ A`
+/// sparse (a row per pair) and `K` (rank × 3n) low-rank, and each quantity is computed from
+/// the two in O(pairs · rank + scans · rank²) time and O(pairs + scans · parameters) memory.
 pub(super) struct Sensitivity {
     pub(super) h: DMatrix<f64>,
-    /// `GᵀG` (3n × 3n)
-    pub(super) gtg: DMatrix<f64>,
+    /// the diagonal 3×3 blocks of `GᵀG`, one per scan
+    pub(super) diag: Vec<Matrix3<f64>>,
+    /// `Σ tr((GᵀG)ᵢⱼ)` over the ordered pairs `i ≠ j` of each [`pose_groups`] group
+    pub(super) group_trace: f64,
+    /// `tr(GᵀG)`
+    pub(super) trace: f64,
+    /// `‖GᵀG‖²_F`
+    pub(super) frob2: f64,
     /// Σ weighted squared residuals
     pub(super) chi2: f64,
     /// the scaled, weighted Jacobian's right singular vectors and values (rank kept)
     pub(super) v: DMatrix<f64>,
     pub(super) sigma: Vec<f64>,
+}
+
+/// One weighted residual row's dependence on the scan errors: `Σ lᵀ e_scan` over its terms (a
+/// distance: `w u` at its second scan, `−w u` at its first).
+#[derive(Clone, Copy)]
+pub(super) struct Load {
+    terms: [(usize, Vector3<f64>); 2],
+    len: usize,
+}
+
+impl Load {
+    pub(super) fn pair(a: usize, b: usize, wu: Vector3<f64>) -> Load {
+        Load {
+            terms: [(b, wu), (a, -wu)],
+            len: 2,
+        }
+    }
+
+    fn terms(&self) -> &[(usize, Vector3<f64>)] {
+        &self.terms[..self.len]
+    }
+}
+
+/// The 3-vector of scan `i` in row `t` of a `rows × 3n` matrix.
+fn part(k: &DMatrix<f64>, t: usize, i: usize) -> Vector3<f64> {
+    Vector3::new(k[(t, 3 * i)], k[(t, 3 * i + 1)], k[(t, 3 * i + 2)])
+}
+
+/// The sparse part `BᵀB = Σ_rows b bᵀ`: its diagonal blocks and, for the scans two rows join,
+/// its off-diagonal blocks (`(i, j)` with `i < j`).
+struct SparseGram {
+    diag: Vec<Matrix3<f64>>,
+    off: std::collections::HashMap<(usize, usize), Matrix3<f64>>,
+}
+
+impl SparseGram {
+    fn of(n: usize, loads: &[Load]) -> SparseGram {
+        let mut g = SparseGram {
+            diag: vec![Matrix3::zeros(); n],
+            off: Default::default(),
+        };
+        for l in loads {
+            for (x, &(i, li)) in l.terms().iter().enumerate() {
+                g.diag[i] += li * li.transpose();
+                for &(j, lj) in &l.terms()[x + 1..] {
+                    let (key, m) = if i < j {
+                        ((i, j), li * lj.transpose())
+                    } else {
+                        ((j, i), lj * li.transpose())
+                    };
+                    *g.off.entry(key).or_insert_with(Matrix3::zeros) += m;
+                }
+            }
+        }
+        g
+    }
+
+    fn block(&self, i: usize, j: usize) -> Matrix3<f64> {
+        match i.cmp(&j) {
+            std::cmp::Ordering::Equal => self.diag[i],
+            std::cmp::Ordering::Less => self.off.get(&(i, j)).copied().unwrap_or_default(),
+            std::cmp::Ordering::Greater => self
+                .off
+                .get(&(j, i))
+                .map(|m| m.transpose())
+                .unwrap_or_default(),
+        }
+    }
+
+    fn frob2(&self) -> f64 {
+        self.diag.iter().map(|m| m.norm_squared()).sum::<f64>()
+            + 2.0 * self.off.values().map(|m| m.norm_squared()).sum::<f64>()
+    }
+}
+
+/// The moments of `GᵀG = BᵀB + Kᵀ diag(d) K` that [`Sensitivity`] holds.
+fn gram_moments(
+    scans: &[ScanCentre],
+    loads: &[Load],
+    k: &DMatrix<f64>,
+    d: &[f64],
+) -> (Vec<Matrix3<f64>>, f64, f64, f64) {
+    let n = scans.len();
+    let sparse = SparseGram::of(n, loads);
+    let low = |i: usize, j: usize| {
+        let mut m = Matrix3::zeros();
+        for (t, &dt) in d.iter().enumerate() {
+            m += part(k, t, i) * part(k, t, j).transpose() * dt;
+        }
+        m
+    };
+    let diag: Vec<Matrix3<f64>> = (0..n).map(|i| sparse.diag[i] + low(i, i)).collect();
+    let mut group_trace = 0.0;
+    for g in pose_groups(scans) {
+        for &i in &g {
+            for &j in g.iter().filter(|&&j| j != i) {
+                group_trace += (sparse.block(i, j) + low(i, j)).trace();
+            }
+        }
+    }
+    let trace = diag.iter().map(|m| m.trace()).sum();
+    // ‖BᵀB + L‖² = ‖BᵀB‖² + 2 Σ_rows bᵀ L b + ‖L‖², L = Kᵀ D K: bᵀ L b = Σ_t d_t (k_tᵀ b)² and
+    // ‖L‖² = Σ_st d_s d_t (k_s · k_t)²
+    let mut cross = 0.0;
+    for l in loads {
+        for (t, &dt) in d.iter().enumerate() {
+            let kb: f64 = l
+                .terms()
+                .iter()
+                .map(|&(i, li)| part(k, t, i).dot(&li))
+                .sum();
+            cross += dt * kb * kb;
+        }
+    }
+    let gram = k * k.transpose();
+    let mut low2 = 0.0;
+    for (s, &ds) in d.iter().enumerate() {
+        for (t, &dt) in d.iter().enumerate() {
+            low2 += ds * dt * gram[(s, t)] * gram[(s, t)];
+        }
+    }
+    let frob2 = sparse.frob2() + 2.0 * cross + low2;
+    (diag, group_trace, trace, frob2)
 }
 
 pub(super) fn sensitivity(
@@ -158,7 +342,7 @@ pub(super) fn sensitivity(
     let mut jw = DMatrix::<f64>::zeros(m, p);
     // K = J_wᵀ W^½ A, accumulated row by row (A has ±uᵀ at the pair's two scans)
     let mut k = DMatrix::<f64>::zeros(p, 3 * n);
-    let mut gtg = DMatrix::<f64>::zeros(3 * n, 3 * n); // starts as BᵀB
+    let mut loads = Vec::with_capacity(m);
     let mut chi2 = 0.0;
     for (r, (&(a, b), d)) in pairs.iter().zip(data).enumerate() {
         let w = 1.0 / d.sigma.expect("calibrate sets σ");
@@ -169,15 +353,7 @@ pub(super) fn sensitivity(
         let u = pair_direction(scans, a, b, || {
             fit.robot.marker_at(&d.theta_b, d.marker) - fit.robot.marker_at(&d.theta_a, d.marker)
         });
-        let uu = u * u.transpose() * (w * w);
-        for x in 0..3 {
-            for y in 0..3 {
-                gtg[(3 * a + x, 3 * a + y)] += uu[(x, y)];
-                gtg[(3 * b + x, 3 * b + y)] += uu[(x, y)];
-                gtg[(3 * a + x, 3 * b + y)] -= uu[(x, y)];
-                gtg[(3 * b + x, 3 * a + y)] -= uu[(x, y)];
-            }
-        }
+        loads.push(Load::pair(a, b, u * w));
         for c in 0..p {
             let g = row[c] * scales[c] * w;
             jw[(r, c)] = g;
@@ -199,16 +375,21 @@ pub(super) fn sensitivity(
     let vtk = vk.transpose() * &k; // rank × 3n
     let h = &vk * (&pinv * &vtk);
     // GᵀG = BᵀB − KᵀH − HᵀK + Hᵀ S_J H; in the V_k basis KᵀH = (V_kᵀK)ᵀ P (V_kᵀK) and
-    // Hᵀ S_J H = (V_kᵀK)ᵀ P S² P (V_kᵀK)
-    let s2d = DVector::from_iterator(rank, s.iter().map(|x| x * x));
-    let hv = &pinv * &vtk; // coordinates of H in V_k
-    let cross = vtk.transpose() * &hv;
-    let quad = hv.transpose() * DMatrix::from_diagonal(&s2d) * &hv;
-    gtg -= &cross + cross.transpose();
-    gtg += quad;
+    // Hᵀ S_J H = (V_kᵀK)ᵀ P S² P (V_kᵀK): GᵀG = BᵀB + (V_kᵀK)ᵀ D (V_kᵀK), D = −2P + P S² P
+    let d: Vec<f64> = s
+        .iter()
+        .map(|x| {
+            let q = 1.0 / (x * x + ridge);
+            -2.0 * q + x * x * q * q
+        })
+        .collect();
+    let (diag, group_trace, trace, frob2) = gram_moments(scans, &loads, &vtk, &d);
     Sensitivity {
         h,
-        gtg,
+        diag,
+        group_trace,
+        trace,
+        frob2,
         chi2,
         v: vk,
         sigma: s,
@@ -239,21 +420,17 @@ pub(super) fn pose_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
 /// effective degrees of freedom `tr(GᵀG)² / ‖GᵀG‖²_F` (the count of residual directions when the
 /// weights are right).
 pub(super) fn estimate_s2(sens: &Sensitivity, scans: &[ScanCentre]) -> (f64, f64) {
-    let mut t_m = 0.0;
-    for (i, s) in scans.iter().enumerate() {
-        let b = sens.gtg.fixed_view::<3, 3>(3 * i, 3 * i);
-        t_m += (s.covariance * b).trace();
-    }
-    let mut t_p = sens.gtg.trace();
-    for g in pose_groups(scans) {
-        for &i in &g {
-            for &j in g.iter().filter(|&&j| j != i) {
-                t_p += sens.gtg.fixed_view::<3, 3>(3 * i, 3 * j).trace();
-            }
-        }
-    }
-    let f2 = sens.gtg.norm_squared();
-    let dof = if f2 > 0.0 { t_p * t_p / f2 } else { 0.0 };
+    let t_m: f64 = scans
+        .iter()
+        .zip(&sens.diag)
+        .map(|(s, b)| (s.covariance * b).trace())
+        .sum();
+    let t_p = sens.trace + sens.group_trace;
+    let dof = if sens.frob2 > 0.0 {
+        t_p * t_p / sens.frob2
+    } else {
+        0.0
+    };
     ((sens.chi2 - t_m) / t_p.max(1e-300), dof)
 }
 
@@ -327,4 +504,161 @@ pub(super) fn noise_model(pb: &Problem) -> Result<(f64, f64, String), IdentifyEr
         }
     }
     Ok((s2, dof, source))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::identify::IdentifyOptions;
+    use crate::robot::Marker;
+    use crate::synthetic::{perturbed, random_config};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The sorted search finds the groups the pairwise comparison of every two scans finds:
+    /// repeats in any order, angles that differ by whole turns, first joints at ±π.
+    #[test]
+    fn repeat_groups_equal_the_pairwise_search() {
+        use std::f64::consts::{PI, TAU};
+        let brute = |thetas: &[Vec<f64>]| {
+            let wrap = |t: f64| {
+                let w = t.rem_euclid(TAU);
+                if w > PI {
+                    w - TAU
+                } else {
+                    w
+                }
+            };
+            let same =
+                |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (wrap(x - y)).abs() < 1e-9);
+            let mut groups: Vec<Vec<usize>> = Vec::new();
+            for (i, t) in thetas.iter().enumerate() {
+                match groups.iter_mut().find(|g| same(&thetas[g[0]], t)) {
+                    Some(g) => g.push(i),
+                    None => groups.push(vec![i]),
+                }
+            }
+            groups.retain(|g| g.len() > 1);
+            groups
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for round in 0..20 {
+            let poses: Vec<Vec<f64>> = (0..30)
+                .map(|k| {
+                    let first = match k % 5 {
+                        0 => PI,
+                        1 => -PI + 1e-12,
+                        _ => rng.random_range(-PI..PI),
+                    };
+                    let mut t = vec![first];
+                    t.extend((0..3).map(|_| rng.random_range(-PI..PI)));
+                    t
+                })
+                .collect();
+            let thetas: Vec<Vec<f64>> = (0..200)
+                .map(|_| {
+                    let mut t = poses[rng.random_range(0..poses.len())].clone();
+                    if rng.random_bool(0.3) {
+                        t[0] += TAU; // a whole turn: the same pose
+                    }
+                    if rng.random_bool(0.1) {
+                        t[2] += 1e-6; // another pose
+                    }
+                    t
+                })
+                .collect();
+            assert_eq!(repeat_groups_of(&thetas), brute(&thetas), "round {round}");
+        }
+    }
+
+    /// The moments of `GᵀG` from the sparse and low-rank parts equal those of the dense
+    /// `G = (I − J_w P J_wᵀ) W^½ A` built row by row, with and without a Tikhonov term, with two
+    /// markers a pose (the blocks between them).
+    #[test]
+    fn sensitivity_moments_match_the_dense_matrix() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut nominal = crate::presets::youbot();
+        nominal.markers.push(Marker {
+            name: "m2".into(),
+            point: nominal.tool + Vector3::new(20.0, -10.0, 5.0),
+        });
+        let truth = perturbed(&mut rng, &nominal, 0.003, 0.5);
+        let mut scans = Vec::new();
+        for _ in 0..9 {
+            let theta = random_config(&mut rng, &nominal);
+            for marker in 0..2 {
+                let c: f64 = rng.random_range(0.0..0.01);
+                scans.push(ScanCentre {
+                    theta: theta.clone(),
+                    centre: truth.marker_at(&theta, marker)
+                        + Vector3::from_fn(|_, _| rng.random_range(-0.05..0.05)),
+                    covariance: Matrix3::identity() * c,
+                    frame: 0,
+                    marker,
+                });
+            }
+        }
+        let n = scans.len();
+        let pairs: Vec<(usize, usize)> = (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+            .filter(|&(i, j)| scans[i].marker == scans[j].marker)
+            .collect();
+        let s2 = 0.02f64.powi(2);
+        let data = measurements(&scans, &pairs, s2, 1e-18);
+        let fit = identify_from(&nominal, &nominal, &data, &IdentifyOptions::default()).unwrap();
+        for ridge in [0.0, 0.5] {
+            let sens = sensitivity(&nominal, &fit, &scans, &pairs, &data, ridge);
+            // the dense reference
+            let scales = model::column_scales(&nominal);
+            let p = scales.len();
+            let mut dm = DistanceModel::new_in(&fit.robot, Some(&fit.reference));
+            let mut row = vec![0.0; p];
+            let (m, n3) = (pairs.len(), 3 * n);
+            let mut jw = DMatrix::<f64>::zeros(m, p);
+            let mut b = DMatrix::<f64>::zeros(m, n3);
+            for (r, (&(i, j), d)) in pairs.iter().zip(&data).enumerate() {
+                let w = 1.0 / d.sigma.unwrap();
+                dm.distance_and_row_marker(&d.theta_a, &d.theta_b, d.marker, &mut row);
+                for c in 0..p {
+                    jw[(r, c)] = row[c] * scales[c] * w;
+                }
+                let u = (scans[j].centre - scans[i].centre).normalize();
+                for q in 0..3 {
+                    b[(r, 3 * j + q)] = w * u[q];
+                    b[(r, 3 * i + q)] = -w * u[q];
+                }
+            }
+            let vk = &sens.v;
+            let pinv = DMatrix::from_diagonal(&DVector::from_iterator(
+                sens.sigma.len(),
+                sens.sigma.iter().map(|x| 1.0 / (x * x + ridge)),
+            ));
+            let proj = &jw * vk * &pinv * vk.transpose() * jw.transpose();
+            let g = (DMatrix::<f64>::identity(m, m) - proj) * &b;
+            let gtg = g.transpose() * &g;
+            let scale = gtg.amax();
+            let close = |a: f64, e: f64, what: &str| {
+                assert!(
+                    (a - e).abs() <= 1e-9 * scale.max(e.abs()),
+                    "{what} (ridge {ridge}): {a} vs {e}"
+                );
+            };
+            close(sens.trace, gtg.trace(), "trace");
+            close(sens.frob2, gtg.norm_squared(), "Frobenius norm");
+            for i in 0..n {
+                let blk = gtg.fixed_view::<3, 3>(3 * i, 3 * i).into_owned();
+                assert!((sens.diag[i] - blk).amax() <= 1e-9 * scale, "block {i}");
+            }
+            let mut group = 0.0;
+            for gr in pose_groups(&scans) {
+                for &i in &gr {
+                    for &j in gr.iter().filter(|&&j| j != i) {
+                        group += gtg.fixed_view::<3, 3>(3 * i, 3 * j).trace();
+                    }
+                }
+            }
+            assert!(pose_groups(&scans).len() == 9);
+            close(sens.group_trace, group, "pose-group trace");
+        }
+    }
 }

@@ -19,19 +19,24 @@ pub(super) fn residuals(
     }
 }
 
-/// Statistics over the measurements that are fitted (`used`).
+/// Statistics over the measurements that are fitted (`used`): of each row's residual, or of the
+/// length of each `group` of rows (a position's three coordinates).
 pub(super) fn stats(
     iteration: usize,
     r: &[f64],
     used: &[bool],
+    group: usize,
     step_norm: f64,
     lambda: f64,
 ) -> IterationStats {
     let r: Vec<f64> = r
-        .iter()
-        .zip(used)
-        .filter(|(_, &u)| u)
-        .map(|(x, _)| *x)
+        .chunks(group)
+        .zip(used.chunks(group))
+        .filter(|(_, u)| u[0])
+        .map(|(x, _)| match x {
+            [one] => one.abs(),
+            _ => x.iter().map(|v| v * v).sum::<f64>().sqrt(),
+        })
         .collect();
     let n = r.len() as f64;
     let max = r.iter().fold(0.0f64, |s, x| s.max(x.abs()));
@@ -47,24 +52,30 @@ pub(super) fn stats(
     }
 }
 
-/// Huber objective and IRLS row scales for residuals `r` with base weights `bw` (1/σ).
+/// Huber objective and IRLS row scales for residuals `r` with base weights `bw` (1/σ), the
+/// loss taken on the length of each `group` of rows (one distance; a position's three
+/// coordinates, which share their weight).
 pub(super) fn objective(
     r: &[f64],
     bw: &[f64],
     huber: Option<f64>,
+    group: usize,
     row_scale: Option<&mut [f64]>,
 ) -> f64 {
     let mut f = 0.0;
     let mut rs = row_scale;
-    for (i, (&ri, &wi)) in r.iter().zip(bw).enumerate() {
-        let e = ri * wi;
+    for (g, (rg, wg)) in r.chunks(group).zip(bw.chunks(group)).enumerate() {
+        let e2: f64 = rg.iter().zip(wg).map(|(ri, wi)| (ri * wi).powi(2)).sum();
+        let e = e2.sqrt();
         let (rho, omega) = match huber {
-            Some(k) if e.abs() > k => (2.0 * k * e.abs() - k * k, k / e.abs()),
-            _ => (e * e, 1.0),
+            Some(k) if e > k => (2.0 * k * e - k * k, k / e),
+            _ => (e2, 1.0),
         };
         f += rho;
         if let Some(s) = rs.as_deref_mut() {
-            s[i] = wi * omega.sqrt();
+            for (i, wi) in wg.iter().enumerate() {
+                s[g * group + i] = wi * omega.sqrt();
+            }
         }
     }
     f

@@ -9,6 +9,7 @@ use crate::robot::Robot;
 
 mod cost;
 mod data;
+mod observed;
 mod solve;
 pub use cost::deviation;
 pub use data::ZERO_DISTANCE;

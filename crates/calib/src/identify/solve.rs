@@ -3,8 +3,8 @@
 //! identifiable subspace, then the spectrum, covariance, estimates and null space at the solution.
 use nalgebra::{DMatrix, DVector};
 
-use super::cost::{deviation, objective, penalty, residuals, stats, weighted_jacobian};
-use super::data::{validate, Configurations};
+use super::cost::{deviation, objective, penalty, stats};
+use super::observed::{Distances, Observed};
 use super::{
     exported, Identification, IdentifyError, IdentifyOptions, IterationStats, Measurement,
     ParameterEstimate, GAIN_TOLERANCE,
@@ -16,10 +16,9 @@ use crate::robot::Robot;
 /// What every iteration of one identification shares, built once.
 pub(super) struct Problem<'a> {
     nominal: &'a Robot,
-    data: &'a [Measurement],
+    /// the rows fitted (distances or positions) and their weights
+    obs: Box<dyn Observed + 'a>,
     opts: &'a IdentifyOptions,
-    /// which measurements carry distance information (a repeated pose does not)
-    informative: Vec<bool>,
     /// number of parameters
     p: usize,
     /// column scales: scaled coordinates are natural ones divided by these
@@ -28,11 +27,6 @@ pub(super) struct Problem<'a> {
     reference: Vec<AxisFrame>,
     /// Tikhonov weight μ
     ridge: f64,
-    /// each measurement's weight 1/σ (0 for an uninformative one)
-    base_w: Vec<f64>,
-    cfg: Configurations,
-    /// the objective's rounding level: residuals of exact data are a few ulps of the distances
-    floor: f64,
 }
 
 /// Where the iteration stopped.
@@ -46,46 +40,50 @@ pub(super) struct Iterated {
 }
 
 impl<'a> Problem<'a> {
+    /// The problem of distance measurements.
     pub(super) fn new(
         nominal: &'a Robot,
         data: &'a [Measurement],
         opts: &'a IdentifyOptions,
     ) -> Result<Problem<'a>, IdentifyError> {
-        let informative = validate(nominal, data)?;
-        let base_w: Vec<f64> = data
-            .iter()
-            .zip(&informative)
-            .map(|(d, &i)| {
-                if i {
-                    d.sigma.map_or(1.0, |s| 1.0 / s)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let floor: f64 = data
-            .iter()
-            .zip(&base_w)
-            .map(|(d, w)| (8.0 * f64::EPSILON * d.distance * w).powi(2))
-            .sum();
-        Ok(Problem {
+        Ok(Problem::of(
             nominal,
-            data,
+            Box::new(Distances::new(nominal, data)?),
             opts,
-            informative,
+        ))
+    }
+
+    /// The problem of any rows.
+    pub(super) fn of(
+        nominal: &'a Robot,
+        obs: Box<dyn Observed + 'a>,
+        opts: &'a IdentifyOptions,
+    ) -> Problem<'a> {
+        Problem {
+            nominal,
+            obs,
+            opts,
             p: model::n_params(nominal),
             scales: model::column_scales(nominal),
             reference: nominal.joints.iter().map(AxisFrame::of).collect(),
             ridge: opts.ridge.max(0.0),
-            base_w,
-            cfg: Configurations::of(data, nominal),
-            floor,
-        })
+        }
+    }
+
+    fn objective(&self, r: &[f64], row_scale: Option<&mut [f64]>) -> f64 {
+        objective(
+            r,
+            self.obs.base_weights(),
+            self.opts.huber,
+            self.obs.group(),
+            row_scale,
+        )
     }
 
     /// The weighted, scaled Jacobian of eq. (21) at `current`.
     fn jacobian(&self, current: &Robot, row_scale: &[f64]) -> DMatrix<f64> {
-        weighted_jacobian(current, &self.reference, &self.cfg, &self.scales, row_scale)
+        self.obs
+            .jacobian(current, &self.reference, &self.scales, row_scale)
     }
 
     /// The rank used: the rule's, or `fixed_rank` (at most the parameter count).
@@ -96,12 +94,14 @@ impl<'a> Problem<'a> {
     /// Gauss–Newton / Levenberg–Marquardt from `start` until first-order optimality, a short
     /// undamped step, no step that lowers the objective, or `max_iterations`.
     pub(super) fn iterate(&self, start: &Robot) -> Result<Iterated, IdentifyError> {
-        let m = self.data.len();
+        let m = self.obs.base_weights().len();
         let mut row_scale = vec![1.0; m];
         let mut current = start.clone();
         let mut r = vec![0.0; m];
-        residuals(&current, self.data, &self.cfg, &mut r);
-        let mut iterations = vec![stats(0, &r, &self.informative, 0.0, 0.0)];
+        self.obs.residuals(&current, &mut r);
+        let group = self.obs.group();
+        let used = self.obs.informative();
+        let mut iterations = vec![stats(0, &r, used, group, 0.0, 0.0)];
         let mut lambda = self.opts.initial_lambda;
         let mut converged = false;
         let mut candidate_r = vec![0.0; m];
@@ -109,7 +109,7 @@ impl<'a> Problem<'a> {
 
         for it in 1..=self.opts.max_iterations {
             let (pen0, x) = penalty(self.nominal, &current, &self.scales, self.ridge);
-            let f0 = objective(&r, &self.base_w, self.opts.huber, Some(&mut row_scale)) + pen0;
+            let f0 = self.objective(&r, Some(&mut row_scale)) + pen0;
             if !f0.is_finite() {
                 return Err(IdentifyError::Diverged);
             }
@@ -118,7 +118,7 @@ impl<'a> Problem<'a> {
             let spec = Spectrum::new_warm(jac, prev_v.as_ref());
             let (g, gain) = self.gradient(&spec, &r, &row_scale, &x);
             // first-order optimality: the best step along the kept span gains nothing
-            if gain <= GAIN_TOLERANCE * f0 + self.floor {
+            if gain <= GAIN_TOLERANCE * f0 + self.obs.floor() {
                 converged = true;
                 break;
             }
@@ -127,13 +127,13 @@ impl<'a> Problem<'a> {
             else {
                 // no step lowers the objective: a minimum to rounding only if the gradient says
                 // so (a step that fails for another reason is not convergence)
-                converged = gain <= 1e3 * GAIN_TOLERANCE * f0 + self.floor;
+                converged = gain <= 1e3 * GAIN_TOLERANCE * f0 + self.obs.floor();
                 break;
             };
             current = candidate;
             prev_v = Some(spec.v);
             std::mem::swap(&mut r, &mut candidate_r);
-            iterations.push(stats(it, &r, &self.informative, step_norm, used_lambda));
+            iterations.push(stats(it, &r, used, group, step_norm, used_lambda));
             // a short step is convergence only when the damping did not make it short
             if step_norm < self.opts.tolerance && used_lambda <= 1e-6 {
                 converged = true;
@@ -198,8 +198,8 @@ impl<'a> Problem<'a> {
             }
             let natural: Vec<f64> = step.iter().zip(&self.scales).map(|(x, s)| x * s).collect();
             let candidate = model::perturb_in(current, &natural, Some(&self.reference));
-            residuals(&candidate, self.data, &self.cfg, candidate_r);
-            let f1 = objective(candidate_r, &self.base_w, self.opts.huber, None)
+            self.obs.residuals(&candidate, candidate_r);
+            let f1 = self.objective(candidate_r, None)
                 + penalty(self.nominal, &candidate, &self.scales, self.ridge).0;
             if f1.is_finite() && f1 <= f0 {
                 let used = *lambda;
@@ -240,7 +240,7 @@ impl<'a> Problem<'a> {
             converged,
             prev_v,
         } = it;
-        objective(&r, &self.base_w, self.opts.huber, Some(&mut row_scale));
+        self.objective(&r, Some(&mut row_scale));
         let jac = self.jacobian(&current, &row_scale);
         let spec = Spectrum::new_warm(jac, prev_v.as_ref());
         let (k_rule, threshold) = spec.rank();
@@ -269,7 +269,7 @@ impl<'a> Problem<'a> {
     /// The covariance in natural units: `s² V_k diag(s²/(s² + μ)²) V_kᵀ` in scaled coordinates
     /// (the Tikhonov estimate's sandwich with independent distances), then `D C D`.
     fn covariance(&self, spec: &Spectrum, k: usize, r: &[f64], row_scale: &[f64]) -> DMatrix<f64> {
-        let fitted = self.informative.iter().filter(|&&i| i).count();
+        let fitted = self.obs.informative().iter().filter(|&&i| i).count();
         let chi2: f64 = r
             .iter()
             .zip(row_scale)

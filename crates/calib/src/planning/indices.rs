@@ -56,7 +56,13 @@ pub fn indices(robot: &Robot, configurations: &[Vec<f64>], pairing: Pairing) -> 
 /// [`indices`] with the pairs of `layout` (stations); every marker point of the robot is measured
 /// in each pair (one row per marker).
 pub fn indices_in(robot: &Robot, configurations: &[Vec<f64>], layout: Layout) -> Indices {
-    let jac = crate::identifiability::scaled_jacobian(robot, &pairs_of(configurations, layout));
+    indices_of(robot, &pairs_of(configurations, layout))
+}
+
+/// [`indices`] of given pairs (a session's own, e.g. a random pair graph); every marker point of
+/// the robot is measured in each pair.
+pub fn indices_of(robot: &Robot, pairs: &[crate::pairs::Pair]) -> Indices {
+    let jac = crate::identifiability::scaled_jacobian(robot, pairs);
     let rows = jac.nrows();
     if rows == 0 {
         return indices_from(&[], 0, 0);

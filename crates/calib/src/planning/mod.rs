@@ -20,7 +20,7 @@ mod prediction;
 mod selection;
 
 pub use candidates::candidates;
-pub use indices::{indices, indices_in};
+pub use indices::{indices, indices_in, indices_of};
 pub use prediction::{distance_std, predict, predict_in};
 pub use selection::{next_configuration, plan};
 

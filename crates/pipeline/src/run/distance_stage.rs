@@ -43,7 +43,8 @@ pub(super) fn distance_stage(
     ids.sort();
     ids.dedup();
     let validation = distances::validation_set(&ids, session.config.measurement.validation);
-    let pairing = Pairing::from_config(&session.config.measurement.pairs, &session.dir)?;
+    let m = &session.config.measurement;
+    let pairing = Pairing::from_config(&m.pairs, m.partners, &session.dir)?;
     let (pairs, notes) = distances::build(&usable, &validation, &pairing, &session.robot);
     let n_train = pairs.iter().filter(|p| p.set == Set::Train).count();
     Ok(DistanceStage {

@@ -411,18 +411,12 @@ fn pair_info_of(scans: &[&UsableScan], cal: &calib::Calibration) -> BTreeMap<Str
             },
         );
     }
+    // (only the fitted pairs are distance rows; the other left-out pairs are scored, not kept)
     for h in &cal.held_out {
-        pair_info
-            .entry(pair_key(
-                &scans[h.a].scan,
-                &scans[h.b].scan,
-                scans[h.a].marker,
-            ))
-            .or_insert(PairInfo {
-                sigma: None,
-                cv_residual: None,
-            })
-            .cv_residual = Some(h.calibrated_residual);
+        let key = pair_key(&scans[h.a].scan, &scans[h.b].scan, scans[h.a].marker);
+        if let Some(info) = pair_info.get_mut(&key) {
+            info.cv_residual = Some(h.calibrated_residual);
+        }
     }
     pair_info
 }

@@ -7,9 +7,10 @@ use calib::{IdentifyOptions, Method, Robot};
 use rand::SeedableRng;
 
 use crate::cache::{write_if_changed, Cache, KeyBuilder, RunLock};
-use crate::distances::{DistanceRow, ErrorStats, Pairing, Set, UsableScan};
+use crate::distances::{DistanceRow, ErrorStats, Formed, Pairing, Set, UsableScan};
 use crate::identification::{
-    Identification, Observability, PairingInfo, PredictionInfo, ScanCounts, SetStats, UrdfInfo,
+    Identification, Observability, PairGroupInfo, PairingInfo, PredictionInfo, ScanCounts,
+    SetStats, UrdfInfo,
 };
 use crate::session::Session;
 use crate::tables;
@@ -247,6 +248,7 @@ fn describe_run(
     });
     ident.pairing = Some(pairing_info(
         session,
+        ds.pairs.len(),
         &ds.notes,
         &ds.anchor,
         &ds.usable,
@@ -255,7 +257,7 @@ fn describe_run(
     // observability of the scans used (docs/planning.md), and the accuracy the noise model
     // estimated from the residuals predicts (the planning model's own prediction needs the
     // noise the user types, which real sessions do not know: issue 9)
-    ident.observability = observability(&session.robot, &ds.pairing, cal_scans);
+    ident.observability = observability(&session.robot, &ds.pairing, cal_scans, &ds.pairs);
     ident.prediction = Some(prediction_info(session, stored, ident));
     poses
 }
@@ -342,13 +344,32 @@ fn cached_identification(
 /// identification.json's `pairing`: the rule, what the explicit pairs could not use, the anchors.
 fn pairing_info(
     session: &Session,
+    pairs: usize,
     notes: &crate::distances::PairNotes,
     anchor: &Option<String>,
     usable: &[UsableScan],
     validation: &std::collections::BTreeSet<String>,
 ) -> PairingInfo {
+    let marker_names = session.robot.marker_names();
     PairingInfo {
         rule: session.config.measurement.pairs.clone(),
+        pairs: Some(pairs),
+        groups: notes
+            .groups
+            .iter()
+            .map(|g| PairGroupInfo {
+                frame: g.frame.clone(),
+                marker: marker_names[g.marker].clone(),
+                set: g.set.name().to_string(),
+                scans: g.scans,
+                pairs: g.pairs,
+                formed: g.formed.name().to_string(),
+                partners: match g.formed {
+                    Formed::RandomGraph { partners } => Some(partners),
+                    _ => None,
+                },
+            })
+            .collect(),
         explicit_unusable: notes.unusable,
         explicit_crossing: notes.crossing,
         explicit_cross_frame: notes.cross_frame,
@@ -453,10 +474,25 @@ fn observability(
     robot: &Robot,
     pairing: &Pairing,
     cal_scans: &[&UsableScan],
+    pairs: &[DistanceRow],
 ) -> Option<Observability> {
-    let pp = pairing.planning()?;
     let train_cfg: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
-    let i = calib::planning::indices(robot, &train_cfg, pp);
+    let i = match (pairing.planning(train_cfg.len()), pairing) {
+        (Some(pp), _) => calib::planning::indices(robot, &train_cfg, pp),
+        // the random graph: the training pairs themselves
+        (None, Pairing::Auto { .. } | Pairing::Random { .. }) => {
+            let train: Vec<calib::Pair> = pairs
+                .iter()
+                .filter(|p| p.set == Set::Train)
+                .map(|p| calib::Pair {
+                    a: p.theta_a.clone(),
+                    b: p.theta_b.clone(),
+                })
+                .collect();
+            calib::planning::indices_of(robot, &train)
+        }
+        (None, _) => return None,
+    };
     Some(Observability {
         o1: i.o1,
         o3: i.o3,
@@ -493,10 +529,16 @@ fn calibrated_urdf(
 }
 
 fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
-    match pairing {
-        Pairing::All => (1..).find(|n| n * (n - 1) / 2 >= pairs_needed).unwrap_or(2),
-        _ => pairs_needed + 1,
-    }
+    // the pairs n scans give under the rule
+    let formed = |n: usize| match pairing {
+        Pairing::All | Pairing::Auto { .. } => n * (n - 1) / 2,
+        Pairing::Random { partners } if 2 * partners.div_ceil(2) + 1 < n => {
+            n * partners.div_ceil(2)
+        }
+        Pairing::Random { .. } => n * (n - 1) / 2,
+        _ => n - 1,
+    };
+    (2..).find(|&n| formed(n) >= pairs_needed).unwrap_or(2)
 }
 
 /// Stage 4: report.html and summary.json, made from the staged outputs when any of them (or

@@ -177,7 +177,8 @@ impl Default for ScannerConfig {
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MeasurementConfig {
-    /// "all", "from-first", "chain", or a CSV file (relative to the session) with `scan_a,scan_b`
+    /// "auto" (all pairs while cheap, else a random pair graph), "all", "random", "from-first",
+    /// "chain", or a CSV file (relative to the session) with `scan_a,scan_b`
     #[serde(default = "default_pairs")]
     pub pairs: String,
     /// fraction of the usable scans held out of everything, a fixed validation set (0, the
@@ -191,10 +192,42 @@ pub struct MeasurementConfig {
     /// `pairs = "from-first"`: the scan every other is paired with (default: the first scan id)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub anchor: Option<String>,
+    /// what the centres are compared as: distances between two of them (default), or positions
+    /// through each frame's unknown rigid transform (SESSION_FORMAT.md, "Positions instead of
+    /// distances")
+    #[serde(default)]
+    pub observations: Observations,
+    /// `pairs = "auto"` (and `"random"`): the partners of each scan in the random pair graph
+    /// used beyond [`crate::distances::AUTO_ALL_PAIRS`] pairs (default
+    /// [`crate::distances::DEFAULT_PARTNERS`])
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partners: Option<usize>,
+}
+
+/// `[measurement] observations` (SESSION_FORMAT.md, "Positions instead of distances").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Observations {
+    /// distances between two centres of one frame and marker (the paper's model)
+    #[default]
+    Distances,
+    /// each centre against the model's marker position through its frame's rigid transform,
+    /// identified with the robot (6 parameters a frame)
+    Positions,
+}
+
+impl Observations {
+    /// The name session.toml uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Observations::Distances => "distances",
+            Observations::Positions => "positions",
+        }
+    }
 }
 
 fn default_pairs() -> String {
-    "all".into()
+    "auto".into()
 }
 fn default_validation() -> f64 {
     0.0
@@ -207,6 +240,8 @@ impl Default for MeasurementConfig {
             validation: default_validation(),
             joint_repeatability_deg: 0.0,
             anchor: None,
+            observations: Observations::Distances,
+            partners: None,
         }
     }
 }

@@ -14,6 +14,7 @@ use serde::Serialize;
 use crate::cache::write_atomic;
 use crate::session::AngleUnit;
 
+mod centres;
 mod own_files;
 mod template;
 
@@ -68,6 +69,14 @@ pub struct SimulateOptions {
     /// wrote there (its manifest, `.pipeline-simulate/manifest.json`), never another file
     #[arg(long)]
     pub force: bool,
+    /// an instrument that measures centres (laser tracker, CMM, motion capture) instead of a
+    /// scanner: writes centres.csv (one frame, isotropic noise `--noise` per coordinate) and no
+    /// scans
+    #[arg(long, conflicts_with_all = ["marker_mesh", "defects"])]
+    pub centres: bool,
+    /// with --centres: `[measurement] observations` of the session written
+    #[arg(long, value_enum, default_value_t = crate::session::Observations::Distances)]
+    pub observations: crate::session::Observations,
 }
 
 /// `--robot`: a built-in preset ([`calib::presets::NAMED`]) or a robot.toml.
@@ -410,6 +419,18 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let units = crate::session::JointUnits::of_robot_toml(unit, &nominal_text);
     let (ids, configs) = configurations(opts, &nominal, &units, &mut rng)?;
     let scanner_from_base = place_scanner(&truth_robot, &configs, &mut rng);
+    if opts.centres {
+        let setup = centres::Setup {
+            nominal: &nominal,
+            nominal_text: &nominal_text,
+            truth_robot: &truth_robot,
+            offsets,
+            unit,
+            units: &units,
+            instrument_from_base: scanner_from_base,
+        };
+        return centres::simulate(opts, setup, &ids, &configs, &mut rng);
+    }
     let mesh_marker = opts
         .marker_mesh
         .as_deref()
@@ -515,13 +536,19 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         radius_mm: opts.radius,
         scans: truth_scans,
     };
+    write_truth(opts, &truth)?;
+    Ok(truth)
+}
+
+/// The truth as JSON at `--truth`, if given.
+fn write_truth(opts: &SimulateOptions, truth: &Truth) -> Result<()> {
     if let Some(path) = &opts.truth {
         write_atomic(
             path,
-            (serde_json::to_string_pretty(&truth)? + "\n").as_bytes(),
+            (serde_json::to_string_pretty(truth)? + "\n").as_bytes(),
         )?;
     }
-    Ok(truth)
+    Ok(())
 }
 
 /// The session.toml of a simulated session.
