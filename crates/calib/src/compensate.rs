@@ -166,20 +166,8 @@ pub fn rigid_fit_rms(
 ) -> (Matrix3<f64>, Vector3<f64>, f64) {
     assert_eq!(from.len(), to.len());
     let n = from.len().max(1) as f64;
-    let ca = from.iter().sum::<Vector3<f64>>() / n;
-    let cb = to.iter().sum::<Vector3<f64>>() / n;
-    let mut h = Matrix3::zeros();
-    for (a, b) in from.iter().zip(to) {
-        h += (a - ca) * (b - cb).transpose();
-    }
-    let svd = h.svd(true, true);
-    let (u, vt) = (svd.u.expect("u"), svd.v_t.expect("v"));
-    let mut d = Matrix3::identity();
-    if (vt.transpose() * u.transpose()).determinant() < 0.0 {
-        d[(2, 2)] = -1.0;
-    }
-    let r = vt.transpose() * d * u.transpose();
-    let t = cb - r * ca;
+    let fit = crate::se3::fit_rigid(from, to, &vec![1.0; from.len()]);
+    let (r, t) = (fit.rot, fit.trans);
     let ss: f64 = from
         .iter()
         .zip(to)

@@ -230,6 +230,71 @@ pub fn log(g: &Rigid) -> Vector6<f64> {
     twist(&(vinv * g.trans), &w)
 }
 
+/// The rigid motion that best carries the points `from` onto `to` in the least-squares sense
+/// with a weight per point, `Σ wᵢ |to_i − (R from_i + t)|²` (Kabsch's solution from the SVD of
+/// the weighted cross-covariance, by one-sided Jacobi: exact where the points are degenerate,
+/// where a proper rotation is still returned). Empty or weightless input gives the identity.
+pub fn fit_rigid(from: &[Vector3<f64>], to: &[Vector3<f64>], weights: &[f64]) -> Rigid {
+    let total: f64 = weights.iter().sum();
+    if from.is_empty() || total <= 0.0 {
+        return Rigid::identity();
+    }
+    let mean = |v: &[Vector3<f64>]| {
+        v.iter()
+            .zip(weights)
+            .map(|(x, w)| x * *w)
+            .sum::<Vector3<f64>>()
+            / total
+    };
+    let (ca, cb) = (mean(from), mean(to));
+    let mut h = Matrix3::zeros();
+    for ((a, b), w) in from.iter().zip(to).zip(weights) {
+        h += (a - ca) * (b - cb).transpose() * *w;
+    }
+    let svd = crate::linalg::jacobi_svd(nalgebra::DMatrix::from_column_slice(3, 3, h.as_slice()));
+    let u = Matrix3::from_column_slice(svd.u.as_slice());
+    let v = Matrix3::from_column_slice(svd.v.as_slice());
+    // columns of U for zero singular values are zero: complete U to an orthonormal basis
+    let u = complete_basis(&u, &svd.s);
+    let mut d = Matrix3::identity();
+    if (v * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    // H = U S Vᵀ with H = Σ a bᵀ: R = V D Uᵀ maximizes tr(R H)
+    let rot = v * d * u.transpose();
+    Rigid {
+        rot,
+        trans: cb - rot * ca,
+    }
+}
+
+/// `U` of an SVD `H = U S Vᵀ` whose columns for zero singular values are zero, completed to a
+/// proper orthonormal basis (`u₃ = u₁ × u₂`, and so on), so that Kabsch's rotation is defined.
+fn complete_basis(u: &Matrix3<f64>, s: &[f64]) -> Matrix3<f64> {
+    let tiny = s[0].max(1e-300) * 1e-13;
+    let mut cols: Vec<Vector3<f64>> = (0..3)
+        .filter(|&k| s[k] > tiny)
+        .map(|k| u.column(k).into_owned())
+        .collect();
+    // complete with the axes least along the columns so far
+    while cols.len() < 3 {
+        let next = match cols.len() {
+            2 => cols[0].cross(&cols[1]),
+            1 => {
+                let a = cols[0];
+                let e = [Vector3::x(), Vector3::y(), Vector3::z()]
+                    .into_iter()
+                    .min_by(|x, y| x.dot(&a).abs().total_cmp(&y.dot(&a).abs()))
+                    .expect("three axes");
+                (e - a * a.dot(&e)).normalize()
+            }
+            _ => Vector3::x(),
+        };
+        cols.push(next);
+    }
+    Matrix3::from_columns(&[cols[0], cols[1], cols[2]])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

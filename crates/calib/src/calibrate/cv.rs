@@ -4,9 +4,9 @@
 use nalgebra::DVector;
 use rayon::prelude::*;
 
-use super::noise::{estimate_s2, pair_variance, repeat_groups_of, sandwich, sensitivity};
+use super::noise::{estimate_s2, pair_variance, repeat_groups_of, sandwich};
 use super::{HeldOutPair, Problem, MIN_NOISE_DOF};
-use crate::identify::{fit_robot, identify_from, IdentifyError};
+use crate::identify::IdentifyError;
 use crate::model::DistanceModel;
 use crate::robot::Robot;
 
@@ -189,19 +189,6 @@ pub(super) struct CrossValidation {
     pub(super) folds_scored: usize,
 }
 
-/// The fitted pairs of fold `f`'s fit: both scans kept.
-fn fold_train(
-    pairs: &[(usize, usize)],
-    fold_of: &[Option<usize>],
-    f: usize,
-) -> Vec<(usize, usize)> {
-    pairs
-        .iter()
-        .copied()
-        .filter(|&(a, b)| fold_of[a] != Some(f) && fold_of[b] != Some(f))
-        .collect()
-}
-
 /// Partners of each left-out scan among a fold's left-out scans when there are too many of them
 /// to score every pair (a random pair graph, [`crate::pairs::random_graph`]); the fitted pairs
 /// among them are scored too. Every pair is scored while a frame and marker has at most
@@ -257,7 +244,6 @@ fn fold_test_pairs(pb: &Problem, left: &[usize], f: usize) -> Vec<(usize, usize)
 fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: usize) -> Fold {
     let scans = pb.scans;
     let kept = |i: usize| fold_of[i] != Some(f);
-    let train = fold_train(&pb.pairs, fold_of, f);
     let left: Vec<usize> = (0..scans.len()).filter(|&i| !kept(i)).collect();
     // (a fold whose fit is impossible scores nothing, for the nominal as for the candidates)
     let test = fold_test_pairs(pb, &left, f);
@@ -270,7 +256,7 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
         .zip(&measured)
         .map(|(&(a, b), d)| (d - (pb.points[b] - pb.points[a]).norm()).powi(2))
         .collect();
-    let data = pb.data(&train, s2);
+    let data = pb.train(Some((fold_of, f)), s2);
     let mut robots = vec![None; taus.len()];
     // a candidate that cannot be fitted in a fold scores as the nominal there
     let mut sq = vec![nominal_sq.clone(); taus.len()];
@@ -278,12 +264,12 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
     // each left-out scan's marker point under a fitted robot, once per candidate
     let mut point = vec![nalgebra::Vector3::zeros(); scans.len()];
     for (t, &tau) in taus.iter().enumerate() {
-        if train.is_empty() {
+        if data.is_empty() {
             break;
         }
         let mut o = pb.opts.identify.clone();
         o.ridge = ridge_of(tau);
-        let Ok(fitted) = fit_robot(pb.nominal, &start, &data, &o) else {
+        let Ok(fitted) = data.fit(pb.nominal, &start, &o) else {
             continue;
         };
         for &i in &left {
@@ -309,7 +295,7 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
 /// scored in each (in parallel, gathered in fold order: deterministic).
 pub(super) fn cross_validate(pb: &Problem, s2: f64) -> CrossValidation {
     let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
-    let fold_of = fold_assignment(&thetas, pb.opts.folds, &pb.pairs);
+    let fold_of = fold_assignment(&thetas, pb.opts.folds, pb.fold_pairs());
     let folds = fold_of.iter().flatten().max().map_or(0, |f| f + 1);
     let mut taus = pb.opts.tau_grid.clone();
     if taus.is_empty() {
@@ -366,14 +352,13 @@ pub(super) fn predict_held_out(
         let Some(robot) = &cv.fold_fits[f][best] else {
             return Ok((0.0, Vec::new()));
         };
-        let train = fold_train(&pb.pairs, &cv.fold_of, f);
-        let train_data = pb.data(&train, s2);
+        let train_data = pb.train(Some((&cv.fold_of, f)), s2);
         // a fit object at the fold's solution for the sensitivity (no iteration)
         let mut o0 = pb.opts.identify.clone();
         o0.ridge = ridge;
         o0.max_iterations = 0;
-        let at = identify_from(nominal, robot, &train_data, &o0)?;
-        let fsens = sensitivity(nominal, &at, scans, &train, &train_data, ridge);
+        let at = train_data.identify(nominal, robot, &o0)?;
+        let fsens = train_data.sensitivity(pb, &at, ridge);
         // the fold's own positioning noise, from its most flexible fit's residuals (the left-out
         // scans do not enter it; the weights keep the session's s², which only affects efficiency)
         let s2f = match most_flexible.and_then(|t| cv.fold_fits[f][t].as_ref()) {
@@ -381,8 +366,8 @@ pub(super) fn predict_held_out(
                 let mut o1 = pb.opts.identify.clone();
                 o1.ridge = 0.0;
                 o1.max_iterations = 0;
-                let atf = identify_from(nominal, flex, &train_data, &o1)?;
-                let sf = sensitivity(nominal, &atf, scans, &train, &train_data, 0.0);
+                let atf = train_data.identify(nominal, flex, &o1)?;
+                let sf = train_data.sensitivity(pb, &atf, 0.0);
                 let (e, d) = estimate_s2(&sf, scans);
                 if d >= MIN_NOISE_DOF || prior_s2.is_none() {
                     e.max(0.0)
@@ -392,7 +377,7 @@ pub(super) fn predict_held_out(
             }
             None => s2,
         };
-        let fcov = sandwich(&fsens, scans, s2f);
+        let fcov = sandwich(&fsens.h, scans, s2f);
         let mut fdm = DistanceModel::new_in(robot, Some(&at.reference));
         let mut g = vec![0.0; p];
         let mut ss = 0.0;

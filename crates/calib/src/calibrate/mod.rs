@@ -20,23 +20,23 @@
 
 mod cv;
 mod noise;
+mod train;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
-pub use cv::{fold_assignment, NOMINAL_MARGIN_SE};
+pub use cv::{fold_assignment, NOMINAL_MARGIN_SE, TEST_PARTNERS};
 pub use noise::repeat_groups;
 
 use crate::identify::{
-    deviation, identify_from, Identification, IdentifyError, IdentifyOptions, Measurement,
-    ZERO_DISTANCE,
+    deviation, Identification, IdentifyError, IdentifyOptions, Measurement, ZERO_DISTANCE,
 };
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
+use crate::se3::Rigid;
 use cv::{choose, cross_validate, predict_held_out, ridge_of};
-use noise::{
-    measurements, noise_model, pair_variance, repeat_variance, repeatability, sandwich, sensitivity,
-};
+use noise::{measurements, noise_model, repeat_variance, repeatability, sandwich};
+use train::{pair_sigmas, TrainData};
 
 /// One scan: the commanded joint angles and the measured marker centre.
 #[derive(Clone, Debug, PartialEq)]
@@ -55,6 +55,20 @@ pub struct ScanCentre {
     pub marker: usize,
 }
 
+/// What the centres are compared as (SESSION_FORMAT.md, "Positions instead of distances").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Observations {
+    /// the distance between two centres of one frame and marker (the paper's model): the fit
+    /// is the given pairs'
+    #[default]
+    Distances,
+    /// each centre against the model's marker point carried by its frame's rigid transform,
+    /// identified with the robot (6 parameters a frame): the fit is every scan's; the given
+    /// pairs are scored (accuracy keeps its meaning, the distance RMS of left-out pairs)
+    Positions,
+}
+
 #[derive(Clone, Debug)]
 /// Options of [`calibrate`].
 pub struct CalibrateOptions {
@@ -68,6 +82,8 @@ pub struct CalibrateOptions {
     /// Tikhonov candidates `τ` (mm, scaled coordinates; `f64::INFINITY` = no Tikhonov term):
     /// the prior spread of each parameter around its nominal value
     pub tau_grid: Vec<f64>,
+    /// distances (default) or positions
+    pub observations: Observations,
 }
 
 impl Default for CalibrateOptions {
@@ -77,8 +93,21 @@ impl Default for CalibrateOptions {
             folds: 5,
             positioning_prior: None,
             tau_grid: DEFAULT_TAU_GRID.to_vec(),
+            observations: Observations::Distances,
         }
     }
+}
+
+/// Positions: one frame's rigid transform, for the robot of the result, and its covariance.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameEstimate {
+    /// the frame's coordinates of a point given in the robot's base frame, mm
+    pub frame_from_base: Rigid,
+    /// covariance (6 × 6) of the small motion `(ω, v)` (rad, mm) that corrects it,
+    /// `T ← exp(ξ̂) T`, in the frame's own coordinates
+    pub covariance: Matrix6<f64>,
+    /// the scans in the frame
+    pub scans: usize,
 }
 
 /// Tikhonov candidates (mm): half-decades from 10 µm to 10 mm, and none.
@@ -209,8 +238,11 @@ pub struct Calibration {
     pub combinations: Vec<Combination>,
     /// σ (mm) of each fitted pair's distance under the noise model, in the order of `pairs`
     pub pair_sigma: Vec<f64>,
-    /// the fitted pairs (repeats removed)
+    /// the fitted pairs (repeats removed; positions: the pairs given, scored, not fitted)
     pub pairs: Vec<(usize, usize)>,
+    /// positions: each frame's transform for [`Calibration::robot`] and its σ (none for
+    /// distances)
+    pub frames: Vec<FrameEstimate>,
 }
 
 /// What every step of [`calibrate`] reads: the nominal robot, the scans, the options, the
@@ -255,6 +287,14 @@ impl<'a> Problem<'a> {
             .copied()
             .filter(|&(a, b)| pb.informative(a, b))
             .collect();
+        if opts.observations == Observations::Positions {
+            // the scans are fitted; the pairs are only scored
+            return if scans.is_empty() {
+                Err(IdentifyError::NoData)
+            } else {
+                Ok(pb)
+            };
+        }
         if pb.pairs.is_empty() {
             return Err(if fit_pairs.is_empty() {
                 IdentifyError::NoData
@@ -263,6 +303,16 @@ impl<'a> Problem<'a> {
             });
         }
         Ok(pb)
+    }
+
+    /// The pairs the folds are assigned by ([`fold_assignment`]: the scan in every fitted pair of
+    /// its group is never left out): the fitted pairs; none for positions, which fit every scan
+    /// on its own.
+    pub(super) fn fold_pairs(&self) -> &[(usize, usize)] {
+        match self.opts.observations {
+            Observations::Distances => &self.pairs,
+            Observations::Positions => &[],
+        }
     }
 
     /// Whether the pair's nominal marker points are apart (a repeated pose's are not).
@@ -377,7 +427,7 @@ pub fn calibrate(
     let ridge = ridge_of(tau);
 
     // the chosen model on every scan, and what the noise model predicts for the left-out pairs
-    let (final_fit, combinations) = final_fit(&pb, s2, ridge)?;
+    let (final_fit, combinations, fit_data) = final_fit(&pb, s2, ridge)?;
     let (predicted_ss, held_out) = predict_held_out(&pb, &cv, best, s2, ridge)?;
     let accuracy = Accuracy {
         nominal_rms,
@@ -387,16 +437,13 @@ pub fn calibrate(
         pairs: cv.scored,
         improved,
     };
-    let pair_sigma = pb
-        .pairs
-        .iter()
-        .map(|&(a, b)| pair_variance(scans, a, b, s2).sqrt())
-        .collect();
+    let pair_sigma = pair_sigmas(&pb, &pb.pairs, s2);
     let robot = if improved {
         final_fit.robot.clone()
     } else {
         nominal.clone()
     };
+    let frames = frame_estimates(&pb, &fit_data, &final_fit, improved, s2, ridge)?;
     Ok(Calibration {
         identification: final_fit,
         robot,
@@ -418,7 +465,46 @@ pub fn calibrate(
         combinations,
         pair_sigma,
         pairs: pb.pairs,
+        frames,
     })
+}
+
+/// Positions: each frame's transform and covariance for the robot of the result (the fit's, or
+/// the nominal's when it is kept: its frames refitted to it); none for distances.
+fn frame_estimates(
+    pb: &Problem,
+    data: &TrainData,
+    fit: &Identification,
+    improved: bool,
+    s2: f64,
+    ridge: f64,
+) -> Result<Vec<FrameEstimate>, IdentifyError> {
+    if !matches!(data, TrainData::Positions { .. }) {
+        return Ok(Vec::new());
+    }
+    let at_nominal;
+    let fit = if improved {
+        fit
+    } else {
+        let mut o = pb.opts.identify.clone();
+        o.ridge = ridge;
+        o.max_iterations = 0;
+        at_nominal = data.identify(pb.nominal, pb.nominal, &o)?;
+        &at_nominal
+    };
+    let sens = data.sensitivity(pb, fit, ridge);
+    let hf = sens.h_frames.as_ref().expect("positions");
+    let cov = sandwich(hf, pb.scans, s2);
+    Ok(fit
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(f, t)| FrameEstimate {
+            frame_from_base: *t,
+            covariance: Matrix6::from_fn(|a, b| cov[(6 * f + a, 6 * f + b)]),
+            scans: pb.scans.iter().filter(|s| s.frame == f).count(),
+        })
+        .collect())
 }
 
 /// The chosen model (Tikhonov weight `ridge`) on every scan: the fit with its sandwich
@@ -428,16 +514,16 @@ fn final_fit(
     pb: &Problem,
     s2: f64,
     ridge: f64,
-) -> Result<(Identification, Vec<Combination>), IdentifyError> {
+) -> Result<(Identification, Vec<Combination>, TrainData), IdentifyError> {
     let (nominal, scales) = (pb.nominal, &pb.scales);
     let p = scales.len();
     let names = model::parameter_names(nominal);
-    let data = pb.data(&pb.pairs, s2);
+    let data = pb.train(None, s2);
     let mut o = pb.opts.identify.clone();
     o.ridge = ridge;
-    let mut fit = identify_from(nominal, nominal, &data, &o)?;
-    let sens = sensitivity(nominal, &fit, pb.scans, &pb.pairs, &data, ridge);
-    let cov_scaled = sandwich(&sens, pb.scans, s2);
+    let mut fit = data.identify(nominal, nominal, &o)?;
+    let sens = data.sensitivity(pb, &fit, ridge);
+    let cov_scaled = sandwich(&sens.h, pb.scans, s2);
     let mut cov = cov_scaled.clone();
     for a in 0..p {
         for b in 0..p {
@@ -471,5 +557,5 @@ fn final_fit(
             }
         })
         .collect();
-    Ok((fit, combinations))
+    Ok((fit, combinations, data))
 }

@@ -1,10 +1,11 @@
 //! The noise model: repeated poses, pair variances, the sensitivity of a fit to scan errors,
 //! the moment estimate of the positioning variance, and the sandwich covariance.
 
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Vector3};
 
 use super::{Problem, RepeatGroup, ScanCentre, MIN_NOISE_DOF};
-use crate::identify::{identify_from, Identification, IdentifyError, Measurement};
+use crate::identify::positions::Positions;
+use crate::identify::{Identification, IdentifyError, Measurement, Position};
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
 
@@ -187,6 +188,9 @@ pub(super) fn measurements(
 /// the two in O(pairs · rank + scans · rank²) time and O(pairs + scans · parameters) memory.
 pub(super) struct Sensitivity {
     pub(super) h: DMatrix<f64>,
+    /// positions: the frames' parameter error `H_f e` (6 per frame × 3n: rotation, then
+    /// translation, in each frame's coordinates)
+    pub(super) h_frames: Option<DMatrix<f64>>,
     /// the diagonal 3×3 blocks of `GᵀG`, one per scan
     pub(super) diag: Vec<Matrix3<f64>>,
     /// `Σ tr((GᵀG)ᵢⱼ)` over the ordered pairs `i ≠ j` of each [`pose_groups`] group
@@ -203,7 +207,8 @@ pub(super) struct Sensitivity {
 }
 
 /// One weighted residual row's dependence on the scan errors: `Σ lᵀ e_scan` over its terms (a
-/// distance: `w u` at its second scan, `−w u` at its first).
+/// distance: `w u` at its second scan, `−w u` at its first; a position's coordinate `c`:
+/// `w e_c` at its scan).
 #[derive(Clone, Copy)]
 pub(super) struct Load {
     terms: [(usize, Vector3<f64>); 2],
@@ -215,6 +220,14 @@ impl Load {
         Load {
             terms: [(b, wu), (a, -wu)],
             len: 2,
+        }
+    }
+
+    /// A position's coordinate row: `w e_c` at its scan.
+    pub(super) fn point(i: usize, we: Vector3<f64>) -> Load {
+        Load {
+            terms: [(i, we), (i, Vector3::zeros())],
+            len: 1,
         }
     }
 
@@ -363,8 +376,27 @@ pub(super) fn sensitivity(
             }
         }
     }
+    finish(fit.rank, jw, &k, &loads, None, chi2, scans, ridge)
+}
+
+/// [`Sensitivity`] from the weighted Jacobian `jw` (rows × p), `K = J_wᵀ W^½ A` (p × 3n), the
+/// rows' loads on the scan errors and, for positions, the frames' part of `GᵀG`: `−K_qᵀ K_q`
+/// with `K_q = Qᵀ W^½ A` (`Q` an orthonormal basis of the weighted frame motions, which the
+/// profiled Jacobian is orthogonal to).
+#[allow(clippy::too_many_arguments)] // the parts of one computation, each named
+fn finish(
+    fit_rank: usize,
+    jw: DMatrix<f64>,
+    k: &DMatrix<f64>,
+    loads: &[Load],
+    frames: Option<&DMatrix<f64>>,
+    chi2: f64,
+    scans: &[ScanCentre],
+    ridge: f64,
+) -> Sensitivity {
+    let p = jw.ncols();
     let spec = crate::identifiability::Spectrum::new(jw);
-    let rank = fit.rank.min(p);
+    let rank = fit_rank.min(p);
     let vk = spec.v.columns(0, rank).into_owned();
     let s: Vec<f64> = (0..rank).map(|j| spec.sigma[j]).collect();
     // P = V_k (S² + μ)⁻¹ V_kᵀ, S_J = J_wᵀ J_w = V S² Vᵀ
@@ -372,20 +404,31 @@ pub(super) fn sensitivity(
         rank,
         s.iter().map(|x| 1.0 / (x * x + ridge)),
     ));
-    let vtk = vk.transpose() * &k; // rank × 3n
+    let vtk = vk.transpose() * k; // rank × 3n
     let h = &vk * (&pinv * &vtk);
     // GᵀG = BᵀB − KᵀH − HᵀK + Hᵀ S_J H; in the V_k basis KᵀH = (V_kᵀK)ᵀ P (V_kᵀK) and
     // Hᵀ S_J H = (V_kᵀK)ᵀ P S² P (V_kᵀK): GᵀG = BᵀB + (V_kᵀK)ᵀ D (V_kᵀK), D = −2P + P S² P
-    let d: Vec<f64> = s
+    let mut d: Vec<f64> = s
         .iter()
         .map(|x| {
             let q = 1.0 / (x * x + ridge);
             -2.0 * q + x * x * q * q
         })
         .collect();
-    let (diag, group_trace, trace, frob2) = gram_moments(scans, &loads, &vtk, &d);
+    let low = match frames {
+        None => vtk,
+        Some(kq) => {
+            d.extend(std::iter::repeat_n(-1.0, kq.nrows()));
+            let mut both = DMatrix::zeros(vtk.nrows() + kq.nrows(), vtk.ncols());
+            both.rows_mut(0, vtk.nrows()).copy_from(&vtk);
+            both.rows_mut(vtk.nrows(), kq.nrows()).copy_from(kq);
+            both
+        }
+    };
+    let (diag, group_trace, trace, frob2) = gram_moments(scans, loads, &low, &d);
     Sensitivity {
         h,
+        h_frames: None,
         diag,
         group_trace,
         trace,
@@ -394,6 +437,71 @@ pub(super) fn sensitivity(
         v: vk,
         sigma: s,
     }
+}
+
+/// [`sensitivity`] of a fit to positions ([`crate::identify::identify_positions`]): the rows
+/// are each kept scan's three coordinates, the profiled Jacobian's, and the frames'
+/// motions are taken out of the residual (`Q` in [`finish`]); also the frames' own error
+/// `H_f = M⁺ J_fᵀ W (A − J_w H)` (`M = J_fᵀ W J_f`), for their σ.
+pub(super) fn sensitivity_positions(
+    nominal: &Robot,
+    fit: &Identification,
+    scans: &[ScanCentre],
+    train: &[usize],
+    data: &[Position],
+    ridge: f64,
+) -> Sensitivity {
+    let scales = model::column_scales(nominal);
+    let p = scales.len();
+    let n = scans.len();
+    let obs = Positions::new(nominal, data).expect("checked by the fit");
+    let parts = obs.frame_parts(&fit.robot, &fit.reference, &scales);
+    let m = 3 * data.len();
+    let mut r = vec![0.0; m];
+    obs.residuals_at(&fit.robot, &mut r);
+    let mut jw = DMatrix::<f64>::zeros(m, p);
+    let mut k = DMatrix::<f64>::zeros(p, 3 * n);
+    let mut loads = Vec::with_capacity(m);
+    let mut chi2 = 0.0;
+    let n_frames = parts.coupling.len();
+    let mut kq = DMatrix::<f64>::zeros(6 * n_frames, 3 * n);
+    let mut hf = DMatrix::<f64>::zeros(6 * n_frames, 3 * n);
+    for (i, (&sc, d)) in train.iter().zip(data).enumerate() {
+        let w = 1.0 / d.sigma.expect("calibrate sets σ");
+        let rows = parts.projected(i, d.frame);
+        for c in 0..3 {
+            let row = 3 * i + c;
+            chi2 += (r[row] * w).powi(2);
+            for col in 0..p {
+                let g = rows[(c, col)] * w;
+                jw[(row, col)] = g;
+                k[(col, 3 * sc + c)] += g * w;
+            }
+            let mut e = Vector3::zeros();
+            e[c] = w;
+            loads.push(Load::point(sc, e));
+        }
+        // K_q = Qᵀ W^½ A and M⁻¹ J_fᵀ W A = R⁻¹ Qᵀ W^½ A, at this scan's columns
+        let qt = parts.basis[i].transpose() * w; // 6 × 3
+        kq.view_mut((6 * d.frame, 3 * sc), (6, 3)).copy_from(&qt);
+        hf.view_mut((6 * d.frame, 3 * sc), (6, 3))
+            .copy_from(&(parts.coupling[d.frame].r_inv * qt));
+    }
+    let mut sens = finish(fit.rank, jw, &k, &loads, Some(&kq), chi2, scans, ridge);
+    for (f, c) in parts.coupling.iter().enumerate() {
+        let moved = &c.coupling * &sens.h;
+        let mut block = hf.rows_mut(6 * f, 6);
+        block -= moved;
+        // from motions about the frame's centre to motions about its origin: v = v_c + c × ω
+        let mut about_origin = Matrix6::identity();
+        about_origin
+            .fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&crate::se3::hat(&c.centre));
+        let moved = DMatrix::from_column_slice(6, 6, about_origin.as_slice()) * &block;
+        block.copy_from(&moved);
+    }
+    sens.h_frames = Some(hf);
+    sens
 }
 
 /// The rows that are markers of one physical scan: equal frame and joint values, the k-th row
@@ -436,11 +544,11 @@ pub(super) fn estimate_s2(sens: &Sensitivity, scans: &[ScanCentre]) -> (f64, f64
 
 /// Parameter covariance (scaled coordinates): `H Σ_e Hᵀ`, Σ_e with blocks `Σᵢ + s² I` and `s² I`
 /// between the markers of one scan ([`pose_groups`]).
-pub(super) fn sandwich(sens: &Sensitivity, scans: &[ScanCentre], s2: f64) -> DMatrix<f64> {
-    let p = sens.h.nrows();
+pub(super) fn sandwich(h: &DMatrix<f64>, scans: &[ScanCentre], s2: f64) -> DMatrix<f64> {
+    let p = h.nrows();
     let mut c = DMatrix::<f64>::zeros(p, p);
     for (i, s) in scans.iter().enumerate() {
-        let hb = sens.h.columns(3 * i, 3);
+        let hb = h.columns(3 * i, 3);
         let e = s.covariance + Matrix3::identity() * s2;
         let em = DMatrix::from_fn(3, 3, |x, y| e[(x, y)]);
         c += hb * em * hb.transpose();
@@ -448,7 +556,7 @@ pub(super) fn sandwich(sens: &Sensitivity, scans: &[ScanCentre], s2: f64) -> DMa
     for g in pose_groups(scans) {
         for &i in &g {
             for &j in g.iter().filter(|&&j| j != i) {
-                c += sens.h.columns(3 * i, 3) * sens.h.columns(3 * j, 3).transpose() * s2;
+                c += h.columns(3 * i, 3) * h.columns(3 * j, 3).transpose() * s2;
             }
         }
     }
@@ -483,9 +591,9 @@ pub(super) fn noise_model(pb: &Problem) -> Result<(f64, f64, String), IdentifyEr
     let mut dof = 0.0;
     let mut source = "prior".to_string();
     for _ in 0..4 {
-        let data = pb.data(&pb.pairs, s2);
-        let fit = identify_from(pb.nominal, &start, &data, &fit_opts)?;
-        let sens = sensitivity(pb.nominal, &fit, pb.scans, &pb.pairs, &data, 0.0);
+        let data = pb.train(None, s2);
+        let fit = data.identify(pb.nominal, &start, &fit_opts)?;
+        let sens = data.sensitivity(pb, &fit, 0.0);
         let (estimate, d) = estimate_s2(&sens, pb.scans);
         dof = d;
         start = fit.robot;
@@ -605,7 +713,9 @@ mod tests {
             .collect();
         let s2 = 0.02f64.powi(2);
         let data = measurements(&scans, &pairs, s2, 1e-18);
-        let fit = identify_from(&nominal, &nominal, &data, &IdentifyOptions::default()).unwrap();
+        let fit =
+            crate::identify::identify_from(&nominal, &nominal, &data, &IdentifyOptions::default())
+                .unwrap();
         for ridge in [0.0, 0.5] {
             let sens = sensitivity(&nominal, &fit, &scans, &pairs, &data, ridge);
             // the dense reference

@@ -10,9 +10,11 @@ use crate::robot::Robot;
 mod cost;
 mod data;
 mod observed;
+pub(crate) mod positions;
 mod solve;
 pub use cost::deviation;
 pub use data::ZERO_DISTANCE;
+pub use positions::Position;
 use solve::Problem;
 
 /// One measured distance between the marker centres at two configurations.
@@ -129,6 +131,9 @@ pub struct Identification {
     pub covariance: DMatrix<f64>,
     /// the nominal's axis frames, which the parameters, `covariance` and null space follow
     pub reference: Vec<AxisFrame>,
+    /// positions: each frame's transform, the frame's coordinates of a point given in the
+    /// identified robot's base frame (none for distances)
+    pub frames: Vec<crate::se3::Rigid>,
 }
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -195,6 +200,14 @@ pub enum IdentifyError {
         a: usize,
         /// its second scan
         b: usize,
+    },
+    #[error("frame {frame}: its {positions} positions do not span a plane (fewer than 3 poses, or all on one line): its rigid transform cannot be found")]
+    /// positions: a frame whose points cannot fix its rigid transform
+    FrameDegenerate {
+        /// the frame, 0-based
+        frame: usize,
+        /// its positions
+        positions: usize,
     },
     #[error("pair {index} joins scans {a} and {b} of different frames (instrument stations or fixture placements): their distance means nothing")]
     /// a pair joins two different frames
@@ -268,6 +281,35 @@ pub(crate) fn fit_robot(
     opts: &IdentifyOptions,
 ) -> Result<Robot, IdentifyError> {
     Ok(identify_impl(nominal, start, data, opts, false)?.robot)
+}
+
+/// [`identify_from`] of marker positions, each frame's rigid transform identified with the robot
+/// ([`positions`](mod@positions)): the robot keeps its base closest to the nominal, and
+/// [`Identification::frames`] says where each frame has it. Residuals are per coordinate (three
+/// a position); the iteration statistics are of each position's 3-D error.
+pub fn identify_positions(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Position],
+    opts: &IdentifyOptions,
+) -> Result<Identification, IdentifyError> {
+    let obs = positions::Positions::new(nominal, data)?;
+    let problem = Problem::of(nominal, Box::new(obs), opts);
+    let iterated = problem.iterate(start)?;
+    Ok(problem.analyse(iterated))
+}
+
+/// [`identify_positions`] without the final analysis (cross-validation fits).
+pub(crate) fn fit_robot_positions(
+    nominal: &Robot,
+    start: &Robot,
+    data: &[Position],
+    opts: &IdentifyOptions,
+) -> Result<Robot, IdentifyError> {
+    let obs = positions::Positions::new(nominal, data)?;
+    let problem = Problem::of(nominal, Box::new(obs), opts);
+    let iterated = problem.iterate(start)?;
+    Ok(problem.robot_only(iterated).robot)
 }
 
 fn identify_impl(

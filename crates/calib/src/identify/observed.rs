@@ -23,6 +23,10 @@ pub(super) trait Observed: Sync {
     fn floor(&self) -> f64;
     /// measured − predicted at `robot`, per row
     fn residuals(&self, robot: &Robot, out: &mut [f64]);
+    /// each frame's transform at `robot` (positions; none for distances)
+    fn frames(&self, _robot: &Robot) -> Vec<crate::se3::Rigid> {
+        Vec::new()
+    }
     /// `∂ predicted / ∂ parameters` at `robot` in the frames that follow `reference`, columns
     /// scaled by `col_scale`, rows by `row_scale`
     fn jacobian(

@@ -223,6 +223,7 @@ impl<'a> Problem<'a> {
             estimates: Vec::new(),
             null_directions: Vec::new(),
             converged: it.converged,
+            frames: self.obs.frames(&it.current),
             residuals: it.r,
             covariance: DMatrix::zeros(0, 0),
             reference: self.reference,
@@ -251,6 +252,7 @@ impl<'a> Problem<'a> {
         // the null vectors are in the frames that follow the nominal's
         let null_directions = describe_null_space_in(&current, &self.reference, &null);
         Identification {
+            frames: self.obs.frames(&current),
             robot: exported(&current, self.nominal),
             parameters: self.p,
             rank: k,
