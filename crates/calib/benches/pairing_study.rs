@@ -4,13 +4,13 @@
 //! poses. Not a timing benchmark: `cargo bench -p calib --bench pairing_study` prints the table
 //! docs/model.md ("Pairing") records.
 #![allow(clippy::unwrap_used)] // a study: a failed unwrap is its message
+use calib::calibrate::Observations;
 use calib::synthetic::{perturbed, random_config, random_robot};
 use calib::{calibrate, CalibrateOptions, Robot, ScanCentre};
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use std::time::Instant;
 
 /// A simulated instrument session: `n` poses of `truth`, joint noise σθ (rad), isotropic
 /// instrument noise σ (mm), one frame.
@@ -64,22 +64,33 @@ fn main() {
             random_robot(&mut ChaCha8Rng::seed_from_u64(21), 6),
         ),
     ];
-    let ks = [2usize, 4, 6, 10, 20, 40];
-    let seeds = [1u64, 2, 3];
-    println!("| robot | poses | pairing | pairs | fresh distance RMS (mm, mean of {} seeds) | vs best | calibrate (s) |", seeds.len());
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    let ks = [4usize, 10, 20, 40, 80];
+    let seeds = [1u64, 2, 3, 4, 5];
+    println!(
+        "| robot | poses | fit | pairs | fresh distance RMS (mm, mean of {} seeds) | vs best |",
+        seeds.len()
+    );
+    println!("| --- | --- | --- | --- | --- | --- |");
     for (name, nominal) in &robots {
         for &n in &[300usize, 1500] {
-            let mut rows: Vec<(String, usize, f64, f64)> = Vec::new();
-            let mut rules: Vec<(String, Option<usize>)> = ks
+            // (label, partners of the pair graph (None: every pair), observations)
+            let mut rules: Vec<(String, Option<usize>, Observations)> = ks
                 .iter()
-                .map(|&k| (format!("random k={k}"), Some(k)))
+                .map(|&k| {
+                    (
+                        format!("distances, random k={k}"),
+                        Some(k),
+                        Observations::Distances,
+                    )
+                })
                 .collect();
             if n <= 300 {
-                rules.push(("all".into(), None));
+                rules.push(("distances, all pairs".into(), None, Observations::Distances));
             }
-            for (label, k) in rules {
-                let (mut err, mut secs, mut pairs) = (0.0, 0.0, 0);
+            rules.push(("positions".into(), Some(10), Observations::Positions));
+            let mut rows: Vec<(String, usize, f64)> = Vec::new();
+            for (label, k, observations) in rules {
+                let (mut err, mut pairs) = (0.0, 0);
                 for &seed in &seeds {
                     let mut rng = ChaCha8Rng::seed_from_u64(seed * 1000 + n as u64);
                     let offsets: Vec<f64> = nominal
@@ -99,20 +110,29 @@ fn main() {
                         }
                         None => all_pairs(n),
                     };
-                    pairs = fit_pairs.len();
-                    let t = Instant::now();
-                    let cal = calibrate(nominal, &scans, &fit_pairs, &CalibrateOptions::default())
-                        .unwrap();
-                    secs += t.elapsed().as_secs_f64();
+                    pairs = if observations == Observations::Positions {
+                        0
+                    } else {
+                        fit_pairs.len()
+                    };
+                    let opts = CalibrateOptions {
+                        observations,
+                        ..CalibrateOptions::default()
+                    };
+                    let cal = calibrate(nominal, &scans, &fit_pairs, &opts).unwrap();
                     err += fresh_error(nominal, &cal.robot, &truth);
                 }
-                let m = seeds.len() as f64;
-                rows.push((label, pairs, err / m, secs / m));
+                rows.push((label, pairs, err / seeds.len() as f64));
             }
             let best = rows.iter().map(|r| r.2).fold(f64::INFINITY, f64::min);
-            for (label, pairs, err, secs) in rows {
+            for (label, pairs, err) in rows {
+                let pairs = if pairs == 0 {
+                    "–".to_string()
+                } else {
+                    pairs.to_string()
+                };
                 println!(
-                    "| {name} | {n} | {label} | {pairs} | {err:.4} | {:.3}× | {secs:.2} |",
+                    "| {name} | {n} | {label} | {pairs} | {err:.4} | {:.3}× |",
                     err / best
                 );
             }

@@ -49,7 +49,8 @@ impl CompensateOptions {
 pub struct Compensated {
     /// the corrected joint values, rad
     pub theta: Vec<f64>,
-    /// |calibrated marker at `theta` − nominal marker at the target|, mm
+    /// |calibrated marker at `theta` − where it should be| (the nominal marker at the target, or
+    /// the point of [`compensate_to_point`]), mm
     pub position_error: f64,
     /// angle between the calibrated and the nominal tool orientation, rad
     pub orientation_error: f64,
@@ -90,6 +91,20 @@ pub fn compensate(
     position
 }
 
+/// The configuration near `start` (rad) at which `calibrated` puts its marker at `point` (mm,
+/// the calibrated robot's base frame), the position alone: a target given as a place, e.g. one
+/// measured in an instrument's frame and carried into the base frame by the frame's transform
+/// ([`crate::calibrate::FrameEstimate`]). The same Gauss–Newton as [`compensate`].
+pub fn compensate_to_point(
+    calibrated: &Robot,
+    start: &[f64],
+    point: &Vector3<f64>,
+    opts: &CompensateOptions,
+) -> Compensated {
+    let l = model::characteristic_length(calibrated);
+    solve_to(calibrated, start, (*point, None), l, opts)
+}
+
 fn solve(
     nominal: &Robot,
     calibrated: &Robot,
@@ -97,32 +112,45 @@ fn solve(
     opts: &CompensateOptions,
     orientation: bool,
 ) -> Compensated {
-    let n = calibrated.dof();
-    assert_eq!(target.len(), n, "one value per joint");
+    assert_eq!(target.len(), calibrated.dof(), "one value per joint");
     let l = model::characteristic_length(nominal);
     let want_p = nominal.tool_point(target);
-    let want_r = nominal.pose(target).rot;
+    let want_r = orientation.then(|| nominal.pose(target).rot);
+    solve_to(calibrated, target, (want_p, want_r), l, opts)
+}
+
+/// Gauss–Newton from `start` to the marker at `want.0` and, when given, the tool orientation
+/// `want.1` (its error scaled by the characteristic length `l`, so both are mm).
+fn solve_to(
+    calibrated: &Robot,
+    start: &[f64],
+    (want_p, want_r): (Vector3<f64>, Option<Matrix3<f64>>),
+    l: f64,
+    opts: &CompensateOptions,
+) -> Compensated {
+    let n = calibrated.dof();
+    assert_eq!(start.len(), n, "one value per joint");
     let residual = |theta: &[f64]| -> DVector<f64> {
         let g = calibrated.pose(theta);
         let dp = want_p - g.transform_point(&calibrated.tool);
-        if orientation {
-            let dr = se3::log_so3(&(want_r * g.rot.transpose())) * l;
-            DVector::from_iterator(6, dp.iter().chain(dr.iter()).copied())
-        } else {
-            DVector::from_iterator(3, dp.iter().copied())
+        match want_r {
+            Some(want_r) => {
+                let dr = se3::log_so3(&(want_r * g.rot.transpose())) * l;
+                DVector::from_iterator(6, dp.iter().chain(dr.iter()).copied())
+            }
+            None => DVector::from_iterator(3, dp.iter().copied()),
         }
     };
     let errors = |theta: &[f64]| -> (f64, f64) {
         let g = calibrated.pose(theta);
         let p = (want_p - g.transform_point(&calibrated.tool)).norm();
-        let r = if orientation {
+        let r = want_r.map_or(0.0, |want_r| {
             se3::log_so3(&(want_r * g.rot.transpose())).norm()
-        } else {
-            0.0
-        };
+        });
         (p, r)
     };
-    let mut theta = target.to_vec();
+    let orientation = want_r.is_some();
+    let mut theta = start.to_vec();
     let mut r = residual(&theta);
     let mut iterations = 0;
     let done = |e: (f64, f64)| e.0 <= opts.tolerance_mm && e.1 * l <= opts.tolerance_mm;
@@ -225,6 +253,21 @@ mod tests {
                     nominal.name
                 );
             }
+        }
+    }
+
+    #[test]
+    fn a_point_target_is_reached_from_a_nearby_start() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let robot = presets::ur_like();
+        let opts = CompensateOptions::for_robot(&robot);
+        for _ in 0..20 {
+            let t = random_config(&mut rng, &robot);
+            let start: Vec<f64> = t.iter().map(|x| x + 0.01).collect();
+            let c = compensate_to_point(&robot, &start, &robot.tool_point(&t), &opts);
+            assert!(c.converged && c.position_error < 1e-6, "{c:?}");
+            assert!((robot.tool_point(&c.theta) - robot.tool_point(&t)).norm() < 1e-6);
+            assert!(!c.orientation_matched);
         }
     }
 

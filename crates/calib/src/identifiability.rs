@@ -57,7 +57,38 @@ pub struct Spectrum {
     /// `U_Rᵀ` (`p × p`)
     u_r_t: DMatrix<f64>,
     qr: Option<nalgebra::QR<f64, nalgebra::Dyn, nalgebra::Dyn>>,
+    /// a tall Jacobian factored by blocks of rows (its `Q` not kept): the Jacobian itself, for
+    /// [`Spectrum::left_coordinates`]
+    tall: Option<DMatrix<f64>>,
     rows: usize,
+}
+
+/// Rows of a block of the blocked QR factorization ([`r_factor`]): a block of a 27-column
+/// Jacobian is ~200 kB, inside a core's cache.
+const QR_BLOCK: usize = 1024;
+
+/// `R` of `J = Q R` (`p × p`, `m ≥ p`) by blocks of [`QR_BLOCK`] rows, each stacked under the
+/// `R` so far and factored again (a tall-skinny QR): the same `R` up to the signs of its rows
+/// as one factorization of `J`, with every pass over the data inside the cache.
+fn r_factor(jac: &DMatrix<f64>) -> DMatrix<f64> {
+    let (m, p) = jac.shape();
+    let mut r = DMatrix::<f64>::zeros(0, p);
+    let mut start = 0;
+    while start < m {
+        let rows = QR_BLOCK.min(m - start);
+        let mut stacked = DMatrix::<f64>::zeros(r.nrows() + rows, p);
+        stacked.rows_mut(0, r.nrows()).copy_from(&r);
+        stacked
+            .rows_mut(r.nrows(), rows)
+            .copy_from(&jac.rows(start, rows));
+        r = if stacked.nrows() >= p {
+            stacked.qr().r()
+        } else {
+            stacked
+        };
+        start += rows;
+    }
+    r
 }
 
 impl Spectrum {
@@ -71,13 +102,15 @@ impl Spectrum {
     /// `V = v0 W`, and when `v0` nearly diagonalizes `RᵀR` the Jacobi sweeps converge at once.
     pub fn new_warm(jac: DMatrix<f64>, v0: Option<&DMatrix<f64>>) -> Spectrum {
         let (m, p) = jac.shape();
-        let (r, qr) = if m >= p {
+        let (r, qr, tall) = if m > 2 * QR_BLOCK {
+            (r_factor(&jac), None, Some(jac))
+        } else if m >= p {
             let qr = jac.qr();
-            (qr.r(), Some(qr))
+            (qr.r(), Some(qr), None)
         } else {
             let mut padded = DMatrix::zeros(p, p);
             padded.view_mut((0, 0), (m, p)).copy_from(&jac);
-            (padded, None)
+            (padded, None, None)
         };
         let (svd, v) = match v0 {
             Some(v0) if v0.shape() == (p, p) => {
@@ -98,6 +131,7 @@ impl Spectrum {
             v,
             u_r_t,
             qr,
+            tall,
             rows: m,
         }
     }
@@ -114,15 +148,26 @@ impl Spectrum {
     }
 
     /// Coordinates `Uᵀ r` of a residual vector (length m) in the left singular basis (length p).
+    /// For a Jacobian factored by blocks, `Σ⁻¹ Vᵀ Jᵀ r` (0 where `σ = 0`): `σⱼ cⱼ`, what a
+    /// Gauss–Newton step uses, is then `(Vᵀ Jᵀ r)ⱼ` to rounding whatever `σⱼ`.
     pub fn left_coordinates(&self, r: &DVector<f64>) -> DVector<f64> {
         let p = self.sigma.len();
-        match &self.qr {
-            Some(qr) => {
+        match (&self.qr, &self.tall) {
+            (Some(qr), _) => {
                 let mut t = r.clone();
                 qr.q_tr_mul(&mut t);
                 &self.u_r_t * t.rows(0, p)
             }
-            None => {
+            (None, Some(jac)) => {
+                let g = self.v.transpose() * (jac.transpose() * r);
+                DVector::from_iterator(
+                    p,
+                    g.iter()
+                        .zip(self.sigma.iter())
+                        .map(|(g, &s)| if s > 0.0 { g / s } else { 0.0 }),
+                )
+            }
+            (None, None) => {
                 let mut t = DVector::zeros(p);
                 t.rows_mut(0, r.len()).copy_from(r);
                 &self.u_r_t * t

@@ -40,7 +40,10 @@ pub mod se3;
 pub mod synthetic;
 pub mod urdf;
 
-pub use calibrate::{calibrate, Accuracy, CalibrateOptions, Calibration, NoiseModel, ScanCentre};
+pub use calibrate::{
+    calibrate, calibrate_with_progress, Accuracy, CalibrateOptions, Calibration, NoiseModel,
+    ScanCentre,
+};
 pub use identifiability::{analyze, Identifiability};
 pub use identify::{
     identify, predicted_distance, Identification, IdentifyError, IdentifyOptions, IterationStats,

@@ -5,9 +5,12 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
+use std::collections::BTreeMap;
+
 use anyhow::{bail, Context, Result};
-use calib::compensate::{compensate, CompensateOptions, Compensated};
+use calib::compensate::{compensate, compensate_to_point, CompensateOptions, Compensated};
 use calib::Robot;
+use nalgebra::Vector3;
 
 use crate::session::Session;
 
@@ -15,7 +18,9 @@ use crate::session::Session;
 pub struct CompensateArgs {
     /// the session folder (its nominal robot and joint unit)
     pub session: PathBuf,
-    /// the targets: a CSV like joints.csv (`scan,<joint names>`, the session's joint unit)
+    /// the targets: a CSV like joints.csv (`scan,<joint names>`, the session's joint unit); or,
+    /// after a positions calibration, places in an instrument's frame: `scan,<joint names>,x,y,z`
+    /// and optionally `frame` (centres_unit; the joints are where the search starts)
     #[arg(long)]
     pub targets: PathBuf,
     /// the corrected targets to write (same columns, then the errors and a status)
@@ -80,12 +85,45 @@ fn write_compensated(out: &mut String, id: &str, c: &Compensated, per: &[f64], s
     );
 }
 
+/// A place in frame `frame` (empty: the calibration's only frame) in the robot's base frame.
+fn to_base(
+    frames: &BTreeMap<String, calib::se3::Rigid>,
+    frame: &str,
+    p: &Vector3<f64>,
+) -> std::result::Result<Vector3<f64>, String> {
+    let t = if frame.is_empty() {
+        match frames.values().collect::<Vec<_>>().as_slice() {
+            [only] => *only,
+            _ => {
+                return Err(format!(
+                    "column frame: empty, and the calibration has {} frames ({}): name one",
+                    frames.len(),
+                    frames.keys().cloned().collect::<Vec<_>>().join(", ")
+                ))
+            }
+        }
+    } else {
+        frames.get(frame).ok_or_else(|| {
+            format!(
+                "column frame: \"{frame}\" is not a frame of the calibration ({})",
+                frames.keys().cloned().collect::<Vec<_>>().join(", ")
+            )
+        })?
+    };
+    Ok(t.inverse().transform_point(p))
+}
+
+/// `--calibrated`, or calibrated_robot.toml in the session's output folder.
+fn calibrated_path(args: &CompensateArgs) -> PathBuf {
+    args.calibrated
+        .clone()
+        .unwrap_or_else(|| crate::run::default_out_dir(&args.session).join("calibrated_robot.toml"))
+}
+
 /// The calibrated robot of `--calibrated`, or of the session's output folder; its joints must be
 /// the session robot's.
 fn load_calibrated(args: &CompensateArgs, nominal: &Robot) -> Result<Robot> {
-    let calibrated_path = args.calibrated.clone().unwrap_or_else(|| {
-        crate::run::default_out_dir(&args.session).join("calibrated_robot.toml")
-    });
+    let calibrated_path = calibrated_path(args);
     let text = std::fs::read_to_string(&calibrated_path).with_context(|| {
         format!(
             "{}: cannot read the calibrated robot (run `pipeline run` first, or give --calibrated)",
@@ -119,6 +157,119 @@ fn outside_limits<'a>(calibrated: &'a Robot, theta: &[f64]) -> Vec<&'a str> {
         .collect()
 }
 
+/// A target given as a place: a frame's name and the marker's point in it, mm.
+type Place = (String, Vector3<f64>);
+
+/// The position columns a targets table may have after the joints (`frame` optional).
+const PLACE_COLUMNS: [&str; 3] = ["x", "y", "z"];
+
+/// A targets table whose header ends in `x,y,z` (and maybe `frame`): each row's joints (the
+/// start) as a joints row and its place (or why it has none); `None` for a plain joints table.
+fn place_targets(
+    bytes: &[u8],
+    session: &Session,
+    label: &str,
+) -> Result<
+    Option<
+        Vec<(
+            String,
+            crate::session::JointsRow,
+            std::result::Result<Place, String>,
+        )>,
+    >,
+> {
+    let nominal = &session.robot;
+    let mut reader = crate::session::csv_reader(bytes);
+    let header: Vec<String> = reader
+        .headers()
+        .context("header")?
+        .iter()
+        .map(String::from)
+        .collect();
+    let n = nominal.dof();
+    let extra: Vec<&str> = header.iter().skip(n + 1).map(String::as_str).collect();
+    let with_frame = match extra.as_slice() {
+        [] => return Ok(None),
+        ["x", "y", "z"] => false,
+        ["x", "y", "z", "frame"] => true,
+        _ => bail!(
+            "header is `{}`: after scan and the joints ({}), only {} (and optionally frame) may follow",
+            header.join(","),
+            nominal.joint_names().join(","),
+            PLACE_COLUMNS.join(",")
+        ),
+    };
+    let unit_name = session.config.centres_unit.as_deref().unwrap_or("mm");
+    let to_mm = unit_name
+        .parse::<units::LengthUnit>()
+        .map_err(|_| anyhow::anyhow!("centres_unit \"{unit_name}\" is not a length unit"))?
+        .to_mm();
+    let names = nominal.joint_names();
+    let mut out = Vec::new();
+    for (i, record) in reader.records().enumerate() {
+        let line = i + 2;
+        let record = record.with_context(|| format!("line {line}"))?;
+        if record.iter().all(|f| f.is_empty()) {
+            continue;
+        }
+        let id = record.get(0).unwrap_or("").to_string();
+        let joints: csv::StringRecord = record.iter().take(n + 1).collect();
+        let theta =
+            crate::session::parse_row(&joints, &names, nominal, &session.joint_units, label);
+        let place = (|| {
+            let mut p = Vector3::zeros();
+            for (k, c) in PLACE_COLUMNS.iter().enumerate() {
+                let text = record.get(n + 1 + k).unwrap_or("");
+                let v: f64 = text
+                    .parse()
+                    .ok()
+                    .filter(|v: &f64| v.is_finite())
+                    .ok_or_else(|| format!("{label} column {c}: \"{text}\" is not a number"))?;
+                p[k] = v * to_mm;
+            }
+            let frame = if with_frame {
+                record.get(n + 4).unwrap_or("").to_string()
+            } else {
+                String::new()
+            };
+            Ok::<Place, String>((frame, p))
+        })();
+        out.push((id, crate::session::JointsRow { line, theta }, place));
+    }
+    Ok(Some(out))
+}
+
+/// The frames of the calibration beside the calibrated robot (identification.json `frames`).
+fn frames_of(args: &CompensateArgs) -> Result<BTreeMap<String, calib::se3::Rigid>> {
+    let path = calibrated_path(args).with_file_name("identification.json");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "{}: cannot read the calibration's frames (targets given as places need a positions calibration beside the calibrated robot)",
+            path.display()
+        )
+    })?;
+    let ident: crate::identification::Identification = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an identification.json", path.display()))?;
+    if ident.frames.is_empty() {
+        bail!(
+            "{}: no frames: targets given as places (x, y, z) need a calibration with [measurement] observations = \"positions\"",
+            path.display()
+        );
+    }
+    Ok(ident
+        .frames
+        .iter()
+        .map(|(name, f)| {
+            let m = f.matrix;
+            let rigid = calib::se3::Rigid {
+                rot: nalgebra::Matrix3::from_fn(|r, c| m[r][c]),
+                trans: Vector3::new(m[0][3], m[1][3], m[2][3]),
+            };
+            (name.clone(), rigid)
+        })
+        .collect())
+}
+
 /// `pipeline compensate`: each target row compensated, written with its errors and a status; a
 /// bad row is written as such, not dropped.
 pub fn run(args: &CompensateArgs) -> Result<Done> {
@@ -132,8 +283,28 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
         .targets
         .file_name()
         .map_or_else(|| "targets".into(), |n| n.to_string_lossy());
-    let rows = crate::session::parse_joints(&bytes, nominal, &units, &label)
-        .map_err(|e| anyhow::anyhow!("{}: {e:#}", args.targets.display()))?;
+    let in_file = |e: anyhow::Error| anyhow::anyhow!("{}: {e:#}", args.targets.display());
+    let places = place_targets(&bytes, &session, &label).map_err(in_file)?;
+    let frames = match &places {
+        Some(_) => frames_of(args)?,
+        None => BTreeMap::new(),
+    };
+    let rows: BTreeMap<String, Vec<crate::session::JointsRow>> = match &places {
+        Some(list) => {
+            let mut rows: BTreeMap<String, Vec<crate::session::JointsRow>> = BTreeMap::new();
+            for (id, row, _) in list {
+                rows.entry(id.clone()).or_default().push(row.clone());
+            }
+            rows
+        }
+        None => crate::session::parse_joints(&bytes, nominal, &units, &label).map_err(in_file)?,
+    };
+    // each row's place, by line
+    let place_of: BTreeMap<usize, std::result::Result<Place, String>> = places
+        .iter()
+        .flatten()
+        .map(|(_, row, place)| (row.line, place.clone()))
+        .collect();
     let mut ids: Vec<String> = rows.keys().cloned().collect();
     crate::scan_id::sort(&mut ids);
 
@@ -176,7 +347,28 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
                     continue;
                 }
             };
-            let c = compensate(nominal, &calibrated, theta, &opts);
+            let c = match place_of.get(&row.line) {
+                None => compensate(nominal, &calibrated, theta, &opts),
+                Some(place) => {
+                    match place
+                        .clone()
+                        .and_then(|(frame, p)| to_base(&frames, &frame, &p))
+                    {
+                        Ok(point) => compensate_to_point(&calibrated, theta, &point, &opts),
+                        Err(why) => {
+                            done.bad_rows += 1;
+                            let blanks = ",".repeat(names.len() + 5);
+                            let _ = writeln!(
+                                out,
+                                "{id}{blanks},\"bad row (line {}): {}\"",
+                                row.line,
+                                why.replace('"', "'")
+                            );
+                            continue;
+                        }
+                    }
+                }
+            };
             let outside = outside_limits(&calibrated, &c.theta);
             let status = done.status(&c, &outside);
             for ((a, b), j) in c.theta.iter().zip(theta).zip(&nominal.joints) {

@@ -74,20 +74,33 @@ pub fn validation_set(scans: &[String], fraction: f64) -> BTreeSet<String> {
 }
 
 /// `pairs = "auto"` forms every pair of a frame and marker while they number at most this many
-/// (about 200 scans), and the random pair graph beyond: all pairs cost `n²/2`, the graph `n·k/2`,
-/// and past a few hundred scans all pairs add time, not accuracy (docs/model.md, "Pairing").
-pub const AUTO_ALL_PAIRS: usize = 20_000;
+/// (about 245 scans), and beyond, a random pair graph of about as many pairs (each scan with
+/// `2 · AUTO_PAIRS / n` partners, at least [`MIN_PARTNERS`]): the time of a calibration grows
+/// with its pairs, and its accuracy with the partners of each scan (docs/model.md, "Pairing",
+/// has both measured).
+pub const AUTO_PAIRS: usize = 30_000;
 
-/// Partners of each scan in the random pair graph (`[measurement] partners`): docs/model.md,
-/// "Pairing", has the accuracy against k.
-pub const DEFAULT_PARTNERS: usize = 10;
+/// The fewest partners of a scan in the random pair graph of `pairs = "auto"`.
+pub const MIN_PARTNERS: usize = 20;
+
+/// `pairs = "random"` without `partners`: each scan's partners.
+pub const DEFAULT_PARTNERS: usize = 20;
+
+/// The partners of `pairs = "auto"` among `n` scans: `None` while every pair is formed.
+pub fn auto_partners(n: usize) -> Option<usize> {
+    (n * n.saturating_sub(1) / 2 > AUTO_PAIRS).then(|| {
+        let k = 2 * AUTO_PAIRS / n.max(1);
+        (k - k % 2).max(MIN_PARTNERS)
+    })
+}
 
 /// Pairing rule of `[measurement] pairs`.
 #[derive(Debug, Clone)]
 pub enum Pairing {
-    /// every pair while a frame and marker has at most [`AUTO_ALL_PAIRS`], else the random graph
+    /// every pair while a frame and marker has at most [`AUTO_PAIRS`], else the random graph
+    /// ([`auto_partners`], or `partners` when given)
     Auto {
-        partners: usize,
+        partners: Option<usize>,
     },
     All,
     /// [`calib::pairs::random_graph`] in the order of each scan id's hash: every scan with
@@ -106,7 +119,7 @@ impl Pairing {
     /// planning rule forms them; `auto` is `all` while it forms all pairs).
     pub fn planning(&self, scans: usize) -> Option<calib::planning::Pairing> {
         match self {
-            Pairing::Auto { .. } if scans * scans.saturating_sub(1) / 2 <= AUTO_ALL_PAIRS => {
+            Pairing::Auto { .. } if auto_partners(scans).is_none() => {
                 Some(calib::planning::Pairing::All)
             }
             Pairing::All => Some(calib::planning::Pairing::All),
@@ -123,15 +136,15 @@ impl Pairing {
         session_dir: &Path,
     ) -> Result<Pairing> {
         let session_toml = session_dir.join("session.toml");
-        let k = partners.unwrap_or(DEFAULT_PARTNERS);
-        if !(1..=10_000).contains(&k) {
+        if let Some(k) = partners.filter(|k| !(1..=10_000).contains(k)) {
             bail!(
                 "{}: measurement.partners: {k} is not a number of partners in 1..=10000",
                 session_toml.display()
             );
         }
+        let k = partners.unwrap_or(DEFAULT_PARTNERS);
         let pairing = match value {
-            "auto" => Pairing::Auto { partners: k },
+            "auto" => Pairing::Auto { partners },
             "all" => Pairing::All,
             "random" => Pairing::Random { partners: k },
             "from-first" => Pairing::FromFirst,
@@ -159,7 +172,10 @@ impl Pairing {
     /// A stable text for cache keys.
     pub fn key(&self) -> String {
         match self {
-            Pairing::Auto { partners } => format!("auto/{partners}"),
+            Pairing::Auto { partners } => match partners {
+                Some(k) => format!("auto/{k}"),
+                None => "auto".into(),
+            },
             Pairing::All => "all".into(),
             Pairing::Random { partners } => format!("random/{partners}"),
             Pairing::FromFirst => "from-first".into(),
@@ -245,23 +261,24 @@ fn index_pairs(ids: &[&str], pairing: &Pairing) -> (Vec<(usize, usize)>, Formed)
         let keys: Vec<u64> = ids.iter().map(|id| id_key(id)).collect();
         calib::pairs::random_graph(&keys, partners)
     };
-    match pairing {
-        Pairing::Auto { partners } if n * n.saturating_sub(1) / 2 > AUTO_ALL_PAIRS => (
+    let auto = match pairing {
+        Pairing::Auto { partners } => auto_partners(n).map(|k| partners.unwrap_or(k)),
+        _ => None,
+    };
+    match (pairing, auto) {
+        (Pairing::Auto { .. }, Some(partners)) => {
+            (graph(partners), Formed::RandomGraph { partners })
+        }
+        (Pairing::Auto { .. } | Pairing::All, _) => (all(), Formed::All),
+        (Pairing::Random { partners }, _) => (
             graph(*partners),
             Formed::RandomGraph {
                 partners: *partners,
             },
         ),
-        Pairing::Auto { .. } | Pairing::All => (all(), Formed::All),
-        Pairing::Random { partners } => (
-            graph(*partners),
-            Formed::RandomGraph {
-                partners: *partners,
-            },
-        ),
-        Pairing::FromFirst => ((1..n).map(|j| (0, j)).collect(), Formed::FromFirst),
-        Pairing::Chain => ((1..n).map(|j| (j - 1, j)).collect(), Formed::Chain),
-        Pairing::Explicit(_) => unreachable!("explicit pairs are named"),
+        (Pairing::FromFirst, _) => ((1..n).map(|j| (0, j)).collect(), Formed::FromFirst),
+        (Pairing::Chain, _) => ((1..n).map(|j| (j - 1, j)).collect(), Formed::Chain),
+        (Pairing::Explicit(_), _) => unreachable!("explicit pairs are named"),
     }
 }
 

@@ -217,6 +217,29 @@ pub struct Identification {
     pub joint_offsets: Option<JointOffsets>,
     #[serde(default)]
     pub modified_dh: Option<ModifiedDh>,
+    /// `[measurement] observations` the calibration fitted: `distances` or `positions`
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observations: Option<calib::calibrate::Observations>,
+    /// positions: each frame's rigid transform and its σ, by frame name
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub frames: BTreeMap<String, FrameInfo>,
+    /// the other observations on the same folds and pairs: which the data favour
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alternative: Option<calib::calibrate::Alternative>,
+}
+
+/// Positions: one frame's transform (identification.json `frames.<name>`).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+pub struct FrameInfo {
+    /// 4×4 row-major, mm: the frame's coordinates of a point given in the calibrated robot's
+    /// base frame (`frame_from_base`)
+    pub matrix: [[f64; 4]; 4],
+    /// σ of the base origin's coordinates in the frame, mm
+    pub sigma_translation_mm: [f64; 3],
+    /// σ of the frame's rotation about its own x, y, z axes, degrees
+    pub sigma_rotation_deg: [f64; 3],
+    /// scans in the frame
+    pub scans: usize,
 }
 
 /// The joint-offsets-only calibration (identification.json `joint_offsets`).

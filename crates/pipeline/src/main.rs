@@ -311,7 +311,7 @@ fn dispatch(cli: Cli) -> Result<()> {
 fn run_command(opts: &run::RunOptions) -> Result<()> {
     let summary = run::run(opts)?;
     if !opts.quiet {
-        run::print_summary(&summary);
+        run::print_summary(&summary, opts.verbose);
     }
     Ok(())
 }

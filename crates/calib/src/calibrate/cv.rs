@@ -269,7 +269,9 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
         }
         let mut o = pb.opts.identify.clone();
         o.ridge = ridge_of(tau);
-        let Ok(fitted) = data.fit(pb.nominal, &start, &o) else {
+        let fitted = data.fit(pb.nominal, &start, &o);
+        pb.progress.tick();
+        let Ok(fitted) = fitted else {
             continue;
         };
         for &i in &left {
@@ -358,6 +360,7 @@ pub(super) fn predict_held_out(
         o0.ridge = ridge;
         o0.max_iterations = 0;
         let at = train_data.identify(nominal, robot, &o0)?;
+        pb.progress.tick();
         let fsens = train_data.sensitivity(pb, &at, ridge);
         // the fold's own positioning noise, from its most flexible fit's residuals (the left-out
         // scans do not enter it; the weights keep the session's s², which only affects efficiency)
@@ -414,4 +417,59 @@ pub(super) fn predict_held_out(
         held_out.extend(pairs_f);
     }
     Ok((predicted_ss, held_out))
+}
+
+/// The other observations ([`super::Observations::other`]) fitted at the chosen candidate's
+/// Tikhonov strength in every scored fold and scored on the same left-out pairs: per scored
+/// fold, the sum of squared left-out errors; `None` when it cannot be fitted in some fold
+/// (positions of a frame too few to fix it, distances without pairs).
+pub(super) fn score_other(
+    pb: &Problem,
+    cv: &CrossValidation,
+    best: usize,
+    s2: f64,
+) -> Option<Vec<f64>> {
+    let mut opts = pb.opts.clone();
+    opts.observations = pb.opts.observations.other();
+    opts.identify.ridge = ridge_of(cv.taus[best]);
+    let other = Problem {
+        nominal: pb.nominal,
+        scans: pb.scans,
+        opts: &opts,
+        pairs: pb.pairs.clone(),
+        points: pb.points.clone(),
+        floor: pb.floor,
+        scales: pb.scales.clone(),
+        progress: pb.progress,
+    };
+    let scored: Vec<usize> = (0..cv.folds)
+        .filter(|&f| cv.fold_fits[f].iter().any(|r| r.is_some()) && !cv.fold_tests[f].is_empty())
+        .collect();
+    let per_fold: Vec<Option<f64>> = scored
+        .par_iter()
+        .map(|&f| {
+            let data = other.train(Some((&cv.fold_of, f)), s2);
+            if data.is_empty() {
+                return None;
+            }
+            let start = cv.fold_fits[f][best].as_ref().unwrap_or(pb.nominal);
+            let fitted = data.fit(pb.nominal, start, &opts.identify);
+            pb.progress.tick();
+            let fitted = fitted.ok()?;
+            Some(
+                cv.fold_tests[f]
+                    .iter()
+                    .map(|&(a, b)| {
+                        let m = pb.scans[a].marker;
+                        let measured = (pb.scans[b].centre - pb.scans[a].centre).norm();
+                        let pred = (fitted.marker_at(&pb.scans[b].theta, m)
+                            - fitted.marker_at(&pb.scans[a].theta, m))
+                        .norm();
+                        (measured - pred).powi(2)
+                    })
+                    .sum(),
+            )
+        })
+        .collect();
+    per_fold.into_iter().collect()
 }

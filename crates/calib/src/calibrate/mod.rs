@@ -34,7 +34,7 @@ use crate::identify::{
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
 use crate::se3::Rigid;
-use cv::{choose, cross_validate, predict_held_out, ridge_of};
+use cv::{choose, cross_validate, paired_se, predict_held_out, ridge_of, score_other};
 use noise::{measurements, noise_model, repeat_variance, repeatability, sandwich};
 use train::{pair_sigmas, TrainData};
 
@@ -57,6 +57,7 @@ pub struct ScanCentre {
 
 /// What the centres are compared as (SESSION_FORMAT.md, "Positions instead of distances").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Observations {
     /// the distance between two centres of one frame and marker (the paper's model): the fit
@@ -67,6 +68,24 @@ pub enum Observations {
     /// identified with the robot (6 parameters a frame): the fit is every scan's; the given
     /// pairs are scored (accuracy keeps its meaning, the distance RMS of left-out pairs)
     Positions,
+}
+
+impl Observations {
+    /// The name session.toml and identification.json use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Observations::Distances => "distances",
+            Observations::Positions => "positions",
+        }
+    }
+
+    /// The other one.
+    pub fn other(self) -> Observations {
+        match self {
+            Observations::Distances => Observations::Positions,
+            Observations::Positions => Observations::Distances,
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -159,6 +178,24 @@ pub struct NoiseModel {
     pub repeat_dof: f64,
 }
 
+/// The other observations (distances for a positions calibration, positions for a distances
+/// one) cross-validated at the chosen Tikhonov strength on the same folds and left-out pairs:
+/// which of the two the data favour.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Alternative {
+    /// the other observations
+    pub observations: Observations,
+    /// their cross-validated distance RMS (mm) on the same pairs
+    pub cv_rms: f64,
+    /// the calibration's own on the same pairs (its chosen candidate)
+    pub chosen_rms: f64,
+    /// standard error (mm²) of the difference of the two mean squares, folds as the units
+    pub se: f64,
+    /// the observations that predict the left-out pairs better by more than
+    /// [`NOMINAL_MARGIN_SE`] standard errors; `None`: no clear difference
+    pub favoured: Option<Observations>,
+}
+
 /// One candidate of the model choice.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Candidate {
@@ -243,6 +280,8 @@ pub struct Calibration {
     /// positions: each frame's transform for [`Calibration::robot`] and its σ (none for
     /// distances)
     pub frames: Vec<FrameEstimate>,
+    /// the other observations on the same folds, if they can be fitted
+    pub alternative: Option<Alternative>,
 }
 
 /// What every step of [`calibrate`] reads: the nominal robot, the scans, the options, the
@@ -258,6 +297,37 @@ pub(super) struct Problem<'a> {
     pub(super) floor: f64,
     /// the parameters' column scales (`model::column_scales`): scaled to natural units
     pub(super) scales: Vec<f64>,
+    /// counts the fits done
+    pub(super) progress: &'a Progress<'a>,
+}
+
+/// Counts a calibration's fits for a progress report: `report(done, total)` after each (from any
+/// thread).
+pub(crate) struct Progress<'a> {
+    done: std::sync::atomic::AtomicUsize,
+    total: usize,
+    report: &'a (dyn Fn(usize, usize) + Sync),
+}
+
+impl<'a> Progress<'a> {
+    /// A counter of `total` fits.
+    fn new(total: usize, report: &'a (dyn Fn(usize, usize) + Sync)) -> Progress<'a> {
+        Progress {
+            done: Default::default(),
+            total,
+            report,
+        }
+    }
+
+    /// One fit more.
+    pub(super) fn tick(&self) {
+        let done = self.done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        (self.report)(done.min(self.total), self.total);
+    }
+
+    fn finish(&self) {
+        (self.report)(self.total, self.total);
+    }
 }
 
 impl<'a> Problem<'a> {
@@ -266,6 +336,7 @@ impl<'a> Problem<'a> {
         scans: &'a [ScanCentre],
         fit_pairs: &[(usize, usize)],
         opts: &'a CalibrateOptions,
+        progress: &'a Progress<'a>,
     ) -> Result<Problem<'a>, IdentifyError> {
         let dm = DistanceModel::new(nominal);
         let points: Vec<Vector3<f64>> = scans
@@ -281,6 +352,7 @@ impl<'a> Problem<'a> {
             points,
             floor: (1e-9 * scale).powi(2),
             scales: model::column_scales(nominal),
+            progress,
         };
         pb.pairs = fit_pairs
             .iter()
@@ -398,8 +470,26 @@ pub fn calibrate(
     fit_pairs: &[(usize, usize)],
     opts: &CalibrateOptions,
 ) -> Result<Calibration, IdentifyError> {
+    calibrate_with_progress(nominal, scans, fit_pairs, opts, &|_, _| {})
+}
+
+/// [`calibrate`], reporting `(fits done, fits in all)` after each fit (the noise model's, each
+/// fold's candidates, the final fit, the prediction and the other observations; from any
+/// thread): a long calibration's progress bar.
+pub fn calibrate_with_progress(
+    nominal: &Robot,
+    scans: &[ScanCentre],
+    fit_pairs: &[(usize, usize)],
+    opts: &CalibrateOptions,
+    report: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Calibration, IdentifyError> {
     check_inputs(nominal, scans, fit_pairs)?;
-    let pb = Problem::new(nominal, scans, fit_pairs, opts)?;
+    // the noise model's at most 4, each fold's candidates, the final fit, each fold's prediction
+    // and its fit of the other observations (an upper bound: folds may be fewer)
+    let folds = opts.folds.max(2);
+    let total = 4 + folds * (opts.tau_grid.len().max(1) + 2) + 1;
+    let progress = Progress::new(total, report);
+    let pb = Problem::new(nominal, scans, fit_pairs, opts, &progress)?;
     let repeats: Vec<RepeatGroup> = repeat_groups(scans)
         .iter()
         .map(|g| repeatability(scans, g))
@@ -425,6 +515,25 @@ pub fn calibrate(
     let nominal_rms = rms(cv.fold_nominal.iter().sum());
     let tau = cv.taus[best];
     let ridge = ridge_of(tau);
+    let alternative = score_other(&pb, &cv, best, s2).map(|other| {
+        let (mine, n) = (&cv.fold_ss[best], cv.scored.max(1));
+        let diff = (other.iter().sum::<f64>() - mine.iter().sum::<f64>()) / n as f64;
+        let se = paired_se(&other, mine, n);
+        let observations = opts.observations.other();
+        Alternative {
+            observations,
+            cv_rms: rms(other.iter().sum()),
+            chosen_rms: rms(ss[best]),
+            se,
+            favoured: if diff > NOMINAL_MARGIN_SE * se {
+                Some(opts.observations)
+            } else if -diff > NOMINAL_MARGIN_SE * se {
+                Some(observations)
+            } else {
+                None
+            },
+        }
+    });
 
     // the chosen model on every scan, and what the noise model predicts for the left-out pairs
     let (final_fit, combinations, fit_data) = final_fit(&pb, s2, ridge)?;
@@ -444,6 +553,7 @@ pub fn calibrate(
         nominal.clone()
     };
     let frames = frame_estimates(&pb, &fit_data, &final_fit, improved, s2, ridge)?;
+    progress.finish();
     Ok(Calibration {
         identification: final_fit,
         robot,
@@ -466,6 +576,7 @@ pub fn calibrate(
         pair_sigma,
         pairs: pb.pairs,
         frames,
+        alternative,
     })
 }
 
@@ -522,6 +633,7 @@ fn final_fit(
     let mut o = pb.opts.identify.clone();
     o.ridge = ridge;
     let mut fit = data.identify(nominal, nominal, &o)?;
+    pb.progress.tick();
     let sens = data.sensitivity(pb, &fit, ridge);
     let cov_scaled = sandwich(&sens.h, pb.scans, s2);
     let mut cov = cov_scaled.clone();

@@ -593,6 +593,7 @@ pub(super) fn noise_model(pb: &Problem) -> Result<(f64, f64, String), IdentifyEr
     for _ in 0..4 {
         let data = pb.train(None, s2);
         let fit = data.identify(pb.nominal, &start, &fit_opts)?;
+        pb.progress.tick();
         let sens = data.sensitivity(pb, &fit, 0.0);
         let (estimate, d) = estimate_s2(&sens, pb.scans);
         dof = d;

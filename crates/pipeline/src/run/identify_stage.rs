@@ -220,11 +220,26 @@ pub(super) fn identify_stage(
     fit_pairs: &[(usize, usize)],
     rows: &[DistanceRow],
     opts: &calib::CalibrateOptions,
+    quiet: bool,
 ) -> Result<StoredIdentification> {
     let nominal = &session.robot;
-    let centres = scan_centres(scans);
-    let cal = calib::calibrate(nominal, &centres, fit_pairs, opts)
-        .map_err(|e| anyhow::anyhow!("{}: identification: {e}", session.dir.display()))?;
+    let (centres, frame_names) = scan_centres(scans);
+    let progress = super::FitProgress::new(quiet);
+    let report = |done: usize, total: usize| progress.report(done, total);
+    let cal = calib::calibrate_with_progress(nominal, &centres, fit_pairs, opts, &report);
+    progress.finish();
+    let cal = cal.map_err(|e| {
+        let why = match e {
+            // name the frame, and say what would do
+            calib::IdentifyError::FrameDegenerate { frame, positions } => format!(
+                "frame `{}`: {positions} usable scans, {}: positions need at least 3 poses not on one line in each frame (remove the frame's rows, add poses, or use observations = \"distances\")",
+                frame_names[frame],
+                if positions >= 3 { "all at one place or on one line" } else { "too few" }
+            ),
+            e => e.to_string(),
+        };
+        anyhow::anyhow!("{}: identification: {why}", session.dir.display())
+    })?;
     let result: &Identification = &cal.identification;
     let calibrated_toml = cal.robot.to_toml_string();
     let methods = methods_of(nominal, rows);
@@ -285,6 +300,9 @@ pub(super) fn identify_stage(
         combinations: cal.combinations.iter().map(file::Combination::from).collect(),
         joint_offsets: Some(joint_offsets),
         modified_dh: Some(modified_dh),
+        observations: Some(opts.observations),
+        frames: frames_info(&cal.frames, &frame_names),
+        alternative: cal.alternative.clone(),
         // added on every run from the distance rows
         training: None,
         validation: None,
@@ -304,23 +322,57 @@ pub(super) fn identify_stage(
     })
 }
 
-/// The calibration's scans: frames numbered by order of first appearance.
-fn scan_centres(scans: &[&UsableScan]) -> Vec<calib::ScanCentre> {
-    // frames by order of first appearance
-    let mut frames: Vec<&str> = Vec::new();
-    for s in scans {
-        if !frames.contains(&s.frame.as_str()) {
-            frames.push(&s.frame);
-        }
-    }
-    scans
+/// The calibration's scans, and the frame names: frames numbered by order of first appearance.
+fn scan_centres(scans: &[&UsableScan]) -> (Vec<calib::ScanCentre>, Vec<String>) {
+    let mut frames: Vec<String> = Vec::new();
+    let mut index: BTreeMap<&str, usize> = BTreeMap::new();
+    let centres = scans
         .iter()
-        .map(|s| calib::ScanCentre {
-            theta: s.theta.clone(),
-            centre: s.center,
-            covariance: s.covariance,
-            frame: frames.iter().position(|f| *f == s.frame).expect("listed"),
-            marker: s.marker,
+        .map(|s| {
+            let frame = *index.entry(s.frame.as_str()).or_insert_with(|| {
+                frames.push(s.frame.clone());
+                frames.len() - 1
+            });
+            calib::ScanCentre {
+                theta: s.theta.clone(),
+                centre: s.center,
+                covariance: s.covariance,
+                frame,
+                marker: s.marker,
+            }
+        })
+        .collect();
+    (centres, frames)
+}
+
+/// identification.json `frames`: each frame's transform, by name, with the σ of the base
+/// origin's place in it and of its rotation.
+fn frames_info(
+    frames: &[calib::calibrate::FrameEstimate],
+    names: &[String],
+) -> BTreeMap<String, file::FrameInfo> {
+    frames
+        .iter()
+        .zip(names)
+        .map(|(f, name)| {
+            let t = f.frame_from_base.trans;
+            // the base origin t moves by ω × t + v under the correction exp(ξ̂)
+            let mut j = nalgebra::SMatrix::<f64, 3, 6>::zeros();
+            j.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&(-calib::se3::hat(&t)));
+            j.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&nalgebra::Matrix3::identity());
+            let ct = j * f.covariance * j.transpose();
+            let h = f.frame_from_base.to_homogeneous();
+            let info = file::FrameInfo {
+                matrix: std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)])),
+                sigma_translation_mm: std::array::from_fn(|k| ct[(k, k)].max(0.0).sqrt()),
+                sigma_rotation_deg: std::array::from_fn(|k| {
+                    f.covariance[(k, k)].max(0.0).sqrt().to_degrees()
+                }),
+                scans: f.scans,
+            };
+            (name.clone(), info)
         })
         .collect()
 }

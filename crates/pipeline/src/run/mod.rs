@@ -12,7 +12,7 @@ use crate::identification::{
     Identification, Observability, PairGroupInfo, PairingInfo, PredictionInfo, ScanCounts,
     SetStats, UrdfInfo,
 };
-use crate::session::Session;
+use crate::session::{Observations, Session};
 use crate::tables;
 
 mod distance_stage;
@@ -78,6 +78,37 @@ pub struct RunSummary {
     pub accuracy: Option<calib::Accuracy>,
     /// the anchor scan of `pairs = "from-first"`
     pub anchor: Option<String>,
+    /// what the calibration fitted
+    pub observations: Observations,
+    /// the other observations on the same folds and pairs
+    pub alternative: Option<calib::calibrate::Alternative>,
+    /// positions: each frame's transform
+    pub frames: std::collections::BTreeMap<String, crate::identification::FrameInfo>,
+    /// each stage's wall time, seconds, in order
+    pub timings: Vec<(&'static str, f64)>,
+}
+
+/// The wall time of each stage of a run.
+struct Timer {
+    last: std::time::Instant,
+    laps: Vec<(&'static str, f64)>,
+}
+
+impl Timer {
+    fn start() -> Timer {
+        Timer {
+            last: std::time::Instant::now(),
+            laps: Vec::new(),
+        }
+    }
+
+    /// The time since the last lap, as stage `name`'s.
+    fn lap(&mut self, name: &'static str) {
+        let now = std::time::Instant::now();
+        self.laps
+            .push((name, now.duration_since(self.last).as_secs_f64()));
+        self.last = now;
+    }
 }
 
 /// How the status of a joints row whose scan has not come (yet) begins.
@@ -106,8 +137,10 @@ pub fn default_out_dir(session: &Path) -> PathBuf {
 /// output feeds, the staged outputs, the early stop on too few pairs, which reads best in one
 /// place.)
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
+    let mut timer = Timer::start();
     let session = Session::load(&opts.session)?;
     let (out_dir, _lock, mut cache) = open_output(opts)?;
+    timer.lap("session");
 
     // ---- stage 1: markers ----
     let MarkerStage {
@@ -115,6 +148,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         fitted,
         theta_of,
     } = marker_stage(&session, opts, &mut cache)?;
+    timer.lap("markers");
 
     // ---- stage 2: distances ----
     let mut ds = distance_stage(&session, &rows, &theta_of)?;
@@ -125,12 +159,19 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .filter(|s| !ds.validation.contains(&s.scan))
         .collect();
     let fit_pairs = fit_pairs_of(&cal_scans, &ds.pairs);
-    let fold_of = folds_of(&cal_scans, session.config.identification.folds, &fit_pairs);
+    let positions = session.config.measurement.observations == Observations::Positions;
+    // (positions fit every scan on its own: no scan is in every fitted pair)
+    let fold_of = folds_of(
+        &cal_scans,
+        session.config.identification.folds,
+        if positions { &[] } else { &fit_pairs },
+    );
     // every output goes to staging first and replaces the old ones all at once (commit.rs)
     let mut commit = crate::commit::Commit::begin(&out_dir)?;
     let failed_markers = cache.dir.join("failed-run-markers.parquet");
     let markers_bytes = markers_table(&rows, &ds.validation, &fold_of)?;
     commit.stage("markers.parquet", &markers_bytes)?;
+    timer.lap("distances");
 
     let flagged: Vec<(String, String)> = rows
         .iter()
@@ -139,32 +180,49 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .collect();
 
     let reference_rank = identifiable_rank(&session.robot);
-    if ds.n_train < reference_rank {
+    // what the data give: a distance a pair, or three coordinates a scan less six a frame
+    let data_count = if positions {
+        positions_count(&cal_scans)
+    } else {
+        ds.n_train
+    };
+    if data_count < reference_rank {
         cache.save()?;
         // the outputs stay those of the last complete run; this run's markers table is kept
         // aside so that the flagged scans can be looked at
         write_if_changed(&failed_markers, &markers_bytes)?;
+        let (what, needed) = if positions {
+            (
+                format!("{data_count} usable coordinates (3 a scan, less 6 a frame)"),
+                reference_rank.div_ceil(3) + 2,
+            )
+        } else {
+            (
+                format!("{} usable training pairs", ds.n_train),
+                min_scans(reference_rank, &ds.pairing),
+            )
+        };
         bail!(
-            "{}: only {} usable training pairs from {} usable scans ({} of {} scans flagged, see {}); the robot has {reference_rank} identifiable parameters: add scans (at least {} usable in training) or lower measurement.validation",
+            "{}: only {what} from {} usable scans ({} of {} scans flagged, see {}); the robot has {reference_rank} identifiable parameters: add scans (at least {needed} usable in training) or lower measurement.validation",
             session.dir.display(),
-            ds.n_train,
             ds.usable.len() - ds.validation.len(),
             flagged.len(),
             rows.len(),
             failed_markers.display(),
-            min_scans(reference_rank, &ds.pairing)
         );
     }
 
     // ---- stage 3: identification ----
     let (stored, identification_ran) = cached_identification(
         &session,
+        opts.quiet,
         &mut cache,
         &ds.pairing,
         &cal_scans,
         &fit_pairs,
         &ds.pairs,
     )?;
+    timer.lap("identification");
     let calibrated = apply_calibration(&mut ds.pairs, &stored)?;
     let train_stats = set_errors(&ds.pairs, Set::Train).expect("training pairs");
     let validation_stats = set_errors(&ds.pairs, Set::Validation);
@@ -190,10 +248,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         calibrated_urdf,
     )?;
 
+    timer.lap("outputs");
+
     // ---- stage 4: report ----
     let written = report_stage(&out_dir, &mut cache, commit, &markers_bytes, &outputs)?;
     let _ = std::fs::remove_file(&failed_markers);
     cache.save()?;
+    timer.lap("report");
 
     Ok(RunSummary {
         out_dir,
@@ -212,6 +273,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         validation: validation_stats,
         accuracy: stored.accuracy.clone(),
         anchor: ds.anchor,
+        observations: session.config.measurement.observations,
+        alternative: stored.json.alternative.clone(),
+        frames: stored.json.frames.clone(),
+        timings: timer.laps,
     })
 }
 
@@ -308,6 +373,7 @@ fn open_output(opts: &RunOptions) -> Result<(PathBuf, RunLock, Cache)> {
 /// new one (and whether it ran).
 fn cached_identification(
     session: &Session,
+    quiet: bool,
     cache: &mut Cache,
     pairing: &Pairing,
     cal_scans: &[&UsableScan],
@@ -321,6 +387,7 @@ fn cached_identification(
     };
     let cal_opts = calib::CalibrateOptions {
         identify: ident_opts,
+        observations: session.config.measurement.observations,
         folds: session.config.identification.folds,
         positioning_prior: positioning_prior(
             &session.robot,
@@ -333,7 +400,7 @@ fn cached_identification(
         match cache.get::<StoredIdentification>("identification", &ident_key) {
             Some(s) => (s, false),
             None => {
-                let s = identify_stage(session, cal_scans, fit_pairs, pairs, &cal_opts)?;
+                let s = identify_stage(session, cal_scans, fit_pairs, pairs, &cal_opts, quiet)?;
                 cache.put("identification", &ident_key, &s)?;
                 (s, true)
             }
@@ -528,9 +595,17 @@ fn calibrated_urdf(
     Ok(Some(w.text))
 }
 
+/// Positions: three coordinates a scan less six for each frame's transform.
+fn positions_count(cal_scans: &[&UsableScan]) -> usize {
+    let frames: std::collections::BTreeSet<&str> =
+        cal_scans.iter().map(|s| s.frame.as_str()).collect();
+    (3 * cal_scans.len()).saturating_sub(6 * frames.len())
+}
+
 fn min_scans(pairs_needed: usize, pairing: &Pairing) -> usize {
     // the pairs n scans give under the rule
     let formed = |n: usize| match pairing {
+        // (far below the size where auto forms a graph)
         Pairing::All | Pairing::Auto { .. } => n * (n - 1) / 2,
         Pairing::Random { partners } if 2 * partners.div_ceil(2) + 1 < n => {
             n * partners.div_ceil(2)
@@ -581,6 +656,47 @@ fn report_stage(
     Ok(written)
 }
 
+/// The identification's progress, drawn on a terminal once it has taken more than a second.
+pub(super) struct FitProgress {
+    start: std::time::Instant,
+    shown: bool,
+    bar: std::sync::OnceLock<indicatif::ProgressBar>,
+}
+
+impl FitProgress {
+    pub(super) fn new(quiet: bool) -> FitProgress {
+        FitProgress {
+            start: std::time::Instant::now(),
+            shown: !quiet && std::io::stderr().is_terminal(),
+            bar: std::sync::OnceLock::new(),
+        }
+    }
+
+    /// `done` of `total` fits.
+    pub(super) fn report(&self, done: usize, total: usize) {
+        if !self.shown || (self.bar.get().is_none() && self.start.elapsed().as_secs_f64() < 1.0) {
+            return;
+        }
+        let bar = self.bar.get_or_init(|| {
+            let bar = indicatif::ProgressBar::new(total as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "identification {bar:30} {pos}/{len} fits  {elapsed_precise} (eta {eta})",
+                )
+                .expect("template"),
+            );
+            bar
+        });
+        bar.set_position(done as u64);
+    }
+
+    pub(super) fn finish(&self) {
+        if let Some(bar) = self.bar.get() {
+            bar.finish_and_clear();
+        }
+    }
+}
+
 fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
     if quiet || !std::io::stderr().is_terminal() || len == 0 {
         return indicatif::ProgressBar::hidden();
@@ -619,9 +735,56 @@ fn print_accuracy(a: &calib::Accuracy) {
     }
 }
 
-pub fn print_summary(s: &RunSummary) {
+/// Which observations were fitted, the frames of positions, and which the data favour.
+fn print_observations(s: &RunSummary) {
+    let f = |x: f64| format!("{x:.4}");
+    for (name, fr) in &s.frames {
+        let t = [fr.matrix[0][3], fr.matrix[1][3], fr.matrix[2][3]];
+        println!(
+            "frame {name}: the robot's base at [{}, {}, {}] mm (σ {}, {}, {} mm; rotation σ {:.5}° ) in the frame's coordinates, {} scans",
+            f(t[0]),
+            f(t[1]),
+            f(t[2]),
+            f(fr.sigma_translation_mm[0]),
+            f(fr.sigma_translation_mm[1]),
+            f(fr.sigma_translation_mm[2]),
+            fr.sigma_rotation_deg.iter().fold(0.0f64, |a, &b| a.max(b)),
+            fr.scans
+        );
+    }
+    if let Some(alt) = &s.alternative {
+        let verdict = match alt.favoured {
+            Some(o) if o == s.observations => format!("the data favour {} (this run's)", o.name()),
+            Some(o) => format!(
+                "the data favour {}: set [measurement] observations = \"{}\"",
+                o.name(),
+                o.name()
+            ),
+            None => "no clear difference".to_string(),
+        };
+        println!(
+            "observations: {} {} mm, {} {} mm cross-validated on the same pairs: {verdict}",
+            s.observations.name(),
+            f(alt.chosen_rms),
+            alt.observations.name(),
+            f(alt.cv_rms),
+        );
+    }
+}
+
+/// The run's summary; with `verbose`, each stage's time too.
+pub fn print_summary(s: &RunSummary, verbose: bool) {
     let f = |x: f64| format!("{x:.4}");
     println!("output: {}", s.out_dir.display());
+    if verbose {
+        let laps: Vec<String> = s
+            .timings
+            .iter()
+            .map(|(name, t)| format!("{name} {t:.2} s"))
+            .collect();
+        let total: f64 = s.timings.iter().map(|(_, t)| t).sum();
+        println!("time: {} (total {total:.2} s)", laps.join(", "));
+    }
     let fitted = match s.fitted.len() {
         0 => "0".to_string(),
         n if n <= 5 => format!("{n} ({})", s.fitted.join(", ")),
@@ -630,6 +793,7 @@ pub fn print_summary(s: &RunSummary) {
     if let Some(a) = &s.accuracy {
         print_accuracy(a);
     }
+    print_observations(s);
     let poses = if s.poses_used != s.scans_used {
         format!(" [{} poses, several markers each]", s.poses_used)
     } else {

@@ -197,34 +197,15 @@ pub struct MeasurementConfig {
     /// distances")
     #[serde(default)]
     pub observations: Observations,
-    /// `pairs = "auto"` (and `"random"`): the partners of each scan in the random pair graph
-    /// used beyond [`crate::distances::AUTO_ALL_PAIRS`] pairs (default
-    /// [`crate::distances::DEFAULT_PARTNERS`])
+    /// `pairs = "random"` (and `"auto"` beyond [`crate::distances::AUTO_PAIRS`] pairs): the
+    /// partners of each scan in the random pair graph (default: `random`
+    /// [`crate::distances::DEFAULT_PARTNERS`], `auto` [`crate::distances::auto_partners`])
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub partners: Option<usize>,
 }
 
 /// `[measurement] observations` (SESSION_FORMAT.md, "Positions instead of distances").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum Observations {
-    /// distances between two centres of one frame and marker (the paper's model)
-    #[default]
-    Distances,
-    /// each centre against the model's marker position through its frame's rigid transform,
-    /// identified with the robot (6 parameters a frame)
-    Positions,
-}
-
-impl Observations {
-    /// The name session.toml uses.
-    pub fn name(self) -> &'static str {
-        match self {
-            Observations::Distances => "distances",
-            Observations::Positions => "positions",
-        }
-    }
-}
+pub use calib::calibrate::Observations;
 
 fn default_pairs() -> String {
     "auto".into()

@@ -148,7 +148,7 @@ pub fn parse_joints(
     Ok(rows)
 }
 
-fn parse_row(
+pub(crate) fn parse_row(
     record: &csv::StringRecord,
     names: &[String],
     robot: &Robot,

@@ -8,6 +8,7 @@ use calib::Robot;
 mod config;
 mod joints;
 pub use config::{AngleUnit, MarkerConfig, MarkerKind, Observations, SessionConfig};
+pub(crate) use joints::parse_row;
 pub use joints::{csv_reader, list_scans, parse_joints, read_joints, JointUnits, JointsRow};
 
 /// A loaded session: configuration, nominal robot, joint rows and scan files.

@@ -48,8 +48,17 @@ pub(super) fn convergence_section(p: &mut Page, inp: &Inputs) -> Result<()> {
 
 pub(super) fn pairs_section(p: &mut Page, inp: &Inputs) -> Result<()> {
     p.push("<section id=\"pairs\">\n<h2>Distance error per pair</h2>\n");
-    let svg = plots::pairs(&inp.pairs)?;
+    let (svg, shown) = plots::pairs(&inp.pairs)?;
     let n_train = inp.pairs.iter().filter(|x| !x.is_validation()).count();
+    let sample = if shown < inp.pairs.len() {
+        format!(
+            " Of the {} pairs, {shown} are drawn at their place in the order: an even sample, and the {} largest errors before and after (every pair is in distances.parquet).",
+            inp.pairs.len(),
+            plots::PAIRS_EXTREMES
+        )
+    } else {
+        String::new()
+    };
     p.figure(
         "fig-pairs",
         &svg,
@@ -57,7 +66,7 @@ pub(super) fn pairs_section(p: &mut Page, inp: &Inputs) -> Result<()> {
         &format!(
             "Measured minus model distance for the {n_train} training pairs (left) and the {} validation pairs \
              (right, not used by the fit). Top: nominal model; bottom: calibrated model, on its own scale \
-             (cf. Fig. 4 of Shen et al. 2018).",
+             (cf. Fig. 4 of Shen et al. 2018).{sample}",
             inp.pairs.len() - n_train
         ),
     );
@@ -193,7 +202,8 @@ pub(super) fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
          <th class=\"num\">y</th><th class=\"num\">z</th><th class=\"num\">σ centre</th><th class=\"num\">fit RMS</th>\
          <th class=\"num\">inliers / points</th><th class=\"num\">cap half-angle °</th><th class=\"num\">free radius</th></tr></thead>\n<tbody>\n"
     );
-    for m in marker_order(&inp.markers) {
+    let ordered = marker_order(&inp.markers);
+    for m in ordered.iter().take(MARKER_ROWS) {
         let c = m.centre;
         let counts = match (m.inliers, m.points) {
             (Some(i), Some(n)) => format!("{i} / {n}"),
@@ -224,5 +234,16 @@ pub(super) fn markers_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     if inp.markers.is_empty() {
         p.push("<tr><td colspan=\"13\" class=\"muted\">no scans</td></tr>\n");
     }
+    if ordered.len() > MARKER_ROWS {
+        let _ = writeln!(
+            p.html,
+            "<tr><td colspan=\"13\" class=\"muted\">… and {} more rows: every row is in markers.parquet</td></tr>",
+            ordered.len() - MARKER_ROWS
+        );
+    }
     p.push("</tbody></table></div>\n</section>\n");
 }
+
+/// Rows of the markers table at most (flagged first): beyond, the table says how many more
+/// markers.parquet holds, so that the page stays a few MB at any session size.
+pub const MARKER_ROWS: usize = 500;

@@ -54,9 +54,76 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
         esc(&tau.map_or("none".to_owned(), |t| format!("τ = {} mm", sig(t))))
     );
     candidates_table(p, id, a.nominal_rms);
+    observations_note(p, id);
     groups_table(p, inp);
     joint_offsets_note(p, id);
     noise_notes(p, id);
+}
+
+/// What the calibration fitted (distances or positions), the other observations on the same
+/// folds and which the data favour, and, for positions, each frame's transform.
+fn observations_note(p: &mut Page, id: &Identification) {
+    let Some(this) = id.observations else {
+        return;
+    };
+    let other = match &id.alternative {
+        Some(alt) => {
+            let verdict = match alt.favoured {
+                Some(o) if o == this => format!("the data favour {}, which this run fitted", o.name()),
+                Some(o) => format!(
+                    "the data favour {}: <span class=\"code\">[measurement] observations = \"{}\"</span> would do better",
+                    o.name(),
+                    o.name()
+                ),
+                None => "no clear difference (within two standard errors)".to_owned(),
+            };
+            format!(
+                " Fitted as {} instead, at the same Tikhonov strength and on the same folds, the left-out pairs are {} mm RMS (this run {} mm): {verdict}.",
+                alt.observations.name(),
+                mm(alt.cv_rms),
+                mm(alt.chosen_rms)
+            )
+        }
+        None => format!(
+            " The other observations ({}) could not be fitted on these folds.",
+            this.other().name()
+        ),
+    };
+    let what = match this {
+        calib::calibrate::Observations::Distances => "distances between two centres of one frame",
+        calib::calibrate::Observations::Positions => {
+            "positions: each centre against the model's marker point through its frame's rigid transform, identified with the robot"
+        }
+    };
+    let _ = writeln!(p.html, "<p>Observations fitted: {what}.{other}</p>");
+    if id.frames.is_empty() {
+        return;
+    }
+    let cap = p.table_caption(
+        "Each frame's transform (positions): where the calibrated robot's base is in the frame's coordinates, and its σ.",
+    );
+    let _ = writeln!(
+        p.html,
+        "{cap}<div class=\"scroll\"><table><thead><tr><th>frame</th><th class=\"num\">scans</th><th class=\"num\">base x</th><th class=\"num\">y</th><th class=\"num\">z</th>\
+         <th class=\"num\">σ x</th><th class=\"num\">σ y</th><th class=\"num\">σ z</th><th class=\"num\">σ rotation (°, largest)</th></tr></thead><tbody>"
+    );
+    for (name, f) in &id.frames {
+        let _ = writeln!(
+            p.html,
+            "<tr><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
+             <td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
+            esc(name),
+            f.scans,
+            mm(f.matrix[0][3]),
+            mm(f.matrix[1][3]),
+            mm(f.matrix[2][3]),
+            sig(f.sigma_translation_mm[0]),
+            sig(f.sigma_translation_mm[1]),
+            sig(f.sigma_translation_mm[2]),
+            sig(f.sigma_rotation_deg.iter().fold(0.0f64, |a, &b| a.max(b))),
+        );
+    }
+    p.push("</tbody></table></div>\n");
 }
 
 /// The cross-validated RMS of each model candidate, the nominal first.

@@ -124,11 +124,16 @@ pub fn iterations(iters: &[Iteration]) -> Result<String> {
 /// Like the paper's Fig. 4: the signed distance error of every pair before (nominal model, top
 /// panel) and after calibration (bottom panel, its own scale: the errors shrink by orders of
 /// magnitude); training pairs first, then validation pairs.
-pub fn pairs(pairs: &[Pair]) -> Result<String> {
+///
+/// Beyond [`PAIRS_DRAWN`] pairs, an even sample of them and the [`PAIRS_EXTREMES`] largest
+/// errors before and after are drawn, each at its place in the order (the figure's size stays
+/// bounded whatever the session's); returns the figure and how many pairs it draws.
+pub fn pairs(pairs: &[Pair]) -> Result<(String, usize)> {
     let mut ordered: Vec<&Pair> = pairs.iter().filter(|p| !p.is_validation()).collect();
     let n_train = ordered.len();
     ordered.extend(pairs.iter().filter(|p| p.is_validation()));
-    svg_sized(PAIRS_HEIGHT, |root| {
+    let drawn = drawn_pairs(&ordered);
+    let svg = svg_sized(PAIRS_HEIGHT, |root| {
         let mut items = vec![("before (nominal model)".to_owned(), Mark::Ring(C_BEFORE))];
         if n_train > 0 {
             items.push(("after, training".to_owned(), Mark::Dot(C_TRAIN)));
@@ -138,38 +143,66 @@ pub fn pairs(pairs: &[Pair]) -> Result<String> {
         }
         let body = with_legend(root, &items)?;
         let (top, bottom) = body.split_vertically(body.dim_in_pixel().1 / 2 - 12);
-        pair_panel(&top, &ordered, n_train, false)?;
-        pair_panel(&bottom, &ordered, n_train, true)?;
+        pair_panel(&top, &ordered, &drawn, n_train, false)?;
+        pair_panel(&bottom, &ordered, &drawn, n_train, true)?;
         if ordered.is_empty() {
             body.draw_text("no distance pairs", &note_style(), (320, 150))
                 .map_err(err)?;
         }
         Ok(())
-    })
+    })?;
+    Ok((svg, drawn.len()))
 }
 
 pub const PAIRS_HEIGHT: u32 = 540;
 
+/// Pairs drawn at most in the pair figure (beyond, a sample and the extremes).
+pub const PAIRS_DRAWN: usize = 2000;
+/// The largest errors before and after that the pair figure always draws.
+pub const PAIRS_EXTREMES: usize = 100;
+
+/// The indices (into `ordered`) of the pairs the figure draws: all of them up to
+/// [`PAIRS_DRAWN`], else an even sample and the [`PAIRS_EXTREMES`] largest errors before and
+/// after, in order.
+fn drawn_pairs(ordered: &[&Pair]) -> Vec<usize> {
+    let n = ordered.len();
+    if n <= PAIRS_DRAWN {
+        return (0..n).collect();
+    }
+    let even = PAIRS_DRAWN - 2 * PAIRS_EXTREMES;
+    let mut keep: Vec<usize> = (0..even).map(|k| k * n / even).collect();
+    for key in [
+        (|p: &Pair| p.residual_before.abs()) as fn(&Pair) -> f64,
+        |p: &Pair| p.residual_after.abs(),
+    ] {
+        let mut by: Vec<usize> = (0..n).collect();
+        by.sort_by(|&a, &b| key(ordered[b]).total_cmp(&key(ordered[a])).then(a.cmp(&b)));
+        keep.extend(by.into_iter().take(PAIRS_EXTREMES));
+    }
+    keep.sort_unstable();
+    keep.dedup();
+    keep
+}
+
 pub(super) fn pair_panel(
     area: &DrawingArea<SVGBackend, Shift>,
     ordered: &[&Pair],
+    drawn: &[usize],
     n_train: usize,
     after: bool,
 ) -> Result<()> {
-    let vals: Vec<f64> = ordered
-        .iter()
-        .map(|p| {
-            if after {
-                p.residual_after
-            } else {
-                p.residual_before
-            }
-        })
-        .collect();
+    let value = |p: &Pair| {
+        if after {
+            p.residual_after
+        } else {
+            p.residual_before
+        }
+    };
+    let vals: Vec<(usize, f64)> = drawn.iter().map(|&i| (i, value(ordered[i]))).collect();
     let n = ordered.len().max(1) as f64;
     let (lo, hi) = vals
         .iter()
-        .fold((0.0f64, 0.0f64), |(lo, hi), &r| (lo.min(r), hi.max(r)));
+        .fold((0.0f64, 0.0f64), |(lo, hi), &(_, r)| (lo.min(r), hi.max(r)));
     let (lo, hi) = padded(lo, hi, 0.06);
     // room at the top of the upper panel for the set labels
     let hi = if after { hi } else { hi + (hi - lo) * 0.1 };
@@ -233,26 +266,30 @@ fn draw_set_split(chart: &mut PairChart, x: f64, (lo, hi): (f64, f64), after: bo
     Ok(())
 }
 
-/// The pairs' errors: open before calibration, filled after (training and validation coloured).
+/// The pairs' errors (index in the order, error): open before calibration, filled after
+/// (training and validation coloured).
 fn draw_pair_points(
     chart: &mut PairChart,
-    vals: &[f64],
+    vals: &[(usize, f64)],
     n_train: usize,
     after: bool,
 ) -> Result<()> {
     let r = if vals.len() > 400 { 2 } else { 3 };
     if after {
-        for (color, range) in [(C_TRAIN, 0..n_train), (C_VALID, n_train..vals.len())] {
+        for (color, train) in [(C_TRAIN, true), (C_VALID, false)] {
             chart
-                .draw_series(range.map(|i| Circle::new((i as f64, vals[i]), r, color.filled())))
+                .draw_series(
+                    vals.iter()
+                        .filter(|(i, _)| (*i < n_train) == train)
+                        .map(|&(i, y)| Circle::new((i as f64, y), r, color.filled())),
+                )
                 .map_err(err)?;
         }
     } else {
         chart
             .draw_series(
                 vals.iter()
-                    .enumerate()
-                    .map(|(i, &y)| Circle::new((i as f64, y), r, C_BEFORE.stroke_width(1))),
+                    .map(|&(i, y)| Circle::new((i as f64, y), r, C_BEFORE.stroke_width(1))),
             )
             .map_err(err)?;
     }

@@ -12,7 +12,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 mod errors;
 mod rank;
-pub use errors::{histogram, iterations, pairs};
+pub use errors::{histogram, iterations, pairs, PAIRS_EXTREMES};
 pub use rank::{methods, singular_values};
 
 pub const WIDTH: u32 = 760;
