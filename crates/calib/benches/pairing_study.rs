@@ -84,6 +84,18 @@ fn main() {
                     )
                 })
                 .collect();
+            // what pairs = "auto" forms (the pipeline's rule: about 30 000 pairs, k ≥ 20)
+            let auto = (2 * 30_000 / n).max(20);
+            let auto = auto - auto % 2;
+            if !ks.contains(&auto) {
+                rules.push((
+                    format!("distances, random k={auto} (auto)"),
+                    Some(auto),
+                    Observations::Distances,
+                ));
+            } else if let Some(r) = rules.iter_mut().find(|r| r.1 == Some(auto)) {
+                r.0.push_str(" (auto)");
+            }
             if n <= 300 {
                 rules.push(("distances, all pairs".into(), None, Observations::Distances));
             }

@@ -245,7 +245,7 @@ fn part(k: &DMatrix<f64>, t: usize, i: usize) -> Vector3<f64> {
 /// its off-diagonal blocks (`(i, j)` with `i < j`).
 struct SparseGram {
     diag: Vec<Matrix3<f64>>,
-    off: std::collections::HashMap<(usize, usize), Matrix3<f64>>,
+    off: std::collections::BTreeMap<(usize, usize), Matrix3<f64>>,
 }
 
 impl SparseGram {

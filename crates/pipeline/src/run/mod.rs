@@ -203,12 +203,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
             )
         };
         bail!(
-            "{}: only {what} from {} usable scans ({} of {} scans flagged, see {}); the robot has {reference_rank} identifiable parameters: add scans (at least {needed} usable in training) or lower measurement.validation",
+            "{}: only {what} from {} usable scans ({} of {} scans flagged, see {}){}; the robot has {reference_rank} identifiable parameters: add scans (at least {needed} usable in training) or lower measurement.validation",
             session.dir.display(),
             ds.usable.len() - ds.validation.len(),
             flagged.len(),
             rows.len(),
             failed_markers.display(),
+            thin_frames(&cal_scans, if positions { 3 } else { 2 }),
         );
     }
 
@@ -593,6 +594,28 @@ fn calibrated_urdf(
         calibrated_marker: v3(&w.marker),
     });
     Ok(Some(w.text))
+}
+
+/// The frames with fewer than `least` usable scans, for the message that stops a run with too
+/// little data (` (frames with too few usable scans: A 1, B 1)`, or nothing).
+fn thin_frames(cal_scans: &[&UsableScan], least: usize) -> String {
+    let mut count: std::collections::BTreeMap<&str, usize> = Default::default();
+    for s in cal_scans {
+        *count.entry(s.frame.as_str()).or_default() += 1;
+    }
+    let thin: Vec<String> = count
+        .iter()
+        .filter(|(_, &n)| n < least)
+        .map(|(f, n)| format!("{f} {n}"))
+        .collect();
+    if thin.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " (frames with fewer than {least} usable scans: {})",
+            thin.join(", ")
+        )
+    }
 }
 
 /// Positions: three coordinates a scan less six for each frame's transform.
