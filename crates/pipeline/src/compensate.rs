@@ -163,21 +163,17 @@ type Place = (String, Vector3<f64>);
 /// The position columns a targets table may have after the joints (`frame` optional).
 const PLACE_COLUMNS: [&str; 3] = ["x", "y", "z"];
 
+/// One row of a targets table with places: its scan id, its joints (where the search starts)
+/// and its place, or why it has none.
+type PlaceRow = (
+    String,
+    crate::session::JointsRow,
+    std::result::Result<Place, String>,
+);
+
 /// A targets table whose header ends in `x,y,z` (and maybe `frame`): each row's joints (the
 /// start) as a joints row and its place (or why it has none); `None` for a plain joints table.
-fn place_targets(
-    bytes: &[u8],
-    session: &Session,
-    label: &str,
-) -> Result<
-    Option<
-        Vec<(
-            String,
-            crate::session::JointsRow,
-            std::result::Result<Place, String>,
-        )>,
-    >,
-> {
+fn place_targets(bytes: &[u8], session: &Session, label: &str) -> Result<Option<Vec<PlaceRow>>> {
     let nominal = &session.robot;
     let mut reader = crate::session::csv_reader(bytes);
     let header: Vec<String> = reader

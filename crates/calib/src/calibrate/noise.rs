@@ -81,7 +81,7 @@ pub(super) fn repeat_groups_of(thetas: &[Vec<f64>]) -> Vec<Vec<usize>> {
             k += 1;
         }
         // the other end of the sorted order, when the value is near ±π
-        if f > PI - TOL || f < -PI + TOL {
+        if !(-PI + TOL..=PI - TOL).contains(&f) {
             out.extend(order.iter().copied().filter(|&j| j != i && close(j)));
         }
         out
