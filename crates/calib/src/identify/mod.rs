@@ -284,7 +284,7 @@ pub(crate) fn fit_robot(
 }
 
 /// [`identify_from`] of marker positions, each frame's rigid transform identified with the robot
-/// ([`positions`](mod@positions)): the robot keeps its base closest to the nominal, and
+/// (docs/model.md section 7): the robot keeps its base closest to the nominal, and
 /// [`Identification::frames`] says where each frame has it. Residuals are per coordinate (three
 /// a position); the iteration statistics are of each position's 3-D error.
 pub fn identify_positions(
