@@ -79,14 +79,17 @@ pub fn fit(nominal: &Robot, scans: &[ScanCentre], pairs: &[(usize, usize)]) -> V
         // a finite-difference Jacobian is good to ~1e-8: smaller gains are null directions
         let step_y = gauss_newton::truncated_step(jac, &r, 1e-6);
         let step: Vec<f64> = step_y.iter().zip(&scale).map(|(s, k)| s * k).collect();
-        match gauss_newton::backtrack(&residual, &x, &step, r.norm(), 20) {
+        let before = r.norm();
+        match gauss_newton::backtrack(&residual, &x, &step, before, 20) {
             Some((t, rt)) => {
                 x = t;
                 r = rt;
             }
             None => break,
         }
-        if step_y.norm() < 1e-9 {
+        // converged: a step that no longer changes the residuals (to 1e-12 of their norm, far
+        // below what any noise could resolve) or the unknowns
+        if step_y.norm() < 1e-9 || before - r.norm() <= 1e-12 * before {
             break;
         }
     }
