@@ -413,3 +413,55 @@ fn sample_report_renders_in_chromium() {
     assert!(ok, "{err}");
     check_page(&exe, &dir, "sample");
 }
+
+/// A session of thousands of poses (2 500 centres, 30 000 pairs): the report stays small (the
+/// pair figure draws a sample and the extremes, the markers table lists 500 rows) and renders in
+/// Chromium as the others do.
+#[test]
+fn a_large_session_report_stays_small_and_renders_in_chromium() {
+    let dir = temp_dir("browser-large");
+    let _ = std::fs::remove_dir_all(&dir);
+    let (session, out) = (dir.join("session"), dir.join("out"));
+    let pipeline = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_pipeline"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    pipeline(&[
+        "simulate",
+        "--robot",
+        "ur-like",
+        "--centres",
+        "--scans",
+        "2500",
+        "--out",
+        session.to_str().unwrap(),
+        "-q",
+    ]);
+    pipeline(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.len() < 1_500_000,
+        "report.html is {} bytes",
+        html.len()
+    );
+    assert!(html.contains("… and 2000 more rows: every row is in markers.parquet"));
+    assert!(
+        html.contains("Of the 30000 pairs, "),
+        "the pair figure says it is a sample"
+    );
+    let Some(exe) = browser_or_skip() else { return };
+    check_page(&exe, &out, "large session");
+}
