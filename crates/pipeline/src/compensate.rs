@@ -329,41 +329,31 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
     for id in &ids {
         for row in &rows[id] {
             done.targets += 1;
-            let theta = match &row.theta {
-                Ok(t) => t,
-                Err(why) => {
-                    done.bad_rows += 1;
-                    let blanks = ",".repeat(names.len() + 5);
-                    let _ = writeln!(
-                        out,
-                        "{id}{blanks},\"bad row (line {}): {}\"",
-                        row.line,
-                        why.replace('"', "'")
-                    );
-                    continue;
-                }
-            };
-            let c = match place_of.get(&row.line) {
-                None => compensate(nominal, &calibrated, theta, &opts),
-                Some(place) => {
-                    match place
-                        .clone()
-                        .and_then(|(frame, p)| to_base(&frames, &frame, &p))
-                    {
-                        Ok(point) => compensate_to_point(&calibrated, theta, &point, &opts),
-                        Err(why) => {
-                            done.bad_rows += 1;
-                            let blanks = ",".repeat(names.len() + 5);
-                            let _ = writeln!(
-                                out,
-                                "{id}{blanks},\"bad row (line {}): {}\"",
-                                row.line,
-                                why.replace('"', "'")
-                            );
-                            continue;
-                        }
+            // a row without joints, or with a place that cannot be carried into the base, is
+            // written as a bad row, not dropped
+            let point = place_of.get(&row.line).map(|place| {
+                place
+                    .clone()
+                    .and_then(|(frame, p)| to_base(&frames, &frame, &p))
+            });
+            let (theta, point) =
+                match (row.theta.as_ref().map_err(String::clone), point.transpose()) {
+                    (Ok(t), Ok(point)) => (t, point),
+                    (Err(why), _) | (_, Err(why)) => {
+                        done.bad_rows += 1;
+                        let blanks = ",".repeat(names.len() + 5);
+                        let _ = writeln!(
+                            out,
+                            "{id}{blanks},\"bad row (line {}): {}\"",
+                            row.line,
+                            why.replace('"', "'")
+                        );
+                        continue;
                     }
-                }
+                };
+            let c = match point {
+                None => compensate(nominal, &calibrated, theta, &opts),
+                Some(point) => compensate_to_point(&calibrated, theta, &point, &opts),
             };
             let outside = outside_limits(&calibrated, &c.theta);
             let status = done.status(&c, &outside);

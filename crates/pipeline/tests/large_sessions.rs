@@ -56,13 +56,7 @@ fn set_measurement(session: &Path, key: &str, value: &str) {
 
 /// `pipeline run` into `out` and the calibrated robot.
 fn calibrate(session: &Path, out: &Path) -> Robot {
-    run_ok(&[
-        "run",
-        session.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    common::run_quiet(session, out);
     let text = std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap();
     Robot::from_toml_str(&text).unwrap()
 }

@@ -38,18 +38,7 @@ pub(super) fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool
                 field: "distance",
             });
         }
-        if let Some(s) = d.sigma {
-            if !(s > 0.0 && s.is_finite()) {
-                return Err(IdentifyError::BadSigma { index, sigma: s });
-            }
-        }
-        if d.marker >= nominal.n_markers() {
-            return Err(IdentifyError::UnknownMarker {
-                index,
-                marker: d.marker,
-                markers: nominal.n_markers(),
-            });
-        }
+        check_sigma_and_marker(nominal, index, d.sigma, d.marker)?;
     }
     let point = |t: &[f64], marker: usize| m.marker_point_sc(&m.cache(t), marker);
     let informative: Vec<bool> = data
@@ -62,6 +51,28 @@ pub(super) fn validate(nominal: &Robot, data: &[Measurement]) -> Result<Vec<bool
         return Err(IdentifyError::ZeroDistance { index: 0 });
     }
     Ok(informative)
+}
+
+/// A measurement's σ is positive and finite when given, and its marker is one of the robot's.
+pub(super) fn check_sigma_and_marker(
+    nominal: &Robot,
+    index: usize,
+    sigma: Option<f64>,
+    marker: usize,
+) -> Result<(), IdentifyError> {
+    if let Some(s) = sigma {
+        if !(s > 0.0 && s.is_finite()) {
+            return Err(IdentifyError::BadSigma { index, sigma: s });
+        }
+    }
+    if marker >= nominal.n_markers() {
+        return Err(IdentifyError::UnknownMarker {
+            index,
+            marker,
+            markers: nominal.n_markers(),
+        });
+    }
+    Ok(())
 }
 
 /// Below this nominal distance (mm) a pair is a repeat of one pose: no distance information.

@@ -9,18 +9,40 @@ use super::{IdentifyError, Measurement};
 use crate::model::AxisFrame;
 use crate::robot::Robot;
 
+/// The rows' weights, shared by every kind of rows.
+pub(super) struct RowWeights {
+    /// rows that the robust loss and the statistics take together: 1 (a distance) or 3 (the
+    /// coordinates of a position)
+    pub(super) group: usize,
+    /// each row's weight 1/σ (0: not fitted)
+    pub(super) base_w: Vec<f64>,
+    /// which rows are fitted
+    pub(super) informative: Vec<bool>,
+    /// the objective's rounding level: residuals of exact data are a few ulps of the values
+    pub(super) floor: f64,
+}
+
 /// The rows an identification fits: their weights, their residuals at a robot and their
 /// Jacobian (of the model's prediction, scaled and weighted).
 pub(super) trait Observed: Sync {
-    /// rows that the robust loss and the statistics take together: 1 (a distance) or 3 (the
-    /// coordinates of a position)
-    fn group(&self) -> usize;
-    /// each row's weight 1/σ (0: not fitted)
-    fn base_weights(&self) -> &[f64];
-    /// which rows are fitted
-    fn informative(&self) -> &[bool];
-    /// the objective's rounding level: residuals of exact data are a few ulps of the values
-    fn floor(&self) -> f64;
+    /// the rows' weights
+    fn weights(&self) -> &RowWeights;
+    /// see [`RowWeights::group`]
+    fn group(&self) -> usize {
+        self.weights().group
+    }
+    /// see [`RowWeights::base_w`]
+    fn base_weights(&self) -> &[f64] {
+        &self.weights().base_w
+    }
+    /// see [`RowWeights::informative`]
+    fn informative(&self) -> &[bool] {
+        &self.weights().informative
+    }
+    /// see [`RowWeights::floor`]
+    fn floor(&self) -> f64 {
+        self.weights().floor
+    }
     /// measured − predicted at `robot`, per row
     fn residuals(&self, robot: &Robot, out: &mut [f64]);
     /// each frame's transform at `robot` (positions; none for distances)
@@ -42,9 +64,7 @@ pub(super) trait Observed: Sync {
 pub(super) struct Distances<'a> {
     data: &'a [Measurement],
     cfg: Configurations,
-    base_w: Vec<f64>,
-    informative: Vec<bool>,
-    floor: f64,
+    weights: RowWeights,
 }
 
 impl<'a> Distances<'a> {
@@ -69,28 +89,19 @@ impl<'a> Distances<'a> {
         Ok(Distances {
             data,
             cfg: Configurations::of(data, nominal),
-            base_w,
-            informative,
-            floor,
+            weights: RowWeights {
+                group: 1,
+                base_w,
+                informative,
+                floor,
+            },
         })
     }
 }
 
 impl Observed for Distances<'_> {
-    fn group(&self) -> usize {
-        1
-    }
-
-    fn base_weights(&self) -> &[f64] {
-        &self.base_w
-    }
-
-    fn informative(&self) -> &[bool] {
-        &self.informative
-    }
-
-    fn floor(&self) -> f64 {
-        self.floor
+    fn weights(&self) -> &RowWeights {
+        &self.weights
     }
 
     fn residuals(&self, robot: &Robot, out: &mut [f64]) {

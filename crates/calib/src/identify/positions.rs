@@ -11,7 +11,8 @@
 //! in the instrument's coordinates.
 use nalgebra::{DMatrix, Matrix3, Matrix3xX, Matrix6, SMatrix, Vector3};
 
-use super::observed::Observed;
+use super::data::check_sigma_and_marker;
+use super::observed::{Observed, RowWeights};
 use super::IdentifyError;
 use crate::model::{self, AxisFrame, DistanceModel};
 use crate::robot::Robot;
@@ -52,9 +53,7 @@ pub(crate) struct Positions<'a> {
     /// the positions of each frame (indices into `data`)
     frames: Vec<Vec<usize>>,
     /// 1/σ per row, three rows a position
-    base_w: Vec<f64>,
-    informative: Vec<bool>,
-    floor: f64,
+    weights: RowWeights,
 }
 
 /// The pseudo-inverse of a symmetric 6 × 6 matrix (eigenvalues below `1e-12` of the largest
@@ -100,18 +99,7 @@ impl<'a> Positions<'a> {
             if let Some(field) = field {
                 return Err(IdentifyError::NotFinite { index, field });
             }
-            if let Some(s) = d.sigma {
-                if !(s > 0.0 && s.is_finite()) {
-                    return Err(IdentifyError::BadSigma { index, sigma: s });
-                }
-            }
-            if d.marker >= nominal.n_markers() {
-                return Err(IdentifyError::UnknownMarker {
-                    index,
-                    marker: d.marker,
-                    markers: nominal.n_markers(),
-                });
-            }
+            check_sigma_and_marker(nominal, index, d.sigma, d.marker)?;
         }
         let n_frames = data.iter().map(|d| d.frame).max().map_or(0, |f| f + 1);
         let mut frames = vec![Vec::new(); n_frames];
@@ -145,9 +133,12 @@ impl<'a> Positions<'a> {
             data,
             sin_cos,
             frames,
-            base_w: w.iter().flat_map(|&x| [x; 3]).collect(),
-            informative: vec![true; 3 * data.len()],
-            floor,
+            weights: RowWeights {
+                group: 3,
+                base_w: w.iter().flat_map(|&x| [x; 3]).collect(),
+                informative: vec![true; 3 * data.len()],
+                floor,
+            },
         })
     }
 
@@ -175,7 +166,7 @@ impl<'a> Positions<'a> {
                 let to: Vec<Vector3<f64>> = members.iter().map(|&i| self.data[i].centre).collect();
                 let w: Vec<f64> = members
                     .iter()
-                    .map(|&i| self.base_w[3 * i].powi(2))
+                    .map(|&i| self.weights.base_w[3 * i].powi(2))
                     .collect();
                 fit_rigid(&from, &to, &w)
             })
@@ -210,7 +201,7 @@ impl<'a> Positions<'a> {
         let mut coupling = Vec::with_capacity(self.frames.len());
         for (f, members) in self.frames.iter().enumerate() {
             let t = &frames[f];
-            let w = |i: usize| self.base_w[3 * i];
+            let w = |i: usize| self.weights.base_w[3 * i];
             let total: f64 = members.iter().map(|&i| w(i) * w(i)).sum();
             let centre = members
                 .iter()
@@ -316,20 +307,8 @@ fn spans_a_plane(points: &[Vector3<f64>], tol: f64) -> bool {
 }
 
 impl Observed for Positions<'_> {
-    fn group(&self) -> usize {
-        3
-    }
-
-    fn base_weights(&self) -> &[f64] {
-        &self.base_w
-    }
-
-    fn informative(&self) -> &[bool] {
-        &self.informative
-    }
-
-    fn floor(&self) -> f64 {
-        self.floor
+    fn weights(&self) -> &RowWeights {
+        &self.weights
     }
 
     fn frames(&self, robot: &Robot) -> Vec<Rigid> {
