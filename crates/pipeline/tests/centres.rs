@@ -537,6 +537,39 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     );
     eprintln!("TALOS, 14 postures held out: {before:.3} → {after:.3} mm");
     assert!(after < before, "{after} vs {before}");
+    // positions (the motion capture stays put): as good, and the waist frame found
+    std::fs::write(
+        session.join("session.toml"),
+        format!("{toml}\n[measurement]\nobservations = \"positions\"\n"),
+    )
+    .unwrap();
+    let out3 = tmp.path().join("out3");
+    let said = run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out3.to_str().unwrap(),
+    ]);
+    let pident = read_json(&out3.join("identification.json"));
+    let pacc = &pident["accuracy"];
+    let p_rms = pacc["calibrated_rms"].as_f64().unwrap();
+    eprintln!("TALOS as positions: {pacc} against distances {calibrated_rms:.4} mm");
+    assert!(pacc["improved"] == true, "{pacc}");
+    assert!(
+        p_rms < 1.2 * calibrated_rms,
+        "{p_rms} vs distances {calibrated_rms}"
+    );
+    let waist = &pident["frames"]["waist"];
+    assert_eq!(waist["scans"], 56, "{waist}");
+    let sigma: Vec<f64> = waist["sigma_translation_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(sigma.iter().all(|s| *s > 0.0 && *s < 10.0), "{waist}");
+    assert!(said.contains("frame waist: the robot's base at"), "{said}");
+    assert_eq!(pident["alternative"]["observations"], "distances");
 }
 
 #[test]
