@@ -20,6 +20,9 @@ pub(super) struct RowWeights {
     pub(super) informative: Vec<bool>,
     /// the objective's rounding level: residuals of exact data are a few ulps of the values
     pub(super) floor: f64,
+    /// parameters fitted beside the robot's and profiled out (6 a frame for positions): the
+    /// degrees of freedom of the residuals are the rows less these and the rank
+    pub(super) profiled: usize,
 }
 
 /// The rows an identification fits: their weights, their residuals at a robot and their
@@ -94,6 +97,7 @@ impl<'a> Distances<'a> {
                 base_w,
                 informative,
                 floor,
+                profiled: 0,
             },
         })
     }

@@ -138,6 +138,7 @@ impl<'a> Positions<'a> {
                 base_w: w.iter().flat_map(|&x| [x; 3]).collect(),
                 informative: vec![true; 3 * data.len()],
                 floor,
+                profiled: 6 * n_frames,
             },
         })
     }

@@ -271,7 +271,9 @@ impl<'a> Problem<'a> {
     /// The covariance in natural units: `s² V_k diag(s²/(s² + μ)²) V_kᵀ` in scaled coordinates
     /// (the Tikhonov estimate's sandwich with independent distances), then `D C D`.
     fn covariance(&self, spec: &Spectrum, k: usize, r: &[f64], row_scale: &[f64]) -> DMatrix<f64> {
-        let fitted = self.obs.informative().iter().filter(|&&i| i).count();
+        // (less the parameters profiled out: a position frame's 6)
+        let fitted = (self.obs.informative().iter().filter(|&&i| i).count())
+            .saturating_sub(self.obs.weights().profiled);
         let chi2: f64 = r
             .iter()
             .zip(row_scale)

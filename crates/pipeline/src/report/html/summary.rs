@@ -267,11 +267,17 @@ pub(super) fn summary_section(p: &mut Page, inp: &Inputs, s: &Summary) {
     p.push("</tbody></table></div>\n");
 
     pairs_by_mode(p, inp);
+    // positions fix where the base is in each frame (its transform, identified with the robot)
+    let base = if id.frames.is_empty() {
+        "not the base's absolute pose"
+    } else {
+        "and, with each frame's transform identified beside it (positions), where its base is in that frame"
+    };
     let _ = writeln!(
         p.html,
         "<p class=\"caveat\"><b>What distances can and cannot tell.</b> The marker distances do not change when the \
          whole robot is moved rigidly, so they fix the kinematic model only up to a rigid motion of its base: the \
-         calibrated model ({robot}) reproduces the distances between tool positions, not the base's absolute pose. \
+         calibrated model ({robot}) reproduces the distances between tool positions, {base}. \
          {r} of {n} parameter combinations are identifiable; the others are held at their nominal values.</p>",
         robot = esc(&id.robot),
         r = s.rank,
