@@ -2,7 +2,7 @@
 //! graph of k partners a scan ([`calib::pairs::random_graph`]), on simulated sessions of several
 //! robots (parallel axes, a prismatic joint, random 6R), judged against the true robot on fresh
 //! poses. Not a timing benchmark: `cargo bench -p calib --bench pairing_study` prints the table
-//! docs/model.md ("Pairing") records.
+//! docs/model.md section 7 records.
 #![allow(clippy::unwrap_used)] // a study: a failed unwrap is its message
 use calib::calibrate::Observations;
 use calib::synthetic::{perturbed, random_config, random_robot};

@@ -76,7 +76,7 @@ pub fn validation_set(scans: &[String], fraction: f64) -> BTreeSet<String> {
 /// `pairs = "auto"` forms every pair of a frame and marker while they number at most this many
 /// (about 245 scans), and beyond, a random pair graph of about as many pairs (each scan with
 /// `2 · AUTO_PAIRS / n` partners, at least [`MIN_PARTNERS`]): the time of a calibration grows
-/// with its pairs, and its accuracy with the partners of each scan (docs/model.md, "Pairing",
+/// with its pairs, and its accuracy with the partners of each scan (docs/model.md section 7
 /// has both measured).
 pub const AUTO_PAIRS: usize = 30_000;
 
