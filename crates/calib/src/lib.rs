@@ -27,6 +27,7 @@ pub mod calibrate;
 pub mod compensate;
 pub mod dh;
 mod gauss_newton;
+pub mod gravity;
 pub mod identifiability;
 pub mod identify;
 mod linalg;

@@ -2,6 +2,7 @@
 
 use nalgebra::Vector3;
 
+use crate::gravity::{Body, GravityModel};
 use crate::robot::{Joint, JointKind, Robot};
 
 /// The presets a command line may name (`--robot NAME`), in the order they are listed.
@@ -125,6 +126,30 @@ pub fn lift_ur() -> Robot {
         },
     );
     r
+}
+
+/// Masses for [`ur_like`] of a UR10's size (UR's published link masses 7.1, 12.7, 4.27, 2.0,
+/// 2.0, 0.365 kg; centres of mass placed along each link) under gravity along `−z`: what
+/// simulated sessions with joint compliance and the compliance tests load the arm with.
+pub fn ur_like_gravity() -> GravityModel {
+    let (h1, l1, l2, w1, w2, h2) = (127.3, 612.0, 572.3, 163.9, 92.2, 115.7);
+    let body = |name: &str, mass_kg: f64, com: [f64; 3], moved_by: usize| Body {
+        name: name.to_string(),
+        mass_kg,
+        com: Vector3::from(com),
+        moved_by,
+    };
+    GravityModel {
+        direction: -Vector3::z(),
+        bodies: vec![
+            body("shoulder", 7.1, [0.0, 20.0, h1 - 20.0], 1),
+            body("upper_arm", 12.7, [l1 / 2.0, 80.0, h1], 2),
+            body("forearm", 4.27, [l1 + l2 / 2.0, 20.0, h1], 3),
+            body("wrist_1", 2.0, [l1 + l2, w1 - 30.0, h1], 4),
+            body("wrist_2", 2.0, [l1 + l2, w1, h1 - h2 + 20.0], 5),
+            body("wrist_3", 0.365, [l1 + l2, w1 + w2 - 20.0, h1 - h2], 6),
+        ],
+    }
 }
 
 #[cfg(test)]

@@ -31,6 +31,14 @@ pub enum UrdfError {
         /// the tip link
         tip: String,
     },
+    #[error("link \"{link}\": {message}")]
+    /// a link's `<inertial>` is malformed
+    Link {
+        /// the link's name
+        link: String,
+        /// what is wrong with it
+        message: String,
+    },
     #[error("joint \"{joint}\": {message}")]
     /// a joint of the chain is malformed
     Joint {
@@ -72,6 +80,12 @@ pub struct UrdfChain {
     pub tip_link: String,
     /// the marker in tip_link's frame, mm
     pub marker: Vector3<f64>,
+    /// the `<inertial>` masses of base_link's subtree that the chain's joints move (the links
+    /// of the chain and what hangs from them, side branches at their zero): the gravity torques
+    /// of [`crate::gravity`]; empty when the URDF gives none
+    pub bodies: Vec<crate::gravity::Body>,
+    /// tip_link's frame at home in base_link's (mm): where a payload given in the tip frame is
+    pub base_from_tip: crate::se3::Rigid,
 }
 
 fn triple(
@@ -154,7 +168,13 @@ pub fn from_urdf_str(
             tip: tip_link.into(),
         });
     }
+    let bodies = bodies(&root, &joints, base_link, &chain)?;
     Ok(UrdfChain {
+        bodies,
+        base_from_tip: crate::se3::Rigid {
+            rot: rot.into_inner(),
+            trans: pos,
+        },
         robot: Robot {
             name,
             joints: out,
@@ -166,6 +186,116 @@ pub fn from_urdf_str(
         tip_link: tip_link.into(),
         marker: marker_in_tip,
     })
+}
+
+/// The masses below `base_link` that the chain moves: every link of base_link's subtree with an
+/// `<inertial>` mass, its centre of mass at home in base_link's frame (mm), moved by the chain's
+/// movable joints on its path from base_link (joints off the chain at their zero).
+fn bodies(
+    root: &roxmltree::Node,
+    joints: &[roxmltree::Node],
+    base_link: &str,
+    chain: &[ChainJoint],
+) -> Result<Vec<crate::gravity::Body>, UrdfError> {
+    let link_of = |j: &roxmltree::Node, tag: &str| {
+        j.children()
+            .find(|c| c.has_tag_name(tag))
+            .and_then(|c| c.attribute("link"))
+            .map(String::from)
+    };
+    // (link, base_from_link rotation and position at home, movable chain joints above it)
+    let mut stack = vec![(
+        base_link.to_string(),
+        Rotation3::identity(),
+        Vector3::zeros(),
+        0,
+    )];
+    let mut out = Vec::new();
+    let mut seen = 0usize;
+    while let Some((link, rot, pos, moved_by)) = stack.pop() {
+        seen += 1;
+        if seen > joints.len() + 1 {
+            break; // not a tree: the chain walk has said so already
+        }
+        if let Some(node) = root
+            .children()
+            .find(|n| n.has_tag_name("link") && n.attribute("name") == Some(link.as_str()))
+        {
+            if let Some(body) = inertial(node, &link, &rot, &pos, moved_by)? {
+                out.push(body);
+            }
+        }
+        for j in joints
+            .iter()
+            .filter(|j| link_of(j, "parent").as_deref() == Some(link.as_str()))
+        {
+            let Some(child) = link_of(j, "child") else {
+                continue;
+            };
+            let name = j.attribute("name").unwrap_or("?");
+            let (xyz, rpy) = match j.children().find(|c| c.has_tag_name("origin")) {
+                Some(o) => (
+                    triple(o, "xyz", [0.0; 3], name)? * 1000.0,
+                    triple(o, "rpy", [0.0; 3], name)?,
+                ),
+                None => (Vector3::zeros(), Vector3::zeros()),
+            };
+            let on_chain = chain.iter().find(|c| c.name == name);
+            let moved = moved_by + usize::from(on_chain.is_some_and(|c| c.movable.is_some()));
+            stack.push((child, rot * rpy_rotation(&rpy), pos + rot * xyz, moved));
+        }
+    }
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(out)
+}
+
+/// A link's `<inertial>` as a body (`None`: no mass, or zero).
+fn inertial(
+    node: roxmltree::Node,
+    link: &str,
+    rot: &Rotation3<f64>,
+    pos: &Vector3<f64>,
+    moved_by: usize,
+) -> Result<Option<crate::gravity::Body>, UrdfError> {
+    let Some(inertial) = node.children().find(|c| c.has_tag_name("inertial")) else {
+        return Ok(None);
+    };
+    let err = |message: String| UrdfError::Link {
+        link: link.into(),
+        message,
+    };
+    let mass = match inertial.children().find(|c| c.has_tag_name("mass")) {
+        None => return Ok(None),
+        Some(m) => {
+            let text = m.attribute("value").unwrap_or("");
+            match text.parse::<f64>() {
+                Ok(v) if v.is_finite() && v >= 0.0 => v,
+                _ => {
+                    return Err(err(format!(
+                        "<inertial><mass value=\"{text}\">: not a mass in kg (a finite number ≥ 0)"
+                    )))
+                }
+            }
+        }
+    };
+    if mass == 0.0 {
+        return Ok(None);
+    }
+    let com = match inertial.children().find(|c| c.has_tag_name("origin")) {
+        Some(o) => {
+            triple(o, "xyz", [0.0; 3], link).map_err(|e| match e {
+                UrdfError::Joint { message, .. } => err(format!("<inertial>{message}")),
+                e => e,
+            })? * 1000.0
+        }
+        None => Vector3::zeros(),
+    };
+    Ok(Some(crate::gravity::Body {
+        name: link.into(),
+        mass_kg: mass,
+        com: pos + rot * com,
+        moved_by,
+    }))
 }
 
 /// The joints from `base_link` to `tip_link`, base first: the walk up from the tip through each

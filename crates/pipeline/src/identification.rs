@@ -226,6 +226,57 @@ pub struct Identification {
     /// the other observations on the same folds and pairs: which the data favour
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub alternative: Option<calib::calibrate::Alternative>,
+    /// the model families cross-validated and the compliance of each loaded joint (only when
+    /// the session's masses load some joint)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compliance: Option<ComplianceInfo>,
+}
+
+/// identification.json `compliance`: the families, their cross-validated distance RMS, the
+/// family chosen, and each loaded joint's compliance.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct ComplianceInfo {
+    /// `nominal`, `geometry` or `geometry+compliance`
+    pub family: String,
+    /// each family's cross-validated distance RMS on the same left-out pairs (mm; `null`: not
+    /// fitted in every fold)
+    pub families: Vec<FamilyInfo>,
+    /// standard error of the difference of mean squares, compliance against the geometric
+    /// choice (mm²)
+    pub se_mm2: f64,
+    /// the rule that chose
+    pub rule: String,
+    /// the compliance family's Tikhonov τ (mm; `null`: none)
+    pub tau_mm: Option<f64>,
+    /// direction of gravity in the base frame (unit)
+    pub gravity_direction: [f64; 3],
+    /// the masses the torques come from, kg
+    pub mass_kg: f64,
+    /// per loaded joint, fitted on every scan (used only when `family` is `geometry+compliance`)
+    pub joints: Vec<JointCompliance>,
+    /// what other tools' files cannot carry
+    pub note: String,
+}
+
+/// One family's cross-validated RMS.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct FamilyInfo {
+    pub family: String,
+    pub cv_rms: Option<f64>,
+}
+
+/// One loaded joint's compliance.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct JointCompliance {
+    pub joint: String,
+    /// `rad/(N·m)`, or `mm/N` for a prismatic joint
+    pub unit: String,
+    pub compliance: f64,
+    pub std: f64,
+    /// `1 / compliance` (N·m/rad or N/mm); `null` when the compliance is not positive
+    pub stiffness: Option<f64>,
+    /// RMS of the gravity torque over the scans (N·m or N)
+    pub torque_rms: f64,
 }
 
 /// Positions: one frame's transform (identification.json `frames.<name>`).

@@ -170,6 +170,7 @@ struct Fold {
 }
 
 /// The cross-validation, grouped by scan, of every candidate Tikhonov strength.
+#[derive(Clone)]
 pub(super) struct CrossValidation {
     /// the fold of each scan (`None`: never left out)
     pub(super) fold_of: Vec<Option<usize>>,

@@ -18,6 +18,7 @@
 //!
 //! See `docs/model.md` ("Accuracy, model choice and noise").
 
+mod compliance;
 mod cv;
 mod noise;
 mod train;
@@ -28,14 +29,17 @@ use serde::{Deserialize, Serialize};
 pub use cv::{fold_assignment, NOMINAL_MARGIN_SE, TEST_PARTNERS};
 pub use noise::repeat_groups;
 
+use crate::gravity::GravityModel;
 use crate::identify::{
     deviation, Identification, IdentifyError, IdentifyOptions, Measurement, ZERO_DISTANCE,
 };
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
 use crate::se3::Rigid;
+use compliance::Loads;
 use cv::{choose, cross_validate, paired_se, predict_held_out, ridge_of, score_other};
 use noise::{measurements, noise_model, repeat_variance, repeatability, sandwich};
+use std::collections::HashMap;
 use train::{pair_sigmas, TrainData};
 
 /// One scan: the commanded joint angles and the measured marker centre.
@@ -103,6 +107,10 @@ pub struct CalibrateOptions {
     pub tau_grid: Vec<f64>,
     /// distances (default) or positions
     pub observations: Observations,
+    /// the robot's masses and the direction of gravity: when given (and some joint's gravity
+    /// torque varies over the scans), the compliance family is cross-validated against the
+    /// geometry and taken when it predicts left-out scans better ([`Compliance`])
+    pub gravity: Option<GravityModel>,
 }
 
 impl Default for CalibrateOptions {
@@ -113,7 +121,51 @@ impl Default for CalibrateOptions {
             positioning_prior: None,
             tau_grid: DEFAULT_TAU_GRID.to_vec(),
             observations: Observations::Distances,
+            gravity: None,
         }
+    }
+}
+
+/// The compliance family: the geometry and, on each joint its bodies' gravity torque `τ_j`
+/// loads, a compliance `c_j` that deflects the joint by `c_j τ_j(θ)` (docs/model.md section 8).
+#[derive(Clone, Debug)]
+pub struct Compliance {
+    /// the loaded joints (indices), one coefficient each
+    pub joints: Vec<usize>,
+    /// each loaded joint's compliance fitted on every scan: rad/(N·m), mm/N for a prismatic joint
+    pub coefficients: Vec<f64>,
+    /// σ of each coefficient (sandwich of the noise model)
+    pub std: Vec<f64>,
+    /// each loaded joint's gravity torque, RMS over the scans (N·m, or N)
+    pub torque_rms: Vec<f64>,
+    /// the family's cross-validated distance RMS (mm) on the geometric candidates' left-out
+    /// pairs; `None` when it could not be fitted in some fold
+    pub cv_rms: Option<f64>,
+    /// what it is compared with: the chosen geometry's cross-validated RMS, or the nominal's
+    /// when the nominal is kept (mm)
+    pub geometric_rms: f64,
+    /// the chosen geometric candidate's cross-validated RMS, kept or not (mm)
+    pub geometry_rms: f64,
+    /// standard error of the difference of the two mean squares (mm²)
+    pub se: f64,
+    /// the family's Tikhonov τ (its own cross-validated choice among the geometric choice's and
+    /// weaker ones; `None`: none)
+    pub tau: Option<f64>,
+    /// the family is the result: [`Calibration::robot`] is its geometry, and predictions
+    /// deflect the joints by the coefficients ([`Compliance::theta`])
+    pub chosen: bool,
+    /// the bodies and gravity the torques come from, on the nominal robot
+    pub gravity: GravityModel,
+    /// the robot the torques are computed on (the nominal)
+    pub torque_robot: Robot,
+}
+
+impl Compliance {
+    /// Joint values `theta` deflected by the fitted compliances: what the calibrated geometry
+    /// is evaluated at.
+    pub fn theta(&self, theta: &[f64]) -> Vec<f64> {
+        let tau = self.gravity.torques(&self.torque_robot, theta);
+        crate::gravity::deflect(theta, &tau, &self.joints, &self.coefficients)
     }
 }
 
@@ -282,6 +334,19 @@ pub struct Calibration {
     pub frames: Vec<FrameEstimate>,
     /// the other observations on the same folds, if they can be fitted
     pub alternative: Option<Alternative>,
+    /// the compliance family, when [`CalibrateOptions::gravity`] loads some joint
+    pub compliance: Option<Compliance>,
+}
+
+impl Calibration {
+    /// Marker `m`'s point at `theta` under the result ([`Calibration::robot`], the joints
+    /// deflected when the compliance family is chosen).
+    pub fn marker_at(&self, theta: &[f64], m: usize) -> Vector3<f64> {
+        match self.compliance.as_ref().filter(|c| c.chosen) {
+            Some(c) => self.robot.marker_at(&c.theta(theta), m),
+            None => self.robot.marker_at(theta, m),
+        }
+    }
 }
 
 /// What every step of [`calibrate`] reads: the nominal robot, the scans, the options, the
@@ -487,7 +552,10 @@ pub fn calibrate_with_progress(
     // the noise model's at most 4, each fold's candidates, the final fit, each fold's prediction
     // and its fit of the other observations (an upper bound: folds may be fewer)
     let folds = opts.folds.max(2);
-    let total = 4 + folds * (opts.tau_grid.len().max(1) + 2) + 1;
+    let total = 4
+        + folds * (opts.tau_grid.len().max(1) + 2)
+        + 1
+        + opts.gravity.as_ref().map_or(0, |_| folds + 5);
     let progress = Progress::new(total, report);
     let pb = Problem::new(nominal, scans, fit_pairs, opts, &progress)?;
     let repeats: Vec<RepeatGroup> = repeat_groups(scans)
@@ -515,30 +583,38 @@ pub fn calibrate_with_progress(
     let nominal_rms = rms(cv.fold_nominal.iter().sum());
     let tau = cv.taus[best];
     let ridge = ridge_of(tau);
-    let alternative = score_other(&pb, &cv, best, s2).map(|other| {
-        let (mine, n) = (&cv.fold_ss[best], cv.scored.max(1));
-        let diff = (other.iter().sum::<f64>() - mine.iter().sum::<f64>()) / n as f64;
-        let se = paired_se(&other, mine, n);
-        let observations = opts.observations.other();
-        Alternative {
-            observations,
-            cv_rms: rms(other.iter().sum()),
-            chosen_rms: rms(ss[best]),
-            se,
-            favoured: if diff > NOMINAL_MARGIN_SE * se {
-                Some(opts.observations)
-            } else if -diff > NOMINAL_MARGIN_SE * se {
-                Some(observations)
-            } else {
-                None
-            },
+    let alternative = alternative(&pb, &cv, best, s2);
+
+    // the compliance family on the same folds, against the geometric choice
+    let family = match (
+        &opts.gravity,
+        Loads::new(nominal, scans, opts.gravity.as_ref()),
+    ) {
+        (Some(g), Some(loads)) => Some(compliance_family(&pb, &cv, best, improved, s2, g, loads)?),
+        _ => None,
+    };
+    let chosen_family = family.as_ref().filter(|(c, ..)| c.chosen);
+    // the chosen family's scans: compliance is fitted on the deflected joint values, and its
+    // noise model is that of the deflected scans
+    let deflected = chosen_family.map(|(_, loads, c, ..)| loads.deflected(scans, c));
+    let pbd = deflected.as_deref().map(|d| compliance::with_scans(&pb, d));
+    let (pbf, s2f, dof, source) = match &pbd {
+        Some(pbd) => {
+            let (s2d, dofd, sourced) = noise_model(pbd)?;
+            (pbd, s2d, dofd, sourced)
         }
-    });
+        None => (&pb, s2, dof, source),
+    };
 
     // the chosen model on every scan, and what the noise model predicts for the left-out pairs
-    let (final_fit, combinations, fit_data) = final_fit(&pb, s2, ridge)?;
-    let (predicted_ss, held_out) = predict_held_out(&pb, &cv, best, s2, ridge)?;
-    let accuracy = Accuracy {
+    let ridge_f = chosen_family.map_or(ridge, |(c, ..)| ridge_of(c.tau.unwrap_or(f64::INFINITY)));
+    let (final_fit, combinations, fit_data) = final_fit(pbf, s2f, ridge_f)?;
+    let (mut predicted_ss, mut held_out) = predict_held_out(&pb, &cv, best, s2, ridge)?;
+    if let (Some(pbd), Some((.., Some(folds)))) = (&pbd, chosen_family) {
+        // the family's prediction: its fold fits on the deflected scans
+        predicted_ss = predict_held_out(pbd, folds, best, s2f, ridge_f)?.0;
+    }
+    let mut accuracy = Accuracy {
         nominal_rms,
         calibrated_rms: rms(ss[best]),
         predicted_rms: rms(predicted_ss),
@@ -546,20 +622,28 @@ pub fn calibrate_with_progress(
         pairs: cv.scored,
         improved,
     };
-    let pair_sigma = pair_sigmas(&pb, &pb.pairs, s2);
-    let robot = if improved {
+    if let Some((c, _, _, predicted, _)) = chosen_family {
+        family_accuracy(c, predicted, scans, &mut accuracy, &mut held_out);
+    }
+    let pair_sigma = pair_sigmas(pbf, &pb.pairs, s2f);
+    let robot = if accuracy.improved {
         final_fit.robot.clone()
     } else {
         nominal.clone()
     };
-    let frames = frame_estimates(&pb, &fit_data, &final_fit, improved, s2, ridge)?;
+    let frames = frame_estimates(pbf, &fit_data, &final_fit, accuracy.improved, s2f, ridge_f)?;
+    let chosen_tau = match chosen_family {
+        Some((c, ..)) => c.tau,
+        None => tau.is_finite().then_some(tau),
+    };
     progress.finish();
     Ok(Calibration {
         identification: final_fit,
         robot,
         accuracy,
+        compliance: family.map(|(c, ..)| c),
         noise: NoiseModel {
-            positioning_sigma: s2.sqrt(),
+            positioning_sigma: s2f.sqrt(),
             measurement_sigma,
             dof,
             source,
@@ -567,7 +651,7 @@ pub fn calibrate_with_progress(
             repeat_sigma: repeat_s2.map(f64::sqrt),
             repeat_dof,
         },
-        tau: tau.is_finite().then_some(tau),
+        tau: chosen_tau,
         candidates,
         fold_of: cv.fold_of,
         held_out,
@@ -578,6 +662,151 @@ pub fn calibrate_with_progress(
         frames,
         alternative,
     })
+}
+
+/// The other observations on the same folds at the chosen candidate's strength, and which the
+/// data favour (none when they cannot be fitted).
+fn alternative(
+    pb: &Problem,
+    cv: &cv::CrossValidation,
+    best: usize,
+    s2: f64,
+) -> Option<Alternative> {
+    let rms = |s: f64| (s / cv.scored.max(1) as f64).sqrt();
+    let opts = pb.opts;
+    score_other(pb, cv, best, s2).map(|other| {
+        let (mine, n) = (&cv.fold_ss[best], cv.scored.max(1));
+        let diff = (other.iter().sum::<f64>() - mine.iter().sum::<f64>()) / n as f64;
+        let se = paired_se(&other, mine, n);
+        let observations = opts.observations.other();
+        Alternative {
+            observations,
+            cv_rms: rms(other.iter().sum()),
+            chosen_rms: rms(mine.iter().sum()),
+            se,
+            favoured: if diff > NOMINAL_MARGIN_SE * se {
+                Some(opts.observations)
+            } else if -diff > NOMINAL_MARGIN_SE * se {
+                Some(observations)
+            } else {
+                None
+            },
+        }
+    })
+}
+
+/// The chosen compliance family's accuracy: its cross-validated RMS, and each left-out pair's
+/// calibrated residual from its fold fits (`predicted` by (fold, a, b)).
+fn family_accuracy(
+    c: &Compliance,
+    predicted: &HashMap<(usize, usize, usize), f64>,
+    scans: &[ScanCentre],
+    accuracy: &mut Accuracy,
+    held_out: &mut [HeldOutPair],
+) {
+    accuracy.calibrated_rms = c.cv_rms.unwrap_or(accuracy.calibrated_rms);
+    accuracy.improved = true;
+    for h in held_out {
+        if let Some(d) = predicted.get(&(h.fold, h.a, h.b)) {
+            h.calibrated_residual = (scans[h.b].centre - scans[h.a].centre).norm() - d;
+        }
+    }
+}
+
+/// What [`compliance_family`] gives: the result, the loads, the coefficients on every scan, each
+/// left-out pair's predicted distance by (fold, a, b), and the cross-validation with the
+/// family's fold fits in place of the geometric choice's (for the prediction).
+type FamilyResult = (
+    Compliance,
+    Loads,
+    Vec<f64>,
+    HashMap<(usize, usize, usize), f64>,
+    Option<cv::CrossValidation>,
+);
+
+/// The compliance family cross-validated against the geometric choice (`best`, `improved`) on
+/// its folds, and fitted on every scan: the result, the loads, the coefficients on every scan,
+/// and each left-out pair's predicted distance by (fold, a, b).
+#[allow(clippy::too_many_arguments)]
+fn compliance_family(
+    pb: &Problem,
+    cv: &cv::CrossValidation,
+    best: usize,
+    improved: bool,
+    s2: f64,
+    gravity: &GravityModel,
+    loads: Loads,
+) -> Result<FamilyResult, IdentifyError> {
+    let n = cv.scored.max(1);
+    let rms = |s: f64| (s / n as f64).sqrt();
+    let geometric = if improved {
+        &cv.fold_ss[best]
+    } else {
+        &cv.fold_nominal
+    };
+    let family_cv = compliance::cross_validate(pb, &loads, cv, best, s2);
+    let (chosen, se, cv_rms, (predicted, family_folds), tau) = match &family_cv {
+        Some(fcv) => {
+            // the family's own Tikhonov choice, then the family against the geometric choice
+            let (t, _) = choose(&fcv.taus, &fcv.fold_ss, &cv.fold_nominal, n);
+            let ss = &fcv.fold_ss[t];
+            let (chosen, se) = compliance::choose(ss, geometric, &cv.fold_nominal, n);
+            let mut predicted = HashMap::new();
+            // the family's fold fits where the prediction looks for the chosen and the most
+            // flexible candidate's
+            let mut folds = cv.clone();
+            for fits in &mut folds.fold_fits {
+                fits.iter_mut().for_each(|r| *r = None);
+            }
+            for (k, &f) in fcv.folds.iter().enumerate() {
+                for (&(a, b), &d) in cv.fold_tests[f].iter().zip(&fcv.predicted[t][k]) {
+                    predicted.insert((f, a, b), d);
+                }
+                for (u, r) in folds.fold_fits[f].iter_mut().enumerate() {
+                    if u == best || !cv.taus[u].is_finite() {
+                        *r = Some(fcv.robots[t][k].clone());
+                    }
+                }
+            }
+            (
+                chosen,
+                se,
+                Some(rms(ss.iter().sum())),
+                (predicted, Some(folds)),
+                fcv.taus[t],
+            )
+        }
+        None => (false, 0.0, None, (HashMap::new(), None), cv.taus[best]),
+    };
+    let ridge = ridge_of(tau);
+    let fit = compliance::fit_family(
+        pb,
+        &loads,
+        None,
+        s2,
+        ridge,
+        pb.nominal,
+        &vec![0.0; loads.joints.len()],
+    )?;
+    pb.progress.tick();
+    let cov = fit.covariance(pb.scans, s2);
+    let result = Compliance {
+        joints: loads.joints.clone(),
+        std: (0..fit.c.len())
+            .map(|q| cov[(q, q)].max(0.0).sqrt())
+            .collect(),
+        coefficients: fit.c.clone(),
+        torque_rms: loads.torque_rms.clone(),
+        cv_rms,
+        geometric_rms: rms(geometric.iter().sum()),
+        geometry_rms: rms(cv.fold_ss[best].iter().sum()),
+        se,
+        chosen,
+        tau: tau.is_finite().then_some(tau),
+        gravity: gravity.clone(),
+        torque_robot: pb.nominal.clone(),
+    };
+    Ok((result, loads, fit.c, predicted, family_folds))
 }
 
 /// Positions: each frame's transform and covariance for the robot of the result (the fit's, or

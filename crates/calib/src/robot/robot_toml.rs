@@ -89,7 +89,72 @@ pub const TOP_KEYS: &[&str] = &[
     "joints",
     "tool",
     "markers",
+    "compliance",
 ];
+/// the keys a `[[compliance]]` table may have (calibrated_robot.toml's extension, read by
+/// [`compliance_from_toml`])
+pub const COMPLIANCE_KEYS: &[&str] = &["joint", "compliance"];
+
+/// calibrated_robot.toml's `[[compliance]]` tables (docs/session-format.md, "Joint compliance
+/// under gravity"): each `joint` (a name of `robot`) and its `compliance` (rad/(N·m), mm/N for
+/// a prismatic joint), as (joint index, compliance); empty without them.
+pub fn compliance_from_toml(text: &str, robot: &Robot) -> Result<Vec<(usize, f64)>, RobotError> {
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| RobotError::Syntax(toml_error_line(text, &e)))?;
+    let top = Location::Top;
+    let Some(v) = table.get("compliance") else {
+        return Ok(Vec::new());
+    };
+    let toml::Value::Array(items) = v else {
+        return Err(ferr(&top, "compliance", "expected [[compliance]] tables"));
+    };
+    let mut out = Vec::with_capacity(items.len());
+    for (k, item) in items.iter().enumerate() {
+        let at = |m: &str| ferr(&top, "compliance", format!("[[compliance]] {}: {m}", k + 1));
+        let toml::Value::Table(t) = item else {
+            return Err(at("expected a table"));
+        };
+        if let Some(key) = t.keys().find(|k| !COMPLIANCE_KEYS.contains(&k.as_str())) {
+            return Err(at(&format!(
+                "unknown key `{key}`; the keys are joint, compliance"
+            )));
+        }
+        let name = t
+            .get("joint")
+            .and_then(|v| v.as_str())
+            .ok_or_else(|| at("`joint`: missing, or not a joint name"))?;
+        let j = robot
+            .joints
+            .iter()
+            .position(|x| x.name == name)
+            .ok_or_else(|| at(&format!("`joint`: \"{name}\" is not a joint of the robot")))?;
+        let c = t
+            .get("compliance")
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+            .filter(|c| c.is_finite())
+            .ok_or_else(|| at("`compliance`: missing, or not a finite number"))?;
+        out.push((j, c));
+    }
+    Ok(out)
+}
+
+/// calibrated_robot.toml's `[[compliance]]` tables for `(joint index, compliance)` of `robot`.
+pub fn compliance_to_toml(robot: &Robot, compliance: &[(usize, f64)]) -> String {
+    let mut s = String::new();
+    for &(j, c) in compliance {
+        let joint = &robot.joints[j];
+        s.push_str(&format!(
+            "\n# deflection under the gravity torque of the robot's masses: {} per {}\n",
+            if joint.is_prismatic() { "mm" } else { "rad" },
+            if joint.is_prismatic() { "N" } else { "N·m" }
+        ));
+        s.push_str("[[compliance]]\n");
+        s.push_str(&format!("joint = {}\n", toml_string(&joint.name)));
+        s.push_str(&format!("compliance = {c:e}\n"));
+    }
+    s
+}
 /// the keys a `[[joints]]` table may have
 pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
 /// the keys the `[tool]` table may have

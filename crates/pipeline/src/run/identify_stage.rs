@@ -24,12 +24,14 @@ pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("identify_stage.rs"),
     include_str!("../identification.rs"),
     include_str!("../../../calib/src/calibrate/mod.rs"),
+    include_str!("../../../calib/src/calibrate/compliance.rs"),
     include_str!("../../../calib/src/calibrate/cv.rs"),
     include_str!("../../../calib/src/calibrate/noise.rs"),
     include_str!("../../../calib/src/calibrate/train.rs"),
     include_str!("../../../calib/src/compensate.rs"),
     include_str!("../../../calib/src/dh.rs"),
     include_str!("../../../calib/src/gauss_newton.rs"),
+    include_str!("../../../calib/src/gravity.rs"),
     include_str!("../../../calib/src/identifiability.rs"),
     include_str!("../../../calib/src/identify/mod.rs"),
     include_str!("../../../calib/src/identify/cost.rs"),
@@ -244,7 +246,16 @@ pub(super) fn identify_stage(
         anyhow::anyhow!("{}: identification: {why}", session.dir.display())
     })?;
     let result: &Identification = &cal.identification;
-    let calibrated_toml = cal.robot.to_toml_string();
+    let mut calibrated_toml = cal.robot.to_toml_string();
+    if let Some(c) = cal.compliance.as_ref().filter(|c| c.chosen) {
+        let pairs: Vec<(usize, f64)> = c
+            .joints
+            .iter()
+            .copied()
+            .zip(c.coefficients.iter().copied())
+            .collect();
+        calibrated_toml.push_str(&calib::robot::compliance_to_toml(&cal.robot, &pairs));
+    }
     let methods = methods_of(nominal, rows);
 
     let joint_changes = joint_changes(nominal, &cal.robot);
@@ -306,6 +317,7 @@ pub(super) fn identify_stage(
         observations: Some(opts.observations),
         frames: frames_info(&cal.frames, &frame_names),
         alternative: cal.alternative.clone(),
+        compliance: compliance_info(nominal, &cal),
         // added on every run from the distance rows
         training: None,
         validation: None,
@@ -322,6 +334,61 @@ pub(super) fn identify_stage(
         json,
         accuracy: Some(cal.accuracy.clone()),
         pair_info,
+    })
+}
+
+/// identification.json `compliance` from the calibration's compliance family (none without
+/// loaded joints).
+fn compliance_info(nominal: &Robot, cal: &calib::Calibration) -> Option<file::ComplianceInfo> {
+    let c = cal.compliance.as_ref()?;
+    let family = if c.chosen {
+        "geometry+compliance"
+    } else if cal.accuracy.improved {
+        "geometry"
+    } else {
+        "nominal"
+    };
+    let d = c.gravity.direction;
+    Some(file::ComplianceInfo {
+        family: family.into(),
+        families: vec![
+            file::FamilyInfo {
+                family: "nominal".into(),
+                cv_rms: Some(cal.accuracy.nominal_rms),
+            },
+            file::FamilyInfo {
+                family: "geometry".into(),
+                cv_rms: Some(c.geometry_rms),
+            },
+            file::FamilyInfo {
+                family: "geometry+compliance".into(),
+                cv_rms: c.cv_rms,
+            },
+        ],
+        se_mm2: c.se,
+        rule: format!(
+            "geometry+compliance when its cross-validated mean square beats both the geometric choice and the nominal by more than {} standard errors (folds as the units)",
+            calib::calibrate::NOMINAL_MARGIN_SE
+        ),
+        tau_mm: c.tau,
+        gravity_direction: [d.x, d.y, d.z],
+        mass_kg: c.gravity.mass_kg(),
+        joints: c
+            .joints
+            .iter()
+            .zip(&c.coefficients)
+            .zip(&c.std)
+            .zip(&c.torque_rms)
+            .map(|(((&j, &v), &s), &t)| file::JointCompliance {
+                joint: nominal.joints[j].name.clone(),
+                unit: if nominal.joints[j].is_prismatic() { "mm/N" } else { "rad/(N·m)" }.into(),
+                compliance: v,
+                std: s,
+                stiffness: (v > 0.0).then(|| 1.0 / v),
+                torque_rms: t,
+            })
+            .collect(),
+        note: "calibrated_robot.toml carries the compliances as [[compliance]] tables; a URDF, DH tables and a controller's kinematics cannot: their geometry is the calibrated one at zero load".into(),
     })
 }
 

@@ -224,7 +224,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         &ds.pairs,
     )?;
     timer.lap("identification");
-    let calibrated = apply_calibration(&mut ds.pairs, &stored)?;
+    let calibrated = apply_calibration(&session, &mut ds.pairs, &stored)?;
     let train_stats = set_errors(&ds.pairs, Set::Train).expect("training pairs");
     let validation_stats = set_errors(&ds.pairs, Set::Validation);
 
@@ -394,6 +394,7 @@ fn cached_identification(
             &session.robot,
             session.config.measurement.joint_repeatability_deg,
         ),
+        gravity: session.gravity.clone(),
         ..calib::CalibrateOptions::default()
     };
     let ident_key = identification_key(session, &cal_opts, pairing, cal_scans, pairs);
@@ -506,7 +507,11 @@ fn identifiable_rank(robot: &Robot) -> usize {
 
 /// Each pair's noise-model σ and left-out residual (pairs scored in cross-validation) from
 /// the stored identification, and its distance in the calibrated robot; returns that robot.
-fn apply_calibration(pairs: &mut [DistanceRow], stored: &StoredIdentification) -> Result<Robot> {
+fn apply_calibration(
+    session: &Session,
+    pairs: &mut [DistanceRow],
+    stored: &StoredIdentification,
+) -> Result<Robot> {
     for p in pairs.iter_mut() {
         if let Some(info) = stored
             .pair_info
@@ -520,11 +525,32 @@ fn apply_calibration(pairs: &mut [DistanceRow], stored: &StoredIdentification) -
     }
     let calibrated =
         Robot::from_toml_str(&stored.calibrated_toml).context("calibrated robot (cache)")?;
+    let compliance = calib::robot::compliance_from_toml(&stored.calibrated_toml, &calibrated)
+        .context("calibrated robot's compliance (cache)")?;
+    let theta = |t: &[f64]| calibrated_theta(session, &compliance, t);
     for p in pairs.iter_mut() {
-        p.calibrated =
-            calib::model::exact_distance_marker(&calibrated, &p.theta_a, &p.theta_b, p.marker);
+        p.calibrated = (calibrated.marker_at(&theta(&p.theta_b), p.marker)
+            - calibrated.marker_at(&theta(&p.theta_a), p.marker))
+        .norm();
     }
     Ok(calibrated)
+}
+
+/// The joint values the calibrated geometry is evaluated at: `theta` deflected by the
+/// calibrated compliances under the session's gravity torques (`theta` itself without them).
+pub(crate) fn calibrated_theta(
+    session: &Session,
+    compliance: &[(usize, f64)],
+    theta: &[f64],
+) -> Vec<f64> {
+    match &session.gravity {
+        Some(g) if !compliance.is_empty() => {
+            let tau = g.torques(&session.robot, theta);
+            let (joints, c): (Vec<usize>, Vec<f64>) = compliance.iter().copied().unzip();
+            calib::gravity::deflect(theta, &tau, &joints, &c)
+        }
+        _ => theta.to_vec(),
+    }
 }
 
 /// The distance errors of a set's pairs before and after calibration (None without pairs).

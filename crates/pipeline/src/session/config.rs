@@ -32,6 +32,50 @@ pub struct SessionConfig {
     pub identification: IdentificationConfig,
     /// `[urdf]`: which chain of a URDF `robot` is the arm and where its marker is
     pub urdf: Option<UrdfConfig>,
+    /// `[gravity]`: its direction, and whether joint compliance is tried
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gravity: Option<GravityConfig>,
+    /// `[payload]`: a mass on the tip (a tool, a load) that gravity acts on
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload: Option<PayloadConfig>,
+}
+
+/// `[gravity]` (docs/session-format.md, "Joint compliance under gravity").
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GravityConfig {
+    /// direction of gravity in the robot's base frame (any length; default `[0, 0, -1]`)
+    #[serde(default = "default_down")]
+    pub direction: [f64; 3],
+    /// `auto` (default): the compliance family is cross-validated when the robot's masses (a
+    /// URDF's `<inertial>`s, a payload) are known; `off`: never
+    #[serde(default)]
+    pub compliance: ComplianceMode,
+}
+
+fn default_down() -> [f64; 3] {
+    [0.0, 0.0, -1.0]
+}
+
+/// `[gravity] compliance`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ComplianceMode {
+    #[default]
+    Auto,
+    Off,
+}
+
+/// `[payload]`: a mass fixed to the tip.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadConfig {
+    /// kg
+    pub mass_kg: f64,
+    /// centre of mass, mm: in tip_link's frame for a URDF robot, in the base frame at home for a
+    /// robot.toml robot (default the origin of that frame)
+    #[serde(default)]
+    pub com: [f64; 3],
 }
 
 /// `[urdf]` (SESSION_FORMAT.md, "A URDF robot").

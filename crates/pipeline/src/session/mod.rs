@@ -35,6 +35,9 @@ pub struct Session {
     pub template_path: Option<PathBuf>,
     /// a URDF robot: its text and the chain read from it (for calibrated_robot.urdf)
     pub urdf: Option<(String, calib::urdf::UrdfChain)>,
+    /// the masses gravity acts on (a URDF's `<inertial>`s, `[payload]`) and its direction:
+    /// `None` when there are none or `[gravity] compliance = "off"`
+    pub gravity: Option<calib::gravity::GravityModel>,
     /// the rows of `centres` (empty without it)
     pub centres: Vec<crate::centres::CentreRow>,
     /// `centres` as written in session.toml, for messages
@@ -93,6 +96,7 @@ impl Session {
                 ),
             ));
         }
+        let gravity = gravity_model(&config, &robot, urdf.as_ref().map(|(_, c)| c), &field)?;
         let (centres, centres_file) = load_centres(dir, &config, &field)?;
         if config.centres.is_none() && config.centres_unit.is_some() {
             return Err(field.err("centres_unit", "given without `centres`".into()));
@@ -112,6 +116,7 @@ impl Session {
             origin_mm,
             template_path,
             urdf,
+            gravity,
             centres,
             centres_file,
         })
@@ -293,6 +298,67 @@ fn check_settings(config: &SessionConfig, field: &Field) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The masses gravity acts on and its direction (`[gravity]`, `[payload]`, the URDF's
+/// `<inertial>`s on the bodies the chain moves); `None` when nothing the joints move has a mass
+/// or compliance is off.
+fn gravity_model(
+    config: &SessionConfig,
+    robot: &Robot,
+    chain: Option<&calib::urdf::UrdfChain>,
+    field: &Field,
+) -> Result<Option<calib::gravity::GravityModel>> {
+    use nalgebra::Vector3;
+    let g = config.gravity.clone().unwrap_or(config::GravityConfig {
+        direction: [0.0, 0.0, -1.0],
+        compliance: config::ComplianceMode::Auto,
+    });
+    let direction = Vector3::from(g.direction);
+    if direction.iter().any(|v| !v.is_finite()) || direction.norm() < 1e-12 {
+        return Err(field.err(
+            "gravity.direction",
+            format!(
+                "{:?}: not a direction (three finite numbers, not all 0)",
+                g.direction
+            ),
+        ));
+    }
+    let mut bodies: Vec<calib::gravity::Body> = chain
+        .map(|c| {
+            c.bodies
+                .iter()
+                .filter(|b| b.moved_by > 0)
+                .cloned()
+                .collect()
+        })
+        .unwrap_or_default();
+    if let Some(p) = &config.payload {
+        if !p.mass_kg.is_finite() || p.mass_kg < 0.0 {
+            return Err(field.err(
+                "payload.mass_kg",
+                format!("{}: not a mass in kg (a finite number ≥ 0)", p.mass_kg),
+            ));
+        }
+        if p.com.iter().any(|v| !v.is_finite()) {
+            return Err(field.err("payload.com", "not three finite numbers (mm)".into()));
+        }
+        let com = Vector3::from(p.com);
+        bodies.push(calib::gravity::Body {
+            name: "payload".into(),
+            mass_kg: p.mass_kg,
+            com: chain.map_or(com, |c| c.base_from_tip.transform_point(&com)),
+            moved_by: robot.dof(),
+        });
+    }
+    bodies.retain(|b| b.mass_kg > 0.0);
+    if g.compliance == config::ComplianceMode::Off || bodies.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(calib::gravity::GravityModel {
+        direction: direction.normalize(),
+        bodies,
+    }))
 }
 
 /// The robot named by `robot`, read as robot.toml or as a URDF chain.

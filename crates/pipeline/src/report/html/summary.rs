@@ -54,6 +54,7 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
         esc(&tau.map_or("none".to_owned(), |t| format!("τ = {} mm", sig(t))))
     );
     candidates_table(p, id, a.nominal_rms);
+    families_table(p, id);
     observations_note(p, id);
     groups_table(p, inp);
     joint_offsets_note(p, id);
@@ -148,6 +149,62 @@ fn candidates_table(p: &mut Page, id: &Identification, nominal_rms: f64) {
             p.push("</tbody></table></div>\n");
         }
     }
+}
+
+/// The model families (nominal, geometry, geometry + joint compliance under gravity) with their
+/// cross-validated RMS, the one chosen, and each loaded joint's compliance.
+fn families_table(p: &mut Page, id: &Identification) {
+    let Some(c) = &id.compliance else {
+        return;
+    };
+    let cap = p.table_caption(
+        "Model families, cross-validated distance RMS on the same left-out pairs, mm (the chosen one marked).",
+    );
+    let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>family</th><th class=\"num\">RMS</th><th>chosen</th></tr></thead><tbody>");
+    for f in &c.families {
+        let _ = writeln!(
+            p.html,
+            "<tr><td>{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
+            esc(&f.family),
+            f.cv_rms.map_or("not fitted in every fold".to_owned(), mm),
+            if f.family == c.family { "✓" } else { "" }
+        );
+    }
+    p.push("</tbody></table></div>\n");
+    let _ = writeln!(
+        p.html,
+        "<p>Rule: {}. Gravity along ({}, {}, {}) in the base frame on {} kg of the robot's masses; \
+         standard error of the difference {} mm². {}.</p>",
+        esc(&c.rule),
+        fixed(c.gravity_direction[0], 3),
+        fixed(c.gravity_direction[1], 3),
+        fixed(c.gravity_direction[2], 3),
+        fixed(c.mass_kg, 2),
+        sig(c.se_mm2),
+        esc(&c.note)
+    );
+    let used = if c.family == "geometry+compliance" {
+        "used"
+    } else {
+        "fitted, not used"
+    };
+    let cap = p.table_caption(&format!(
+        "Each loaded joint's compliance ({used}): the deflection per unit of gravity torque, its σ, the stiffness it means and the joint's RMS torque over the scans."
+    ));
+    let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>joint</th><th class=\"num\">compliance</th><th class=\"num\">σ</th><th>unit</th><th class=\"num\">stiffness</th><th class=\"num\">torque RMS</th></tr></thead><tbody>");
+    for j in &c.joints {
+        let _ = writeln!(
+            p.html,
+            "<tr><td class=\"code\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
+            esc(&j.joint),
+            sig(j.compliance),
+            sig(j.std),
+            esc(&j.unit),
+            j.stiffness.map_or("—".to_owned(), sig),
+            fixed(j.torque_rms, 2)
+        );
+    }
+    p.push("</tbody></table></div>\n");
 }
 
 /// The joint offsets alone and how much of the calibration they capture.

@@ -1,0 +1,226 @@
+//! The compliance family (`CalibrateOptions::gravity`): joint compliance under gravity recovered
+//! within its σ and predicting fresh poses like an identification that knows the true model, and
+//! not chosen when the robot has none (docs/model.md section 8).
+#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+
+use calib::calibrate::{calibrate, CalibrateOptions, Calibration, ScanCentre};
+use calib::gravity::{deflect, GravityModel};
+use calib::synthetic::{perturbed, random_config};
+use calib::{presets, Robot};
+use nalgebra::{Matrix3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// A robot as it is: its geometry, its bodies, and each joint's compliance (rad/(N·m)).
+struct Truth {
+    robot: Robot,
+    gravity: GravityModel,
+    compliance: Vec<f64>,
+}
+
+impl Truth {
+    /// The joint values the arm really has when commanded to `theta` (gravity deflects them).
+    fn reached(&self, theta: &[f64]) -> Vec<f64> {
+        let tau = self.gravity.torques(&self.robot, theta);
+        let all: Vec<usize> = (0..theta.len()).collect();
+        deflect(theta, &tau, &all, &self.compliance)
+    }
+
+    fn marker(&self, theta: &[f64]) -> Vector3<f64> {
+        self.robot.tool_point(&self.reached(theta))
+    }
+}
+
+fn scans(
+    truth: &Truth,
+    nominal: &Robot,
+    n: usize,
+    sigma: f64,
+    rng: &mut ChaCha8Rng,
+) -> Vec<ScanCentre> {
+    let noise = Normal::new(0.0, sigma).unwrap();
+    (0..n)
+        .map(|_| {
+            let theta = random_config(rng, nominal);
+            let e = Vector3::new(noise.sample(rng), noise.sample(rng), noise.sample(rng));
+            ScanCentre {
+                centre: truth.marker(&theta) + e,
+                theta,
+                covariance: Matrix3::identity() * sigma * sigma,
+                frame: 0,
+                marker: 0,
+            }
+        })
+        .collect()
+}
+
+fn all_pairs(n: usize) -> Vec<(usize, usize)> {
+    (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .collect()
+}
+
+/// Distance RMS over pairs of fresh configurations of `predict` against the truth.
+fn fresh_rms(
+    truth: &Truth,
+    nominal: &Robot,
+    predict: impl Fn(&[f64]) -> Vector3<f64>,
+    rng: &mut ChaCha8Rng,
+) -> f64 {
+    let configs: Vec<Vec<f64>> = (0..40).map(|_| random_config(rng, nominal)).collect();
+    let (p, t): (Vec<_>, Vec<_>) = configs
+        .iter()
+        .map(|c| (predict(c), truth.marker(c)))
+        .unzip();
+    let mut ss = 0.0;
+    let pairs = all_pairs(configs.len());
+    for &(a, b) in &pairs {
+        ss += ((p[b] - p[a]).norm() - (t[b] - t[a]).norm()).powi(2);
+    }
+    (ss / pairs.len() as f64).sqrt()
+}
+
+fn calibrate_with(
+    nominal: &Robot,
+    scans: &[ScanCentre],
+    gravity: Option<GravityModel>,
+) -> Calibration {
+    let opts = CalibrateOptions {
+        gravity,
+        ..CalibrateOptions::default()
+    };
+    calibrate(nominal, scans, &all_pairs(scans.len()), &opts).unwrap()
+}
+
+/// A UR10-sized arm whose shoulder and elbow give 1e-5 and 2e-5 rad/(N·m) (stiffness 1e5 and
+/// 5e4 N·m/rad: ~1–2 mm at the marker): the family is chosen, each coefficient is within 3σ
+/// of the truth, and fresh poses are predicted within 1.2× of a geometric identification that
+/// is given the true deflections.
+#[test]
+fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
+    let nominal = presets::ur_like();
+    let gravity = presets::ur_like_gravity();
+    for seed in [3u64, 17] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let truth = Truth {
+            robot: perturbed(&mut rng, &nominal, 1e-3, 0.5),
+            gravity: gravity.clone(),
+            compliance: vec![0.0, 1e-5, 2e-5, 0.0, 0.0, 0.0],
+        };
+        let scans = scans(&truth, &nominal, 40, 0.02, &mut rng);
+        let cal = calibrate_with(&nominal, &scans, Some(gravity.clone()));
+        let c = cal.compliance.as_ref().expect("loaded joints");
+        eprintln!(
+            "seed {seed}: joints {:?} c {:?} σ {:?}; cv {:?} vs geometry {:.4} (se {:.2e})",
+            c.joints, c.coefficients, c.std, c.cv_rms, c.geometric_rms, c.se
+        );
+        assert!(c.chosen, "compliance chosen");
+        for ((&j, &v), &s) in c.joints.iter().zip(&c.coefficients).zip(&c.std) {
+            let t = truth.compliance[j];
+            assert!(
+                s > 0.0 && (v - t).abs() <= 3.0 * s,
+                "joint {j}: {v:e} ± {s:e} vs {t:e}"
+            );
+        }
+        // the reference: the true deflections given, the geometry identified
+        let known: Vec<ScanCentre> = scans
+            .iter()
+            .map(|s| ScanCentre {
+                theta: truth.reached(&s.theta),
+                ..s.clone()
+            })
+            .collect();
+        let reference = calibrate_with(&nominal, &known, None);
+        let mut r1 = ChaCha8Rng::seed_from_u64(seed + 1000);
+        let mine = fresh_rms(&truth, &nominal, |t| cal.marker_at(t, 0), &mut r1);
+        let mut r2 = ChaCha8Rng::seed_from_u64(seed + 1000);
+        let refd = fresh_rms(
+            &truth,
+            &nominal,
+            |t| reference.robot.tool_point(&truth.reached(t)),
+            &mut r2,
+        );
+        let mut r3 = ChaCha8Rng::seed_from_u64(seed + 1000);
+        let geometric = calibrate_with(&nominal, &scans, None);
+        let geo = fresh_rms(&truth, &nominal, |t| geometric.robot.tool_point(t), &mut r3);
+        eprintln!("seed {seed}: fresh RMS compliance {mine:.4}, true model {refd:.4}, geometry only {geo:.4} mm");
+        assert!(mine <= 1.2 * refd, "{mine} vs {refd}");
+        assert!(mine < geo, "{mine} vs geometry {geo}");
+    }
+}
+
+/// Masses for the youBot arm (made up, ~1 kg a link; not the ones the family was developed on).
+fn youbot_gravity(robot: &Robot) -> GravityModel {
+    let n = robot.dof();
+    let bodies = (1..=n)
+        .map(|k| {
+            let a = robot.joints[k - 1].point;
+            let b = if k < n {
+                robot.joints[k].point
+            } else {
+                robot.tool
+            };
+            calib::gravity::Body {
+                name: format!("link{k}"),
+                mass_kg: 1.4 - 0.2 * k as f64,
+                com: (a + b) / 2.0 + Vector3::new(0.0, 8.0, 5.0),
+                moved_by: k,
+            }
+        })
+        .collect();
+    GravityModel {
+        direction: -Vector3::z(),
+        bodies,
+    }
+}
+
+/// Robots without compliance (a UR10-sized arm and a youBot, 20 seeds each, 30 scans, centre
+/// noise 20 µm and joint noise 0.002°): the family is chosen in at most 5% of the 40 sessions
+/// (1 measured), and where it is, fresh poses are worse than the geometry's by less than the
+/// centres' noise (measured: 33 against 24 µm).
+#[test]
+fn compliance_is_rarely_chosen_when_the_robot_has_none() {
+    let mut chosen = 0;
+    let mut runs = 0;
+    let mut worse: Vec<f64> = Vec::new();
+    for (nominal, gravity) in [
+        (presets::ur_like(), presets::ur_like_gravity()),
+        (presets::youbot(), youbot_gravity(&presets::youbot())),
+    ] {
+        for seed in 0..20u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
+            let truth = Truth {
+                robot: perturbed(&mut rng, &nominal, 1e-3, 0.5),
+                gravity: gravity.clone(),
+                compliance: vec![0.0; nominal.dof()],
+            };
+            let jn = Normal::new(0.0, 0.002f64.to_radians()).unwrap();
+            let mut scans = scans(&truth, &nominal, 30, 0.02, &mut rng);
+            for s in &mut scans {
+                // the commanded angles the table gives, off the reached ones by the joint noise
+                s.theta.iter_mut().for_each(|t| *t += jn.sample(&mut rng));
+            }
+            let cal = calibrate_with(&nominal, &scans, Some(gravity.clone()));
+            let c = cal.compliance.as_ref().expect("loaded joints");
+            runs += 1;
+            if c.chosen {
+                chosen += 1;
+                let geometric = calibrate_with(&nominal, &scans, None);
+                let mut r1 = ChaCha8Rng::seed_from_u64(seed + 5000);
+                let mine = fresh_rms(&truth, &nominal, |t| cal.marker_at(t, 0), &mut r1);
+                let mut r2 = ChaCha8Rng::seed_from_u64(seed + 5000);
+                let geo = fresh_rms(&truth, &nominal, |t| geometric.robot.tool_point(t), &mut r2);
+                eprintln!(
+                    "{} seed {seed}: chosen; fresh {mine:.4} vs geometry {geo:.4} mm",
+                    nominal.name
+                );
+                worse.push(mine / geo);
+                // a false alarm fits noise: it may cost at most the centres' noise (20 µm)
+                assert!(mine <= geo + 0.02, "{mine} vs {geo}");
+            }
+        }
+    }
+    eprintln!("compliance chosen in {chosen} of {runs} sessions without compliance; fresh ratios {worse:?}");
+    assert!(chosen * 20 <= runs, "{chosen} of {runs}");
+}
