@@ -498,6 +498,17 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     // cross-validated one is over the left-out pairs only
     assert!((6.0..11.0).contains(&nominal), "{nominal}");
     assert!(acc["improved"] == true && calibrated_rms < nominal, "{acc}");
+    // the URDF's masses load the joints: geometry + joint compliance under gravity is chosen
+    // (issue 25: ≤ 0.85 mm cross-validated, from 1.14 for the geometry alone)
+    let compliance = &ident["compliance"];
+    eprintln!("TALOS families: {}", compliance["families"]);
+    assert_eq!(compliance["family"], "geometry+compliance", "{compliance}");
+    assert!(calibrated_rms <= 0.85, "{acc}");
+    let geometry = compliance["families"][1]["cv_rms"].as_f64().unwrap();
+    assert!(calibrated_rms < geometry, "{compliance}");
+    assert!(std::fs::read_to_string(out.join("calibrated_robot.toml"))
+        .unwrap()
+        .contains("[[compliance]]"));
     assert!(
         (1.0 / 1.5..=1.5).contains(&(predicted / calibrated_rms)),
         "{acc}"
@@ -537,6 +548,26 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     );
     eprintln!("TALOS, 14 postures held out: {before:.3} → {after:.3} mm");
     assert!(after < before, "{after} vs {before}");
+    // postures no fit saw, split otherwise than the folds: compliance predicts them better than
+    // the geometry alone does
+    std::fs::write(
+        session.join("session.toml"),
+        format!("{toml}\n[measurement]\nvalidation = 0.25\n\n[gravity]\ncompliance = \"off\"\n"),
+    )
+    .unwrap();
+    let out_geometry = tmp.path().join("out_geometry");
+    run_ok(&[
+        "run",
+        session.to_str().unwrap(),
+        "--out",
+        out_geometry.to_str().unwrap(),
+        "-q",
+    ]);
+    let g = read_json(&out_geometry.join("identification.json"));
+    let geometry_after = g["validation"]["after"]["rms"].as_f64().unwrap();
+    eprintln!("TALOS, the same 14 postures, geometry alone: {geometry_after:.3} mm");
+    assert!(g.get("compliance").is_none(), "compliance off");
+    assert!(after < geometry_after, "{after} vs geometry {geometry_after}");
     // positions (the motion capture stays put): as good, and the waist frame found
     std::fs::write(
         session.join("session.toml"),
