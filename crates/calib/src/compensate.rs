@@ -79,14 +79,32 @@ pub fn compensate(
     target: &[f64],
     opts: &CompensateOptions,
 ) -> Compensated {
+    compensate_deflected(nominal, calibrated, &|t: &[f64]| t.to_vec(), target, opts)
+}
+
+/// The joint values a commanded configuration reaches (rad, mm): a calibration with joint
+/// compliance deflects them under gravity ([`crate::Calibration::marker_at`]); the identity
+/// otherwise.
+pub type Reached<'a> = &'a dyn Fn(&[f64]) -> Vec<f64>;
+
+/// [`compensate`] for a calibrated robot whose joints reach `reached(θ)` when commanded to θ
+/// (joint compliance under gravity): the commanded values for which the deflected arm puts the
+/// marker where the nominal said.
+pub fn compensate_deflected(
+    nominal: &Robot,
+    calibrated: &Robot,
+    reached: Reached,
+    target: &[f64],
+    opts: &CompensateOptions,
+) -> Compensated {
     let with_orientation = opts.orientation && calibrated.dof() >= 6;
-    let full = solve(nominal, calibrated, target, opts, with_orientation);
+    let full = solve(nominal, calibrated, reached, target, opts, with_orientation);
     if full.converged || !with_orientation {
         return full;
     }
-    let mut position = solve(nominal, calibrated, target, opts, false);
+    let mut position = solve(nominal, calibrated, reached, target, opts, false);
     // the orientation error it leaves, for the report
-    let r = nominal.pose(target).rot * calibrated.pose(&position.theta).rot.transpose();
+    let r = nominal.pose(target).rot * calibrated.pose(&reached(&position.theta)).rot.transpose();
     position.orientation_error = se3::log_so3(&r).norm();
     position
 }
@@ -101,13 +119,25 @@ pub fn compensate_to_point(
     point: &Vector3<f64>,
     opts: &CompensateOptions,
 ) -> Compensated {
+    compensate_to_point_deflected(calibrated, &|t: &[f64]| t.to_vec(), start, point, opts)
+}
+
+/// [`compensate_to_point`] for joints that reach `reached(θ)` when commanded to θ.
+pub fn compensate_to_point_deflected(
+    calibrated: &Robot,
+    reached: Reached,
+    start: &[f64],
+    point: &Vector3<f64>,
+    opts: &CompensateOptions,
+) -> Compensated {
     let l = model::characteristic_length(calibrated);
-    solve_to(calibrated, start, (*point, None), l, opts)
+    solve_to(calibrated, reached, start, (*point, None), l, opts)
 }
 
 fn solve(
     nominal: &Robot,
     calibrated: &Robot,
+    reached: Reached,
     target: &[f64],
     opts: &CompensateOptions,
     orientation: bool,
@@ -116,13 +146,15 @@ fn solve(
     let l = model::characteristic_length(nominal);
     let want_p = nominal.tool_point(target);
     let want_r = orientation.then(|| nominal.pose(target).rot);
-    solve_to(calibrated, target, (want_p, want_r), l, opts)
+    solve_to(calibrated, reached, target, (want_p, want_r), l, opts)
 }
 
 /// Gauss–Newton from `start` to the marker at `want.0` and, when given, the tool orientation
-/// `want.1` (its error scaled by the characteristic length `l`, so both are mm).
+/// `want.1` (its error scaled by the characteristic length `l`, so both are mm), the arm at
+/// `reached(θ)` when commanded to θ.
 fn solve_to(
     calibrated: &Robot,
+    reached: Reached,
     start: &[f64],
     (want_p, want_r): (Vector3<f64>, Option<Matrix3<f64>>),
     l: f64,
@@ -131,7 +163,7 @@ fn solve_to(
     let n = calibrated.dof();
     assert_eq!(start.len(), n, "one value per joint");
     let residual = |theta: &[f64]| -> DVector<f64> {
-        let g = calibrated.pose(theta);
+        let g = calibrated.pose(&reached(theta));
         let dp = want_p - g.transform_point(&calibrated.tool);
         match want_r {
             Some(want_r) => {
@@ -142,7 +174,7 @@ fn solve_to(
         }
     };
     let errors = |theta: &[f64]| -> (f64, f64) {
-        let g = calibrated.pose(theta);
+        let g = calibrated.pose(&reached(theta));
         let p = (want_p - g.transform_point(&calibrated.tool)).norm();
         let r = want_r.map_or(0.0, |want_r| {
             se3::log_so3(&(want_r * g.rot.transpose())).norm()

@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use calib::calibrate::{calibrate, CalibrateOptions, Calibration, ScanCentre};
+use calib::compensate::{compensate, compensate_deflected, rigid_fit_rms, CompensateOptions};
 use calib::gravity::{deflect, GravityModel};
 use calib::synthetic::{perturbed, random_config};
 use calib::{presets, Robot};
@@ -147,6 +148,31 @@ fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
         eprintln!("seed {seed}: fresh RMS compliance {mine:.4}, true model {refd:.4}, geometry only {geo:.4} mm");
         assert!(mine <= 1.2 * refd, "{mine} vs {refd}");
         assert!(mine < geo, "{mine} vs geometry {geo}");
+
+        // compensated targets: commanded so that the deflected arm lands where the nominal
+        // meant (after one rigid fit of the base, which distances leave free)
+        let c = cal.compliance.as_ref().unwrap();
+        let reached = |t: &[f64]| c.theta(t);
+        let opts = CompensateOptions::for_robot(&nominal);
+        let mut rt = ChaCha8Rng::seed_from_u64(seed + 2000);
+        let targets: Vec<Vec<f64>> = (0..20).map(|_| random_config(&mut rt, &nominal)).collect();
+        let intended: Vec<Vector3<f64>> = targets.iter().map(|t| nominal.tool_point(t)).collect();
+        let (mut landed, mut geometric_only) = (Vec::new(), Vec::new());
+        for t in &targets {
+            let k = compensate_deflected(&nominal, &cal.robot, &reached, t, &opts);
+            assert!(k.converged, "{k:?}");
+            landed.push(truth.marker(&k.theta));
+            let g = compensate(&nominal, &geometric.robot, t, &opts);
+            geometric_only.push(truth.marker(&g.theta));
+        }
+        let (_, _, landed_rms) = rigid_fit_rms(&landed, &intended);
+        let (_, _, geometric_rms) = rigid_fit_rms(&geometric_only, &intended);
+        eprintln!("seed {seed}: compensated targets miss by {landed_rms:.4} mm (geometry only {geometric_rms:.4})");
+        assert!(landed_rms <= 2.0 * refd.max(mine), "{landed_rms} vs {mine}");
+        assert!(
+            landed_rms < geometric_rms / 3.0,
+            "{landed_rms} vs {geometric_rms}"
+        );
     }
 }
 

@@ -8,7 +8,9 @@ use std::path::PathBuf;
 use std::collections::BTreeMap;
 
 use anyhow::{bail, Context, Result};
-use calib::compensate::{compensate, compensate_to_point, CompensateOptions, Compensated};
+use calib::compensate::{
+    compensate_deflected, compensate_to_point_deflected, CompensateOptions, Compensated,
+};
 use calib::Robot;
 use nalgebra::Vector3;
 
@@ -120,9 +122,11 @@ fn calibrated_path(args: &CompensateArgs) -> PathBuf {
         .unwrap_or_else(|| crate::run::default_out_dir(&args.session).join("calibrated_robot.toml"))
 }
 
-/// The calibrated robot of `--calibrated`, or of the session's output folder; its joints must be
-/// the session robot's.
-fn load_calibrated(args: &CompensateArgs, nominal: &Robot) -> Result<Robot> {
+/// The calibrated robot of `--calibrated`, or of the session's output folder (its joints must be
+/// the session robot's), and its `[[compliance]]` (joint index, compliance): the joints deflect
+/// under the session's gravity torques, so the session must have its masses.
+fn load_calibrated(args: &CompensateArgs, session: &Session) -> Result<(Robot, Vec<(usize, f64)>)> {
+    let nominal = &session.robot;
     let calibrated_path = calibrated_path(args);
     let text = std::fs::read_to_string(&calibrated_path).with_context(|| {
         format!(
@@ -140,7 +144,15 @@ fn load_calibrated(args: &CompensateArgs, nominal: &Robot) -> Result<Robot> {
             nominal.joint_names().join(", ")
         );
     }
-    Ok(calibrated)
+    let compliance = calib::robot::compliance_from_toml(&text, &calibrated)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", calibrated_path.display()))?;
+    if !compliance.is_empty() && session.gravity.is_none() {
+        bail!(
+            "{}: [[compliance]]: the joints deflect under gravity, but the session has no masses for the torques (a URDF's <inertial>s or [payload]) or [gravity] compliance = \"off\"",
+            calibrated_path.display()
+        );
+    }
+    Ok((calibrated, compliance))
 }
 
 /// The joints the compensated values put outside their limits, by name.
@@ -271,7 +283,8 @@ fn frames_of(args: &CompensateArgs) -> Result<BTreeMap<String, calib::se3::Rigid
 pub fn run(args: &CompensateArgs) -> Result<Done> {
     let session = Session::load(&args.session)?;
     let nominal = &session.robot;
-    let calibrated = load_calibrated(args, nominal)?;
+    let (calibrated, compliance) = load_calibrated(args, &session)?;
+    let reached = |t: &[f64]| crate::run::calibrated_theta(&session, &compliance, t);
     let units = session.joint_units;
     let bytes = std::fs::read(&args.targets)
         .with_context(|| format!("{}: cannot read the targets", args.targets.display()))?;
@@ -352,8 +365,10 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
                     }
                 };
             let c = match point {
-                None => compensate(nominal, &calibrated, theta, &opts),
-                Some(point) => compensate_to_point(&calibrated, theta, &point, &opts),
+                None => compensate_deflected(nominal, &calibrated, &reached, theta, &opts),
+                Some(point) => {
+                    compensate_to_point_deflected(&calibrated, &reached, theta, &point, &opts)
+                }
             };
             let outside = outside_limits(&calibrated, &c.theta);
             let status = done.status(&c, &outside);

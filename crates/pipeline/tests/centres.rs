@@ -567,7 +567,10 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     let geometry_after = g["validation"]["after"]["rms"].as_f64().unwrap();
     eprintln!("TALOS, the same 14 postures, geometry alone: {geometry_after:.3} mm");
     assert!(g.get("compliance").is_none(), "compliance off");
-    assert!(after < geometry_after, "{after} vs geometry {geometry_after}");
+    assert!(
+        after < geometry_after,
+        "{after} vs geometry {geometry_after}"
+    );
     // positions (the motion capture stays put): as good, and the waist frame found
     std::fs::write(
         session.join("session.toml"),

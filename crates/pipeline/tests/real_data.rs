@@ -120,7 +120,11 @@ fn ur10_urdf_session_never_makes_the_robot_worse_and_says_why() {
     // the URDF's masses load the joints: the compliance family was tried, and the rule above
     // holds across families
     eprintln!("UR10 families: {}", ident["compliance"]["families"]);
-    assert!(ident["compliance"]["family"].is_string(), "{}", ident["compliance"]);
+    assert!(
+        ident["compliance"]["family"].is_string(),
+        "{}",
+        ident["compliance"]
+    );
     let summary = read_json(&out.join("summary.json"));
     let verdict = summary["verdict"].as_str().unwrap();
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
