@@ -60,9 +60,28 @@ pub fn run(args: &ExportArgs, quiet: bool) -> Result<()> {
         };
         path.with_file_name(stem)
     });
-    crate::cache::write_atomic(&out, to_toml(&table, &robot).as_bytes())?;
+    let compliance = calib::robot::compliance_from_toml(&text, &robot)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let mut toml = to_toml(&table, &robot);
+    let not_in_table = (!compliance.is_empty()).then(|| {
+        let names: Vec<&str> = compliance
+            .iter()
+            .map(|(j, _)| robot.joints[*j].name.as_str())
+            .collect();
+        format!(
+            "the robot's joint compliance under gravity ({}) is not in a DH table: the table is the calibrated geometry at zero load; apply the deflection (calibrated_robot.toml [[compliance]]) or use `pipeline compensate`",
+            names.join(", ")
+        )
+    });
+    if let Some(note) = &not_in_table {
+        let _ = writeln!(toml, "\n# {note}");
+    }
+    crate::cache::write_atomic(&out, toml.as_bytes())?;
     if !quiet {
         print!("{}", to_text(&table));
+        if let Some(note) = &not_in_table {
+            println!("note: {note}");
+        }
         println!(
             "forward kinematics of the table = the model's within {worst:.1e} mm; wrote {}",
             out.display()

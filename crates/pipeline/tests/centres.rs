@@ -509,6 +509,9 @@ fn talos_motion_capture_session_runs_and_reports_nominal_vs_calibrated() {
     assert!(std::fs::read_to_string(out.join("calibrated_robot.toml"))
         .unwrap()
         .contains("[[compliance]]"));
+    // a DH table cannot carry it, and the export says so
+    let said = run_ok(&["export", out.to_str().unwrap(), "--mdh"]);
+    assert!(said.contains("is not in a DH table"), "{said}");
     assert!(
         (1.0 / 1.5..=1.5).contains(&(predicted / calibrated_rms)),
         "{acc}"

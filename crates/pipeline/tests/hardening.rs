@@ -546,3 +546,86 @@ fn robot_toml_point_of_1e308_is_an_error_naming_file_and_field_not_a_panic() {
         "{err}"
     );
 }
+
+/// Issue 25: `[gravity]` and `[payload]` are checked like every other key (one line naming the
+/// key), a payload on a robot.toml robot loads its joints (the compliance family is tried and
+/// reported), and `compliance = "off"` never tries it.
+#[test]
+fn gravity_and_payload_keys_are_checked_and_a_payload_loads_the_joints() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = simulate(tmp.path(), 16, 33, &[]);
+    let cases = [
+        (
+            "gravity",
+            "direction = [0, 0, 0]",
+            "gravity.direction",
+            "not a direction",
+        ),
+        (
+            "gravity",
+            "direction = [0, nan, -1]",
+            "gravity.direction",
+            "not a direction",
+        ),
+        (
+            "gravity",
+            "compliance = \"maybe\"",
+            "line ",
+            "expected `auto` or `off`",
+        ),
+        (
+            "payload",
+            "mass_kg = -2",
+            "payload.mass_kg",
+            "not a mass in kg",
+        ),
+        (
+            "payload",
+            "mass_kg = 1\ncom = [0, inf, 0]",
+            "payload.com",
+            "finite",
+        ),
+    ];
+    for (k, (table, line, key, why)) in cases.iter().enumerate() {
+        let session = tmp.path().join(format!("case{k}"));
+        copy_dir(&base, &session);
+        with_key(&session, table, line);
+        let err = run_fails(&run_args(&session, &tmp.path().join(format!("out{k}"))));
+        assert!(
+            err.contains("session.toml") && err.contains(key) && err.contains(why),
+            "{line}: {err}"
+        );
+        assert!(
+            !err.contains("panicked") && err.lines().count() == 1,
+            "{err}"
+        );
+    }
+    // a 3 kg load 500 mm above the base origin at home (robot.toml: the base frame): the
+    // youBot's joints that tilt carry it
+    let session = tmp.path().join("payload");
+    copy_dir(&base, &session);
+    with_key(&session, "payload", "mass_kg = 3.0\ncom = [0, 0, 500]");
+    let out = tmp.path().join("out_payload");
+    run_ok(&run_args(&session, &out));
+    let c = read_json(&out.join("identification.json"))["compliance"].clone();
+    assert!(c["family"].is_string(), "{c}");
+    assert_eq!(c["mass_kg"], 3.0, "{c}");
+    let joints = c["joints"].as_array().unwrap();
+    assert!(!joints.is_empty() && joints.len() < 5, "{c}");
+    assert!(
+        joints.iter().all(|j| j["std"].as_f64().unwrap() > 0.0),
+        "{c}"
+    );
+    assert!(std::fs::read_to_string(out.join("report.html"))
+        .unwrap()
+        .contains("Model families"));
+    // off: no family tried, no section
+    let off = tmp.path().join("off");
+    copy_dir(&session, &off);
+    with_key(&off, "gravity", "compliance = \"off\"");
+    let out_off = tmp.path().join("out_off");
+    run_ok(&run_args(&off, &out_off));
+    assert!(read_json(&out_off.join("identification.json"))
+        .get("compliance")
+        .is_none());
+}
