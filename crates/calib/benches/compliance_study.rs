@@ -5,7 +5,7 @@
 //! geometry alone. Not a timing benchmark: `cargo bench -p calib --bench compliance_study`
 //! prints the table docs/model.md section 8 records.
 #![allow(clippy::unwrap_used)] // a study: a failed unwrap is its message
-use calib::gravity::{deflect, Body, GravityModel};
+use calib::gravity::{deflect, GravityModel};
 use calib::synthetic::{perturbed, random_config};
 use calib::{calibrate, presets, CalibrateOptions, Calibration, Robot, ScanCentre};
 use nalgebra::{Matrix3, Vector3};
@@ -15,26 +15,8 @@ use rand_distr::{Distribution, Normal};
 
 /// The youBot with ~1 kg a link (not the UR-like masses the family was developed on).
 fn youbot_gravity(robot: &Robot) -> GravityModel {
-    let n = robot.dof();
-    GravityModel {
-        direction: -Vector3::z(),
-        bodies: (1..=n)
-            .map(|k| {
-                let a = robot.joints[k - 1].point;
-                let b = if k < n {
-                    robot.joints[k].point
-                } else {
-                    robot.tool
-                };
-                Body {
-                    name: format!("link{k}"),
-                    mass_kg: 1.4 - 0.2 * k as f64,
-                    com: (a + b) / 2.0 + Vector3::new(0.0, 8.0, 5.0),
-                    moved_by: k,
-                }
-            })
-            .collect(),
-    }
+    let masses: Vec<f64> = (1..=robot.dof()).map(|k| 1.4 - 0.2 * k as f64).collect();
+    calib::gravity::along_links(robot, &masses, Vector3::new(0.0, 8.0, 5.0))
 }
 
 /// The joint values the arm reaches under gravity with compliances `c` (every joint).

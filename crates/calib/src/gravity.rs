@@ -95,6 +95,35 @@ impl GravityModel {
     }
 }
 
+/// Made-up masses for a robot whose masses are unknown (simulations, tests): link k (moved by
+/// the first k joints) of `masses_kg[k − 1]`, its centre of mass at home midway between joint
+/// k's point and the next joint's (the tool's for the last), shifted by `com_offset` (mm);
+/// gravity along `−z`.
+pub fn along_links(robot: &Robot, masses_kg: &[f64], com_offset: Vector3<f64>) -> GravityModel {
+    let n = robot.dof();
+    let bodies = (1..=n)
+        .zip(masses_kg)
+        .map(|(k, &mass_kg)| {
+            let a = robot.joints[k - 1].point;
+            let b = if k < n {
+                robot.joints[k].point
+            } else {
+                robot.tool
+            };
+            Body {
+                name: format!("link{k}"),
+                mass_kg,
+                com: (a + b) / 2.0 + com_offset,
+                moved_by: k,
+            }
+        })
+        .collect();
+    GravityModel {
+        direction: -Vector3::z(),
+        bodies,
+    }
+}
+
 /// The joints whose gravity torque varies over the scans (`torques`, one row a scan): its
 /// standard deviation above `1e-9` of the largest. A vertical first axis carries none, and a
 /// constant torque (a lift carrying the arm) deflects the joint by a constant, a home offset
@@ -132,28 +161,10 @@ mod tests {
     use crate::presets;
 
     fn arm_bodies(robot: &Robot) -> GravityModel {
-        // a body on every link, at home between its joint's point and the next one's
-        let n = robot.dof();
-        let bodies = (1..=n)
-            .map(|k| {
-                let a = robot.joints[k - 1].point;
-                let b = if k < n {
-                    robot.joints[k].point
-                } else {
-                    robot.tool
-                };
-                Body {
-                    name: format!("link{k}"),
-                    mass_kg: 2.0 + k as f64,
-                    com: (a + b) / 2.0 + Vector3::new(10.0, -5.0, 3.0 * k as f64),
-                    moved_by: k,
-                }
-            })
-            .collect();
-        GravityModel {
-            direction: Vector3::new(0.1, -0.2, -1.0).normalize(),
-            bodies,
-        }
+        let masses: Vec<f64> = (1..=robot.dof()).map(|k| 2.0 + k as f64).collect();
+        let mut g = along_links(robot, &masses, Vector3::new(10.0, -5.0, 3.0));
+        g.direction = Vector3::new(0.1, -0.2, -1.0).normalize();
+        g
     }
 
     #[test]

@@ -178,27 +178,8 @@ fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
 
 /// Masses for the youBot arm (made up, ~1 kg a link; not the ones the family was developed on).
 fn youbot_gravity(robot: &Robot) -> GravityModel {
-    let n = robot.dof();
-    let bodies = (1..=n)
-        .map(|k| {
-            let a = robot.joints[k - 1].point;
-            let b = if k < n {
-                robot.joints[k].point
-            } else {
-                robot.tool
-            };
-            calib::gravity::Body {
-                name: format!("link{k}"),
-                mass_kg: 1.4 - 0.2 * k as f64,
-                com: (a + b) / 2.0 + Vector3::new(0.0, 8.0, 5.0),
-                moved_by: k,
-            }
-        })
-        .collect();
-    GravityModel {
-        direction: -Vector3::z(),
-        bodies,
-    }
+    let masses: Vec<f64> = (1..=robot.dof()).map(|k| 1.4 - 0.2 * k as f64).collect();
+    calib::gravity::along_links(robot, &masses, Vector3::new(0.0, 8.0, 5.0))
 }
 
 /// Robots without compliance (a UR10-sized arm and a youBot, 20 seeds each, 30 scans, centre
