@@ -208,6 +208,43 @@ mod tests {
     }
 
     #[test]
+    fn robot_toml_carries_the_masses_and_gives_the_same_torques() {
+        for (robot, g) in [
+            (presets::ur_like(), presets::ur_like_gravity()),
+            (presets::lift_ur(), arm_bodies(&presets::lift_ur())),
+        ] {
+            let text = crate::robot::toml_with_masses(&robot, &g.bodies);
+            let back = Robot::from_toml_str(&text).unwrap();
+            assert_eq!(back.joints.len(), robot.dof());
+            let bodies = crate::robot::bodies_from_toml(&text, &back).unwrap();
+            let read = GravityModel {
+                direction: g.direction,
+                bodies,
+            };
+            let theta: Vec<f64> = (0..robot.dof()).map(|j| 0.3 + 0.4 * j as f64).collect();
+            let (a, b) = (g.torques(&robot, &theta), read.torques(&back, &theta));
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= 1e-9 * (1.0 + x.abs()), "{a:?} vs {b:?}");
+            }
+        }
+        // a com without a mass, and a negative mass: errors naming the joint and key
+        let bad =
+            presets::youbot()
+                .to_toml_string()
+                .replacen("limits", "com = [0, 0, 1]\nlimits", 1);
+        let e = crate::robot::bodies_from_toml(&bad, &presets::youbot()).unwrap_err();
+        assert!(
+            e.to_string().contains("com") && e.to_string().contains("without mass_kg"),
+            "{e}"
+        );
+        let bad = presets::youbot()
+            .to_toml_string()
+            .replacen("limits", "mass_kg = -1\nlimits", 1);
+        let e = crate::robot::bodies_from_toml(&bad, &presets::youbot()).unwrap_err();
+        assert!(e.to_string().contains("mass_kg"), "{e}");
+    }
+
+    #[test]
     fn a_vertical_first_axis_carries_no_torque() {
         let robot = presets::ur_like();
         let g = GravityModel {

@@ -629,3 +629,49 @@ fn gravity_and_payload_keys_are_checked_and_a_payload_loads_the_joints() {
         .get("compliance")
         .is_none());
 }
+
+/// Issue 25: `pipeline simulate --compliance` makes a session of a compliant arm whose
+/// robot.toml carries its masses; `pipeline run` chooses the compliance family and finds the
+/// compliance within 3σ on every loaded joint, and far better than the geometry alone.
+#[test]
+fn simulated_compliance_is_found_by_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = tmp.path().join("sag");
+    let truth = tmp.path().join("truth.json");
+    run_ok(&[
+        "simulate",
+        "--robot",
+        "ur-like",
+        "--centres",
+        "--scans",
+        "60",
+        "--seed",
+        "5",
+        "--compliance",
+        "2e-5",
+        "--out",
+        session.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+    ]);
+    assert_eq!(read_json(&truth)["compliance_rad_per_nm"], 2e-5);
+    assert!(std::fs::read_to_string(session.join("robot.toml"))
+        .unwrap()
+        .contains("mass_kg = 12.7"));
+    let out = tmp.path().join("out");
+    let said = run_ok(&run_args(&session, &out));
+    assert!(said.contains("model family: geometry+compliance"), "{said}");
+    let ident = read_json(&out.join("identification.json"));
+    let c = &ident["compliance"];
+    assert_eq!(c["family"], "geometry+compliance", "{c}");
+    for j in c["joints"].as_array().unwrap() {
+        let (v, s) = (
+            j["compliance"].as_f64().unwrap(),
+            j["std"].as_f64().unwrap(),
+        );
+        assert!((v - 2e-5).abs() <= 3.0 * s, "{j}");
+    }
+    let geometry = c["families"][1]["cv_rms"].as_f64().unwrap();
+    let calibrated = ident["accuracy"]["calibrated_rms"].as_f64().unwrap();
+    assert!(calibrated < geometry / 5.0, "{calibrated} vs {geometry}");
+}

@@ -540,7 +540,8 @@ pub fn calibrate(
 
 /// [`calibrate`], reporting `(fits done, fits in all)` after each fit (the noise model's, each
 /// fold's candidates, the final fit, the prediction and the other observations; from any
-/// thread): a long calibration's progress bar.
+/// thread): a long calibration's progress bar. (Over 80 lines: the steps of the module's
+/// documentation in their order, each a call; what is left is which result each takes.)
 pub fn calibrate_with_progress(
     nominal: &Robot,
     scans: &[ScanCentre],
@@ -549,36 +550,19 @@ pub fn calibrate_with_progress(
     report: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Calibration, IdentifyError> {
     check_inputs(nominal, scans, fit_pairs)?;
-    // the noise model's at most 4, each fold's candidates, the final fit, each fold's prediction
-    // and its fit of the other observations (an upper bound: folds may be fewer)
-    let folds = opts.folds.max(2);
-    let total = 4
-        + folds * (opts.tau_grid.len().max(1) + 2)
-        + 1
-        + opts.gravity.as_ref().map_or(0, |_| folds + 5);
-    let progress = Progress::new(total, report);
+    let progress = Progress::new(total_fits(opts), report);
     let pb = Problem::new(nominal, scans, fit_pairs, opts, &progress)?;
     let repeats: Vec<RepeatGroup> = repeat_groups(scans)
         .iter()
         .map(|g| repeatability(scans, g))
         .collect();
-    let (repeat_s2, repeat_dof) = repeat_variance(scans);
-    let measurement_sigma = measurement_sigma(scans);
 
     // the noise model at the most flexible model, then the model choice by cross-validation
     let (s2, dof, source) = noise_model(&pb)?;
     let cv = cross_validate(&pb, s2);
     let rms = |s: f64| (s / cv.scored.max(1) as f64).sqrt();
     let ss: Vec<f64> = cv.fold_ss.iter().map(|v| v.iter().sum()).collect();
-    let candidates: Vec<Candidate> = cv
-        .taus
-        .iter()
-        .zip(&ss)
-        .map(|(&tau, &s)| Candidate {
-            tau: tau.is_finite().then_some(tau),
-            cv_rms: rms(s),
-        })
-        .collect();
+    let candidates = candidates_of(&cv, &ss);
     let (best, improved) = choose(&cv.taus, &cv.fold_ss, &cv.fold_nominal, cv.scored);
     let nominal_rms = rms(cv.fold_nominal.iter().sum());
     let tau = cv.taus[best];
@@ -642,15 +626,7 @@ pub fn calibrate_with_progress(
         robot,
         accuracy,
         compliance: family.map(|(c, ..)| c),
-        noise: NoiseModel {
-            positioning_sigma: s2f.sqrt(),
-            measurement_sigma,
-            dof,
-            source,
-            prior: opts.positioning_prior,
-            repeat_sigma: repeat_s2.map(f64::sqrt),
-            repeat_dof,
-        },
+        noise: noise_of(scans, opts, s2f, dof, source),
         tau: chosen_tau,
         candidates,
         fold_of: cv.fold_of,
@@ -662,6 +638,50 @@ pub fn calibrate_with_progress(
         frames,
         alternative,
     })
+}
+
+/// How many fits a calibration does at most, for its progress: the noise model's 4, each fold's
+/// candidates, its prediction and its fit of the other observations, the final fit, and with
+/// masses the compliance family's folds and final fit (folds may be fewer).
+fn total_fits(opts: &CalibrateOptions) -> usize {
+    let folds = opts.folds.max(2);
+    4 + folds * (opts.tau_grid.len().max(1) + 2)
+        + 1
+        + opts.gravity.as_ref().map_or(0, |_| folds + 5)
+}
+
+/// Every Tikhonov candidate with its cross-validated RMS (`ss`: each one's sum of squares).
+fn candidates_of(cv: &cv::CrossValidation, ss: &[f64]) -> Vec<Candidate> {
+    let rms = |s: f64| (s / cv.scored.max(1) as f64).sqrt();
+    cv.taus
+        .iter()
+        .zip(ss)
+        .map(|(&tau, &s)| Candidate {
+            tau: tau.is_finite().then_some(tau),
+            cv_rms: rms(s),
+        })
+        .collect()
+}
+
+/// The noise model of the result: the positioning variance `s2` with its degrees of freedom and
+/// source, the centres' measurement σ, the prior, and what the repeated poses alone give.
+fn noise_of(
+    scans: &[ScanCentre],
+    opts: &CalibrateOptions,
+    s2: f64,
+    dof: f64,
+    source: String,
+) -> NoiseModel {
+    let (repeat_s2, repeat_dof) = repeat_variance(scans);
+    NoiseModel {
+        positioning_sigma: s2.sqrt(),
+        measurement_sigma: measurement_sigma(scans),
+        dof,
+        source,
+        prior: opts.positioning_prior,
+        repeat_sigma: repeat_s2.map(f64::sqrt),
+        repeat_dof,
+    }
 }
 
 /// The other observations on the same folds at the chosen candidate's strength, and which the

@@ -7,9 +7,9 @@ use crate::se3::{self, Rigid};
 
 mod robot_toml;
 pub use robot_toml::{
-    compliance_from_toml, compliance_to_toml, length_unit, toml_error_line, Location, RobotError,
-    AXIS_UNIT_TOLERANCE, COMPLIANCE_KEYS, JOINT_KEYS, MARKER_KEYS, MAX_COORDINATE_MM, TOOL_KEYS,
-    TOP_KEYS,
+    bodies_from_toml, compliance_from_toml, compliance_to_toml, length_unit, toml_error_line,
+    toml_with_masses, Location, RobotError, AXIS_UNIT_TOLERANCE, COMPLIANCE_KEYS, JOINT_KEYS,
+    MARKER_KEYS, MAX_COORDINATE_MM, TOOL_KEYS, TOP_KEYS,
 };
 
 /// Joint type: a rotation about a line (value in rad) or a translation along a direction (value

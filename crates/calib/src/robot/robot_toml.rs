@@ -139,6 +139,91 @@ pub fn compliance_from_toml(text: &str, robot: &Robot) -> Result<Vec<(usize, f64
     Ok(out)
 }
 
+/// The masses of robot.toml's `[[joints]]` tables (docs/session-format.md, "Joint compliance
+/// under gravity"): a joint's `mass_kg` is the link it moves (and what is fixed to it), `com`
+/// its centre of mass at home in the base frame (robot.toml's length unit; default the joint's
+/// point). Empty when no joint gives a mass.
+pub fn bodies_from_toml(
+    text: &str,
+    robot: &Robot,
+) -> Result<Vec<crate::gravity::Body>, RobotError> {
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| RobotError::Syntax(toml_error_line(text, &e)))?;
+    let (lunit, lf, _) = units_of(&table)?;
+    let Some(toml::Value::Array(joints)) = table.get("joints") else {
+        return Ok(Vec::new());
+    };
+    let mut out = Vec::new();
+    for (k, (jv, joint)) in joints.iter().zip(&robot.joints).enumerate() {
+        let Some(jt) = jv.as_table() else {
+            continue;
+        };
+        let loc = Location::Joint {
+            index: k + 1,
+            name: Some(joint.name.clone()),
+        };
+        let mass = match jt.get("mass_kg") {
+            None => {
+                if jt.contains_key("com") {
+                    return Err(ferr(&loc, "com", "given without mass_kg"));
+                }
+                continue;
+            }
+            Some(v) => number(v)
+                .filter(|m| m.is_finite() && *m >= 0.0)
+                .ok_or_else(|| ferr(&loc, "mass_kg", "not a mass in kg (a finite number ≥ 0)"))?,
+        };
+        let com = match numbers::<3>(jt, "com", &loc, "the centre of mass at home")? {
+            Some(c) => Vector3::from(c) * lf,
+            None => joint.point,
+        };
+        check_extent(&com, &loc, "com", lf, lunit)?;
+        if mass > 0.0 {
+            out.push(crate::gravity::Body {
+                name: joint.name.clone(),
+                mass_kg: mass,
+                com,
+                moved_by: k + 1,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// robot.toml of `robot` ([`Robot::to_toml_string`]) with each joint's `mass_kg` and `com` (mm)
+/// from `bodies` (the bodies a joint moves first merged: their total mass at their centre of
+/// mass, which gives the same gravity torques); read back by [`bodies_from_toml`].
+pub fn toml_with_masses(robot: &Robot, bodies: &[crate::gravity::Body]) -> String {
+    let text = robot.to_toml_string();
+    let mut out = String::with_capacity(text.len() + 64 * robot.dof());
+    let mut joint = 0usize;
+    let mut in_joint = false;
+    let flush = |out: &mut String, k: usize| {
+        let of_k: Vec<&crate::gravity::Body> =
+            bodies.iter().filter(|b| b.moved_by == k + 1).collect();
+        let m: f64 = of_k.iter().map(|b| b.mass_kg).sum();
+        if m > 0.0 {
+            let c = of_k.iter().map(|b| b.com * b.mass_kg).sum::<Vector3<f64>>() / m;
+            out.push_str(&format!("mass_kg = {}\n", fmt_f64(m)));
+            out.push_str(&format!("com = {}\n", fmt_vec(c.as_slice())));
+        }
+    };
+    for line in text.lines() {
+        if line.is_empty() && in_joint {
+            flush(&mut out, joint);
+            joint += 1;
+            in_joint = false;
+        }
+        if line == "[[joints]]" {
+            in_joint = true;
+        }
+        out.push_str(line);
+        out.push('\n');
+    }
+    out
+}
+
 /// calibrated_robot.toml's `[[compliance]]` tables for `(joint index, compliance)` of `robot`.
 pub fn compliance_to_toml(robot: &Robot, compliance: &[(usize, f64)]) -> String {
     let mut s = String::new();
@@ -156,7 +241,7 @@ pub fn compliance_to_toml(robot: &Robot, compliance: &[(usize, f64)]) -> String 
     s
 }
 /// the keys a `[[joints]]` table may have
-pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits"];
+pub const JOINT_KEYS: &[&str] = &["name", "type", "axis", "point", "limits", "mass_kg", "com"];
 /// the keys the `[tool]` table may have
 pub const TOOL_KEYS: &[&str] = &["point"];
 /// the keys a `[[markers]]` table may have

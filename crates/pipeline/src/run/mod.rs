@@ -82,6 +82,8 @@ pub struct RunSummary {
     pub observations: Observations,
     /// the other observations on the same folds and pairs
     pub alternative: Option<calib::calibrate::Alternative>,
+    /// the model families (identification.json `compliance`), when the robot's masses load a joint
+    pub compliance: Option<crate::identification::ComplianceInfo>,
     /// positions: each frame's transform
     pub frames: std::collections::BTreeMap<String, crate::identification::FrameInfo>,
     /// each stage's wall time, seconds, in order
@@ -276,6 +278,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         anchor: ds.anchor,
         observations: session.config.measurement.observations,
         alternative: stored.json.alternative.clone(),
+        compliance: stored.json.compliance.clone(),
         frames: stored.json.frames.clone(),
         timings: timer.laps,
     })
@@ -811,12 +814,37 @@ fn print_observations(s: &RunSummary) {
             ),
             None => "no clear difference".to_string(),
         };
+        let alone = if s.compliance.is_some() {
+            " (geometry alone)"
+        } else {
+            ""
+        };
         println!(
-            "observations: {} {} mm, {} {} mm cross-validated on the same pairs: {verdict}",
+            "observations{alone}: {} {} mm, {} {} mm cross-validated on the same pairs: {verdict}",
             s.observations.name(),
             f(alt.chosen_rms),
             alt.observations.name(),
             f(alt.cv_rms),
+        );
+    }
+    if let Some(c) = &s.compliance {
+        let families: Vec<String> = c
+            .families
+            .iter()
+            .map(|m| {
+                format!(
+                    "{} {}",
+                    m.family,
+                    m.cv_rms.map_or("not fitted".into(), |x| f(x) + " mm")
+                )
+            })
+            .collect();
+        println!(
+            "model family: {} (cross-validated: {}; joint compliance under gravity on {} joints, {:.1} kg)",
+            c.family,
+            families.join(", "),
+            c.joints.len(),
+            c.mass_kg
         );
     }
 }

@@ -96,7 +96,12 @@ impl Session {
                 ),
             ));
         }
-        let gravity = gravity_model(&config, &robot, urdf.as_ref().map(|(_, c)| c), &field)?;
+        let gravity = gravity_model(
+            &config,
+            (&robot, &robot_toml, &dir.join(&config.robot)),
+            urdf.as_ref().map(|(_, c)| c),
+            &field,
+        )?;
         let (centres, centres_file) = load_centres(dir, &config, &field)?;
         if config.centres.is_none() && config.centres_unit.is_some() {
             return Err(field.err("centres_unit", "given without `centres`".into()));
@@ -305,7 +310,7 @@ fn check_settings(config: &SessionConfig, field: &Field) -> Result<()> {
 /// or compliance is off.
 fn gravity_model(
     config: &SessionConfig,
-    robot: &Robot,
+    (robot, robot_text, robot_path): (&Robot, &str, &Path),
     chain: Option<&calib::urdf::UrdfChain>,
     field: &Field,
 ) -> Result<Option<calib::gravity::GravityModel>> {
@@ -324,15 +329,17 @@ fn gravity_model(
             ),
         ));
     }
-    let mut bodies: Vec<calib::gravity::Body> = chain
-        .map(|c| {
-            c.bodies
-                .iter()
-                .filter(|b| b.moved_by > 0)
-                .cloned()
-                .collect()
-        })
-        .unwrap_or_default();
+    let mut bodies: Vec<calib::gravity::Body> = match chain {
+        Some(c) => c
+            .bodies
+            .iter()
+            .filter(|b| b.moved_by > 0)
+            .cloned()
+            .collect(),
+        // robot.toml's `mass_kg` and `com` of its joints
+        None => calib::robot::bodies_from_toml(robot_text, robot)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
+    };
     if let Some(p) = &config.payload {
         if !p.mass_kg.is_finite() || p.mass_kg < 0.0 {
             return Err(field.err(

@@ -19,6 +19,8 @@ pub(super) struct Setup<'a> {
     pub(super) unit: AngleUnit,
     pub(super) units: &'a JointUnits,
     pub(super) instrument_from_base: Isometry3<f64>,
+    /// `--compliance`
+    pub(super) sag: Option<&'a super::Sag>,
 }
 
 /// Writes the centres session and returns its truth (`center_scanner`: the true centre in the
@@ -41,7 +43,7 @@ pub(super) fn simulate(
     let mut centres_csv = String::from("scan,x,y,z\n");
     let mut truth_scans = Vec::with_capacity(ids.len());
     for (id, theta) in ids.iter().zip(configs) {
-        let theta_true: Vec<f64> = theta.iter().map(|t| t + joint_noise.sample(rng)).collect();
+        let theta_true = super::reached(setup.sag, setup.truth_robot, theta, &joint_noise, rng);
         let centre =
             setup.instrument_from_base * Point3::from(setup.truth_robot.tool_point(&theta_true));
         let measured: Vec<f64> = centre.iter().map(|c| c + noise.sample(rng)).collect();
@@ -74,6 +76,7 @@ pub(super) fn simulate(
         noise_sigma_mm: opts.noise,
         joint_noise_deg: opts.joint_noise_deg,
         radius_mm: 0.0,
+        compliance_rad_per_nm: opts.compliance,
         scans: truth_scans,
     };
     write_truth(opts, &truth)?;

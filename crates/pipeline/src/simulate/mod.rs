@@ -77,6 +77,12 @@ pub struct SimulateOptions {
     /// with --centres: `[measurement] observations` of the session written
     #[arg(long, value_enum, default_value_t = crate::session::Observations::Distances)]
     pub observations: crate::session::Observations,
+    /// every joint's compliance under gravity, rad/(N·m) (mm/N for a prismatic joint): the
+    /// joints reach `θ + compliance × torque(θ)`, the torques from the robot's masses (its
+    /// robot.toml `mass_kg`, a UR10's for `ur-like`, else made up along the links), which the
+    /// session's robot.toml then carries
+    #[arg(long)]
+    pub compliance: Option<f64>,
 }
 
 /// `--robot`: a built-in preset ([`calib::presets::NAMED`]) or a robot.toml.
@@ -151,7 +157,76 @@ pub struct Truth {
     pub noise_sigma_mm: f64,
     pub joint_noise_deg: f64,
     pub radius_mm: f64,
+    /// `--compliance`: every joint's compliance, rad/(N·m)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub compliance_rad_per_nm: Option<f64>,
     pub scans: Vec<TruthScan>,
+}
+
+/// `--compliance`: the robot's masses and the compliance every joint has.
+pub(super) struct Sag {
+    gravity: calib::gravity::GravityModel,
+    compliance: f64,
+}
+
+impl Sag {
+    /// The masses of `nominal` (its robot.toml's, a UR10's for the `ur-like` preset, else made
+    /// up along the links: 4 kg on the first, 0.5 kg less on each next, at least 0.5), and the
+    /// robot.toml that carries them.
+    fn of(opts: &SimulateOptions, nominal: &Robot, text: &str) -> Result<Option<(Sag, String)>> {
+        let Some(compliance) = opts.compliance else {
+            return Ok(None);
+        };
+        if !compliance.is_finite() || compliance.abs() > 1.0 {
+            bail!("--compliance: {compliance} is not a compliance in [-1, 1] rad/(N·m)");
+        }
+        let own = calib::robot::bodies_from_toml(text, nominal)
+            .map_err(|e| anyhow::anyhow!("--robot: {e}"))?;
+        let gravity = if !own.is_empty() {
+            calib::gravity::GravityModel {
+                direction: -nalgebra::Vector3::z(),
+                bodies: own,
+            }
+        } else if nominal.name == calib::presets::ur_like().name {
+            calib::presets::ur_like_gravity()
+        } else {
+            let masses: Vec<f64> = (0..nominal.dof())
+                .map(|k| (4.0 - 0.5 * k as f64).max(0.5))
+                .collect();
+            calib::gravity::along_links(nominal, &masses, nalgebra::Vector3::zeros())
+        };
+        let text = calib::robot::toml_with_masses(nominal, &gravity.bodies);
+        Ok(Some((
+            Sag {
+                gravity,
+                compliance,
+            },
+            text,
+        )))
+    }
+
+    /// The joint values `truth` reaches at `theta` under its own masses' torques.
+    pub(super) fn reached(&self, truth: &Robot, theta: Vec<f64>) -> Vec<f64> {
+        let tau = self.gravity.torques(truth, &theta);
+        let all: Vec<usize> = (0..theta.len()).collect();
+        let c = vec![self.compliance; theta.len()];
+        calib::gravity::deflect(&theta, &tau, &all, &c)
+    }
+}
+
+/// Joint values with their noise, and deflected under gravity with `--compliance`.
+pub(super) fn reached(
+    sag: Option<&Sag>,
+    truth: &Robot,
+    theta: &[f64],
+    noise: &Normal<f64>,
+    rng: &mut ChaCha8Rng,
+) -> Vec<f64> {
+    let noisy: Vec<f64> = theta.iter().map(|t| t + noise.sample(rng)).collect();
+    match sag {
+        Some(s) => s.reached(truth, noisy),
+        None => noisy,
+    }
 }
 
 /// Every option value in its range, so that no value reaches a panic further on.
@@ -409,6 +484,11 @@ fn joints_line(
 /// fixed order, which is what makes a session reproducible byte for byte.)
 pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let (nominal, nominal_text) = opts.robot.load()?;
+    let sag = Sag::of(opts, &nominal, &nominal_text)?;
+    let (sag, nominal_text) = match sag {
+        Some((s, text)) => (Some(s), text),
+        None => (None, nominal_text),
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let (truth_robot, offsets) = perturb(&nominal, &mut rng);
     check_options(opts)?;
@@ -428,6 +508,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             unit,
             units: &units,
             instrument_from_base: scanner_from_base,
+            sag: sag.as_ref(),
         };
         return centres::simulate(opts, setup, &ids, &configs, &mut rng);
     }
@@ -468,10 +549,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
             .iter()
             .position(|&s| s == i)
             .map(|k| [Defect::MarkerHidden, Defect::Truncated, Defect::MissingScan][k % 3]);
-        let theta_true: Vec<f64> = theta
-            .iter()
-            .map(|t| t + joint_noise.sample(&mut rng))
-            .collect();
+        let theta_true = reached(sag.as_ref(), &truth_robot, theta, &joint_noise, &mut rng);
         let centre_base = truth_robot.tool_point(&theta_true);
         let centre = scanner_from_base * Point3::from(centre_base);
         let stem_tip = scanner_from_base * Point3::from(stem_robot.tool_point(&theta_true));
@@ -534,6 +612,7 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         noise_sigma_mm: opts.noise,
         joint_noise_deg: opts.joint_noise_deg,
         radius_mm: opts.radius,
+        compliance_rad_per_nm: opts.compliance,
         scans: truth_scans,
     };
     write_truth(opts, &truth)?;
