@@ -574,7 +574,8 @@ pub fn calibrate_with_progress(
         &opts.gravity,
         Loads::new(nominal, scans, opts.gravity.as_ref()),
     ) {
-        (Some(g), Some(loads)) => Some(compliance_family(&pb, &cv, best, improved, s2, g, loads)?),
+        // a family that cannot be fitted on every scan is not a candidate (the run goes on)
+        (Some(g), Some(loads)) => compliance_family(&pb, &cv, best, improved, s2, g, loads).ok(),
         _ => None,
     };
     let chosen_family = family.as_ref().filter(|(c, ..)| c.chosen);
