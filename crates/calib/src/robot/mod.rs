@@ -376,7 +376,7 @@ point = [238.0, 0.0, 640.0]
         let e = err_of(&GOOD.replace("limits = [-169.0, 169.0]", "limit = [-169.0, 169.0]"));
         assert_eq!(
             e,
-            "joint 1 (\"a1\"): limit: unknown key (a typo?); the keys of a [[joints]] table are name, type, axis, point, limits"
+            "joint 1 (\"a1\"): limit: unknown key (a typo?); the keys of a [[joints]] table are name, type, axis, point, limits, mass_kg, com"
         );
         let e = err_of(&GOOD.replace("length_unit", "lenght_unit = \"mm\"\nlength_unit"));
         assert!(e.starts_with("robot: lenght_unit: unknown key"), "{e}");
