@@ -231,3 +231,82 @@ fn compliance_is_rarely_chosen_when_the_robot_has_none() {
     eprintln!("compliance chosen in {chosen} of {runs} sessions without compliance; fresh ratios {worse:?}");
     assert!(chosen * 20 <= runs, "{chosen} of {runs}");
 }
+
+/// Single-joint sweeps are found from the joint values and left out whole by the sweep folds;
+/// on a compliant arm scanned mostly in sweeps (as many real data sets are) the family is still
+/// chosen, and on the sweep folds it predicts the left-out sweeps better than the geometry.
+#[test]
+fn sweeps_are_left_out_whole_and_compliance_still_predicts_them() {
+    use calib::calibrate::{fold_assignment, fold_assignment_grouped, sweep_groups};
+    let nominal = presets::ur_like();
+    let gravity = presets::ur_like_gravity();
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let truth = Truth {
+        robot: perturbed(&mut rng, &nominal, 1e-3, 0.5),
+        gravity: gravity.clone(),
+        compliance: vec![0.0, 1e-5, 2e-5, 0.0, 0.0, 0.0],
+    };
+    // five sweeps of 8 scans (joints 2, 3, 4, 2, 5 from random starts), then 10 random scans
+    let mut thetas: Vec<Vec<f64>> = Vec::new();
+    for &j in &[1usize, 2, 3, 1, 4] {
+        let start = random_config(&mut rng, &nominal);
+        for k in 0..8 {
+            let mut t = start.clone();
+            t[j] += -1.2 + 0.3 * k as f64;
+            thetas.push(t);
+        }
+    }
+    for _ in 0..10 {
+        thetas.push(random_config(&mut rng, &nominal));
+    }
+    let sweeps = sweep_groups(&thetas);
+    for s in 0..5 {
+        assert_eq!(
+            sweeps.iter().filter(|g| **g == Some(s)).count(),
+            8,
+            "{sweeps:?}"
+        );
+    }
+    assert!(sweeps[40..].iter().all(Option::is_none), "{sweeps:?}");
+    let pairs = all_pairs(thetas.len());
+    let grouped = fold_assignment_grouped(&thetas, 5, &pairs, &sweeps);
+    let plain = fold_assignment(&thetas, 5, &pairs);
+    for s in 0..5 {
+        let folds: std::collections::BTreeSet<Option<usize>> = (0..40)
+            .filter(|&i| sweeps[i] == Some(s))
+            .map(|i| grouped[i])
+            .collect();
+        assert_eq!(folds.len(), 1, "sweep {s} in one fold: {grouped:?}");
+    }
+    assert!(
+        (0..8)
+            .map(|i| plain[i])
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+            > 1
+    );
+    // the same fold assignment as before for scans without groups
+    assert_eq!(fold_assignment_grouped(&thetas, 5, &pairs, &[]), plain);
+
+    let noise = Normal::new(0.0, 0.02).unwrap();
+    let scans: Vec<ScanCentre> = thetas
+        .iter()
+        .map(|t| ScanCentre {
+            centre: truth.marker(t) + Vector3::from_fn(|_, _| noise.sample(&mut rng)),
+            theta: t.clone(),
+            covariance: Matrix3::identity() * 4e-4,
+            frame: 0,
+            marker: 0,
+        })
+        .collect();
+    let cal = calibrate_with(&nominal, &scans, Some(gravity));
+    let c = cal.compliance.as_ref().unwrap();
+    let sf = c.sweep_folds.as_ref().expect("sweeps found");
+    eprintln!(
+        "sweep folds: {sf:?}; scan folds: family {:?}, geometry {:.4}",
+        c.cv_rms, c.geometry_rms
+    );
+    assert_eq!((sf.sweeps, sf.scans), (5, 40));
+    assert!(c.chosen, "{c:?}");
+    assert!(sf.family_rms.unwrap() < 0.5 * sf.geometry_rms, "{sf:?}");
+}

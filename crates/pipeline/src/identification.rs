@@ -248,6 +248,10 @@ pub struct ComplianceInfo {
     pub rule: String,
     /// the compliance family's Tikhonov τ (mm; `null`: none)
     pub tau_mm: Option<f64>,
+    /// folds that leave out whole single-joint sweeps, when the scans have any: each family's
+    /// cross-validated RMS there (the family is chosen only if it does no worse there)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep_folds: Option<calib::calibrate::SweepFolds>,
     /// direction of gravity in the base frame (unit)
     pub gravity_direction: [f64; 3],
     /// the masses the torques come from, kg

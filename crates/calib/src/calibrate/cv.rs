@@ -87,40 +87,114 @@ pub fn fold_assignment(
     folds: usize,
     fit_pairs: &[(usize, usize)],
 ) -> Vec<Option<usize>> {
+    fold_assignment_grouped(thetas, folds, fit_pairs, &[])
+}
+
+/// [`fold_assignment`] with the scans of each group of `together` (`together[i]`: scan i's
+/// group; `None`, or beyond its end: none) in one fold as well, so that a fold leaves out whole
+/// groups: scans that predict each other, such as a single-joint sweep ([`sweep_groups`]).
+pub fn fold_assignment_grouped(
+    thetas: &[Vec<f64>],
+    folds: usize,
+    fit_pairs: &[(usize, usize)],
+    together: &[Option<usize>],
+) -> Vec<Option<usize>> {
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
     let n = thetas.len();
     let mut hub = vec![false; n];
     for h in hubs(n, fit_pairs) {
         hub[h] = true;
     }
-    let is_hub = |i: usize| hub[i];
-    // units: repeat groups, then single scans, in order of their first scan
-    let mut unit_of: Vec<Option<usize>> = vec![None; n];
-    let mut units = 0;
-    let groups = repeat_groups_of(thetas);
-    let mut group_of: Vec<Option<usize>> = vec![None; n];
-    for (k, g) in groups.iter().enumerate() {
-        for &j in g {
-            group_of[j] = Some(k);
+    // units: the scans of a repeated pose, and of a group, together; in order of their first
+    // scan that is not a hub
+    let mut parent: Vec<usize> = (0..n).collect();
+    let join = |parent: &mut Vec<usize>, a: usize, b: usize| {
+        let (ra, rb) = (root(parent, a), root(parent, b));
+        if ra != rb {
+            parent[rb.max(ra)] = ra.min(rb);
+        }
+    };
+    for g in repeat_groups_of(thetas) {
+        for w in g.windows(2) {
+            join(&mut parent, w[0], w[1]);
         }
     }
-    for i in 0..n {
-        if is_hub(i) || unit_of[i].is_some() {
-            continue;
-        }
-        match group_of[i].map(|k| &groups[k]) {
-            Some(g) => {
-                for &j in g {
-                    if !is_hub(j) {
-                        unit_of[j] = Some(units);
-                    }
+    let mut first: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+    for (i, g) in together.iter().enumerate().take(n) {
+        if let Some(g) = g {
+            match first.get(g) {
+                Some(&f) => join(&mut parent, f, i),
+                None => {
+                    first.insert(*g, i);
                 }
             }
-            None => unit_of[i] = Some(units),
         }
-        units += 1;
     }
+    let mut unit_of: Vec<Option<usize>> = vec![None; n];
+    let mut unit_of_root: std::collections::HashMap<usize, usize> =
+        std::collections::HashMap::new();
+    for i in 0..n {
+        if hub[i] {
+            continue;
+        }
+        let r = root(&mut parent, i);
+        let next = unit_of_root.len();
+        unit_of[i] = Some(*unit_of_root.entry(r).or_insert(next));
+    }
+    let units = unit_of_root.len();
     let k = folds.clamp(2, (units / 2).max(2));
     unit_of.iter().map(|u| u.map(|u| u % k)).collect()
+}
+
+/// Fewest scans a single-joint sweep has ([`sweep_groups`]).
+pub const MIN_SWEEP: usize = 4;
+
+/// The single-joint sweeps among `thetas`, in their order: runs of at least [`MIN_SWEEP`]
+/// consecutive scans in which each differs from the one before in one joint only (by more
+/// than 1e-9; the others equal within it), the same joint along the run. Each scan's sweep
+/// (numbered in order), `None` outside any; a scan between two sweeps belongs to the first.
+pub fn sweep_groups(thetas: &[Vec<f64>]) -> Vec<Option<usize>> {
+    const TOL: f64 = 1e-9;
+    let n = thetas.len();
+    // the one joint that moved from scan i − 1 to scan i
+    let moved = |i: usize| -> Option<usize> {
+        let (a, b) = (&thetas[i - 1], &thetas[i]);
+        let mut changed = (0..a.len().min(b.len())).filter(|&j| (a[j] - b[j]).abs() > TOL);
+        match (changed.next(), changed.next()) {
+            (Some(j), None) if a.len() == b.len() => Some(j),
+            _ => None,
+        }
+    };
+    let mut out = vec![None; n];
+    let mut sweeps = 0;
+    let mut i = 1;
+    while i < n {
+        let Some(j) = moved(i) else {
+            i += 1;
+            continue;
+        };
+        // the run of steps moving joint j, from scan i − 1
+        let start = i - 1;
+        let mut end = i;
+        while end + 1 < n && moved(end + 1) == Some(j) {
+            end += 1;
+        }
+        let members: Vec<usize> = (start..=end).filter(|&s| out[s].is_none()).collect();
+        if members.len() >= MIN_SWEEP {
+            for s in members {
+                out[s] = Some(sweeps);
+            }
+            sweeps += 1;
+        }
+        i = end + 1;
+    }
+    out
 }
 
 /// The hub of each connected component of the pair graph: its first scan that is in every pair
@@ -299,6 +373,15 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
 pub(super) fn cross_validate(pb: &Problem, s2: f64) -> CrossValidation {
     let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
     let fold_of = fold_assignment(&thetas, pb.opts.folds, pb.fold_pairs());
+    cross_validate_folds(pb, s2, fold_of)
+}
+
+/// [`cross_validate`] on the folds `fold_of` (each scan's, `None`: never left out).
+pub(super) fn cross_validate_folds(
+    pb: &Problem,
+    s2: f64,
+    fold_of: Vec<Option<usize>>,
+) -> CrossValidation {
     let folds = fold_of.iter().flatten().max().map_or(0, |f| f + 1);
     let mut taus = pb.opts.tau_grid.clone();
     if taus.is_empty() {

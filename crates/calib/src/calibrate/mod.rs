@@ -26,7 +26,10 @@ mod train;
 use nalgebra::{Matrix3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
-pub use cv::{fold_assignment, NOMINAL_MARGIN_SE, TEST_PARTNERS};
+pub use cv::{
+    fold_assignment, fold_assignment_grouped, sweep_groups, MIN_SWEEP, NOMINAL_MARGIN_SE,
+    TEST_PARTNERS,
+};
 pub use noise::repeat_groups;
 
 use crate::gravity::GravityModel;
@@ -151,6 +154,9 @@ pub struct Compliance {
     /// the family's Tikhonov τ (its own cross-validated choice among the geometric choice's and
     /// weaker ones; `None`: none)
     pub tau: Option<f64>,
+    /// the cross-validation that leaves out whole single-joint sweeps, when the scans have
+    /// any: the family is chosen only if it does no worse there than what it is compared with
+    pub sweep_folds: Option<SweepFolds>,
     /// the family is the result: [`Calibration::robot`] is its geometry, and predictions
     /// deflect the joints by the coefficients ([`Compliance::theta`])
     pub chosen: bool,
@@ -158,6 +164,28 @@ pub struct Compliance {
     pub gravity: GravityModel,
     /// the robot the torques are computed on (the nominal)
     pub torque_robot: Robot,
+}
+
+/// Folds that leave out whole single-joint sweeps (scans that predict each other): the same
+/// candidates on them (docs/model.md section 8).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SweepFolds {
+    /// the sweeps found ([`sweep_groups`]) and the scans in them
+    pub sweeps: usize,
+    /// the scans in them
+    pub scans: usize,
+    /// folds and left-out pairs scored
+    pub folds: usize,
+    /// see `folds`
+    pub pairs: usize,
+    /// cross-validated distance RMS on these folds (mm): the nominal
+    pub nominal_rms: f64,
+    /// the geometric candidate chosen on the scan folds
+    pub geometry_rms: f64,
+    /// what the family is compared with: the geometry when it was chosen, else the nominal
+    pub compared_rms: f64,
+    /// the compliance family at its Tikhonov strength (`None`: not fitted in every fold)
+    pub family_rms: Option<f64>,
 }
 
 impl Compliance {
@@ -734,6 +762,44 @@ fn family_accuracy(
     }
 }
 
+/// The cross-validation on folds that leave out whole single-joint sweeps ([`sweep_groups`]),
+/// when the scans have any: the nominal, the geometric candidate `best` and the compliance
+/// family at its Tikhonov `tau` on the same left-out pairs.
+fn sweep_folds(
+    pb: &Problem,
+    loads: &Loads,
+    best: usize,
+    improved: bool,
+    s2: f64,
+    tau: f64,
+) -> Option<SweepFolds> {
+    let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
+    let sweeps = sweep_groups(&thetas);
+    let count = sweeps.iter().flatten().max().map(|s| s + 1)?;
+    let fold_of = fold_assignment_grouped(&thetas, pb.opts.folds, pb.fold_pairs(), &sweeps);
+    let cv = cv::cross_validate_folds(pb, s2, fold_of);
+    let n = cv.scored.max(1);
+    let rms = |v: &[f64]| (v.iter().sum::<f64>() / n as f64).sqrt();
+    let family = compliance::cross_validate(pb, loads, &cv, best, s2).and_then(|f| {
+        let t = f.taus.iter().position(|&t| t == tau)?;
+        Some(rms(&f.fold_ss[t]))
+    });
+    Some(SweepFolds {
+        sweeps: count,
+        scans: sweeps.iter().flatten().count(),
+        folds: cv.folds_scored,
+        pairs: cv.scored,
+        nominal_rms: rms(&cv.fold_nominal),
+        geometry_rms: rms(&cv.fold_ss[best]),
+        compared_rms: if improved {
+            rms(&cv.fold_ss[best])
+        } else {
+            rms(&cv.fold_nominal)
+        },
+        family_rms: family,
+    })
+}
+
 /// What [`compliance_family`] gives: the result, the loads, the coefficients on every scan, each
 /// left-out pair's predicted distance by (fold, a, b), and the cross-validation with the
 /// family's fold fits in place of the geometric choice's (for the prediction).
@@ -799,6 +865,12 @@ fn compliance_family(
         }
         None => (false, 0.0, None, (HashMap::new(), None), cv.taus[best]),
     };
+    // folds that leave out whole single-joint sweeps: the family must not do worse there
+    let sweep_folds = sweep_folds(pb, &loads, best, improved, s2, tau);
+    let chosen = chosen
+        && sweep_folds
+            .as_ref()
+            .is_none_or(|s| s.family_rms.is_some_and(|f| f <= s.compared_rms));
     let ridge = ridge_of(tau);
     let fit = compliance::fit_family(
         pb,
@@ -824,6 +896,7 @@ fn compliance_family(
         se,
         chosen,
         tau: tau.is_finite().then_some(tau),
+        sweep_folds,
         gravity: gravity.clone(),
         torque_robot: pb.nominal.clone(),
     };

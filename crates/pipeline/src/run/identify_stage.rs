@@ -367,10 +367,11 @@ fn compliance_info(nominal: &Robot, cal: &calib::Calibration) -> Option<file::Co
         ],
         se_mm2: c.se,
         rule: format!(
-            "geometry+compliance when its cross-validated mean square beats both the geometric choice and the nominal by more than {} standard errors (folds as the units)",
+            "geometry+compliance when its cross-validated mean square beats both the geometric choice and the nominal by more than {} standard errors (folds as the units), and, when the scans have single-joint sweeps, it does no worse on folds that leave out whole sweeps",
             calib::calibrate::NOMINAL_MARGIN_SE
         ),
         tau_mm: c.tau,
+        sweep_folds: c.sweep_folds.clone(),
         gravity_direction: [d.x, d.y, d.z],
         mass_kg: c.gravity.mass_kg(),
         joints: c

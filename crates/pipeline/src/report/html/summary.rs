@@ -183,6 +183,19 @@ fn families_table(p: &mut Page, id: &Identification) {
         sig(c.se_mm2),
         esc(&c.note)
     );
+    if let Some(sf) = &c.sweep_folds {
+        let _ = writeln!(
+            p.html,
+            "<p>Folds that leave out whole single-joint sweeps ({} sweeps, {} scans; {} folds, {} left-out pairs): nominal {} mm, geometry {} mm, geometry+compliance {} mm.</p>",
+            sf.sweeps,
+            sf.scans,
+            sf.folds,
+            sf.pairs,
+            mm(sf.nominal_rms),
+            mm(sf.geometry_rms),
+            sf.family_rms.map_or("not fitted in every fold".to_owned(), mm)
+        );
+    }
     let used = if c.family == "geometry+compliance" {
         "used"
     } else {
