@@ -5,7 +5,7 @@
 //! geometry alone. Not a timing benchmark: `cargo bench -p calib --bench compliance_study`
 //! prints the table docs/model.md section 8 records.
 #![allow(clippy::unwrap_used)] // a study: a failed unwrap is its message
-use calib::gravity::{deflect, GravityModel};
+use calib::gravity::GravityModel;
 use calib::synthetic::{perturbed, random_config};
 use calib::{calibrate, presets, CalibrateOptions, Calibration, Robot, ScanCentre};
 use nalgebra::{Matrix3, Vector3};
@@ -22,7 +22,7 @@ fn youbot_gravity(robot: &Robot) -> GravityModel {
 /// The joint values the arm reaches under gravity with compliances `c` (every joint).
 fn reached(truth: &Robot, g: &GravityModel, c: &[f64], theta: &[f64]) -> Vec<f64> {
     let all: Vec<usize> = (0..theta.len()).collect();
-    deflect(theta, &g.torques(truth, theta), &all, c)
+    g.deflected(truth, theta, &all, c)
 }
 
 fn main() {

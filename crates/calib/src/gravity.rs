@@ -71,6 +71,18 @@ impl GravityModel {
         tau
     }
 
+    /// Joint values `theta` of `robot` deflected by compliance under these torques:
+    /// `θ_j + c_j τ_j(θ)` for `coefficients[k]` of joint `joints[k]` ([`deflect`]).
+    pub fn deflected(
+        &self,
+        robot: &Robot,
+        theta: &[f64],
+        joints: &[usize],
+        coefficients: &[f64],
+    ) -> Vec<f64> {
+        deflect(theta, &self.torques(robot, theta), joints, coefficients)
+    }
+
     /// The total mass, kg.
     pub fn mass_kg(&self) -> f64 {
         self.bodies.iter().map(|b| b.mass_kg).sum()

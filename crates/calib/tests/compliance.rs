@@ -5,7 +5,7 @@
 
 use calib::calibrate::{calibrate, CalibrateOptions, Calibration, ScanCentre};
 use calib::compensate::{compensate, compensate_deflected, rigid_fit_rms, CompensateOptions};
-use calib::gravity::{deflect, GravityModel};
+use calib::gravity::GravityModel;
 use calib::synthetic::{perturbed, random_config};
 use calib::{presets, Robot};
 use nalgebra::{Matrix3, Vector3};
@@ -23,9 +23,9 @@ struct Truth {
 impl Truth {
     /// The joint values the arm really has when commanded to `theta` (gravity deflects them).
     fn reached(&self, theta: &[f64]) -> Vec<f64> {
-        let tau = self.gravity.torques(&self.robot, theta);
         let all: Vec<usize> = (0..theta.len()).collect();
-        deflect(theta, &tau, &all, &self.compliance)
+        self.gravity
+            .deflected(&self.robot, theta, &all, &self.compliance)
     }
 
     fn marker(&self, theta: &[f64]) -> Vector3<f64> {

@@ -6,7 +6,7 @@
 //! warm-started geometric fit); cross-validated on the geometric candidates' own folds and
 //! left-out pairs, and chosen only when it beats both the chosen geometry and the nominal by
 //! [`NOMINAL_MARGIN_SE`] standard errors (docs/model.md section 8).
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 use super::cv::{paired_se, ridge_of, CrossValidation, NOMINAL_MARGIN_SE};
@@ -107,7 +107,7 @@ pub(super) fn with_scans<'a>(pb: &Problem<'a>, scans: &'a [ScanCentre]) -> Probl
 
 /// The weighted residuals `(measured − predicted)/σ` of `data` at `robot` (positions: after each
 /// frame's weighted rigid fit, three rows a scan).
-fn weighted_residuals(data: &TrainData, robot: &Robot) -> Vec<f64> {
+fn weighted_residuals(nominal: &Robot, data: &TrainData, robot: &Robot) -> Vec<f64> {
     match data {
         TrainData::Distances { data, .. } => data
             .iter()
@@ -119,26 +119,14 @@ fn weighted_residuals(data: &TrainData, robot: &Robot) -> Vec<f64> {
             })
             .collect(),
         TrainData::Positions { data, .. } => {
-            let predicted: Vec<Vector3<f64>> = data
-                .iter()
-                .map(|p| robot.marker_at(&p.theta, p.marker))
-                .collect();
-            let frames = data.iter().map(|p| p.frame).max().map_or(0, |f| f + 1);
+            // the identification's own residuals (each frame's weighted rigid fit), weighted
             let mut out = vec![0.0; 3 * data.len()];
-            for f in 0..frames {
-                let idx: Vec<usize> = (0..data.len()).filter(|&i| data[i].frame == f).collect();
-                let from: Vec<Vector3<f64>> = idx.iter().map(|&i| predicted[i]).collect();
-                let to: Vec<Vector3<f64>> = idx.iter().map(|&i| data[i].centre).collect();
-                let w: Vec<f64> = idx
-                    .iter()
-                    .map(|&i| data[i].sigma.map_or(1.0, |s| 1.0 / (s * s)))
-                    .collect();
-                let t = crate::se3::fit_rigid(&from, &to, &w);
-                for &i in &idx {
-                    let r = (data[i].centre - t.transform_point(&predicted[i]))
-                        / data[i].sigma.unwrap_or(1.0);
-                    out[3 * i..3 * i + 3].copy_from_slice(r.as_slice());
-                }
+            match crate::identify::positions::Positions::new(nominal, data) {
+                Ok(p) => p.residuals_at(robot, &mut out),
+                Err(_) => return vec![f64::INFINITY; 3 * data.len()],
+            }
+            for (r, p) in out.chunks_mut(3).zip(data) {
+                r.iter_mut().for_each(|x| *x /= p.sigma.unwrap_or(1.0));
             }
             out
         }
@@ -165,7 +153,7 @@ fn inner(
     let mut o = pb.opts.identify.clone();
     o.ridge = ridge;
     let robot = data.fit(pb.nominal, start, &o)?;
-    let r = weighted_residuals(&data, &robot);
+    let r = weighted_residuals(pb.nominal, &data, &robot);
     Ok((robot, r, data))
 }
 

@@ -192,8 +192,8 @@ impl Compliance {
     /// Joint values `theta` deflected by the fitted compliances: what the calibrated geometry
     /// is evaluated at.
     pub fn theta(&self, theta: &[f64]) -> Vec<f64> {
-        let tau = self.gravity.torques(&self.torque_robot, theta);
-        crate::gravity::deflect(theta, &tau, &self.joints, &self.coefficients)
+        self.gravity
+            .deflected(&self.torque_robot, theta, &self.joints, &self.coefficients)
     }
 }
 

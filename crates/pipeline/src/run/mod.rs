@@ -548,9 +548,8 @@ pub(crate) fn calibrated_theta(
 ) -> Vec<f64> {
     match &session.gravity {
         Some(g) if !compliance.is_empty() => {
-            let tau = g.torques(&session.robot, theta);
             let (joints, c): (Vec<usize>, Vec<f64>) = compliance.iter().copied().unzip();
-            calib::gravity::deflect(theta, &tau, &joints, &c)
+            g.deflected(&session.robot, theta, &joints, &c)
         }
         _ => theta.to_vec(),
     }

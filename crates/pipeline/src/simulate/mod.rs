@@ -207,10 +207,9 @@ impl Sag {
 
     /// The joint values `truth` reaches at `theta` under its own masses' torques.
     pub(super) fn reached(&self, truth: &Robot, theta: Vec<f64>) -> Vec<f64> {
-        let tau = self.gravity.torques(truth, &theta);
         let all: Vec<usize> = (0..theta.len()).collect();
         let c = vec![self.compliance; theta.len()];
-        calib::gravity::deflect(&theta, &tau, &all, &c)
+        self.gravity.deflected(truth, &theta, &all, &c)
     }
 }
 
