@@ -4,7 +4,10 @@
 //! masses) and of two sizes, and what the choice does to the error on fresh poses against the
 //! geometry alone. Not a timing benchmark: `cargo bench -p calib --bench compliance_study`
 //! prints the table docs/model.md section 8 records.
-#![allow(clippy::unwrap_used)] // a study: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a study: a failed unwrap is its message"
+)]
 use calib::gravity::GravityModel;
 use calib::synthetic::{perturbed, random_config};
 use calib::{calibrate, presets, CalibrateOptions, Calibration, Robot, ScanCentre};

@@ -1,5 +1,8 @@
 //! Identification speed: a random 6R robot (27 parameters, rank 21) from 500 distances.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 use calib::synthetic::{perturbed, random_config, random_robot};
 use calib::{analyze, identify, pairs, IdentifyOptions, Measurement, Method, Pair, Robot};
 use rand::SeedableRng;

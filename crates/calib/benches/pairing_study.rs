@@ -3,7 +3,10 @@
 //! robots (parallel axes, a prismatic joint, random 6R), judged against the true robot on fresh
 //! poses. Not a timing benchmark: `cargo bench -p calib --bench pairing_study` prints the table
 //! docs/model.md section 7 records.
-#![allow(clippy::unwrap_used)] // a study: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a study: a failed unwrap is its message"
+)]
 use calib::calibrate::Observations;
 use calib::synthetic::{perturbed, random_config, random_robot};
 use calib::{calibrate, CalibrateOptions, Robot, ScanCentre};

@@ -22,6 +22,9 @@
 //!
 //! The items most callers need are re-exported at the top.
 #![warn(missing_docs)]
+// product code: a function over 80 lines (clippy.toml) is split by its steps, or says why
+// it is one piece with #[expect(clippy::too_many_lines, reason = "…")] (tests may be long)
+#![warn(clippy::too_many_lines)]
 
 pub mod calibrate;
 pub mod compensate;

@@ -1,7 +1,10 @@
 //! `calib::calibrate`: cross-validated model choice, the noise model, σ and repeats, on
 //! simulated sessions of robots the code was not tuned on (UR-like with parallel axes, random
 //! 6R, youBot), with joint noise and centre noise.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use calib::calibrate::{calibrate, repeat_groups, CalibrateOptions, ScanCentre};
 use calib::synthetic::{perturbed, random_config, random_robot, random_robot_with};

@@ -5,7 +5,6 @@
 //! own held-out distance error of where they were meant to go (and within 1.5·√(3/2)× of the
 //! cross-validated error when the robot's joint noise is added at execution); uncorrected they
 //! miss by about the nominal model's error.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use calib::calibrate::{calibrate, CalibrateOptions, ScanCentre};
 use calib::compensate::{compensate, rigid_fit_rms, CompensateOptions};

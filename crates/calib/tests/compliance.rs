@@ -1,7 +1,10 @@
 //! The compliance family (`CalibrateOptions::gravity`): joint compliance under gravity recovered
 //! within its σ and predicting fresh poses like an identification that knows the true model, and
 //! not chosen when the robot has none (docs/model.md section 8).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use calib::calibrate::{calibrate, CalibrateOptions, Calibration, ScanCentre};
 use calib::compensate::{compensate, compensate_deflected, rigid_fit_rms, CompensateOptions};

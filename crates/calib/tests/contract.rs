@@ -1,7 +1,9 @@
 //! The API that crates/pipeline calls, used exactly as in the contract (compile-time check plus
 //! a few behavioural ones).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
-#![allow(clippy::type_complexity)]
+#![expect(
+    clippy::type_complexity,
+    reason = "the contract tables as plain tuples"
+)]
 use std::str::FromStr;
 
 use calib::{

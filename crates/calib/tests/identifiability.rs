@@ -1,6 +1,9 @@
 //! Ranks of the identification Jacobian: the analytic eq. (21) Jacobian with the crate's threshold
 //! against an independent finite-difference Jacobian of exact forward kinematics and its own SVD.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use calib::model::{n_params, RIGID_MOTION_WORDS};

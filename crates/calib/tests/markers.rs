@@ -4,7 +4,10 @@
 //! the analytic Jacobian and checked against finite differences of exact forward kinematics in a
 //! parametrization of this file's own; then a three-marker calibration is compared with the
 //! same scans' tool marker alone.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use calib::calibrate::{calibrate, CalibrateOptions, ScanCentre};

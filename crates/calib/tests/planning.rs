@@ -1,6 +1,9 @@
 //! Measurement planning (issue 6): limits, observability against random selections, the
 //! predicted validation RMS against a Monte-Carlo simulation, determinism.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use calib::planning::{self, CandidateMethod, Criterion, Pairing, PlanError, PlanOptions};
 use calib::synthetic::{perturbed, random_robot};

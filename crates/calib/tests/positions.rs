@@ -1,6 +1,5 @@
 //! Positions with each frame's rigid transform identified with the robot
 //! (`identify::identify_positions`).
-#![allow(clippy::unwrap_used)] // a test: a failed unwrap is its message
 use calib::identify::{identify_positions, Position};
 use calib::model::{self, rigid_motion_directions};
 use calib::se3::{exp_so3, Rigid};

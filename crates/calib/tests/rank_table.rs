@@ -1,6 +1,9 @@
 //! Prints the rank table of docs/model.md (ignored: run with
 //! `cargo test -p calib --test rank_table -- --ignored --nocapture`).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 use calib::{analyze, pairs, presets, synthetic, Method};
 use rand::SeedableRng;

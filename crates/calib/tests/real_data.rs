@@ -4,7 +4,10 @@
 //! where SOURCE.md fitted them. A quarter of the scans is hidden from everything in each split;
 //! the result must never be worse than the nominal on them, and the noise model's prediction
 //! must be within 1.5× of the cross-validated RMS it predicts.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::path::PathBuf;
 

@@ -2,7 +2,10 @@
 //! reader and forward kinematics by 4×4 homogeneous transforms (origin, then the joint's rotation
 //! about its axis), not the product of exponentials. On the real UR10 and TALOS URDFs in
 //! `../shared/data/real/` (skipped, saying so, when absent) and on small written URDFs.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::path::PathBuf;
 

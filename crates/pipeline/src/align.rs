@@ -58,7 +58,8 @@ pub struct AlignArgs<'a> {
     pub unit: LengthUnit,
 }
 
-pub fn align(args: &AlignArgs) -> Result<()> {
+/// `pipeline align`: the transform and the fit's figures written to `out`.
+pub fn align(args: &AlignArgs, out: &mut dyn std::io::Write) -> Result<()> {
     // mm inside, the files' unit at the edges
     let to_mm = args.unit.to_mm();
     let read = |p: &Path| registration::read_ply(p, args.unit).map_err(|e| anyhow::anyhow!("{e}"));
@@ -95,18 +96,20 @@ pub fn align(args: &AlignArgs) -> Result<()> {
         .map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]])
         .collect();
     if args.json {
-        println!(
+        writeln!(
+            out,
             "{}",
             json!({"transform": rows, "rmse": result.rmse, "fitness": result.fitness, "iterations": result.iterations})
-        );
+        )?;
     } else {
         for r in &rows {
-            println!("{:.9} {:.9} {:.9} {:.9}", r[0], r[1], r[2], r[3]);
+            writeln!(out, "{:.9} {:.9} {:.9} {:.9}", r[0], r[1], r[2], r[3])?;
         }
-        println!(
+        writeln!(
+            out,
             "rmse {:.6}\nfitness {:.6}\niterations {}",
             result.rmse, result.fitness, result.iterations
-        );
+        )?;
     }
     Ok(())
 }

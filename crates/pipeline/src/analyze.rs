@@ -26,8 +26,7 @@ pub fn analyze(robot: &Robot, pairs: usize, seed: u64) -> serde_json::Value {
 
 const RIGID: &str = "(rigid motion of the whole robot)";
 
-pub fn print_table(report: &serde_json::Value) -> Result<()> {
-    let mut out = std::io::stdout().lock();
+pub fn print_table(out: &mut dyn Write, report: &serde_json::Value) -> Result<()> {
     let markers = report["markers"].as_array().map_or(1, |m| m.len());
     writeln!(
         out,

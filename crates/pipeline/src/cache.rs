@@ -86,13 +86,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// variable `PIPELINE_FAULT`: `abort-after:N` kills the process (abort, like SIGKILL: no unwinding,
 /// no cleanup) right after its N-th file replacement (every atomic write and every rename of the
 /// commit counts one); `enospc-at:N` makes the N-th atomic write fail as on a full disk. Unset,
-/// it costs one relaxed atomic add per write.
+/// it costs one relaxed atomic add per write. Only with the `fault-injection` feature (the
+/// tests' build): a library caller's process is never aborted by a variable in its environment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Fault {
     AbortAfter(u64),
     NoSpaceAt(u64),
 }
 
+#[cfg(not(feature = "fault-injection"))]
+fn fault() -> Option<Fault> {
+    None
+}
+
+#[cfg(feature = "fault-injection")]
 fn fault() -> Option<Fault> {
     static FAULT: std::sync::OnceLock<Option<Fault>> = std::sync::OnceLock::new();
     *FAULT.get_or_init(|| {
@@ -148,15 +155,18 @@ pub struct RunLock {
 impl RunLock {
     /// Like [`RunLock::acquire`], for `pipeline report`: nothing to lock (and no cache folder
     /// made) in a folder that no run has written to.
-    pub fn acquire_existing(cache_dir: &Path, quiet: bool) -> Result<Option<RunLock>> {
+    pub fn acquire_existing(
+        cache_dir: &Path,
+        progress: &dyn crate::Progress,
+    ) -> Result<Option<RunLock>> {
         if cache_dir.is_dir() {
-            Self::acquire(cache_dir, quiet).map(Some)
+            Self::acquire(cache_dir, progress).map(Some)
         } else {
             Ok(None)
         }
     }
 
-    pub fn acquire(cache_dir: &Path, quiet: bool) -> Result<RunLock> {
+    pub fn acquire(cache_dir: &Path, progress: &dyn crate::Progress) -> Result<RunLock> {
         fs::create_dir_all(cache_dir)
             .with_context(|| format!("{}: cannot create the cache folder", cache_dir.display()))?;
         let path = cache_dir.join("lock");
@@ -169,9 +179,10 @@ impl RunLock {
         match file.try_lock() {
             Ok(()) => {}
             Err(fs::TryLockError::WouldBlock) => {
-                if !quiet {
-                    eprintln!("another `pipeline` run is writing to {} (lock {}); waiting for it to finish…", cache_dir.parent().unwrap_or(cache_dir).display(), path.display());
-                }
+                progress.event(&crate::Event::WaitingForLock {
+                    folder: cache_dir.parent().unwrap_or(cache_dir),
+                    lock: &path,
+                });
                 file.lock()
                     .with_context(|| format!("{}: cannot lock", path.display()))?;
             }

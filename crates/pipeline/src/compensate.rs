@@ -278,13 +278,18 @@ fn frames_of(args: &CompensateArgs) -> Result<BTreeMap<String, calib::se3::Rigid
         .collect())
 }
 
-/// `pipeline compensate`: each target row compensated, written with its errors and a status; a
-/// bad row is written as such, not dropped.
-pub fn run(args: &CompensateArgs) -> Result<Done> {
-    let session = Session::load(&args.session)?;
+/// A targets file: its rows by id, the ids in order, each row's place by line when the targets
+/// are places, and the frames those are carried into the base by.
+struct Targets {
+    rows: BTreeMap<String, Vec<crate::session::JointsRow>>,
+    ids: Vec<String>,
+    place_of: BTreeMap<usize, std::result::Result<Place, String>>,
+    frames: BTreeMap<String, calib::se3::Rigid>,
+}
+
+/// Reads `--targets`: joint targets, or places (`x,y,z`) in a positions calibration's frame.
+fn read_targets(args: &CompensateArgs, session: &Session) -> Result<Targets> {
     let nominal = &session.robot;
-    let (calibrated, compliance) = load_calibrated(args, &session)?;
-    let reached = |t: &[f64]| crate::run::calibrated_theta(&session, &compliance, t);
     let units = session.joint_units;
     let bytes = std::fs::read(&args.targets)
         .with_context(|| format!("{}: cannot read the targets", args.targets.display()))?;
@@ -293,7 +298,7 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
         .file_name()
         .map_or_else(|| "targets".into(), |n| n.to_string_lossy());
     let in_file = |e: anyhow::Error| anyhow::anyhow!("{}: {e:#}", args.targets.display());
-    let places = place_targets(&bytes, &session, &label).map_err(in_file)?;
+    let places = place_targets(&bytes, session, &label).map_err(in_file)?;
     let frames = match &places {
         Some(_) => frames_of(args)?,
         None => BTreeMap::new(),
@@ -316,6 +321,28 @@ pub fn run(args: &CompensateArgs) -> Result<Done> {
         .collect();
     let mut ids: Vec<String> = rows.keys().cloned().collect();
     crate::scan_id::sort(&mut ids);
+    Ok(Targets {
+        rows,
+        ids,
+        place_of,
+        frames,
+    })
+}
+
+/// `pipeline compensate`: each target row compensated, written with its errors and a status; a
+/// bad row is written as such, not dropped.
+pub fn run(args: &CompensateArgs) -> Result<Done> {
+    let session = Session::load(&args.session)?;
+    let nominal = &session.robot;
+    let (calibrated, compliance) = load_calibrated(args, &session)?;
+    let reached = |t: &[f64]| crate::run::calibrated_theta(&session, &compliance, t);
+    let units = session.joint_units;
+    let Targets {
+        rows,
+        place_of,
+        frames,
+        ids,
+    } = read_targets(args, &session)?;
 
     let mut opts = CompensateOptions::for_robot(nominal);
     opts.orientation &= !args.position_only;

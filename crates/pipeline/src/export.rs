@@ -26,9 +26,11 @@ pub struct ExportArgs {
     pub out: Option<PathBuf>,
 }
 
-pub fn run(args: &ExportArgs, quiet: bool) -> Result<()> {
+/// `pipeline export`: the table (or the offsets) written to its file, and what the CLI shows
+/// of it written to `out` (give `std::io::sink()` for nothing).
+pub fn run(args: &ExportArgs, out: &mut dyn std::io::Write) -> Result<()> {
     if args.offsets {
-        return offsets(args, quiet);
+        return offsets(args, out);
     }
     if !(args.dh || args.mdh) {
         bail!("give --dh (standard), --mdh (modified, Craig) or --offsets");
@@ -52,7 +54,7 @@ pub fn run(args: &ExportArgs, quiet: bool) -> Result<()> {
     if worst > 1e-6 {
         bail!("{}: the {} DH table reproduces the model only to {worst:.3e} mm (a bug: please report it)", path.display(), table.convention);
     }
-    let out = args.out.clone().unwrap_or_else(|| {
+    let out_path = args.out.clone().unwrap_or_else(|| {
         let stem = if args.mdh {
             "calibrated_robot.mdh.toml"
         } else {
@@ -76,17 +78,16 @@ pub fn run(args: &ExportArgs, quiet: bool) -> Result<()> {
     if let Some(note) = &not_in_table {
         let _ = writeln!(toml, "\n# {note}");
     }
-    crate::cache::write_atomic(&out, toml.as_bytes())?;
-    if !quiet {
-        print!("{}", to_text(&table));
-        if let Some(note) = &not_in_table {
-            println!("note: {note}");
-        }
-        println!(
-            "forward kinematics of the table = the model's within {worst:.1e} mm; wrote {}",
-            out.display()
-        );
+    crate::cache::write_atomic(&out_path, toml.as_bytes())?;
+    write!(out, "{}", to_text(&table))?;
+    if let Some(note) = &not_in_table {
+        writeln!(out, "note: {note}")?;
     }
+    writeln!(
+        out,
+        "forward kinematics of the table = the model's within {worst:.1e} mm; wrote {}",
+        out_path.display()
+    )?;
     Ok(())
 }
 
@@ -206,7 +207,7 @@ fn to_toml(t: &DhTable, robot: &Robot) -> String {
 
 /// `--offsets`: identification.json's `joint_offsets` as a small TOML a controller's operator
 /// can type in, with how much of the calibration they capture.
-fn offsets(args: &ExportArgs, quiet: bool) -> Result<()> {
+fn offsets(args: &ExportArgs, shown: &mut dyn std::io::Write) -> Result<()> {
     if !args.from.is_dir() {
         bail!(
             "{}: --offsets needs the output folder of `pipeline run` (its identification.json)",
@@ -270,9 +271,7 @@ fn offsets(args: &ExportArgs, quiet: bool) -> Result<()> {
         .clone()
         .unwrap_or_else(|| args.from.join("calibrated_robot.offsets.toml"));
     crate::cache::write_atomic(&out, s.as_bytes())?;
-    if !quiet {
-        print!("{text_out}");
-        println!("wrote {}", out.display());
-    }
+    write!(shown, "{text_out}")?;
+    writeln!(shown, "wrote {}", out.display())?;
     Ok(())
 }

@@ -520,14 +520,15 @@ mod tests {
         let session =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/raw/session1");
         let out = tempfile::tempdir().unwrap();
-        crate::run::run(&crate::run::RunOptions {
-            session,
-            out: Some(out.path().to_path_buf()),
-            jobs: 2,
-            force: false,
-            quiet: true,
-            verbose: false,
-        })
+        crate::run::run(
+            &crate::run::RunOptions {
+                session,
+                out: Some(out.path().to_path_buf()),
+                jobs: 2,
+                force: false,
+            },
+            &crate::Silent,
+        )
         .unwrap();
         let text = std::fs::read_to_string(out.path().join("identification.json")).unwrap();
         let file: Value = serde_json::from_str(&text).unwrap();

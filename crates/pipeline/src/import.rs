@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use crate::session::{AngleUnit, MAX_LENGTH_MM};
+use crate::session::{AngleUnit, SessionConfig, UrdfConfig, MAX_LENGTH_MM};
 
 #[derive(clap::Args, Debug)]
 pub struct MocapArgs {
@@ -29,7 +29,7 @@ pub struct MocapArgs {
     /// REF_qw (its orientation, body to lab); positions are written in this body's frame
     #[arg(long)]
     pub reference: Option<String>,
-    /// length unit of the table's positions: mm, cm, m or in
+    /// length unit of the table's positions and prismatic joint values: mm, cm, m or in
     #[arg(long, default_value = "m")]
     pub length_unit: units::LengthUnit,
     /// unit of the table's joint values: deg or rad
@@ -65,7 +65,7 @@ pub struct ChainArgs {
 pub fn load_robot(
     path: &Path,
     chain: &ChainArgs,
-) -> Result<(calib::Robot, String, Option<String>)> {
+) -> Result<(calib::Robot, String, Option<UrdfConfig>)> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read the robot model", path.display()))?;
     let is_urdf = path
@@ -96,14 +96,11 @@ pub fn load_robot(
         Vector3::new(marker[0], marker[1], marker[2]),
     )
     .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let table = format!(
-        "\n[urdf]\nbase_link = \"{}\"\ntip_link = \"{}\"\nmarker = [{}, {}, {}]\n",
-        toml_escape(base),
-        toml_escape(tip),
-        marker[0],
-        marker[1],
-        marker[2]
-    );
+    let table = UrdfConfig {
+        base_link: base.clone(),
+        tip_link: tip.clone(),
+        marker: [marker[0], marker[1], marker[2]],
+    };
     Ok((urdf.robot, text, Some(table)))
 }
 
@@ -247,14 +244,36 @@ fn fixed_or_nan(v: f64, digits: usize) -> String {
 }
 
 /// The imported session's session.toml: the tables, the robot copy, the URDF chain if any.
-fn session_toml(args: &MocapArgs, robot_name: &str, urdf_table: Option<String>) -> String {
-    format!(
-        "# written by `pipeline import-mocap` from {}\nrobot = \"{}\"\njoints = \"joints.csv\"\njoint_unit = \"{}\"\ncentres = \"centres.csv\"\ncentres_unit = \"mm\"\n{}",
-        toml_escape(&args.table.display().to_string()),
-        toml_escape(robot_name),
-        args.joint_unit.name(),
-        urdf_table.unwrap_or_default()
-    )
+fn session_toml(args: &MocapArgs, robot_name: &str, urdf: Option<UrdfConfig>) -> String {
+    let mut config = SessionConfig::new(robot_name, "joints.csv", args.joint_unit);
+    config.centres = Some("centres.csv".into());
+    config.centres_unit = Some("mm".into());
+    config.urdf = urdf;
+    // one line: a path with a line break must not end the comment
+    let from = args.table.display().to_string().replace(['\n', '\r'], " ");
+    config.to_toml(&format!("written by `pipeline import-mocap` from {from}"))
+}
+
+/// Per joint, the factor from the table's value to joints.csv's (SESSION_FORMAT.md): angles stay
+/// in `--joint-unit`, which session.toml's `joint_unit` names; a prismatic joint's value goes
+/// from the table's `--length-unit` to robot.toml's length unit (mm for a URDF).
+fn joint_scale(args: &MocapArgs, robot: &calib::Robot, robot_text: &str, urdf: bool) -> Vec<f64> {
+    let csv_units = if urdf {
+        crate::session::JointUnits::mm(args.joint_unit)
+    } else {
+        crate::session::JointUnits::of_robot_toml(args.joint_unit, robot_text)
+    };
+    robot
+        .joints
+        .iter()
+        .map(|j| {
+            if j.is_prismatic() {
+                args.length_unit.to_mm() / csv_units.length_mm
+            } else {
+                1.0
+            }
+        })
+        .collect()
 }
 
 /// `pipeline import-mocap`: the table's postures into joints.csv and centres.csv, with a
@@ -267,6 +286,7 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         .context("--robot: not a file name")?;
     let (robot, robot_text, urdf_table) = load_robot(&args.robot, &args.chain)?;
     let joint_names = robot.joint_names();
+    let joint_scale = joint_scale(args, &robot, &robot_text, urdf_table.is_some());
 
     let bytes = std::fs::read(&args.table).with_context(|| {
         format!(
@@ -306,7 +326,11 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         if !(p.iter().all(|v| v.is_finite()) && theta.iter().all(|v| v.is_finite())) {
             incomplete += 1;
         }
-        let values: Vec<String> = theta.iter().map(|&v| fixed_or_nan(v, 12)).collect();
+        let values: Vec<String> = theta
+            .iter()
+            .zip(&joint_scale)
+            .map(|(&v, &s)| fixed_or_nan(v * s, 12))
+            .collect();
         let _ = writeln!(joints_csv, "{id},{}", values.join(","));
         let _ = writeln!(
             centres_csv,
@@ -337,10 +361,6 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
         incomplete,
         frame,
     })
-}
-
-fn toml_escape(s: &str) -> String {
-    s.replace('\\', "\\\\").replace('"', "\\\"")
 }
 
 /// Writes the files of a new session folder; an existing session.toml is kept unless `force`.

@@ -1,30 +1,20 @@
 //! `pipeline`: robot kinematic calibration from 3D-scanner point clouds.
+// product code: a function over 80 lines (clippy.toml) is split by its steps, or says why
+// it is one piece with #[expect(clippy::too_many_lines, reason = "…")] (tests may be long)
+#![warn(clippy::too_many_lines)]
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use calib::planning::{CandidateMethod, Criterion, Pairing};
 use clap::{Parser, Subcommand};
+mod terminal;
 
-mod align;
-mod analyze;
-mod cache;
-mod centres;
-mod commit;
-mod compensate;
-mod distances;
-mod export;
-mod identification;
-mod import;
-mod markers;
-mod plan;
-mod report;
-mod run;
-mod scan_id;
-mod session;
-mod simulate;
-mod tables;
-mod watch;
+use pipeline::{
+    align, analyze, cache, commit, compensate, export, import, plan, report, run, session,
+    simulate, watch,
+};
 
 #[derive(Parser)]
 #[command(
@@ -227,14 +217,18 @@ fn install_panic_hook(verbose: bool) {
             .location()
             .map(|l| format!(" at {}:{}", l.file(), l.line()))
             .unwrap_or_default();
-        eprintln!(
+        let _ = writeln!(std::io::stderr(),
             "error: internal error (a bug in pipeline {}, please report it with the command and its input): {}{place}{}",
             env!("CARGO_PKG_VERSION"),
             msg.split_whitespace().collect::<Vec<_>>().join(" "),
             if verbose { "" } else { " (run with -v for a backtrace)" }
         );
         if verbose {
-            eprintln!("{}", std::backtrace::Backtrace::force_capture());
+            let _ = writeln!(
+                std::io::stderr(),
+                "{}",
+                std::backtrace::Backtrace::force_capture()
+            );
         }
     }));
 }
@@ -244,8 +238,10 @@ fn main() -> ExitCode {
     install_panic_hook(cli.verbose);
     // the hook has already said what happened; only the exit code is left to set
     let result = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        // the test of the hook itself (tests/hardening.rs); see cache.rs for the other faults
-        if std::env::var_os("PIPELINE_FAULT").is_some_and(|v| v == "panic") {
+        // the test of the hook itself (tests/kill_and_disk.rs); see cache.rs for the other faults
+        if cfg!(feature = "fault-injection")
+            && std::env::var_os("PIPELINE_FAULT").is_some_and(|v| v == "panic")
+        {
             panic!("PIPELINE_FAULT=panic: a deliberate internal error");
         }
         dispatch(cli)
@@ -255,19 +251,23 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        // `pipeline analyze | head`: a closed pipe is not an error
-        Err(e)
-            if e.downcast_ref::<std::io::Error>()
-                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) =>
-        {
-            ExitCode::SUCCESS
-        }
+        // `pipeline run … | head`: whoever reads has what they wanted, which is not an error
+        // (ripgrep's convention: quietly, status 0); the outputs were committed before the summary
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             // `{:#}`: the chain on one line, `a: b: c`
-            eprintln!("error: {e:#}");
+            let _ = writeln!(std::io::stderr(), "error: {e:#}");
             ExitCode::FAILURE
         }
     }
+}
+
+/// Whether an error is, at its root, a write to a closed pipe.
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 fn dispatch(cli: Cli) -> Result<()> {
@@ -278,29 +278,34 @@ fn dispatch(cli: Cli) -> Result<()> {
             out,
             jobs,
             force,
-        } => run_command(&run::RunOptions {
-            session,
-            out,
-            jobs,
-            force,
+        } => run_command(
+            &run::RunOptions {
+                session,
+                out,
+                jobs,
+                force,
+            },
             quiet,
-            verbose: cli.verbose,
-        }),
+            cli.verbose,
+        ),
         Command::Simulate(opts) => simulate_command(&opts, quiet),
-        Command::Export(args) => export::run(&args, quiet),
+        Command::Export(args) => export::run(&args, &mut shown(quiet)),
         Command::Compensate(args) => compensate_command(&args, quiet),
         Command::ImportMocap(args) => import_command(&args, quiet),
         Command::Analyze(args) => analyze_command(args, quiet),
-        Command::Align(args) => align::align(&align::AlignArgs {
-            source: &args.source,
-            target: &args.target,
-            init: args.init.as_deref(),
-            max_distances: args.max_distance,
-            point_to_point: args.point_to_point,
-            max_iterations: args.max_iterations,
-            json: args.json,
-            unit: args.unit,
-        }),
+        Command::Align(args) => align::align(
+            &align::AlignArgs {
+                source: &args.source,
+                target: &args.target,
+                init: args.init.as_deref(),
+                max_distances: args.max_distance,
+                point_to_point: args.point_to_point,
+                max_iterations: args.max_iterations,
+                json: args.json,
+                unit: args.unit,
+            },
+            &mut std::io::stdout().lock(),
+        ),
         Command::Plan(args) => plan_command(args, quiet),
         Command::Watch(args) => watch_command(args),
         Command::Report { out_dir } => report_command(&out_dir, quiet),
@@ -308,23 +313,33 @@ fn dispatch(cli: Cli) -> Result<()> {
 }
 
 /// `pipeline run`, and its summary unless `--quiet`.
-fn run_command(opts: &run::RunOptions) -> Result<()> {
-    let summary = run::run(opts)?;
-    if !opts.quiet {
-        run::print_summary(&summary, opts.verbose);
+fn run_command(opts: &run::RunOptions, quiet: bool, verbose: bool) -> Result<()> {
+    let summary = run::run(opts, &terminal::Terminal::new(quiet, verbose))?;
+    if !quiet {
+        run::print_summary(&mut std::io::stdout().lock(), &summary, verbose)?;
     }
     Ok(())
+}
+
+/// Where a command's text goes: stdout, or nowhere under `--quiet`.
+fn shown(quiet: bool) -> Box<dyn std::io::Write> {
+    if quiet {
+        Box::new(std::io::sink())
+    } else {
+        Box::new(std::io::stdout().lock())
+    }
 }
 
 /// `pipeline simulate`.
 fn simulate_command(opts: &simulate::SimulateOptions, quiet: bool) -> Result<()> {
     let truth = simulate::simulate(opts)?;
     if !quiet {
-        println!(
+        writeln!(
+            std::io::stdout(),
             "wrote {} scans to {}",
             truth.scans.len(),
             opts.out.display()
-        );
+        )?;
     }
     Ok(())
 }
@@ -333,7 +348,8 @@ fn simulate_command(opts: &simulate::SimulateOptions, quiet: bool) -> Result<()>
 fn compensate_command(args: &compensate::CompensateArgs, quiet: bool) -> Result<()> {
     let done = compensate::run(args)?;
     if !quiet {
-        println!(
+        writeln!(
+            std::io::stdout(),
             "compensated {} targets ({}): largest change {:.4} {}; {} not converged, {} outside the joint limits, {} bad rows; wrote {}",
             done.targets,
             if done.orientation { "marker position and tool orientation" } else { "marker position" },
@@ -343,7 +359,7 @@ fn compensate_command(args: &compensate::CompensateArgs, quiet: bool) -> Result<
             done.outside_limits,
             done.bad_rows,
             args.out.display()
-        );
+        )?;
     }
     Ok(())
 }
@@ -352,13 +368,14 @@ fn compensate_command(args: &compensate::CompensateArgs, quiet: bool) -> Result<
 fn import_command(args: &import::MocapArgs, quiet: bool) -> Result<()> {
     let done = import::import_mocap(args)?;
     if !quiet {
-        println!(
+        writeln!(
+            std::io::stdout(),
             "wrote {} postures ({} incomplete, flagged by the run) in frame `{}` to {}",
             done.postures,
             done.incomplete,
             done.frame,
             args.out.display()
-        );
+        )?;
     }
     Ok(())
 }
@@ -374,10 +391,14 @@ fn analyze_command(args: AnalyzeCommand, quiet: bool) -> Result<()> {
     )?;
     let report = analyze::analyze(&model, args.pairs, args.seed);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(
+            std::io::stdout(),
+            "{}",
+            serde_json::to_string_pretty(&report)?
+        )?;
         Ok(())
     } else {
-        analyze::print_table(&report)
+        analyze::print_table(&mut std::io::stdout().lock(), &report)
     }
 }
 
@@ -409,7 +430,7 @@ fn plan_command(args: PlanCommand, quiet: bool) -> Result<()> {
     };
     let result = plan::plan(&plan_args)?;
     if !quiet {
-        plan::print(&result, &plan_args);
+        plan::print(&mut std::io::stdout().lock(), &result, &plan_args)?;
     }
     Ok(())
 }
@@ -442,7 +463,10 @@ fn report_command(out_dir: &std::path::Path, quiet: bool) -> Result<()> {
         );
     }
     // a run writing there now would give a report of half old, half new tables
-    let _lock = cache::RunLock::acquire_existing(&out_dir.join(".pipeline"), quiet)?;
+    let _lock = cache::RunLock::acquire_existing(
+        &out_dir.join(".pipeline"),
+        &terminal::Terminal::new(quiet, false),
+    )?;
     if _lock.is_none() {
         return report::write_report(out_dir);
     }
@@ -469,7 +493,8 @@ fn report_command(out_dir: &std::path::Path, quiet: bool) -> Result<()> {
 /// each pair (a laser tracker's reflectors, a marker plate's spheres).
 fn with_markers_note(robot: calib::Robot, quiet: bool) -> calib::Robot {
     if !robot.markers.is_empty() && !quiet {
-        eprintln!(
+        let _ = writeln!(
+            std::io::stderr(),
             "note: every pair measures the robot's {} marker points ({})",
             robot.n_markers(),
             robot.marker_names().join(", ")

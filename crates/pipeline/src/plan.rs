@@ -62,13 +62,19 @@ pub fn scan_ids(o: &PlanOptions) -> Vec<String> {
         .collect()
 }
 
-pub fn print(plan: &planning::Plan, args: &PlanArgs) {
+/// What `pipeline plan` prints of a plan.
+pub fn print(
+    out: &mut dyn std::io::Write,
+    plan: &planning::Plan,
+    args: &PlanArgs,
+) -> std::io::Result<()> {
     let i = &plan.indices;
-    println!(
+    writeln!(
+        out,
         "wrote {} configurations to {}",
         plan.configurations.len(),
         args.out.display()
-    );
+    )?;
     if args.options.frames > 1 {
         let ids = scan_ids(&args.options);
         let mut stations: Vec<(String, Vec<&str>)> = Vec::new();
@@ -80,29 +86,32 @@ pub fn print(plan: &planning::Plan, args: &PlanArgs) {
             }
         }
         for (s, v) in stations {
-            println!(
+            writeln!(out,
                 "station {s}: scans {} … {} ({} scans: scans/{s}/, or centres.csv frame {s}); pairs only within the station",
                 v[0],
                 v[v.len() - 1],
                 v.len()
-            );
+            )?;
         }
     }
     if args.robot.n_markers() > 1 {
-        println!(
+        writeln!(
+            out,
             "each configuration measures {} marker points: {}",
             args.robot.n_markers(),
             args.robot.marker_names().join(", ")
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "observability: O1 {:.4e}  O3 {:.4e}  O4 {:.4e}  O5 {:.4e}  (rank {})",
         i.o1, i.o3, i.o4, i.o5, i.rank
-    );
-    println!(
+    )?;
+    writeln!(out,
         "expected validation distance RMS after calibration: {:.4} mm (marker noise {} mm, joint repeatability {:.4}°)",
         plan.prediction.validation_rms,
         args.options.noise_sigma,
         args.options.joint_sigma.to_degrees()
-    );
+    )?;
+    Ok(())
 }

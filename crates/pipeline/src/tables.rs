@@ -40,7 +40,7 @@ pub fn markers_frame(
     let columns = vec![
         col!("scan", |r| r.scan.as_str()),
         col!("file", |r| r.file.as_deref()),
-        col!("status", |r| r.status.as_str()),
+        col!("status", |r| r.status.to_string()),
         col!("source", |r| r.source.as_str()),
         col!("frame", |r| r.frame.as_str()),
         col!("marker", |r| r.marker.as_str()),

@@ -65,9 +65,9 @@ struct Log {
 }
 
 impl Log {
-    /// One line to stdout and, with the date and time, to watch.log.
-    fn line(&mut self, text: &str) {
-        println!("{text}");
+    /// One line to stdout and, with the date and time, to watch.log. Fails only when stdout
+    /// does (`pipeline watch | head`: the watch is over).
+    fn line(&mut self, text: &str) -> std::io::Result<()> {
         let now = chrono_like_now();
         let _ = writeln!(
             self.file,
@@ -75,6 +75,7 @@ impl Log {
             self.start.elapsed().as_secs_f64()
         );
         let _ = self.file.flush();
+        writeln!(std::io::stdout(), "{text}")
     }
 }
 
@@ -131,7 +132,7 @@ pub fn watch(args: &WatchArgs) -> Result<()> {
         "watching {} (a file is taken when it has not changed for {:.1} s; Ctrl-C to stop)",
         args.session.display(),
         args.settle.as_secs_f64()
-    ));
+    ))?;
     let mut said: Said = BTreeMap::new();
     let mut last = Snapshot::new();
     let mut last_change = Instant::now();
@@ -154,7 +155,7 @@ pub fn watch(args: &WatchArgs) -> Result<()> {
                 if let Err(e) = outcome {
                     let problem = format!("{e:#}");
                     if problem != last_problem {
-                        log.line(&format!("waiting: {problem}"));
+                        log.line(&format!("waiting: {problem}"))?;
                         last_problem = problem;
                     }
                 } else {
@@ -195,7 +196,7 @@ fn report_scans(
             if m.is_ok() && !taken_scans.contains(&m.scan) {
                 taken_scans.push(m.scan.clone());
             }
-            if m.status.starts_with(run::NO_SCAN_FILE) {
+            if crate::markers::ScanStatus::text_waits_for_scan(&m.status) {
                 waiting += 1;
                 continue;
             }
@@ -223,7 +224,7 @@ fn report_scans(
                 } else {
                     format!(" [{marker}]")
                 };
-                log.line(&format!("{}{marker}: {what}", m.scan));
+                log.line(&format!("{}{marker}: {what}", m.scan))?;
                 said.insert(key, what);
             }
         }
@@ -234,14 +235,15 @@ fn report_scans(
 /// One run on the settled folder and what it says.
 fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> Result<()> {
     let started = SystemTime::now();
-    let result = run::run(&RunOptions {
-        session: args.session.clone(),
-        out: Some(out_dir.to_path_buf()),
-        jobs: args.jobs,
-        force: false,
-        quiet: true,
-        verbose: false,
-    });
+    let result = run::run(
+        &RunOptions {
+            session: args.session.clone(),
+            out: Some(out_dir.to_path_buf()),
+            jobs: args.jobs,
+            force: false,
+        },
+        &crate::Silent,
+    );
     let (waiting, taken_scans) = report_scans(&result, out_dir, started, said, log)?;
     let session = Session::load(&args.session)?;
     // the configurations of the scans used, in scan order
@@ -261,7 +263,7 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
                 "{} scans usable{rows_waiting}: not enough yet ({e:#}); next: {}",
                 taken.len(),
                 next_configuration(&session, &taken, args)?
-            ));
+            ))?;
             return Ok(());
         }
     };
@@ -293,7 +295,7 @@ fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> R
             next_configuration(&session, &taken, args)?
         ));
     }
-    log.line(&line);
+    log.line(&line)?;
     Ok(())
 }
 

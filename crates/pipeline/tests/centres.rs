@@ -2,7 +2,10 @@
 //! fixture placements, scanner stations as `scans/<frame>/`), and the real TALOS motion-capture
 //! session built by `pipeline import-mocap` from ../shared at run time (skips, saying so, when
 //! the shared data are absent).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

@@ -1,5 +1,8 @@
 //! `pipeline analyze` and `pipeline align` as a user calls them.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use common::*;
@@ -233,4 +236,65 @@ fn plan_simulate_run_closes_the_loop() {
         "achieved {achieved:.5} mm, predicted {predicted:.5} mm"
     );
     assert!(ident["observability"]["o1"].as_f64().unwrap() > 0.0);
+}
+
+/// `pipeline <command> | head -c 0`: a reader that has gone is not an error. Every command that
+/// prints ends quietly, status 0, with its files written; and so with stderr closed too
+/// (`2>&1 | head -c 0`, under `-v`, which writes each scan's line there). The pipe's read end
+/// is closed before the command starts, so every write fails, whatever the timing.
+#[test]
+fn a_closed_pipe_ends_every_command_quietly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let session = repo_root().join("data/raw/session1");
+    let plan_csv = tmp.path().join("plan.csv");
+    let closed = || {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        writer
+    };
+    let mut run = run_args(&session, &out);
+    run.push("-v");
+    let commands: Vec<Vec<&str>> = vec![
+        run,
+        vec!["export", out.to_str().unwrap(), "--dh"],
+        vec!["export", out.to_str().unwrap(), "--offsets"],
+        vec!["analyze", "--robot", "youbot", "--pairs", "30"],
+        vec!["analyze", "--robot", "youbot", "--pairs", "30", "--json"],
+        vec![
+            "plan",
+            "--robot",
+            "youbot",
+            "--scans",
+            "8",
+            "--candidates",
+            "30",
+            "--out",
+            plan_csv.to_str().unwrap(),
+        ],
+    ];
+    for args in &commands {
+        let result = bin()
+            .args(args)
+            .stdout(closed())
+            .stderr(std::process::Stdio::piped())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(result.status.code(), Some(0), "pipeline {args:?}: {err}");
+        assert!(!err.contains("error"), "pipeline {args:?}: {err}");
+    }
+    assert!(out.join("report.html").is_file() && plan_csv.is_file());
+    assert!(out.join("calibrated_robot.dh.toml").is_file());
+    // stdout and stderr both closed: a forced run (every marker fitted, every line written)
+    let both = closed();
+    let mut args = run_args(&session, &out);
+    args.extend(["-v", "--force"]);
+    let result = bin()
+        .args(&args)
+        .stdout(both.try_clone().unwrap())
+        .stderr(both)
+        .status()
+        .unwrap();
+    assert_eq!(result.code(), Some(0), "pipeline {args:?}");
 }

@@ -2,7 +2,10 @@
 //! corrected so that the calibrated model puts the marker where the nominal said, checked with
 //! calib's own forward kinematics; a bad row is kept with its reason; a missing calibrated robot
 //! is an error that says what to do.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

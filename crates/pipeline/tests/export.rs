@@ -1,7 +1,10 @@
 //! Issue 11: `pipeline export --dh / --mdh` of a calibrated robot, read back from the TOML it
 //! writes and evaluated here with a forward kinematics of this file's own (elementary 4×4
 //! products in the row order the file states), against calibrated_robot.toml's POE kinematics.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

@@ -1,7 +1,10 @@
 //! Issue 12, one regression test per case of the issue, each named after it: inputs that crashed
 //! a run, destroyed a file or were silently misread. Every test here failed on the main branch
 //! before the fix (see docs/reliability.md).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use std::io::{BufRead, BufReader};
@@ -115,33 +118,6 @@ fn huber_minus_one_and_other_out_of_range_options_name_file_key_and_range() {
         err.contains("session.toml") && err.contains("marker.radius") && err.contains("(0, "),
         "{err}"
     );
-}
-
-#[test]
-fn an_internal_panic_is_one_line_that_says_it_is_a_bug() {
-    let tmp = tempfile::tempdir().unwrap();
-    let out = bin()
-        .args(["analyze", "--robot", "youbot"])
-        .env("PIPELINE_FAULT", "panic")
-        .current_dir(tmp.path())
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(101), "{err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-    assert!(
-        err.starts_with("error: internal error (a bug") && err.contains("-v for a backtrace"),
-        "{err}"
-    );
-    let verbose = bin()
-        .args(["analyze", "--robot", "youbot", "-v"])
-        .env("PIPELINE_FAULT", "panic")
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&verbose.stderr);
-    assert_eq!(verbose.status.code(), Some(101), "{err}");
-    assert!(err.lines().count() > 3 && err.contains("main"), "{err}");
 }
 
 #[test]
@@ -299,9 +275,11 @@ fn a_cache_hit_refreshes_the_file_path_after_renaming_the_scans_folder() {
     run_ok(&run_args(&session, &out));
     std::fs::rename(session.join("scans"), session.join("scans2")).unwrap();
     let t = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    // the simulator leaves `scans` at its default: a top-level key before the first table
+    assert!(!t.contains("scans ="), "{t}");
     std::fs::write(
         session.join("session.toml"),
-        t.replace("scans = \"scans\"", "scans = \"scans2\""),
+        format!("scans = \"scans2\"\n{t}"),
     )
     .unwrap();
     let after = run_ok(&run_args(&session, &out));
@@ -421,10 +399,14 @@ fn scanner_length_unit_cm_is_read_as_robot_toml_reads_it() {
         std::fs::write(&p, bytes).unwrap();
     }
     let t = std::fs::read_to_string(cm.join("session.toml")).unwrap();
+    // the simulator leaves [scanner] at its default (mm)
+    assert!(
+        t.contains("radius = 12.7") && !t.contains("[scanner]"),
+        "{t}"
+    );
     std::fs::write(
         cm.join("session.toml"),
-        t.replace("radius = 12.7", "radius = 1.27")
-            .replace("length_unit = \"mm\"", "length_unit = \"cm\""),
+        t.replace("radius = 12.7", "radius = 1.27") + "\n[scanner]\nlength_unit = \"cm\"\n",
     )
     .unwrap();
     let out_cm = tmp.path().join("out_cm");

@@ -13,7 +13,14 @@
 //! the first write to the last; `PIPELINE_FAULT=enospc-at:N` fails the N-th write as a full disk
 //! would. Running as root, a read-only folder cannot be made with chmod; the unwritable cases
 //! tested are an output path under a regular file and a folder in the way of an output file.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+//! `PIPELINE_FAULT=panic` is the panic hook's own test (one line that says it is a bug).
+//!
+//! The faults exist only in a build with the `fault-injection` feature, which the crate's
+//! dev-dependency on itself turns on for its tests (and only for them).
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use std::collections::BTreeMap;
@@ -185,4 +192,31 @@ fn an_unwritable_output_folder_fails_naming_it_and_changes_nothing() {
     expected.remove("report.html");
     assert_eq!(outputs(&out), expected);
     assert!(!out.join(".pipeline/commit.json").exists());
+}
+
+#[test]
+fn an_internal_panic_is_one_line_that_says_it_is_a_bug() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["analyze", "--robot", "youbot"])
+        .env("PIPELINE_FAULT", "panic")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(101), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with("error: internal error (a bug") && err.contains("-v for a backtrace"),
+        "{err}"
+    );
+    let verbose = bin()
+        .args(["analyze", "--robot", "youbot", "-v"])
+        .env("PIPELINE_FAULT", "panic")
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&verbose.stderr);
+    assert_eq!(verbose.status.code(), Some(101), "{err}");
+    assert!(err.lines().count() > 3 && err.contains("main"), "{err}");
 }

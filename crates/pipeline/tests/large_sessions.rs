@@ -1,7 +1,7 @@
 //! Sessions of many poses from an instrument that stays put (issue 24): the default pairing
 //! against every pair and against positions, judged on fresh poses of the true robot; positions
 //! with their frames in identification.json and in `compensate`; frames positions cannot use.
-#![allow(clippy::unwrap_used)] // a test: a failed unwrap is its message
+#![expect(clippy::unwrap_used, reason = "a test: a failed unwrap is its message")]
 mod common;
 
 use std::path::{Path, PathBuf};

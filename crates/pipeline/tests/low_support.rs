@@ -2,7 +2,10 @@
 //! marker 2% of the points among plane patches, boxes and cylinders) still gives every centre,
 //! with the measured noise in markers.parquet; the session's `[marker]` hints are read and
 //! checked.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use std::path::Path;

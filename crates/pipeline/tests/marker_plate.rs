@@ -2,7 +2,10 @@
 //! sphere (r 12.7 mm) and a second sphere (r 25 mm) that robot.toml names as a `[[markers]]`
 //! point; session.toml lists it under `[marker] radii`. Every scan shows both; each is found as
 //! its own marker, and the identification estimates both points with the joints.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

@@ -2,7 +2,10 @@
 //! in a robot.toml in metres, so that the lift's joints.csv column is in metres too. The session
 //! is simulated, run, exported as DH, planned and compensated; every joint value that crosses a
 //! file is checked in its unit, and the calibrated model against the simulator's truth.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 
@@ -213,5 +216,102 @@ fn a_lift_under_an_arm_is_calibrated_exported_planned_and_compensated() {
         );
         let d = ((reached[b] - reached[a]).norm() - (intended[b] - intended[a]).norm()).abs();
         assert!(d < 1e-4, "compensated distance off by {d} mm");
+    }
+}
+
+/// A lift in a small URDF (base → prismatic lift, 0…0.5 m → two revolute joints → tip).
+const URDF_ON_A_LIFT: &str = r#"<robot name="small_lift">
+  <link name="base"/><link name="carriage"/><link name="l1"/><link name="l2"/><link name="tip"/>
+  <joint name="lift" type="prismatic"><parent link="base"/><child link="carriage"/>
+    <origin xyz="0.3 -0.1 0.05" rpy="0.05 -0.1 0.2"/><axis xyz="0 0.6 0.8"/><limit lower="0" upper="0.5" effort="1" velocity="1"/></joint>
+  <joint name="j1" type="revolute"><parent link="carriage"/><child link="l1"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0.2 0 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="f" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="0.25 0.01 0" rpy="0.1 0.2 0.3"/></joint>
+</robot>"#;
+
+/// Issue 30: `import-mocap` writes every joints.csv column in the contract's unit. A table
+/// logged the ROS way (positions and the lift in metres, angles in radians) of exact nominal
+/// postures, imported for a robot.toml in mm, one in m, and a URDF (prismatic values in mm):
+/// each prismatic column is the table's value in robot.toml's length unit (mm for the URDF), each
+/// revolute column the table's, and the run on the import finds the nominal exact (a lift read
+/// in the wrong unit is hundreds of mm off).
+#[test]
+fn import_mocap_writes_each_joint_column_in_the_contracts_unit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let lift = calib::presets::by_name("lift-ur").unwrap();
+    let urdf =
+        calib::urdf::from_urdf_str(URDF_ON_A_LIFT, "base", "tip", nalgebra::Vector3::zeros())
+            .unwrap()
+            .robot;
+    let models: [(&str, String, &calib::Robot, f64); 3] = [
+        ("robot_mm.toml", lift.to_toml_string(), &lift, 1.0),
+        ("robot_m.toml", toml_in_metres(&lift), &lift, 1000.0),
+        ("lift.urdf", URDF_ON_A_LIFT.to_string(), &urdf, 1.0),
+    ];
+    for (file, text, robot, csv_unit_mm) in models {
+        let robot_path = tmp.path().join(file);
+        std::fs::write(&robot_path, text).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let names = robot.joint_names();
+        let mut table = format!("{},tip_x,tip_y,tip_z\n", names.join(","));
+        let mut thetas = Vec::new();
+        for _ in 0..16 {
+            let theta = calib::synthetic::random_config(&mut rng, robot);
+            let p = robot.tool_point(&theta) / 1000.0;
+            let logged: Vec<String> = robot
+                .joints
+                .iter()
+                .zip(&theta)
+                .map(|(j, &v)| format!("{:?}", if j.is_prismatic() { v / 1000.0 } else { v }))
+                .collect();
+            table += &format!("{},{:?},{:?},{:?}\n", logged.join(","), p.x, p.y, p.z);
+            thetas.push(theta);
+        }
+        let table_path = tmp.path().join(format!("{file}.csv"));
+        std::fs::write(&table_path, table).unwrap();
+        let session = tmp.path().join(format!("{file}.session"));
+        let mut args = vec![
+            "import-mocap",
+            table_path.to_str().unwrap(),
+            "--robot",
+            robot_path.to_str().unwrap(),
+            "--body",
+            "tip",
+            "--length-unit",
+            "m",
+            "--joint-unit",
+            "rad",
+            "--out",
+            session.to_str().unwrap(),
+        ];
+        if file.ends_with(".urdf") {
+            args.extend(["--base-link", "base", "--tip-link", "tip"]);
+        }
+        run_ok(&args);
+        let csv = std::fs::read_to_string(session.join("joints.csv")).unwrap();
+        for (line, theta) in csv.lines().skip(1).zip(&thetas) {
+            let values: Vec<f64> = line
+                .split(',')
+                .skip(1)
+                .map(|v| v.parse().unwrap())
+                .collect();
+            for ((j, &v), &t) in robot.joints.iter().zip(&values).zip(theta) {
+                let want = if j.is_prismatic() { t / csv_unit_mm } else { t };
+                assert!((v - want).abs() < 1e-9, "{file} {}: {v} vs {want}", j.name);
+            }
+        }
+        let out = tmp.path().join(format!("{file}.out"));
+        run_ok(&[
+            "run",
+            session.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+        ]);
+        let ident = common::read_json(&out.join("identification.json"));
+        let nominal = ident["accuracy"]["nominal_rms"].as_f64().unwrap();
+        assert!(nominal < 1e-3, "{file}: nominal {nominal} mm");
     }
 }

@@ -5,7 +5,10 @@
 //! of the scans is held out of everything (`validation = 0.25`); on them the result must not be
 //! worse than the nominal, and the report must say what was estimated and why. Skips, saying so,
 //! when the shared data are absent.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

@@ -4,7 +4,10 @@
 //!
 //! Without /usr/bin/chromium (or $CHROMIUM) the test fails when CI=true and is skipped otherwise;
 //! `.ci/install-chromium.sh` installs it.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 #[path = "fixtures/report/fixture.rs"]
 mod fixture;
 

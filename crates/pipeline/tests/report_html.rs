@@ -1,5 +1,8 @@
 //! `pipeline report DIR` on synthetic output folders that follow the output contract.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 #[path = "fixtures/report/fixture.rs"]
 mod fixture;
 

@@ -1,6 +1,9 @@
 //! `pipeline run` end to end, as a technician uses it: the committed sample against its truth,
 //! idempotence, adding a scan, a killed run, broken scans, cache invalidation, fatal errors.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use std::path::Path;
@@ -520,8 +523,9 @@ fn template_marker_sessions_run_end_to_end() {
     std::fs::write(session.join("marker.ply"), bytes).unwrap();
     let toml_path = session.join("session.toml");
     let text = std::fs::read_to_string(&toml_path).unwrap();
+    assert!(text.contains("[marker]\nradius = 12.7\n"), "{text}");
     let text = text.replace(
-        "kind = \"sphere\"\nradius = 12.7",
+        "radius = 12.7",
         "kind = \"template\"\ntemplate = \"marker.ply\"\ntool_point = [0.0, 0.0, 0.0]",
     );
     std::fs::write(&toml_path, format!("{text}validation = 0\n")).unwrap();
@@ -653,4 +657,69 @@ fn repeated_poses_are_data_not_errors() {
         ident["training"]["pairs"].as_u64().unwrap() as usize,
         n_used * (n_used - 1) / 2
     );
+}
+
+/// Scans in other formats go through the one reader seam: the same session with every other
+/// scan written as `x y z` text (comma separated, with a comment line: `.xyz` and `.TXT`) gives
+/// each of those scans the centre of its PLY twin, to 1e-9 mm (each f64's shortest round-trip
+/// text reads back as the same point); a scan id given by a PLY and an xyz
+/// file is flagged naming both, and a binary file named `.xyz` is unreadable, named as xyz.
+#[test]
+fn xyz_scans_give_the_centres_of_their_ply_twins() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = simulate(tmp.path(), 10, 31, &[]);
+    let twin = tmp.path().join("twin");
+    copy_dir(&session, &twin);
+    let mut converted = Vec::new();
+    let files: std::collections::BTreeSet<_> = std::fs::read_dir(twin.join("scans"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    for (k, path) in files.into_iter().enumerate().filter(|(k, _)| k % 2 == 0) {
+        let read = registration::read_ply(&path, registration::LengthUnit::Millimetre).unwrap();
+        let mut text = String::from("# x y z (mm)\n");
+        for p in &read.cloud.points {
+            text += &format!("{:?},{:?},{:?}\n", p.x, p.y, p.z);
+        }
+        std::fs::remove_file(&path).unwrap();
+        let ext = if k % 4 == 0 { "xyz" } else { "TXT" };
+        std::fs::write(path.with_extension(ext), text).unwrap();
+        converted.push(path.file_stem().unwrap().to_str().unwrap().to_string());
+    }
+    let (a, b) = (tmp.path().join("out_ply"), tmp.path().join("out_twin"));
+    run_ok(&run_args(&session, &a));
+    run_ok(&run_args(&twin, &b));
+    let (ma, mb) = (markers(&a), markers(&b));
+    assert_eq!(ma.len(), mb.len());
+    assert!(converted.len() >= 5, "{converted:?}");
+    for (scan, (status, centre)) in &ma {
+        let (twin_status, twin_centre) = &mb[scan];
+        assert_eq!(status, twin_status, "{scan}");
+        if let (Some(p), Some(q)) = (centre, twin_centre) {
+            for k in 0..3 {
+                assert!((p[k] - q[k]).abs() < 1e-9, "{scan}: {p:?} vs {q:?}");
+            }
+        }
+    }
+    assert!(converted.iter().all(|s| ma[s].1.is_some()));
+
+    // one id, two files; a binary file named .xyz
+    std::fs::copy(
+        twin.join(format!("scans/{}.xyz", converted[0])),
+        twin.join(format!("scans/{}.ply", converted[0])),
+    )
+    .unwrap();
+    let garbage = twin.join(format!("scans/{}.xyz", converted[2]));
+    std::fs::write(&garbage, [0xffu8, 0xfe, 0x00, 0x01]).unwrap();
+    run_ok(&run_args(&twin, &b));
+    let mb = markers(&b);
+    let dup = &mb[&converted[0]].0;
+    assert!(
+        dup.starts_with("duplicate scan id: 2 files")
+            && dup.contains(&format!("{}.ply", converted[0]))
+            && dup.contains(&format!("{}.xyz", converted[0])),
+        "{dup}"
+    );
+    let bad = &mb[&converted[2]].0;
+    assert!(bad.starts_with("unreadable xyz: not a text file"), "{bad}");
 }

@@ -13,7 +13,10 @@
 //! Fixed seed. `FUZZ_CASES` overrides the number of cases; `FUZZ_REPORT=path` writes the tally
 //! (cases, exit codes, errors by kind) as JSON. The long variant is `#[ignore]`d:
 //! `cargo test -p pipeline --test session_fuzz -- --ignored` (10 000 cases; docs/reliability.md).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod common;
 
 use std::collections::BTreeMap;
@@ -486,10 +489,11 @@ fn check_outputs(out: &Path) -> Result<(), String> {
     }
     let ident = read_json(&out.join("identification.json"));
     let summary = read_json(&out.join("summary.json"));
-    let markers = markers(out);
+    // rows, not scan ids: a scan's PLY and its centres.csv row are two rows (one not used)
+    let status = str_column(&out.join("markers.parquet"), "status");
     let pairs = pairs_of(out);
-    let total = markers.len() as u64;
-    let used = markers.values().filter(|(s, _)| s == "ok").count() as u64;
+    let total = status.len() as u64;
+    let used = status.iter().filter(|s| s.as_deref() == Some("ok")).count() as u64;
     let train = pairs.iter().filter(|p| p.2 == "train").count() as u64;
     let val = pairs.len() as u64 - train;
     let n = |v: &serde_json::Value| v.as_u64();

@@ -2,7 +2,10 @@
 //! every scan. Where it is as well seen as the marker the detector alone cannot tell them apart
 //! (a tie), and where it is better seen it ranks it first; across the session the run keeps the
 //! sphere that moves as the nominal robot says.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

@@ -3,7 +3,10 @@
 //! marker out of view. Each is judged within 2 s of its completion with the right reason, the
 //! half-written file is never fitted half, and after the last scan the outputs equal a plain
 //! `pipeline run` of the same folder byte for byte.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 mod common;
 

@@ -1,7 +1,10 @@
 //! ICP, normals and kd-tree benchmarks on the Stanford bunny (bun045 → bun000), the same start,
 //! thresholds and iteration caps as bench/icp_open3d.py. Run:
 //! `cargo bench -p registration --bench icp`.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::path::PathBuf;
 use std::sync::LazyLock;

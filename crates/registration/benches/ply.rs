@@ -2,7 +2,10 @@
 //! same files (the 2M-point file is shared through `bench_2m_path()`).
 //!
 //! cargo bench -p registration --bench ply
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,10 @@
 //! Sphere marker detection + fit benchmarks (target: ≤ 10 ms on a 50k-point scan).
 //!
 //! cargo bench -p registration --bench sphere
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;

@@ -5,7 +5,10 @@
 //! template's model (samples, PPF table) is built once outside the timing, as a session does.
 //!
 //! cargo bench -p registration --bench template
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 #[path = "../tests/mesh_scene.rs"]
 mod mesh_scene;

@@ -1,6 +1,5 @@
 //! Issue 12 (the session fuzz test, after the voting detector came in): a PLY whose flipped bytes
 //! made one coordinate huge (finite) panicked in the voxel packing (`i64::MIN.abs()` overflows).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 use nalgebra::Point3;
 use registration::{fit_sphere_marker, SphereOptions};
 

@@ -1,7 +1,10 @@
 //! Done-when test of issue 3: bun045 started 5° and 5 mm away from its bun.conf pose relative to
 //! bun000; point-to-plane coarse-to-fine ICP must land within 0.1 mm mean point displacement of
 //! the bun.conf alignment.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::path::PathBuf;
 

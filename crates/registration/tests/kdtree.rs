@@ -1,5 +1,4 @@
 //! kd-tree queries against brute force on random clouds.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};

@@ -1,6 +1,9 @@
 //! Shared by tests/template_mesh.rs and benches/template.rs: ray-cast scans (parry shapes) of the
 //! demo CAD marker on a stem and a flange in front of a wall, about 50k points a scan.
-#![allow(dead_code, clippy::unwrap_used)]
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::sync::Arc;
 

@@ -1,5 +1,4 @@
 //! PCA normals on surfaces with known normals.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use rand::{Rng, SeedableRng};

@@ -1,4 +1,7 @@
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 mod ply_common;
 
 use std::path::{Path, PathBuf};

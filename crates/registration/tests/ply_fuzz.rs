@@ -2,7 +2,6 @@
 //! random bytes, and valid files of random layout that are then truncated, bit-flipped or have
 //! header lines replaced. The reader must never panic, and whatever it accepts must be
 //! consistent with its header and with the bytes present.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 mod ply_common;
 

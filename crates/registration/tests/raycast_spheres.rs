@@ -2,7 +2,6 @@
 //! finger across the marker, a wall): the marker of the stated radius is found every time, the
 //! other sphere never taken for it, and the part of the marker the finger hides is no part of
 //! the fit (its error within 1.5× of a known-radius fit on the marker's own visible points).
-#![allow(clippy::unwrap_used)]
 
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};

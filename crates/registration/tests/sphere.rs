@@ -1,4 +1,7 @@
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 use nalgebra::{Matrix3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,7 +1,6 @@
 //! Issue 16: the marker in scans of a whole cell — little support, any noise, any sphere size,
 //! a second sphere, no marker at all. Scenes: a marker (visible cap and its stem) among plane
 //! patches, boxes and cylinders spread at the cap's point density (`CellClutter`).
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};

@@ -3,7 +3,10 @@
 //! must be found in at least 12 of 16 with the free radius within ±5% of 300 mm and a residual
 //! near the scanner's noise (SOURCE.md: 8–10 mm radial RMS on the clean scans). What the rest do
 //! is in docs/benchmarks.md.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use std::path::PathBuf;
 

@@ -1,5 +1,4 @@
 //! Template marker on synthetic scans: an asymmetric cluster of three spheres seen from one side.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};

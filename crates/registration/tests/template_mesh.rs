@@ -1,6 +1,5 @@
 //! CAD-mesh templates: STL and PLY meshes read, located in ray-cast scans with occlusion by
 //! the stem and the flange, the final fit point-to-surface on parry's TriMesh.
-#![allow(clippy::unwrap_used)]
 
 mod mesh_scene;
 

@@ -1,8 +1,10 @@
 //! Synthetic template-marker scenes shared by tests/template.rs and benches/icp.rs (included
 //! with `#[path]`): an asymmetric cluster of three spheres seen from one side, with a background
 //! plane and stray points. Compiled on its own as an (empty) test target too.
-#![allow(clippy::unwrap_used)] // a test or benchmark: a failed unwrap is its message
-#![allow(dead_code)]
+#![expect(
+    clippy::unwrap_used,
+    reason = "a test or benchmark: a failed unwrap is its message"
+)]
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};

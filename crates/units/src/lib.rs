@@ -2,6 +2,9 @@
 //! `registration`, session.toml, joints.csv and the CLI in `pipeline`), so that a unit accepted in
 //! one file is accepted, with the same meaning, in every other.
 #![warn(missing_docs)]
+// product code: a function over 80 lines (clippy.toml) is split by its steps, or says why
+// it is one piece with #[expect(clippy::too_many_lines, reason = "…")] (tests may be long)
+#![warn(clippy::too_many_lines)]
 use std::fmt;
 use std::str::FromStr;
 

@@ -814,7 +814,6 @@ type FamilyResult = (
 /// The compliance family cross-validated against the geometric choice (`best`, `improved`) on
 /// its folds, and fitted on every scan: the result, the loads, the coefficients on every scan,
 /// and each left-out pair's predicted distance by (fold, a, b).
-#[allow(clippy::too_many_arguments)]
 fn compliance_family(
     pb: &Problem,
     cv: &cv::CrossValidation,

@@ -383,7 +383,10 @@ pub(super) fn sensitivity(
 /// rows' loads on the scan errors and, for positions, the frames' part of `GᵀG`: `−K_qᵀ K_q`
 /// with `K_q = Qᵀ W^½ A` (`Q` an orthonormal basis of the weighted frame motions, which the
 /// profiled Jacobian is orthogonal to).
-#[allow(clippy::too_many_arguments)] // the parts of one computation, each named
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the parts of one computation, each named"
+)]
 fn finish(
     fit_rank: usize,
     jw: DMatrix<f64>,
@@ -684,6 +687,10 @@ mod tests {
     /// `G = (I − J_w P J_wᵀ) W^½ A` built row by row, with and without a Tikhonov term, with two
     /// markers a pose (the blocks between them).
     #[test]
+    #[expect(
+        clippy::too_many_lines,
+        reason = "a test: one scene, the dense matrix built row by row, and the comparisons"
+    )]
     fn sensitivity_moments_match_the_dense_matrix() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut nominal = crate::presets::youbot();

@@ -1,5 +1,12 @@
 //! Shared helpers of the integration tests (independent of the crate's model code where it matters).
-#![allow(dead_code, clippy::needless_range_loop)]
+#![allow(
+    dead_code,
+    reason = "a helper module shared by test binaries that each use a part of it (an inner allow: which part is used differs by binary)"
+)]
+#![expect(
+    clippy::needless_range_loop,
+    reason = "index loops over the coordinates of several arrays at once"
+)]
 
 use calib::model::{self, n_params};
 use calib::{Pair, Robot};

@@ -165,7 +165,7 @@ pub fn choose_by_motion(
             .collect();
         chosen.apply(row);
         row.alternatives = rest;
-        row.status = "ok".into();
+        row.status = super::ScanStatus::Ok;
         row.choice = Some(format!(
             "of {} spheres of the radius, the one that moves as the nominal robot says (median distance mismatch {best:.3} mm; the next {next:.3} mm)",
             spheres[i].len()

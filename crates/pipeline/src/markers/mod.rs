@@ -1,6 +1,6 @@
 //! Stage 1: one marker centre per scan (cached per scan by the content of its PLY and the marker
 //! settings), in parallel with at most one cloud in memory per worker.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use nalgebra::Point3;
@@ -12,7 +12,9 @@ use crate::cache::{Cache, Fingerprint, KeyBuilder};
 use crate::session::{MarkerKind, Session};
 
 mod choice;
+mod status;
 pub use choice::{choose_by_motion, Candidate};
+pub use status::{ScanStatus, NO_SCAN_FILE};
 
 /// The code of the marker stage (this file and the registration crate it calls): part of every
 /// marker key, so that a change of the fitting code is never answered from an old cache entry.
@@ -21,6 +23,7 @@ pub use choice::{choose_by_motion, Candidate};
 const MARKER_SOURCES: &[&str] = &[
     include_str!("mod.rs"),
     include_str!("choice.rs"),
+    include_str!("status.rs"),
     include_str!("../../../registration/src/lib.rs"),
     include_str!("../../../registration/src/ply/mod.rs"),
     include_str!("../../../registration/src/ply/fixed.rs"),
@@ -44,6 +47,7 @@ const MARKER_SOURCES: &[&str] = &[
     include_str!("../../../registration/src/normals.rs"),
     include_str!("../../../registration/src/sphere_vote.rs"),
     include_str!("../../../registration/src/xyz.rs"),
+    include_str!("../../../registration/src/scan.rs"),
     include_str!("../../../units/src/lib.rs"),
 ];
 
@@ -53,7 +57,7 @@ pub struct MarkerRow {
     pub scan: String,
     /// PLY path relative to the session folder
     pub file: Option<String>,
-    pub status: String,
+    pub status: ScanStatus,
     pub center: Option<[f64; 3]>,
     /// centre covariance, row-major 3×3, mm²
     pub covariance: Option<[f64; 9]>,
@@ -104,7 +108,7 @@ pub const SOURCE_SCAN: &str = "scan";
 pub const SOURCE_CENTRES: &str = "centres";
 
 impl MarkerRow {
-    pub fn flagged(scan: &str, file: Option<String>, status: String) -> MarkerRow {
+    pub fn flagged(scan: &str, file: Option<String>, status: ScanStatus) -> MarkerRow {
         MarkerRow {
             scan: scan.to_string(),
             file,
@@ -128,7 +132,7 @@ impl MarkerRow {
         }
     }
     pub fn ok(&self) -> bool {
-        self.status == "ok"
+        self.status.is_ok()
     }
 }
 
@@ -208,8 +212,10 @@ pub fn run_jobs(
     template: Option<&registration::TemplateMarker>,
     cache: &Cache,
     threads: usize,
-    progress: &indicatif::ProgressBar,
+    progress: &dyn crate::Progress,
 ) -> Result<Vec<JobResult>> {
+    let total = jobs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads.max(1))
         .build()?;
@@ -218,7 +224,8 @@ pub fn run_jobs(
             .with_max_len(1)
             .map(|job| {
                 let result = run_job(&job, session, settings_part, template, cache);
-                progress.inc(1);
+                let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                progress.step(crate::Stage::Markers, n, total);
                 result
             })
             .collect()
@@ -236,7 +243,9 @@ fn run_job(
     let (fingerprint, bytes) = match cache.fingerprint(&job.path, &job.rel) {
         Ok(x) => x,
         Err(e) => {
-            let status = format!("unreadable: {e:#}");
+            let status = ScanStatus::Unreadable {
+                why: format!("{e:#}"),
+            };
             return Ok(JobResult {
                 scan: job.scan.clone(),
                 rel: job.rel.clone(),
@@ -312,13 +321,25 @@ pub fn fit_scan(
     session: &Session,
     template: Option<&registration::TemplateMarker>,
 ) -> Vec<MarkerRow> {
-    let flagged = |status: String| MarkerRow::flagged(scan, Some(rel.to_string()), status);
-    let read = match registration::read_ply_bytes(bytes, session.length_unit) {
+    let flagged = |status: ScanStatus| MarkerRow::flagged(scan, Some(rel.to_string()), status);
+    // the session's listing takes only files of a known format
+    let format = registration::ScanFormat::from_path(Path::new(rel))
+        .unwrap_or(registration::ScanFormat::Ply);
+    let read = match registration::read_scan_bytes(format, bytes, session.length_unit) {
         Ok(r) => r,
-        Err(e) => return per_marker(session, flagged(format!("unreadable PLY: {e}"))),
+        Err(e) => {
+            let status = ScanStatus::UnreadableScan {
+                format: format.name().into(),
+                why: e.to_string(),
+            };
+            return per_marker(session, flagged(status));
+        }
     };
     let points = &read.cloud.points;
-    let origin = Point3::from(session.origin_mm);
+    // where the file records its scanner, that; else the session's [scanner] origin
+    let origin = read
+        .origin
+        .unwrap_or_else(|| Point3::from(session.origin_mm));
     let spheres: Vec<(String, f64)> = match session.config.marker.kind {
         MarkerKind::Sphere => session.spheres.clone(),
         MarkerKind::Template => vec![(crate::centres::TOOL_MARKER.to_string(), 0.0)],
@@ -330,14 +351,17 @@ pub fn fit_scan(
         );
         row.marker = marker;
         row.points = Some(points.len() as i64);
-        row.dropped_non_finite = Some(read.dropped_non_finite as i64);
+        row.dropped_non_finite = Some(read.dropped_invalid as i64);
         rows.push(row);
     }
     rows
 }
 
 /// One marker of a scan: the sphere of `radius` (mm), or the template.
-#[allow(clippy::too_many_arguments)]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the parts of one computation, each named"
+)]
 fn fit_one(
     scan: &str,
     rel: &str,
@@ -346,7 +370,7 @@ fn fit_one(
     template: Option<&registration::TemplateMarker>,
     origin: Point3<f64>,
     radius: f64,
-    flagged: &dyn Fn(String) -> MarkerRow,
+    flagged: &dyn Fn(ScanStatus) -> MarkerRow,
 ) -> MarkerRow {
     match session.config.marker.kind {
         MarkerKind::Sphere => {
@@ -360,16 +384,13 @@ fn fit_one(
             );
             match registration::fit_sphere_marker(points, &opts) {
                 Ok(fit) => {
-                    let mut row = MarkerRow {
-                        status: "ok".into(),
-                        ..flagged(String::new())
-                    };
+                    let mut row = flagged(ScanStatus::Ok);
                     Candidate::of(&fit).apply(&mut row);
                     row.alternatives = fit.alternatives.iter().map(Candidate::of).collect();
                     row
                 }
                 Err(e) => {
-                    let mut row = flagged(format!("no marker: {e}"));
+                    let mut row = flagged(ScanStatus::NoMarker { why: e.to_string() });
                     // a tie: both fits are kept for the choice across the session
                     if let registration::SphereError::Multiple { fits, .. } = &e {
                         row.alternatives = fits.iter().map(Candidate::of).collect();
@@ -386,7 +407,7 @@ fn fit_one(
                 Ok(fit) => MarkerRow {
                     scan: scan.to_string(),
                     file: Some(rel.to_string()),
-                    status: "ok".into(),
+                    status: ScanStatus::Ok,
                     center: Some([fit.center.x, fit.center.y, fit.center.z]),
                     // a CAD template's surface fit has its covariance; ICP on a point
                     // template gives none: isotropic σ²/N per axis from the residual (approximate)
@@ -396,9 +417,9 @@ fn fit_one(
                     }))),
                     rms: Some(fit.rmse),
                     inliers: Some(fit.inliers as i64),
-                    ..MarkerRow::flagged(scan, None, String::new())
+                    ..MarkerRow::flagged(scan, None, ScanStatus::Ok)
                 },
-                Err(e) => flagged(format!("no marker: {e}")),
+                Err(e) => flagged(ScanStatus::NoMarker { why: e.to_string() }),
             }
         }
     }
@@ -457,8 +478,8 @@ mod tests {
             MARKER_SOURCES,
             &["synthetic.rs", "raycast.rs", "cell_clutter.rs"],
         );
-        // the list also holds this folder's two files and units' lib.rs
-        assert_eq!(seen, MARKER_SOURCES.len() - 3);
+        // the list also holds this folder's three files and units' lib.rs
+        assert_eq!(seen, MARKER_SOURCES.len() - 4);
     }
 
     #[test]

@@ -215,24 +215,26 @@ fn marker_points(nominal: &Robot, calibrated: &Robot) -> Vec<file::MarkerPoint> 
         .collect()
 }
 
-/// Stage 3 on a cache miss: `calib::calibrate`, the identifiability of each measurement
-/// method, and identification.json's body. (Over 80 lines: after the helpers above and below,
-/// what remains is the struct literal of identification.json, one field per line in the order
-/// of the schema, identification.rs, which is easier to check against it in one piece.)
+/// Stage 3 on a cache miss: `calib::calibrate`, the identifiability of each measurement method, and
+/// identification.json's body.
+#[expect(
+    clippy::too_many_lines,
+    reason = "after the helpers above and below, what remains is the struct literal of identification.json, one field per line in the order of the schema, identification.rs, which is easier to check against it in one piece."
+)]
 pub(super) fn identify_stage(
     session: &Session,
     scans: &[&UsableScan],
     fit_pairs: &[(usize, usize)],
     rows: &[DistanceRow],
     opts: &calib::CalibrateOptions,
-    quiet: bool,
+    progress: &dyn crate::Progress,
 ) -> Result<StoredIdentification> {
     let nominal = &session.robot;
     let (centres, frame_names) = scan_centres(scans);
-    let progress = super::FitProgress::new(quiet);
-    let report = |done: usize, total: usize| progress.report(done, total);
+    let report =
+        |done: usize, total: usize| progress.step(crate::Stage::Identification, done, total);
     let cal = calib::calibrate_with_progress(nominal, &centres, fit_pairs, opts, &report);
-    progress.finish();
+    progress.finished(crate::Stage::Identification);
     let cal = cal.map_err(|e| {
         let why = match e {
             // name the frame, and say what would do

@@ -5,9 +5,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use super::{progress_bar, RunOptions, NO_SCAN_FILE};
+use super::RunOptions;
 use crate::cache::Cache;
 use crate::centres::CentreRow;
+use crate::markers::ScanStatus;
 use crate::markers::{self, MarkerRow, MarkerSettings, ScanJob};
 use crate::session::{JointsRow, MarkerKind, Session};
 
@@ -29,6 +30,7 @@ pub(super) fn marker_stage(
     session: &Session,
     opts: &RunOptions,
     cache: &mut Cache,
+    progress: &dyn crate::Progress,
 ) -> Result<MarkerStage> {
     let (template, settings_part) = marker_settings(session)?;
     let Planned {
@@ -38,7 +40,6 @@ pub(super) fn marker_stage(
         frame_of_scan,
     } = plan_jobs(session);
 
-    let progress = progress_bar(jobs.len() as u64, opts.quiet);
     let results = markers::run_jobs(
         jobs,
         session,
@@ -46,9 +47,9 @@ pub(super) fn marker_stage(
         template.as_ref().map(|(t, _)| t),
         cache,
         opts.jobs,
-        &progress,
+        progress,
     )?;
-    progress.finish_and_clear();
+    progress.finished(crate::Stage::Markers);
     let mut files = BTreeMap::new();
     let mut fitted = Vec::new();
     for r in results {
@@ -60,9 +61,11 @@ pub(super) fn marker_stage(
         }
         // one row per sphere marker of the scan (the tool first)
         for mut row in r.rows {
-            if opts.verbose {
-                eprintln!("{} {}: {}", row.scan, row.marker, row.status);
-            }
+            progress.event(&crate::Event::Scan {
+                scan: &row.scan,
+                marker: &row.marker,
+                status: &row.status,
+            });
             row.frame = frame_of_scan.get(&row.scan).cloned().unwrap_or_default();
             rows.insert(row_key(&row, 0), row);
         }
@@ -131,7 +134,7 @@ fn plan_jobs(session: &Session) -> Planned {
                 c,
                 centre_rows,
                 file.as_deref(),
-                joints_problem.as_deref(),
+                joints_problem.as_ref(),
                 &centres_name,
             );
             planned.add_centre(r, c, joint_rows);
@@ -190,21 +193,19 @@ impl Planned {
 }
 
 /// Why a scan's joints.csv rows cannot be used (none, several, or a bad one), if they cannot.
-fn joints_problem(joint_rows: &[JointsRow]) -> Option<String> {
+fn joints_problem(joint_rows: &[JointsRow]) -> Option<ScanStatus> {
     if joint_rows.len() > 1 {
-        let lines: Vec<String> = joint_rows.iter().map(|r| r.line.to_string()).collect();
-        Some(format!(
-            "duplicate scan id in joints.csv (lines {})",
-            lines.join(", ")
-        ))
+        Some(ScanStatus::DuplicateJointsRow {
+            lines: joint_rows.iter().map(|r| r.line).collect(),
+        })
     } else if joint_rows.is_empty() {
-        Some("no joints row: add a row for this scan to joints.csv".to_string())
+        Some(ScanStatus::NoJointsRow)
     } else {
         match &joint_rows[0].theta {
-            Err(why) => Some(format!(
-                "bad joints row (line {}): {why}",
-                joint_rows[0].line
-            )),
+            Err(why) => Some(ScanStatus::BadJointsRow {
+                line: joint_rows[0].line,
+                why: why.clone(),
+            }),
             Ok(_) => None,
         }
     }
@@ -219,43 +220,54 @@ fn centre_row(
     c: &CentreRow,
     centre_rows: &[&CentreRow],
     file: Option<&str>,
-    joints_problem: Option<&str>,
+    joints_problem: Option<&ScanStatus>,
     centres_name: &str,
 ) -> MarkerRow {
-    let mut r = MarkerRow::flagged(scan, Some(centres_name.to_string()), String::new());
+    let mut r = MarkerRow::flagged(scan, Some(centres_name.to_string()), ScanStatus::Ok);
     r.source = markers::SOURCE_CENTRES.into();
     r.frame = c.frame.clone();
     r.marker = c.marker.clone();
-    let twins: Vec<String> = centre_rows
+    let twins: Vec<usize> = centre_rows
         .iter()
         .filter(|d| d.marker == c.marker)
-        .map(|d| d.line.to_string())
+        .map(|d| d.line)
         .collect();
+    let centres = centres_name.to_string();
     r.status = if let Some(f) = file {
-        format!("not used: {f} measures this scan (a scan with a PLY uses the PLY; {centres_name} line {})", c.line)
+        ScanStatus::MeasuredByScanFile {
+            file: f.to_string(),
+            centres,
+            line: c.line,
+        }
     } else if let Some(why) = joints_problem {
-        why.to_string()
+        why.clone()
     } else if twins.len() > 1 {
-        format!(
-            "duplicate row: {centres_name} lines {} give scan {scan} marker {}",
-            twins.join(", "),
-            c.marker
-        )
+        ScanStatus::DuplicateCentresRow {
+            centres,
+            lines: twins,
+            scan: scan.to_string(),
+            marker: c.marker.clone(),
+        }
     } else if session.robot.marker_index(&c.marker).is_none() {
-        format!(
-            "{centres_name} line {}, column marker: \"{}\" is not a marker of the robot (it has {})",
-            c.line,
-            c.marker,
-            session.robot.marker_names().join(", ")
-        )
+        ScanStatus::UnknownMarker {
+            centres,
+            line: c.line,
+            marker: c.marker.clone(),
+            known: session
+                .robot
+                .marker_names()
+                .iter()
+                .map(|n| n.to_string())
+                .collect(),
+        }
     } else {
         match &c.value {
-            Err(why) => why.clone(),
+            Err(why) => ScanStatus::BadCentresRow { why: why.clone() },
             Ok((p, sigma)) => {
                 r.center = Some(*p);
                 // no σ given: unknown, the noise model estimates it
                 r.covariance = sigma.map(|s| [s * s, 0.0, 0.0, 0.0, s * s, 0.0, 0.0, 0.0, s * s]);
-                "ok".into()
+                ScanStatus::Ok
             }
         }
     };
@@ -329,32 +341,25 @@ fn scan_problem(
     scan: &str,
     files: &[PathBuf],
     joint_rows: &[JointsRow],
-    joints_problem: Option<String>,
+    joints_problem: Option<ScanStatus>,
     centres_name: &str,
-) -> Option<String> {
+) -> Option<ScanStatus> {
     if files.len() > 1 {
-        Some(format!(
-            "duplicate scan id: {} files ({})",
-            files.len(),
-            files
-                .iter()
-                .map(|p| rel_path(session, p))
-                .collect::<Vec<_>>()
-                .join(", ")
-        ))
+        Some(ScanStatus::DuplicateScanId {
+            files: files.iter().map(|p| rel_path(session, p)).collect(),
+        })
     } else if joint_rows.len() != 1 {
         Some(joints_problem.expect("no or several joints rows"))
     } else if files.is_empty() {
-        Some(format!(
-            "{NO_SCAN_FILE}: joints.csv line {} names it but {}/ has no {scan}.ply{}",
-            joint_rows[0].line,
-            rel_path(session, &session.scans_dir),
-            if session.centres_file.is_some() {
-                format!(" and {centres_name} has no row for it")
-            } else {
-                String::new()
-            }
-        ))
+        Some(ScanStatus::NoScanFile {
+            line: joint_rows[0].line,
+            scans_dir: rel_path(session, &session.scans_dir),
+            scan: scan.to_string(),
+            centres: session
+                .centres_file
+                .is_some()
+                .then(|| centres_name.to_string()),
+        })
     } else {
         joints_problem
     }

@@ -1,5 +1,5 @@
 //! `pipeline run SESSION`: markers → distances → identification → report, cached and idempotent.
-use std::io::IsTerminal;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -51,8 +51,6 @@ pub struct RunOptions {
     pub out: Option<PathBuf>,
     pub jobs: usize,
     pub force: bool,
-    pub quiet: bool,
-    pub verbose: bool,
 }
 
 /// What a run did, for the summary and for tests.
@@ -63,7 +61,7 @@ pub struct RunSummary {
     pub scans_used: usize,
     /// distinct scans (poses) among the used rows (fewer with several markers a scan)
     pub poses_used: usize,
-    pub flagged: Vec<(String, String)>,
+    pub flagged: Vec<(String, crate::markers::ScanStatus)>,
     /// scans whose marker was fitted in this run (not from the cache)
     pub fitted: Vec<String>,
     pub train_pairs: usize,
@@ -113,8 +111,7 @@ impl Timer {
     }
 }
 
-/// How the status of a joints row whose scan has not come (yet) begins.
-pub const NO_SCAN_FILE: &str = "no scan file";
+pub use crate::markers::NO_SCAN_FILE;
 
 /// The default output folder: `data/raw/NAME` → `data/derived/NAME` beside it, else
 /// `data/derived/NAME` under the current folder.
@@ -134,14 +131,15 @@ pub fn default_out_dir(session: &Path) -> PathBuf {
     }
 }
 
-/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram. (Over 80 lines: each
-/// stage is a function of its own, and what stays is the wiring between them, what each stage's
-/// output feeds, the staged outputs, the early stop on too few pairs, which reads best in one
-/// place.)
-pub fn run(opts: &RunOptions) -> Result<RunSummary> {
+/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram.
+#[expect(
+    clippy::too_many_lines,
+    reason = "each stage is a function of its own, and what stays is the wiring between them, what each stage's output feeds, the staged outputs, the early stop on too few pairs, which reads best in one place."
+)]
+pub fn run(opts: &RunOptions, progress: &dyn crate::Progress) -> Result<RunSummary> {
     let mut timer = Timer::start();
     let session = Session::load(&opts.session)?;
-    let (out_dir, _lock, mut cache) = open_output(opts)?;
+    let (out_dir, _lock, mut cache) = open_output(opts, progress)?;
     timer.lap("session");
 
     // ---- stage 1: markers ----
@@ -149,7 +147,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         rows,
         fitted,
         theta_of,
-    } = marker_stage(&session, opts, &mut cache)?;
+    } = marker_stage(&session, opts, &mut cache, progress)?;
     timer.lap("markers");
 
     // ---- stage 2: distances ----
@@ -175,7 +173,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     commit.stage("markers.parquet", &markers_bytes)?;
     timer.lap("distances");
 
-    let flagged: Vec<(String, String)> = rows
+    let flagged: Vec<(String, crate::markers::ScanStatus)> = rows
         .iter()
         .filter(|r| !r.ok())
         .map(|r| (r.scan.clone(), r.status.clone()))
@@ -218,7 +216,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     // ---- stage 3: identification ----
     let (stored, identification_ran) = cached_identification(
         &session,
-        opts.quiet,
+        progress,
         &mut cache,
         &ds.pairing,
         &cal_scans,
@@ -350,14 +348,17 @@ fn markers_table(
 
 /// The output folder (created), the run lock on it, and its cache, after completing a run killed
 /// in its last renames and removing the temporary files of killed runs.
-fn open_output(opts: &RunOptions) -> Result<(PathBuf, RunLock, Cache)> {
+fn open_output(
+    opts: &RunOptions,
+    progress: &dyn crate::Progress,
+) -> Result<(PathBuf, RunLock, Cache)> {
     let out_dir = opts
         .out
         .clone()
         .unwrap_or_else(|| default_out_dir(&opts.session));
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
-    let lock = RunLock::acquire(&out_dir.join(".pipeline"), opts.quiet)?;
+    let lock = RunLock::acquire(&out_dir.join(".pipeline"), progress)?;
     // opened under the lock: a run that held it may have just written the manifest
     // a run killed in its last renames is completed before anything is read
     crate::commit::recover(&out_dir)?;
@@ -377,7 +378,7 @@ fn open_output(opts: &RunOptions) -> Result<(PathBuf, RunLock, Cache)> {
 /// new one (and whether it ran).
 fn cached_identification(
     session: &Session,
-    quiet: bool,
+    progress: &dyn crate::Progress,
     cache: &mut Cache,
     pairing: &Pairing,
     cal_scans: &[&UsableScan],
@@ -405,7 +406,7 @@ fn cached_identification(
         match cache.get::<StoredIdentification>("identification", &ident_key) {
             Some(s) => (s, false),
             None => {
-                let s = identify_stage(session, cal_scans, fit_pairs, pairs, &cal_opts, quiet)?;
+                let s = identify_stage(session, cal_scans, fit_pairs, pairs, &cal_opts, progress)?;
                 cache.put("identification", &ident_key, &s)?;
                 (s, true)
             }
@@ -707,66 +708,11 @@ fn report_stage(
     Ok(written)
 }
 
-/// The identification's progress, drawn on a terminal once it has taken more than a second.
-pub(super) struct FitProgress {
-    start: std::time::Instant,
-    shown: bool,
-    bar: std::sync::OnceLock<indicatif::ProgressBar>,
-}
-
-impl FitProgress {
-    pub(super) fn new(quiet: bool) -> FitProgress {
-        FitProgress {
-            start: std::time::Instant::now(),
-            shown: !quiet && std::io::stderr().is_terminal(),
-            bar: std::sync::OnceLock::new(),
-        }
-    }
-
-    /// `done` of `total` fits.
-    pub(super) fn report(&self, done: usize, total: usize) {
-        if !self.shown || (self.bar.get().is_none() && self.start.elapsed().as_secs_f64() < 1.0) {
-            return;
-        }
-        let bar = self.bar.get_or_init(|| {
-            let bar = indicatif::ProgressBar::new(total as u64);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "identification {bar:30} {pos}/{len} fits  {elapsed_precise} (eta {eta})",
-                )
-                .expect("template"),
-            );
-            bar
-        });
-        bar.set_position(done as u64);
-    }
-
-    pub(super) fn finish(&self) {
-        if let Some(bar) = self.bar.get() {
-            bar.finish_and_clear();
-        }
-    }
-}
-
-fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
-    if quiet || !std::io::stderr().is_terminal() || len == 0 {
-        return indicatif::ProgressBar::hidden();
-    }
-    let bar = indicatif::ProgressBar::new(len);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "markers {bar:30} {pos}/{len} scans  {elapsed_precise} (eta {eta})",
-        )
-        .expect("template"),
-    );
-    bar
-}
-
 /// The headline: the cross-validated accuracy, or that the nominal was kept.
-fn print_accuracy(a: &calib::Accuracy) {
+fn print_accuracy(out: &mut dyn Write, a: &calib::Accuracy) -> std::io::Result<()> {
     let f = |x: f64| format!("{x:.4}");
     if a.improved {
-        println!(
+        writeln!(out,
             "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
             f(a.calibrated_rms),
             f(a.nominal_rms),
@@ -774,24 +720,25 @@ fn print_accuracy(a: &calib::Accuracy) {
             f(a.predicted_rms),
             a.pairs,
             a.folds
-        );
+        )?;
     } else {
-        println!(
+        writeln!(out,
             "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
             f(a.nominal_rms),
             f(a.calibrated_rms),
             a.pairs,
             a.folds
-        );
+        )?;
     }
+    Ok(())
 }
 
 /// Which observations were fitted, the frames of positions, and which the data favour.
-fn print_observations(s: &RunSummary) {
+fn print_observations(out: &mut dyn Write, s: &RunSummary) -> std::io::Result<()> {
     let f = |x: f64| format!("{x:.4}");
     for (name, fr) in &s.frames {
         let t = [fr.matrix[0][3], fr.matrix[1][3], fr.matrix[2][3]];
-        println!(
+        writeln!(out,
             "frame {name}: the robot's base at [{}, {}, {}] mm (σ {}, {}, {} mm; rotation σ {:.5}° ) in the frame's coordinates, {} scans",
             f(t[0]),
             f(t[1]),
@@ -801,7 +748,7 @@ fn print_observations(s: &RunSummary) {
             f(fr.sigma_translation_mm[2]),
             fr.sigma_rotation_deg.iter().fold(0.0f64, |a, &b| a.max(b)),
             fr.scans
-        );
+        )?;
     }
     if let Some(alt) = &s.alternative {
         let verdict = match alt.favoured {
@@ -818,13 +765,14 @@ fn print_observations(s: &RunSummary) {
         } else {
             ""
         };
-        println!(
+        writeln!(
+            out,
             "observations{alone}: {} {} mm, {} {} mm cross-validated on the same pairs: {verdict}",
             s.observations.name(),
             f(alt.chosen_rms),
             alt.observations.name(),
             f(alt.cv_rms),
-        );
+        )?;
     }
     if let Some(c) = &s.compliance {
         let families: Vec<String> = c
@@ -838,20 +786,48 @@ fn print_observations(s: &RunSummary) {
                 )
             })
             .collect();
-        println!(
+        writeln!(out,
             "model family: {} (cross-validated: {}; joint compliance under gravity on {} joints, {:.1} kg)",
             c.family,
             families.join(", "),
             c.joints.len(),
             c.mass_kg
-        );
+        )?;
     }
+    Ok(())
 }
 
-/// The run's summary; with `verbose`, each stage's time too.
-pub fn print_summary(s: &RunSummary, verbose: bool) {
+/// The distance errors of the training and the fixed validation set, nominal → calibrated.
+fn print_set_errors(out: &mut dyn Write, s: &RunSummary) -> std::io::Result<()> {
     let f = |x: f64| format!("{x:.4}");
-    println!("output: {}", s.out_dir.display());
+    writeln!(
+        out,
+        "training distance RMS: {} mm → {} mm (max {} → {})",
+        f(s.train.0.rms),
+        f(s.train.1.rms),
+        f(s.train.0.max),
+        f(s.train.1.max)
+    )?;
+    match &s.validation {
+        Some((b, a)) => writeln!(
+            out,
+            "validation distance RMS: {} mm → {} mm (max {} → {})",
+            f(b.rms),
+            f(a.rms),
+            f(b.max),
+            f(a.max)
+        )?,
+        None => writeln!(
+            out,
+            "fixed validation set: off (accuracy is cross-validated)"
+        )?,
+    }
+    Ok(())
+}
+
+/// The run's summary, as `pipeline run` prints it; with `verbose`, each stage's time too.
+pub fn print_summary(out: &mut dyn Write, s: &RunSummary, verbose: bool) -> std::io::Result<()> {
+    writeln!(out, "output: {}", s.out_dir.display())?;
     if verbose {
         let laps: Vec<String> = s
             .timings
@@ -859,7 +835,7 @@ pub fn print_summary(s: &RunSummary, verbose: bool) {
             .map(|(name, t)| format!("{name} {t:.2} s"))
             .collect();
         let total: f64 = s.timings.iter().map(|(_, t)| t).sum();
-        println!("time: {} (total {total:.2} s)", laps.join(", "));
+        writeln!(out, "time: {} (total {total:.2} s)", laps.join(", "))?;
     }
     let fitted = match s.fitted.len() {
         0 => "0".to_string(),
@@ -867,24 +843,26 @@ pub fn print_summary(s: &RunSummary, verbose: bool) {
         n => n.to_string(),
     };
     if let Some(a) = &s.accuracy {
-        print_accuracy(a);
+        print_accuracy(out, a)?;
     }
-    print_observations(s);
+    print_observations(out, s)?;
     let poses = if s.poses_used != s.scans_used {
         format!(" [{} poses, several markers each]", s.poses_used)
     } else {
         String::new()
     };
-    println!(
+    writeln!(
+        out,
         "scans: {} used of {} ({} flagged){poses}; markers fitted this run: {fitted}",
         s.scans_used,
         s.scans_total,
         s.flagged.len()
-    );
+    )?;
     for (scan, why) in &s.flagged {
-        println!("  flagged {scan}: {why}");
+        writeln!(out, "  flagged {scan}: {why}")?;
     }
-    println!(
+    writeln!(
+        out,
         "pairs: {} training, {} validation{}",
         s.train_pairs,
         s.validation_pairs,
@@ -892,8 +870,9 @@ pub fn print_summary(s: &RunSummary, verbose: bool) {
             Some(a) => format!(" (from-first, anchor {a})"),
             None => String::new(),
         }
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "identifiable rank: {} of {} parameters{}",
         s.rank,
         s.parameters,
@@ -902,30 +881,15 @@ pub fn print_summary(s: &RunSummary, verbose: bool) {
         } else {
             " (cached)"
         }
-    );
-    println!(
-        "training distance RMS: {} mm → {} mm (max {} → {})",
-        f(s.train.0.rms),
-        f(s.train.1.rms),
-        f(s.train.0.max),
-        f(s.train.1.max)
-    );
-    match &s.validation {
-        Some((b, a)) => println!(
-            "validation distance RMS: {} mm → {} mm (max {} → {})",
-            f(b.rms),
-            f(a.rms),
-            f(b.max),
-            f(a.max)
-        ),
-        None => println!("fixed validation set: off (accuracy is cross-validated)"),
-    }
+    )?;
+    print_set_errors(out, s)?;
 
     if s.written.is_empty() {
-        println!("nothing changed: no output rewritten");
+        writeln!(out, "nothing changed: no output rewritten")?;
     } else {
-        println!("wrote: {}", s.written.join(", "));
+        writeln!(out, "wrote: {}", s.written.join(", "))?;
     }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -301,3 +301,101 @@ impl Default for IdentificationConfig {
         }
     }
 }
+
+impl SessionConfig {
+    /// A session of these tables with every other setting at its default.
+    pub fn new(robot: &str, joints: &str, joint_unit: AngleUnit) -> SessionConfig {
+        SessionConfig {
+            robot: robot.into(),
+            joints: joints.into(),
+            scans: default_scans(),
+            joint_unit,
+            marker: MarkerConfig::default(),
+            scanner: ScannerConfig::default(),
+            centres: None,
+            centres_unit: None,
+            measurement: MeasurementConfig::default(),
+            identification: IdentificationConfig::default(),
+            urdf: None,
+            gravity: None,
+            payload: None,
+        }
+    }
+
+    /// session.toml's text, as every command that makes a session writes it: `comment` (each
+    /// line after `# `) first, then the required keys and every setting that is not its
+    /// default, so that a default improved later still applies to the session. Reads back as
+    /// `self` (tested).
+    pub fn to_toml(&self, comment: &str) -> String {
+        let value = |c: &SessionConfig| toml::Value::try_from(c).expect("a config serializes");
+        let (toml::Value::Table(mut table), toml::Value::Table(defaults)) = (
+            value(self),
+            value(&SessionConfig::new(
+                &self.robot,
+                &self.joints,
+                self.joint_unit,
+            )),
+        ) else {
+            unreachable!("a struct serializes to a table")
+        };
+        table.retain(|key, v| {
+            if matches!(key, "robot" | "joints" | "joint_unit") {
+                return true;
+            }
+            let Some(default) = defaults.get(key) else {
+                return true;
+            };
+            if let (toml::Value::Table(t), toml::Value::Table(d)) = (&mut *v, default) {
+                t.retain(|k, x| d.get(k) != Some(&*x));
+                !t.is_empty()
+            } else {
+                v != default
+            }
+        });
+        let mut text: String = comment.lines().map(|l| format!("# {l}\n")).collect();
+        text += &toml::to_string(&table).expect("a table serializes");
+        text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What `to_toml` writes reads back as the same config, holds only what differs from the
+    /// defaults (and the required keys), and its comment comes first.
+    #[test]
+    fn a_written_session_toml_reads_back_as_its_config() {
+        let mut c = SessionConfig::new("robot.toml", "joints.csv", AngleUnit::Deg);
+        c.marker.radius = Some(12.7);
+        c.measurement.joint_repeatability_deg = 0.003;
+        c.urdf = Some(UrdfConfig {
+            base_link: "base".into(),
+            tip_link: "tool0".into(),
+            marker: [0.0, 0.0, 45.0],
+        });
+        let text = c.to_toml("made by a test\nsecond line");
+        assert!(
+            text.starts_with("# made by a test\n# second line\n"),
+            "{text}"
+        );
+        let back: SessionConfig = toml::from_str(&text).unwrap();
+        assert_eq!(
+            toml::Value::try_from(&back).unwrap(),
+            toml::Value::try_from(&c).unwrap(),
+            "{text}"
+        );
+        // the defaults are left to the reader: no [identification], no scans, no kind
+        for absent in ["[identification]", "scans =", "kind =", "length_unit"] {
+            assert!(!text.contains(absent), "{absent}: {text}");
+        }
+        for present in ["radius = 12.7", "joint_repeatability_deg = 0.003", "[urdf]"] {
+            assert!(text.contains(present), "{present}: {text}");
+        }
+        let plain = SessionConfig::new("r.urdf", "j.csv", AngleUnit::Rad).to_toml("");
+        assert_eq!(
+            plain,
+            "joint_unit = \"rad\"\njoints = \"j.csv\"\nrobot = \"r.urdf\"\n"
+        );
+    }
+}

@@ -224,11 +224,8 @@ pub fn list_scans(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
         }
     }
     for path in paths {
-        let is_ply = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| e.eq_ignore_ascii_case("ply"));
-        if !is_ply || !path.is_file() {
+        // every format of the one reader seam (PLY, xyz), by extension
+        if registration::ScanFormat::from_path(&path).is_none() || !path.is_file() {
             continue;
         }
         let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else {

@@ -7,7 +7,7 @@ use calib::Robot;
 
 mod config;
 mod joints;
-pub use config::{AngleUnit, MarkerConfig, MarkerKind, Observations, SessionConfig};
+pub use config::{AngleUnit, MarkerConfig, MarkerKind, Observations, SessionConfig, UrdfConfig};
 pub(crate) use joints::parse_row;
 pub use joints::{csv_reader, list_scans, parse_joints, read_joints, JointUnits, JointsRow};
 
@@ -65,6 +65,7 @@ impl Session {
         check_point(&origin, scale).map_err(|m| field.err("scanner.origin", m))?;
         let origin_mm = origin.map(|v| v * scale);
         check_settings(&config, &field)?;
+        check_file_keys(&config, dir, &field)?;
 
         let LoadedRobot {
             robot,
@@ -299,6 +300,26 @@ fn check_settings(config: &SessionConfig, field: &Field) -> Result<()> {
             return Err(field.err(
                 key,
                 "empty: give a path relative to the session folder".into(),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A file's key that names a folder (`joints = "/"`) is the key's mistake, and is said as such.
+fn check_file_keys(config: &SessionConfig, dir: &Path, field: &Field) -> Result<()> {
+    let files = [
+        ("robot", Some(&config.robot)),
+        ("joints", Some(&config.joints)),
+    ];
+    for (key, value) in files
+        .into_iter()
+        .chain([("centres", config.centres.as_ref())])
+    {
+        if let Some(v) = value.filter(|v| dir.join(v).is_dir()) {
+            return Err(field.err(
+                key,
+                format!("\"{v}\" is a folder: give the file's path relative to the session folder"),
             ));
         }
     }

@@ -8,7 +8,7 @@ use rand_distr::{Distribution, Normal};
 
 use super::own_files::OwnFiles;
 use super::{joints_line, rows_of, write_truth, SimulateOptions, Truth, TruthScan};
-use crate::session::{AngleUnit, JointUnits, Observations};
+use crate::session::{AngleUnit, JointUnits, SessionConfig};
 
 /// What the simulation drew before the measurements: the robots, units and the instrument.
 pub(super) struct Setup<'a> {
@@ -85,14 +85,13 @@ pub(super) fn simulate(
 
 /// The session.toml of a centres session.
 fn session_toml(opts: &SimulateOptions, unit: AngleUnit) -> String {
-    let observations = match opts.observations {
-        Observations::Distances => String::new(),
-        o => format!("observations = \"{}\"\n", o.name()),
-    };
-    format!(
-        "# made by `pipeline simulate --centres --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\njoint_unit = \"{unit}\"\ncentres = \"centres.csv\"\n\n[measurement]\n{observations}# the robot's joint repeatability (σ): a prior of the noise model, which is estimated from the residuals\njoint_repeatability_deg = {joint}\n",
-        seed = opts.seed,
-        joint = opts.joint_noise_deg,
-        unit = unit.name(),
-    )
+    let mut config = SessionConfig::new("robot.toml", "joints.csv", unit);
+    config.centres = Some("centres.csv".into());
+    config.measurement.observations = opts.observations;
+    config.measurement.joint_repeatability_deg = opts.joint_noise_deg;
+    config.to_toml(&format!(
+        "made by `pipeline simulate --centres --seed {}`\n{}",
+        opts.seed,
+        super::JOINT_REPEATABILITY_NOTE
+    ))
 }

@@ -12,7 +12,7 @@ use registration::{Background, MarkerScene, PlyScalar, Stem};
 use serde::Serialize;
 
 use crate::cache::write_atomic;
-use crate::session::AngleUnit;
+use crate::session::{AngleUnit, MarkerKind, SessionConfig};
 
 mod centres;
 mod own_files;
@@ -478,9 +478,11 @@ fn joints_line(
     format!("{id},{}\n", degs.join(","))
 }
 
-/// Writes the session folder and returns its truth. (Over 80 lines: one pass over the scans
-/// that draws each one's joint noise, defect and scene from the one seeded generator in a
-/// fixed order, which is what makes a session reproducible byte for byte.)
+/// Writes the session folder and returns its truth.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one pass over the scans that draws each one's joint noise, defect and scene from the one seeded generator in a fixed order, which is what makes a session reproducible byte for byte."
+)]
 pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
     let (nominal, nominal_text) = opts.robot.load()?;
     let sag = Sag::of(opts, &nominal, &nominal_text)?;
@@ -629,25 +631,29 @@ fn write_truth(opts: &SimulateOptions, truth: &Truth) -> Result<()> {
     Ok(())
 }
 
+/// What session.toml's `joint_repeatability_deg` is, said in a simulated session's comment.
+pub(crate) const JOINT_REPEATABILITY_NOTE: &str = "joint_repeatability_deg is the robot's joint repeatability (σ): a prior of the noise model, which is estimated from the residuals";
+
 /// The session.toml of a simulated session.
 fn session_toml(
     opts: &SimulateOptions,
     unit: AngleUnit,
     mesh_marker: Option<&template::MeshMarker>,
 ) -> String {
-    let marker_toml = match mesh_marker {
-        Some(m) => format!(
-            "kind = \"template\"\ntemplate = \"{}\"\ntool_point = [0.0, 0.0, 0.0]",
-            m.file_name
-        ),
-        None => format!("kind = \"sphere\"\nradius = {}", opts.radius),
-    };
-    format!(
-        "# made by `pipeline simulate --seed {seed}`\nrobot = \"robot.toml\"\njoints = \"joints.csv\"\nscans = \"scans\"\njoint_unit = \"{unit}\"\n\n[marker]\n{marker_toml}\n\n[scanner]\nlength_unit = \"mm\"\n\n[measurement]\n# the robot's joint repeatability (σ): a prior of the noise model, which is estimated from the residuals\njoint_repeatability_deg = {joint}\n",
-        seed = opts.seed,
-        joint = opts.joint_noise_deg,
-        unit = unit.name(),
-    )
+    let mut config = SessionConfig::new("robot.toml", "joints.csv", unit);
+    match mesh_marker {
+        Some(m) => {
+            config.marker.kind = MarkerKind::Template;
+            config.marker.template = Some(m.file_name.clone());
+            config.marker.tool_point = Some([0.0; 3]);
+        }
+        None => config.marker.radius = Some(opts.radius),
+    }
+    config.measurement.joint_repeatability_deg = opts.joint_noise_deg;
+    config.to_toml(&format!(
+        "made by `pipeline simulate --seed {}`\n{JOINT_REPEATABILITY_NOTE}",
+        opts.seed
+    ))
 }
 
 /// One scan of the sphere marker (hand-sampled cap, stem, background and strays).

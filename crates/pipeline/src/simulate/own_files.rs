@@ -31,7 +31,7 @@ impl OwnFiles {
     /// then refuses any file to be written that is not simulate's own, and removes simulate's
     /// own files of an earlier session that this one does not write again.
     pub(super) fn open(out: &Path, planned: &[String], force: bool) -> Result<OwnFiles> {
-        let lock = RunLock::acquire(&out.join(OWN_DIR), true)?;
+        let lock = RunLock::acquire(&out.join(OWN_DIR), &crate::Silent)?;
         let path = Self::manifest_path(out);
         let old: OwnManifest = match std::fs::read(&path) {
             Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| {

@@ -1,5 +1,8 @@
 //! Helpers for the end-to-end tests: run the real `pipeline` binary as a user would.
-#![allow(dead_code)]
+#![allow(
+    dead_code,
+    reason = "a helper module shared by test binaries that each use a part of it"
+)]
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

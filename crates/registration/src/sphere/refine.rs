@@ -336,8 +336,11 @@ impl Spread {
 /// Verifies and refines a candidate centre `c0` on `points`. `start_band`: the first inlier
 /// band (line-of-sight mm) when known, else from the spread at `c0`. `coarse`: a first check on
 /// the thinned cloud (voxel centroids are smoothed: no whiteness test, a 4× looser noise-floor
-/// test). Over ~80 lines on purpose: the acceptance tests run in a fixed order on the same
-/// inliers and each is a few lines; they read as one list.
+/// test).
+#[expect(
+    clippy::too_many_lines,
+    reason = "the acceptance tests run in a fixed order on the same inliers and each is a few lines; they read as one list"
+)]
 pub(super) fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,

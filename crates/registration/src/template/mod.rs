@@ -369,9 +369,12 @@ fn strided(points: &[Point3<f64>], n: usize) -> Vec<Point3<f64>> {
         .collect()
 }
 
-/// With a region (the crop) or a prior pose: ICP from the hypotheses, then for a CAD template
-/// the surface fit and its checks. (Over 80 lines: the stages and their acceptance tests in the
-/// order they run, each needing the one before.)
+/// With a region (the crop) or a prior pose: ICP from the hypotheses, then for a CAD template the
+/// surface fit and its checks.
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stages and their acceptance tests in the order they run, each needing the one before."
+)]
 fn locate_in_region(
     scan: &[Point3<f64>],
     template: &TemplateMarker,

@@ -1,6 +1,9 @@
 //! Test helper: writes PLY files of any encoding and property layout, independently of the
 //! library's own writer.
-#![allow(dead_code)]
+#![allow(
+    dead_code,
+    reason = "a helper module shared by test binaries that each use a part of it"
+)]
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Enc {
