@@ -55,3 +55,8 @@ pub use identify::{
 };
 pub use pairs::{Method, Pair};
 pub use robot::{Joint, JointKind, Robot, RobotError};
+
+/// Each source file of this crate (its path under `src/`) and a hash of its text (FNV-1a, 64
+/// bits), made by the build script: the pipeline's stage caches key on the code they run with it.
+#[doc(hidden)]
+pub const SOURCE_HASHES: &[(&str, u64)] = include!(concat!(env!("OUT_DIR"), "/source_hashes.rs"));

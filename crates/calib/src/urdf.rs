@@ -127,6 +127,25 @@ pub fn rpy_rotation(rpy: &Vector3<f64>) -> Rotation3<f64> {
 
 /// The chain of `text` from `base_link` to `tip_link`, with the marker at `marker_in_tip` (mm, in
 /// tip_link's frame).
+///
+/// ```
+/// use nalgebra::Vector3;
+///
+/// // two revolute joints 0.3 m apart (URDF lengths are metres; the robot's are mm)
+/// let text = r#"<robot name="two">
+///   <link name="base"/><link name="upper"/><link name="tip"/>
+///   <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/>
+///     <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+///   <joint name="elbow" type="revolute"><parent link="upper"/><child link="tip"/>
+///     <origin xyz="0.3 0 0"/><axis xyz="0 0 1"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+/// </robot>"#;
+/// let chain = calib::urdf::from_urdf_str(text, "base", "tip", Vector3::new(200.0, 0.0, 0.0))?;
+/// assert_eq!(chain.robot.joint_names(), ["shoulder", "elbow"]);
+/// // stretched out the marker is 300 + 200 mm along x; the shoulder at 90° turns it onto y
+/// let p = chain.robot.tool_point(&[std::f64::consts::FRAC_PI_2, 0.0]);
+/// assert!((p - Vector3::new(0.0, 500.0, 0.0)).norm() < 1e-9, "{p}");
+/// # Ok::<(), calib::urdf::UrdfError>(())
+/// ```
 pub fn from_urdf_str(
     text: &str,
     base_link: &str,

@@ -234,6 +234,17 @@ impl KeyBuilder {
     }
     /// The stage's own source text (`include_str!` of its files): any change of the code that
     /// makes a result gives another key, with no version number to forget to bump.
+    /// Another crate's code: each of its files' hash (its build script's `SOURCE_HASHES`) but
+    /// those named in `skip`.
+    pub fn code_hashes(mut self, krate: &str, hashes: &[(&str, u64)], skip: &[&str]) -> Self {
+        for (name, hash) in hashes {
+            let file_name = name.rsplit('/').next().unwrap_or(name);
+            if !skip.contains(&file_name) {
+                self = self.part("code", format!("{krate}/{name}:{hash:016x}").as_bytes());
+            }
+        }
+        self
+    }
     pub fn code(mut self, sources: &[&str]) -> Self {
         for source in sources {
             self = self.part("code", source.as_bytes());
@@ -391,17 +402,48 @@ pub(crate) mod tests {
         assert!(is_own_temp(".a.pipeline-1-2.tmp"));
     }
 
-    /// A new module of `calib` must join the identification key (`run::identify_stage`).
+    /// The build scripts' tables are current and whole: every `.rs` file of each crate the
+    /// stages run, with the FNV-1a hash of its text now (an independent walk of the folder), so
+    /// that a change of any file changes the keys built on them.
     #[test]
-    fn identification_key_covers_every_calib_source_file() {
-        let seen = assert_every_source_listed(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/src"),
-            crate::run::IDENTIFICATION_SOURCES,
-            &[],
-        );
-        // a file listed twice, or a listed file that is gone, shows here (the list also holds
-        // the run's two files and identification.rs)
-        assert_eq!(seen, crate::run::IDENTIFICATION_SOURCES.len() - 3);
+    fn source_hashes_cover_every_file_of_each_crate_as_it_is() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        for (krate, table) in [
+            ("calib", calib::SOURCE_HASHES),
+            ("registration", registration::SOURCE_HASHES),
+            ("units", units::SOURCE_HASHES),
+        ] {
+            let src = root.join(krate).join("src");
+            let mut files = Vec::new();
+            let mut dirs = vec![src.clone()];
+            while let Some(dir) = dirs.pop() {
+                for entry in fs::read_dir(&dir).unwrap() {
+                    let path = entry.unwrap().path();
+                    if path.is_dir() {
+                        dirs.push(path);
+                    } else if path.extension().is_some_and(|e| e == "rs") {
+                        let mut h = 0xcbf2_9ce4_8422_2325u64;
+                        for &b in &fs::read(&path).unwrap() {
+                            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+                        }
+                        let rel = path
+                            .strip_prefix(&src)
+                            .unwrap()
+                            .to_string_lossy()
+                            .into_owned();
+                        files.push((rel, h));
+                    }
+                }
+            }
+            files.sort();
+            let table: Vec<(String, u64)> =
+                table.iter().map(|(n, h)| (n.to_string(), *h)).collect();
+            assert_eq!(
+                files, table,
+                "{krate}: the build script's table is not the folder"
+            );
+            assert!(!files.is_empty());
+        }
     }
 
     /// Asserts that every `.rs` file under `dir` (subfolders too, but the file names in `skip`)

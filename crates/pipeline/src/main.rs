@@ -442,15 +442,18 @@ fn watch_command(args: WatchCommand) -> Result<()> {
             anyhow::bail!("--target-rms: {t} is not a positive length (mm)");
         }
     }
-    watch::watch(&watch::WatchArgs {
-        session: args.session,
-        out: args.out,
-        target_rms: args.target_rms,
-        settle: std::time::Duration::from_millis(args.settle_ms),
-        poll: std::time::Duration::from_millis(args.poll_ms.max(10)),
-        jobs: args.jobs,
-        candidates: args.candidates,
-    })
+    watch::watch(
+        &watch::WatchArgs {
+            session: args.session,
+            out: args.out,
+            target_rms: args.target_rms,
+            settle: std::time::Duration::from_millis(args.settle_ms),
+            poll: std::time::Duration::from_millis(args.poll_ms.max(10)),
+            jobs: args.jobs,
+            candidates: args.candidates,
+        },
+        &mut std::io::stdout(),
+    )
 }
 
 /// `pipeline report`: report.html and summary.json made again from an output folder's tables,

@@ -13,7 +13,7 @@
 //! the next run's. Ctrl-C or a kill between or during runs leaves complete outputs (the run's
 //! atomic commit), and the last update's outputs are those of `pipeline run` on the same folder.
 use std::collections::BTreeMap;
-use std::io::Write as _;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
@@ -59,13 +59,15 @@ fn snapshot(dir: &Path, skip: &Path, out: &mut Snapshot) {
     }
 }
 
-struct Log {
+struct Log<'a> {
     file: std::fs::File,
     start: Instant,
+    /// where the lines are shown (the CLI: stdout)
+    shown: &'a mut dyn Write,
 }
 
-impl Log {
-    /// One line to stdout and, with the date and time, to watch.log. Fails only when stdout
+impl Log<'_> {
+    /// One line shown and, with the date and time, in watch.log. Fails only when showing it
     /// does (`pipeline watch | head`: the watch is over).
     fn line(&mut self, text: &str) -> std::io::Result<()> {
         let now = chrono_like_now();
@@ -75,7 +77,7 @@ impl Log {
             self.start.elapsed().as_secs_f64()
         );
         let _ = self.file.flush();
-        writeln!(std::io::stdout(), "{text}")
+        writeln!(self.shown, "{text}")
     }
 }
 
@@ -107,7 +109,9 @@ fn chrono_like_now() -> String {
 /// only when it changes.
 type Said = BTreeMap<(String, String, String), String>;
 
-pub fn watch(args: &WatchArgs) -> Result<()> {
+/// `pipeline watch`, until interrupted (or until `shown` fails: a closed pipe); each line it
+/// says goes to `shown` and to watch.log.
+pub fn watch(args: &WatchArgs, shown: &mut dyn Write) -> Result<()> {
     let out_dir = args
         .out
         .clone()
@@ -127,6 +131,7 @@ pub fn watch(args: &WatchArgs) -> Result<()> {
             .open(&log_path)
             .with_context(|| format!("{}: cannot write", log_path.display()))?,
         start: Instant::now(),
+        shown,
     };
     log.line(&format!(
         "watching {} (a file is taken when it has not changed for {:.1} s; Ctrl-C to stop)",
@@ -175,7 +180,7 @@ fn report_scans(
     out_dir: &Path,
     started: SystemTime,
     said: &mut Said,
-    log: &mut Log,
+    log: &mut Log<'_>,
 ) -> Result<(usize, Vec<String>)> {
     // this run's markers table: the outputs' when it completed, else the one it kept aside
     let table = match result {
@@ -233,7 +238,7 @@ fn report_scans(
 }
 
 /// One run on the settled folder and what it says.
-fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log) -> Result<()> {
+fn update(args: &WatchArgs, out_dir: &Path, said: &mut Said, log: &mut Log<'_>) -> Result<()> {
     let started = SystemTime::now();
     let result = run::run(
         &RunOptions {

@@ -58,3 +58,8 @@ pub use template::{
     TemplateOptions,
 };
 pub use xyz::{read_xyz, read_xyz_str, XyzError, XyzRead};
+
+/// Each source file of this crate (its path under `src/`) and a hash of its text (FNV-1a, 64
+/// bits), made by the build script: the pipeline's stage caches key on the code they run with it.
+#[doc(hidden)]
+pub const SOURCE_HASHES: &[(&str, u64)] = include!(concat!(env!("OUT_DIR"), "/source_hashes.rs"));

@@ -164,6 +164,11 @@ macro_rules! serde_by_name {
 serde_by_name!(LengthUnit);
 serde_by_name!(AngleUnit);
 
+/// Each source file of this crate (its path under `src/`) and a hash of its text (FNV-1a, 64
+/// bits), made by the build script: the pipeline's stage caches key on the code they run with it.
+#[doc(hidden)]
+pub const SOURCE_HASHES: &[(&str, u64)] = include!(concat!(env!("OUT_DIR"), "/source_hashes.rs"));
+
 #[cfg(test)]
 mod tests {
     use super::*;

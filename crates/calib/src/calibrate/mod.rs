@@ -557,6 +557,31 @@ fn measurement_sigma(scans: &[ScanCentre]) -> f64 {
 /// The calibration of `nominal` from `scans`, fitting the pairs `fit_pairs` (indices into
 /// `scans`; pairs of a repeated pose are set aside), with cross-validated model choice and
 /// accuracy. The folds are `scan index mod folds`: give the scans in a stable order.
+///
+/// ```
+/// use calib::{calibrate, presets, CalibrateOptions, ScanCentre};
+/// use nalgebra::Matrix3;
+/// use rand::SeedableRng;
+///
+/// // the youBot of the paper, its second axis 0.4 mm off: 24 exact centres of the real arm
+/// let nominal = presets::youbot();
+/// let mut real = nominal.clone();
+/// real.joints[1].point.x += 0.4;
+/// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+/// let scans: Vec<ScanCentre> = (0..24)
+///     .map(|_| {
+///         let theta = calib::synthetic::random_config(&mut rng, &nominal);
+///         let centre = real.tool_point(&theta);
+///         ScanCentre { theta, centre, covariance: Matrix3::zeros(), frame: 0, marker: 0 }
+///     })
+///     .collect();
+/// let pairs: Vec<(usize, usize)> = (0..24).flat_map(|a| (a + 1..24).map(move |b| (a, b))).collect();
+/// let cal = calibrate(&nominal, &scans, &pairs, &CalibrateOptions::default())?;
+/// // cross-validated on left-out scans: far better than the nominal
+/// assert!(cal.accuracy.improved, "{:?}", cal.accuracy);
+/// assert!(cal.accuracy.calibrated_rms < 0.01 * cal.accuracy.nominal_rms, "{:?}", cal.accuracy);
+/// # Ok::<(), calib::IdentifyError>(())
+/// ```
 pub fn calibrate(
     nominal: &Robot,
     scans: &[ScanCentre],
@@ -568,8 +593,8 @@ pub fn calibrate(
 
 /// [`calibrate`], reporting `(fits done, fits in all)` after each fit (the noise model's, each
 /// fold's candidates, the final fit, the prediction and the other observations; from any
-/// thread): a long calibration's progress bar. (Over 80 lines: the steps of the module's
-/// documentation in their order, each a call; what is left is which result each takes.)
+/// thread): a long calibration's progress bar. The steps of the module's documentation in their
+/// order, each a call; what is left is which result each takes.
 pub fn calibrate_with_progress(
     nominal: &Robot,
     scans: &[ScanCentre],

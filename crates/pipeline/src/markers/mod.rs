@@ -16,40 +16,18 @@ mod status;
 pub use choice::{choose_by_motion, Candidate};
 pub use status::{ScanStatus, NO_SCAN_FILE};
 
-/// The code of the marker stage (this file and the registration crate it calls): part of every
-/// marker key, so that a change of the fitting code is never answered from an old cache entry.
-/// A test checks that every source file of `registration` (but the simulators' `synthetic.rs`
-/// and `raycast.rs`, and the tests' `cell_clutter.rs`) is listed.
+/// The code of the marker stage (this folder, and the registration and units crates it calls,
+/// through their build scripts' `SOURCE_HASHES`): part of every marker key, so that a change of
+/// the fitting code is never answered from an old cache entry.
 const MARKER_SOURCES: &[&str] = &[
     include_str!("mod.rs"),
     include_str!("choice.rs"),
     include_str!("status.rs"),
-    include_str!("../../../registration/src/lib.rs"),
-    include_str!("../../../registration/src/ply/mod.rs"),
-    include_str!("../../../registration/src/ply/fixed.rs"),
-    include_str!("../../../registration/src/ply/header.rs"),
-    include_str!("../../../registration/src/ply/write.rs"),
-    include_str!("../../../registration/src/sphere/mod.rs"),
-    include_str!("../../../registration/src/sphere/checks.rs"),
-    include_str!("../../../registration/src/sphere/detect.rs"),
-    include_str!("../../../registration/src/sphere/lsq.rs"),
-    include_str!("../../../registration/src/sphere/refine.rs"),
-    include_str!("../../../registration/src/template/mod.rs"),
-    include_str!("../../../registration/src/template/cad.rs"),
-    include_str!("../../../registration/src/template/checks.rs"),
-    include_str!("../../../registration/src/template/marker.rs"),
-    include_str!("../../../registration/src/template/ppf.rs"),
-    include_str!("../../../registration/src/template/surface.rs"),
-    include_str!("../../../registration/src/mesh.rs"),
-    include_str!("../../../registration/src/icp/mod.rs"),
-    include_str!("../../../registration/src/icp/pass.rs"),
-    include_str!("../../../registration/src/kdtree.rs"),
-    include_str!("../../../registration/src/normals.rs"),
-    include_str!("../../../registration/src/sphere_vote.rs"),
-    include_str!("../../../registration/src/xyz.rs"),
-    include_str!("../../../registration/src/scan.rs"),
-    include_str!("../../../units/src/lib.rs"),
 ];
+
+/// The registration files the marker stage does not run: the simulators' scenes and the tests'
+/// clutter.
+const MARKER_SKIPS: &[&str] = &["synthetic.rs", "raycast.rs", "cell_clutter.rs"];
 
 /// One row of markers.parquet.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -179,6 +157,8 @@ pub fn settings_key_part(settings: &MarkerSettings) -> Vec<u8> {
 fn job_key(scan: &str, fp: &Fingerprint, settings_part: &[u8], hints_part: &[u8]) -> String {
     KeyBuilder::for_stage("marker")
         .code(MARKER_SOURCES)
+        .code_hashes("registration", registration::SOURCE_HASHES, MARKER_SKIPS)
+        .code_hashes("units", units::SOURCE_HASHES, &[])
         .part("id", scan.as_bytes())
         .part("scan", fp.hash.as_bytes())
         .part("settings", settings_part)
@@ -469,17 +449,16 @@ pub fn load_template(
 mod tests {
     use super::*;
 
-    /// A new module of `registration` must join the marker key, or a change in it would leave
-    /// stale marker rows in every cache.
+    /// The files the marker key leaves out are files of registration (a renamed one would
+    /// otherwise be keyed on silently).
     #[test]
-    fn marker_key_covers_every_registration_source_file() {
-        let seen = crate::cache::tests::assert_every_source_listed(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../registration/src"),
-            MARKER_SOURCES,
-            &["synthetic.rs", "raycast.rs", "cell_clutter.rs"],
-        );
-        // the list also holds this folder's three files and units' lib.rs
-        assert_eq!(seen, MARKER_SOURCES.len() - 4);
+    fn marker_key_skips_only_files_that_exist() {
+        for skip in MARKER_SKIPS {
+            assert!(
+                registration::SOURCE_HASHES.iter().any(|(n, _)| n == skip),
+                "{skip}"
+            );
+        }
     }
 
     #[test]

@@ -16,47 +16,14 @@ use crate::session::Session;
 
 /// Bump when identification (or what identification.json holds) changes.
 pub const IDENTIFICATION_STAGE_VERSION: u32 = 2;
-/// The identification stage's code (calib, this file and the run's, which write
-/// identification.json's body, and its schema) is part of its key, so that a fixed solver never answers from an old
-/// cache entry.
-pub(crate) const IDENTIFICATION_SOURCES: &[&str] = &[
+/// The identification stage's own code (this file and the run's, which write
+/// identification.json's body, and its schema); with every file of calib
+/// (`calib::SOURCE_HASHES`) it is part of the stage's key, so that a fixed solver never answers
+/// from an old cache entry.
+const IDENTIFICATION_SOURCES: &[&str] = &[
     include_str!("mod.rs"),
     include_str!("identify_stage.rs"),
     include_str!("../identification.rs"),
-    include_str!("../../../calib/src/calibrate/mod.rs"),
-    include_str!("../../../calib/src/calibrate/compliance.rs"),
-    include_str!("../../../calib/src/calibrate/cv.rs"),
-    include_str!("../../../calib/src/calibrate/noise.rs"),
-    include_str!("../../../calib/src/calibrate/train.rs"),
-    include_str!("../../../calib/src/compensate.rs"),
-    include_str!("../../../calib/src/dh.rs"),
-    include_str!("../../../calib/src/gauss_newton.rs"),
-    include_str!("../../../calib/src/gravity.rs"),
-    include_str!("../../../calib/src/identifiability.rs"),
-    include_str!("../../../calib/src/identify/mod.rs"),
-    include_str!("../../../calib/src/identify/cost.rs"),
-    include_str!("../../../calib/src/identify/data.rs"),
-    include_str!("../../../calib/src/identify/observed.rs"),
-    include_str!("../../../calib/src/identify/positions.rs"),
-    include_str!("../../../calib/src/identify/solve.rs"),
-    include_str!("../../../calib/src/lib.rs"),
-    include_str!("../../../calib/src/linalg.rs"),
-    include_str!("../../../calib/src/model/mod.rs"),
-    include_str!("../../../calib/src/model/frames.rs"),
-    include_str!("../../../calib/src/model/params.rs"),
-    include_str!("../../../calib/src/offsets.rs"),
-    include_str!("../../../calib/src/pairs.rs"),
-    include_str!("../../../calib/src/planning/mod.rs"),
-    include_str!("../../../calib/src/planning/candidates.rs"),
-    include_str!("../../../calib/src/planning/indices.rs"),
-    include_str!("../../../calib/src/planning/prediction.rs"),
-    include_str!("../../../calib/src/planning/selection.rs"),
-    include_str!("../../../calib/src/presets.rs"),
-    include_str!("../../../calib/src/robot/mod.rs"),
-    include_str!("../../../calib/src/robot/robot_toml.rs"),
-    include_str!("../../../calib/src/se3.rs"),
-    include_str!("../../../calib/src/synthetic.rs"),
-    include_str!("../../../calib/src/urdf.rs"),
 ];
 
 /// Stage 3's cache key: the code, the robot, the options, the pairing, and every scan and
@@ -70,6 +37,7 @@ pub(super) fn identification_key(
 ) -> String {
     let mut key = KeyBuilder::new("identification", IDENTIFICATION_STAGE_VERSION)
         .code(IDENTIFICATION_SOURCES)
+        .code_hashes("calib", calib::SOURCE_HASHES, &[])
         .part("robot", session.robot_toml.as_bytes())
         .part("options", format!("{cal_opts:?}").as_bytes())
         .part("pairing", pairing.key().as_bytes());

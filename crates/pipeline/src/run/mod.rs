@@ -21,8 +21,6 @@ mod marker_stage;
 
 use distance_stage::{distance_stage, fit_pairs_of, folds_of, DistanceStage};
 pub use identify_stage::analysis_json;
-#[cfg(test)]
-pub(crate) use identify_stage::IDENTIFICATION_SOURCES;
 use identify_stage::{
     identification_bytes, identification_key, identify_stage, pair_key, positioning_prior, v3,
     StoredIdentification,
@@ -46,10 +44,15 @@ const REPORT_SOURCES: &[&str] = &[
     include_str!("../report/summary.rs"),
 ];
 
+/// What `pipeline run` is given.
 pub struct RunOptions {
+    /// the session folder (session.toml, robot.toml, joints.csv, scans/)
     pub session: PathBuf,
+    /// the output folder; `None`: [`default_out_dir`]
     pub out: Option<PathBuf>,
+    /// marker-fitting workers (each holds one point cloud)
     pub jobs: usize,
+    /// ignore the cache and redo every stage
     pub force: bool,
 }
 
@@ -131,7 +134,28 @@ pub fn default_out_dir(session: &Path) -> PathBuf {
     }
 }
 
-/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram.
+/// `pipeline run`: the stages in the order of ARCHITECTURE.md's diagram. Progress and events go
+/// to `progress`; what the run did comes back as its [`RunSummary`] (the CLI prints it with
+/// [`print_summary`]).
+///
+/// ```
+/// use pipeline::run::{run, RunOptions};
+///
+/// let out = tempfile::tempdir()?;
+/// let summary = run(
+///     &RunOptions {
+///         session: concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/raw/session1").into(),
+///         out: Some(out.path().to_path_buf()),
+///         jobs: 2,
+///         force: false,
+///     },
+///     &pipeline::Silent,
+/// )?;
+/// let accuracy = summary.accuracy.expect("a calibration");
+/// assert!(accuracy.improved && accuracy.calibrated_rms < accuracy.nominal_rms);
+/// assert!(out.path().join("calibrated_robot.toml").is_file());
+/// # Ok::<(), anyhow::Error>(())
+/// ```
 #[expect(
     clippy::too_many_lines,
     reason = "each stage is a function of its own, and what stays is the wiring between them, what each stage's output feeds, the staged outputs, the early stop on too few pairs, which reads best in one place."

@@ -421,6 +421,31 @@ impl Found {
 }
 
 /// Finds the sphere marker of radius `opts.radius` in a scan and fits its centre.
+///
+/// ```
+/// use nalgebra::Point3;
+/// use rand::SeedableRng;
+/// use registration::{fit_sphere_marker, render_marker_scene, MarkerScene, SphereOptions};
+///
+/// // a 12.7 mm sphere 600 mm in front of the scanner: its visible cap, 20 µm noise, strays
+/// let center = Point3::new(10.0, -5.0, 600.0);
+/// let scene = MarkerScene {
+///     center,
+///     radius: 12.7,
+///     scanner_origin: Point3::origin(),
+///     cap_points: 2000,
+///     max_incidence_deg: 75.0,
+///     noise_sigma: 0.02,
+///     stem: None,
+///     background: None,
+///     stray_points: 50,
+///     stray_half_size: 60.0,
+/// };
+/// let points = render_marker_scene(&scene, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1));
+/// let fit = fit_sphere_marker(&points, &SphereOptions::new(12.7))?;
+/// assert!((fit.center - center).norm() < 0.01, "{}", fit.center);
+/// # Ok::<(), registration::SphereError>(())
+/// ```
 pub fn fit_sphere_marker(
     points: &[Point3<f64>],
     opts: &SphereOptions,

@@ -75,7 +75,6 @@ fn robust_scale(rs: &[(f64, Vector6<f64>, f64)], floor: f64) -> f64 {
     (1.4826 * *m).max(floor)
 }
 
-/// (Over 80 lines: one Gauss–Newton loop with its weights, solve, update and stop.)
 /// Refines `start` (`scan_from_template`) by point-to-surface Gauss–Newton on the crop points
 /// within `max_distance` of the surface (the Tukey weights then settle the noise band). `None` if fewer than 6 points correspond or the
 /// normal equations are singular (a view that does not fix the pose).
