@@ -303,13 +303,7 @@ fn import_mocap_writes_each_joint_column_in_the_contracts_unit() {
             }
         }
         let out = tmp.path().join(format!("{file}.out"));
-        run_ok(&[
-            "run",
-            session.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "-q",
-        ]);
+        common::run_quiet(&session, &out);
         let ident = common::read_json(&out.join("identification.json"));
         let nominal = ident["accuracy"]["nominal_rms"].as_f64().unwrap();
         assert!(nominal < 1e-3, "{file}: nominal {nominal} mm");
