@@ -81,6 +81,19 @@ def parse_divan(text):
     return out
 
 
+def run_divan(bench):
+    """Runs `cargo bench -p registration --bench BENCH`, prints its table, returns it parsed."""
+    res = subprocess.run(
+        ["cargo", "bench", "-p", "registration", "--bench", bench],
+        cwd=ROOT, capture_output=True, text=True, env=os.environ.copy(),
+    )
+    if res.returncode != 0:
+        print(res.stderr, file=sys.stderr)
+        sys.exit(1)
+    print(res.stdout)
+    return parse_divan(res.stdout)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=15)
@@ -96,15 +109,7 @@ def main():
     print(f"  2M binary ({o3d_big[2]} points):        median {o3d_big[0]*1e3:.1f} ms, min {o3d_big[1]*1e3:.1f} ms")
     if args.no_rust:
         return
-    res = subprocess.run(
-        ["cargo", "bench", "-p", "registration", "--bench", "ply"],
-        cwd=ROOT, capture_output=True, text=True, env=os.environ.copy(),
-    )
-    if res.returncode != 0:
-        print(res.stderr, file=sys.stderr)
-        sys.exit(1)
-    print(res.stdout)
-    rust = parse_divan(res.stdout)
+    rust = run_divan("ply")
     print("| file | Open3D median (ms) | registration::read_ply median (ms) | speed-up |")
     print("| --- | ---: | ---: | ---: |")
     for label, key, o3 in [

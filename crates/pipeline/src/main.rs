@@ -207,6 +207,11 @@ const BUG_EXIT: u8 = 101;
 /// issue 12 checks that none reaches it.
 fn install_panic_hook(verbose: bool) {
     std::panic::set_hook(Box::new(move |info| {
+        // a third-party scan decoder's panic on a corrupt file: the reader makes it that file's
+        // error (registration::read_scan_bytes)
+        if registration::in_foreign_decoder() {
+            return;
+        }
         let payload = info.payload();
         let msg = payload
             .downcast_ref::<&str>()

@@ -3,21 +3,24 @@
 //!
 //! The public items are the ones listed below, each from its module (the modules themselves
 //! are private, so every item has one path): scan files of every format through one seam
-//! ([`ScanFormat`], [`read_scan_bytes`]), PLY and XYZ reading and PLY writing; the sphere
-//! marker fit and its reference estimator; synthetic scenes for tests and `pipeline simulate`;
-//! the kd-tree, normals, ICP and the template marker (from points or a CAD mesh:
-//! STL or PLY with faces); ray-cast scenes of parry shapes for the simulator.
+//! ([`ScanFormat`], [`read_scan_bytes`]: PLY, E57, LAS/LAZ, PCD, PTS, PTX, xyz) and PLY
+//! writing; the sphere marker fit and its reference estimator; synthetic scenes for tests and
+//! `pipeline simulate`; the kd-tree, normals, ICP and the template marker (from points or a CAD
+//! mesh: STL or PLY with faces); ray-cast scenes of parry shapes for the simulator.
 #![warn(missing_docs)]
 // product code: a function over 80 lines (clippy.toml) is split by its steps, or says why
 // it is one piece with #[expect(clippy::too_many_lines, reason = "…")] (tests may be long)
 #![warn(clippy::too_many_lines)]
 
-// ---- scan files (PLY, xyz) through one seam, synthetic scenes, sphere marker ----
+// ---- scan files (PLY, E57, LAS/LAZ, PCD, PTS, PTX, xyz) through one seam, synthetic scenes,
+// sphere marker ----
+mod formats;
 mod ply;
 mod scan;
 mod sphere;
 mod sphere_vote;
 mod synthetic;
+pub use formats::{in_foreign_decoder, FormatError};
 pub use ply::{
     read_ply, read_ply_bytes, read_ply_bytes_with, write_ply_binary, LengthUnit, PlyError,
     PlyErrorKind, PlyRead, PlyScalar, PointCloud, ReadPath, UnknownLengthUnit,

@@ -7,6 +7,12 @@ use std::path::Path;
 
 use nalgebra::Point3;
 
+use crate::formats::e57_file::read_e57;
+use crate::formats::las_file::read_las;
+use crate::formats::pcd::read_pcd;
+use crate::formats::pts::read_pts;
+use crate::formats::ptx::read_ptx;
+use crate::formats::FormatError;
 use crate::ply::{read_ply_bytes, LengthUnit, PlyError, PointCloud};
 use crate::xyz::{read_xyz_str, XyzError};
 
@@ -17,17 +23,40 @@ pub enum ScanFormat {
     Ply,
     /// Plain text `x y z [...]` a line (`.xyz`, `.txt`).
     Xyz,
+    /// PCL's PCD, ascii, binary or binary_compressed (`.pcd`).
+    Pcd,
+    /// Leica PTS: a point count, then `x y z [...]` lines (`.pts`).
+    Pts,
+    /// Leica PTX: an organised scan with its pose (`.ptx`).
+    Ptx,
+    /// ASTM E2807 (`.e57`): metres, its pose applied.
+    E57,
+    /// ASPRS LAS or LAZ (`.las`, `.laz`): its scale, offset and CRS unit.
+    Las,
 }
 
 impl ScanFormat {
     /// Every format, in the order the documentation lists them.
-    pub const ALL: [ScanFormat; 2] = [ScanFormat::Ply, ScanFormat::Xyz];
+    pub const ALL: [ScanFormat; 7] = [
+        ScanFormat::Ply,
+        ScanFormat::E57,
+        ScanFormat::Las,
+        ScanFormat::Pcd,
+        ScanFormat::Pts,
+        ScanFormat::Ptx,
+        ScanFormat::Xyz,
+    ];
 
     /// The file extensions of the format (lower case, without the dot).
     pub fn extensions(self) -> &'static [&'static str] {
         match self {
             ScanFormat::Ply => &["ply"],
             ScanFormat::Xyz => &["xyz", "txt"],
+            ScanFormat::Pcd => &["pcd"],
+            ScanFormat::Pts => &["pts"],
+            ScanFormat::Ptx => &["ptx"],
+            ScanFormat::E57 => &["e57"],
+            ScanFormat::Las => &["las", "laz"],
         }
     }
 
@@ -45,6 +74,11 @@ impl ScanFormat {
         match self {
             ScanFormat::Ply => "PLY",
             ScanFormat::Xyz => "xyz",
+            ScanFormat::Pcd => "PCD",
+            ScanFormat::Pts => "PTS",
+            ScanFormat::Ptx => "PTX",
+            ScanFormat::E57 => "E57",
+            ScanFormat::Las => "LAS",
         }
     }
 }
@@ -65,8 +99,6 @@ pub struct Scan {
     /// The scanner's origin in the points' frame, mm, when the file records it; `None` means
     /// the session's `[scanner] origin`.
     pub origin: Option<Point3<f64>>,
-    /// How many scans the file holds (1 for a format that holds one).
-    pub scans_in_file: usize,
 }
 
 /// Why a scan file cannot be read; its Display is the format reader's message.
@@ -78,6 +110,10 @@ pub enum ScanError {
     /// An xyz reading error.
     #[error("{0}")]
     Xyz(#[from] XyzError),
+    /// A PCD, PTS, PTX, E57 or LAS reading error (it says where in the file). A file of
+    /// several scans is one: a session takes one scan a file.
+    #[error("{0}")]
+    Format(#[from] FormatError),
     /// A text format whose bytes are not UTF-8.
     #[error("not a text file: byte {offset} is not UTF-8")]
     NotText {
@@ -86,8 +122,8 @@ pub enum ScanError {
     },
 }
 
-/// Reads a scan file's bytes in `format`, lengths in `unit` (formats that carry their own
-/// units use those), into mm.
+/// Reads a scan file's bytes in `format`, lengths in `unit` (E57 and LAS carry their own
+/// units and use those), into mm.
 pub fn read_scan_bytes(
     format: ScanFormat,
     bytes: &[u8],
@@ -100,7 +136,6 @@ pub fn read_scan_bytes(
                 cloud: read.cloud,
                 dropped_invalid: read.dropped_non_finite,
                 origin: None,
-                scans_in_file: 1,
             })
         }
         ScanFormat::Xyz => {
@@ -112,9 +147,13 @@ pub fn read_scan_bytes(
                 cloud: read.cloud,
                 dropped_invalid: read.dropped_non_finite,
                 origin: None,
-                scans_in_file: 1,
             })
         }
+        ScanFormat::Pcd => Ok(read_pcd(bytes, unit.to_mm())?),
+        ScanFormat::Pts => Ok(read_pts(bytes, unit.to_mm())?),
+        ScanFormat::Ptx => Ok(read_ptx(bytes, unit.to_mm())?),
+        ScanFormat::E57 => Ok(read_e57(bytes)?),
+        ScanFormat::Las => Ok(read_las(bytes)?),
     }
 }
 
@@ -160,7 +199,7 @@ mod tests {
         assert_eq!(a.cloud.points, b.cloud.points);
         assert_eq!(a.cloud.points[0], Point3::new(1.0, -2.0, 500.0));
         assert_eq!((a.dropped_invalid, b.dropped_invalid), (1, 1));
-        assert_eq!((a.scans_in_file, a.origin), (1, None));
+        assert_eq!(a.origin, None);
         let bad = read_scan_bytes(ScanFormat::Xyz, b"1 2 3\n\xff\xfe", LengthUnit::Metre);
         assert_eq!(
             bad.unwrap_err().to_string(),
