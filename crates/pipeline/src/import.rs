@@ -279,11 +279,7 @@ fn joint_scale(args: &MocapArgs, robot: &calib::Robot, robot_text: &str, urdf: b
 /// `pipeline import-mocap`: the table's postures into joints.csv and centres.csv, with a
 /// session.toml and a copy of the robot beside them.
 pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
-    let robot_name = args
-        .robot
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .context("--robot: not a file name")?;
+    let robot_name = robot_file_name(&args.robot)?;
     let (robot, robot_text, urdf_table) = load_robot(&args.robot, &args.chain)?;
     let joint_names = robot.joint_names();
     let joint_scale = joint_scale(args, &robot, &robot_text, urdf_table.is_some());
@@ -363,14 +359,27 @@ pub fn import_mocap(args: &MocapArgs) -> Result<Imported> {
     })
 }
 
-/// Writes the files of a new session folder; an existing session.toml is kept unless `force`.
-fn write_session(dir: &Path, force: bool, files: &[(&str, &[u8])]) -> Result<()> {
+/// The name the robot file keeps in the session folder (`--robot`'s file name).
+pub(crate) fn robot_file_name(path: &Path) -> Result<String> {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .context("--robot: not a file name")
+}
+
+/// An existing session.toml in `dir` is kept unless `force`.
+pub(crate) fn check_new_session(dir: &Path, force: bool) -> Result<()> {
     if dir.join("session.toml").exists() && !force {
         bail!(
             "{}: already a session folder (session.toml exists); pass --force to replace its files",
             dir.display()
         );
     }
+    Ok(())
+}
+
+/// Writes the files of a new session folder; an existing session.toml is kept unless `force`.
+pub(crate) fn write_session(dir: &Path, force: bool, files: &[(&str, &[u8])]) -> Result<()> {
+    check_new_session(dir, force)?;
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     for (name, bytes) in files {
         crate::cache::write_atomic(&dir.join(name), bytes)?;

@@ -9,6 +9,7 @@
 
 pub mod align;
 pub mod analyze;
+pub mod bag;
 pub mod cache;
 pub mod centres;
 pub mod commit;

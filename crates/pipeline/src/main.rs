@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 mod terminal;
 
 use pipeline::{
-    align, analyze, cache, commit, compensate, export, import, plan, report, run, session,
+    align, analyze, bag, cache, commit, compensate, export, import, plan, report, run, session,
     simulate, watch,
 };
 
@@ -59,6 +59,8 @@ enum Command {
     /// Make a centres session from a motion-capture table (joint values, a tracked body on the
     /// tip, optionally a reference body on the base)
     ImportMocap(import::MocapArgs),
+    /// Turn a ROS 2 bag (MCAP) into a session: a scan and a joints row at each stop of the arm
+    ImportBag(bag::BagArgs),
     /// Identifiability of a robot under each measurement method
     Analyze(AnalyzeCommand),
     /// Align SOURCE onto TARGET by ICP and print the transform (source to target)
@@ -297,6 +299,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Export(args) => export::run(&args, &mut shown(quiet)),
         Command::Compensate(args) => compensate_command(&args, quiet),
         Command::ImportMocap(args) => import_command(&args, quiet),
+        Command::ImportBag(args) => import_bag_command(&args, quiet),
         Command::Analyze(args) => analyze_command(args, quiet),
         Command::Align(args) => align::align(
             &align::AlignArgs {
@@ -380,6 +383,22 @@ fn import_command(args: &import::MocapArgs, quiet: bool) -> Result<()> {
             done.incomplete,
             done.frame,
             args.out.display()
+        )?;
+    }
+    Ok(())
+}
+
+/// `pipeline import-bag`, and what it wrote unless `--quiet`.
+fn import_bag_command(args: &bag::BagArgs, quiet: bool) -> Result<()> {
+    let done = bag::import_bag(args)?;
+    if !quiet {
+        writeln!(
+            std::io::stdout(),
+            "wrote {} scans and their joints to {} ({} clouds taken while the joints moved, skipped; {} invalid points dropped)",
+            done.scans,
+            args.out.display(),
+            done.moving,
+            done.invalid_points
         )?;
     }
     Ok(())

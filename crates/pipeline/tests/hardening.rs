@@ -91,6 +91,13 @@ fn huber_minus_one_and_other_out_of_range_options_name_file_key_and_range() {
             "measurement.validation",
             "[0, 0.9)",
         ),
+        (
+            "scanner",
+            "noise_mm = -0.01",
+            "scanner.noise_mm",
+            "(0, 100]",
+        ),
+        ("scanner", "noise_mm = nan", "scanner.noise_mm", "(0, 100]"),
     ];
     for (k, (table, line, key, range)) in cases.iter().enumerate() {
         let session = tmp.path().join(format!("case{k}"));

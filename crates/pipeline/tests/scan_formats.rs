@@ -10,36 +10,18 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::*;
 use registration::{read_scan_bytes, LengthUnit, ScanFormat};
 
-fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("INTEROP_PYTHON").map(PathBuf::from);
-    if p.is_none() {
-        eprintln!(
-            "skipped: INTEROP_PYTHON is not set (a Python with pye57, laspy, lazrs and open3d; .ci/run makes one)"
-        );
-    }
-    p
-}
-
 /// Writes each (format, PLY, destination) with the reference writers; E57 and PTX poses put
 /// the scanner at `scanner_at` (m).
 fn write(python: &Path, scanner_at: &str, jobs: &[(&str, PathBuf, PathBuf)]) {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/write_formats.py");
-    let mut cmd = Command::new(python);
-    cmd.arg(script).args(["--scanner-at", scanner_at]);
+    let mut args: Vec<std::ffi::OsString> = vec!["--scanner-at".into(), scanner_at.into()];
     for (fmt, src, dst) in jobs {
-        cmd.arg(fmt).arg(src).arg(dst);
+        args.extend([fmt.into(), src.into(), dst.into()]);
     }
-    let out = cmd.output().expect("run the interop writer");
-    assert!(
-        out.status.success(),
-        "write_formats.py failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    interop_script(python, "write_formats.py", &args);
 }
 
 fn read(path: &Path, unit: LengthUnit) -> Result<registration::Scan, registration::ScanError> {
@@ -80,7 +62,7 @@ const FORMATS: [(&str, &str, f64); 10] = [
 /// the file records (E57 pose, PTX position, PCD viewpoint).
 #[test]
 fn every_format_reads_the_points_of_its_ply_twin() {
-    let Some(py) = python() else { return };
+    let Some(py) = interop_python() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let session = simulate(tmp.path(), 2, 5, &[]);
     let ply = session.join("scans/0001.ply");
@@ -131,7 +113,7 @@ fn every_format_reads_the_points_of_its_ply_twin() {
 /// naming the file and where in it, and the rest still calibrate.
 #[test]
 fn a_session_of_mixed_formats_calibrates_like_its_ply_twin() {
-    let Some(py) = python() else { return };
+    let Some(py) = interop_python() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let session = simulate(tmp.path(), 14, 21, &[]);
     let twin = tmp.path().join("twin");

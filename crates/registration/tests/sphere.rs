@@ -403,3 +403,67 @@ fn simulate_like_scene_through_ply_round_trip() {
         assert!(read_ply_bytes(&bytes, LengthUnit::Millimetre).is_err());
     }
 }
+
+/// Issue 26: a background cleaner than the marker (noiseless, as a smoothed export has, or
+/// quantised to 0.01 mm) reads a noise floor near 0, against which a real sphere's noise looks
+/// like points of other things gathered in a wide band. The marker keeps its 0.05 mm
+/// line-of-sight noise; its plane and stem are projected back onto their surfaces exactly (or
+/// rounded to a 0.01 mm grid). With `scanner_noise` given (the data sheet's figure, below the
+/// marker's noise) every marker is found, within 6σ of its centre's own predicted error; without
+/// it most are rejected against the scan's floor (the case of the issue; a floor from the
+/// marker's own points, so that none need be given, cost 1.7× on cluttered 1M-point scans as
+/// tried: not yet).
+#[test]
+fn a_background_cleaner_than_the_marker_is_not_rejected_given_the_data_sheets_noise() {
+    let mut rng = ChaCha8Rng::seed_from_u64(26);
+    let mut rejected = 0;
+    for trial in 0..8 {
+        let c = random_center(&mut rng);
+        let dir = random_dir(&mut rng);
+        // a dense wall behind (most of the scan's voxels, so most of its noise floor) and a stem
+        let mut sc = scene(c, 3000, 70.0, 0.05, 0.6, dir);
+        sc.background = sc.background.map(|b| Background {
+            half_size: 50.0,
+            points: 20_000,
+            ..b
+        });
+        let stem = sc.stem.clone().unwrap();
+        let plane = sc.background.clone().unwrap();
+        let labelled = render_marker_scene_labelled(&sc, &mut rng);
+        let quantise = trial % 2 == 1;
+        let clean = |p: Point3<f64>, src: PointSource| -> Point3<f64> {
+            let p = match src {
+                PointSource::Background => p - plane.normal * (p - plane.point).dot(&plane.normal),
+                PointSource::Stem => {
+                    // back onto the stem's cylinder, whose axis goes through the centre
+                    let along = (p - c).dot(&stem.direction);
+                    let radial = (p - c) - stem.direction * along;
+                    c + stem.direction * along + radial.normalize() * stem.radius
+                }
+                _ => p,
+            };
+            if quantise && src != PointSource::Cap {
+                Point3::from(p.coords.map(|v| (v * 100.0).round() / 100.0))
+            } else {
+                p
+            }
+        };
+        let pts: Vec<Point3<f64>> = labelled.iter().map(|&(p, s)| clean(p, s)).collect();
+        let mut o = opts(trial);
+        if let Err(e) = fit_sphere_marker(&pts, &o) {
+            let e = e.to_string();
+            assert!(e.contains("the scan's surface noise"), "{trial}: {e}");
+            rejected += 1;
+        }
+        o.scanner_noise = Some(0.03);
+        let fit = fit_sphere_marker(&pts, &o)
+            .unwrap_or_else(|e| panic!("{trial} (quantised {quantise}): {e}"));
+        let sigma = fit.covariance.trace().sqrt();
+        let err = (fit.center - c).norm();
+        assert!(err < 6.0 * sigma + 1e-4, "{trial}: {err} vs σ {sigma}");
+    }
+    assert!(
+        rejected >= 4,
+        "{rejected} of 8 rejected without the data sheet's noise"
+    );
+}

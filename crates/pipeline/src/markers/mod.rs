@@ -123,6 +123,9 @@ pub struct MarkerSettings {
     pub spheres: Vec<(String, f64)>,
     pub length_unit: String,
     pub origin_mm: [f64; 3],
+    /// `[scanner] noise_mm` (left out of the key when not given, so older keys stay)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_mm: Option<f64>,
     /// content hash of the template PLY and the tool point, for template markers
     pub template: Option<(String, [f64; 3])>,
 }
@@ -356,6 +359,7 @@ fn fit_one(
         MarkerKind::Sphere => {
             let mut opts = SphereOptions::new(radius);
             opts.scanner_origin = origin;
+            opts.scanner_noise = session.config.scanner.noise_mm;
             opts.seed = seed_for(scan);
             apply_hints(
                 &mut opts,

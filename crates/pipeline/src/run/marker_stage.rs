@@ -302,6 +302,7 @@ fn marker_settings(session: &Session) -> Result<MarkerSetup> {
         spheres: session.spheres.clone(),
         length_unit: session.config.scanner.length_unit.clone(),
         origin_mm: session.origin_mm,
+        noise_mm: session.config.scanner.noise_mm,
         template: template.as_ref().map(|(_, bytes)| {
             (
                 crate::cache::hash_bytes(bytes),

@@ -202,6 +202,10 @@ pub struct ScannerConfig {
     #[serde(default = "default_length_unit")]
     pub length_unit: String,
     pub origin: Option<[f64; 3]>,
+    /// the scanner's line-of-sight noise from its data sheet, mm: a floor under the noise the
+    /// marker test measures in each scan
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_mm: Option<f64>,
 }
 
 fn default_length_unit() -> String {
@@ -213,6 +217,7 @@ impl Default for ScannerConfig {
         ScannerConfig {
             length_unit: default_length_unit(),
             origin: None,
+            noise_mm: None,
         }
     }
 }

@@ -63,6 +63,14 @@ impl Session {
             .map_err(|(key, msg)| field.err(key, msg))?;
         let origin = config.scanner.origin.unwrap_or([0.0; 3]);
         check_point(&origin, scale).map_err(|m| field.err("scanner.origin", m))?;
+        if let Some(n) = config.scanner.noise_mm {
+            if !(n.is_finite() && n > 0.0 && n <= 100.0) {
+                return Err(field.err(
+                    "scanner.noise_mm",
+                    format!("{n} is not a noise in (0, 100] mm (the data sheet's σ along the line of sight)"),
+                ));
+            }
+        }
         let origin_mm = origin.map(|v| v * scale);
         check_settings(&config, &field)?;
         check_file_keys(&config, dir, &field)?;

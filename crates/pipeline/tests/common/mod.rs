@@ -297,3 +297,32 @@ pub fn rewrite_ply(
         .unwrap();
     std::fs::write(to, bytes).unwrap();
 }
+
+/// The Python with the interoperability tests' reference writers (`INTEROP_PYTHON`: pye57,
+/// laspy, lazrs, open3d, rosbags; `.ci/run` makes one), or None after saying the test skipped.
+pub fn interop_python() -> Option<PathBuf> {
+    let p = std::env::var_os("INTEROP_PYTHON").map(PathBuf::from);
+    if p.is_none() {
+        eprintln!(
+            "skipped: INTEROP_PYTHON is not set (a Python with pye57, laspy, lazrs, open3d and rosbags; .ci/run makes one)"
+        );
+    }
+    p
+}
+
+/// Runs one of tests/interop/'s scripts with the interop Python; its failure fails the test.
+pub fn interop_script(python: &Path, script: &str, args: &[std::ffi::OsString]) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/interop")
+        .join(script);
+    let out = Command::new(python)
+        .arg(path)
+        .args(args)
+        .output()
+        .expect("run the interop script");
+    assert!(
+        out.status.success(),
+        "{script} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

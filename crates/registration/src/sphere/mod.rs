@@ -28,7 +28,9 @@
 //!    spreads of their directions across the line of sight within 1 : 0.15); a line-of-sight
 //!    noise around the free-radius sphere at most 3× the scan's surface noise (median over the
 //!    voxels of their plane-fit spread / cos incidence, measured while thinning; not used when
-//!    it reads near the voxel's own spread, which it cannot exceed); a sphere that explains the points better than a plane (plane RMS ≥
+//!    it reads near the voxel's own spread, which it cannot exceed), or 3× the data sheet's
+//!    (`scanner_noise`) where that is larger (a background cleaner than the marker, as a smoothed
+//!    or quantised export has, reads a floor near 0); a sphere that explains the points better than a plane (plane RMS ≥
 //!    1.1 × sphere RMS: the curvature shows above the noise) and better than the best cylinder
 //!    (the same 1.1, on at most 1000 of the inliers: a link or a cable of about the marker's
 //!    radius is curved one way only); residuals that look like noise
@@ -124,6 +126,9 @@ pub struct SphereOptions {
     pub range: Option<[f64; 2]>,
     /// Hint: fewest points on the marker (replaces `min_inliers` when larger).
     pub min_support: Option<usize>,
+    /// The scanner's line-of-sight noise from its data sheet, mm: a floor under the noise
+    /// measured in the scan (never below it), for the test of the marker's noise.
+    pub scanner_noise: Option<f64>,
 }
 
 impl SphereOptions {
@@ -154,6 +159,7 @@ impl SphereOptions {
             crop: None,
             range: None,
             min_support: None,
+            scanner_noise: None,
         }
     }
 }
@@ -282,6 +288,26 @@ struct CandidateError {
     support: usize,
     /// true when it failed a geometric check (cap, plane, radius), not for lack of points
     geometric: bool,
+}
+
+/// The noise a marker's line-of-sight residuals are held against (mm), whose it is (for the
+/// message), and the scan's own (reported in the fit).
+#[derive(Clone, Copy, Debug)]
+struct Floor {
+    mm: f64,
+    whose: &'static str,
+    scan: f64,
+}
+
+impl Floor {
+    /// The scan's surface noise, or the data sheet's where that is larger.
+    fn of_scan(scan: f64, sheet: Option<f64>) -> Floor {
+        let (mm, whose) = match sheet {
+            Some(s) if s > scan => (s, "the data sheet's noise"),
+            _ => (scan, "the scan's surface noise"),
+        };
+        Floor { mm, whose, scan }
+    }
 }
 
 /// The vote's settings from the options: voxel r/4 and cell r/3 unless given.
@@ -473,7 +499,8 @@ pub fn fit_sphere_marker(
         Some(f) if f >= FLOOR_SATURATION * settings.voxel => None,
         Some(f) => Some(f),
         None => knn_noise_floor(pts, &opts.scanner_origin),
-    };
+    }
+    .map(|f| Floor::of_scan(f, opts.scanner_noise));
     let verify = |c: Point3<f64>| -> Result<SphereFit, CandidateError> {
         let first = refine(&votes.thinned, c, &coarse, noise_floor, None, true)?;
         let band = opts.outlier_sigma.max(1.0) * first.noise;

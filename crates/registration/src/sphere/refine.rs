@@ -8,7 +8,7 @@ use super::checks::{
     Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO, MIN_CAP_ROUNDNESS, MIN_WHITENESS,
 };
 use super::lsq::{lm, lm_known_radius, Solution};
-use super::{CandidateError, SphereError, SphereFit, SphereOptions};
+use super::{CandidateError, Floor, SphereError, SphereFit, SphereOptions};
 
 /// What the steps of [`refine`] share: the cloud, the stated sphere, and how its points are
 /// measured.
@@ -158,14 +158,13 @@ impl<'a> Fitting<'a> {
 
     /// The residuals of the sphere (`free_center`, `free_radius`: a wrong stated radius is
     /// flagged, not rejected) are the scanner's noise along the line of sight: far more than the
-    /// noise `floor` of the other surfaces in the scan means points of other things gathered in
-    /// a wide band.
+    /// noise `floor` of the other surfaces in the scan (or the data sheet's: see [`Floor`]) means
+    /// points of other things gathered in a wide band.
     fn check_noise(
         &self,
         inl: &[Point3<f64>],
-        free_center: &Point3<f64>,
-        free_radius: f64,
-        floor: f64,
+        (free_center, free_radius): (&Point3<f64>, f64),
+        floor: Floor,
         coarse: bool,
     ) -> Result<(), CandidateError> {
         // the free fit's noise along the line of sight, like the floor
@@ -181,11 +180,13 @@ impl<'a> Fitting<'a> {
         } else {
             MAX_NOISE_RATIO
         };
-        if noise_free > ratio * floor {
+        if noise_free > ratio * floor.mm {
             return Err(self.reject(
                 format!(
-                    "noise around the sphere {noise_free:.3} mm is {:.0}× the scan's surface noise {floor:.3} mm",
-                    noise_free / floor
+                    "noise around the sphere {noise_free:.3} mm is {:.0}× {} {:.3} mm",
+                    noise_free / floor.mm,
+                    floor.whose,
+                    floor.mm
                 ),
                 inl.len(),
             ));
@@ -345,7 +346,7 @@ pub(super) fn refine(
     points: &[Point3<f64>],
     c0: Point3<f64>,
     opts: &SphereOptions,
-    noise_floor: Option<f64>,
+    noise_floor: Option<Floor>,
     start_band: Option<f64>,
     coarse: bool,
 ) -> Result<SphereFit, CandidateError> {
@@ -407,7 +408,12 @@ pub(super) fn refine(
     // rejected) are the scanner's noise along the line of sight: far more than the noise of the other
     // surfaces in the scan means points of other things gathered in a wide band
     if let Some(floor) = noise_floor {
-        f.check_noise(&inl, &free_center, free_radius.unwrap_or(r), floor, coarse)?;
+        f.check_noise(
+            &inl,
+            (&free_center, free_radius.unwrap_or(r)),
+            floor,
+            coarse,
+        )?;
     }
     // the residuals must look like noise: on a sphere (of any radius: the free fit) the
     // residuals of neighbouring points are independent, on a surface the sphere does not
@@ -449,7 +455,7 @@ pub(super) fn refine(
         radius_mismatch,
         rms,
         noise,
-        surface_noise: noise_floor,
+        surface_noise: noise_floor.map(|f| f.scan),
         inliers: n,
         points_total: points.len(),
         cap_half_angle_deg: cap,
