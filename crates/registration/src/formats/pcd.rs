@@ -1,6 +1,8 @@
-//! PCL's PCD, written by our own reader: the crates on crates.io read ascii and binary but not
-//! `binary_compressed` (LZF, fields stored column by column), which is what `pcl::io::savePCDFile`
-//! with compression and Open3D's `compressed=True` write. x, y, z of any numeric type; NaN points
+//! PCL's PCD, ascii, binary and `binary_compressed` (LZF, fields stored column by column: what
+//! PCL's compressed save and Open3D's `compressed=True` write), by a reader of our own: it is a
+//! page of code, and it checks every count against the bytes present before allocating (fuzzed)
+//! and names the header field in each error (`pcd-rs` 0.13 reads the three encodings too, into
+//! its own record types). x, y, z of any numeric type; NaN points
 //! of organised clouds dropped; a `VIEWPOINT` other than the default is the scan's origin.
 //! Lengths in the session's unit; binary data little-endian (as PCL writes it on every platform
 //! it runs on).
