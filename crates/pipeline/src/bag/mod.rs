@@ -98,7 +98,7 @@ fn mcap_files(bag: &Path) -> Result<Vec<PathBuf>> {
 fn for_each_message(
     files: &[PathBuf],
     topics: &[&str],
-    mut each: impl FnMut(&str, Times, &[u8], &Path) -> Result<()>,
+    mut each: impl FnMut(&str, Times, &[u8]) -> Result<()>,
 ) -> Result<BTreeMap<String, String>> {
     // every topic of the bag and its type, for the error of a missing one
     let mut seen = BTreeMap::new();
@@ -131,7 +131,7 @@ fn for_each_message(
                     stamp: 0.0,
                     log: msg.log_time as f64 * 1e-9,
                 };
-                each(topic, times, &msg.data, file).with_context(|| {
+                each(topic, times, &msg.data).with_context(|| {
                     format!(
                         "{}: topic {topic} ({ty}), message {}",
                         file.display(),
@@ -243,7 +243,7 @@ fn read_times(
     let mut latest: Vec<Option<f64>> = vec![None; names.len()];
     let mut clouds: Vec<Times> = Vec::new();
     let topics = [args.joints_topic.as_str(), args.cloud_topic.as_str()];
-    let seen = for_each_message(files, &topics, |topic, mut t, data, _| {
+    let seen = for_each_message(files, &topics, |topic, mut t, data| {
         if topic == args.joints_topic {
             let js = cdr::joint_state(data)?;
             for (name, v) in js.names.iter().zip(&js.positions) {
@@ -293,7 +293,7 @@ fn write_scans(
         .with_context(|| format!("{}: cannot create", scans_dir.display()))?;
     let mut joints_csv = format!("scan,{}\n", names.join(","));
     let (mut k, mut scans, mut invalid) = (0usize, 0usize, 0usize);
-    for_each_message(files, &[args.cloud_topic.as_str()], |_, _, data, _| {
+    for_each_message(files, &[args.cloud_topic.as_str()], |_, _, data| {
         let stop = stops.get(k).cloned().flatten();
         k += 1;
         let Some(joints) = stop else { return Ok(()) };

@@ -48,7 +48,7 @@ pub(crate) fn read_las(bytes: &[u8]) -> Result<Scan, FormatError> {
     let (sx, sy, sz) = (t.x.scale * to_mm, t.y.scale * to_mm, t.z.scale * to_mm);
     let (ox, oy, oz) = (t.x.offset * to_mm, t.y.offset * to_mm, t.z.offset * to_mm);
     let (points, total) = if compressed {
-        let xyz = read_laz(bytes, expected)?;
+        let xyz = read_laz(bytes, &header, &raw, expected)?;
         let n = xyz.len();
         (
             xyz.into_iter()
@@ -98,10 +98,13 @@ fn finite(p: &Point3<f64>) -> bool {
 }
 
 /// LAZ through the `las` crate (scaled coordinates, in the file's unit).
-fn read_laz(bytes: &[u8], expected: u64) -> Result<Vec<[f64; 3]>, FormatError> {
-    let header = las::Header::new(Cursor::new(bytes))
-        .map_err(|e| FormatError::new("the LAS header", e.to_string()))?;
-    check_laz(&header, bytes)?;
+fn read_laz(
+    bytes: &[u8],
+    header: &las::Header,
+    raw: &las::raw::Header,
+    expected: u64,
+) -> Result<Vec<[f64; 3]>, FormatError> {
+    check_laz(header, raw, bytes)?;
     let data = super::guarded("the LAZ point records", || {
         let mut reader = Reader::new(Cursor::new(bytes.to_vec()))
             .map_err(|e| FormatError::new("the LAZ header", e.to_string()))?;
@@ -127,12 +130,14 @@ fn read_laz(bytes: &[u8], expected: u64) -> Result<Vec<[f64; 3]>, FormatError> {
 /// `laszip encoded` record must list at least one item (it panics on none), and the chunk table
 /// may not announce more chunks than the file has bytes (it allocates for them: a flipped bit
 /// asked for 35 GB).
-fn check_laz(header: &las::Header, bytes: &[u8]) -> Result<(), FormatError> {
+fn check_laz(
+    header: &las::Header,
+    raw: &las::raw::Header,
+    bytes: &[u8],
+) -> Result<(), FormatError> {
     if !header.point_format().is_compressed {
         return Ok(());
     }
-    let raw = las::raw::Header::read_from(Cursor::new(bytes))
-        .map_err(|e| FormatError::new("the LAS header", e.to_string()))?;
     let start = u64::from(raw.offset_to_point_data);
     let i64_at = |at: u64| -> Option<i64> {
         let at = usize::try_from(at).ok()?;
