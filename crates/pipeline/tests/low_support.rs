@@ -1,7 +1,7 @@
 //! Issue 16 end to end: a simulated session whose scans are turned into whole-cell scans (the
 //! marker 2% of the points among plane patches, boxes and cylinders) still gives every centre,
 //! with the measured noise in markers.parquet; the session's `[marker]` hints are read and
-//! checked.
+//! checked. Issue 26: a session whose background is cleaner than its markers loses none.
 #![expect(
     clippy::unwrap_used,
     reason = "a test or benchmark: a failed unwrap is its message"
@@ -141,4 +141,54 @@ fn marker_hints_are_used_and_checked() {
             "{bad}: {err}"
         );
     }
+}
+
+/// Issue 26, as a new user met it: a session whose background (stem, flange, wall) has no noise,
+/// as a smoothed export has, while the markers keep 0.05 mm along the line of sight. Markers were
+/// flagged ("noise around the sphere … is 2817× the scan's surface noise 0.000 mm": 6 of these
+/// 30, all 30 in the issue's session); now each is found, near its true centre, with no
+/// `noise_mm` given, and the calibration converges.
+#[test]
+fn a_background_cleaner_than_the_markers_loses_no_scan() {
+    use rand_distr::{Distribution, Normal};
+    let dir = tempfile::tempdir().unwrap();
+    let session = simulate(
+        dir.path(),
+        30,
+        26,
+        &["--noise", "0", "--cap-points", "8000"],
+    );
+    let truth = read_json(&dir.path().join("truth.json"));
+    let mut rng = ChaCha8Rng::seed_from_u64(26);
+    let noise = Normal::new(0.0, 0.05).unwrap();
+    let r = 12.7;
+    for s in truth["scans"].as_array().unwrap() {
+        let path = session.join(format!("scans/{}.ply", s["scan"].as_str().unwrap()));
+        let centre = common::true_centre(s);
+        common::rewrite_ply(&path, &path, |points| {
+            points
+                .into_iter()
+                .map(|p| {
+                    // (the scanner at the origin of the scans' frame)
+                    if (p - centre).norm() < r + 1.0 {
+                        p + p.coords.normalize() * noise.sample(&mut rng)
+                    } else {
+                        p
+                    }
+                })
+                .collect()
+        });
+    }
+    let out = dir.path().join("out");
+    common::run_quiet(&session, &out);
+    let markers = markers(&out);
+    for s in truth["scans"].as_array().unwrap() {
+        let id = s["scan"].as_str().unwrap();
+        let (status, centre) = &markers[id];
+        assert_eq!(status, "ok", "scan {id} on a clean background");
+        let err = centre_error(s, centre.unwrap());
+        assert!(err < 0.03, "scan {id}: centre {err:.4} mm from the truth");
+    }
+    let id = read_json(&out.join("identification.json"));
+    assert_eq!(id["converged"], true, "{id}");
 }

@@ -408,15 +408,12 @@ fn simulate_like_scene_through_ply_round_trip() {
 /// quantised to 0.01 mm) reads a noise floor near 0, against which a real sphere's noise looks
 /// like points of other things gathered in a wide band. The marker keeps its 0.05 mm
 /// line-of-sight noise; its plane and stem are projected back onto their surfaces exactly (or
-/// rounded to a 0.01 mm grid). With `scanner_noise` given (the data sheet's figure, below the
-/// marker's noise) every marker is found, within 6σ of its centre's own predicted error; without
-/// it most are rejected against the scan's floor (the case of the issue; a floor from the
-/// marker's own points, so that none need be given, cost 1.7× on cluttered 1M-point scans as
-/// tried: not yet).
+/// rounded to a 0.01 mm grid). Every marker is found, within 6σ of its centre's own predicted
+/// error, with no data sheet figure (against the marker's own surface noise, which the message of
+/// a first rejection must not have named) and with `scanner_noise` given below the marker's noise.
 #[test]
-fn a_background_cleaner_than_the_marker_is_not_rejected_given_the_data_sheets_noise() {
+fn a_background_cleaner_than_the_marker_does_not_reject_it() {
     let mut rng = ChaCha8Rng::seed_from_u64(26);
-    let mut rejected = 0;
     for trial in 0..8 {
         let c = random_center(&mut rng);
         let dir = random_dir(&mut rng);
@@ -449,21 +446,19 @@ fn a_background_cleaner_than_the_marker_is_not_rejected_given_the_data_sheets_no
             }
         };
         let pts: Vec<Point3<f64>> = labelled.iter().map(|&(p, s)| clean(p, s)).collect();
-        let mut o = opts(trial);
-        if let Err(e) = fit_sphere_marker(&pts, &o) {
-            let e = e.to_string();
-            assert!(e.contains("the scan's surface noise"), "{trial}: {e}");
-            rejected += 1;
+        for given in [None, Some(0.03)] {
+            let mut o = opts(trial);
+            o.scanner_noise = given;
+            let fit = fit_sphere_marker(&pts, &o)
+                .unwrap_or_else(|e| panic!("{trial} (quantised {quantise}, given {given:?}): {e}"));
+            let sigma = fit.covariance.trace().sqrt();
+            let err = (fit.center - c).norm();
+            assert!(err < 6.0 * sigma + 1e-4, "{trial}: {err} vs σ {sigma}");
+            assert!(
+                fit.surface_noise.is_some_and(|f| f < 0.02),
+                "{trial}: the scan's floor reads {:?}: the background is not the clean one",
+                fit.surface_noise
+            );
         }
-        o.scanner_noise = Some(0.03);
-        let fit = fit_sphere_marker(&pts, &o)
-            .unwrap_or_else(|e| panic!("{trial} (quantised {quantise}): {e}"));
-        let sigma = fit.covariance.trace().sqrt();
-        let err = (fit.center - c).norm();
-        assert!(err < 6.0 * sigma + 1e-4, "{trial}: {err} vs σ {sigma}");
     }
-    assert!(
-        rejected >= 4,
-        "{rejected} of 8 rejected without the data sheet's noise"
-    );
 }

@@ -248,6 +248,42 @@ pub(super) fn best_cylinder_ss(
 /// sampled points on a surface (not a line) seen at ≤ ~72° incidence of the plane-fit spread of
 /// their 12 nearest neighbours / cos incidence. None with fewer than 30 such points.
 pub(super) fn knn_noise_floor(points: &[Point3<f64>], o: &Point3<f64>) -> Option<f64> {
+    let mut spreads: Vec<f64> = knn_planes(points, o, 2000)?
+        .into_iter()
+        .map(|(s, _)| s)
+        .collect();
+    if spreads.len() < 30 {
+        return None;
+    }
+    Some(median(&mut spreads))
+}
+
+/// The noise of a marker's own points, measured as [`knn_noise_floor`] measures a scan's, where
+/// they lie on a surface: most neighbourhoods at least 3× as wide as they are thick (their
+/// smallest spread at most a third of the middle one). `None` for points that are not a surface
+/// at that scale (a blob of strays, noise as large as the point spacing) or too few. At most
+/// ~1500 of the points, taken evenly, are used (the neighbourhoods stay small beside the
+/// marker), 400 of them as neighbourhoods: the median of 400 spreads is within ~5 % (it is
+/// measured for every candidate the noise test rejects, so it must be cheap).
+pub(super) fn surface_noise(points: &[Point3<f64>], o: &Point3<f64>) -> Option<f64> {
+    let step = points.len().div_ceil(1500).max(1);
+    let thinned: Vec<Point3<f64>> = points.iter().step_by(step).copied().collect();
+    let planes = knn_planes(&thinned, o, 400)?;
+    let mut thin: Vec<f64> = planes
+        .iter()
+        .filter(|(_, thickness)| *thickness <= 1.0 / 3.0)
+        .map(|(s, _)| *s)
+        .collect();
+    if thin.len() < 30 || 2 * thin.len() < planes.len() {
+        return None;
+    }
+    Some(median(&mut thin))
+}
+
+/// For ~`samples` sampled points on a surface seen at ≤ ~72° incidence: the plane-fit spread of
+/// their 12 nearest neighbours / cos incidence, and the neighbourhood's thickness (its smallest
+/// spread over the middle one).
+fn knn_planes(points: &[Point3<f64>], o: &Point3<f64>, samples: usize) -> Option<Vec<(f64, f64)>> {
     if points.len() < 100 || points.len() > 200_000 {
         return None;
     }
@@ -257,7 +293,7 @@ pub(super) fn knn_noise_floor(points: &[Point3<f64>], o: &Point3<f64>) -> Option
         .copied()
         .collect();
     let tree = crate::kdtree::KdTree::new(&finite);
-    let step = finite.len().div_ceil(2000).max(1);
+    let step = finite.len().div_ceil(samples).max(1);
     let mut idx = Vec::with_capacity(12);
     let mut spreads = Vec::new();
     for p in finite.iter().step_by(step) {
@@ -288,13 +324,11 @@ pub(super) fn knn_noise_floor(points: &[Point3<f64>], o: &Point3<f64>) -> Option
         let sight = o - Point3::from(mean);
         let cos = n.dot(&sight).abs() / sight.norm().max(1e-300);
         if cos >= 0.3 {
-            spreads.push(e[0].max(0.0).sqrt() / cos);
+            let thickness = (e[0].max(0.0) / e[1].max(1e-300)).sqrt();
+            spreads.push((e[0].max(0.0).sqrt() / cos, thickness));
         }
     }
-    if spreads.len() < 30 {
-        return None;
-    }
-    Some(median(&mut spreads))
+    Some(spreads)
 }
 
 /// Below this [`whiteness`] the residuals are mostly a smooth misfit, not noise.

@@ -30,7 +30,9 @@
 //!    voxels of their plane-fit spread / cos incidence, measured while thinning; not used when
 //!    it reads near the voxel's own spread, which it cannot exceed), or 3× the data sheet's
 //!    (`scanner_noise`) where that is larger (a background cleaner than the marker, as a smoothed
-//!    or quantised export has, reads a floor near 0); a sphere that explains the points better than a plane (plane RMS ≥
+//!    or quantised export has, reads a floor near 0: when no candidate is accepted and some were
+//!    rejected by this test alone, those are checked again against the noise of the marker's own
+//!    raw points where that is larger, see `Floor::of_marker`); a sphere that explains the points better than a plane (plane RMS ≥
 //!    1.1 × sphere RMS: the curvature shows above the noise) and better than the best cylinder
 //!    (the same 1.1, on at most 1000 of the inliers: a link or a cable of about the marker's
 //!    radius is curved one way only); residuals that look like noise
@@ -64,7 +66,7 @@ mod detect;
 mod lsq;
 mod refine;
 
-use checks::{knn_noise_floor, FLOOR_SATURATION, RESERVE_FACTOR};
+use checks::{knn_noise_floor, surface_noise, FLOOR_SATURATION, RESERVE_FACTOR};
 use detect::detect;
 use lsq::lm_known_radius;
 use refine::refine;
@@ -281,6 +283,10 @@ fn apply_hints<'a>(points: &'a [Point3<f64>], opts: &SphereOptions) -> Cow<'a, [
     )
 }
 
+/// A candidate the noise test alone rejected: where it started, the sphere and band it
+/// rejected, its support.
+type Noisy = (Point3<f64>, (Point3<f64>, f64), usize);
+
 /// Why a candidate was not accepted.
 struct CandidateError {
     error: SphereError,
@@ -288,6 +294,8 @@ struct CandidateError {
     support: usize,
     /// true when it failed a geometric check (cap, plane, radius), not for lack of points
     geometric: bool,
+    /// when the noise test rejected it: the sphere's centre and its inliers' band (mm)
+    noisy: Option<(Point3<f64>, f64)>,
 }
 
 /// The noise a marker's line-of-sight residuals are held against (mm), whose it is (for the
@@ -307,6 +315,38 @@ impl Floor {
             _ => (scan, "the scan's surface noise"),
         };
         Floor { mm, whose, scan }
+    }
+
+    /// The noise of the marker's own raw points near the sphere about `centre` (within `band`
+    /// of it), where they form a surface and it is larger than this floor: k-nearest-neighbour
+    /// planes, over which a sphere's curvature is negligible, measure the scanner's noise
+    /// without the sphere model. A background cleaner than the marker (noiseless, quantised,
+    /// smoothed by an export) then cannot make a real sphere's noise look like a wide band;
+    /// points of other things gathered in one are each locally smooth, so their band still
+    /// stands out, and a blob of strays is no surface and has none.
+    fn of_marker(
+        self,
+        points: &[Point3<f64>],
+        (centre, band): (Point3<f64>, f64),
+        opts: &SphereOptions,
+    ) -> Option<Floor> {
+        let r = opts.radius;
+        // (a band of half the radius is no thin shell: nothing to measure the noise on)
+        if 2.0 * band >= r {
+            return None;
+        }
+        let (lo2, hi2) = ((r - band).powi(2), (r + band).powi(2));
+        let near: Vec<Point3<f64>> = points
+            .iter()
+            .filter(|p| (lo2..=hi2).contains(&(*p - centre).norm_squared()))
+            .copied()
+            .collect();
+        let own = surface_noise(&near, &opts.scanner_origin)?;
+        (own > self.mm).then_some(Floor {
+            mm: own,
+            whose: "the marker's own surface noise",
+            scan: self.scan,
+        })
     }
 }
 
@@ -352,6 +392,7 @@ struct Found {
     radius: f64,
     fits: Vec<SphereFit>,
     best_err: Option<CandidateError>,
+    noisy: Vec<Noisy>,
 }
 
 impl Found {
@@ -360,7 +401,21 @@ impl Found {
             radius,
             fits: Vec::new(),
             best_err: None,
+            noisy: Vec::new(),
         }
+    }
+
+    /// [`Found::take`], noting a candidate (started at `c`) that the noise test rejected.
+    fn take_noting(&mut self, (c, result): (Point3<f64>, Result<SphereFit, CandidateError>)) {
+        if let Err(CandidateError {
+            noisy: Some(at),
+            support,
+            ..
+        }) = &result
+        {
+            self.noisy.push((c, *at, *support));
+        }
+        self.take(result);
     }
 
     /// Keeps a candidate's fit, or its refusal if it says more than the one kept (a geometric
@@ -501,10 +556,10 @@ pub fn fit_sphere_marker(
         None => knn_noise_floor(pts, &opts.scanner_origin),
     }
     .map(|f| Floor::of_scan(f, opts.scanner_noise));
-    let verify = |c: Point3<f64>| -> Result<SphereFit, CandidateError> {
-        let first = refine(&votes.thinned, c, &coarse, noise_floor, None, true)?;
+    let verify = |c: Point3<f64>, floor: Option<Floor>| -> Result<SphereFit, CandidateError> {
+        let first = refine(&votes.thinned, c, &coarse, floor, None, true)?;
         let band = opts.outlier_sigma.max(1.0) * first.noise;
-        refine(pts, first.center, opts, noise_floor, Some(band), false)
+        refine(pts, first.center, opts, floor, Some(band), false)
     };
     let mut found = Found::new(r);
     // the strongest peak first; the others (in parallel) only if they could rival it: a
@@ -512,20 +567,38 @@ pub fn fit_sphere_marker(
     let first_peaks = candidates.len().min(opts.max_candidates.max(1));
     let (candidates, reserve) = candidates.split_at(first_peaks);
     if let Some((first, rest)) = candidates.split_first() {
-        let r0 = verify(first.center);
-        let cutoff = if r0.is_ok() { first.votes / 4 } else { 0 };
+        let r0 = (first.center, verify(first.center, noise_floor));
+        let cutoff = if r0.1.is_ok() { first.votes / 4 } else { 0 };
         let others: Vec<_> = rest
             .par_iter()
             .filter(|c| c.votes >= cutoff)
-            .map(|c| verify(c.center))
+            .map(|c| (c.center, verify(c.center, noise_floor)))
             .collect();
         for rr in std::iter::once(r0).chain(others) {
-            found.take(rr);
+            found.take_noting(rr);
         }
     }
     if found.fits.is_empty() && !reserve.is_empty() {
-        let more: Vec<_> = reserve.par_iter().map(|c| verify(c.center)).collect();
+        let more: Vec<_> = reserve
+            .par_iter()
+            .map(|c| (c.center, verify(c.center, noise_floor)))
+            .collect();
         for rr in more {
+            found.take_noting(rr);
+        }
+    }
+    // none accepted, and some only for their noise: those again against the marker's own (see
+    // `Floor::of_marker`), the best supported first; measured only here, so that scans whose
+    // marker passes (cluttered ones, where many candidates fail the noise test) pay nothing
+    if let (true, Some(floor)) = (found.fits.is_empty(), noise_floor) {
+        let mut noisy = std::mem::take(&mut found.noisy);
+        noisy.sort_by_key(|n| std::cmp::Reverse(n.2));
+        let again: Vec<_> = noisy
+            .par_iter()
+            .take(opts.max_candidates.max(1))
+            .filter_map(|&(c, at, _)| Some(verify(c, Some(floor.of_marker(pts, at, opts)?))))
+            .collect();
+        for rr in again {
             found.take(rr);
         }
     }

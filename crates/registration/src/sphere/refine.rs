@@ -71,6 +71,7 @@ impl<'a> Fitting<'a> {
             },
             support: n,
             geometric: false,
+            noisy: None,
         }
     }
 
@@ -82,6 +83,7 @@ impl<'a> Fitting<'a> {
             },
             support: n,
             geometric: true,
+            noisy: None,
         }
     }
 
@@ -159,12 +161,13 @@ impl<'a> Fitting<'a> {
     /// The residuals of the sphere (`free_center`, `free_radius`: a wrong stated radius is
     /// flagged, not rejected) are the scanner's noise along the line of sight: far more than the
     /// noise `floor` of the other surfaces in the scan (or the data sheet's: see [`Floor`]) means
-    /// points of other things gathered in a wide band.
+    /// points of other things gathered in a wide band. The rejection says where (the centre and
+    /// the `band` of the inliers), for the caller to measure the marker's own noise there.
     fn check_noise(
         &self,
         inl: &[Point3<f64>],
         (free_center, free_radius): (&Point3<f64>, f64),
-        floor: Floor,
+        (floor, band): (Floor, f64),
         coarse: bool,
     ) -> Result<(), CandidateError> {
         // the free fit's noise along the line of sight, like the floor
@@ -181,7 +184,7 @@ impl<'a> Fitting<'a> {
             MAX_NOISE_RATIO
         };
         if noise_free > ratio * floor.mm {
-            return Err(self.reject(
+            let mut err = self.reject(
                 format!(
                     "noise around the sphere {noise_free:.3} mm is {:.0}× {} {:.3} mm",
                     noise_free / floor.mm,
@@ -189,7 +192,9 @@ impl<'a> Fitting<'a> {
                     floor.mm
                 ),
                 inl.len(),
-            ));
+            );
+            err.noisy = Some((*free_center, band));
+            return Err(err);
         }
         Ok(())
     }
@@ -411,7 +416,7 @@ pub(super) fn refine(
         f.check_noise(
             &inl,
             (&free_center, free_radius.unwrap_or(r)),
-            floor,
+            (floor, band),
             coarse,
         )?;
     }
