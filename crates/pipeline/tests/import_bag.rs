@@ -2,7 +2,7 @@
 //! (tests/interop/write_bag.py): the arm moving between stops, a cloud 1 s into each stop and one
 //! taken while it moved, joint states in another order with a joint the robot does not have,
 //! organised clouds with NaN holes and row padding. The session it makes calibrates like the
-//! session the bag was made from. `INTEROP_PYTHON` names a Python with rosbags and open3d
+//! session the bag was made from, in either storage (MCAP, sqlite3). `INTEROP_PYTHON` names a Python with rosbags and open3d
 //! (`.ci/run` makes one); without it these tests say they skipped.
 #![expect(
     clippy::unwrap_used,
@@ -90,6 +90,22 @@ fn a_bag_calibrates_like_the_session_it_was_made_from() {
         "{ra:?} vs {rb:?}"
     );
 
+    // the same bag in rosbag2's sqlite3 storage (.db3): the same calibration
+    let db3 = tmp.path().join("bag_db3");
+    write_bag(&py, &session, &db3, &["--storage", "sqlite3"]);
+    let imported_db3 = tmp.path().join("imported_db3");
+    let args = import_args(&db3, &session, &imported_db3);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let said = run_ok(&args);
+    assert!(said.contains("wrote 16 scans"), "{said}");
+    let d = tmp.path().join("out_d");
+    run_ok(&run_args(&imported_db3, &d));
+    let rd = rms(&d);
+    assert!(
+        (0..2).all(|k| (ra[k] - rd[k]).abs() < 1e-9),
+        "{ra:?} vs {rd:?}"
+    );
+
     // float32 clouds (what most drivers publish): centres to the rounding of f32 metres
     let bag32 = tmp.path().join("bag32");
     write_bag(&py, &session, &bag32, &["--float32"]);
@@ -108,8 +124,9 @@ fn a_bag_calibrates_like_the_session_it_was_made_from() {
     );
 }
 
-/// A bag without the named topic, a sqlite3 bag, and an existing session folder: one line that
-/// names the bag (or folder) and what is wrong, nothing written.
+/// A bag without the named topic (MCAP and sqlite3), a `.db3` that is no database, and an
+/// existing session folder: one line that names the bag (or folder) and what is wrong, nothing
+/// written.
 #[test]
 fn bags_that_cannot_be_imported_say_why() {
     let Some(py) = interop_python() else { return };
@@ -134,14 +151,40 @@ fn bags_that_cannot_be_imported_say_why() {
     );
     assert!(!out.join("session.toml").exists());
 
+    // a .db3 that is no SQLite file, and a sqlite3 bag without the topic
     let db3 = tmp.path().join("bag_db3");
     write_bag(&py, &session, &db3, &["--storage", "sqlite3"]);
-    let args = import_args(&db3, &session, &out);
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let res = bin().args(&args).output().unwrap();
-    let err = String::from_utf8_lossy(&res.stderr);
-    assert_eq!(res.status.code(), Some(1), "{err}");
-    assert!(err.contains("sqlite3 (.db3)"), "{err}");
+    let file = std::fs::read_dir(&db3)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "db3"))
+        .unwrap();
+    let broken = tmp.path().join("broken.db3");
+    std::fs::write(
+        &broken,
+        b"not a database, only text long enough to be read as a page",
+    )
+    .unwrap();
+    for (bag, topic, said) in [
+        (&broken, "/points", "not a rosbag2 sqlite3 file"),
+        (
+            &file,
+            "/camera/points",
+            "no topic /camera/points (the bag has: ",
+        ),
+    ] {
+        let mut args = import_args(bag, &session, &out);
+        args[7] = topic.into();
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let res = bin().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&res.stderr);
+        assert_eq!(res.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains(&format!("{}: {said}", bag.display())) && err.lines().count() == 1,
+            "{err}"
+        );
+        assert!(!out.join("session.toml").exists());
+    }
 
     let args = import_args(&bag, &session, &session);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();

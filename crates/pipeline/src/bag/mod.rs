@@ -1,5 +1,6 @@
 //! `pipeline import-bag`: a rosbag2 recording into a session (SESSION_FORMAT.md, "ROS 2 bags").
-//! The bag's MCAP files (the `mcap` crate; rosbag2's default storage since Iron) are read twice:
+//! The bag's MCAP files (the `mcap` crate; rosbag2's default storage since Iron), or its sqlite3
+//! `.db3` files (`rusqlite`, SQLite compiled in; the default before), are read twice:
 //! first the joint states and the clouds' times, to find the stops, then the clouds taken at a
 //! stop, each written as a PLY scan (mm) beside one joints.csv row (joints matched by name).
 //!
@@ -23,7 +24,7 @@ use crate::session::{AngleUnit, SessionConfig};
 /// The options of `pipeline import-bag`.
 #[derive(clap::Args, Debug)]
 pub struct BagArgs {
-    /// the rosbag2 folder (metadata.yaml and .mcap files), or one .mcap file
+    /// the rosbag2 folder (metadata.yaml and .mcap or .db3 files), or one .mcap or .db3 file
     pub bag: PathBuf,
     /// robot.toml, or a URDF (then --base-link, --tip-link and --marker say which chain)
     #[arg(long)]
@@ -71,77 +72,180 @@ struct Times {
     log: f64,
 }
 
-/// The bag's MCAP files, in name order (a split bag has several).
-fn mcap_files(bag: &Path) -> Result<Vec<PathBuf>> {
-    if bag.is_file() {
-        return Ok(vec![bag.to_path_buf()]);
-    }
-    let entries = std::fs::read_dir(bag)
-        .with_context(|| format!("{}: cannot read the bag folder", bag.display()))?;
-    let mut files: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
-    files.sort();
-    let has = |p: &PathBuf, ext: &str| p.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext));
-    let mcap: Vec<PathBuf> = files.iter().filter(|p| has(p, "mcap")).cloned().collect();
-    if mcap.is_empty() {
-        if files.iter().any(|p| has(p, "db3")) {
-            bail!(
-                "{}: its storage is sqlite3 (.db3), which import-bag does not read yet; `ros2 bag convert` makes an MCAP copy",
-                bag.display()
-            );
-        }
-        bail!("{}: no .mcap file in the bag folder", bag.display());
-    }
-    Ok(mcap)
+/// The bag's files, in name order (a split bag has several), and how they store the messages.
+enum Storage {
+    /// rosbag2's default since Iron
+    Mcap(Vec<PathBuf>),
+    /// sqlite3 (`.db3`), the default before
+    Sqlite(Vec<PathBuf>),
 }
 
-/// Calls `each(topic, times, data)` for every message of the bag's files on `topics`.
+impl Storage {
+    fn of(bag: &Path) -> Result<Storage> {
+        let has = |p: &Path, ext: &str| p.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext));
+        if bag.is_file() {
+            let one = vec![bag.to_path_buf()];
+            return Ok(if has(bag, "db3") {
+                Storage::Sqlite(one)
+            } else {
+                Storage::Mcap(one)
+            });
+        }
+        let entries = std::fs::read_dir(bag)
+            .with_context(|| format!("{}: cannot read the bag folder", bag.display()))?;
+        let mut files: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        files.sort();
+        let of =
+            |ext: &str| -> Vec<PathBuf> { files.iter().filter(|p| has(p, ext)).cloned().collect() };
+        let (mcap, db3) = (of("mcap"), of("db3"));
+        match (mcap.is_empty(), db3.is_empty()) {
+            (false, _) => Ok(Storage::Mcap(mcap)),
+            (true, false) => Ok(Storage::Sqlite(db3)),
+            (true, true) => bail!("{}: no .mcap or .db3 file in the bag folder", bag.display()),
+        }
+    }
+}
+
+/// Calls `each(topic, times, data)` for every message of the bag's files on `topics`, in the
+/// order they were recorded; gives every topic of the bag and its type.
 fn for_each_message(
-    files: &[PathBuf],
+    storage: &Storage,
     topics: &[&str],
     mut each: impl FnMut(&str, Times, &[u8]) -> Result<()>,
 ) -> Result<BTreeMap<String, String>> {
     // every topic of the bag and its type, for the error of a missing one
     let mut seen = BTreeMap::new();
-    for file in files {
-        let bytes = std::fs::read(file)
-            .with_context(|| format!("{}: cannot read the bag file", file.display()))?;
-        let stream = mcap::MessageStream::new(&bytes)
-            .with_context(|| format!("{}: not an MCAP file", file.display()))?;
-        for (i, msg) in stream.enumerate() {
-            let msg = msg.with_context(|| format!("{}: message {}", file.display(), i + 1))?;
-            let topic = &msg.channel.topic;
-            if !seen.contains_key(topic) {
-                let ty = msg
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map(|s| s.name.clone())
-                    .unwrap_or_default();
-                seen.insert(topic.clone(), ty);
+    match storage {
+        Storage::Mcap(files) => {
+            for file in files {
+                for_each_mcap(file, topics, &mut seen, &mut each)?;
             }
-            if topics.contains(&topic.as_str()) {
-                let ty = &seen[topic];
-                ensure!(
-                    msg.channel.message_encoding == "cdr",
-                    "{}: topic {topic}: message encoding {:?}, not cdr",
-                    file.display(),
-                    msg.channel.message_encoding
-                );
-                let times = Times {
-                    stamp: 0.0,
-                    log: msg.log_time as f64 * 1e-9,
-                };
-                each(topic, times, &msg.data).with_context(|| {
-                    format!(
-                        "{}: topic {topic} ({ty}), message {}",
-                        file.display(),
-                        i + 1
-                    )
-                })?;
+        }
+        Storage::Sqlite(files) => {
+            for file in files {
+                for_each_db3(file, topics, &mut seen, &mut each)?;
             }
         }
     }
     Ok(seen)
+}
+
+/// An MCAP file's messages on `topics` (see [`for_each_message`]).
+fn for_each_mcap(
+    file: &Path,
+    topics: &[&str],
+    seen: &mut BTreeMap<String, String>,
+    each: &mut impl FnMut(&str, Times, &[u8]) -> Result<()>,
+) -> Result<()> {
+    let bytes = std::fs::read(file)
+        .with_context(|| format!("{}: cannot read the bag file", file.display()))?;
+    let stream = mcap::MessageStream::new(&bytes)
+        .with_context(|| format!("{}: not an MCAP file", file.display()))?;
+    for (i, msg) in stream.enumerate() {
+        let msg = msg.with_context(|| format!("{}: message {}", file.display(), i + 1))?;
+        let topic = &msg.channel.topic;
+        if !seen.contains_key(topic) {
+            let ty = msg
+                .channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default();
+            seen.insert(topic.clone(), ty);
+        }
+        if topics.contains(&topic.as_str()) {
+            let ty = &seen[topic];
+            ensure!(
+                msg.channel.message_encoding == "cdr",
+                "{}: topic {topic}: message encoding {:?}, not cdr",
+                file.display(),
+                msg.channel.message_encoding
+            );
+            let times = Times {
+                stamp: 0.0,
+                log: msg.log_time as f64 * 1e-9,
+            };
+            each(topic, times, &msg.data).with_context(|| {
+                format!(
+                    "{}: topic {topic} ({ty}), message {}",
+                    file.display(),
+                    i + 1
+                )
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// A rosbag2 sqlite3 file's messages on `topics` (see [`for_each_message`]): its `topics` and
+/// `messages` tables, in the order of the receive times (then of the rows).
+fn for_each_db3(
+    file: &Path,
+    topics: &[&str],
+    seen: &mut BTreeMap<String, String>,
+    each: &mut impl FnMut(&str, Times, &[u8]) -> Result<()>,
+) -> Result<()> {
+    use rusqlite::{Connection, OpenFlags};
+    let at = file.display();
+    let not_a_bag = |e: rusqlite::Error| anyhow::anyhow!("{at}: not a rosbag2 sqlite3 file ({e})");
+    let db = Connection::open_with_flags(
+        file,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(not_a_bag)?;
+    // topic id → name, for the topics asked for
+    let mut wanted: BTreeMap<i64, String> = BTreeMap::new();
+    let mut stmt = db
+        .prepare("SELECT id, name, type, serialization_format FROM topics")
+        .map_err(not_a_bag)?;
+    let mut rows = stmt.query([]).map_err(not_a_bag)?;
+    while let Some(row) = rows.next().map_err(not_a_bag)? {
+        let (id, name, ty, format): (i64, String, String, String) = (
+            row.get(0).map_err(not_a_bag)?,
+            row.get(1).map_err(not_a_bag)?,
+            row.get(2).map_err(not_a_bag)?,
+            row.get(3).map_err(not_a_bag)?,
+        );
+        if topics.contains(&name.as_str()) {
+            ensure!(
+                format == "cdr",
+                "{at}: topic {name}: serialization format {format:?}, not cdr"
+            );
+            wanted.insert(id, name.clone());
+        }
+        seen.entry(name).or_insert(ty);
+    }
+    if wanted.is_empty() {
+        return Ok(());
+    }
+    // (the ids are integers the file gave: nothing to quote)
+    let ids: Vec<String> = wanted.keys().map(i64::to_string).collect();
+    let mut stmt = db
+        .prepare(&format!(
+            "SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN ({}) ORDER BY timestamp, id",
+            ids.join(",")
+        ))
+        .map_err(not_a_bag)?;
+    let mut rows = stmt.query([]).map_err(not_a_bag)?;
+    while let Some(row) = rows.next().map_err(not_a_bag)? {
+        let id: i64 = row.get(0).map_err(not_a_bag)?;
+        let read = |e: rusqlite::Error| anyhow::anyhow!("{at}: message id {id}: {e}");
+        let topic_id: i64 = row.get(1).map_err(read)?;
+        let time: i64 = row.get(2).map_err(read)?;
+        let data = row
+            .get_ref(3)
+            .map_err(read)?
+            .as_blob()
+            .map_err(|e| read(e.into()))?;
+        let topic = &wanted[&topic_id];
+        let times = Times {
+            stamp: 0.0,
+            log: time as f64 * 1e-9,
+        };
+        each(topic, times, data)
+            .with_context(|| format!("{at}: topic {topic} ({}), message id {id}", seen[topic]))?;
+    }
+    Ok(())
 }
 
 /// The joints (in the robot's order) at each joint message with all of them known.
@@ -164,7 +268,7 @@ pub fn import_bag(args: &BagArgs) -> Result<BagImported> {
     let robot_name = robot_file_name(&args.robot)?;
     let (robot, robot_text, urdf_table) = load_robot(&args.robot, &args.chain)?;
     let names = robot.joint_names();
-    let files = mcap_files(&args.bag)?;
+    let files = Storage::of(&args.bag)?;
     let bag = args.bag.display().to_string();
     check_new_session(&args.out, args.force)?;
 
@@ -232,7 +336,7 @@ pub fn import_bag(args: &BagArgs) -> Result<BagImported> {
 /// The first pass: the joint states (in the robot's order, from the first message on that
 /// gives them all) and when each cloud came. Both topics must be in the bag.
 fn read_times(
-    files: &[PathBuf],
+    files: &Storage,
     names: &[String],
     args: &BagArgs,
 ) -> Result<(JointTrack, Vec<Times>)> {
@@ -282,7 +386,7 @@ fn read_times(
 /// The second pass: each cloud taken at a stop as `scans/NNNN.ply` (mm), in the order they
 /// came; joints.csv's text, the scans written and the invalid points dropped.
 fn write_scans(
-    files: &[PathBuf],
+    files: &Storage,
     stops: &[Option<Vec<f64>>],
     names: &[String],
     scale: &[f64],
