@@ -11,6 +11,7 @@ use crate::ply::PointCloud;
 use crate::scan::Scan;
 
 pub(crate) mod e57_file;
+mod e57_packets;
 pub(crate) mod las_file;
 pub(crate) mod pcd;
 pub(crate) mod pts;
