@@ -42,6 +42,7 @@ pub mod presets;
 pub mod robot;
 pub mod se3;
 pub mod synthetic;
+pub mod ur;
 pub mod urdf;
 
 pub use calibrate::{

@@ -483,6 +483,10 @@ pub struct UrdfInfo {
     pub tip_link: String,
     pub marker: [f64; 3],
     pub calibrated_marker: [f64; 3],
+    /// the session's URDF (an absolute path where the session's was), for
+    /// `export --ur-calibration`
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<String>,
 }
 
 #[cfg(test)]

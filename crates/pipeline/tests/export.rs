@@ -135,6 +135,13 @@ fn dh_and_mdh_exports_reproduce_the_calibrated_kinematics() {
             assert!(e < 1e-6, "{flag}: {e} mm");
         }
     }
+    // UR's kinematics yaml needs a UR description's URDF: a robot.toml session is one line
+    let err = common::run_fails(&["export", out.to_str().unwrap(), "--ur-calibration"]);
+    assert!(
+        err.contains("identification.json: the session's robot is a robot.toml")
+            && err.trim().lines().count() == 1,
+        "{err}"
+    );
 }
 
 /// Issue 11: `pipeline analyze` and `pipeline plan` read a URDF chain as `pipeline run` does.

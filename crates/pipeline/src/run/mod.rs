@@ -645,6 +645,12 @@ fn calibrated_urdf(
         tip_link: chain.tip_link.clone(),
         marker: v3(&chain.marker),
         calibrated_marker: v3(&w.marker),
+        file: Some(
+            std::path::absolute(session.dir.join(&session.config.robot))
+                .unwrap_or_else(|_| session.dir.join(&session.config.robot))
+                .display()
+                .to_string(),
+        ),
     });
     Ok(Some(w.text))
 }

@@ -1,6 +1,9 @@
 //! `pipeline export OUT_DIR --dh | --mdh`: the calibrated robot as a Denavit–Hartenberg table
 //! (`calib::dh`: standard or modified, Hayati's β for nearly parallel axes, a base transform and
-//! the marker in the last frame), printed and written as TOML.
+//! the marker in the last frame), printed and written as TOML; `--offsets` the joint-zero
+//! corrections; `--ur-calibration` Universal Robots' kinematics yaml ([`ur`]).
+mod ur;
+
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -21,7 +24,16 @@ pub struct ExportArgs {
     /// joint-zero corrections alone (from identification.json in the output folder)
     #[arg(long, conflicts_with = "dh")]
     pub offsets: bool,
-    /// the TOML to write [default: <folder>/calibrated_robot.dh.toml or .mdh.toml]
+    /// Universal Robots' `kinematics:` yaml (ur_description's default_kinematics.yaml form) of
+    /// the calibrated robot, for a session whose robot is a UR description's URDF
+    #[arg(long, conflicts_with_all = ["dh", "mdh", "offsets"])]
+    pub ur_calibration: bool,
+    /// with --ur-calibration: the description's URDF [default: the session's, as
+    /// identification.json names it]
+    #[arg(long, requires = "ur_calibration")]
+    pub urdf: Option<PathBuf>,
+    /// the file to write [default: <folder>/calibrated_robot.dh.toml, .mdh.toml, .offsets.toml
+    /// or .ur_kinematics.yaml]
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -32,8 +44,11 @@ pub fn run(args: &ExportArgs, out: &mut dyn std::io::Write) -> Result<()> {
     if args.offsets {
         return offsets(args, out);
     }
+    if args.ur_calibration {
+        return ur::export(args, out);
+    }
     if !(args.dh || args.mdh) {
-        bail!("give --dh (standard), --mdh (modified, Craig) or --offsets");
+        bail!("give --dh (standard), --mdh (modified, Craig), --offsets or --ur-calibration");
     }
     let path = if args.from.is_dir() {
         args.from.join("calibrated_robot.toml")
