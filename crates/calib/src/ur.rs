@@ -153,6 +153,46 @@ pub fn ur_kinematics(chain: &UrdfChain, calibrated: &Robot) -> Result<UrKinemati
     })
 }
 
+/// A UR5-like description, for tests and examples: the layout of ur_description (base_link →
+/// base_link_inertia turned by π, six joints about their local z, flange and tool0 fixed) with
+/// the UR5's public DH figures, links without inertials.
+pub fn ur5_like_description() -> String {
+    // name, parent, child, xyz (m), rpy (in halves of π), revolute
+    let table = "base_fix base_link base_link_inertia 0,0,0 0,0,2 fixed
+        shoulder_pan_joint base_link_inertia shoulder_link 0,0,0.089159 0,0,0 revolute
+        shoulder_lift_joint shoulder_link upper_arm_link 0,0,0 1,0,0 revolute
+        elbow_joint upper_arm_link forearm_link -0.425,0,0 0,0,0 revolute
+        wrist_1_joint forearm_link wrist_1_link -0.39225,0,0.10915 0,0,0 revolute
+        wrist_2_joint wrist_1_link wrist_2_link 0,-0.09465,0 1,0,0 revolute
+        wrist_3_joint wrist_2_link wrist_3_link 0,0.0823,0 1,2,2 revolute
+        flange_fix wrist_3_link flange 0,0,0 0,-1,-1 fixed
+        tool0_fix flange tool0 0,0,0 1,0,1 fixed";
+    let mut s = String::from(r#"<robot name="ur5_like"><link name="base_link"/>"#);
+    for line in table.lines() {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        let xyz = f[3].replace(',', " ");
+        let rpy: Vec<String> = f[4]
+            .split(',')
+            .map(|h| (h.parse::<f64>().unwrap_or(0.0) * std::f64::consts::FRAC_PI_2).to_string())
+            .collect();
+        let more = if f[5] == "revolute" {
+            r#"<axis xyz="0 0 1"/><limit lower="-6.28" upper="6.28" effort="1" velocity="1"/>"#
+        } else {
+            ""
+        };
+        s += &format!(
+            r#"<link name="{}"/><joint name="{}" type="{}"><parent link="{}"/><child link="{}"/><origin xyz="{xyz}" rpy="{}"/>{more}</joint>"#,
+            f[2],
+            f[0],
+            f[5],
+            f[1],
+            f[2],
+            rpy.join(" ")
+        );
+    }
+    s + "</robot>"
+}
+
 #[cfg(test)]
 mod tests {
     use nalgebra::{Matrix4, Unit};
@@ -160,45 +200,6 @@ mod tests {
 
     use super::*;
     use crate::urdf::from_urdf_str;
-
-    /// A UR5-like description (public DH figures, the layout of ur_description: base_link →
-    /// base_link_inertia turned by π, six joints about their local z, flange and tool0 fixed).
-    fn ur5() -> String {
-        // name, parent, child, xyz (m), rpy (in halves of π), revolute
-        let table = "base_fix base_link base_link_inertia 0,0,0 0,0,2 fixed
-            shoulder_pan_joint base_link_inertia shoulder_link 0,0,0.089159 0,0,0 revolute
-            shoulder_lift_joint shoulder_link upper_arm_link 0,0,0 1,0,0 revolute
-            elbow_joint upper_arm_link forearm_link -0.425,0,0 0,0,0 revolute
-            wrist_1_joint forearm_link wrist_1_link -0.39225,0,0.10915 0,0,0 revolute
-            wrist_2_joint wrist_1_link wrist_2_link 0,-0.09465,0 1,0,0 revolute
-            wrist_3_joint wrist_2_link wrist_3_link 0,0.0823,0 1,2,2 revolute
-            flange_fix wrist_3_link flange 0,0,0 0,-1,-1 fixed
-            tool0_fix flange tool0 0,0,0 1,0,1 fixed";
-        let mut s = String::from(r#"<robot name="ur5_like"><link name="base_link"/>"#);
-        for line in table.lines() {
-            let f: Vec<&str> = line.split_whitespace().collect();
-            let xyz = f[3].replace(',', " ");
-            let rpy: Vec<String> = f[4]
-                .split(',')
-                .map(|h| (h.parse::<f64>().unwrap() * std::f64::consts::FRAC_PI_2).to_string())
-                .collect();
-            let more = if f[5] == "revolute" {
-                r#"<axis xyz="0 0 1"/><limit lower="-6.28" upper="6.28" effort="1" velocity="1"/>"#
-            } else {
-                ""
-            };
-            s += &format!(
-                r#"<link name="{}"/><joint name="{}" type="{}"><parent link="{}"/><child link="{}"/><origin xyz="{xyz}" rpy="{}"/>{more}</joint>"#,
-                f[2],
-                f[0],
-                f[5],
-                f[1],
-                f[2],
-                rpy.join(" ")
-            );
-        }
-        s + "</robot>"
-    }
 
     fn transform(xyz: Vector3<f64>, rot: Rotation3<f64>) -> Matrix4<f64> {
         let mut m = rot.to_homogeneous();
@@ -238,7 +239,7 @@ mod tests {
     /// named.
     #[test]
     fn the_entries_rebuild_the_calibrated_marker() {
-        let text = ur5();
+        let text = ur5_like_description();
         let marker = Vector3::new(10.0, -20.0, 80.0);
         let chain = from_urdf_str(&text, "base_link", "tool0", marker).unwrap();
         let nominal = ur_kinematics(&chain, &chain.robot).unwrap();

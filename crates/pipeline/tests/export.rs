@@ -138,8 +138,9 @@ fn dh_and_mdh_exports_reproduce_the_calibrated_kinematics() {
     // UR's kinematics yaml needs a UR description's URDF: a robot.toml session is one line
     let err = common::run_fails(&["export", out.to_str().unwrap(), "--ur-calibration"]);
     assert!(
-        err.contains("identification.json: the session's robot is a robot.toml")
-            && err.trim().lines().count() == 1,
+        err.contains(
+            "identification.json: the session's robot is a robot.toml; --ur-calibration needs"
+        ) && err.trim().lines().count() == 1,
         "{err}"
     );
 }
@@ -194,4 +195,107 @@ fn analyze_and_plan_accept_a_urdf() {
         err.contains("is a URDF: give --base-link and --tip-link"),
         "{err}"
     );
+}
+
+/// Issue 27 on a simulated UR-like robot: a UR5-like description (`calib::ur`) whose true
+/// robot has every axis moved by up to 0.4 mm and tilted by up to 2 mrad, measured by a tracker
+/// (import-mocap, noiseless) at 40 random postures and calibrated; `export --ur-calibration`
+/// rebuilt by ur_description's rule puts the marker where calibrated_robot.toml does to 1e-6
+/// mm, and `export --joint-changes` lists the changed joints with calibrated_robot.urdf's values.
+#[test]
+fn a_calibrated_ur_description_exports_ur_kinematics_and_joint_changes() {
+    use nalgebra::{Rotation3, Unit, Vector3};
+    let tmp = tempfile::tempdir().unwrap();
+    let text = calib::ur::ur5_like_description();
+    let urdf = tmp.path().join("ur5.urdf");
+    std::fs::write(&urdf, &text).unwrap();
+    let marker = Vector3::new(5.0, -10.0, 60.0);
+    let nominal = calib::urdf::from_urdf_str(&text, "base_link", "tool0", marker)
+        .unwrap()
+        .robot;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(27);
+    let mut truth = nominal.clone();
+    for j in &mut truth.joints {
+        let e1 = j.axis.cross(&Vector3::new(0.3, -0.7, 0.2)).normalize();
+        let e2 = j.axis.cross(&e1);
+        j.point += e1 * rng.random_range(-0.4..0.4) + e2 * rng.random_range(-0.4..0.4);
+        let tilt = Unit::new_normalize(e1 * rng.random_range(-1.0..1.0) + e2);
+        j.axis = Rotation3::from_axis_angle(&tilt, rng.random_range(0.0..0.002)) * j.axis;
+    }
+    let names = nominal.joint_names();
+    let mut table = format!("{},tip_x,tip_y,tip_z\n", names.join(","));
+    for _ in 0..40 {
+        let q = calib::synthetic::random_config(&mut rng, &nominal);
+        let p = truth.tool_point(&q) / 1000.0;
+        let q: Vec<String> = q.iter().map(|v| format!("{v:?}")).collect();
+        table += &format!("{},{:?},{:?},{:?}\n", q.join(","), p.x, p.y, p.z);
+    }
+    let table_path = tmp.path().join("tracker.csv");
+    std::fs::write(&table_path, table).unwrap();
+    let session = tmp.path().join("session");
+    let out = tmp.path().join("out");
+    run_ok(&[
+        "import-mocap",
+        table_path.to_str().unwrap(),
+        "--robot",
+        urdf.to_str().unwrap(),
+        "--base-link",
+        "base_link",
+        "--tip-link",
+        "tool0",
+        "--marker",
+        "5,-10,60",
+        "--body",
+        "tip",
+        "--length-unit",
+        "m",
+        "--joint-unit",
+        "rad",
+        "--out",
+        session.to_str().unwrap(),
+    ]);
+    common::run_quiet(&session, &out);
+    let ident = common::read_json(&out.join("identification.json"));
+    assert_eq!(ident["accuracy"]["improved"], true, "{}", ident["accuracy"]);
+    let calibrated = calib::Robot::from_toml_str(
+        &std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap(),
+    )
+    .unwrap();
+    common::ur_calibration_round_trips(&out, &urdf, &calibrated, false);
+
+    let said = run_ok(&["export", out.to_str().unwrap(), "--joint-changes"]);
+    assert!(said.contains("elbow_joint: origin and axis"), "{said}");
+    let xml = std::fs::read_to_string(out.join("calibrated_robot.joint_changes.xml")).unwrap();
+    let xacro = std::fs::read_to_string(out.join("calibrated_robot.joint_changes.xacro")).unwrap();
+    let written = std::fs::read_to_string(out.join("calibrated_robot.urdf")).unwrap();
+    let chain = calib::urdf::from_urdf_str(&written, "base_link", "tool0", marker).unwrap();
+    let doc = roxmltree::Document::parse(&xml).unwrap();
+    // the xacro form is XML too, with the marker as a property
+    let props = roxmltree::Document::parse(&xacro).unwrap();
+    assert!(props
+        .descendants()
+        .any(|n| n.attribute("name") == Some("calibration_marker_xyz")));
+    let mut listed = 0;
+    for j in doc
+        .root_element()
+        .children()
+        .filter(|n| n.has_tag_name("joint"))
+    {
+        let name = j.attribute("name").unwrap();
+        let cj = chain.chain.iter().find(|c| c.name == name).unwrap();
+        let three = |s: &str| -> Vector3<f64> {
+            let v: Vec<f64> = s.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            Vector3::new(v[0], v[1], v[2])
+        };
+        let origin = j.children().find(|c| c.has_tag_name("origin")).unwrap();
+        assert!((three(origin.attribute("xyz").unwrap()) * 1000.0 - cj.xyz).norm() < 1e-9);
+        assert!((three(origin.attribute("rpy").unwrap()) - cj.rpy).norm() < 1e-12);
+        assert!(
+            xacro.contains(&format!("name=\"{name}_origin_xyz\"")),
+            "{xacro}"
+        );
+        listed += 1;
+    }
+    // the six joints move onto their calibrated axes; the fixed ones before keep theirs
+    assert!((6..=7).contains(&listed), "{xml}");
 }

@@ -1,7 +1,9 @@
 //! `pipeline export OUT_DIR --dh | --mdh`: the calibrated robot as a Denavit–Hartenberg table
 //! (`calib::dh`: standard or modified, Hayati's β for nearly parallel axes, a base transform and
 //! the marker in the last frame), printed and written as TOML; `--offsets` the joint-zero
-//! corrections; `--ur-calibration` Universal Robots' kinematics yaml ([`ur`]).
+//! corrections; `--ur-calibration` Universal Robots' kinematics yaml ([`ur`]); `--joint-changes`
+//! a URDF's changed joints alone ([`changes`]).
+mod changes;
 mod ur;
 
 use std::fmt::Write as _;
@@ -28,12 +30,16 @@ pub struct ExportArgs {
     /// the calibrated robot, for a session whose robot is a UR description's URDF
     #[arg(long, conflicts_with_all = ["dh", "mdh", "offsets"])]
     pub ur_calibration: bool,
-    /// with --ur-calibration: the description's URDF [default: the session's, as
-    /// identification.json names it]
-    #[arg(long, requires = "ur_calibration")]
+    /// a URDF session's joints whose origin or axis the calibration changed, as a small XML list
+    /// and as xacro properties (for a description package to take them)
+    #[arg(long, conflicts_with_all = ["dh", "mdh", "offsets", "ur_calibration"])]
+    pub joint_changes: bool,
+    /// with --ur-calibration or --joint-changes: the description's URDF [default: the
+    /// session's, as identification.json names it]
+    #[arg(long)]
     pub urdf: Option<PathBuf>,
-    /// the file to write [default: <folder>/calibrated_robot.dh.toml, .mdh.toml, .offsets.toml
-    /// or .ur_kinematics.yaml]
+    /// the file to write [default: <folder>/calibrated_robot.dh.toml, .mdh.toml, .offsets.toml,
+    /// .ur_kinematics.yaml or .joint_changes.xml (and .xacro beside it)]
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -47,8 +53,14 @@ pub fn run(args: &ExportArgs, out: &mut dyn std::io::Write) -> Result<()> {
     if args.ur_calibration {
         return ur::export(args, out);
     }
+    if args.joint_changes {
+        return changes::export(args, out);
+    }
+    if args.urdf.is_some() {
+        bail!("--urdf goes with --ur-calibration or --joint-changes");
+    }
     if !(args.dh || args.mdh) {
-        bail!("give --dh (standard), --mdh (modified, Craig), --offsets or --ur-calibration");
+        bail!("give --dh (standard), --mdh (modified, Craig), --offsets, --ur-calibration or --joint-changes");
     }
     let path = if args.from.is_dir() {
         args.from.join("calibrated_robot.toml")

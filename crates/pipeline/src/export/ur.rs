@@ -64,13 +64,16 @@ pub(super) fn export(args: &ExportArgs, shown: &mut dyn std::io::Write) -> Resul
     Ok(())
 }
 
-/// The description's chain (identification.json's `urdf`, the file from there or `--urdf`), the
-/// calibrated robot and its text, and the description's path.
-fn load(args: &ExportArgs) -> Result<(calib::urdf::UrdfChain, Robot, String, PathBuf)> {
+/// A URDF session's chain (identification.json's `urdf`) and its description's URDF (from there,
+/// or `--urdf`); `flag` names the export in the errors.
+pub(super) fn session_urdf(
+    args: &ExportArgs,
+    flag: &str,
+) -> Result<(crate::identification::UrdfInfo, PathBuf)> {
     let dir = &args.from;
     if !dir.is_dir() {
         bail!(
-            "{}: --ur-calibration needs the output folder of `pipeline run` (its identification.json and calibrated_robot.toml)",
+            "{}: {flag} needs the output folder of `pipeline run` (its identification.json and calibrated robot)",
             dir.display()
         );
     }
@@ -81,7 +84,7 @@ fn load(args: &ExportArgs) -> Result<(calib::urdf::UrdfChain, Robot, String, Pat
         .with_context(|| format!("{}: not an identification.json", ident_path.display()))?;
     let Some(info) = ident.urdf else {
         bail!(
-            "{}: the session's robot is a robot.toml; --ur-calibration needs a session whose robot is a UR description's URDF (ur_description)",
+            "{}: the session's robot is a robot.toml; {flag} needs a session whose robot is a URDF",
             ident_path.display()
         );
     };
@@ -93,6 +96,13 @@ fn load(args: &ExportArgs) -> Result<(calib::urdf::UrdfChain, Robot, String, Pat
             ident_path.display()
         ),
     };
+    Ok((info, urdf))
+}
+
+/// The description's chain, the calibrated robot and its text, and the description's path.
+fn load(args: &ExportArgs) -> Result<(calib::urdf::UrdfChain, Robot, String, PathBuf)> {
+    let dir = &args.from;
+    let (info, urdf) = session_urdf(args, "--ur-calibration")?;
     let urdf_text = std::fs::read_to_string(&urdf)
         .with_context(|| format!("{}: cannot read the description's URDF", urdf.display()))?;
     let chain = calib::urdf::from_urdf_str(

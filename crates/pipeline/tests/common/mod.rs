@@ -326,3 +326,104 @@ pub fn interop_script(python: &Path, script: &str, args: &[std::ffi::OsString]) 
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `export --ur-calibration` (issue 27): the yaml's six entries, rebuilt by ur_description's rule
+/// (each origin `xyz rpy` in its parent link, then the rotation about the local z; the fixed
+/// joints before and after as the description has them) with the marker the yaml gives in tool0,
+/// put the marker where calibrated_robot.toml does to 1e-6 mm; for the nominal (kept), the
+/// entries are the description's own joint origins.
+pub fn ur_calibration_round_trips(out: &Path, urdf: &Path, robot: &calib::Robot, nominal: bool) {
+    use nalgebra::{Matrix4, Rotation3, Vector3};
+    let said = run_ok(&["export", out.to_str().unwrap(), "--ur-calibration"]);
+    eprintln!("{said}");
+    assert!(said.contains("marker in tool0"), "{said}");
+    let yaml = std::fs::read_to_string(out.join("calibrated_robot.ur_kinematics.yaml")).unwrap();
+    // the yaml read as ur_description reads it: kinematics.<entry>.<key>, marker.<key>
+    let mut values: std::collections::BTreeMap<String, f64> = Default::default();
+    let mut section = String::new();
+    for line in yaml.lines().filter(|l| !l.trim_start().starts_with('#')) {
+        let (key, value) = line.split_once(':').unwrap();
+        let depth = key.len() - key.trim_start().len();
+        let key = key.trim();
+        match (depth, value.trim()) {
+            (2, "") => section = key.to_string(),
+            (2 | 4, v) => {
+                if let Ok(x) = v.parse::<f64>() {
+                    let at = if depth == 4 {
+                        section.as_str()
+                    } else {
+                        "marker"
+                    };
+                    values.insert(format!("{at}.{key}"), x);
+                }
+            }
+            _ => {}
+        }
+    }
+    let transform = |xyz: [f64; 3], rpy: [f64; 3]| -> Matrix4<f64> {
+        let mut m = Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]).to_homogeneous();
+        m[(0, 3)] = xyz[0];
+        m[(1, 3)] = xyz[1];
+        m[(2, 3)] = xyz[2];
+        m
+    };
+    let text = std::fs::read_to_string(urdf).unwrap();
+    let chain = calib::urdf::from_urdf_str(&text, "base_link", "tool0", Vector3::zeros()).unwrap();
+    let first = chain
+        .chain
+        .iter()
+        .position(|j| j.movable.is_some())
+        .unwrap();
+    let last = chain
+        .chain
+        .iter()
+        .rposition(|j| j.movable.is_some())
+        .unwrap();
+    let fixed = |js: &[calib::urdf::ChainJoint]| -> Matrix4<f64> {
+        js.iter().fold(Matrix4::identity(), |t, j| {
+            t * transform((j.xyz / 1000.0).into(), j.rpy.into())
+        })
+    };
+    let names = [
+        "shoulder",
+        "upper_arm",
+        "forearm",
+        "wrist_1",
+        "wrist_2",
+        "wrist_3",
+    ];
+    let entry = |name: &str| -> ([f64; 3], [f64; 3]) {
+        let v = |k: &str| values[&format!("{name}.{k}")];
+        ([v("x"), v("y"), v("z")], [v("roll"), v("pitch"), v("yaw")])
+    };
+    let marker = Vector3::new(values["marker.x"], values["marker.y"], values["marker.z"]);
+    let rebuilt = |q: &[f64]| -> Vector3<f64> {
+        let mut t = fixed(&chain.chain[..first]);
+        for (name, &qi) in names.iter().zip(q) {
+            let (xyz, rpy) = entry(name);
+            t = t * transform(xyz, rpy) * transform([0.0; 3], [0.0, 0.0, qi]);
+        }
+        t *= fixed(&chain.chain[last + 1..]);
+        (t * marker.push(1.0)).xyz() * 1000.0
+    };
+    for q in [
+        [0.3, -1.0, 1.2, 0.4, -0.5, 2.0],
+        [-2.0, 0.5, -0.3, 1.9, 2.2, -1.1],
+        [1.1, -2.2, 0.7, -0.9, 0.1, -2.8],
+    ] {
+        let (a, b) = (rebuilt(&q), robot.tool_point(&q));
+        assert!((a - b).norm() < 1e-6, "{q:?}: {a} vs {b}");
+    }
+    if nominal {
+        for (name, j) in names.iter().zip(&chain.chain[first..=last]) {
+            let (xyz, rpy) = entry(name);
+            let r = Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]);
+            let d = Vector3::from(xyz) * 1000.0 - j.xyz;
+            let angle = (r.inverse() * calib::urdf::rpy_rotation(&j.rpy)).angle();
+            assert!(
+                d.norm() < 1e-9 && angle < 1e-12,
+                "{name}: {d} mm, {angle} rad"
+            );
+        }
+    }
+}
