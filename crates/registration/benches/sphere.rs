@@ -114,3 +114,17 @@ fn cell_detect_and_fit(b: divan::Bencher, (total, support): (usize, f64)) {
     assert!(fit_sphere_marker(&pts, &opts).is_ok());
     b.bench(|| fit_sphere_marker(&pts, &opts).unwrap().center);
 }
+
+/// The same cells with the marker taken out (a scan whose marker is hidden): what finding
+/// nothing costs, the noise test's second look at its rejected candidates included.
+#[divan::bench(args = [50_000, 1_000_000], sample_count = 20)]
+fn cell_without_marker(b: divan::Bencher, total: usize) {
+    let center = Point3::new(30.0, -20.0, 450.0);
+    let pts: Vec<Point3<f64>> = cell_scan(total, 0.005)
+        .into_iter()
+        .filter(|p| (p - center).norm() > 14.0)
+        .collect();
+    let opts = SphereOptions::new(12.7);
+    assert!(fit_sphere_marker(&pts, &opts).is_err());
+    b.bench(|| fit_sphere_marker(&pts, &opts).is_err());
+}

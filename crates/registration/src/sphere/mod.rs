@@ -283,9 +283,9 @@ fn apply_hints<'a>(points: &'a [Point3<f64>], opts: &SphereOptions) -> Cow<'a, [
     )
 }
 
-/// A candidate the noise test alone rejected: where it started, the sphere and band it
-/// rejected, its support.
-type Noisy = (Point3<f64>, (Point3<f64>, f64), usize);
+/// A candidate the noise test alone rejected: where it started, how it was rejected, its
+/// support.
+type Noisy = (Point3<f64>, NoiseRejection, usize);
 
 /// Why a candidate was not accepted.
 struct CandidateError {
@@ -294,8 +294,18 @@ struct CandidateError {
     support: usize,
     /// true when it failed a geometric check (cap, plane, radius), not for lack of points
     geometric: bool,
-    /// when the noise test rejected it: the sphere's centre and its inliers' band (mm)
-    noisy: Option<(Point3<f64>, f64)>,
+    /// when the noise test rejected it: where and by how much (boxed: errors stay small)
+    noisy: Option<Box<NoiseRejection>>,
+}
+
+/// Where and by how much the noise test rejected a candidate: its sphere's centre, its inliers'
+/// band (mm), the noise it measured (mm) and the most it allows, in floors.
+#[derive(Clone, Copy, Debug)]
+struct NoiseRejection {
+    centre: Point3<f64>,
+    band: f64,
+    noise: f64,
+    ratio: f64,
 }
 
 /// The noise a marker's line-of-sight residuals are held against (mm), whose it is (for the
@@ -324,12 +334,15 @@ impl Floor {
     /// smoothed by an export) then cannot make a real sphere's noise look like a wide band;
     /// points of other things gathered in one are each locally smooth, so their band still
     /// stands out, and a blob of strays is no surface and has none.
+    /// `None` too where the noise the test measured exceeds the ratio it allows of that floor
+    /// as well (the same test would reject the candidate again).
     fn of_marker(
         self,
         points: &[Point3<f64>],
-        (centre, band): (Point3<f64>, f64),
+        at: NoiseRejection,
         opts: &SphereOptions,
     ) -> Option<Floor> {
+        let (centre, band) = (at.centre, at.band);
         let r = opts.radius;
         // (a band of half the radius is no thin shell: nothing to measure the noise on)
         if 2.0 * band >= r {
@@ -342,7 +355,7 @@ impl Floor {
             .copied()
             .collect();
         let own = surface_noise(&near, &opts.scanner_origin)?;
-        (own > self.mm).then_some(Floor {
+        (own > self.mm && at.noise <= at.ratio * own).then_some(Floor {
             mm: own,
             whose: "the marker's own surface noise",
             scan: self.scan,
@@ -413,7 +426,7 @@ impl Found {
             ..
         }) = &result
         {
-            self.noisy.push((c, *at, *support));
+            self.noisy.push((c, **at, *support));
         }
         self.take(result);
     }

@@ -8,7 +8,7 @@ use super::checks::{
     Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO, MIN_CAP_ROUNDNESS, MIN_WHITENESS,
 };
 use super::lsq::{lm, lm_known_radius, Solution};
-use super::{CandidateError, Floor, SphereError, SphereFit, SphereOptions};
+use super::{CandidateError, Floor, NoiseRejection, SphereError, SphereFit, SphereOptions};
 
 /// What the steps of [`refine`] share: the cloud, the stated sphere, and how its points are
 /// measured.
@@ -193,7 +193,12 @@ impl<'a> Fitting<'a> {
                 ),
                 inl.len(),
             );
-            err.noisy = Some((*free_center, band));
+            err.noisy = Some(Box::new(NoiseRejection {
+                centre: *free_center,
+                band,
+                noise: noise_free,
+                ratio,
+            }));
             return Err(err);
         }
         Ok(())
