@@ -47,6 +47,9 @@ pub struct ExportArgs {
 /// `pipeline export`: the table (or the offsets) written to its file, and what the CLI shows
 /// of it written to `out` (give `std::io::sink()` for nothing).
 pub fn run(args: &ExportArgs, out: &mut dyn std::io::Write) -> Result<()> {
+    if args.urdf.is_some() && !(args.ur_calibration || args.joint_changes) {
+        bail!("--urdf goes with --ur-calibration or --joint-changes");
+    }
     if args.offsets {
         return offsets(args, out);
     }
@@ -55,9 +58,6 @@ pub fn run(args: &ExportArgs, out: &mut dyn std::io::Write) -> Result<()> {
     }
     if args.joint_changes {
         return changes::export(args, out);
-    }
-    if args.urdf.is_some() {
-        bail!("--urdf goes with --ur-calibration or --joint-changes");
     }
     if !(args.dh || args.mdh) {
         bail!("give --dh (standard), --mdh (modified, Craig), --offsets, --ur-calibration or --joint-changes");
