@@ -17,6 +17,8 @@
 //!   accuracy on left-out scans ([`calibrate()`]); [`offsets`]: joint offsets only.
 //! - [`planning`]: which configurations to scan, and the accuracy to expect.
 //! - [`dh`]: Denavit–Hartenberg export; [`compensate`]: corrected joint targets.
+//! - [`compare`](mod@compare): has the robot changed between two calibrations ([`compare()`]);
+//!   [`stats`]: the χ², F and normal tails its p-values come from.
 //! - [`synthetic`]: random directions and configurations (random and perturbed robots with the
 //!   `testing` feature, for tests and benchmarks).
 //!
@@ -27,6 +29,7 @@
 #![warn(clippy::too_many_lines)]
 
 pub mod calibrate;
+pub mod compare;
 pub mod compensate;
 pub mod dh;
 mod gauss_newton;
@@ -41,6 +44,7 @@ pub mod planning;
 pub mod presets;
 pub mod robot;
 pub mod se3;
+pub mod stats;
 pub mod synthetic;
 pub mod ur;
 pub mod urdf;
@@ -49,6 +53,7 @@ pub use calibrate::{
     calibrate, calibrate_with_progress, Accuracy, CalibrateOptions, Calibration, NoiseModel,
     ScanCentre,
 };
+pub use compare::{compare, CompareOptions, Comparison};
 pub use identifiability::{analyze, Identifiability};
 pub use identify::{
     identify, predicted_distance, Identification, IdentifyError, IdentifyOptions, IterationStats,

@@ -230,6 +230,75 @@ pub struct Identification {
     /// the session's masses load some joint)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub compliance: Option<ComplianceInfo>,
+    /// the geometric fit's covariance and identifiable combinations, whole: what `pipeline
+    /// compare` tests (an older file has none)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate: Option<EstimateInfo>,
+    /// session.toml `robot_id` (default: the robot's name): which physical robot this is
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_id: Option<String>,
+    /// session.toml `date` (YYYY-MM-DD), when given
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub date: Option<String>,
+}
+
+/// identification.json `estimate`: with `parameter_list` (names, joints, values: the deviation
+/// from the nominal), all that is needed to test two calibrations against each other
+/// ([`calib::compare`]). Every vector is in `parameter_list`'s order.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct EstimateInfo {
+    /// each parameter's scale: scaled = natural / scale (mm for a translation, mm/rad)
+    pub scales: Vec<f64>,
+    /// the deviation from the nominal of the fit without Tikhonov's prior, when the chosen model
+    /// has one (its `parameter_list` values are shrunk toward the nominal); without a prior the
+    /// deviation is `parameter_list`'s values
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deviation: Option<Vec<f64>>,
+    /// the covariance of the deviation, natural units (mm, rad), row by row
+    pub covariance: Vec<Vec<f64>>,
+    /// the identifiable combinations (`rank` of them) as unit vectors in scaled coordinates
+    pub identifiable: Vec<Vec<f64>>,
+    /// where `covariance` comes from: `jackknife` (refits with scans left out, on `dof`
+    /// degrees of freedom) or `sandwich` (the noise model's, its noise estimated on `dof`)
+    pub covariance_source: String,
+    /// the covariance's degrees of freedom
+    pub dof: f64,
+}
+
+impl Identification {
+    /// The calibration as [`calib::compare`] reads it; `None` for a file without `estimate`
+    /// (written before it existed) or whose parts do not fit together.
+    pub fn compare_estimate(&self) -> Option<calib::compare::Estimate> {
+        let e = self.estimate.as_ref()?;
+        let p = self.parameter_list.len();
+        let fits = e.scales.len() == p
+            && e.deviation.as_ref().is_none_or(|d| d.len() == p)
+            && e.covariance.len() == p
+            && e.covariance.iter().all(|r| r.len() == p)
+            && e.identifiable.iter().all(|v| v.len() == p);
+        if !fits {
+            return None;
+        }
+        Some(calib::compare::Estimate {
+            names: self.parameter_list.iter().map(|q| q.name.clone()).collect(),
+            joint: self.parameter_list.iter().map(|q| q.joint).collect(),
+            scales: e.scales.clone(),
+            deviation: e
+                .deviation
+                .clone()
+                .unwrap_or_else(|| self.parameter_list.iter().map(|q| q.value).collect()),
+            covariance: nalgebra::DMatrix::from_fn(p, p, |i, j| e.covariance[i][j]),
+            identifiable: e.identifiable.clone(),
+            dof: match (
+                e.covariance_source.as_str(),
+                e.dof.is_finite() && e.dof > 0.0,
+            ) {
+                ("jackknife", true) => calib::compare::Dof::Jackknife(e.dof),
+                (_, true) => calib::compare::Dof::Noise(e.dof),
+                _ => calib::compare::Dof::Known,
+            },
+        })
+    }
 }
 
 /// identification.json `compliance`: the families, their cross-validated distance RMS, the

@@ -258,22 +258,8 @@ fn session_toml(args: &MocapArgs, robot_name: &str, urdf: Option<UrdfConfig>) ->
 /// in `--joint-unit`, which session.toml's `joint_unit` names; a prismatic joint's value goes
 /// from the table's `--length-unit` to robot.toml's length unit (mm for a URDF).
 fn joint_scale(args: &MocapArgs, robot: &calib::Robot, robot_text: &str, urdf: bool) -> Vec<f64> {
-    let csv_units = if urdf {
-        crate::session::JointUnits::mm(args.joint_unit)
-    } else {
-        crate::session::JointUnits::of_robot_toml(args.joint_unit, robot_text)
-    };
-    robot
-        .joints
-        .iter()
-        .map(|j| {
-            if j.is_prismatic() {
-                args.length_unit.to_mm() / csv_units.length_mm
-            } else {
-                1.0
-            }
-        })
-        .collect()
+    crate::session::JointUnits::of_robot(args.joint_unit, robot_text, urdf)
+        .csv_scale(robot, args.length_unit.to_mm())
 }
 
 /// `pipeline import-mocap`: the table's postures into joints.csv and centres.csv, with a

@@ -9,10 +9,12 @@
 
 pub mod align;
 pub mod analyze;
+pub mod arrays;
 pub mod bag;
 pub mod cache;
 pub mod centres;
 pub mod commit;
+pub mod compare;
 pub mod compensate;
 pub mod distances;
 pub mod export;

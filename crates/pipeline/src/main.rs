@@ -53,6 +53,8 @@ enum Command {
     Simulate(simulate::SimulateOptions),
     /// Write the calibrated robot as a Denavit–Hartenberg table (standard or modified)
     Export(export::ExportArgs),
+    /// Has the robot changed? Two calibrations of one robot tested against each other
+    Compare(pipeline::compare::CompareArgs),
     /// Correct joint targets planned with the nominal model so that the calibrated model reaches
     /// where the nominal said
     Compensate(compensate::CompensateArgs),
@@ -297,6 +299,10 @@ fn dispatch(cli: Cli) -> Result<()> {
         ),
         Command::Simulate(opts) => simulate_command(&opts, quiet),
         Command::Export(args) => export::run(&args, &mut shown(quiet)),
+        Command::Compare(args) => {
+            let compared = pipeline::compare::compare(&args)?;
+            pipeline::compare::print(&compared, args.json, &mut std::io::stdout().lock())
+        }
         Command::Compensate(args) => compensate_command(&args, quiet),
         Command::ImportMocap(args) => import_command(&args, quiet),
         Command::ImportBag(args) => import_bag_command(&args, quiet),

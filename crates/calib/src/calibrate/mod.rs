@@ -20,6 +20,7 @@
 
 mod compliance;
 mod cv;
+mod jackknife;
 mod noise;
 mod train;
 
@@ -41,6 +42,7 @@ use crate::robot::Robot;
 use crate::se3::Rigid;
 use compliance::Loads;
 use cv::{choose, cross_validate, paired_se, predict_held_out, ridge_of, score_other};
+pub use jackknife::{Jackknife, DEFAULT_GROUPS as JACKKNIFE_GROUPS};
 use noise::{measurements, noise_model, repeat_variance, repeatability, sandwich};
 use std::collections::HashMap;
 use train::{pair_sigmas, TrainData};
@@ -114,6 +116,9 @@ pub struct CalibrateOptions {
     /// torque varies over the scans), the compliance family is cross-validated against the
     /// geometry and taken when it predicts left-out scans better ([`Compliance`])
     pub gravity: Option<GravityModel>,
+    /// groups of poses left out in turn for the jackknife covariance that comparisons of
+    /// calibrations use ([`Jackknife`]; at most one a pose); fewer than 3: none
+    pub jackknife_groups: usize,
 }
 
 impl Default for CalibrateOptions {
@@ -125,6 +130,7 @@ impl Default for CalibrateOptions {
             tau_grid: DEFAULT_TAU_GRID.to_vec(),
             observations: Observations::Distances,
             gravity: None,
+            jackknife_groups: JACKKNIFE_GROUPS,
         }
     }
 }
@@ -353,6 +359,12 @@ pub struct Calibration {
     pub repeats: Vec<RepeatGroup>,
     /// the identifiable combinations of parameters, largest singular value first
     pub combinations: Vec<Combination>,
+    /// when the chosen model has a Tikhonov prior: the same fit without it on every scan and its
+    /// combinations (an unbiased estimate, which [`crate::compare()`] tests)
+    pub unshrunk: Option<(Identification, Vec<Combination>)>,
+    /// the covariance of that unshrunk estimate from refits with scans left out (what the
+    /// estimate does, whatever the noise model says), if the session has enough poses
+    pub jackknife: Option<Jackknife>,
     /// σ (mm) of each fitted pair's distance under the noise model, in the order of `pairs`
     pub pair_sigma: Vec<f64>,
     /// the fitted pairs (repeats removed; positions: the pairs given, scored, not fitted)
@@ -595,6 +607,10 @@ pub fn calibrate(
 /// fold's candidates, the final fit, the prediction and the other observations; from any
 /// thread): a long calibration's progress bar. The steps of the module's documentation in their
 /// order, each a call; what is left is which result each takes.
+#[expect(
+    clippy::too_many_lines,
+    reason = "the steps in their order, each one call; what is left is which result each takes, the Calibration's fields one a line"
+)]
 pub fn calibrate_with_progress(
     nominal: &Robot,
     scans: &[ScanCentre],
@@ -647,6 +663,7 @@ pub fn calibrate_with_progress(
     // the chosen model on every scan, and what the noise model predicts for the left-out pairs
     let ridge_f = chosen_family.map_or(ridge, |(c, ..)| ridge_of(c.tau.unwrap_or(f64::INFINITY)));
     let (final_fit, combinations, fit_data) = final_fit(pbf, s2f, ridge_f)?;
+    let (unshrunk, jackknife) = comparable(pbf, s2f, ridge_f, &final_fit)?;
     let (mut predicted_ss, mut held_out) = predict_held_out(&pb, &cv, best, s2, ridge)?;
     if let (Some(pbd), Some((.., Some(folds)))) = (&pbd, chosen_family) {
         // the family's prediction: its fold fits on the deflected scans
@@ -687,6 +704,8 @@ pub fn calibrate_with_progress(
         held_out,
         repeats,
         combinations,
+        unshrunk,
+        jackknife,
         pair_sigma,
         pairs: pb.pairs,
         frames,
@@ -700,7 +719,8 @@ pub fn calibrate_with_progress(
 fn total_fits(opts: &CalibrateOptions) -> usize {
     let folds = opts.folds.max(2);
     4 + folds * (opts.tau_grid.len().max(1) + 2)
-        + 1
+        + 2
+        + opts.jackknife_groups
         + opts.gravity.as_ref().map_or(0, |_| folds + 5)
 }
 
@@ -963,6 +983,33 @@ fn frame_estimates(
             scans: pb.scans.iter().filter(|s| s.frame == f).count(),
         })
         .collect())
+}
+
+/// The chosen unshrunk fit and combinations, and its jackknife.
+type Comparable = (
+    Option<(Identification, Vec<Combination>)>,
+    Option<Jackknife>,
+);
+
+/// What a comparison of calibrations tests ([`crate::compare()`]): it must not be shrunk toward
+/// the nominal (two sessions shrink differently), so with a Tikhonov weight `ridge` the same fit
+/// without it; and that fit's spread when scans are left out (a refit that fails leaves the
+/// comparison to the sandwich covariance; the calibration goes on).
+fn comparable(
+    pb: &Problem,
+    s2: f64,
+    ridge: f64,
+    chosen: &Identification,
+) -> Result<Comparable, IdentifyError> {
+    let unshrunk = if ridge > 0.0 {
+        let (fit, combinations, _) = final_fit(pb, s2, 0.0)?;
+        Some((fit, combinations))
+    } else {
+        None
+    };
+    let fit = unshrunk.as_ref().map_or(chosen, |(f, _)| f);
+    let jackknife = jackknife::jackknife(pb, s2, fit).ok().flatten();
+    Ok((unshrunk, jackknife))
 }
 
 /// The chosen model (Tikhonov weight `ridge`) on every scan: the fit with its sandwich

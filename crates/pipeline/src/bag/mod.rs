@@ -282,23 +282,10 @@ pub fn import_bag(args: &BagArgs) -> Result<BagImported> {
         .map(|c| still_at(when(c), &joint_times, &track.values, args))
         .collect();
 
-    let csv_units = if urdf_table.is_some() {
-        crate::session::JointUnits::mm(AngleUnit::Rad)
-    } else {
-        crate::session::JointUnits::of_robot_toml(AngleUnit::Rad, &robot_text)
-    };
     // ROS: prismatic joints in m; joints.csv: robot.toml's length unit
-    let scale: Vec<f64> = robot
-        .joints
-        .iter()
-        .map(|j| {
-            if j.is_prismatic() {
-                1000.0 / csv_units.length_mm
-            } else {
-                1.0
-            }
-        })
-        .collect();
+    let scale =
+        crate::session::JointUnits::of_robot(AngleUnit::Rad, &robot_text, urdf_table.is_some())
+            .csv_scale(&robot, 1000.0);
     let (joints_csv, scans, invalid) = write_scans(&files, &stops, &names, &scale, args)?;
     ensure!(
         scans > 0,

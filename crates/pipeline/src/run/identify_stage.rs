@@ -288,6 +288,7 @@ pub(super) fn identify_stage(
         frames: frames_info(&cal.frames, &frame_names),
         alternative: cal.alternative.clone(),
         compliance: compliance_info(nominal, &cal),
+        estimate: Some(estimate_info(nominal, &cal)),
         // added on every run from the distance rows
         training: None,
         validation: None,
@@ -296,6 +297,8 @@ pub(super) fn identify_stage(
         observability: None,
         prediction: None,
         urdf: None,
+        robot_id: None,
+        date: None,
     };
     Ok(StoredIdentification {
         calibrated_toml,
@@ -305,6 +308,42 @@ pub(super) fn identify_stage(
         accuracy: Some(cal.accuracy.clone()),
         pair_info,
     })
+}
+
+/// identification.json `estimate`: the final geometric fit's covariance and combinations.
+/// With a Tikhonov prior chosen, it is the fit without it (`unshrunk`), whose deviation is
+/// `estimate.deviation` then (parameter_list keeps the chosen fit's); its covariance is the
+/// jackknife's when the session has enough poses.
+fn estimate_info(nominal: &Robot, cal: &calib::Calibration) -> file::EstimateInfo {
+    let (fit, combinations) = match &cal.unshrunk {
+        Some((fit, combinations)) => (fit, combinations),
+        None => (&cal.identification, &cal.combinations),
+    };
+    file::EstimateInfo {
+        scales: calib::model::column_scales(nominal),
+        deviation: cal
+            .unshrunk
+            .as_ref()
+            .map(|(f, _)| f.estimates.iter().map(|e| e.value).collect()),
+        covariance: cal
+            .jackknife
+            .as_ref()
+            .map_or(&fit.covariance, |j| &j.covariance)
+            .row_iter()
+            .map(|r| r.iter().copied().collect())
+            .collect(),
+        identifiable: combinations.iter().map(|c| c.vector.clone()).collect(),
+        covariance_source: if cal.jackknife.is_some() {
+            "jackknife"
+        } else {
+            "sandwich"
+        }
+        .into(),
+        dof: cal
+            .jackknife
+            .as_ref()
+            .map_or(cal.noise.dof, |j| j.dof as f64),
+    }
 }
 
 /// identification.json `compliance` from the calibration's compliance family (none without

@@ -323,6 +323,14 @@ fn describe_run(
         before,
         after,
     };
+    ident.robot_id = Some(
+        session
+            .config
+            .robot_id
+            .clone()
+            .unwrap_or_else(|| session.robot.name.clone()),
+    );
+    ident.date = session.config.date.map(|d| d.to_string());
     ident.training = Some(set_stats(train_stats, ds.n_train));
     ident.validation = validation_stats.map(|v| set_stats(v, ds.pairs.len() - ds.n_train));
     let poses = ds
@@ -423,6 +431,7 @@ fn cached_identification(
             session.config.measurement.joint_repeatability_deg,
         ),
         gravity: session.gravity.clone(),
+        jackknife_groups: session.config.identification.jackknife_groups,
         ..calib::CalibrateOptions::default()
     };
     let ident_key = identification_key(session, &cal_opts, pairing, cal_scans, pairs);

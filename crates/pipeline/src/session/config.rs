@@ -38,6 +38,13 @@ pub struct SessionConfig {
     /// `[payload]`: a mass on the tip (a tool, a load) that gravity acts on
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub payload: Option<PayloadConfig>,
+    /// which physical robot (SESSION_FORMAT.md, "Robot identity and several sessions"; default:
+    /// the robot's `name`)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_id: Option<String>,
+    /// the day of the session (a TOML date, `2026-12-20`)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub date: Option<toml::value::Datetime>,
 }
 
 /// `[gravity]` (docs/session-format.md, "Joint compliance under gravity").
@@ -287,6 +294,14 @@ pub struct IdentificationConfig {
     /// cross-validation folds (grouped by scan), at least 2
     #[serde(default = "default_folds")]
     pub folds: usize,
+    /// groups of poses left out in turn for the covariance `pipeline compare` uses (0: none,
+    /// the noise model's then); each a refit of the final model
+    #[serde(default = "default_jackknife_groups")]
+    pub jackknife_groups: usize,
+}
+
+fn default_jackknife_groups() -> usize {
+    calib::calibrate::JACKKNIFE_GROUPS
 }
 
 fn default_folds() -> usize {
@@ -303,6 +318,7 @@ impl Default for IdentificationConfig {
             max_iterations: default_iterations(),
             huber: None,
             folds: default_folds(),
+            jackknife_groups: default_jackknife_groups(),
         }
     }
 }
@@ -324,6 +340,8 @@ impl SessionConfig {
             urdf: None,
             gravity: None,
             payload: None,
+            robot_id: None,
+            date: None,
         }
     }
 

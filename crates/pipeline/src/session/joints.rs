@@ -59,6 +59,33 @@ impl JointUnits {
         }
     }
 
+    /// Per joint of `robot`, the factor from a value given elsewhere to joints.csv's: angles
+    /// stay as they are, a prismatic joint's value goes from a unit of `from_mm` mm (1000 for m)
+    /// to these units' length.
+    pub fn csv_scale(&self, robot: &calib::Robot, from_mm: f64) -> Vec<f64> {
+        robot
+            .joints
+            .iter()
+            .map(|j| {
+                if j.is_prismatic() {
+                    from_mm / self.length_mm
+                } else {
+                    1.0
+                }
+            })
+            .collect()
+    }
+
+    /// joints.csv's units for a robot from `robot_text`: its robot.toml `length_unit`, or mm
+    /// for a URDF.
+    pub fn of_robot(angle: AngleUnit, robot_text: &str, urdf: bool) -> JointUnits {
+        if urdf {
+            JointUnits::mm(angle)
+        } else {
+            JointUnits::of_robot_toml(angle, robot_text)
+        }
+    }
+
     /// The unit name of a table value of `joint`.
     pub fn name(&self, joint: &calib::robot::Joint) -> &'static str {
         if joint.is_prismatic() {

@@ -260,12 +260,69 @@ fn marker_geometry(
 }
 
 /// The numeric settings within their ranges, and no empty path.
+/// Today (UTC) as days since 1970-01-01.
+fn today_days() -> i64 {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    (secs / 86_400) as i64
+}
+
+/// Days since 1970-01-01 of a civil date (H. Hinnant's `days_from_civil`).
+pub(crate) fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (i64::from(m) + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + i64::from(d) - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+/// `robot_id` (a name on one line) and `date` (a day, not a time, and not after tomorrow:
+/// time zones).
+fn check_identity(config: &SessionConfig, field: &Field) -> Result<()> {
+    if let Some(id) = &config.robot_id {
+        if id.trim().is_empty() || id.contains(['\n', '\r', '/', '\\']) {
+            return Err(field.err(
+                "robot_id",
+                format!("{id:?} is not a robot's name (one line, no `/`: it names a folder of the fleet tables)"),
+            ));
+        }
+    }
+    if let Some(date) = &config.date {
+        let (Some(day), None, None) = (date.date, date.time, date.offset) else {
+            return Err(field.err(
+                "date",
+                format!("{date} is not a day (write it as 2026-12-20, no time)"),
+            ));
+        };
+        let days = days_from_civil(
+            i64::from(day.year),
+            u32::from(day.month),
+            u32::from(day.day),
+        );
+        if days > today_days() + 1 {
+            return Err(field.err("date", format!("{date} is in the future")));
+        }
+    }
+    Ok(())
+}
+
 fn check_settings(config: &SessionConfig, field: &Field) -> Result<()> {
+    check_identity(config, field)?;
     let folds = config.identification.folds;
     if !(2..=1000).contains(&folds) {
         return Err(field.err(
             "identification.folds",
             format!("{folds} is not a number of folds in 2..=1000"),
+        ));
+    }
+    let g = config.identification.jackknife_groups;
+    if g != 0 && !(3..=1000).contains(&g) {
+        return Err(field.err(
+            "identification.jackknife_groups",
+            format!("{g} is not 0 (none) or a number of groups in 3..=1000"),
         ));
     }
     let v = config.measurement.validation;

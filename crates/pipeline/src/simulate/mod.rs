@@ -83,6 +83,11 @@ pub struct SimulateOptions {
     /// session's robot.toml then carries
     #[arg(long)]
     pub compliance: Option<f64>,
+    /// the true robot, a robot.toml (e.g. an earlier simulation's truth, changed): another
+    /// session of the same robot, or of one that changed. Without it the truth is the nominal
+    /// perturbed by --seed (the poses and noise are the seed's either way)
+    #[arg(long)]
+    pub true_robot: Option<PathBuf>,
 }
 
 /// `--robot`: a built-in preset ([`calib::presets::NAMED`]) or a robot.toml.
@@ -254,6 +259,31 @@ fn check_options(o: &SimulateOptions) -> Result<()> {
         bail!("--scans: {} is more than 100000", o.scans);
     }
     Ok(())
+}
+
+/// `--true-robot`: a robot.toml with the nominal's joints (their number and kinds).
+fn true_robot(path: &Path, nominal: &Robot) -> Result<Robot> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--true-robot {}: cannot read", path.display()))?;
+    let robot = Robot::from_toml_str(&text)
+        .map_err(|e| anyhow::anyhow!("--true-robot {}: {e}", path.display()))?;
+    let kinds = |r: &Robot| {
+        r.joints
+            .iter()
+            .map(|j| j.is_prismatic())
+            .collect::<Vec<_>>()
+    };
+    if kinds(&robot) != kinds(nominal) || robot.markers.len() != nominal.markers.len() {
+        bail!(
+            "--true-robot {}: {} joints and {} markers; the nominal robot has {} and {}",
+            path.display(),
+            robot.dof(),
+            robot.markers.len(),
+            nominal.dof(),
+            nominal.markers.len()
+        );
+    }
+    Ok(robot)
 }
 
 /// A robot with realistic errors: each axis tilted 0.2–0.5° about a direction perpendicular to
@@ -491,7 +521,11 @@ pub fn simulate(opts: &SimulateOptions) -> Result<Truth> {
         None => (None, nominal_text),
     };
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let (truth_robot, offsets) = perturb(&nominal, &mut rng);
+    let (perturbed, offsets) = perturb(&nominal, &mut rng);
+    let (truth_robot, offsets) = match &opts.true_robot {
+        Some(path) => (true_robot(path, &nominal)?, vec![0.0; nominal.dof()]),
+        None => (perturbed, offsets),
+    };
     check_options(opts)?;
     let unit = match &opts.joints {
         Some(path) => planned_unit(path, opts.joint_unit)?,
