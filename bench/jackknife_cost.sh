@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # What the jackknife covariance (`[identification] jackknife_groups`, for `pipeline compare`)
 # costs a run: the sessions of bench/large_sessions.sh (UR-like arm, laser-tracker centres, 0.003°
-# joint noise, 0.02 mm instrument noise) and the sample, each run with the default 60 groups and
+# joint noise, 0.02 mm instrument noise) and the sample, each run with the default 30 groups and
 # with none (`jackknife_groups = 0`), alternately, into an empty folder; GNU time.
 # Usage: bench/jackknife_cost.sh [WORKDIR]
 set -euo pipefail
@@ -46,7 +46,7 @@ for s in "${sessions[@]}"; do
   [[ $s == *12000 ]] && runs=2
   for i in $(seq $runs); do
     rm -rf "$work/out"
-    timed "$(basename "$s"), 60 groups, run $i" "$bin" run "$s" --out "$work/out" -q
+    timed "$(basename "$s"), 30 groups, run $i" "$bin" run "$s" --out "$work/out" -q
     rm -rf "$work/out"
     timed "$(basename "$s"), none, run $i" "$bin" run "$off" --out "$work/out" -q
   done

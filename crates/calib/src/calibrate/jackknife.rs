@@ -13,7 +13,10 @@ use crate::identify::{deviation, Identification, IdentifyError};
 
 /// The default number of groups (refits, [`super::CalibrateOptions::jackknife_groups`]): a
 /// session of more poses leaves out several at a time.
-pub const DEFAULT_GROUPS: usize = 60;
+pub const DEFAULT_GROUPS: usize = 30;
+
+/// Iterations of each refit at most.
+const REFIT_ITERATIONS: usize = 2;
 
 /// A jackknife covariance and its degrees of freedom (groups − 1).
 #[derive(Clone, Debug)]
@@ -69,8 +72,11 @@ pub(super) fn jackknife(
     if g < 3 {
         return Ok(None);
     }
+    // each refit starts at the full fit, a few σ/√n from its own optimum: two Gauss–Newton
+    // steps reach it (the one-step jackknife is already first-order exact)
     let mut o = pb.opts.identify.clone();
     o.ridge = 0.0;
+    o.max_iterations = o.max_iterations.min(REFIT_ITERATIONS);
     let fits: Vec<Vec<f64>> = (0..g)
         .into_par_iter()
         .map(|k| {

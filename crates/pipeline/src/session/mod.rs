@@ -259,7 +259,6 @@ fn marker_geometry(
     Ok((radius_mm, template_path))
 }
 
-/// The numeric settings within their ranges, and no empty path.
 /// Today (UTC) as days since 1970-01-01.
 fn today_days() -> i64 {
     let secs = std::time::SystemTime::now()
@@ -269,7 +268,7 @@ fn today_days() -> i64 {
 }
 
 /// Days since 1970-01-01 of a civil date (H. Hinnant's `days_from_civil`).
-pub(crate) fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
+fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
     let y = if m <= 2 { y - 1 } else { y };
     let era = y.div_euclid(400);
     let yoe = y - era * 400;
@@ -309,6 +308,7 @@ fn check_identity(config: &SessionConfig, field: &Field) -> Result<()> {
     Ok(())
 }
 
+/// The numeric settings within their ranges, and no empty path.
 fn check_settings(config: &SessionConfig, field: &Field) -> Result<()> {
     check_identity(config, field)?;
     let folds = config.identification.folds;
@@ -664,6 +664,16 @@ fn sphere_markers(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Against Python's `datetime.date` (days since 1970-01-01): 2026-12-21, a leap year's
+    /// March, a year before 1970 and the epoch itself.
+    #[test]
+    fn civil_dates_count_days_as_the_calendar_does() {
+        assert_eq!(days_from_civil(2026, 12, 21), 20_808);
+        assert_eq!(days_from_civil(2000, 3, 1), 11_017);
+        assert_eq!(days_from_civil(1900, 2, 28), -25_509);
+        assert_eq!(days_from_civil(1970, 1, 1), 0);
+    }
 
     #[test]
     fn joints_csv_from_a_spreadsheet_reads_and_bad_fields_name_their_column() {
