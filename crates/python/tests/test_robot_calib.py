@@ -190,6 +190,8 @@ def test_bad_arguments_are_exceptions_naming_them(sample_cli, tmp_path):
         robot_calib.calibrate(robot, joints, centres, scans=["a"] * len(joints))
     with pytest.raises(ValueError, match=r"^sigma: \[0\] is -1"):
         robot_calib.calibrate(robot, joints, centres, sigma=[-1.0] * len(joints))
+    with pytest.raises(ValueError, match=r"^sigma: not numbers"):
+        robot_calib.calibrate(robot, joints, centres, sigma=["x"] * len(joints))
     with pytest.raises(ValueError, match=r"^joint_unit: "):
         robot_calib.calibrate(robot, joints, centres, joint_unit="grad")
     with pytest.raises(ValueError, match=r"^jobs: 0 is not"):

@@ -194,7 +194,10 @@ def calibrate(
         raise ValueError(f"centres: {c.shape[0]} rows for {j.shape[0]} postures (one centre per row of joints)")
     s = None
     if sigma is not None:
-        s = np.asarray(sigma, dtype=np.float64).ravel()
+        try:
+            s = np.asarray(sigma, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"sigma: not numbers ({e})") from None
         if s.shape[0] != j.shape[0]:
             raise ValueError(f"sigma: {s.shape[0]} values for {j.shape[0]} postures")
         s = [float(v) for v in s]
