@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # A Python with the reference writers of the scan formats (pye57 on libE57Format, laspy with
 # lazrs, Open3D) and of ROS 2 bags (rosbags) for crates/pipeline/tests/scan_formats.rs and
-# import_bag.rs. Called by .ci/run, which exports
+# import_bag.rs, and the readers of the fleet tables (DuckDB, Polars) for fleet.rs. Called by
+# .ci/run, which exports
 # INTEROP_PYTHON; safe to run again (an existing venv whose imports work is kept).
 set -euo pipefail
 VENV="${INTEROP_VENV:-$HOME/.cache/robot-calib/interop-venv}"
 PY="$VENV/bin/python"
 if [ -x "$PY" ] && "$PY" -c "import pye57, laspy, lazrs, open3d, numpy, rosbags" 2>/dev/null; then
+    # a venv made before the fleet tables: add their readers
+    "$PY" -c "import duckdb, polars" 2>/dev/null || "$PY" -m pip install -q duckdb polars >&2
+    "$PY" -c "import duckdb, polars" >&2
     echo "interop venv: $VENV" >&2
     echo "$PY"
     exit 0
@@ -29,6 +33,6 @@ fi
 rm -rf "$VENV"
 python3 -m venv "$VENV" >&2
 "$PY" -m pip install -q --upgrade pip >&2
-"$PY" -m pip install -q numpy pye57 laspy lazrs open3d-cpu rosbags >&2
-"$PY" -c "import pye57, laspy, lazrs, open3d, numpy, rosbags" >&2
+"$PY" -m pip install -q numpy pye57 laspy lazrs open3d-cpu rosbags duckdb polars >&2
+"$PY" -c "import pye57, laspy, lazrs, open3d, numpy, rosbags, duckdb, polars" >&2
 echo "$PY"

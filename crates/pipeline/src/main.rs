@@ -55,6 +55,9 @@ enum Command {
     Export(export::ExportArgs),
     /// Has the robot changed? Two calibrations of one robot tested against each other
     Compare(pipeline::compare::CompareArgs),
+    /// Run every session under a folder (through each one's cache) and write the fleet's tables
+    /// (sessions.parquet, changes.parquet, parameters/ in Hive layout) and fleet.html
+    Fleet(pipeline::fleet::FleetArgs),
     /// Correct joint targets planned with the nominal model so that the calibrated model reaches
     /// where the nominal said
     Compensate(compensate::CompensateArgs),
@@ -303,6 +306,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             let compared = pipeline::compare::compare(&args)?;
             pipeline::compare::print(&compared, args.json, &mut std::io::stdout().lock())
         }
+        Command::Fleet(args) => fleet_command(&args, quiet),
         Command::Compensate(args) => compensate_command(&args, quiet),
         Command::ImportMocap(args) => import_command(&args, quiet),
         Command::ImportBag(args) => import_bag_command(&args, quiet),
@@ -342,6 +346,74 @@ fn shown(quiet: bool) -> Box<dyn std::io::Write> {
     } else {
         Box::new(std::io::stdout().lock())
     }
+}
+
+/// `pipeline fleet`: a line on stderr as each session ends, the summary on stdout.
+fn fleet_command(args: &pipeline::fleet::FleetArgs, quiet: bool) -> Result<()> {
+    let line = |r: &pipeline::fleet::SessionRow, k: usize, n: usize| {
+        if quiet {
+            return;
+        }
+        let what = match (r.status, r.calibrated_rms) {
+            (s, Some(rms)) if s.calibrated() => format!(
+                "{} ({}{}): calibrated RMS {rms:.4} mm{}",
+                s.as_str(),
+                r.robot_id.as_deref().unwrap_or("?"),
+                r.date
+                    .as_deref()
+                    .map_or(String::new(), |d| format!(", {d}")),
+                if r.ran { "" } else { ", cached" }
+            ),
+            (s, _) => format!("{}: {}", s.as_str(), r.message.as_deref().unwrap_or("")),
+        };
+        eprintln!("[{k}/{n}] {}: {what}", r.session);
+    };
+    let done = pipeline::fleet::fleet(args, &line)?;
+    if !quiet {
+        let calibrated = done.rows.iter().filter(|r| r.status.calibrated()).count();
+        let changed = done
+            .changes
+            .iter()
+            .filter(|c| c.changed == Some(true))
+            .count();
+        let mut out = std::io::stdout().lock();
+        let ran = done.rows.iter().filter(|r| r.ran).count();
+        let plural = |n: usize| if n == 1 { "" } else { "s" };
+        writeln!(
+            out,
+            "{} session{}: {calibrated} calibrated ({ran} run, {} from their cache), {} not; {} comparison{} of consecutive sessions, {changed} changed",
+            done.rows.len(),
+            plural(done.rows.len()),
+            calibrated.saturating_sub(ran),
+            done.rows.len() - calibrated,
+            done.changes.len(),
+            plural(done.changes.len()),
+        )?;
+        for c in done.changes.iter().filter(|c| c.changed == Some(true)) {
+            writeln!(
+                out,
+                "  {}: {} → {} changed ({:.1}σ){}",
+                c.robot_id,
+                c.session_a,
+                c.session_b,
+                c.sigma.unwrap_or(f64::NAN),
+                c.joints
+                    .as_deref()
+                    .map_or(String::new(), |j| format!(": {j}"))
+            )?;
+        }
+        writeln!(
+            out,
+            "wrote {} (sessions.parquet, changes.parquet, parameters/, fleet.html){}",
+            args.out.display(),
+            if done.written.is_empty() {
+                ": nothing changed"
+            } else {
+                ""
+            }
+        )?;
+    }
+    Ok(())
 }
 
 /// `pipeline simulate`.

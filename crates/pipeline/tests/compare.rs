@@ -10,55 +10,15 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{read_json, run_fails, run_ok, run_quiet};
+use common::{centres_session, moved_axis as moved, read_json, run_fails, run_ok, run_quiet};
 
 /// A centres session of `robot` (preset name) with `seed`'s poses and noise, its truth
 /// `true_robot` if given, run; returns the output folder and the true robot's TOML.
 fn session(dir: &Path, robot: &str, seed: u64, true_robot: Option<&str>) -> (PathBuf, String) {
-    let session = dir.join("session");
-    let truth = dir.join("truth.json");
-    let seed = seed.to_string();
-    let mut args = vec![
-        "simulate",
-        "--centres",
-        "--robot",
-        robot,
-        "--scans",
-        "30",
-        "--seed",
-        &seed,
-        "--out",
-        session.to_str().unwrap(),
-        "--truth",
-        truth.to_str().unwrap(),
-        "-q",
-    ];
-    std::fs::create_dir_all(dir).unwrap();
-    let given = dir.join("true_robot.toml");
-    if let Some(t) = true_robot {
-        std::fs::write(&given, t).unwrap();
-        args.extend(["--true-robot", given.to_str().unwrap()]);
-    }
-    run_ok(&args);
+    let truth = centres_session(&dir.join("session"), robot, 30, seed, true_robot);
     let out = dir.join("out");
-    run_quiet(&session, &out);
-    let truth = read_json(&truth)["true_robot_toml"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    run_quiet(&dir.join("session"), &out);
     (out, truth)
-}
-
-/// `robot_toml` with joint `joint`'s axis moved by `mm` perpendicular to itself.
-fn moved(robot_toml: &str, joint: &str, mm: f64) -> String {
-    let mut r = calib::Robot::from_toml_str(robot_toml).unwrap();
-    let j = r.joints.iter_mut().find(|j| j.name == joint).unwrap();
-    let mut perp = j.axis.cross(&nalgebra::Vector3::z());
-    if perp.norm() < 0.3 {
-        perp = j.axis.cross(&nalgebra::Vector3::x());
-    }
-    j.point += perp.normalize() * mm;
-    r.to_toml_string()
 }
 
 fn compare_json(a: &Path, b: &Path) -> serde_json::Value {

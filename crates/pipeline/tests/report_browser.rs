@@ -8,6 +8,7 @@
     clippy::unwrap_used,
     reason = "a test or benchmark: a failed unwrap is its message"
 )]
+mod common;
 #[path = "fixtures/report/fixture.rs"]
 mod fixture;
 
@@ -149,13 +150,10 @@ fn unescape(s: &str) -> String {
 }
 
 /// Loads the injected-check copy of the page at `width` and returns the measurements.
-fn measure(exe: &Path, dir: &Path, width: u32) -> Value {
-    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+fn measure(exe: &Path, dir: &Path, page: &str, width: u32) -> Value {
+    let html = std::fs::read_to_string(dir.join(page)).unwrap();
     let csp = "<meta http-equiv=\"Content-Security-Policy\" content=\"";
-    assert!(
-        html.contains(csp),
-        "report.html has no Content-Security-Policy"
-    );
+    assert!(html.contains(csp), "{page} has no Content-Security-Policy");
     let check = html
         .replacen(csp, &format!("{csp}script-src 'unsafe-inline'; "), 1)
         .replacen("<head>", &format!("<head>\n<script>{CHECK_JS}</script>"), 1);
@@ -189,7 +187,13 @@ fn measure(exe: &Path, dir: &Path, width: u32) -> Value {
 }
 
 fn check_page(exe: &Path, dir: &Path, what: &str) {
-    let url = format!("file://{}", dir.join("report.html").display());
+    check_page_of(exe, dir, "report.html", &FIGURES, what);
+}
+
+/// Loads `dir/page` in Chromium: no console message, every figure of `figures` (in that order)
+/// drawn at a sane size at desktop and phone width, a full-page screenshot, A4 printing.
+fn check_page_of(exe: &Path, dir: &Path, page: &str, figures_expected: &[&str], what: &str) {
+    let url = format!("file://{}", dir.join(page).display());
 
     // 1. the report itself: loads with no console message at all (CSP violations, SVG attribute
     //    errors and failed loads are console messages), and the DOM has every figure
@@ -207,7 +211,7 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
         "{what}: console messages on load:\n{}",
         console.join("\n")
     );
-    for id in FIGURES {
+    for id in figures_expected {
         assert!(
             run.stdout.contains(&format!("<figure id=\"{id}\">")),
             "{what}: loaded DOM lacks {id}"
@@ -217,7 +221,7 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
     // 2. measurements at desktop and at phone width (Chromium's headless minimum is 500 px)
     let mut page_height = 0.0;
     for width in [1280u32, 500] {
-        let m = measure(exe, dir, width);
+        let m = measure(exe, dir, page, width);
         assert_eq!(m["ready"], "complete", "{what}@{width}: {m}");
         assert_eq!(
             m["errors"].as_array().unwrap().len(),
@@ -240,7 +244,7 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
         );
         let figures = m["figures"].as_array().unwrap();
         let ids: Vec<&str> = figures.iter().map(|f| f["id"].as_str().unwrap()).collect();
-        assert_eq!(ids, FIGURES, "{what}: figures");
+        assert_eq!(ids, figures_expected, "{what}: figures");
         for f in figures {
             let id = &f["id"];
             assert_eq!(f["svgs"], 1, "{what}@{width}: {id} has no svg");
@@ -279,7 +283,7 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
     }
 
     // 3. a full-page screenshot
-    let png = dir.join("report.png");
+    let png = dir.join(page.replace(".html", ".png"));
     let _ = std::fs::remove_file(&png);
     let height = (page_height.ceil() as u32).clamp(900, 16000);
     chromium_run(
@@ -312,7 +316,7 @@ fn check_page(exe: &Path, dir: &Path, what: &str) {
     );
 
     // 4. it prints on A4 (the page's @page rule): every page of Chromium's PDF is 595 × 842 pt
-    let pdf = dir.join("report.pdf");
+    let pdf = dir.join(page.replace(".html", ".pdf"));
     let _ = std::fs::remove_file(&pdf);
     chromium_run(
         exe,
@@ -467,4 +471,58 @@ fn a_large_session_report_stays_small_and_renders_in_chromium() {
     );
     let Some(exe) = browser_or_skip() else { return };
     check_page(&exe, &out, "large session");
+}
+
+/// fleet.html of two robots, two dated sessions each (instrument sessions, `simulate
+/// --centres`): every figure drawn, like the report's.
+#[test]
+fn fleet_page_renders_in_chromium() {
+    let dir = temp_dir("browser-fleet");
+    let _ = std::fs::remove_dir_all(&dir);
+    let pipeline = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_pipeline"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    let root = dir.join("plant");
+    for (i, (robot, id, date)) in [
+        ("youbot", "cell1", "2026-02-01"),
+        ("youbot", "cell1", "2026-06-01"),
+        ("ur-like", "cell2", "2026-03-01"),
+        ("ur-like", "cell2", "2026-07-01"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let session = root.join(format!("{id}-{date}"));
+        common::centres_session(&session, robot, 30, i as u64 + 1, None);
+        common::set_identity(&session, id, date);
+    }
+    let out = dir.join("fleet");
+    pipeline(&[
+        "fleet",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    let Some(exe) = browser_or_skip() else { return };
+    check_page_of(
+        &exe,
+        &out,
+        "fleet.html",
+        &[
+            "fig-accuracy-0",
+            "fig-combinations-0",
+            "fig-accuracy-1",
+            "fig-combinations-1",
+        ],
+        "fleet",
+    );
 }

@@ -229,8 +229,61 @@ fn compare(
 }
 
 /// The `robot_calib` package's native half.
+/// `pipeline fleet`'s first step ([`pipeline::fleet::list`]): the sessions under `root` and
+/// where their outputs go under `out`, as JSON (what `fleet_run_entry` and `fleet_finish` take).
+#[pyfunction]
+fn fleet_list(py: Python<'_>, root: PathBuf, out: PathBuf) -> PyResult<String> {
+    let listing = py
+        .detach(|| pipeline::fleet::list(&root, &out))
+        .map_err(|e| to_py_err(&e))?;
+    serde_json::to_string(&listing).map_err(|e| value_error("listing", e))
+}
+
+fn listing_of(json: &str) -> PyResult<pipeline::fleet::Listing> {
+    serde_json::from_str(json)
+        .map_err(|e| value_error("listing", format!("not a fleet_list result: {e}")))
+}
+
+/// Runs entry `index` of a listing ([`pipeline::fleet::run_entry`]: the session through its
+/// cache, its parameters partition written); returns its sessions.parquet row as JSON. A
+/// session that fails is a row with its status, not an error.
+#[pyfunction]
+#[pyo3(signature = (listing, index, force=false))]
+fn fleet_run_entry(py: Python<'_>, listing: &str, index: usize, force: bool) -> PyResult<String> {
+    let listing = listing_of(listing)?;
+    if index >= listing.entries.len() {
+        return Err(value_error(
+            "index",
+            format!("{index}: the listing has {} entries", listing.entries.len()),
+        ));
+    }
+    let row = py
+        .detach(|| pipeline::fleet::run_entry(&listing, index, force))
+        .map_err(|e| to_py_err(&e))?;
+    serde_json::to_string(&row).map_err(|e| value_error("row", e))
+}
+
+/// The last step ([`pipeline::fleet::finish`]): sessions.parquet, changes.parquet and fleet.html
+/// from every entry's row (JSON strings, in the listing's order); returns what it wrote as JSON.
+#[pyfunction]
+fn fleet_finish(py: Python<'_>, listing: &str, rows: Vec<String>) -> PyResult<String> {
+    let listing = listing_of(listing)?;
+    let rows: Vec<pipeline::fleet::SessionRow> = rows
+        .iter()
+        .enumerate()
+        .map(|(i, r)| serde_json::from_str(r).map_err(|e| value_error(&format!("rows[{i}]"), e)))
+        .collect::<PyResult<_>>()?;
+    let done = py
+        .detach(|| pipeline::fleet::finish(&listing, &rows))
+        .map_err(|e| to_py_err(&e))?;
+    serde_json::to_string(&done).map_err(|e| value_error("result", e))
+}
+
 #[pymodule]
 mod _native {
     #[pymodule_export]
-    use super::{compare, run, write_centres_session, CalibrationError};
+    use super::{
+        compare, fleet_finish, fleet_list, fleet_run_entry, run, write_centres_session,
+        CalibrationError,
+    };
 }

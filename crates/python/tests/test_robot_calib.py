@@ -261,7 +261,7 @@ def test_the_gil_is_released_while_it_works(tmp_path):
 def test_the_stubs_say_what_the_module_takes():
     stub = ast.parse((Path(_native.__file__).parent / "_native.pyi").read_text())
     stubbed = {f.name: f for f in stub.body if isinstance(f, ast.FunctionDef)}
-    for name in ("run", "write_centres_session", "compare"):
+    for name in ("run", "write_centres_session", "compare", "fleet_list", "fleet_run_entry", "fleet_finish"):
         runtime = inspect.signature(getattr(_native, name))
         args = stubbed[name].args
         names = [a.arg for a in args.args + args.kwonlyargs]

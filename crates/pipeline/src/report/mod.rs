@@ -8,9 +8,9 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-mod html;
+pub(crate) mod html;
 pub(crate) mod input;
-mod plots;
+pub(crate) mod plots;
 mod summary;
 
 use summary::Summary;

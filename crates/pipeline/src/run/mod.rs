@@ -40,6 +40,8 @@ const REPORT_SOURCES: &[&str] = &[
     include_str!("../report/mod.rs"),
     include_str!("../report/plots/mod.rs"),
     include_str!("../report/plots/errors.rs"),
+    // fleet.html's figures: not drawn in a report, but beside its helpers
+    include_str!("../report/plots/fleet.rs"),
     include_str!("../report/plots/rank.rs"),
     include_str!("../report/summary.rs"),
 ];

@@ -259,25 +259,6 @@ fn marker_geometry(
     Ok((radius_mm, template_path))
 }
 
-/// Today (UTC) as days since 1970-01-01.
-fn today_days() -> i64 {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    (secs / 86_400) as i64
-}
-
-/// Days since 1970-01-01 of a civil date (H. Hinnant's `days_from_civil`).
-fn days_from_civil(y: i64, m: u32, d: u32) -> i64 {
-    let y = if m <= 2 { y - 1 } else { y };
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let mp = (i64::from(m) + 9) % 12;
-    let doy = (153 * mp + 2) / 5 + i64::from(d) - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    era * 146_097 + doe - 719_468
-}
-
 /// `robot_id` (a name on one line) and `date` (a day, not a time, and not after tomorrow:
 /// time zones).
 fn check_identity(config: &SessionConfig, field: &Field) -> Result<()> {
@@ -296,12 +277,12 @@ fn check_identity(config: &SessionConfig, field: &Field) -> Result<()> {
                 format!("{date} is not a day (write it as 2026-12-20, no time)"),
             ));
         };
-        let days = days_from_civil(
+        let days = crate::civil::days_from_civil(
             i64::from(day.year),
             u32::from(day.month),
             u32::from(day.day),
         );
-        if days > today_days() + 1 {
+        if days > crate::civil::today() + 1 {
             return Err(field.err("date", format!("{date} is in the future")));
         }
     }
@@ -664,16 +645,6 @@ fn sphere_markers(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Against Python's `datetime.date` (days since 1970-01-01): 2026-12-21, a leap year's
-    /// March, a year before 1970 and the epoch itself.
-    #[test]
-    fn civil_dates_count_days_as_the_calendar_does() {
-        assert_eq!(days_from_civil(2026, 12, 21), 20_808);
-        assert_eq!(days_from_civil(2000, 3, 1), 11_017);
-        assert_eq!(days_from_civil(1900, 2, 28), -25_509);
-        assert_eq!(days_from_civil(1970, 1, 1), 0);
-    }
 
     #[test]
     fn joints_csv_from_a_spreadsheet_reads_and_bad_fields_name_their_column() {

@@ -427,3 +427,67 @@ pub fn ur_calibration_round_trips(out: &Path, urdf: &Path, robot: &calib::Robot,
         }
     }
 }
+
+/// A centres session of `robot` (a preset name) written at `dir` by `simulate --centres`
+/// (`scans` poses, `seed`'s poses and noise), its true robot `true_robot` if given; returns the
+/// true robot's TOML.
+pub fn centres_session(
+    dir: &Path,
+    robot: &str,
+    scans: usize,
+    seed: u64,
+    true_robot: Option<&str>,
+) -> String {
+    let scratch = tempfile::tempdir().unwrap();
+    let truth = scratch.path().join("truth.json");
+    let (seed, scans) = (seed.to_string(), scans.to_string());
+    let mut args = vec![
+        "simulate",
+        "--centres",
+        "--robot",
+        robot,
+        "--scans",
+        &scans,
+        "--seed",
+        &seed,
+        "--out",
+        dir.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+        "-q",
+    ];
+    let given = scratch.path().join("true_robot.toml");
+    if let Some(t) = true_robot {
+        std::fs::write(&given, t).unwrap();
+        args.extend(["--true-robot", given.to_str().unwrap()]);
+    }
+    run_ok(&args);
+    read_json(&truth)["true_robot_toml"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
+/// Names the session's robot and day: session.toml's top-level `robot_id` and `date` (written
+/// before its first table).
+pub fn set_identity(session: &Path, robot_id: &str, date: &str) {
+    let path = session.join("session.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(
+        &path,
+        format!("robot_id = \"{robot_id}\"\ndate = {date}\n{text}"),
+    )
+    .unwrap();
+}
+
+/// `robot_toml` with joint `joint`'s axis moved by `mm` perpendicular to itself.
+pub fn moved_axis(robot_toml: &str, joint: &str, mm: f64) -> String {
+    let mut r = calib::Robot::from_toml_str(robot_toml).unwrap();
+    let j = r.joints.iter_mut().find(|j| j.name == joint).unwrap();
+    let mut perp = j.axis.cross(&nalgebra::Vector3::z());
+    if perp.norm() < 0.3 {
+        perp = j.axis.cross(&nalgebra::Vector3::x());
+    }
+    j.point += perp.normalize() * mm;
+    r.to_toml_string()
+}

@@ -103,7 +103,7 @@ fn vec3(v: &[f64; 3], f: fn(f64) -> String) -> String {
     format!("{}, {}, {}", f(v[0]), f(v[1]), f(v[2]))
 }
 
-const CSS: &str = r#"
+pub(crate) const CSS: &str = r#"
 :root { --ink:#222; --muted:#5f6368; --line:#d6d6d6; --soft:#f5f6f7; --accent:#1f5fa8;
         --good:#2e7d4f; --fair:#b26a00; --poor:#b3261e; --unknown:#5f6368; }
 * { box-sizing: border-box; }

@@ -11,6 +11,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 mod errors;
+pub(crate) mod fleet;
 mod rank;
 pub use errors::{histogram, iterations, pairs, PAIRS_EXTREMES};
 pub use rank::{methods, singular_values};
