@@ -242,7 +242,15 @@ fn place_targets(bytes: &[u8], session: &Session, label: &str) -> Result<Option<
             };
             Ok::<Place, String>((frame, p))
         })();
-        out.push((id, crate::session::JointsRow { line, theta }, place));
+        out.push((
+            id,
+            crate::session::JointsRow {
+                line,
+                theta,
+                group: None,
+            },
+            place,
+        ));
     }
     Ok(Some(out))
 }

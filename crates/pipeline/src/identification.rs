@@ -161,6 +161,10 @@ pub struct Identification {
     /// the cross-validation fold of each scan id
     #[serde(default)]
     pub folds: BTreeMap<String, usize>,
+    /// joints.csv `group`: how many groups of poses the folds keep whole (absent: no group
+    /// column)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fold_groups: Option<usize>,
     #[serde(default)]
     pub markers: Vec<MarkerPoint>,
     #[serde(default, skip_serializing_if = "Option::is_none")]

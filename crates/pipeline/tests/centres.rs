@@ -883,3 +883,69 @@ fn a_tracker_session_planned_in_two_stations_runs_as_planned() {
         "plan expected {expected} mm, the run found {achieved} mm"
     );
 }
+
+/// joints.csv's optional last column `group` (issue 25: poses that predict each other): the
+/// cross-validation leaves each group out whole (every scan of a group in one fold, where the
+/// same session without the column spreads them over the folds), identification.json and the
+/// report say how many groups; a row that leaves the field off has no group; `group` anywhere
+/// but last is the header's error.
+#[test]
+fn a_group_column_keeps_its_poses_in_one_fold() {
+    let tmp = tempfile::tempdir().unwrap();
+    let session = tmp.path().join("s");
+    common::centres_session(&session, "youbot", 30, 5, None);
+    let joints = std::fs::read_to_string(session.join("joints.csv")).unwrap();
+    let (header, rows) = joints.split_once('\n').unwrap();
+    let rows: Vec<&str> = rows.lines().filter(|l| !l.is_empty()).collect();
+    let scans: Vec<String> = rows
+        .iter()
+        .map(|r| r.split(',').next().unwrap().to_owned())
+        .collect();
+    let out_plain = tmp.path().join("plain");
+    common::run_quiet(&session, &out_plain);
+
+    // groups of five consecutive poses; the last row leaves the field off
+    let mut grouped = format!("{header},group\n");
+    for (i, r) in rows.iter().enumerate() {
+        if i + 1 == rows.len() {
+            let _ = writeln!(grouped, "{r}");
+        } else {
+            let _ = writeln!(grouped, "{r},sweep {}", i / 5);
+        }
+    }
+    std::fs::write(session.join("joints.csv"), &grouped).unwrap();
+    let out = tmp.path().join("grouped");
+    common::run_quiet(&session, &out);
+    let ident = read_json(&out.join("identification.json"));
+    assert_eq!(ident["fold_groups"], 6);
+    let fold = |ident: &serde_json::Value, s: &str| ident["folds"][s].as_u64();
+    let plain = read_json(&out_plain.join("identification.json"));
+    assert!(plain.get("fold_groups").is_none());
+    let mut spread = 0;
+    for g in 0..6 {
+        // (the last row has no group)
+        let members = &scans[5 * g..(5 * g + 5).min(scans.len() - 1)];
+        let folds: std::collections::BTreeSet<Option<u64>> =
+            members.iter().map(|s| fold(&ident, s)).collect();
+        assert_eq!(folds.len(), 1, "group {g}: folds {folds:?}");
+        let plain_folds: std::collections::BTreeSet<Option<u64>> =
+            members.iter().map(|s| fold(&plain, s)).collect();
+        spread += usize::from(plain_folds.len() > 1);
+    }
+    assert!(
+        spread >= 5,
+        "without the column the groups' poses are spread over folds ({spread} of 6)"
+    );
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(report.contains("its 6 groups each left out whole"));
+
+    // `group` anywhere but last
+    let (first, rest) = header.split_once(',').unwrap();
+    let bad = format!("{first},group,{rest}\n");
+    std::fs::write(session.join("joints.csv"), bad + &rows.join("\n")).unwrap();
+    let err = common::run_fails(&common::run_args(&session, &tmp.path().join("bad")));
+    assert!(
+        err.contains("joints.csv") && err.contains("header") && err.contains(",group"),
+        "{err}"
+    );
+}

@@ -142,7 +142,7 @@ fn six_sessions_of_three_robots_into_hive_tables_and_a_second_run_does_no_work()
     let (stdout, stderr) = fleet(&root, &out);
     eprintln!("{stdout}{stderr}");
     assert!(
-        stdout.starts_with("6 sessions: 6 calibrated (6 ran"),
+        stdout.starts_with("6 sessions: 6 calibrated (6 run, 0 from their cache)"),
         "{stdout}"
     );
     assert_eq!(

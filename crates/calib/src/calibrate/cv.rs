@@ -368,11 +368,12 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
     }
 }
 
-/// The folds of the scans ([`fold_assignment`]), every candidate of `opts.tau_grid` fitted and
-/// scored in each (in parallel, gathered in fold order: deterministic).
+/// The folds of the scans ([`fold_assignment_grouped`], the groups of `opts.groups` kept
+/// whole), every candidate of `opts.tau_grid` fitted and scored in each (in parallel, gathered
+/// in fold order: deterministic).
 pub(super) fn cross_validate(pb: &Problem, s2: f64) -> CrossValidation {
     let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
-    let fold_of = fold_assignment(&thetas, pb.opts.folds, pb.fold_pairs());
+    let fold_of = fold_assignment_grouped(&thetas, pb.opts.folds, pb.fold_pairs(), &pb.opts.groups);
     cross_validate_folds(pb, s2, fold_of)
 }
 

@@ -119,6 +119,10 @@ pub struct CalibrateOptions {
     /// groups of poses left out in turn for the jackknife covariance that comparisons of
     /// calibrations use ([`Jackknife`]; at most one a pose); fewer than 3: none
     pub jackknife_groups: usize,
+    /// each scan's group (by its index in the scans; empty, `None` or beyond the end: none):
+    /// the scans of a group predict each other (a sweep, a fixture placement), so the
+    /// cross-validation leaves them out together ([`fold_assignment_grouped`])
+    pub groups: Vec<Option<usize>>,
 }
 
 impl Default for CalibrateOptions {
@@ -131,6 +135,7 @@ impl Default for CalibrateOptions {
             observations: Observations::Distances,
             gravity: None,
             jackknife_groups: JACKKNIFE_GROUPS,
+            groups: Vec::new(),
         }
     }
 }

@@ -117,9 +117,7 @@ pub(super) fn between_consecutive(
                 }
                 Err(e) => {
                     row.status = "not compared".into();
-                    // paths relative to DIR, as every other cell (the same bytes from any DIR)
-                    let dir = format!("{}/", listing.out.display());
-                    row.message = Some(super::one_line(&e).replace(&dir, ""));
+                    row.message = Some(super::one_line(&e, [&listing.root, &listing.out]));
                 }
             }
             out.push(row);

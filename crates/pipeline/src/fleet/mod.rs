@@ -179,14 +179,25 @@ pub fn hive_value(v: Option<&str>) -> String {
     s
 }
 
-/// One line of an error chain (a message in a table cell).
-fn one_line(e: &anyhow::Error) -> String {
-    format!("{e:#}")
+/// One line of an error chain (a message in a table cell), the paths in it relative to ROOT
+/// and DIR as every other cell is: the same bytes however ROOT and DIR were spelled, and from
+/// any machine that runs the session.
+fn one_line(e: &anyhow::Error, listing_dirs: [&Path; 2]) -> String {
+    let mut line = format!("{e:#}")
         .lines()
         .map(str::trim)
         .filter(|l| !l.is_empty())
         .collect::<Vec<_>>()
-        .join("; ")
+        .join("; ");
+    for dir in listing_dirs {
+        // `dir/` as Path::join spells it (a trailing `/` in `dir` or not)
+        let inside = dir.join("x").display().to_string();
+        let prefix = &inside[..inside.len() - 1];
+        if !prefix.is_empty() && prefix != "x" {
+            line = line.replace(prefix, "");
+        }
+    }
+    line
 }
 
 /// Finds the sessions under `root` (see [`find`]) and, reading each, its robot and day; assigns
@@ -205,7 +216,7 @@ pub fn list(root: &Path, out: &Path) -> Result<Listing> {
                 status: Status::Unreadable,
                 message: Some(why),
             },
-            find::Found::Session(session) => read_entry(root, session),
+            find::Found::Session(session) => read_entry(root, out, session),
         })
         .collect();
     assign_parts(&mut entries);
@@ -216,7 +227,7 @@ pub fn list(root: &Path, out: &Path) -> Result<Listing> {
     })
 }
 
-fn read_entry(root: &Path, session: String) -> Entry {
+fn read_entry(root: &Path, out: &Path, session: String) -> Entry {
     let dir = root.join(&session);
     match crate::session::Session::load(&dir) {
         Ok(s) => Entry {
@@ -243,7 +254,7 @@ fn read_entry(root: &Path, session: String) -> Entry {
                 out: None,
                 part: None,
                 status: Status::Invalid,
-                message: Some(one_line(&e)),
+                message: Some(one_line(&e, [root, out])),
             }
         }
     }
@@ -303,13 +314,27 @@ pub fn run_entry(listing: &Listing, index: usize, force: bool) -> Result<Session
         jobs: 1,
         force,
     };
-    let summary = match crate::run::run(&opts, &crate::Silent) {
+    // a bug in one session's run (a panic: the CLI's hook has said it on stderr) is that
+    // session's failure, not the fleet's
+    let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        crate::run::run(&opts, &crate::Silent)
+    }))
+    .unwrap_or_else(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(anyhow::anyhow!(
+            "internal error (a bug in pipeline {}, please report it): {what}",
+            env!("CARGO_PKG_VERSION")
+        ))
+    });
+    let summary = match run {
         Ok(s) => s,
         Err(e) => {
             row.status = Status::Failed;
-            // DIR's files relative to DIR, as every other cell (the same bytes from any DIR)
-            let dir = format!("{}/", listing.out.display());
-            row.message = Some(one_line(&e).replace(&dir, ""));
+            row.message = Some(one_line(&e, [&listing.root, &listing.out]));
             remove_file_if_present(&part)?;
             return Ok(row);
         }
@@ -318,7 +343,10 @@ pub fn run_entry(listing: &Listing, index: usize, force: bool) -> Result<Session
     let bytes = tables::parameters_bytes(&entry.session, &ident)?;
     let wrote = crate::cache::write_if_changed(&part, &bytes)
         .with_context(|| format!("{}: cannot write", part.display()))?;
-    row.ran = summary.identification_ran || !summary.fitted.is_empty() || wrote;
+    row.ran = summary.identification_ran
+        || !summary.fitted.is_empty()
+        || !summary.written.is_empty()
+        || wrote;
     if let Some(a) = &ident.accuracy {
         row.nominal_rms = Some(a.nominal_rms);
         row.calibrated_rms = Some(a.calibrated_rms);

@@ -86,13 +86,34 @@ pub(super) fn folds_of<'a>(
     cal_scans: &[&'a UsableScan],
     folds: usize,
     fit_pairs: &[(usize, usize)],
+    groups: &[Option<usize>],
 ) -> BTreeMap<&'a str, i64> {
     let thetas: Vec<Vec<f64>> = cal_scans.iter().map(|s| s.theta.clone()).collect();
-    calib::calibrate::fold_assignment(&thetas, folds, fit_pairs)
+    calib::calibrate::fold_assignment_grouped(&thetas, folds, fit_pairs, groups)
         .into_iter()
         .zip(cal_scans)
         .filter_map(|(f, s)| f.map(|f| (s.scan.as_str(), f as i64)))
         .collect()
+}
+
+/// Each calibration scan's joints.csv `group`, numbered in the order the groups first appear
+/// (`None`: no group); empty when joints.csv has none. What the cross-validation keeps whole
+/// ([`calib::CalibrateOptions::groups`]).
+pub(super) fn scan_groups(session: &Session, cal_scans: &[&UsableScan]) -> Vec<Option<usize>> {
+    let mut number: BTreeMap<&str, usize> = BTreeMap::new();
+    let groups: Vec<Option<usize>> = cal_scans
+        .iter()
+        .map(|s| {
+            let g = session.joints.get(&s.scan)?.first()?.group.as_deref()?;
+            let next = number.len();
+            Some(*number.entry(g).or_insert(next))
+        })
+        .collect();
+    if number.is_empty() {
+        Vec::new()
+    } else {
+        groups
+    }
 }
 
 /// The anchor of `pairs = "from-first"`: `[measurement] anchor`, else the first scan id of the

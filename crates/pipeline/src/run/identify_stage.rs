@@ -255,6 +255,12 @@ pub(super) fn identify_stage(
         identifiable_parameters: Some(estimated),
         improved: Some(cal.accuracy.improved),
         folds,
+        fold_groups: opts
+            .groups
+            .iter()
+            .flatten()
+            .max()
+            .map(|g| g + 1),
         markers: marker_points(nominal, &cal.robot),
         threshold: Some(result.threshold),
         singular_values: result.singular_values.clone(),

@@ -19,7 +19,7 @@ mod distance_stage;
 mod identify_stage;
 mod marker_stage;
 
-use distance_stage::{distance_stage, fit_pairs_of, folds_of, DistanceStage};
+use distance_stage::{distance_stage, fit_pairs_of, folds_of, scan_groups, DistanceStage};
 pub use identify_stage::analysis_json;
 use identify_stage::{
     identification_bytes, identification_key, identify_stage, pair_key, positioning_prior, v3,
@@ -191,6 +191,7 @@ pub fn run(opts: &RunOptions, progress: &dyn crate::Progress) -> Result<RunSumma
         &cal_scans,
         session.config.identification.folds,
         if positions { &[] } else { &fit_pairs },
+        &scan_groups(&session, &cal_scans),
     );
     // every output goes to staging first and replaces the old ones all at once (commit.rs)
     let mut commit = crate::commit::Commit::begin(&out_dir)?;
@@ -434,6 +435,7 @@ fn cached_identification(
         ),
         gravity: session.gravity.clone(),
         jackknife_groups: session.config.identification.jackknife_groups,
+        groups: scan_groups(session, cal_scans),
         ..calib::CalibrateOptions::default()
     };
     let ident_key = identification_key(session, &cal_opts, pairing, cal_scans, pairs);

@@ -14,6 +14,9 @@ pub struct JointsRow {
     pub line: usize,
     /// joint angles in rad, or why the row cannot be used
     pub theta: std::result::Result<Vec<f64>, String>,
+    /// the optional last column `group`: the poses of one group predict each other (a sweep, a
+    /// fixture placement, a day), so the cross-validation leaves them out together
+    pub group: Option<String>,
 }
 
 /// The units of joint values in a joints table: revolute joints in `angle` (session.toml
@@ -142,9 +145,13 @@ pub fn parse_joints(
     let names = robot.joint_names();
     let mut expected = vec!["scan".to_string()];
     expected.extend(names.iter().cloned());
-    if header != expected {
+    // an optional last column `group` (poses left out of the cross-validation together)
+    let with_group = header.len() == expected.len() + 1
+        && header[..expected.len()] == expected[..]
+        && header[expected.len()] == "group";
+    if header != expected && !with_group {
         bail!(
-            "header is `{}` but the robot's joints are `{}`: make the first line `{}`",
+            "header is `{}` but the robot's joints are `{}`: make the first line `{}` (with `,group` after the joints when poses come in groups)",
             header.join(","),
             names.join(","),
             expected.join(",")
@@ -167,10 +174,20 @@ pub fn parse_joints(
         if scan.is_empty() {
             bail!("line {line}: empty `scan` field: give the PLY file stem of the scan");
         }
-        let theta = parse_row(&record, &names, robot, units, label);
+        // with a group column, a row that leaves it off (no trailing comma) has no group
+        let (theta, group) = if with_group && record.len() == names.len() + 2 {
+            let joints: csv::StringRecord = record.iter().take(names.len() + 1).collect();
+            let group = record
+                .get(names.len() + 1)
+                .filter(|g| !g.is_empty())
+                .map(str::to_owned);
+            (parse_row(&joints, &names, robot, units, label), group)
+        } else {
+            (parse_row(&record, &names, robot, units, label), None)
+        };
         rows.entry(scan)
             .or_default()
-            .push(JointsRow { line, theta });
+            .push(JointsRow { line, theta, group });
     }
     Ok(rows)
 }

@@ -48,7 +48,8 @@ def run(
     changes.parquet and fleet.html written. Returns what ``pipeline fleet`` reports: ``rows``
     (one dict a session, with ``status``), ``changes``, ``written`` and ``removed``.
     ``on_row`` hears each row as its task ends."""
-    root_s, out_s = os.fspath(root), os.fspath(out)
+    # absolute: a worker on another machine has another working folder
+    root_s, out_s = os.path.abspath(os.fspath(root)), os.path.abspath(os.fspath(out))
     if not os.path.isdir(root_s):
         raise FileNotFoundError(f"root: {root_s} is not a folder")
     listing = _native.fleet_list(root_s, out_s)

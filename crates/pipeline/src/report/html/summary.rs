@@ -42,11 +42,14 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
     let _ = writeln!(
         p.html,
         "<p>The final model is fitted on every usable scan. Its accuracy is measured by {}-fold \
-         cross-validation grouped by scan: each fold's scans are left out of a fit and the pairs \
+         cross-validation grouped by scan{}: each fold's scans are left out of a fit and the pairs \
          among them ({} in all) are predicted by it. Nominal {} mm, calibrated {} mm, predicted by \
          the noise model {} mm. Tikhonov prior toward the nominal: {} (chosen by the same \
          cross-validation).</p>",
         a.folds,
+        id.fold_groups.map_or_else(String::new, |g| format!(
+            " and by joints.csv's <code>group</code> column (its {g} groups each left out whole)"
+        )),
         a.pairs,
         mm(a.nominal_rms),
         mm(a.calibrated_rms),
