@@ -189,15 +189,40 @@ fn one_line(e: &anyhow::Error, listing_dirs: [&Path; 2]) -> String {
         .filter(|l| !l.is_empty())
         .collect::<Vec<_>>()
         .join("; ");
-    for dir in listing_dirs {
-        // `dir/` as Path::join spells it (a trailing `/` in `dir` or not)
-        let inside = dir.join("x").display().to_string();
-        let prefix = &inside[..inside.len() - 1];
-        if !prefix.is_empty() && prefix != "x" {
-            line = line.replace(prefix, "");
-        }
+    // `dir/` as Path::join spells it (a trailing `/` in `dir` or not); the longer first (DIR
+    // may be inside ROOT)
+    let mut prefixes: Vec<String> = listing_dirs
+        .iter()
+        .map(|dir| {
+            let inside = dir.join("x").display().to_string();
+            inside[..inside.len() - 1].to_owned()
+        })
+        .filter(|p| !p.is_empty())
+        .collect();
+    prefixes.sort_by_key(|p| std::cmp::Reverse(p.len()));
+    for prefix in prefixes {
+        line = strip_path_prefix(&line, &prefix);
     }
     line
+}
+
+/// `line` with `prefix` taken off each path that starts with it (not off the middle of another
+/// path: `../x` keeps its `./` when the prefix is `./`).
+fn strip_path_prefix(line: &str, prefix: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    let mut last = 0;
+    for (i, _) in line.match_indices(prefix) {
+        let starts_a_path = line[..i]
+            .chars()
+            .next_back()
+            .is_none_or(|c| !(c.is_alphanumeric() || "./_-~".contains(c)));
+        if i >= last && starts_a_path {
+            out.push_str(&line[last..i]);
+            last = i + prefix.len();
+        }
+    }
+    out.push_str(&line[last..]);
+    out
 }
 
 /// Finds the sessions under `root` (see [`find`]) and, reading each, its robot and day; assigns
@@ -501,6 +526,22 @@ pub fn fleet(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn messages_name_paths_relative_to_root_and_dir() {
+        let e = anyhow::anyhow!(
+            "/p/fleet/runs/a: see /p/fleet/runs/a/.pipeline/x.parquet (from `/p/a/session.toml`, robot ../r.toml)"
+        );
+        assert_eq!(
+            one_line(&e, [Path::new("/p"), Path::new("/p/fleet/")]),
+            "runs/a: see runs/a/.pipeline/x.parquet (from `a/session.toml`, robot ../r.toml)"
+        );
+        let e = anyhow::anyhow!("./a/session.toml: robot: ./a/../r.toml: cannot read");
+        assert_eq!(
+            one_line(&e, [Path::new("."), Path::new("out")]),
+            "a/session.toml: robot: a/../r.toml: cannot read"
+        );
+    }
 
     #[test]
     fn hive_values_escape_what_hive_escapes() {
