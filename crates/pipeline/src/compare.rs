@@ -61,7 +61,9 @@ pub struct Compared {
     pub moved: Option<calib::compare::MovedCombination>,
 }
 
-fn read(out: &Path) -> Result<Identification> {
+/// An output folder's identification.json (the error names the file, and says what folder it
+/// expects).
+pub(crate) fn read(out: &Path) -> Result<Identification> {
     let path = out.join("identification.json");
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(

@@ -429,18 +429,7 @@ fn a_large_session_report_stays_small_and_renders_in_chromium() {
     let dir = temp_dir("browser-large");
     let _ = std::fs::remove_dir_all(&dir);
     let (session, out) = (dir.join("session"), dir.join("out"));
-    let pipeline = |args: &[&str]| {
-        let o = Command::new(env!("CARGO_BIN_EXE_pipeline"))
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-    };
-    pipeline(&[
+    common::run_ok(&[
         "simulate",
         "--robot",
         "ur-like",
@@ -451,7 +440,7 @@ fn a_large_session_report_stays_small_and_renders_in_chromium() {
         session.to_str().unwrap(),
         "-q",
     ]);
-    pipeline(&[
+    common::run_ok(&[
         "run",
         session.to_str().unwrap(),
         "--out",
@@ -479,17 +468,6 @@ fn a_large_session_report_stays_small_and_renders_in_chromium() {
 fn fleet_page_renders_in_chromium() {
     let dir = temp_dir("browser-fleet");
     let _ = std::fs::remove_dir_all(&dir);
-    let pipeline = |args: &[&str]| {
-        let o = Command::new(env!("CARGO_BIN_EXE_pipeline"))
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-    };
     let root = dir.join("plant");
     for (i, (robot, id, date)) in [
         ("youbot", "cell1", "2026-02-01"),
@@ -505,7 +483,7 @@ fn fleet_page_renders_in_chromium() {
         common::set_identity(&session, id, date);
     }
     let out = dir.join("fleet");
-    pipeline(&[
+    common::run_ok(&[
         "fleet",
         root.to_str().unwrap(),
         "--out",

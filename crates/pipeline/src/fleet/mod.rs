@@ -364,7 +364,7 @@ pub fn run_entry(listing: &Listing, index: usize, force: bool) -> Result<Session
             return Ok(row);
         }
     };
-    let ident = read_identification(&out)?;
+    let ident = crate::compare::read(&out)?;
     let bytes = tables::parameters_bytes(&entry.session, &ident)?;
     let wrote = crate::cache::write_if_changed(&part, &bytes)
         .with_context(|| format!("{}: cannot write", part.display()))?;
@@ -396,14 +396,6 @@ fn remove_file_if_present(path: &Path) -> Result<()> {
         }
         _ => Ok(()),
     }
-}
-
-pub(crate) fn read_identification(out: &Path) -> Result<Identification> {
-    let path = out.join("identification.json");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not an identification.json", path.display()))
 }
 
 /// What [`finish`] wrote.
@@ -474,7 +466,7 @@ fn identifications(
         .map(|(r, o)| {
             Ok((
                 r.session.clone(),
-                read_identification(&listing.out.join(o))?,
+                crate::compare::read(&listing.out.join(o))?,
             ))
         })
         .collect()
