@@ -50,8 +50,8 @@ pub mod ur;
 pub mod urdf;
 
 pub use calibrate::{
-    calibrate, calibrate_with_progress, Accuracy, CalibrateOptions, Calibration, NoiseModel,
-    ScanCentre,
+    calibrate, calibrate_with_progress, Accuracy, CalibrateOptions, Calibration, Family,
+    FamilyScore, NoiseModel, ScanCentre,
 };
 pub use compare::{compare, CompareOptions, Comparison};
 pub use identifiability::{analyze, Identifiability};

@@ -130,19 +130,38 @@ pub fn cross_validated(nominal: &Robot, scans: &[ScanCentre], cal: &Calibration)
         }
     }
     let rms = |s: f64| (s / count.max(1) as f64).sqrt();
-    let (cv, nom, full) = (rms(ss), rms(ss_nominal), rms(ss_full));
-    let gain = nom * nom - full * full;
-    OffsetsReport {
-        offsets: x[..n].to_vec(),
-        marker_shift: [x[n], x[n + 1], x[n + 2]],
-        cv_rms: cv,
-        nominal_rms: nom,
-        full_rms: full,
-        captured: if gain > 0.0 {
-            (nom * nom - cv * cv) / gain
-        } else {
-            0.0
-        },
+    OffsetsReport::of(
+        x[..n].to_vec(),
+        [x[n], x[n + 1], x[n + 2]],
+        rms(ss),
+        rms(ss_nominal),
+        rms(ss_full),
+    )
+}
+
+impl OffsetsReport {
+    /// The report of offsets and marker shift whose cross-validated RMS is `cv_rms`, against
+    /// the nominal's `nominal_rms` and the full model's `full_rms` on the same pairs (mm).
+    pub fn of(
+        offsets: Vec<f64>,
+        marker_shift: [f64; 3],
+        cv_rms: f64,
+        nominal_rms: f64,
+        full_rms: f64,
+    ) -> OffsetsReport {
+        let gain = nominal_rms.powi(2) - full_rms.powi(2);
+        OffsetsReport {
+            offsets,
+            marker_shift,
+            cv_rms,
+            nominal_rms,
+            full_rms,
+            captured: if gain > 0.0 {
+                (nominal_rms.powi(2) - cv_rms.powi(2)) / gain
+            } else {
+                0.0
+            },
+        }
     }
 }
 

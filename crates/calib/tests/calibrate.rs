@@ -591,3 +591,87 @@ fn frames_keep_distances_and_folds_within_each_instrument_station() {
         "{e}"
     );
 }
+
+/// Issue 25, the nested families: a robot whose only errors are its joint zeros and its marker
+/// (what a controller's offsets correct) is given the offsets, not the full geometry, and they
+/// predict fresh configurations better than the geometry fitted to the same scans; a robot with
+/// every kind of error is given the geometry; noise alone is given neither (at most 5% of
+/// sessions). UR-like (parallel axes) and youBot, 20 scans, 0.0015° joint and 20 µm centre noise.
+#[test]
+fn joint_offsets_are_a_family_of_their_own() {
+    use calib::Family;
+    let describe = |cal: &calib::Calibration| -> String {
+        let scores: Vec<String> = cal
+            .families
+            .iter()
+            .map(|f| format!("{} {:.4}", f.family.name(), f.cv_rms.unwrap_or(f64::NAN)))
+            .collect();
+        format!("{} ({})", cal.family.name(), scores.join(", "))
+    };
+    let calibrated = |nominal: &Robot, s: &Session| {
+        calibrate(
+            nominal,
+            &s.scans,
+            &all_pairs(s.scans.len()),
+            &CalibrateOptions::default(),
+        )
+        .unwrap()
+    };
+    let (mut offsets_chosen, mut false_alarms, mut sessions) = (0, 0, 0);
+    let (mut offsets_fresh, mut geometry_fresh) = (0.0, 0.0);
+    for (kind, nominal) in [
+        ("ur-like", presets::ur_like()),
+        ("youbot", presets::youbot()),
+    ] {
+        for seed in 0..8u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(700 + seed);
+            // zeros off by up to 2 mrad, the marker by half a millimetre
+            let zeros: Vec<f64> = (0..nominal.dof())
+                .map(|_| 2e-3 * (2.0 * rand::Rng::random::<f64>(&mut rng) - 1.0))
+                .collect();
+            let mut truth = nominal.with_home_offsets(&zeros);
+            truth.tool += Vector3::new(0.3, -0.2, 0.4);
+            let s = session_of(truth, &nominal, 20, 0.0015, 0.02, &mut rng);
+            let cal = calibrated(&nominal, &s);
+            eprintln!("{kind} seed {seed}, zeros only: {}", describe(&cal));
+            if cal.family == Family::Offsets {
+                offsets_chosen += 1;
+                assert_eq!(cal.robot, cal.offsets.as_ref().unwrap().robot);
+                assert!(cal.accuracy.improved && cal.tau.is_none());
+                let o = cal.offsets.as_ref().unwrap();
+                assert!((cal.accuracy.calibrated_rms - o.cv_rms).abs() < 1e-12);
+                offsets_fresh += held_out_rms(&cal.robot, &s);
+                geometry_fresh += held_out_rms(&cal.identification.robot, &s);
+            }
+            // every kind of error: the geometry
+            let s = session(&nominal, 20, 0.0015, 0.02, &mut rng);
+            let cal = calibrated(&nominal, &s);
+            eprintln!("{kind} seed {seed}, every error: {}", describe(&cal));
+            assert_eq!(cal.family, Family::Geometry, "{kind} seed {seed}");
+            assert_eq!(cal.robot, cal.identification.robot);
+        }
+        for seed in 0..20u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(800 + seed);
+            let truth = perturbed(&mut rng, &nominal, 1e-7, 1e-4);
+            let s = session_of(truth, &nominal, 20, 0.0015, 0.02, &mut rng);
+            let cal = calibrated(&nominal, &s);
+            sessions += 1;
+            if cal.family != Family::Nominal {
+                eprintln!("{kind} seed {seed}, noise only: {}", describe(&cal));
+                false_alarms += 1;
+            }
+        }
+    }
+    eprintln!(
+        "offsets chosen {offsets_chosen}/16; fresh-pose RMS summed over them: offsets {offsets_fresh:.4} mm, geometry {geometry_fresh:.4} mm; noise only: {false_alarms}/{sessions} not nominal"
+    );
+    assert!(
+        offsets_chosen >= 12,
+        "offsets chosen {offsets_chosen} of 16"
+    );
+    assert!(offsets_fresh < geometry_fresh);
+    assert!(
+        false_alarms * 20 <= sessions,
+        "{false_alarms} of {sessions}"
+    );
+}

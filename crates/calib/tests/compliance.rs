@@ -34,6 +34,18 @@ impl Truth {
     fn marker(&self, theta: &[f64]) -> Vector3<f64> {
         self.robot.tool_point(&self.reached(theta))
     }
+
+    /// The scans with the joint values the arm really had: what an identification that knows
+    /// the true deflections fits.
+    fn deflected_scans(&self, scans: &[ScanCentre]) -> Vec<ScanCentre> {
+        scans
+            .iter()
+            .map(|s| ScanCentre {
+                theta: self.reached(&s.theta),
+                ..s.clone()
+            })
+            .collect()
+    }
 }
 
 fn scans(
@@ -128,13 +140,7 @@ fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
             );
         }
         // the reference: the true deflections given, the geometry identified
-        let known: Vec<ScanCentre> = scans
-            .iter()
-            .map(|s| ScanCentre {
-                theta: truth.reached(&s.theta),
-                ..s.clone()
-            })
-            .collect();
+        let known = truth.deflected_scans(&scans);
         let reference = calibrate_with(&nominal, &known, None);
         let mut r1 = ChaCha8Rng::seed_from_u64(seed + 1000);
         let mine = fresh_rms(&truth, &nominal, |t| cal.marker_at(t, 0), &mut r1);
@@ -312,4 +318,65 @@ fn sweeps_are_left_out_whole_and_compliance_still_predicts_them() {
     assert_eq!((sf.sweeps, sf.scans), (5, 40));
     assert!(c.chosen, "{c:?}");
     assert!(sf.family_rms.unwrap() < 0.5 * sf.geometry_rms, "{sf:?}");
+}
+
+/// Without the robot's masses: made-up ones along the links (`gravity::along_links`, 1 kg a
+/// link; `[gravity] compliance = "links"`) give each loaded joint a gravity-shaped term whose
+/// scale the compliance absorbs. On the UR10-sized arm with its real masses and compliance (four
+/// seeds), the family on made-up masses is chosen and predicts fresh poses at least 3× better
+/// than the geometry alone (measured 5–7×; the real masses do 4–6× better still).
+#[test]
+fn made_up_masses_give_a_gravity_shaped_term() {
+    let nominal = presets::ur_like();
+    let gravity = presets::ur_like_gravity();
+    let made_up = calib::gravity::along_links(&nominal, &[1.0; 6], Vector3::zeros());
+    for seed in [3u64, 17, 29, 41] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let truth = Truth {
+            robot: perturbed(&mut rng, &nominal, 1e-3, 0.5),
+            gravity: gravity.clone(),
+            compliance: vec![0.0, 1e-5, 2e-5, 0.0, 0.0, 0.0],
+        };
+        let scans = scans(&truth, &nominal, 40, 0.02, &mut rng);
+        let cal = calibrate_with(&nominal, &scans, Some(made_up.clone()));
+        let known = truth.deflected_scans(&scans);
+        let reference = calibrate_with(&nominal, &known, None);
+        let real = calibrate_with(&nominal, &scans, Some(gravity.clone()));
+        let fresh = |f: &dyn Fn(&[f64]) -> Vector3<f64>| {
+            let mut r = ChaCha8Rng::seed_from_u64(seed + 1000);
+            fresh_rms(&truth, &nominal, f, &mut r)
+        };
+        let mine = fresh(&|t| cal.marker_at(t, 0));
+        let with_real = fresh(&|t| real.marker_at(t, 0));
+        let refd = fresh(&|t| reference.robot.tool_point(&truth.reached(t)));
+        let geometric = calibrate_with(&nominal, &scans, None);
+        let geo = fresh(&|t| geometric.robot.tool_point(t));
+        let c = cal.compliance.as_ref().unwrap();
+        eprintln!(
+            "seed {seed}: {} {:?}; fresh RMS made-up masses {mine:.4}, real masses {with_real:.4}, true model {refd:.4}, geometry only {geo:.4} mm",
+            cal.family.name(),
+            c.joints
+        );
+        assert_eq!(cal.family, calib::Family::GeometryCompliance, "seed {seed}");
+        assert!(mine < geo / 3.0, "seed {seed}: {mine} vs geometry {geo}");
+        assert!(
+            with_real <= mine,
+            "seed {seed}: real masses {with_real} vs {mine}"
+        );
+    }
+    // the same arm without compliance: the made-up term is rarely taken (at most 1 of 20)
+    let mut chosen = 0;
+    for seed in 0..20u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(900 + seed);
+        let truth = Truth {
+            robot: perturbed(&mut rng, &nominal, 1e-3, 0.5),
+            gravity: gravity.clone(),
+            compliance: vec![0.0; 6],
+        };
+        let scans = scans(&truth, &nominal, 30, 0.02, &mut rng);
+        let cal = calibrate_with(&nominal, &scans, Some(made_up.clone()));
+        chosen += usize::from(cal.family == calib::Family::GeometryCompliance);
+    }
+    eprintln!("no compliance, made-up masses: chosen in {chosen} of 20");
+    assert!(chosen <= 1, "chosen in {chosen} of 20");
 }

@@ -48,6 +48,9 @@ pub struct CentresArrays<'a> {
     pub frames: Option<&'a [String]>,
     /// each centre's σ per coordinate, mm
     pub sigma: Option<&'a [f64]>,
+    /// each posture's group (joints.csv's `group` column: postures the cross-validation leaves
+    /// out together; an empty name: none)
+    pub groups: Option<&'a [String]>,
     /// other session.toml settings (`[identification]`, `[measurement]`, `[gravity]`, …)
     pub settings: toml::Table,
 }
@@ -68,6 +71,7 @@ pub fn write_centres_session(arrays: &CentresArrays, dir: &Path, force: bool) ->
     let scans = scan_ids(arrays.scans, n)?;
     check_arrays(arrays, &robot)?;
     let frames = frames(arrays.frames, n)?;
+    check_groups(arrays.groups, n)?;
 
     let robot_name = crate::import::robot_file_name(arrays.robot)?;
     let mut config = SessionConfig::new(&robot_name, "joints.csv", arrays.joint_unit);
@@ -81,7 +85,8 @@ pub fn write_centres_session(arrays: &CentresArrays, dir: &Path, force: bool) ->
         JointUnits::of_robot(arrays.joint_unit, &robot_text, urdf.is_some()).csv_scale(&robot, 1.0);
     let mut joints_csv = csv_line(
         std::iter::once("scan".to_string())
-            .chain(robot.joint_names().iter().map(|s| s.to_string())),
+            .chain(robot.joint_names().iter().map(|s| s.to_string()))
+            .chain(arrays.groups.map(|_| "group".to_string())),
     );
     let mut centres_csv = String::from(if arrays.sigma.is_some() {
         "scan,frame,x,y,z,sigma\n"
@@ -93,7 +98,10 @@ pub fn write_centres_session(arrays: &CentresArrays, dir: &Path, force: bool) ->
             .iter()
             .zip(&scale)
             .map(|(v, s)| exact(v * s));
-        joints_csv.push_str(&csv_line(std::iter::once(id.clone()).chain(values)));
+        let group = arrays.groups.map(|g| g[i].clone());
+        joints_csv.push_str(&csv_line(
+            std::iter::once(id.clone()).chain(values).chain(group),
+        ));
         let frame = &frames[if frames.len() == 1 { 0 } else { i }];
         let mut fields = vec![id.clone(), frame.clone()];
         fields.extend(arrays.centres[i].iter().map(|v| exact(*v)));
@@ -167,6 +175,30 @@ fn scan_ids(given: Option<&[String]>, n: usize) -> Result<Vec<String>> {
         }
     }
     Ok(given.to_vec())
+}
+
+/// The groups, when given: one per posture, each on one line.
+fn check_groups(given: Option<&[String]>, n: usize) -> Result<()> {
+    let Some(given) = given else {
+        return Ok(());
+    };
+    if given.len() != n {
+        return Err(bad(
+            "groups",
+            format!("{} names for {n} postures (one per posture)", given.len()),
+        ));
+    }
+    match given
+        .iter()
+        .enumerate()
+        .find(|(_, g)| g.contains(['\n', '\r']))
+    {
+        Some((i, g)) => Err(bad(
+            "groups",
+            format!("[{i}] is {g:?}: a group is a name on one line"),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// The frame names: one for every centre, or one per posture.

@@ -213,6 +213,10 @@ pub struct Identification {
     pub noise: Option<calib::NoiseModel>,
     #[serde(default)]
     pub model_choice: Option<ModelChoice>,
+    /// the nested model families cross-validated on the same left-out pairs and the one chosen
+    /// (an older file has none)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_family: Option<ModelFamily>,
     #[serde(default)]
     pub repeatability: Option<Repeatability>,
     #[serde(default)]
@@ -309,7 +313,7 @@ impl Identification {
 /// family chosen, and each loaded joint's compliance.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 pub struct ComplianceInfo {
-    /// `nominal`, `geometry` or `geometry+compliance`
+    /// `nominal`, `offsets`, `geometry` or `geometry+compliance` (as `model_family.chosen`)
     pub family: String,
     /// each family's cross-validated distance RMS on the same left-out pairs (mm; `null`: not
     /// fitted in every fold)
@@ -329,6 +333,11 @@ pub struct ComplianceInfo {
     pub gravity_direction: [f64; 3],
     /// the masses the torques come from, kg
     pub mass_kg: f64,
+    /// the masses are made up (`[gravity] compliance = "links"`, the robot has none): the
+    /// torques have gravity's shape, the compliances are per made-up N·m, and there is no
+    /// stiffness
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub made_up_masses: bool,
     /// per loaded joint, fitted on every scan (used only when `family` is `geometry+compliance`)
     pub joints: Vec<JointCompliance>,
     /// what other tools' files cannot carry
@@ -449,6 +458,17 @@ impl Identification {
             .map(|i| self.joint_changes[i].name.clone())
             .collect()
     }
+}
+
+/// identification.json `model_family`: the families from the simplest, each one's
+/// cross-validated distance RMS, the family it was compared with and the standard error of that
+/// difference, and the one chosen.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct ModelFamily {
+    /// `nominal`, `offsets`, `geometry` or `geometry+compliance`
+    pub chosen: calib::Family,
+    pub families: Vec<calib::FamilyScore>,
+    pub rule: String,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

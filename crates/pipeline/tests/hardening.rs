@@ -560,7 +560,7 @@ fn gravity_and_payload_keys_are_checked_and_a_payload_loads_the_joints() {
             "gravity",
             "compliance = \"maybe\"",
             "line ",
-            "expected `auto` or `off`",
+            "expected one of `auto`, `links`, `off`",
         ),
         (
             "payload",
@@ -621,7 +621,10 @@ fn gravity_and_payload_keys_are_checked_and_a_payload_loads_the_joints() {
 
 /// Issue 25: `pipeline simulate --compliance` makes a session of a compliant arm whose
 /// robot.toml carries its masses; `pipeline run` chooses the compliance family and finds the
-/// compliance within 3σ on every loaded joint, and far better than the geometry alone.
+/// compliance within 3σ on every loaded joint, and far better than the geometry alone. The same
+/// session without the masses: `auto` does not try the family, `links` (made-up masses along
+/// the links) chooses it and still predicts left-out scans several times better than the
+/// geometry alone.
 #[test]
 fn simulated_compliance_is_found_by_the_run() {
     let tmp = tempfile::tempdir().unwrap();
@@ -660,7 +663,54 @@ fn simulated_compliance_is_found_by_the_run() {
         );
         assert!((v - 2e-5).abs() <= 3.0 * s, "{j}");
     }
-    let geometry = c["families"][1]["cv_rms"].as_f64().unwrap();
+    let geometry_rms = |ident: &serde_json::Value| {
+        ident["model_family"]["families"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|f| f["family"] == "geometry")
+            .unwrap()["cv_rms"]
+            .as_f64()
+            .unwrap()
+    };
+    let geometry = geometry_rms(&ident);
     let calibrated = ident["accuracy"]["calibrated_rms"].as_f64().unwrap();
     assert!(calibrated < geometry / 5.0, "{calibrated} vs {geometry}");
+    assert_eq!(ident["model_family"]["chosen"], "geometry+compliance");
+
+    // without the masses
+    let bare = tmp.path().join("bare");
+    copy_dir(&session, &bare);
+    let robot = std::fs::read_to_string(bare.join("robot.toml")).unwrap();
+    let stripped: String = robot
+        .lines()
+        .filter(|l| !l.starts_with("mass_kg") && !l.starts_with("com "))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(stripped.len() < robot.len() && !stripped.contains("mass_kg"));
+    std::fs::write(bare.join("robot.toml"), stripped).unwrap();
+    let out_auto = tmp.path().join("out_auto");
+    run_ok(&run_args(&bare, &out_auto));
+    let auto = read_json(&out_auto.join("identification.json"));
+    assert!(auto.get("compliance").is_none(), "{}", auto["compliance"]);
+    with_key(&bare, "gravity", "compliance = \"links\"");
+    let out_links = tmp.path().join("out_links");
+    let said = run_ok(&run_args(&bare, &out_links));
+    assert!(said.contains("made up along the links"), "{said}");
+    let ident = read_json(&out_links.join("identification.json"));
+    let c = &ident["compliance"];
+    assert_eq!(c["family"], "geometry+compliance", "{c}");
+    assert_eq!(c["made_up_masses"], true, "{c}");
+    assert!(
+        c["joints"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|j| j["stiffness"].is_null()),
+        "{c}"
+    );
+    let calibrated = ident["accuracy"]["calibrated_rms"].as_f64().unwrap();
+    let geometry = geometry_rms(&ident);
+    eprintln!("made-up masses: {calibrated} mm against the geometry's {geometry} mm");
+    assert!(calibrated < geometry / 3.0, "{calibrated} vs {geometry}");
 }

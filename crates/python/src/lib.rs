@@ -146,7 +146,8 @@ fn toml_table(json: &str) -> PyResult<toml::Table> {
 #[pyfunction]
 #[pyo3(signature = (
     dir, robot, joints, shape, centres, *, scans=None, frames=None, joint_unit="rad",
-    sigma=None, settings="{}", base_link=None, tip_link=None, marker=None, force=false
+    sigma=None, groups=None, settings="{}", base_link=None, tip_link=None, marker=None,
+    force=false
 ))]
 #[expect(
     clippy::too_many_arguments,
@@ -163,6 +164,7 @@ fn write_centres_session(
     frames: Option<Vec<String>>,
     joint_unit: &str,
     sigma: Option<Vec<f64>>,
+    groups: Option<Vec<String>>,
     settings: &str,
     base_link: Option<String>,
     tip_link: Option<String>,
@@ -195,6 +197,7 @@ fn write_centres_session(
                     scans: scans.as_deref(),
                     frames: frames.as_deref(),
                     sigma: sigma.as_deref(),
+                    groups: groups.as_deref(),
                     settings,
                 },
                 &dir,

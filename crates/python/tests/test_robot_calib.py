@@ -166,6 +166,29 @@ def test_calibrate_takes_session_settings(sample_cli, tmp_path):
         robot_calib.calibrate(SAMPLE / "robot.toml", joints, centres, settings={"robot": "x.toml"})
 
 
+def test_calibrate_leaves_groups_out_together(sample_cli, tmp_path):
+    """joints.csv's `group` column from `groups=`: every group in one fold."""
+    joints, centres, scans = centres_session(sample_cli, tmp_path / "session")
+    groups = [f"g{i // 4}" for i in range(len(joints))]
+    groups[0] = None
+    r = robot_calib.calibrate(
+        SAMPLE / "robot.toml", joints, centres, scans=scans, joint_unit="deg", groups=groups,
+        session=tmp_path / "kept",
+    )
+    header = (tmp_path / "kept" / "joints.csv").read_text().splitlines()[0]
+    assert header.endswith(",group")
+    assert r.identification["fold_groups"] == len(set(groups) - {None})
+    folds = r.identification["folds"]
+    by_group = {}
+    for scan, g in zip(scans, groups):
+        if g is not None and scan in folds:
+            by_group.setdefault(g, set()).add(folds[scan])
+    assert by_group and all(len(f) == 1 for f in by_group.values())
+    assert r.identification["model_family"]["chosen"] in ("nominal", "offsets", "geometry")
+    with pytest.raises(ValueError, match=r"^groups: 2 names for \d+ postures"):
+        robot_calib.calibrate(SAMPLE / "robot.toml", joints, centres, groups=["a", "b"])
+
+
 def test_bad_arguments_are_exceptions_naming_them(sample_cli, tmp_path):
     joints, centres, _ = centres_session(sample_cli, tmp_path / "session")
     robot = SAMPLE / "robot.toml"

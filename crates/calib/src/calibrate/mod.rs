@@ -7,6 +7,11 @@
 //! - how much of the model to estimate (the Tikhonov strength toward the nominal, eq. (21) with a
 //!   prior) is chosen by that cross-validation, and the nominal is one of the candidates: when no
 //!   candidate beats it on left-out scans, `improved` is false and the nominal is the result;
+//! - the families are nested (the nominal, joint offsets alone, the geometry, the geometry with
+//!   compliance), all scored on the same left-out pairs: the nominal is left only for a family
+//!   that beats it by the margin, of the offsets and the geometry the one that predicts better
+//!   is taken, and the compliance only when it beats that and the nominal by the margin
+//!   ([`Family`]);
 //! - the noise model is estimated from the residuals: each scan's centre is off by its own
 //!   measurement covariance plus an isotropic positioning error of variance `s²` (joint
 //!   repeatability, unmodelled errors), `s²` found by the moment (MINQUE-type) estimator with the
@@ -20,6 +25,7 @@
 
 mod compliance;
 mod cv;
+mod families;
 mod jackknife;
 mod noise;
 mod train;
@@ -31,6 +37,7 @@ pub use cv::{
     fold_assignment, fold_assignment_grouped, sweep_groups, MIN_SWEEP, NOMINAL_MARGIN_SE,
     TEST_PARTNERS,
 };
+pub use families::{Family, FamilyScore, OffsetsFamily};
 pub use noise::repeat_groups;
 
 use crate::gravity::GravityModel;
@@ -346,7 +353,8 @@ pub struct HeldOutPair {
 pub struct Calibration {
     /// the fit of the chosen model on every scan (covariance: the sandwich of the noise model)
     pub identification: Identification,
-    /// the result: `identification.robot` when `improved`, else the nominal
+    /// the result: by [`Calibration::family`], `identification.robot` (the geometry), the
+    /// offsets' robot, or the nominal
     pub robot: Robot,
     /// cross-validated accuracy of the chosen model against the nominal
     pub accuracy: Accuracy,
@@ -381,6 +389,15 @@ pub struct Calibration {
     pub alternative: Option<Alternative>,
     /// the compliance family, when [`CalibrateOptions::gravity`] loads some joint
     pub compliance: Option<Compliance>,
+    /// the family of the result ([`Calibration::robot`]): the nominal, the joint offsets, the
+    /// geometry or the geometry with compliance
+    pub family: Family,
+    /// every family cross-validated on the same left-out pairs, simplest first, each with the
+    /// one it was compared with
+    pub families: Vec<FamilyScore>,
+    /// the joint-offsets family fitted on every scan (distances; positions fit frames the
+    /// offsets do not have)
+    pub offsets: Option<OffsetsFamily>,
 }
 
 impl Calibration {
@@ -637,11 +654,26 @@ pub fn calibrate_with_progress(
     let rms = |s: f64| (s / cv.scored.max(1) as f64).sqrt();
     let ss: Vec<f64> = cv.fold_ss.iter().map(|v| v.iter().sum()).collect();
     let candidates = candidates_of(&cv, &ss);
-    let (best, improved) = choose(&cv.taus, &cv.fold_ss, &cv.fold_nominal, cv.scored);
+    let (best, geometry_beats_nominal) = choose(&cv.taus, &cv.fold_ss, &cv.fold_nominal, cv.scored);
     let nominal_rms = rms(cv.fold_nominal.iter().sum());
     let tau = cv.taus[best];
     let ridge = ridge_of(tau);
     let alternative = alternative(&pb, &cv, best, s2);
+
+    // the nested families: joint offsets alone (distances) against the nominal and the geometry
+    let offsets_cv =
+        (opts.observations == Observations::Distances).then(|| families::offsets_cv(&pb, &cv));
+    let (geometric, mut family_scores) = families::choose_geometric(
+        &cv,
+        offsets_cv.as_ref().map(|o| o.fold_ss.as_slice()),
+        &cv.fold_ss[best],
+        geometry_beats_nominal,
+    );
+    let geometric_ss: &[f64] = match (geometric, &offsets_cv) {
+        (Family::Offsets, Some(o)) => &o.fold_ss,
+        (Family::Geometry, _) => &cv.fold_ss[best],
+        _ => &cv.fold_nominal,
+    };
 
     // the compliance family on the same folds, against the geometric choice
     let family = match (
@@ -649,10 +681,25 @@ pub fn calibrate_with_progress(
         Loads::new(nominal, scans, opts.gravity.as_ref()),
     ) {
         // a family that cannot be fitted on every scan is not a candidate (the run goes on)
-        (Some(g), Some(loads)) => compliance_family(&pb, &cv, best, improved, s2, g, loads).ok(),
+        (Some(g), Some(loads)) => {
+            compliance_family(&pb, &cv, best, (geometric, geometric_ss), s2, g, loads).ok()
+        }
         _ => None,
     };
+    if let Some((c, ..)) = &family {
+        family_scores.push(FamilyScore {
+            family: Family::GeometryCompliance,
+            cv_rms: c.cv_rms,
+            compared_with: Some(geometric),
+            se_mm2: Some(c.se),
+        });
+    }
     let chosen_family = family.as_ref().filter(|(c, ..)| c.chosen);
+    let result_family = if chosen_family.is_some() {
+        Family::GeometryCompliance
+    } else {
+        geometric
+    };
     // the chosen family's scans: compliance is fitted on the deflected joint values, and its
     // noise model is that of the deflected scans
     let deflected = chosen_family.map(|(_, loads, c, ..)| loads.deflected(scans, c));
@@ -680,21 +727,34 @@ pub fn calibrate_with_progress(
         predicted_rms: rms(predicted_ss),
         folds: cv.folds_scored,
         pairs: cv.scored,
-        improved,
+        improved: result_family != Family::Nominal,
     };
+    let offsets = offsets_cv.as_ref().map(|o| {
+        let f = families::offsets_family(&pb, rms(o.fold_ss.iter().sum()));
+        if result_family == Family::Offsets {
+            // (the predicted RMS stays the geometry's: the noise alone, without the bias the
+            // offsets leave)
+            family_accuracy(f.cv_rms, &o.predicted, scans, &mut accuracy, &mut held_out);
+        }
+        f
+    });
     if let Some((c, _, _, predicted, _)) = chosen_family {
-        family_accuracy(c, predicted, scans, &mut accuracy, &mut held_out);
+        let cv_rms = c.cv_rms.unwrap_or(accuracy.calibrated_rms);
+        family_accuracy(cv_rms, predicted, scans, &mut accuracy, &mut held_out);
     }
     let pair_sigma = pair_sigmas(pbf, &pb.pairs, s2f);
-    let robot = if accuracy.improved {
-        final_fit.robot.clone()
-    } else {
-        nominal.clone()
+    let geometry_is_result = matches!(result_family, Family::Geometry | Family::GeometryCompliance);
+    let robot = match (result_family, &offsets) {
+        (Family::Offsets, Some(o)) => o.robot.clone(),
+        _ if geometry_is_result => final_fit.robot.clone(),
+        _ => nominal.clone(),
     };
-    let frames = frame_estimates(pbf, &fit_data, &final_fit, accuracy.improved, s2f, ridge_f)?;
-    let chosen_tau = match chosen_family {
-        Some((c, ..)) => c.tau,
-        None => tau.is_finite().then_some(tau),
+    let frames = frame_estimates(pbf, &fit_data, &final_fit, geometry_is_result, s2f, ridge_f)?;
+    let chosen_tau = match (chosen_family, result_family) {
+        (Some((c, ..)), _) => c.tau,
+        // the offsets have no Tikhonov prior
+        (None, Family::Offsets) => None,
+        (None, _) => tau.is_finite().then_some(tau),
     };
     progress.finish();
     Ok(Calibration {
@@ -715,6 +775,9 @@ pub fn calibrate_with_progress(
         pairs: pb.pairs,
         frames,
         alternative,
+        family: result_family,
+        families: family_scores,
+        offsets,
     })
 }
 
@@ -794,16 +857,17 @@ fn alternative(
     })
 }
 
-/// The chosen compliance family's accuracy: its cross-validated RMS, and each left-out pair's
-/// calibrated residual from its fold fits (`predicted` by (fold, a, b)).
+/// A chosen family's accuracy (the offsets', the compliance's): its cross-validated RMS
+/// `cv_rms`, and each left-out pair's calibrated residual from its fold fits (`predicted` by
+/// (fold, a, b)).
 fn family_accuracy(
-    c: &Compliance,
+    cv_rms: f64,
     predicted: &HashMap<(usize, usize, usize), f64>,
     scans: &[ScanCentre],
     accuracy: &mut Accuracy,
     held_out: &mut [HeldOutPair],
 ) {
-    accuracy.calibrated_rms = c.cv_rms.unwrap_or(accuracy.calibrated_rms);
+    accuracy.calibrated_rms = cv_rms;
     accuracy.improved = true;
     for h in held_out {
         if let Some(d) = predicted.get(&(h.fold, h.a, h.b)) {
@@ -813,13 +877,14 @@ fn family_accuracy(
 }
 
 /// The cross-validation on folds that leave out whole single-joint sweeps ([`sweep_groups`]),
-/// when the scans have any: the nominal, the geometric candidate `best` and the compliance
-/// family at its Tikhonov `tau` on the same left-out pairs.
+/// when the scans have any: the nominal, the geometric candidate `best`, the geometric choice
+/// `current` (the nominal, the offsets or that candidate) and the compliance family at its
+/// Tikhonov `tau` on the same left-out pairs.
 fn sweep_folds(
     pb: &Problem,
     loads: &Loads,
     best: usize,
-    improved: bool,
+    current: Family,
     s2: f64,
     tau: f64,
 ) -> Option<SweepFolds> {
@@ -841,10 +906,10 @@ fn sweep_folds(
         pairs: cv.scored,
         nominal_rms: rms(&cv.fold_nominal),
         geometry_rms: rms(&cv.fold_ss[best]),
-        compared_rms: if improved {
-            rms(&cv.fold_ss[best])
-        } else {
-            rms(&cv.fold_nominal)
+        compared_rms: match current {
+            Family::Geometry => rms(&cv.fold_ss[best]),
+            Family::Offsets => rms(&families::offsets_cv(pb, &cv).fold_ss),
+            _ => rms(&cv.fold_nominal),
         },
         family_rms: family,
     })
@@ -861,25 +926,21 @@ type FamilyResult = (
     Option<cv::CrossValidation>,
 );
 
-/// The compliance family cross-validated against the geometric choice (`best`, `improved`) on
-/// its folds, and fitted on every scan: the result, the loads, the coefficients on every scan,
-/// and each left-out pair's predicted distance by (fold, a, b).
+/// The compliance family cross-validated against the geometric choice (the family `current`
+/// and its per-fold sums; `best` the geometric candidate) on its folds, and fitted on every
+/// scan: the result, the loads, the coefficients on every scan, and each left-out pair's
+/// predicted distance by (fold, a, b).
 fn compliance_family(
     pb: &Problem,
     cv: &cv::CrossValidation,
     best: usize,
-    improved: bool,
+    (current, geometric): (Family, &[f64]),
     s2: f64,
     gravity: &GravityModel,
     loads: Loads,
 ) -> Result<FamilyResult, IdentifyError> {
     let n = cv.scored.max(1);
     let rms = |s: f64| (s / n as f64).sqrt();
-    let geometric = if improved {
-        &cv.fold_ss[best]
-    } else {
-        &cv.fold_nominal
-    };
     let family_cv = compliance::cross_validate(pb, &loads, cv, best, s2);
     let (chosen, se, cv_rms, (predicted, family_folds), tau) = match &family_cv {
         Some(fcv) => {
@@ -915,7 +976,7 @@ fn compliance_family(
         None => (false, 0.0, None, (HashMap::new(), None), cv.taus[best]),
     };
     // folds that leave out whole single-joint sweeps: the family must not do worse there
-    let sweep_folds = sweep_folds(pb, &loads, best, improved, s2, tau);
+    let sweep_folds = sweep_folds(pb, &loads, best, current, s2, tau);
     let chosen = chosen
         && sweep_folds
             .as_ref()

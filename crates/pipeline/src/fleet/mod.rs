@@ -118,8 +118,7 @@ pub struct SessionRow {
     pub predicted_rms: Option<f64>,
     pub folds: Option<u32>,
     pub improved: Option<bool>,
-    /// the model family chosen (`geometry`, `geometry+compliance`, `nominal`) when the
-    /// session's masses load a joint
+    /// the model family chosen (`nominal`, `offsets`, `geometry`, `geometry+compliance`)
     pub family: Option<String>,
     pub scans: Option<u32>,
     pub scans_used: Option<u32>,
@@ -379,7 +378,11 @@ pub fn run_entry(listing: &Listing, index: usize, force: bool) -> Result<Session
         row.folds = u32::try_from(a.folds).ok();
         row.improved = Some(a.improved);
     }
-    row.family = ident.compliance.as_ref().map(|c| c.family.clone());
+    row.family = match (&ident.model_family, &ident.compliance) {
+        (Some(m), _) => Some(m.chosen.name().to_owned()),
+        // a file written before `model_family`
+        (None, c) => c.as_ref().map(|c| c.family.clone()),
+    };
     row.scans = u32::try_from(summary.scans_total).ok();
     row.scans_used = u32::try_from(summary.scans_used).ok();
     row.rank = u32::try_from(ident.rank).ok();

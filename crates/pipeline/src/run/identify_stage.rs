@@ -283,6 +283,14 @@ pub(super) fn identify_stage(
             candidates: cal.candidates.iter().map(file::Candidate::from).collect(),
             rule: "least Tikhonov shrinkage within one standard error of the best cross-validated candidate; the nominal wins unless a candidate beats it".into(),
         }),
+        model_family: Some(file::ModelFamily {
+            chosen: cal.family,
+            families: cal.families.clone(),
+            rule: format!(
+                "the families are nested (nominal, offsets, geometry, geometry+compliance); each richer one is taken only when its cross-validated mean square beats the one chosen before it by more than {} standard errors (folds as the units); geometry+compliance must also beat the nominal and, when the scans have single-joint sweeps, do no worse on folds that leave out whole sweeps",
+                calib::calibrate::NOMINAL_MARGIN_SE
+            ),
+        }),
         repeatability: Some(file::Repeatability {
             rp_max: repeats.iter().map(|g| g.rp).reduce(f64::max),
             groups: repeats,
@@ -293,7 +301,7 @@ pub(super) fn identify_stage(
         observations: Some(opts.observations),
         frames: frames_info(&cal.frames, &frame_names),
         alternative: cal.alternative.clone(),
-        compliance: compliance_info(nominal, &cal),
+        compliance: compliance_info(nominal, &cal, session.made_up_masses),
         estimate: Some(estimate_info(nominal, &cal)),
         // added on every run from the distance rows
         training: None,
@@ -354,32 +362,23 @@ fn estimate_info(nominal: &Robot, cal: &calib::Calibration) -> file::EstimateInf
 
 /// identification.json `compliance` from the calibration's compliance family (none without
 /// loaded joints).
-fn compliance_info(nominal: &Robot, cal: &calib::Calibration) -> Option<file::ComplianceInfo> {
+fn compliance_info(
+    nominal: &Robot,
+    cal: &calib::Calibration,
+    made_up: bool,
+) -> Option<file::ComplianceInfo> {
     let c = cal.compliance.as_ref()?;
-    let family = if c.chosen {
-        "geometry+compliance"
-    } else if cal.accuracy.improved {
-        "geometry"
-    } else {
-        "nominal"
-    };
     let d = c.gravity.direction;
     Some(file::ComplianceInfo {
-        family: family.into(),
-        families: vec![
-            file::FamilyInfo {
-                family: "nominal".into(),
-                cv_rms: Some(cal.accuracy.nominal_rms),
-            },
-            file::FamilyInfo {
-                family: "geometry".into(),
-                cv_rms: Some(c.geometry_rms),
-            },
-            file::FamilyInfo {
-                family: "geometry+compliance".into(),
-                cv_rms: c.cv_rms,
-            },
-        ],
+        family: cal.family.name().into(),
+        families: cal
+            .families
+            .iter()
+            .map(|f| file::FamilyInfo {
+                family: f.family.name().into(),
+                cv_rms: f.cv_rms,
+            })
+            .collect(),
         se_mm2: c.se,
         rule: format!(
             "geometry+compliance when its cross-validated mean square beats both the geometric choice and the nominal by more than {} standard errors (folds as the units), and, when the scans have single-joint sweeps, it does no worse on folds that leave out whole sweeps",
@@ -389,6 +388,7 @@ fn compliance_info(nominal: &Robot, cal: &calib::Calibration) -> Option<file::Co
         sweep_folds: c.sweep_folds.clone(),
         gravity_direction: [d.x, d.y, d.z],
         mass_kg: c.gravity.mass_kg(),
+        made_up_masses: made_up,
         joints: c
             .joints
             .iter()
@@ -400,7 +400,8 @@ fn compliance_info(nominal: &Robot, cal: &calib::Calibration) -> Option<file::Co
                 unit: if nominal.joints[j].is_prismatic() { "mm/N" } else { "rad/(N·m)" }.into(),
                 compliance: v,
                 std: s,
-                stiffness: (v > 0.0).then(|| 1.0 / v),
+                // made-up masses: the torque's shape, not its size
+                stiffness: (v > 0.0 && !made_up).then(|| 1.0 / v),
                 torque_rms: t,
             })
             .collect(),
@@ -566,7 +567,25 @@ fn joint_offsets_of(
     centres: &[calib::ScanCentre],
     cal: &calib::Calibration,
 ) -> file::JointOffsets {
-    let offsets = calib::offsets::cross_validated(nominal, centres, cal);
+    // the family the calibration cross-validated (distances), else scored on its left-out pairs
+    let offsets = match &cal.offsets {
+        Some(o) => {
+            let full = cal
+                .families
+                .iter()
+                .find(|f| f.family == calib::Family::Geometry)
+                .and_then(|f| f.cv_rms)
+                .unwrap_or(f64::NAN);
+            calib::offsets::OffsetsReport::of(
+                o.offsets.clone(),
+                o.marker_shift,
+                o.cv_rms,
+                cal.accuracy.nominal_rms,
+                full,
+            )
+        }
+        None => calib::offsets::cross_validated(nominal, centres, cal),
+    };
     // revolute joints' offsets in degrees, prismatic joints' in mm
     let offsets_in = |prismatic: bool, scale: fn(f64) -> f64| {
         nominal

@@ -39,6 +39,7 @@ const REPORT_SOURCES: &[&str] = &[
     include_str!("../report/input.rs"),
     include_str!("../report/mod.rs"),
     include_str!("../report/plots/mod.rs"),
+    include_str!("../report/plots/choice.rs"),
     include_str!("../report/plots/errors.rs"),
     // fleet.html's figures: not drawn in a report, but beside its helpers
     include_str!("../report/plots/fleet.rs"),
@@ -85,8 +86,11 @@ pub struct RunSummary {
     pub observations: Observations,
     /// the other observations on the same folds and pairs
     pub alternative: Option<calib::calibrate::Alternative>,
-    /// the model families (identification.json `compliance`), when the robot's masses load a joint
+    /// the compliance family (identification.json `compliance`), when the robot's masses load a
+    /// joint
     pub compliance: Option<crate::identification::ComplianceInfo>,
+    /// the nested model families and the one chosen (identification.json `model_family`)
+    pub model_family: Option<crate::identification::ModelFamily>,
     /// positions: each frame's transform
     pub frames: std::collections::BTreeMap<String, crate::identification::FrameInfo>,
     /// each stage's wall time, seconds, in order
@@ -304,6 +308,7 @@ pub fn run(opts: &RunOptions, progress: &dyn crate::Progress) -> Result<RunSumma
         observations: session.config.measurement.observations,
         alternative: stored.json.alternative.clone(),
         compliance: stored.json.compliance.clone(),
+        model_family: stored.json.model_family.clone(),
         frames: stored.json.frames.clone(),
         timings: timer.laps,
     })
@@ -817,24 +822,35 @@ fn print_observations(out: &mut dyn Write, s: &RunSummary) -> std::io::Result<()
             f(alt.cv_rms),
         )?;
     }
-    if let Some(c) = &s.compliance {
-        let families: Vec<String> = c
+    if let Some(m) = &s.model_family {
+        let families: Vec<String> = m
             .families
             .iter()
             .map(|m| {
                 format!(
                     "{} {}",
-                    m.family,
+                    m.family.name(),
                     m.cv_rms.map_or("not fitted".into(), |x| f(x) + " mm")
                 )
             })
             .collect();
-        writeln!(out,
-            "model family: {} (cross-validated: {}; joint compliance under gravity on {} joints, {:.1} kg)",
-            c.family,
+        let loads = s.compliance.as_ref().map_or(String::new(), |c| {
+            format!(
+                "; joint compliance under gravity on {} joints, {:.1} kg{}",
+                c.joints.len(),
+                c.mass_kg,
+                if c.made_up_masses {
+                    " made up along the links"
+                } else {
+                    ""
+                }
+            )
+        });
+        writeln!(
+            out,
+            "model family: {} (cross-validated: {}{loads})",
+            m.chosen.name(),
             families.join(", "),
-            c.joints.len(),
-            c.mass_kg
         )?;
     }
     Ok(())

@@ -55,7 +55,8 @@ pub struct GravityConfig {
     #[serde(default = "default_down")]
     pub direction: [f64; 3],
     /// `auto` (default): the compliance family is cross-validated when the robot's masses (a
-    /// URDF's `<inertial>`s, a payload) are known; `off`: never
+    /// URDF's `<inertial>`s, a payload) are known; `links`: also without them, on made-up masses
+    /// along the links (a gravity-shaped term per loaded joint); `off`: never
     #[serde(default)]
     pub compliance: ComplianceMode,
 }
@@ -70,8 +71,14 @@ fn default_down() -> [f64; 3] {
 pub enum ComplianceMode {
     #[default]
     Auto,
+    /// without the robot's masses, [`MADE_UP_KG`] a link along the links
+    Links,
     Off,
 }
+
+/// `[gravity] compliance = "links"`: the made-up mass of each link (kg) when the robot has none;
+/// only the torques' shape matters (each joint's compliance absorbs their scale).
+pub const MADE_UP_KG: f64 = 1.0;
 
 /// `[payload]`: a mass fixed to the tip.
 #[derive(Debug, Clone, Deserialize, Serialize)]

@@ -38,6 +38,9 @@ pub struct Session {
     /// the masses gravity acts on (a URDF's `<inertial>`s, `[payload]`) and its direction:
     /// `None` when there are none or `[gravity] compliance = "off"`
     pub gravity: Option<calib::gravity::GravityModel>,
+    /// the masses of `gravity` are made up (`[gravity] compliance = "links"` on a robot
+    /// without masses): the torques have gravity's shape, not its size
+    pub made_up_masses: bool,
     /// the rows of `centres` (empty without it)
     pub centres: Vec<crate::centres::CentreRow>,
     /// `centres` as written in session.toml, for messages
@@ -105,7 +108,7 @@ impl Session {
                 ),
             ));
         }
-        let gravity = gravity_model(
+        let (gravity, made_up_masses) = gravity_model(
             &config,
             (&robot, &robot_toml, &dir.join(&config.robot)),
             urdf.as_ref().map(|(_, c)| c),
@@ -131,6 +134,7 @@ impl Session {
             template_path,
             urdf,
             gravity,
+            made_up_masses,
             centres,
             centres_file,
         })
@@ -373,14 +377,15 @@ fn check_file_keys(config: &SessionConfig, dir: &Path, field: &Field) -> Result<
 }
 
 /// The masses gravity acts on and its direction (`[gravity]`, `[payload]`, the URDF's
-/// `<inertial>`s on the bodies the chain moves); `None` when nothing the joints move has a mass
-/// or compliance is off.
+/// `<inertial>`s on the bodies the chain moves, or with `compliance = "links"` on a robot
+/// without masses made-up ones along its links), and whether they are made up; `None` when
+/// nothing the joints move has a mass or compliance is off.
 fn gravity_model(
     config: &SessionConfig,
     (robot, robot_text, robot_path): (&Robot, &str, &Path),
     chain: Option<&calib::urdf::UrdfChain>,
     field: &Field,
-) -> Result<Option<calib::gravity::GravityModel>> {
+) -> Result<(Option<calib::gravity::GravityModel>, bool)> {
     use nalgebra::Vector3;
     let g = config.gravity.clone().unwrap_or(config::GravityConfig {
         direction: [0.0, 0.0, -1.0],
@@ -407,6 +412,13 @@ fn gravity_model(
         None => calib::robot::bodies_from_toml(robot_text, robot)
             .map_err(|e| anyhow::anyhow!("{}: {e}", robot_path.display()))?,
     };
+    bodies.retain(|b| b.mass_kg > 0.0);
+    // a gravity-shaped term per loaded joint: only the torques' shape matters
+    let made_up = g.compliance == config::ComplianceMode::Links && bodies.is_empty();
+    if made_up {
+        let masses = vec![config::MADE_UP_KG; robot.dof()];
+        bodies = calib::gravity::along_links(robot, &masses, Vector3::zeros()).bodies;
+    }
     if let Some(p) = &config.payload {
         if !p.mass_kg.is_finite() || p.mass_kg < 0.0 {
             return Err(field.err(
@@ -427,12 +439,15 @@ fn gravity_model(
     }
     bodies.retain(|b| b.mass_kg > 0.0);
     if g.compliance == config::ComplianceMode::Off || bodies.is_empty() {
-        return Ok(None);
+        return Ok((None, false));
     }
-    Ok(Some(calib::gravity::GravityModel {
-        direction: direction.normalize(),
-        bodies,
-    }))
+    Ok((
+        Some(calib::gravity::GravityModel {
+            direction: direction.normalize(),
+            bodies,
+        }),
+        made_up,
+    ))
 }
 
 /// The robot named by `robot`, read as robot.toml or as a URDF chain.

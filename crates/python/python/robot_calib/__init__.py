@@ -163,6 +163,7 @@ def calibrate(
     frame: Union[None, str, Sequence[str]] = None,
     joint_unit: str = "rad",
     sigma: Any = None,
+    groups: Optional[Sequence[Any]] = None,
     settings: Optional[Mapping[str, Any]] = None,
     base_link: Optional[str] = None,
     tip_link: Optional[str] = None,
@@ -180,7 +181,9 @@ def calibrate(
 
     ``robot``: a robot.toml, or a URDF with ``base_link``, ``tip_link`` and ``marker`` (mm in the
     tip link). ``scans``: each posture's id (default ``0001``, ``0002``, …). ``sigma``: each centre's
-    σ per coordinate (mm). ``settings``: other session.toml tables, e.g.
+    σ per coordinate (mm). ``groups``: each posture's group (joints.csv's ``group`` column: the
+    postures of a group, a sweep or a fixture placement, are left out of the cross-validation
+    together; ``None`` or ``""``: none). ``settings``: other session.toml tables, e.g.
     ``{"identification": {"folds": 10}, "gravity": {"compliance": "off"}}``. ``out``: the output folder
     (else a temporary one, removed once its tables are read); the session folder the arrays make is
     kept in ``out/session`` (identification.json names its robot file), or in ``session`` (an
@@ -224,6 +227,7 @@ def calibrate(
             frames=_names(frame),
             joint_unit=joint_unit,
             sigma=s,
+            groups=None if groups is None else ["" if g is None else str(g) for g in groups],
             settings=settings_json,
             base_link=base_link,
             tip_link=tip_link,

@@ -23,6 +23,7 @@ def write_centres_session(
     frames: Optional[Sequence[str]] = None,
     joint_unit: str = "rad",
     sigma: Optional[Sequence[float]] = None,
+    groups: Optional[Sequence[str]] = None,
     settings: str = "{}",
     base_link: Optional[str] = None,
     tip_link: Optional[str] = None,

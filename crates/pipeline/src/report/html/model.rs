@@ -19,6 +19,19 @@ pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
              not used.</p>\n",
         );
     }
+    if id
+        .model_family
+        .as_ref()
+        .is_some_and(|f| f.chosen == calib::Family::Offsets)
+    {
+        p.push(
+            "<p class=\"caveat\"><b>Joint offsets chosen.</b> The joint offsets alone predicted \
+             left-out scans better than the full geometry: the identified screws below are the \
+             nominal ones carried by the offsets of the joints before them, and the parameter \
+             corrections and combinations further down describe the full geometric fit, which \
+             was not used.</p>\n",
+        );
+    }
     p.push(
         "<p>Each joint's screw ξ = (v, w) at the home configuration: w is the unit axis direction, \
          v = −w × q for a point q on the axis (mm); a prismatic joint's screw is (v, 0) with v its unit \
@@ -218,7 +231,7 @@ pub(super) fn identifiability_section(p: &mut Page, inp: &Inputs) -> Result<()> 
     p.push("<section id=\"identifiability\">\n<h2>Identifiability</h2>\n");
     singular_values_figure(p, id)?;
     directions_and_observability(p, id);
-    accuracy_details(p, inp);
+    accuracy_details(p, inp)?;
 
     methods_part(p, inp)?;
     parameters_table(p, id);

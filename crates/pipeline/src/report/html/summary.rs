@@ -1,10 +1,12 @@
 //! The page's first sections: the verdict, the key figures, and the accuracy behind them.
 
+use anyhow::Result;
 use std::fmt::Write as _;
 
 use super::model::groups_table;
 use super::{esc, factor, fixed, mm, opt, sig, Page};
 use crate::report::input::{Identification, Inputs};
+use crate::report::plots;
 use crate::report::summary::{Level, SetSummary, Summary};
 
 pub(super) fn stats_rows(p: &mut Page, name: &str, s: Option<&SetSummary>) {
@@ -32,10 +34,10 @@ pub(super) fn stats_rows(p: &mut Page, name: &str, s: Option<&SetSummary>) {
 }
 
 /// How the model was chosen, the noise model and repeatability, in words.
-pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
+pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) -> Result<()> {
     let id = &inp.identification;
     let Some(a) = &id.accuracy else {
-        return;
+        return Ok(());
     };
     p.push("<h3>Accuracy, model choice and noise</h3>\n");
     let tau = id.model_choice.as_ref().and_then(|m| m.tau_mm);
@@ -57,11 +59,14 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) {
         esc(&tau.map_or("none".to_owned(), |t| format!("τ = {} mm", sig(t))))
     );
     candidates_table(p, id, a.nominal_rms);
+    cv_figure(p, id, a.nominal_rms)?;
     families_table(p, id);
+    compliance_tables(p, id);
     observations_note(p, id);
     groups_table(p, inp);
     joint_offsets_note(p, id);
     noise_notes(p, id);
+    Ok(())
 }
 
 /// What the calibration fitted (distances or positions), the other observations on the same
@@ -154,35 +159,132 @@ fn candidates_table(p: &mut Page, id: &Identification, nominal_rms: f64) {
     }
 }
 
-/// The model families (nominal, geometry, geometry + joint compliance under gravity) with their
-/// cross-validated RMS, the one chosen, and each loaded joint's compliance.
+/// The CV curve: each Tikhonov candidate's cross-validated RMS, the chosen one ringed, and the
+/// nominal and the other families as levels.
+fn cv_figure(p: &mut Page, id: &Identification, nominal_rms: f64) -> Result<()> {
+    let Some(m) = id
+        .model_choice
+        .as_ref()
+        .filter(|m| !m.candidates.is_empty())
+    else {
+        return Ok(());
+    };
+    let candidates: Vec<(Option<f64>, f64)> =
+        m.candidates.iter().map(|c| (c.tau, c.cv_rms)).collect();
+    let geometry_chosen = id
+        .model_family
+        .as_ref()
+        .is_none_or(|f| f.chosen == calib::Family::Geometry);
+    let chosen = m
+        .candidates
+        .iter()
+        .position(|c| c.tau == m.tau_mm)
+        .filter(|_| geometry_chosen);
+    let mut levels: Vec<(&str, f64)> = vec![("nominal", nominal_rms)];
+    if let Some(f) = &id.model_family {
+        for s in &f.families {
+            if let (Some(v), calib::Family::Offsets | calib::Family::GeometryCompliance) =
+                (s.cv_rms, s.family)
+            {
+                levels.push((s.family.name(), v));
+            }
+        }
+    }
+    let svg = plots::cv_curve(&candidates, chosen, &levels)?;
+    let chosen_words = id.model_family.as_ref().map_or(String::new(), |f| {
+        format!(" The family chosen: {}.", esc(f.chosen.name()))
+    });
+    p.figure(
+        "fig-cv",
+        &svg,
+        "Cross-validated error of each model",
+        &format!(
+            "Distance RMS on the same {} left-out pairs: the geometry at each strength of the \
+             Tikhonov prior toward the nominal (the ring: the one chosen among them), and the \
+             nominal and the other families as dashed levels.{chosen_words}",
+            id.accuracy.as_ref().map_or(0, |a| a.pairs)
+        ),
+    );
+    Ok(())
+}
+
+/// The nested model families (nominal, offsets, geometry, geometry + joint compliance under
+/// gravity) with their cross-validated RMS, what each was compared with, and the one chosen (an older
+/// file without `model_family`: its `compliance.families`).
 fn families_table(p: &mut Page, id: &Identification) {
-    let Some(c) = &id.compliance else {
-        return;
+    let rows: Vec<(String, Option<f64>, String, bool)> = match (&id.model_family, &id.compliance) {
+        (Some(f), _) => f
+            .families
+            .iter()
+            .map(|s| {
+                (
+                    s.family.name().to_owned(),
+                    s.cv_rms,
+                    match (s.compared_with, s.se_mm2) {
+                        (Some(w), Some(se)) => {
+                            format!("{} (σ of the difference {} mm²)", w.name(), sig(se))
+                        }
+                        _ => String::new(),
+                    },
+                    s.family == f.chosen,
+                )
+            })
+            .collect(),
+        (None, Some(c)) => c
+            .families
+            .iter()
+            .map(|s| {
+                (
+                    s.family.clone(),
+                    s.cv_rms,
+                    String::new(),
+                    s.family == c.family,
+                )
+            })
+            .collect(),
+        (None, None) => return,
     };
     let cap = p.table_caption(
         "Model families, cross-validated distance RMS on the same left-out pairs, mm (the chosen one marked).",
     );
-    let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>family</th><th class=\"num\">RMS</th><th>chosen</th></tr></thead><tbody>");
-    for f in &c.families {
+    let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>family</th><th class=\"num\">RMS</th><th>compared with</th><th>chosen</th></tr></thead><tbody>");
+    for (family, rms, against, chosen) in &rows {
         let _ = writeln!(
             p.html,
-            "<tr><td>{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
-            esc(&f.family),
-            f.cv_rms.map_or("not fitted in every fold".to_owned(), mm),
-            if f.family == c.family { "✓" } else { "" }
+            "<tr><td>{}</td><td class=\"num\">{}</td><td>{}</td><td>{}</td></tr>",
+            esc(family),
+            rms.map_or("not fitted in every fold".to_owned(), mm),
+            esc(against),
+            if *chosen { "✓" } else { "" }
         );
     }
     p.push("</tbody></table></div>\n");
+    if let Some(f) = &id.model_family {
+        let _ = writeln!(p.html, "<p>Rule: {}.</p>", esc(&f.rule));
+    }
+}
+
+/// The compliance family: gravity, masses, the sweeps' folds and each loaded joint's compliance.
+fn compliance_tables(p: &mut Page, id: &Identification) {
+    let Some(c) = &id.compliance else {
+        return;
+    };
     let _ = writeln!(
         p.html,
-        "<p>Rule: {}. Gravity along ({}, {}, {}) in the base frame on {} kg of the robot's masses; \
+        "<p>Rule: {}. Gravity along ({}, {}, {}) in the base frame on {} kg of {}; \
          standard error of the difference {} mm². {}.</p>",
         esc(&c.rule),
         fixed(c.gravity_direction[0], 3),
         fixed(c.gravity_direction[1], 3),
         fixed(c.gravity_direction[2], 3),
         fixed(c.mass_kg, 2),
+        if c.made_up_masses {
+            "made-up masses along the links (<code>[gravity] compliance = \"links\"</code>: the \
+             torques have gravity's shape, not its size, so the compliances are per made-up \
+             N·m and give no stiffness)"
+        } else {
+            "the robot's masses"
+        },
         sig(c.se_mm2),
         esc(&c.note)
     );

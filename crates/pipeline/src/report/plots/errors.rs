@@ -7,8 +7,8 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::{
-    err, int_fmt, lin_fmt, log_fmt, note_style, padded, svg, svg_sized, with_legend, HouseStyle,
-    Mark, C_BEFORE, C_MAX, C_MEAN, C_RMS, C_TRAIN, C_VALID, FONT, INK,
+    chart_on, err, int_fmt, lin_fmt, log_fmt, note_style, padded, svg, svg_sized, with_legend,
+    HouseStyle, Mark, C_BEFORE, C_MAX, C_MEAN, C_RMS, C_TRAIN, C_VALID, FONT, INK,
 };
 use crate::report::input::{Iteration, Pair};
 
@@ -69,14 +69,7 @@ pub fn iterations(iters: &[Iteration]) -> Result<String> {
             items.push(("RMS".to_owned(), Mark::Line(C_RMS)));
         }
         let body = with_legend(root, &items)?;
-        let builder = || {
-            let mut b = ChartBuilder::on(&body);
-            b.margin(14)
-                .margin_top(6)
-                .x_label_area_size(50)
-                .y_label_area_size(70);
-            b
-        };
+        let builder = || chart_on(&body);
         macro_rules! draw {
             ($chart:expr, $yfmt:expr, $ydesc:expr) => {{
                 let mut chart = $chart;

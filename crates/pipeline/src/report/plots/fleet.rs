@@ -4,7 +4,8 @@ use anyhow::Result;
 use plotters::prelude::*;
 
 use super::{
-    err, lin_fmt, log_fmt, note_style, padded, svg, svg_sized, with_legend, HouseStyle, Mark,
+    chart_on, err, lin_fmt, log_fmt, note_style, padded, svg, svg_sized, with_legend, HouseStyle,
+    Mark,
 };
 use super::{C_BEFORE, C_RMS, C_TRAIN, FONT, INK, WIDTH};
 
@@ -77,14 +78,7 @@ pub fn accuracy_over_time(
             .map(|(l, c, _, _)| ((*l).to_owned(), Mark::Line(*c)))
             .collect();
         let body = with_legend(root, &items)?;
-        let builder = || {
-            let mut b = ChartBuilder::on(&body);
-            b.margin(14)
-                .margin_top(6)
-                .x_label_area_size(50)
-                .y_label_area_size(70);
-            b
-        };
+        let builder = || chart_on(&body);
         macro_rules! draw {
             ($chart:expr, $yfmt:expr, $ydesc:expr) => {{
                 let mut chart = $chart;

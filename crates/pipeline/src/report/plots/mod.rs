@@ -10,9 +10,11 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+mod choice;
 mod errors;
 pub(crate) mod fleet;
 mod rank;
+pub use choice::cv_curve;
 pub use errors::{histogram, iterations, pairs, PAIRS_EXTREMES};
 pub use rank::{methods, singular_values};
 
@@ -152,6 +154,19 @@ fn legend_layout(items: &[(String, Mark)]) -> (Vec<(i32, i32)>, u32) {
         x += w;
     }
     (at, 30 + 22 * row as u32)
+}
+
+/// The chart builder of a figure whose legend is drawn above it ([`with_legend`]): the house
+/// margins and label areas.
+fn chart_on<'a, 'b>(
+    body: &'a DrawingArea<SVGBackend<'b>, Shift>,
+) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
+    let mut b = ChartBuilder::on(body);
+    b.margin(14)
+        .margin_top(6)
+        .x_label_area_size(50)
+        .y_label_area_size(70);
+    b
 }
 
 /// Splits off a band at the top and draws the legend there, so it never hides data.
