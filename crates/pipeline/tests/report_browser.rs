@@ -19,10 +19,11 @@ use std::time::{Duration, Instant};
 use fixture::{run_report, temp_dir, Options};
 use serde_json::Value;
 
-const FIGURES: [&str; 5] = [
+const FIGURES: [&str; 6] = [
     "fig-iterations",
     "fig-pairs",
     "fig-singular",
+    "fig-cv",
     "fig-methods",
     "fig-histogram",
 ];
@@ -374,7 +375,9 @@ fn fixture_report_renders_in_chromium() {
     );
     let (ok, err) = run_report(&fx.dir);
     assert!(ok, "{err}");
-    check_page(&exe, &fx.dir, "fixture");
+    // the fixture's identification.json has no model candidates: no CV curve
+    let figures: Vec<&str> = FIGURES.into_iter().filter(|f| *f != "fig-cv").collect();
+    check_page_of(&exe, &fx.dir, "report.html", &figures, "fixture");
     // the markup in the scan name was shown as text: the page's text has it, the DOM has no such element
     let url = format!("file://{}", fx.dir.join("report.html").display());
     let run = chromium_run(

@@ -287,7 +287,7 @@ pub(super) fn identify_stage(
             chosen: cal.family,
             families: cal.families.clone(),
             rule: format!(
-                "the families are nested (nominal, offsets, geometry, geometry+compliance); each richer one is taken only when its cross-validated mean square beats the one chosen before it by more than {} standard errors (folds as the units); geometry+compliance must also beat the nominal and, when the scans have single-joint sweeps, do no worse on folds that leave out whole sweeps",
+                "the families are nested (nominal, offsets, geometry, geometry+compliance) and scored on the same left-out pairs; the offsets and the geometry replace the nominal only when their cross-validated mean square beats it by more than {0} standard errors (folds as the units), and of the two that do, the smaller mean square is taken (the offsets on a tie); geometry+compliance is taken when it beats that choice and the nominal by {0} standard errors and, when the scans have single-joint sweeps, does no worse on folds that leave out whole sweeps",
                 calib::calibrate::NOMINAL_MARGIN_SE
             ),
         }),

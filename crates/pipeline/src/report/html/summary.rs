@@ -171,10 +171,12 @@ fn cv_figure(p: &mut Page, id: &Identification, nominal_rms: f64) -> Result<()> 
     };
     let candidates: Vec<(Option<f64>, f64)> =
         m.candidates.iter().map(|c| (c.tau, c.cv_rms)).collect();
+    // (a file written before `model_family`: the geometry when it improved on the nominal)
     let geometry_chosen = id
         .model_family
         .as_ref()
-        .is_none_or(|f| f.chosen == calib::Family::Geometry);
+        .is_none_or(|f| f.chosen == calib::Family::Geometry)
+        && id.accuracy.as_ref().is_some_and(|a| a.improved);
     let chosen = m
         .candidates
         .iter()
