@@ -223,6 +223,128 @@ fn two_mm_noise_on_a_50_mm_sphere() {
     assert_ratio("2 mm noise, r 50 mm", detection_and_accuracy(&spec, 10, 3));
 }
 
+/// The Cramér–Rao bound (RMS of the 3-D error) of a known-radius centre from `cap` (noise-free
+/// points on the sphere about `c`) under line-of-sight noise `sigma`: each point's residual
+/// along its ray moves by `g·δc` with `g = u + w/(r cos θ)` (docs: `sight_residual`), so the
+/// information is `Σ g gᵀ / σ²`. Computed here from the geometry, independently of the fit.
+fn cramer_rao(cap: &[Point3<f64>], c: &Point3<f64>, r: f64, sigma: f64) -> f64 {
+    let mut info = nalgebra::Matrix3::zeros();
+    for p in cap {
+        let u = p.coords.normalize();
+        let t_mid = u.dot(&c.coords);
+        let w = c.coords - u * t_mid;
+        let cos = (1.0 - w.norm_squared() / (r * r)).max(1e-6).sqrt();
+        let g = u + w / (r * cos);
+        info += g * g.transpose();
+    }
+    info.try_inverse()
+        .expect("a cap has information")
+        .trace()
+        .sqrt()
+        * sigma
+}
+
+/// Issue 29: a coarse depth camera's noise, σ = 2 mm on a 50 mm sphere (σ/r = 4%), 5 000 cap
+/// points among 100 000 (the scenes of docs/benchmarks.md's side-by-side, seed 77, and another
+/// set): the centre is at the statistical limit of the points, within 1.3× of σ·√(4/N) and of
+/// the Cramér–Rao bound of each scene's cap, and the same scenes without the marker give
+/// nothing.
+#[test]
+fn a_noisy_cap_at_the_statistical_limit() {
+    let (r, sigma, cap_points) = (50.0, 2.0, 5000);
+    let spec = Spec {
+        radius: r,
+        cap_points,
+        support: 0.05,
+        noise: sigma,
+        second: None,
+        second_radius: None,
+        hidden: false,
+    };
+    for seed in [77, 81] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let trials = 10;
+        let (mut se, mut crb2, mut inliers) = (0.0, 0.0, 0usize);
+        for t in 0..trials {
+            let scan = render(&spec, &mut rng);
+            let fit = fit_sphere_marker(&scan.points, &opts(r))
+                .unwrap_or_else(|e| panic!("seed {seed}, scene {t}: {e}"));
+            se += (fit.center - scan.center).norm_squared();
+            inliers += fit.inliers;
+            let clean =
+                render_marker_scene(&cap_only(scan.center, r, cap_points, 0.0, None), &mut rng);
+            crb2 += cramer_rao(&clean, &scan.center, r, sigma).powi(2);
+        }
+        let n = trials as f64;
+        let (rms, crb) = ((se / n).sqrt(), (crb2 / n).sqrt());
+        let limit = sigma * (4.0 / (inliers as f64 / n)).sqrt();
+        eprintln!(
+            "seed {seed}: RMS centre error {:.1} µm, Cramér–Rao {:.1} µm, σ√(4/N) {:.1} µm",
+            rms * 1e3,
+            crb * 1e3,
+            limit * 1e3
+        );
+        assert!(
+            rms <= 1.3 * limit,
+            "seed {seed}: {rms:.4} mm against σ√(4/N) {limit:.4} mm"
+        );
+        assert!(
+            rms <= 1.3 * crb,
+            "seed {seed}: {rms:.4} mm against the bound {crb:.4} mm"
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let hidden = Spec {
+            hidden: true,
+            ..spec
+        };
+        for t in 0..trials {
+            let scan = render(&hidden, &mut rng);
+            let res = fit_sphere_marker(&scan.points, &opts(r));
+            assert!(
+                res.is_err(),
+                "seed {seed}, scene {t} without a marker: {res:?}"
+            );
+        }
+    }
+}
+
+/// A cap of 200 000 points (the free radius and the noise test see a stride of 50 000 of its
+/// inliers, the centre every one): the centre at its bound, and the free radius's σ honest
+/// (the truth within 4σ), unflagged, in every scene.
+#[test]
+fn a_dense_cap_is_checked_on_a_stride_and_fitted_on_every_point() {
+    let (r, sigma, cap_points) = (12.7, 0.02, 200_000);
+    let mut rng = ChaCha8Rng::seed_from_u64(82);
+    for t in 0..3 {
+        let center = random_center(&mut rng, r);
+        let stem = Stem {
+            direction: random_dir(&mut rng),
+            length: 4.0 * r,
+            radius: 0.3 * r,
+            points: cap_points / 5,
+        };
+        let cap = render_marker_scene(
+            &cap_only(center, r, cap_points, sigma, Some(stem)),
+            &mut rng,
+        );
+        let fit = fit_sphere_marker(&cap, &opts(r)).unwrap_or_else(|e| panic!("scene {t}: {e}"));
+        assert!(fit.inliers > 150_000, "scene {t}: {} inliers", fit.inliers);
+        let clean = render_marker_scene(&cap_only(center, r, cap_points, 0.0, None), &mut rng);
+        let bound = cramer_rao(&clean, &center, r, sigma);
+        let e = (fit.center - center).norm();
+        assert!(
+            e < 4.0 * bound,
+            "scene {t}: centre {e:.6} mm off, bound {bound:.6}"
+        );
+        let (fr, s) = (fit.free_radius.unwrap(), fit.free_radius_sigma.unwrap());
+        assert!(
+            (fr - r).abs() < 4.0 * s,
+            "scene {t}: free radius {fr:.5} ± {s:.5} mm"
+        );
+        assert!(!fit.radius_mismatch, "scene {t}: flagged");
+    }
+}
+
 /// Noise a sixth of the radius (2 mm on a 12.7 mm sphere, the noise as large as the detector's
 /// voxel): nearly every marker found, none where there is none, and the centre no worse than
 /// the reference fit on the clean cap.

@@ -40,6 +40,21 @@ pub(super) fn sight_residual(
     cos_max: f64,
     kind: Points,
 ) -> Option<f64> {
+    sight_residual_and_cos(p, c, r, o, kind)
+        .filter(|&(_, cos)| cos >= cos_max)
+        .map(|(e, _)| e)
+}
+
+/// [`sight_residual`] before the incidence cut: the residual and the cosine of the incidence,
+/// for callers that cut the same points at several angles.
+#[inline]
+pub(super) fn sight_residual_and_cos(
+    p: &Point3<f64>,
+    c: &Point3<f64>,
+    r: f64,
+    o: &Point3<f64>,
+    kind: Points,
+) -> Option<(f64, f64)> {
     if kind == Points::Centroids {
         let d = p - c;
         let n = d.norm();
@@ -49,10 +64,10 @@ pub(super) fn sight_residual(
             return None;
         }
         let cos = d.dot(&sight) / (n * s);
-        if cos < cos_max || cos <= 0.0 {
+        if cos <= 0.0 {
             return None;
         }
-        return Some((n - r) / cos);
+        return Some(((n - r) / cos, cos));
     }
     let ray = p - o;
     let s = ray.norm();
@@ -68,11 +83,8 @@ pub(super) fn sight_residual(
         return None;
     }
     let cos = cos2.sqrt();
-    if cos < cos_max {
-        return None;
-    }
     // the near intersection of the ray with the sphere
-    Some(t_mid - r * cos - s)
+    Some((t_mid - r * cos - s, cos))
 }
 
 /// The points within `band` of the sphere (c, r) along the line of sight whose incidence angle

@@ -17,16 +17,77 @@ pub(super) const RAY_COS_FLOOR: f64 = 0.05;
 pub(super) enum Residuals<'a> {
     /// `|p − c| − r`
     Geometric,
-    /// Along each point's ray from the scanner origin ([`sight_residual`]), with the rays'
-    /// unit directions (one per point, [`unit_rays`]).
-    AlongRays(&'a Point3<f64>, &'a [Vector3<f64>]),
+    /// Along each point's ray from the scanner origin ([`sight_residual`]), with the rays
+    /// (one per point, [`rays`]).
+    AlongRays(&'a Point3<f64>, &'a [Ray]),
 }
 
-/// Unit direction of each point's ray from `o` (zero for a point at `o`).
-pub(super) fn unit_rays(pts: &[Point3<f64>], o: &Point3<f64>) -> Vec<Vector3<f64>> {
+/// A point's ray from the scanner: its unit direction `u` and the point's distance along it
+/// `s = (p − o)·u`, which do not change while a fit moves the sphere.
+#[derive(Clone, Copy)]
+pub(super) struct Ray {
+    u: Vector3<f64>,
+    s: f64,
+}
+
+/// The ray of each point from `o` (a zero direction for a point at `o`).
+pub(super) fn rays(pts: &[Point3<f64>], o: &Point3<f64>) -> Vec<Ray> {
     pts.iter()
-        .map(|p| (p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros))
+        .map(|p| {
+            let u = (p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros);
+            Ray {
+                u,
+                s: (p - o).dot(&u),
+            }
+        })
         .collect()
+}
+
+/// The sums of the normal equations, accumulated entry by entry (the upper triangle of the
+/// symmetric JᵀJ; with the radius known, only the centre's 3×3 block and three entries of Jᵀr:
+/// the others stay zero).
+#[derive(Default)]
+struct Sums {
+    jtj: [f64; 10],
+    jtr: [f64; 4],
+    f: f64,
+}
+
+impl Sums {
+    #[inline]
+    fn add(&mut self, res: f64, g: &Vector4<f64>, free: bool) {
+        let (a, b, c) = (g.x, g.y, g.z);
+        let m = &mut self.jtj;
+        m[0] += a * a;
+        m[1] += a * b;
+        m[2] += a * c;
+        m[3] += b * b;
+        m[4] += b * c;
+        m[5] += c * c;
+        self.jtr[0] += a * res;
+        self.jtr[1] += b * res;
+        self.jtr[2] += c * res;
+        if free {
+            let d = g.w;
+            m[6] += a * d;
+            m[7] += b * d;
+            m[8] += c * d;
+            m[9] += d * d;
+            self.jtr[3] += d * res;
+        }
+        self.f += res * res;
+    }
+
+    fn finish(&self) -> (f64, Matrix4<f64>, Vector4<f64>) {
+        let m = &self.jtj;
+        let jtj = Matrix4::new(
+            m[0], m[1], m[2], m[6], //
+            m[1], m[3], m[4], m[7], //
+            m[2], m[4], m[5], m[8], //
+            m[6], m[7], m[8], m[9],
+        );
+        (self.f, jtj, Vector4::from(self.jtr))
+    }
 }
 
 /// A least-squares solution: centre, radius, and the cost and JᵀJ there.
@@ -64,52 +125,40 @@ pub(super) fn normal_equations(
     free: bool,
     residuals: Residuals,
 ) -> (f64, Matrix4<f64>, Vector4<f64>) {
-    let mut jtj = Matrix4::zeros();
-    let mut jtr = Vector4::zeros();
-    let mut f = 0.0;
-    for (i, p) in pts.iter().enumerate() {
-        // residual and its gradient in (c, r)
-        let (res, g) = match residuals {
-            Residuals::Geometric => match geometric_residual(p, c, r) {
-                Some(rg) => rg,
-                None => continue,
-            },
-            Residuals::AlongRays(o, rays) => {
+    let mut sums = Sums::default();
+    match residuals {
+        Residuals::Geometric => {
+            for p in pts {
+                if let Some((res, g)) = geometric_residual(p, c, r) {
+                    sums.add(res, &g, free);
+                }
+            }
+        }
+        Residuals::AlongRays(o, rays) => {
+            let oc = c - o;
+            for (p, ray) in pts.iter().zip(rays) {
                 // t_hit = u·(c − o) − √(r² − b²); ∂/∂c = u + w / (r cos θ), ∂/∂r = −1 / cos θ
                 // with w = (c − o) − (u·(c − o)) u, the ray's closest approach to c
-                let u = rays[i];
-                let s = (p - o).dot(&u);
-                let oc = c - o;
+                let u = ray.u;
                 let t_mid = u.dot(&oc);
                 let w = oc - u * t_mid;
                 let cos2 = 1.0 - w.norm_squared() / (r * r);
                 if cos2 < RAY_COS_FLOOR * RAY_COS_FLOOR {
                     // the ray grazes or misses this trial sphere: the point's distance to it
                     // (so that a sphere cannot escape its points by letting their rays miss)
-                    match geometric_residual(p, c, r) {
-                        Some(rg) => rg,
-                        None => continue,
+                    if let Some((res, g)) = geometric_residual(p, c, r) {
+                        sums.add(res, &g, free);
                     }
                 } else {
                     let cos = cos2.sqrt();
                     let gc = u + w / (r * cos);
-                    (
-                        t_mid - r * cos - s,
-                        Vector4::new(gc.x, gc.y, gc.z, -1.0 / cos),
-                    )
+                    let g = Vector4::new(gc.x, gc.y, gc.z, -1.0 / cos);
+                    sums.add(t_mid - r * cos - ray.s, &g, free);
                 }
             }
-        };
-        let g = if free {
-            g
-        } else {
-            Vector4::new(g.x, g.y, g.z, 0.0)
-        };
-        jtj += g * g.transpose();
-        jtr += g * res;
-        f += res * res;
+        }
     }
-    (f, jtj, jtr)
+    sums.finish()
 }
 
 /// Levenberg–Marquardt on the residuals of [`normal_equations`]; `free`: the radius is
@@ -121,7 +170,7 @@ pub(super) fn lm(
     free: bool,
     origin: Option<&Point3<f64>>,
 ) -> Solution {
-    let rays = origin.map(|o| unit_rays(pts, o));
+    let rays = origin.map(|o| rays(pts, o));
     let residuals = match (origin, &rays) {
         (Some(o), Some(u)) => Residuals::AlongRays(o, u),
         _ => Residuals::Geometric,

@@ -1,14 +1,24 @@
 //! Verification and refinement of one candidate centre: the inlier band, the line-of-sight fit,
 //! the acceptance tests, and the uncertainty of the result.
 
+use std::borrow::Cow;
+
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use super::checks::{
-    across, best_cylinder_ss, robust_spread, select, sight_residual, visible_residuals, whiteness,
-    Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO, MIN_CAP_ROUNDNESS, MIN_WHITENESS,
+    across, best_cylinder_ss, robust_spread, select, sight_residual, sight_residual_and_cos,
+    visible_residuals, whiteness, Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO,
+    MIN_CAP_ROUNDNESS, MIN_WHITENESS,
 };
 use super::lsq::{lm, lm_known_radius, Solution};
 use super::{CandidateError, Floor, NoiseRejection, SphereError, SphereFit, SphereOptions};
+
+/// The free-radius fit and the noise test use at most this many of the inliers (a regular
+/// stride). Both are tests: at 50 000 points the free radius's σ (≈ 3σ̂/√n) and the noise's
+/// relative error (≈ 0.5%) are far inside the bounds they are held to, and a scan with a
+/// million points on the marker no longer pays six passes over all of them for it. The
+/// centre's own fit uses every inlier; fewer inliers than this are all used, as before.
+const CHECK_POINTS: usize = 50_000;
 
 /// What the steps of [`refine`] share: the cloud, the stated sphere, and how its points are
 /// measured.
@@ -115,28 +125,29 @@ impl<'a> Fitting<'a> {
         sigma: f64,
     ) -> Result<(Vec<Point3<f64>>, f64), CandidateError> {
         let r = self.r;
-        let mut res = Vec::with_capacity(near.len());
-        visible_residuals(
-            near,
-            c,
-            r,
-            2.0 * band,
-            self.sight(),
-            self.cos_cut(sigma),
-            &mut res,
-        );
+        // (each point's residual and incidence once: the noise and the inliers are two cuts
+        // of the same values; NaN where the ray misses the sphere, which no cut keeps)
+        let at: Vec<(f64, f64)> = near
+            .iter()
+            .map(|p| {
+                sight_residual_and_cos(p, c, r, &self.o, self.kind).unwrap_or((f64::NAN, f64::NAN))
+            })
+            .collect();
+        let (wide, cut) = (2.0 * band, self.cos_cut(sigma));
+        let mut res: Vec<f64> = at
+            .iter()
+            .filter(|&&(e, cos)| cos >= cut && e.abs() <= wide)
+            .map(|&(e, _)| e)
+            .collect();
         let (m, noise) = robust_spread(&mut res);
         let band = (m.abs() + self.k * noise).max(1e-6);
-        let mut inl = Vec::with_capacity(near.len());
-        select(
-            near,
-            c,
-            r,
-            band,
-            self.sight(),
-            self.cos_cut(noise),
-            &mut inl,
-        );
+        let cut = self.cos_cut(noise);
+        let inl: Vec<Point3<f64>> = near
+            .iter()
+            .zip(&at)
+            .filter(|(_, &(e, cos))| cos >= cut && e.abs() <= band)
+            .map(|(p, _)| *p)
+            .collect();
         if inl.len() < self.min_inl {
             return Err(self.few(inl.len()));
         }
@@ -371,6 +382,8 @@ pub(super) fn refine(
         near = f.gather(&c, (2.0 * band).min(r));
     }
     let (inl, noise) = f.final_inliers(&near, &c, band, sigma)?;
+    // (the inliers are all that is used from here: the shell's memory back before the fits)
+    drop(near);
     let fit = lm(&inl, c, r, false, f.fit_origin());
     let c = fit.center;
 
@@ -409,8 +422,15 @@ pub(super) fn refine(
             n,
         ));
     }
+    // (the free radius and the noise test on at most CHECK_POINTS of the inliers: see there)
+    let stride = n.div_ceil(CHECK_POINTS).max(1);
+    let checked: Cow<[Point3<f64>]> = if stride == 1 {
+        Cow::Borrowed(&inl)
+    } else {
+        Cow::Owned(inl.iter().step_by(stride).copied().collect())
+    };
     let (free_center, free_radius, free_radius_sigma) = if opts.free_radius {
-        f.free_fit(&inl, c)
+        f.free_fit(&checked, c)
     } else {
         (c, None, None)
     };
@@ -419,7 +439,7 @@ pub(super) fn refine(
     // surfaces in the scan means points of other things gathered in a wide band
     if let Some(floor) = noise_floor {
         f.check_noise(
-            &inl,
+            &checked,
             (&free_center, free_radius.unwrap_or(r)),
             (floor, band),
             coarse,
