@@ -45,7 +45,9 @@
 //!    positions; otherwise the runner-ups are listed in `SphereFit::other_spheres`.
 //! 5. Uncertainty: centre covariance `σ̂² (JᵀJ)⁻¹` of the line-of-sight residuals with
 //!    `σ̂² = Σ res² / (n − 3)`; the free
-//!    radius gets its own σ from the 4-parameter fit, and a free radius beyond
+//!    radius gets its own σ from the 4-parameter fit (on a regular stride of at most 50 000
+//!    of the inliers, as the noise test of step 3: both are tests, and at that many points
+//!    their own errors are far inside their bounds), and a free radius beyond
 //!    max(`free_radius_sigmas` σ, `free_radius_floor` · r, 5σ̂²/r) from the stated one is flagged
 //!    (`SphereFit::radius_mismatch`).
 //!
@@ -173,9 +175,10 @@ pub struct SphereFit {
     pub center: Point3<f64>,
     /// The radius the centre was fitted with (the known radius).
     pub radius: f64,
-    /// Radius of a free-radius fit on the same inliers.
+    /// Radius of a free-radius fit on the same inliers (a regular stride of at most 50 000 of
+    /// them).
     pub free_radius: Option<f64>,
-    /// σ of the free radius (from the 4-parameter fit's covariance).
+    /// σ of the free radius (from the 4-parameter fit's covariance, on the points it used).
     pub free_radius_sigma: Option<f64>,
     /// The free radius disagrees with the stated one beyond
     /// max(`free_radius_sigmas` σ, `free_radius_floor` · r).
