@@ -4,6 +4,8 @@
 //! parry TriMesh) and checked (free space). Eight scenes, one located per iteration; the
 //! template's model (samples, PPF table) is built once outside the timing, as a session does.
 //!
+//! The same for two other shapes on the same mount (`cad_template_other_shapes`).
+//!
 //! cargo bench -p registration --bench template
 #![expect(
     clippy::unwrap_used,
@@ -32,12 +34,13 @@ struct Fixture {
     scans: Vec<Vec<Point3<f64>>>,
 }
 
-static FIXTURE: LazyLock<Fixture> = LazyLock::new(|| {
-    let template = TemplateMarker::from_mesh(&demo_marker_mesh(), Point3::origin()).unwrap();
+/// Eight scenes of `marker` (seeds 500–507), its model built once.
+fn fixture(marker: &registration::Mesh) -> Fixture {
+    let template = TemplateMarker::from_mesh(marker, Point3::origin()).unwrap();
     let opts = TemplateOptions::for_template(&template);
     let scans: Vec<Vec<Point3<f64>>> = (0..8)
         .map(|seed| {
-            let (_, scene) = mesh_scene::scene(500 + seed, 0.05, 50.0);
+            let (_, scene) = mesh_scene::scene_of(marker, 500 + seed, 0.05, 50.0);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             render_raycast(&scene, &mut rng)
                 .into_iter()
@@ -46,12 +49,23 @@ static FIXTURE: LazyLock<Fixture> = LazyLock::new(|| {
         })
         .collect();
     // the model is built on first use: once, here
-    locate_template(&scans[0], &template, &opts).unwrap();
+    let _ = locate_template(&scans[0], &template, &opts);
     Fixture {
         template,
         opts,
         scans,
     }
+}
+
+static FIXTURE: LazyLock<Fixture> = LazyLock::new(|| fixture(&demo_marker_mesh()));
+
+/// The same stem, flange and wall with two other shapes: a frustum (every side sloped) and
+/// an L-shaped prism (not convex, its sides all parallel to one direction).
+static OTHERS: LazyLock<[(&str, Fixture); 2]> = LazyLock::new(|| {
+    [
+        ("frustum", fixture(&mesh_scene::frustum())),
+        ("l_prism", fixture(&mesh_scene::l_prism())),
+    ]
 });
 
 /// One scan located per iteration, cycling through the eight.
@@ -62,6 +76,18 @@ fn cad_template_50k(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         i = (i + 1) % f.scans.len();
         locate_template(&f.scans[i], &f.template, &f.opts).unwrap()
+    });
+}
+
+/// As `cad_template_50k` for the other shapes (a scan the view leaves unfixed is timed as
+/// its refusal).
+#[divan::bench(args = ["frustum", "l_prism"], sample_count = 40, sample_size = 1)]
+fn cad_template_other_shapes(bencher: divan::Bencher, shape: &str) {
+    let f = &OTHERS.iter().find(|(n, _)| *n == shape).unwrap().1;
+    let mut i = 0;
+    bencher.bench_local(|| {
+        i = (i + 1) % f.scans.len();
+        locate_template(&f.scans[i], &f.template, &f.opts).is_ok()
     });
 }
 

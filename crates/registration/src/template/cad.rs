@@ -38,15 +38,15 @@ pub(super) fn finish(
         .len()
         .checked_sub(2)
         .map_or_else(|| *d.last().unwrap_or(&1.0), |k| d[k]);
+    let spacing = point_spacing(crop);
+    let reach = surface::Reach {
+        max_distance: reach,
+        max_iterations: opts.icp.max_iterations.min(20),
+        slack: spacing,
+        lever: template.extent().1,
+    };
     let surface_fit = |start: &Isometry3<f64>| {
-        surface::fit_to_surface(
-            crop,
-            mesh,
-            start,
-            &template.tool_point,
-            reach,
-            opts.icp.max_iterations.min(20),
-        )
+        surface::fit_to_surface(crop, mesh, start, &template.tool_point, reach)
     };
     let Some(mut s) = surface_fit(&fit.scan_from_template) else {
         return Err(TemplateError::NotFound {
@@ -58,6 +58,7 @@ pub(super) fn finish(
     if (s.explained as f64) < CONFIDENT_FITNESS * crop.len() as f64 {
         s = best_basin(s, 0.05 * template.extent().1, &surface_fit);
     }
+    s = slide_to_the_edges(s, crop, mesh, spacing, &surface_fit)?;
     fit.scan_from_template = s.scan_from_template;
     fit.center = s.scan_from_template * template.tool_point;
     fit.rmse = s.rms;
@@ -74,7 +75,7 @@ pub(super) fn finish(
             crop: crop.len(),
         });
     }
-    refuse_contradicted(scan, crop, template, opts, mesh, &mut fit)?;
+    refuse_contradicted(scan, crop, spacing, template, opts, mesh, &mut fit)?;
     Ok(fit)
 }
 
@@ -112,10 +113,87 @@ fn best_basin(
     s
 }
 
+/// Crop points counted at each trial move of [`slide_to_the_edges`].
+const SLIDE_POINTS: usize = 1000;
+
+/// Points past a face's edge by more than the noise band fall out of the Tukey weights, so a
+/// fit can stop with an edge short of the last row of its face's points, up to a point
+/// spacing off along the direction only the edges fix (the weakest: the extrusion of a prism
+/// seen on its sides). Along that direction the crop's points on the surface are counted at
+/// moves of a quarter, a half, three quarters and one spacing either way (on at most
+/// `SLIDE_POINTS` of them); where more lie on it, the fit is restarted, and kept if it
+/// explains more of the crop.
+///
+/// Where the points' residuals do not fix that direction to within a spacing, the counts
+/// say whether the edges do: a row of points leaves the surface a spacing either way (at
+/// least 3 points each way); otherwise the pose is not fixed by the view. Where the edges
+/// fix it (the residuals not at all, or the count unchanged a quarter spacing either way:
+/// the few points past an edge that the residuals see say less than their curvature
+/// claims), the σ there is at least that of the span over which the count stays within a
+/// point of its best (uniform over it; each end found to a sixteenth of a spacing).
+fn slide_to_the_edges(
+    mut s: surface::SurfaceFit,
+    crop: &[Point3<f64>],
+    mesh: &TriMesh,
+    spacing: f64,
+    surface_fit: &dyn Fn(&Isometry3<f64>) -> Option<surface::SurfaceFit>,
+) -> Result<surface::SurfaceFit, TemplateError> {
+    let sub = super::strided(crop, SLIDE_POINTS);
+    let quarters = [-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 4.0];
+    let count = |s: &surface::SurfaceFit, mm: f64| {
+        surface::explained_at(&sub, mesh, &s.slid(mm), 3.0 * s.sigma)
+    };
+    let counts = |s: &surface::SurfaceFit| quarters.map(|k| count(s, 0.25 * k * spacing));
+    let mut c = counts(&s);
+    let best = (0..quarters.len())
+        .max_by_key(|&i| (c[i], i == 4))
+        .unwrap_or(4);
+    if c[best] > c[4] {
+        if let Some(t) = surface_fit(&s.slid(0.25 * quarters[best] * spacing)) {
+            if t.explained > s.explained {
+                s = t;
+                c = counts(&s);
+            }
+        }
+    }
+    let top = c[4];
+    let unfixed = s.weakest > spacing;
+    if unfixed && (c[0] + 3 > top || c[8] + 3 > top) {
+        return Err(TemplateError::NotFixed {
+            sigma: s.weakest,
+            spacing,
+        });
+    }
+    if unfixed || (c[3] + 1 >= top && c[5] + 1 >= top) {
+        // each end of the span where the count stays within a point of the best: the first
+        // quarter past it, then halved twice
+        let end = |side: f64, quarters_in: &[usize]| {
+            let k = quarters_in
+                .iter()
+                .position(|&i| c[i] + 1 < top)
+                .map_or(4, |n| n + 1);
+            let (mut inside, mut outside) = ((k - 1) as f64, k as f64);
+            for _ in 0..2 {
+                let mid = 0.5 * (inside + outside);
+                if count(&s, side * 0.25 * mid * spacing) + 1 >= top {
+                    inside = mid;
+                } else {
+                    outside = mid;
+                }
+            }
+            0.125 * (inside + outside) * spacing
+        };
+        let span = end(-1.0, &[3, 2, 1, 0]) + end(1.0, &[5, 6, 7, 8]);
+        s.set_weakest_sigma(span / 12f64.sqrt(), !unfixed);
+    }
+    Ok(s)
+}
+
 /// The free-space and edge checks of a fitted CAD template (`fit.seen_through` is set).
 fn refuse_contradicted(
     scan: &[Point3<f64>],
     crop: &[Point3<f64>],
+    spacing: f64,
     template: &TemplateMarker,
     opts: &TemplateOptions,
     mesh: &TriMesh,
@@ -126,7 +204,7 @@ fn refuse_contradicted(
     let sight = checks::Sight {
         scan,
         scanner_origin: opts.scanner_origin,
-        spacing: point_spacing(crop),
+        spacing,
         sigma: fit.rmse,
     };
     let free = checks::free_space(

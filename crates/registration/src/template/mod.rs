@@ -227,9 +227,26 @@ pub enum TemplateError {
         /// points past the edges, % of those on the marker
         pct: f64,
     },
+    #[error("template pose not fixed by the view: the faces seen are all (nearly) parallel to one direction, along which only their edges place the marker ({}; {spacing:.2} mm between points); a view of three faces that are not parallel fixes it", along(*.sigma))]
+    /// the faces seen leave the pose free along one direction
+    NotFixed {
+        /// σ of a surface point's move along that direction from the points alone, mm
+        sigma: f64,
+        /// the scan's point spacing on the marker, mm
+        spacing: f64,
+    },
     #[error("template alignment failed: {0}")]
     /// the alignment itself failed
     Icp(#[from] IcpError),
+}
+
+/// `NotFixed`'s words for how well the points alone fix the pose along the free direction.
+fn along(sigma: f64) -> String {
+    if sigma.is_finite() {
+        format!("σ {sigma:.2} mm along it from the points")
+    } else {
+        "no point fixes it along it".to_string()
+    }
 }
 
 const COARSE_POINTS: usize = 600;
@@ -238,6 +255,10 @@ const COARSE_POINTS: usize = 600;
 pub(super) const CONFIDENT_FITNESS: f64 = 0.8;
 /// Crop points aligned to a CAD template's samples before its surface fit.
 const FINE_POINTS: usize = 1200;
+/// How close (mm) the sample-based ICP brings a CAD template's pose before its surface fit.
+const CLOSE_ENOUGH: f64 = 1e-3;
+/// Iterations of each sample-based ICP stage of a CAD template.
+const SAMPLE_ITERATIONS: usize = 15;
 
 /// Locates `template` in `scan` (see the module documentation). Deterministic.
 pub fn locate_template(
@@ -426,6 +447,15 @@ fn locate_in_region(
     let schedule = match template.surface {
         Some(_) if stages.len() > 1 => IcpOptions {
             max_distances: stages[..stages.len() - 1].to_vec(),
+            // the surface fit starts from here and converges to 10 nm of the tool point
+            // itself: sample-based steps below a micrometre (or a micrometre at the
+            // template's radius) only move the start within its basin
+            max_iterations: opts.icp.max_iterations.min(SAMPLE_ITERATIONS),
+            translation_tolerance: opts.icp.translation_tolerance.max(CLOSE_ENOUGH),
+            rotation_tolerance: opts
+                .icp
+                .rotation_tolerance
+                .max(CLOSE_ENOUGH / template.extent().1.max(1.0)),
             ..opts.icp.clone()
         },
         _ => opts.icp.clone(),
