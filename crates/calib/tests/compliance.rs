@@ -110,9 +110,11 @@ fn calibrate_with(
 }
 
 /// A UR10-sized arm whose shoulder and elbow give 1e-5 and 2e-5 rad/(N·m) (stiffness 1e5 and
-/// 5e4 N·m/rad: ~1–2 mm at the marker): the family is chosen, each coefficient is within 3σ
-/// of the truth, and fresh poses are predicted within 1.2× of a geometric identification that
-/// is given the true deflections.
+/// 5e4 N·m/rad: ~1–2 mm at the marker): the family is chosen, each coefficient is within 4σ
+/// of the truth (σ is honest, `plans_with_masses_inform_compliance_and_predict_its_sigma`
+/// checks its scale over draws: at 3σ, eight coefficients would fail by chance in 2% of
+/// sessions), and fresh poses are predicted within 1.2× of a geometric identification that is
+/// given the true deflections.
 #[test]
 fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
     let nominal = presets::ur_like();
@@ -135,7 +137,7 @@ fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
         for ((&j, &v), &s) in c.joints.iter().zip(&c.coefficients).zip(&c.std) {
             let t = truth.compliance[j];
             assert!(
-                s > 0.0 && (v - t).abs() <= 3.0 * s,
+                s > 0.0 && (v - t).abs() <= 4.0 * s,
                 "joint {j}: {v:e} ± {s:e} vs {t:e}"
             );
         }
@@ -183,6 +185,121 @@ fn compliance_is_recovered_within_its_sigma_and_predicts_like_the_true_model() {
             "{landed_rms} vs {geometric_rms}"
         );
     }
+}
+
+/// The planner given the robot's masses (`PlanOptions::gravity`, `pipeline plan --compliance`)
+/// on the UR10-sized arm, 30 of 150 candidates, 8 simulated sessions of each plan (other
+/// geometries and noise, shoulder 1e-5 and elbow 2e-5 rad/(N·m), 20 µm centres, 0.001° joints):
+/// the compliance σ the planner predicts, the σ the calibration reports and the spread of the
+/// estimates over the sessions agree, and the plan that knows the masses gives the loaded
+/// joints a smaller σ than the geometry's own plan at no cost to the geometric prediction.
+#[test]
+fn plans_with_masses_inform_compliance_and_predict_its_sigma() {
+    use calib::planning::{self, Layout, PlanOptions};
+    let nominal = presets::ur_like();
+    let gravity = presets::ur_like_gravity();
+    let compliance = [0.0, 1e-5, 2e-5, 0.0, 0.0, 0.0];
+    let base = PlanOptions {
+        scans: 30,
+        candidates: 150,
+        noise_sigma: 0.02,
+        ..PlanOptions::default()
+    };
+    let layout = Layout::single(base.pairing, base.scans);
+    let noise = (base.noise_sigma, base.joint_sigma);
+    let mut z = Vec::new();
+    let mut predicted = Vec::new();
+    let mut geometric = Vec::new();
+    for with_masses in [false, true] {
+        let opts = PlanOptions {
+            gravity: with_masses.then(|| gravity.clone()),
+            ..base.clone()
+        };
+        let plan = planning::plan(&nominal, &opts).unwrap();
+        let configs = &plan.configurations;
+        // both plans judged by the same model: geometry and compliance
+        let p = planning::predict_loaded(
+            &nominal,
+            configs,
+            layout,
+            noise,
+            &plan.validation,
+            Some(&gravity),
+        );
+        assert_eq!(p.compliance_joints, vec![1, 2, 3, 4]);
+        let g = planning::predict_in(
+            &nominal,
+            configs,
+            layout,
+            noise.0,
+            noise.1,
+            &plan.validation,
+        );
+        geometric.push(g.validation_rms);
+        let mut reported = vec![0.0; 2];
+        for draw in 0..8u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(500 + draw);
+            let truth = Truth {
+                robot: perturbed(&mut rng, &nominal, 1e-3, 0.5),
+                gravity: gravity.clone(),
+                compliance: compliance.to_vec(),
+            };
+            let n = Normal::new(0.0, 1.0).unwrap();
+            let scans: Vec<ScanCentre> = configs
+                .iter()
+                .map(|t| {
+                    let reached: Vec<f64> =
+                        t.iter().map(|x| x + noise.1 * n.sample(&mut rng)).collect();
+                    let e =
+                        Vector3::new(n.sample(&mut rng), n.sample(&mut rng), n.sample(&mut rng));
+                    ScanCentre {
+                        centre: truth.marker(&reached) + e * noise.0,
+                        theta: t.clone(),
+                        covariance: Matrix3::identity() * noise.0 * noise.0,
+                        frame: 0,
+                        marker: 0,
+                    }
+                })
+                .collect();
+            let cal = calibrate_with(&nominal, &scans, Some(gravity.clone()));
+            let c = cal.compliance.as_ref().unwrap();
+            assert!(c.chosen, "draw {draw}: compliance chosen");
+            assert_eq!(c.joints, p.compliance_joints);
+            // the shoulder and the elbow (the wrists' compliance is 0, their σ 10²–10⁴ larger)
+            for k in 0..2 {
+                z.push((c.coefficients[k] - compliance[c.joints[k]]) / c.std[k]);
+                reported[k] += c.std[k] / p.compliance_std[k] / 8.0;
+            }
+        }
+        eprintln!(
+            "masses {with_masses}: predicted σ {:?}, reported / predicted {reported:?}, geometric validation {:.5} mm",
+            p.compliance_std, g.validation_rms
+        );
+        for r in reported {
+            assert!((0.67..1.5).contains(&r), "reported σ {r}× the planner's");
+        }
+        predicted.push(p.compliance_std);
+    }
+    let rms_z = (z.iter().map(|x| x * x).sum::<f64>() / z.len() as f64).sqrt();
+    eprintln!(
+        "errors / reported σ: RMS {rms_z:.2} over {} ({z:.2?})",
+        z.len()
+    );
+    assert!(
+        (0.5..1.6).contains(&rms_z),
+        "errors are {rms_z}× the reported σ"
+    );
+    assert!(z.iter().all(|x| x.abs() < 4.0), "{z:?}");
+    for (k, (geometry_plan, masses_plan)) in predicted[0].iter().zip(&predicted[1]).enumerate() {
+        assert!(
+            masses_plan < geometry_plan,
+            "loaded joint {k}: σ {masses_plan:e} vs the geometry's plan {geometry_plan:e}"
+        );
+    }
+    assert!(
+        geometric[1] <= 1.02 * geometric[0],
+        "geometric prediction {geometric:?}"
+    );
 }
 
 /// Masses for the youBot arm (made up, ~1 kg a link; not the ones the family was developed on).

@@ -165,6 +165,20 @@ struct PlanCommand {
     /// joint repeatability, degrees (σ)
     #[arg(long, default_value_t = 0.001)]
     joint_noise_deg: f64,
+    /// plan for the compliance family too (docs/model.md section 8): each loaded joint's
+    /// compliance is a parameter of the selection, and its σ is predicted. The masses: the
+    /// URDF's <inertial>s, robot.toml's mass_kg/com, or the ur-like preset's
+    #[arg(long)]
+    compliance: bool,
+    /// gravity in the robot's base frame, x,y,z (with --compliance)
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "0,0,-1",
+        requires = "compliance"
+    )]
+    gravity_direction: Vec<f64>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// unit of the angles written: deg or rad
@@ -507,12 +521,29 @@ fn analyze_command(args: AnalyzeCommand, quiet: bool) -> Result<()> {
 /// `pipeline plan`: the options in the code's units (rad), the plan, and what it predicts.
 fn plan_command(args: PlanCommand, quiet: bool) -> Result<()> {
     let (robot, units) = robot_model(
-        args.robot_file,
+        args.robot_file.clone(),
         &args.chain,
         args.robot.as_deref(),
         quiet,
         args.joint_unit,
     )?;
+    let gravity = if args.compliance {
+        let [x, y, z] = args.gravity_direction[..] else {
+            anyhow::bail!(
+                "--gravity-direction: {:?} is not three numbers x,y,z",
+                args.gravity_direction
+            );
+        };
+        Some(plan::gravity_of(
+            args.robot_file.as_deref(),
+            &args.chain,
+            args.robot.as_deref(),
+            &robot,
+            [x, y, z],
+        )?)
+    } else {
+        None
+    };
     let plan_args = plan::PlanArgs {
         robot,
         options: calib::planning::PlanOptions {
@@ -526,6 +557,7 @@ fn plan_command(args: PlanCommand, quiet: bool) -> Result<()> {
             frames: args.frames,
             noise_sigma: args.noise,
             joint_sigma: args.joint_noise_deg.to_radians(),
+            gravity,
         },
         out: args.out,
         units,

@@ -43,6 +43,71 @@ pub fn plan(args: &PlanArgs) -> Result<planning::Plan> {
     Ok(plan)
 }
 
+/// The masses a plan for the compliance family (`pipeline plan --compliance`, docs/model.md
+/// section 8) loads the robot with: the URDF's `<inertial>`s on the links the chain moves,
+/// robot.toml's `mass_kg`/`com`, or the `ur-like` preset's UR10 masses; gravity along
+/// `direction` in the base frame. An error names the file when it gives no mass.
+pub fn gravity_of(
+    file: Option<&std::path::Path>,
+    chain: &crate::import::ChainArgs,
+    preset: Option<&str>,
+    robot: &Robot,
+    direction: [f64; 3],
+) -> Result<calib::gravity::GravityModel> {
+    let d = nalgebra::Vector3::from(direction);
+    if d.iter().any(|v| !v.is_finite()) || d.norm() < 1e-12 {
+        anyhow::bail!("--gravity-direction: {direction:?} is not a direction (three finite numbers, not all 0)");
+    }
+    let (bodies, whose) = match (file, preset) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("{}: cannot read the robot model", path.display()))?;
+            let is_urdf = path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+            let bodies = if is_urdf {
+                let (Some(base), Some(tip)) = (&chain.base_link, &chain.tip_link) else {
+                    anyhow::bail!(
+                        "{}: a URDF needs --base-link and --tip-link",
+                        path.display()
+                    );
+                };
+                calib::urdf::from_urdf_str(&text, base, tip, nalgebra::Vector3::zeros())
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+                    .bodies
+                    .into_iter()
+                    .filter(|b| b.moved_by > 0)
+                    .collect()
+            } else {
+                calib::robot::bodies_from_toml(&text, robot)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+            };
+            let whose = if is_urdf {
+                "no <inertial> mass on a link the chain moves"
+            } else {
+                "no joint gives `mass_kg`"
+            };
+            (bodies, format!("{}: {whose}", path.display()))
+        }
+        (None, Some("ur-like")) => (calib::presets::ur_like_gravity().bodies, String::new()),
+        (None, name) => (
+            Vec::new(),
+            format!(
+                "--robot {}: the preset has no masses (ur-like has)",
+                name.unwrap_or("")
+            ),
+        ),
+    };
+    let bodies: Vec<_> = bodies.into_iter().filter(|b| b.mass_kg > 0.0).collect();
+    if bodies.is_empty() {
+        anyhow::bail!("--compliance: {whose}; give a URDF with <inertial>s or robot.toml masses (docs/session-format.md)");
+    }
+    Ok(calib::gravity::GravityModel {
+        direction: d.normalize(),
+        bodies,
+    })
+}
+
 /// The planned scans' ids: `0001`, … for one station; `s1-0001`, … `s2-0011`, … (the station,
 /// then the scan's number) for several.
 pub fn scan_ids(o: &PlanOptions) -> Vec<String> {
@@ -113,5 +178,31 @@ pub fn print(
         args.options.noise_sigma,
         args.options.joint_sigma.to_degrees()
     )?;
+    if args.options.gravity.is_some() {
+        let p = &plan.prediction;
+        if p.compliance_joints.is_empty() {
+            writeln!(
+                out,
+                "compliance: no joint's gravity torque varies over the scans (nothing to estimate)"
+            )?;
+        }
+        for (&j, &s) in p.compliance_joints.iter().zip(&p.compliance_std) {
+            let unit = if args.robot.joints[j].is_prismatic() {
+                "mm/N"
+            } else {
+                "rad/(N·m)"
+            };
+            let name = &args.robot.joints[j].name;
+            if s.is_finite() {
+                writeln!(
+                    out,
+                    "compliance of joint {} ({name}): expected σ {s:.2e} {unit}",
+                    j + 1
+                )?;
+            } else {
+                writeln!(out, "compliance of joint {} ({name}): not fixed by these scans (its deflection moves no marker point, or the geometry takes it)", j + 1)?;
+            }
+        }
+    }
     Ok(())
 }

@@ -306,6 +306,8 @@ fn next_configuration(session: &Session, taken: &[Vec<f64>], args: &WatchArgs) -
         candidates: args.candidates,
         pairing,
         seed: taken.len() as u64 + 1,
+        // a session with masses: loaded poses inform its compliance family too
+        gravity: session.gravity.clone(),
         ..Default::default()
     };
     let next = calib::planning::next_configuration(&session.robot, taken, &opts)

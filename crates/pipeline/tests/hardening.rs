@@ -619,6 +619,105 @@ fn gravity_and_payload_keys_are_checked_and_a_payload_loads_the_joints() {
         .is_none());
 }
 
+/// Issue 25: `pipeline plan --compliance` on a robot.toml with masses chooses poses knowing
+/// them and prints each loaded joint's expected σ; a session simulated at exactly those poses
+/// (`simulate --joints`, the same noise) is calibrated with compliance σ's near those (measured
+/// 1.00–1.16×). A robot.toml without masses is refused, naming the file and the key.
+#[test]
+fn planned_compliance_sigma_is_what_the_run_reports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = |name: &str| tmp.path().join(name).to_str().unwrap().to_string();
+    // a robot.toml that carries the UR10 masses
+    run_ok(&[
+        "simulate",
+        "--robot",
+        "ur-like",
+        "--centres",
+        "--scans",
+        "4",
+        "--compliance",
+        "2e-5",
+        "--out",
+        &path("masses"),
+    ]);
+    let robot = path("masses/robot.toml");
+    let said = run_ok(&[
+        "plan",
+        &robot,
+        "--compliance",
+        "--scans",
+        "30",
+        "--candidates",
+        "100",
+        "--noise",
+        "0.02",
+        "--out",
+        &path("plan.csv"),
+    ]);
+    let planned: Vec<(String, f64)> = said
+        .lines()
+        .filter_map(|l| {
+            let rest = l.strip_prefix("compliance of joint ")?;
+            let name = rest.split(['(', ')']).nth(1)?.to_string();
+            let sigma = rest
+                .split("expected σ ")
+                .nth(1)?
+                .split(' ')
+                .next()?
+                .parse()
+                .ok()?;
+            Some((name, sigma))
+        })
+        .collect();
+    let names: Vec<&str> = planned.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        ["shoulder_lift", "elbow", "wrist_1", "wrist_2"],
+        "{said}"
+    );
+    run_ok(&[
+        "simulate",
+        "--robot",
+        "ur-like",
+        "--joints",
+        &path("plan.csv"),
+        "--joint-unit",
+        "deg",
+        "--centres",
+        "--compliance",
+        "2e-5",
+        "--seed",
+        "7",
+        "--out",
+        &path("planned"),
+    ]);
+    let out = tmp.path().join("out");
+    run_ok(&run_args(&tmp.path().join("planned"), &out));
+    let c = &read_json(&out.join("identification.json"))["compliance"];
+    assert_eq!(c["family"], "geometry+compliance", "{c}");
+    for (j, (name, sigma)) in c["joints"].as_array().unwrap().iter().zip(&planned) {
+        assert_eq!(j["joint"], name.as_str());
+        let ratio = j["std"].as_f64().unwrap() / sigma;
+        assert!(
+            (0.6..1.6).contains(&ratio),
+            "{name}: σ {} against the plan's {sigma:e}",
+            j["std"]
+        );
+    }
+    let bare = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/raw/session1/robot.toml");
+    let err = run_fails(&[
+        "plan",
+        bare.to_str().unwrap(),
+        "--compliance",
+        "--out",
+        &path("no.csv"),
+    ]);
+    assert!(
+        err.contains("session1/robot.toml: no joint gives `mass_kg`"),
+        "{err}"
+    );
+}
+
 /// Issue 25: `pipeline simulate --compliance` makes a session of a compliant arm whose
 /// robot.toml carries its masses; `pipeline run` chooses the compliance family and finds the
 /// compliance within 3σ on every loaded joint, and far better than the geometry alone. The same

@@ -704,12 +704,9 @@ pub fn calibrate_with_progress(
     // noise model is that of the deflected scans
     let deflected = chosen_family.map(|(_, loads, c, ..)| loads.deflected(scans, c));
     let pbd = deflected.as_deref().map(|d| compliance::with_scans(&pb, d));
-    let (pbf, s2f, dof, source) = match &pbd {
-        Some(pbd) => {
-            let (s2d, dofd, sourced) = noise_model(pbd)?;
-            (pbd, s2d, dofd, sourced)
-        }
-        None => (&pb, s2, dof, source),
+    let (pbf, s2f, dof, source) = match (&pbd, chosen_family) {
+        (Some(pbd), Some((.., (s2d, dofd, sourced)))) => (pbd, *s2d, *dofd, sourced.clone()),
+        _ => (&pb, s2, dof, source),
     };
 
     // the chosen model on every scan, and what the noise model predicts for the left-out pairs
@@ -717,7 +714,7 @@ pub fn calibrate_with_progress(
     let (final_fit, combinations, fit_data) = final_fit(pbf, s2f, ridge_f)?;
     let (unshrunk, jackknife) = comparable(pbf, s2f, ridge_f, &final_fit)?;
     let (mut predicted_ss, mut held_out) = predict_held_out(&pb, &cv, best, s2, ridge)?;
-    if let (Some(pbd), Some((.., Some(folds)))) = (&pbd, chosen_family) {
+    if let (Some(pbd), Some((.., Some(folds), _))) = (&pbd, chosen_family) {
         // the family's prediction: its fold fits on the deflected scans
         predicted_ss = predict_held_out(pbd, folds, best, s2f, ridge_f)?.0;
     }
@@ -738,7 +735,7 @@ pub fn calibrate_with_progress(
         }
         f
     });
-    if let Some((c, _, _, predicted, _)) = chosen_family {
+    if let Some((c, _, _, predicted, ..)) = chosen_family {
         let cv_rms = c.cv_rms.unwrap_or(accuracy.calibrated_rms);
         family_accuracy(cv_rms, predicted, scans, &mut accuracy, &mut held_out);
     }
@@ -924,12 +921,14 @@ type FamilyResult = (
     Vec<f64>,
     HashMap<(usize, usize, usize), f64>,
     Option<cv::CrossValidation>,
+    (f64, f64, String),
 );
 
 /// The compliance family cross-validated against the geometric choice (the family `current`
 /// and its per-fold sums; `best` the geometric candidate) on its folds, and fitted on every
-/// scan: the result, the loads, the coefficients on every scan, and each left-out pair's
-/// predicted distance by (fold, a, b).
+/// scan: the result, the loads, the coefficients on every scan, each left-out pair's
+/// predicted distance by (fold, a, b), the family's fold fits, and the noise model of the
+/// scans deflected by those coefficients.
 fn compliance_family(
     pb: &Problem,
     cv: &cv::CrossValidation,
@@ -992,7 +991,11 @@ fn compliance_family(
         &vec![0.0; loads.joints.len()],
     )?;
     pb.progress.tick();
-    let cov = fit.covariance(pb.scans, s2);
+    // the coefficients' σ from the noise the family leaves: the geometry's s2 also holds the
+    // deflections the geometry could not follow (on a UR10-sized arm it made σ ~15× too large)
+    let deflected = loads.deflected(pb.scans, &fit.c);
+    let noise = noise_model(&compliance::with_scans(pb, &deflected))?;
+    let cov = fit.covariance(pb.scans, noise.0);
     let result = Compliance {
         joints: loads.joints.clone(),
         std: (0..fit.c.len())
@@ -1010,7 +1013,7 @@ fn compliance_family(
         gravity: gravity.clone(),
         torque_robot: pb.nominal.clone(),
     };
-    Ok((result, loads, fit.c, predicted, family_folds))
+    Ok((result, loads, fit.c, predicted, family_folds, noise))
 }
 
 /// Positions: each frame's transform and covariance for the robot of the result (the fit's, or

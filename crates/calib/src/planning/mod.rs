@@ -14,14 +14,17 @@
 
 use std::fmt;
 
+use crate::gravity::GravityModel;
+
 mod candidates;
 mod indices;
+mod loads;
 mod prediction;
 mod selection;
 
 pub use candidates::candidates;
 pub use indices::{indices, indices_in, indices_of};
-pub use prediction::{distance_std, predict, predict_in};
+pub use prediction::{distance_std, predict, predict_in, predict_loaded};
 pub use selection::{next_configuration, plan};
 
 #[cfg(doc)]
@@ -250,6 +253,10 @@ pub struct PlanOptions {
     pub noise_sigma: f64,
     /// rad, standard deviation of each joint angle when a configuration is reached (repeatability)
     pub joint_sigma: f64,
+    /// the robot's masses: the compliance of each joint whose gravity torque varies over the
+    /// candidates is a parameter of the selection and the prediction (docs/model.md section 8;
+    /// docs/planning.md); `None`: geometry only
+    pub gravity: Option<GravityModel>,
 }
 
 impl Default for PlanOptions {
@@ -265,6 +272,7 @@ impl Default for PlanOptions {
             frames: 1,
             noise_sigma: 0.02,
             joint_sigma: 0.001f64.to_radians(),
+            gravity: None,
         }
     }
 }
@@ -306,6 +314,14 @@ pub struct Prediction {
     /// weighted least-squares estimate inside the identifiable subspace (minimum-norm gauge, as
     /// `Identification.std`), with the correlation of distances that share a scan
     pub parameter_std: Vec<f64>,
+    /// with masses ([`PlanOptions::gravity`]): the joints (0-based) whose compliance is estimated
+    /// with the geometry, those whose gravity torque varies over the scans; empty without
+    pub compliance_joints: Vec<usize>,
+    /// the standard deviation of each of those joints' compliance (rad/(N·m), mm/N for a
+    /// prismatic joint), as [`Prediction::parameter_std`]; infinite (`null` in JSON) for one the
+    /// scans do not fix (its deflection moves no marker point, e.g. one on the joint's axis, or
+    /// it is a combination of the geometry's parameters)
+    pub compliance_std: Vec<f64>,
     /// mm: `sqrt(mean over held-out pairs of (gᵀ C g + var of the held-out measured distance))`,
     /// `C` the covariance above, `g` the pair's Jacobian row; i.e. the expected RMS of (measured −
     /// calibrated-model) distances over held-out pairs, noise of those measurements included.

@@ -3,38 +3,24 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
+use super::loads::{extend_row, point_and_joint_columns, Loads};
 use super::{Layout, Pairing, Prediction};
+use crate::gravity::GravityModel;
 use crate::identifiability::Spectrum;
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
 
-/// Marker point and `∂p/∂θᵢ = wᵢ' × (p − qᵢ')` (axis i moved by the joints before it).
-fn point_and_joint_columns(
-    robot: &Robot,
-    theta: &[f64],
-    marker: usize,
-) -> (Vector3<f64>, Vec<Vector3<f64>>) {
-    let mut g = crate::se3::Rigid::identity();
-    let mut axes = Vec::with_capacity(robot.dof());
-    for (j, &t) in robot.joints.iter().zip(theta) {
-        axes.push((g.transform_vector(&j.axis), g.transform_point(&j.point)));
-        g = g.compose(&j.motion(t));
+/// `∂p/∂θᵢ` of marker point `marker` at `theta` for the joint noise: a prismatic joint's value
+/// is a length, so its repeatability is not the angle `joint_sigma`, and it adds no column (the
+/// noise model estimates what remains from the residuals).
+fn noise_columns(robot: &Robot, theta: &[f64], marker: usize) -> Vec<Vector3<f64>> {
+    let (_, mut cols) = point_and_joint_columns(robot, theta, marker);
+    for (c, j) in cols.iter_mut().zip(&robot.joints) {
+        if j.is_prismatic() {
+            *c = Vector3::zeros();
+        }
     }
-    let p = g.transform_point(&robot.marker_point(marker));
-    // a prismatic joint's value is a length: its repeatability is not the angle `joint_sigma`,
-    // so it adds no column (the noise model estimates what remains from the residuals)
-    let cols = axes
-        .iter()
-        .zip(&robot.joints)
-        .map(|((w, q), j)| {
-            if j.is_prismatic() {
-                Vector3::zeros()
-            } else {
-                w.cross(&(p - q))
-            }
-        })
-        .collect();
-    (p, cols)
+    cols
 }
 
 /// Covariance (mm²) of the measured marker centre of one scan: `σ² I + σ_θ² J_θ J_θᵀ`.
@@ -50,7 +36,7 @@ fn marker_covariance(
     noise: f64,
     joint: f64,
 ) -> Matrix3<f64> {
-    let (_, cols) = point_and_joint_columns(robot, theta, marker);
+    let cols = noise_columns(robot, theta, marker);
     let mut c = Matrix3::identity() * (noise * noise);
     for col in cols {
         c += col * col.transpose() * (joint * joint);
@@ -90,18 +76,28 @@ struct PairRows {
     var: Vec<f64>,
 }
 
+/// A robot's masses and the loaded joints whose compliance the prediction includes.
+#[derive(Clone, Copy)]
+struct Compliant<'a> {
+    gravity: &'a GravityModel,
+    loads: &'a Loads,
+}
+
 /// The rows of the pairs `layout` forms, one per marker point (`cov[s × markers + m]`: the
-/// covariance of scan s's marker m).
+/// covariance of scan s's marker m), each followed by the compliance columns of `compliant`.
 fn pair_rows(
     robot: &Robot,
     dm: &mut DistanceModel,
     configurations: &[Vec<f64>],
     cov: &[Matrix3<f64>],
     layout: Layout,
+    compliant: Option<Compliant<'_>>,
 ) -> PairRows {
     let nm = robot.n_markers();
     let scales = model::column_scales(robot);
     let p = scales.len();
+    let nc = compliant.map_or(0, |c| c.loads.joints.len());
+    let columns = compliant.map(|c| c.loads.all_columns(robot, c.gravity, configurations));
     let mut out = PairRows {
         idx: vec![],
         rows: vec![],
@@ -121,8 +117,12 @@ fn pair_rows(
             let (pa, pb) = (i * nm + mk, j * nm + mk);
             out.var
                 .push((u.transpose() * (cov[pa] + cov[pb]) * u)[(0, 0)]);
-            out.rows
-                .push(row.iter().zip(&scales).map(|(x, s)| x * s).collect());
+            let mut full: Vec<f64> = row.iter().zip(&scales).map(|(x, s)| x * s).collect();
+            if let Some(cols) = &columns {
+                full.resize(p + nc, 0.0);
+                extend_row(&mut full[p..], &u, &cols[i][mk], &cols[j][mk]);
+            }
+            out.rows.push(full);
             out.u.push(u);
             out.idx.push((pa, pb));
         }
@@ -168,6 +168,7 @@ impl HeldOut {
         pairing: Pairing,
         (noise_sigma, joint_sigma): (f64, f64),
         (c_full, c_ind): (&DMatrix<f64>, &DMatrix<f64>),
+        compliant: Option<Compliant<'_>>,
     ) -> HeldOut {
         let vcov = marker_covariances(robot, validation, noise_sigma, joint_sigma);
         let val = pair_rows(
@@ -176,6 +177,7 @@ impl HeldOut {
             validation,
             &vcov,
             Layout::single(pairing, validation.len()),
+            compliant,
         );
         let nv = val.rows.len();
         let (mut s_full, mut s_ind, mut s_meas) = (0.0, 0.0, 0.0);
@@ -223,9 +225,7 @@ fn weighted_sensitivity(train: &PairRows, w: &[f64], p: usize, n: usize) -> DMat
 /// (σ_θ² J_m J_m'ᵀ between markers m, m'), their instrument noise is independent.
 fn scan_noise(robot: &Robot, theta: &[f64], noise_sigma: f64, joint_sigma: f64) -> DMatrix<f64> {
     let nm = robot.n_markers();
-    let cols: Vec<Vec<Vector3<f64>>> = (0..nm)
-        .map(|mk| point_and_joint_columns(robot, theta, mk).1)
-        .collect();
+    let cols: Vec<Vec<Vector3<f64>>> = (0..nm).map(|mk| noise_columns(robot, theta, mk)).collect();
     DMatrix::from_fn(3 * nm, 3 * nm, |i, j| {
         let (mi, mj) = (i / 3, j / 3);
         let joint: f64 = cols[mi]
@@ -278,12 +278,43 @@ pub fn predict_in(
     joint_sigma: f64,
     validation: &[Vec<f64>],
 ) -> Prediction {
-    let p = model::n_params(robot);
-    let scales = model::column_scales(robot);
+    predict_loaded(
+        robot,
+        configurations,
+        layout,
+        (noise_sigma, joint_sigma),
+        validation,
+        None,
+    )
+}
+
+/// [`predict_in`] of a robot whose loaded joints give way under gravity (`gravity`: its masses,
+/// docs/model.md section 8): the compliance of every joint whose torque varies over the
+/// `configurations` is estimated with the geometry (the family `geometry+compliance`), so the
+/// parameters' covariance, the held-out distances (predicted on the deflected model) and
+/// [`Prediction::compliance_std`] include it. `None`: [`predict_in`].
+pub fn predict_loaded(
+    robot: &Robot,
+    configurations: &[Vec<f64>],
+    layout: Layout,
+    (noise_sigma, joint_sigma): (f64, f64),
+    validation: &[Vec<f64>],
+    gravity: Option<&GravityModel>,
+) -> Prediction {
+    let loads = gravity.and_then(|g| Loads::new(robot, g, configurations));
+    let compliant = gravity
+        .zip(loads.as_ref())
+        .map(|(gravity, loads)| Compliant { gravity, loads });
+    let p0 = model::n_params(robot);
+    let mut scales = model::column_scales(robot);
+    if let Some(l) = &loads {
+        scales.extend(&l.scale);
+    }
+    let p = scales.len();
     let mut dm = DistanceModel::new(robot);
     let nm = robot.n_markers();
     let cov = marker_covariances(robot, configurations, noise_sigma, joint_sigma);
-    let train = pair_rows(robot, &mut dm, configurations, &cov, layout);
+    let train = pair_rows(robot, &mut dm, configurations, &cov, layout, compliant);
     let m = train.rows.len();
     // weights 1/var (unit weights when there is no noise at all)
     let w: Vec<f64> = train
@@ -294,12 +325,18 @@ pub fn predict_in(
     let mut c_full = DMatrix::<f64>::zeros(p, p); // sandwich covariance, scaled coordinates
     let mut c_ind = DMatrix::<f64>::zeros(p, p); // (JᵀWJ)⁺
     let mut rank = 0;
+    // a compliance the scans do not fix (its column in the null space: e.g. the marker on the
+    // last joint's axis) has no σ in the minimum-norm gauge; it is reported as infinite
+    let mut fixed = vec![false; p];
     if m > 0 {
         let jw = DMatrix::from_fn(m, p, |r, c| train.rows[r][c] * w[r].sqrt());
         let spec = Spectrum::new(jw);
         rank = spec.rank().0;
         // P = V_k Σ_k⁻² V_kᵀ = (JᵀWJ)⁺
         let vk = spec.v.columns(0, rank).into_owned();
+        for (c, f) in fixed.iter_mut().enumerate() {
+            *f = vk.row(c).norm_squared() > 1.0 - 1e-6;
+        }
         let inv: DVector<f64> =
             DVector::from_fn(rank, |i, _| 1.0 / (spec.sigma[i] * spec.sigma[i]));
         let pinv = &vk * DMatrix::from_diagonal(&inv) * vk.transpose();
@@ -316,7 +353,7 @@ pub fn predict_in(
         c_full = &pinv * mid * &pinv;
         c_ind = pinv;
     }
-    let parameter_std: Vec<f64> = (0..p)
+    let std: Vec<f64> = (0..p)
         .map(|c| c_full[(c, c)].max(0.0).sqrt() * scales[c])
         .collect();
     let held_out = HeldOut::predict(
@@ -326,9 +363,14 @@ pub fn predict_in(
         layout.pairing,
         (noise_sigma, joint_sigma),
         (&c_full, &c_ind),
+        compliant,
     );
     Prediction {
-        parameter_std,
+        parameter_std: std[..p0].to_vec(),
+        compliance_joints: loads.map(|l| l.joints).unwrap_or_default(),
+        compliance_std: (p0..p)
+            .map(|c| if fixed[c] { std[c] } else { f64::INFINITY })
+            .collect(),
         validation_rms: held_out.rms_full,
         validation_rms_independent: held_out.rms_independent,
         measurement_rms: held_out.rms_measurement,

@@ -1,19 +1,96 @@
 //! Greedy D-optimal start and exchange passes over the candidate pool (low-rank updates of
 //! `JᵀJ` in the reduced space), and the sequential choice of the next configuration.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVectorView, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::candidates::{candidates, planning_limits, random_in};
 use super::indices::indices_in;
-use super::prediction::predict_in;
+use super::loads::{extend_row, Loads};
+use super::prediction::predict_loaded;
 use super::{
     Criterion, Layout, Plan, PlanError, PlanOptions, MAX_CANDIDATES, VALIDATION_CONFIGURATIONS,
 };
+use crate::gravity::GravityModel;
 use crate::identifiability::{rank_threshold, Spectrum};
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
+
+/// The scaled distance rows of pairs of configurations (eq. 21, columns as
+/// [`model::column_scales`]), each followed by the compliance columns of the loaded joints when
+/// the robot's masses are given ([`super::loads`]).
+struct RowMaker<'a> {
+    dm: DistanceModel,
+    scales: Vec<f64>,
+    /// geometric parameters (the rows' first columns)
+    p0: usize,
+    loads: Option<(&'a GravityModel, Loads)>,
+}
+
+/// What [`RowMaker::row`] needs of one configuration.
+struct Prepared {
+    sc: Vec<(f64, f64)>,
+    /// `[marker][loaded joint]`: the compliance columns of each marker point
+    columns: Vec<Vec<Vector3<f64>>>,
+}
+
+impl<'a> RowMaker<'a> {
+    /// The loaded joints are those of the candidate pool `cands`.
+    fn new(robot: &Robot, cands: &[Vec<f64>], gravity: Option<&'a GravityModel>) -> RowMaker<'a> {
+        let mut scales = model::column_scales(robot);
+        let p0 = scales.len();
+        let loads = gravity.and_then(|g| Loads::new(robot, g, cands).map(|l| (g, l)));
+        if let Some((_, l)) = &loads {
+            scales.extend(&l.scale);
+        }
+        RowMaker {
+            dm: DistanceModel::new(robot),
+            scales,
+            p0,
+            loads,
+        }
+    }
+
+    fn width(&self) -> usize {
+        self.scales.len()
+    }
+
+    fn prepare(&self, robot: &Robot, configurations: &[Vec<f64>]) -> Vec<Prepared> {
+        let columns = match &self.loads {
+            Some((g, l)) => l.all_columns(robot, g, configurations),
+            None => vec![vec![Vec::new(); robot.n_markers()]; configurations.len()],
+        };
+        configurations
+            .iter()
+            .zip(columns)
+            .map(|(t, columns)| Prepared {
+                sc: self.dm.cache(t),
+                columns,
+            })
+            .collect()
+    }
+
+    /// The row of marker `mk` between `a` and `b` into `row` (`width()` values).
+    fn row(&mut self, a: &Prepared, b: &Prepared, mk: usize, row: &mut [f64]) {
+        let p0 = self.p0;
+        let d = self
+            .dm
+            .distance_and_row_marker_sc(&a.sc, &b.sc, mk, &mut row[..p0]);
+        for (x, s) in row.iter_mut().zip(&self.scales) {
+            *x *= s;
+        }
+        if self.loads.is_some() {
+            if d > 1e-9 {
+                let u =
+                    (self.dm.marker_point_sc(&b.sc, mk) - self.dm.marker_point_sc(&a.sc, mk)) / d; // eq. (19)
+                extend_row(&mut row[p0..], &u, &a.columns[mk], &b.columns[mk]);
+            } else {
+                row[p0..].fill(0.0);
+            }
+        }
+    }
+}
 
 /// Reduced (identifiable-subspace) Jacobian rows of every candidate pair, one per marker point.
 struct Pool {
@@ -37,9 +114,13 @@ impl Pool {
         (i * self.m - i * (i + 1) / 2 + (j - i - 1)) * self.markers
     }
 
-    fn new(robot: &Robot, cands: &[Vec<f64>]) -> Result<Pool, PlanError> {
+    /// The pool of `cands`, with the compliance columns of `gravity`'s loaded joints.
+    fn new(
+        robot: &Robot,
+        cands: &[Vec<f64>],
+        gravity: Option<&GravityModel>,
+    ) -> Result<Pool, PlanError> {
         let m = cands.len();
-        let p = model::n_params(robot);
         let nm = robot.n_markers();
         let n_pairs = m * (m - 1) / 2;
         if n_pairs * nm > MAX_CANDIDATES * (MAX_CANDIDATES - 1) / 2 {
@@ -47,19 +128,16 @@ impl Pool {
             return Err(PlanError::TooManyCandidates(m));
         }
         let n_rows = n_pairs * nm;
-        let scales = model::column_scales(robot);
-        let mut dm = DistanceModel::new(robot);
-        let sc: Vec<Vec<(f64, f64)>> = cands.iter().map(|t| dm.cache(t)).collect();
+        let mut maker = RowMaker::new(robot, cands, gravity);
+        let p = maker.width();
+        let prepared = maker.prepare(robot, cands);
         let mut row = vec![0.0; p];
-        let mut each_pair = |f: &mut dyn FnMut(usize, &[f64])| {
+        let mut each_pair = |set: &[Prepared], f: &mut dyn FnMut(usize, &[f64])| {
             let mut r = 0;
-            for i in 0..m {
-                for j in i + 1..m {
+            for i in 0..set.len() {
+                for j in i + 1..set.len() {
                     for mk in 0..nm {
-                        dm.distance_and_row_marker_sc(&sc[i], &sc[j], mk, &mut row);
-                        for (x, s) in row.iter_mut().zip(&scales) {
-                            *x *= s;
-                        }
+                        maker.row(&set[i], &set[j], mk, &mut row);
                         f(r, &row);
                         r += 1;
                     }
@@ -78,7 +156,7 @@ impl Pool {
             stack.fill(0.0);
             stack.view_mut((0, 0), (r.nrows(), p)).copy_from(&r);
         };
-        each_pair(&mut |_, x| {
+        each_pair(&prepared, &mut |_, x| {
             if filled == p + BLOCK {
                 fold(&mut stack, filled);
                 filled = p;
@@ -97,14 +175,9 @@ impl Pool {
         let vk_t = spec.v.columns(0, k).transpose();
         let mut rows = DMatrix::<f64>::zeros(k, n_rows);
         let mut mean_sq = 0.0;
-        each_pair(&mut |r, x| {
+        each_pair(&prepared, &mut |r, x| {
             let mut col = rows.column_mut(r);
-            col.gemv(
-                1.0,
-                &vk_t,
-                &nalgebra::DVectorView::from_slice(x, x.len()),
-                0.0,
-            );
+            col.gemv(1.0, &vk_t, &DVectorView::from_slice(x, x.len()), 0.0);
             mean_sq += col.norm_squared();
         });
         mean_sq /= n_rows.max(1) as f64;
@@ -338,7 +411,7 @@ pub fn plan(robot: &Robot, opts: &PlanOptions) -> Result<Plan, PlanError> {
         scans: opts.scans,
     };
     let cands = candidates(robot, opts)?;
-    let pool = Pool::new(robot, &cands)?;
+    let pool = Pool::new(robot, &cands, opts.gravity.as_ref())?;
     let (sel, exchange_passes, swaps) = select(&pool, layout, opts.criterion);
     let configurations: Vec<Vec<f64>> = sel.iter().map(|&i| cands[i].clone()).collect();
     let limits = planning_limits(robot, opts.margin)?;
@@ -347,13 +420,13 @@ pub fn plan(robot: &Robot, opts: &PlanOptions) -> Result<Plan, PlanError> {
     let validation: Vec<Vec<f64>> = (0..VALIDATION_CONFIGURATIONS)
         .map(|_| random_in(&limits, &mut rng))
         .collect();
-    let prediction = predict_in(
+    let prediction = predict_loaded(
         robot,
         &configurations,
         layout,
-        opts.noise_sigma,
-        opts.joint_sigma,
+        (opts.noise_sigma, opts.joint_sigma),
         &validation,
+        opts.gravity.as_ref(),
     );
     Ok(Plan {
         indices: indices_in(robot, &configurations, layout),
@@ -388,7 +461,7 @@ pub fn next_configuration(
             candidates: all.len(),
         });
     }
-    let pool = Pool::new(robot, &all)?;
+    let pool = Pool::new(robot, &all, opts.gravity.as_ref())?;
     let t = taken.len();
     let layout = Layout::single(opts.pairing, t + 1);
     let mut s = Selector {
