@@ -179,6 +179,18 @@ struct PlanCommand {
         requires = "compliance"
     )]
     gravity_direction: Vec<f64>,
+    /// a payload on the tip, kg (with --compliance; session.toml's [payload] mass_kg)
+    #[arg(long, requires = "compliance")]
+    payload_kg: Option<f64>,
+    /// the payload's centre of mass, mm, x,y,z: tip_link's frame (URDF robot), base frame at
+    /// home (robot.toml), as session.toml's [payload] com (default the tip's origin)
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        requires = "payload_kg"
+    )]
+    payload_com: Option<Vec<f64>>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// unit of the angles written: deg or rad
@@ -534,12 +546,20 @@ fn plan_command(args: PlanCommand, quiet: bool) -> Result<()> {
                 args.gravity_direction
             );
         };
+        let payload = match (args.payload_kg, args.payload_com.as_deref()) {
+            (None, _) => None,
+            (Some(m), None) => Some((m, [0.0; 3])),
+            (Some(m), Some(&[a, b, c])) => Some((m, [a, b, c])),
+            (Some(_), Some(v)) => {
+                anyhow::bail!("--payload-com: {v:?} is not three numbers x,y,z (mm)")
+            }
+        };
         Some(plan::gravity_of(
             args.robot_file.as_deref(),
             &args.chain,
             args.robot.as_deref(),
             &robot,
-            [x, y, z],
+            ([x, y, z], payload),
         )?)
     } else {
         None

@@ -45,20 +45,24 @@ pub fn plan(args: &PlanArgs) -> Result<planning::Plan> {
 
 /// The masses a plan for the compliance family (`pipeline plan --compliance`, docs/model.md
 /// section 8) loads the robot with: the URDF's `<inertial>`s on the links the chain moves,
-/// robot.toml's `mass_kg`/`com`, or the `ur-like` preset's UR10 masses; gravity along
-/// `direction` in the base frame. An error names the file when it gives no mass.
+/// robot.toml's `mass_kg`/`com`, or the `ur-like` preset's UR10 masses, and a payload
+/// `(kg, centre of mass in mm)` as session.toml's `[payload]` (tip_link's frame for a URDF robot,
+/// the base frame at home otherwise); gravity along `direction` in the base frame. An error
+/// names the file when it gives no mass and no payload is given.
 pub fn gravity_of(
     file: Option<&std::path::Path>,
     chain: &crate::import::ChainArgs,
     preset: Option<&str>,
     robot: &Robot,
-    direction: [f64; 3],
+    (direction, payload): ([f64; 3], Option<(f64, [f64; 3])>),
 ) -> Result<calib::gravity::GravityModel> {
     let d = nalgebra::Vector3::from(direction);
     if d.iter().any(|v| !v.is_finite()) || d.norm() < 1e-12 {
         anyhow::bail!("--gravity-direction: {direction:?} is not a direction (three finite numbers, not all 0)");
     }
-    let (bodies, whose) = match (file, preset) {
+    // a URDF payload's centre is in tip_link's frame
+    let mut tip_from = None;
+    let (mut bodies, whose) = match (file, preset) {
         (Some(path), _) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("{}: cannot read the robot model", path.display()))?;
@@ -72,12 +76,10 @@ pub fn gravity_of(
                         path.display()
                     );
                 };
-                calib::urdf::from_urdf_str(&text, base, tip, nalgebra::Vector3::zeros())
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
-                    .bodies
-                    .into_iter()
-                    .filter(|b| b.moved_by > 0)
-                    .collect()
+                let urdf = calib::urdf::from_urdf_str(&text, base, tip, nalgebra::Vector3::zeros())
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                tip_from = Some(urdf.base_from_tip);
+                urdf.bodies.into_iter().filter(|b| b.moved_by > 0).collect()
             } else {
                 calib::robot::bodies_from_toml(&text, robot)
                     .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
@@ -98,9 +100,24 @@ pub fn gravity_of(
             ),
         ),
     };
-    let bodies: Vec<_> = bodies.into_iter().filter(|b| b.mass_kg > 0.0).collect();
+    if let Some((mass_kg, com)) = payload {
+        if !mass_kg.is_finite() || mass_kg < 0.0 {
+            anyhow::bail!("--payload-kg: {mass_kg}: not a mass in kg (a finite number ≥ 0)");
+        }
+        if com.iter().any(|v| !v.is_finite()) {
+            anyhow::bail!("--payload-com: {com:?}: not three finite numbers (mm)");
+        }
+        let com = nalgebra::Vector3::from(com);
+        bodies.push(calib::gravity::Body {
+            name: "payload".into(),
+            mass_kg,
+            com: tip_from.map_or(com, |t| t.transform_point(&com)),
+            moved_by: robot.dof(),
+        });
+    }
+    bodies.retain(|b| b.mass_kg > 0.0);
     if bodies.is_empty() {
-        anyhow::bail!("--compliance: {whose}; give a URDF with <inertial>s or robot.toml masses (docs/session-format.md)");
+        anyhow::bail!("--compliance: {whose}; give a URDF with <inertial>s, robot.toml masses (docs/session-format.md) or --payload-kg");
     }
     Ok(calib::gravity::GravityModel {
         direction: d.normalize(),

@@ -622,7 +622,8 @@ fn gravity_and_payload_keys_are_checked_and_a_payload_loads_the_joints() {
 /// Issue 25: `pipeline plan --compliance` on a robot.toml with masses chooses poses knowing
 /// them and prints each loaded joint's expected σ; a session simulated at exactly those poses
 /// (`simulate --joints`, the same noise) is calibrated with compliance σ's near those (measured
-/// 1.00–1.16×). A robot.toml without masses is refused, naming the file and the key.
+/// 1.00–1.16×). A payload that loads a joint whose deflection moves no marker point is said to
+/// be not fixed; a robot.toml without masses is refused, naming the file and the key.
 #[test]
 fn planned_compliance_sigma_is_what_the_run_reports() {
     let tmp = tempfile::tempdir().unwrap();
@@ -704,6 +705,29 @@ fn planned_compliance_sigma_is_what_the_run_reports() {
             j["std"]
         );
     }
+    // a payload off the flange's axis loads the last joint too, but its deflection turns the
+    // marker (on that axis) about itself: the plan says the scans cannot fix it
+    let said = run_ok(&[
+        "plan",
+        &robot,
+        "--compliance",
+        "--payload-kg",
+        "10",
+        "--payload-com",
+        "0,0,100",
+        "--scans",
+        "30",
+        "--candidates",
+        "100",
+        "--noise",
+        "0.02",
+        "--out",
+        &path("payload.csv"),
+    ]);
+    assert!(
+        said.contains("compliance of joint 6 (wrist_3): not fixed by these scans"),
+        "{said}"
+    );
     let bare = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/raw/session1/robot.toml");
     let err = run_fails(&[
         "plan",
