@@ -86,6 +86,30 @@ impl KdTree {
         })
     }
 
+    /// The two nearest points within `max_distance_sq` (squared, inclusive), nearest first.
+    #[inline]
+    pub fn two_nearest_within_sq(
+        &self,
+        q: &Point3<f64>,
+        max_distance_sq: f64,
+    ) -> (Option<Neighbour>, Option<Neighbour>) {
+        let Some(tree) = self.tree.as_ref() else {
+            return (None, None);
+        };
+        let res = tree
+            .query(&arr(q))
+            .nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::MIN.saturating_add(1))
+            .within(max_distance_sq)
+            .execute();
+        let at = |k: usize| {
+            res.get(k).map(|r| Neighbour {
+                index: r.item as usize,
+                distance_sq: r.distance,
+            })
+        };
+        (at(0), at(1))
+    }
+
     /// Nearest point, unbounded.
     #[inline]
     pub fn nearest(&self, q: &Point3<f64>) -> Option<Neighbour> {

@@ -2,7 +2,9 @@
 //! point-to-plane (Chen & Medioni 1992, linearised Gauss–Newton step), with
 //!
 //! - correspondences from a *bounded* kd-tree query on the target (the nearest target point
-//!   within the stage's maximum distance; the search never leaves that ball),
+//!   within the stage's maximum distance; the search never leaves that ball), kept without a
+//!   query while the point has not moved far enough since its last one for another target
+//!   point to come nearer (exact: the triangle inequality on its two nearest, `pass::Match`),
 //! - a robust kernel applied as iteratively reweighted least squares,
 //! - a coarse-to-fine schedule of maximum distances (each stage starts where the last ended),
 //! - rayon over correspondences, reduced in a fixed order so results are bit-reproducible.
@@ -27,7 +29,7 @@ use crate::kdtree::KdTree;
 use crate::normals::estimate_normals_with_tree;
 
 mod pass;
-use pass::{check_count, Ctx, NO_MATCH};
+use pass::{check_count, Ctx, Match};
 
 /// Error metric minimised at each iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -302,7 +304,7 @@ pub fn icp_to_target(
     let mut iterations = 0;
     let mut converged = false;
     let mut last = None;
-    let mut prev = vec![NO_MATCH; source.len()];
+    let mut prev = vec![Match::unknown(); source.len()];
     for &max_distance in &opts.max_distances {
         let mut pass = ctx.pass(&transform, max_distance, &mut prev);
         check_count(&pass, opts, max_distance)?;
@@ -391,6 +393,10 @@ pub fn evaluate(
         normals: None,
         kernel: RobustKernel::L2,
     };
-    let pass = ctx.pass(transform, max_distance, &mut vec![NO_MATCH; source.len()]);
+    let pass = ctx.pass(
+        transform,
+        max_distance,
+        &mut vec![Match::unknown(); source.len()],
+    );
     (pass.rmse(), pass.fitness(source.len()), pass.count)
 }

@@ -97,6 +97,34 @@ impl Pass {
 pub(super) const CHUNK: usize = 2048;
 pub(super) const NO_MATCH: u32 = u32::MAX;
 
+/// What a source point's last query found, so that a later pass can tell without a query that
+/// its nearest target point has not changed (Greenspan & Yurick 2003's cached
+/// correspondences, exact by the triangle inequality): where the point was (`at`), the nearest
+/// target point then (`first`, at distance `d1`) and the second (`second`), and `d2`, a lower
+/// bound on how far every target point but `first` was from `at` (the second's distance, or
+/// the query's bound when it found no second).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Match {
+    at: Point3<f64>,
+    first: u32,
+    second: u32,
+    d1: f64,
+    d2: f64,
+}
+
+impl Match {
+    /// Nothing known: the next pass queries.
+    pub(super) fn unknown() -> Match {
+        Match {
+            at: Point3::origin(),
+            first: NO_MATCH,
+            second: NO_MATCH,
+            d1: f64::INFINITY,
+            d2: f64::NEG_INFINITY,
+        }
+    }
+}
+
 /// Adds a point-to-plane row `j = (pc × n, n)` with weight `w` and residual `r` to the packed
 /// upper triangle of `JᵀWJ` and to `JᵀWr`.
 #[inline]
@@ -123,19 +151,16 @@ fn add_plane_row(
 impl Ctx<'_> {
     /// One correspondence pass at `transform` with bounded nearest-neighbour queries.
     ///
-    /// `prev` holds each source point's correspondence from the last pass (or `NO_MATCH`).
-    /// If that target point is still within `max_distance` of the moved source point, at
-    /// distance d, the nearest target point is within d too, so the bounded query is run with
-    /// the bound d: the same exact answer from a much smaller ball.
+    /// `prev` holds what each source point's last query found ([`Match`]): where the point has
+    /// not moved far enough for another target point to come nearer, there is no query.
     pub(super) fn pass(
         &self,
         transform: &Isometry3<f64>,
         max_distance: f64,
-        prev: &mut [u32],
+        prev: &mut [Match],
     ) -> Pass {
         let centre = transform * centroid(self.source);
         let point_to_plane = self.normals.is_some();
-        let max_sq = max_distance * max_distance;
         // Fixed chunks, collected in order, then summed serially: reproducible bit for bit.
         let parts: Vec<Pass> = self
             .source
@@ -146,11 +171,9 @@ impl Ctx<'_> {
                 let mut jtj = [0.0f64; 21];
                 for (s, prev) in chunk.iter().zip(prev.iter_mut()) {
                     let p = transform * s;
-                    let Some(nb) = self.nearest(&p, *prev, max_sq) else {
-                        *prev = NO_MATCH;
+                    let Some(nb) = self.nearest(&p, prev, max_distance) else {
                         continue;
                     };
-                    *prev = nb.index as u32;
                     acc.count += 1;
                     acc.sum_d2 += nb.distance_sq;
                     let q = self.target[nb.index];
@@ -196,23 +219,44 @@ impl Ctx<'_> {
         total
     }
 
-    /// The nearest target point within `max_sq` of `p` (squared mm); `prev`, the last pass's
-    /// correspondence, bounds the query when it is still within reach.
+    /// The nearest target point within `max_distance` of `p`, from `m` when the point has not
+    /// moved far enough since its last query, else by a query of the two nearest (which `m`
+    /// then records).
     #[inline]
-    fn nearest(&self, p: &Point3<f64>, prev: u32, max_sq: f64) -> Option<Neighbour> {
-        let mut found = None;
-        if prev != NO_MATCH {
-            let d_sq = (self.target[prev as usize] - p).norm_squared();
-            if d_sq <= max_sq {
-                // slack for rounding differences with the tree's distance
-                let bound = (d_sq * (1.0 + 1e-9) + 1e-300).min(max_sq);
-                found = self.tree.nearest_within_sq(p, bound);
+    fn nearest(&self, p: &Point3<f64>, m: &mut Match, max_distance: f64) -> Option<Neighbour> {
+        let delta = (p - m.at).norm();
+        if m.first != NO_MATCH {
+            // every other target point is at least d2 − δ from p, `first` at most d1 + δ
+            if m.d1 + delta < m.d2 - delta {
+                let d_sq = (self.target[m.first as usize] - p).norm_squared();
+                return (d_sq <= max_distance * max_distance).then_some(Neighbour {
+                    index: m.first as usize,
+                    distance_sq: d_sq,
+                });
             }
+        } else if m.d2 - delta > max_distance {
+            // nothing was within d2 of where the point was: nothing is within reach now
+            return None;
         }
-        if found.is_none() {
-            found = self.tree.nearest_within_sq(p, max_sq);
+        let max_sq = max_distance * max_distance;
+        // the two target points known from the last query bound the ball holding the two nearest
+        let known = |i: u32| (i != NO_MATCH).then(|| (self.target[i as usize] - p).norm_squared());
+        let bound = match (known(m.first), known(m.second)) {
+            (Some(a), Some(b)) => (a.max(b) * (1.0 + 1e-9) + 1e-300).min(max_sq),
+            _ => max_sq,
+        };
+        let (mut first, mut second) = self.tree.two_nearest_within_sq(p, bound);
+        if second.is_none() && bound < max_sq {
+            (first, second) = self.tree.two_nearest_within_sq(p, max_sq);
         }
-        found
+        *m = Match {
+            at: *p,
+            first: first.map_or(NO_MATCH, |n| n.index as u32),
+            second: second.map_or(NO_MATCH, |n| n.index as u32),
+            d1: first.map_or(f64::INFINITY, |n| n.distance_sq.sqrt()),
+            d2: second.map_or(max_distance, |n| n.distance_sq.sqrt()),
+        };
+        first
     }
 
     /// The increment (applied on the left of the current transform).
@@ -278,4 +322,93 @@ pub(super) fn about_centre(
 pub(super) fn centroid(points: &[Point3<f64>]) -> Point3<f64> {
     let s = points.iter().fold(Vector3::zeros(), |s, p| s + p.coords);
     Point3::from(s / points.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// Passes that reuse what earlier queries found ([`Match`]) find the same nearest target
+    /// points as fresh queries, over moves from large (a stage's start) to tiny (its end), a
+    /// bound that shrinks and one that grows, and source points that leave and re-enter reach.
+    #[test]
+    fn cached_correspondences_are_the_fresh_queries_answers() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        // a wavy sheet sampled at ~0.5 mm, and a source of points near it and some far away
+        let target: Vec<Point3<f64>> = (0..6000)
+            .map(|_| {
+                let (x, y): (f64, f64) =
+                    (rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0));
+                Point3::new(x, y, 2.0 * (0.3 * x).sin() * (0.2 * y).cos())
+            })
+            .collect();
+        let source: Vec<Point3<f64>> = (0..3000)
+            .map(|k| {
+                let (x, y): (f64, f64) =
+                    (rng.random_range(-25.0..25.0), rng.random_range(-25.0..25.0));
+                let off = if k % 10 == 0 {
+                    6.0
+                } else {
+                    rng.random_range(-0.3..0.3)
+                };
+                Point3::new(x, y, 2.0 * (0.3 * x).sin() * (0.2 * y).cos() + off)
+            })
+            .collect();
+        let tree = KdTree::new(&target);
+        let normals: Vec<Vector3<f64>> = target.iter().map(|_| Vector3::z()).collect();
+        let ctx = Ctx {
+            source: &source,
+            target: &target,
+            tree: &tree,
+            normals: Some(&normals),
+            kernel: RobustKernel::L2,
+        };
+        let mut cached = vec![Match::unknown(); source.len()];
+        let mut pose = Isometry3::translation(1.5, -0.8, 0.4);
+        // (turn, shift along z, bound): the last but two brings the far points (6 mm off the
+        // sheet, unmatched at 2 mm) within 1 mm of it
+        let steps = [
+            (0.3, 0.0, 4.0),
+            (0.1, 0.0, 4.0),
+            (1e-2, 0.0, 2.0),
+            (1e-3, 0.0, 2.0),
+            (1e-5, 0.0, 1.0),
+            (1e-7, 0.0, 1.0),
+            (0.05, 0.0, 2.0),
+            (1e-4, 0.0, 0.5),
+            (0.0, 0.0, 2.0),
+            (0.0, -5.8, 1.0),
+            (1e-6, 0.0, 1.0),
+            (0.0, 0.0, 1.0),
+        ];
+        let mut reused = 0;
+        for &(step, dz, max_distance) in &steps {
+            let axis = Vector3::new(rng.random(), rng.random(), rng.random::<f64>()).normalize();
+            pose = Isometry3::new(axis * (0.02 * step) + Vector3::z() * dz, axis * step) * pose;
+            let before: Vec<Point3<f64>> = cached.iter().map(|m| m.at).collect();
+            let a = ctx.pass(&pose, max_distance, &mut cached);
+            let mut fresh = vec![Match::unknown(); source.len()];
+            let b = ctx.pass(&pose, max_distance, &mut fresh);
+            reused += cached
+                .iter()
+                .zip(&before)
+                .filter(|(m, at)| m.at == **at)
+                .count();
+            assert_eq!(a.count, b.count, "step {step}");
+            for (i, (m, f)) in cached.iter().zip(&fresh).enumerate() {
+                let p = pose * source[i];
+                let within =
+                    |k: u32| k != NO_MATCH && (target[k as usize] - p).norm() <= max_distance;
+                assert_eq!(within(m.first), within(f.first), "point {i}, step {step}");
+                if within(f.first) {
+                    assert_eq!(m.first, f.first, "point {i}, step {step}");
+                }
+            }
+            assert!((a.sum_d2 - b.sum_d2).abs() <= 1e-12 * b.sum_d2.max(1.0));
+            assert!((a.jtj - b.jtj).amax() <= 1e-12 * b.jtj.amax().max(1.0));
+        }
+        // the small steps reused most correspondences (what makes the passes fast)
+        assert!(reused > 3 * source.len(), "{reused}");
+    }
 }
