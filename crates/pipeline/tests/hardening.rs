@@ -642,19 +642,24 @@ fn planned_compliance_sigma_is_what_the_run_reports() {
         &path("masses"),
     ]);
     let robot = path("masses/robot.toml");
-    let said = run_ok(&[
-        "plan",
-        &robot,
-        "--compliance",
-        "--scans",
-        "30",
-        "--candidates",
-        "100",
-        "--noise",
-        "0.02",
-        "--out",
-        &path("plan.csv"),
-    ]);
+    let plan = |out: &str, extra: &[&str]| {
+        let mut args = vec![
+            "plan",
+            &robot,
+            "--compliance",
+            "--scans",
+            "30",
+            "--candidates",
+            "100",
+            "--noise",
+            "0.02",
+            "--out",
+            out,
+        ];
+        args.extend(extra);
+        run_ok(&args)
+    };
+    let said = plan(&path("plan.csv"), &[]);
     let planned: Vec<(String, f64)> = said
         .lines()
         .filter_map(|l| {
@@ -707,23 +712,10 @@ fn planned_compliance_sigma_is_what_the_run_reports() {
     }
     // a payload off the flange's axis loads the last joint too, but its deflection turns the
     // marker (on that axis) about itself: the plan says the scans cannot fix it
-    let said = run_ok(&[
-        "plan",
-        &robot,
-        "--compliance",
-        "--payload-kg",
-        "10",
-        "--payload-com",
-        "0,0,100",
-        "--scans",
-        "30",
-        "--candidates",
-        "100",
-        "--noise",
-        "0.02",
-        "--out",
+    let said = plan(
         &path("payload.csv"),
-    ]);
+        &["--payload-kg", "10", "--payload-com", "0,0,100"],
+    );
     assert!(
         said.contains("compliance of joint 6 (wrist_3): not fixed by these scans"),
         "{said}"
