@@ -7,13 +7,9 @@ use nalgebra::Vector3;
 use crate::gravity::{loaded_joints, GravityModel};
 use crate::robot::{JointKind, Robot};
 
-/// The marker point `marker` at `theta` and `∂p/∂θ_j` of every joint: `w'_j × (p − q'_j)` for a
+/// `∂p/∂θ_j` of marker point `marker` at `theta` for every joint: `w'_j × (p − q'_j)` for a
 /// revolute joint, `w'_j` for a prismatic one (axis j moved by the joints before it, eq. 6).
-pub(super) fn point_and_joint_columns(
-    robot: &Robot,
-    theta: &[f64],
-    marker: usize,
-) -> (Vector3<f64>, Vec<Vector3<f64>>) {
+pub(super) fn joint_columns(robot: &Robot, theta: &[f64], marker: usize) -> Vec<Vector3<f64>> {
     let mut g = crate::se3::Rigid::identity();
     let mut axes = Vec::with_capacity(robot.dof());
     for (j, &t) in robot.joints.iter().zip(theta) {
@@ -21,15 +17,13 @@ pub(super) fn point_and_joint_columns(
         g = g.compose(&j.motion(t));
     }
     let p = g.transform_point(&robot.marker_point(marker));
-    let cols = axes
-        .iter()
+    axes.iter()
         .zip(&robot.joints)
         .map(|((w, q), j)| match j.kind {
             JointKind::Revolute => w.cross(&(p - q)),
             JointKind::Prismatic => *w,
         })
-        .collect();
-    (p, cols)
+        .collect()
 }
 
 /// The loaded joints of a set of configurations and the scale of their compliance columns.
@@ -74,7 +68,7 @@ impl Loads {
         marker: usize,
     ) -> Vec<Vector3<f64>> {
         let tau = gravity.torques(robot, theta);
-        let (_, cols) = point_and_joint_columns(robot, theta, marker);
+        let cols = joint_columns(robot, theta, marker);
         self.joints
             .iter()
             .zip(&self.scale)

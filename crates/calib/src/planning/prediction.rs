@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
-use super::loads::{extend_row, point_and_joint_columns, Loads};
+use super::loads::{extend_row, joint_columns, Loads};
 use super::{Layout, Pairing, Prediction};
 use crate::gravity::GravityModel;
 use crate::identifiability::Spectrum;
@@ -14,7 +14,7 @@ use crate::robot::Robot;
 /// is a length, so its repeatability is not the angle `joint_sigma`, and it adds no column (the
 /// noise model estimates what remains from the residuals).
 fn noise_columns(robot: &Robot, theta: &[f64], marker: usize) -> Vec<Vector3<f64>> {
-    let (_, mut cols) = point_and_joint_columns(robot, theta, marker);
+    let mut cols = joint_columns(robot, theta, marker);
     for (c, j) in cols.iter_mut().zip(&robot.joints) {
         if j.is_prismatic() {
             *c = Vector3::zeros();

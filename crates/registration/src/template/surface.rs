@@ -49,25 +49,15 @@ impl SurfaceFit {
     }
 
     fn weakest_move(&self) -> Vector6<f64> {
-        let l = self.lever;
-        self.weakest_direction.component_mul(&Vector6::new(
-            1.0 / l,
-            1.0 / l,
-            1.0 / l,
-            1.0,
-            1.0,
-            1.0,
-        ))
+        self.weakest_direction
+            .component_mul(&at_lever(1.0 / self.lever))
     }
 
     /// Sets the σ (mm of a surface point's move) along the weakest direction, where the
     /// points' extent rather than their residuals says how well the pose is fixed (`at_least`:
     /// raises it to `sigma` only), and the tool point's covariance with it.
     pub fn set_weakest_sigma(&mut self, sigma: f64, at_least: bool) {
-        let l = self.lever;
-        let dual = self
-            .weakest_direction
-            .component_mul(&Vector6::new(l, l, l, 1.0, 1.0, 1.0));
+        let dual = self.weakest_direction.component_mul(&at_lever(self.lever));
         let now = (dual.transpose() * self.pose_covariance * dual)[(0, 0)];
         let var = if at_least {
             now.max(sigma * sigma)
@@ -202,7 +192,7 @@ impl NormalEquations {
     /// lever): the σ along the direction they fix worst (`var` the residuals' variance;
     /// infinite when they do not fix it) and that direction, a unit vector of (ω · lever, τ).
     fn weakest(&self, lever: f64, var: f64) -> (f64, Vector6<f64>) {
-        let scale = Vector6::new(1.0 / lever, 1.0 / lever, 1.0 / lever, 1.0, 1.0, 1.0);
+        let scale = at_lever(1.0 / lever);
         let scaled = Matrix6::from_fn(|i, j| self.h[(i, j)] * scale[i] * scale[j]);
         let eig = scaled.symmetric_eigen();
         let k = eig.eigenvalues.imin();
@@ -212,6 +202,12 @@ impl NormalEquations {
             eig.eigenvectors.column(k).into_owned(),
         )
     }
+}
+
+/// `(k, k, k, 1, 1, 1)`: a move's rotation part scaled by `k` (the lever, or its inverse), its
+/// translation part as it is.
+fn at_lever(k: f64) -> Vector6<f64> {
+    Vector6::new(k, k, k, 1.0, 1.0, 1.0)
 }
 
 fn robust_scale(rs: &[(f64, Vector6<f64>, f64)], floor: f64) -> f64 {
