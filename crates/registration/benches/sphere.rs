@@ -49,7 +49,8 @@ fn scan(total: usize, sphere_fraction: f64) -> Vec<Point3<f64>> {
     render_marker_scene(&scene, &mut ChaCha8Rng::seed_from_u64(11))
 }
 
-#[divan::bench(args = [(50_000, 0.3), (50_000, 0.1), (20_000, 0.4), (200_000, 0.3)], sample_count = 30)]
+// (the last: a scan of bench/session_100x1m.sh's size, 360 000 of its ~1M points on the cap)
+#[divan::bench(args = [(50_000, 0.3), (50_000, 0.1), (20_000, 0.4), (200_000, 0.3), (1_000_000, 0.36)], sample_count = 30)]
 fn detect_and_fit(b: divan::Bencher, (total, fraction): (usize, f64)) {
     let pts = scan(total, fraction);
     let mut opts = SphereOptions::new(12.7);

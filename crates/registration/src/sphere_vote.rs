@@ -71,10 +71,18 @@ pub(crate) fn pack(i: i64, j: i64, k: i64) -> Option<u64> {
 #[inline]
 fn cell_of(p: &Point3<f64>, inv: f64) -> (i64, i64, i64) {
     (
-        (p.x * inv).floor() as i64,
-        (p.y * inv).floor() as i64,
-        (p.z * inv).floor() as i64,
+        floor_i64(p.x * inv),
+        floor_i64(p.y * inv),
+        floor_i64(p.z * inv),
     )
+}
+
+/// `x.floor() as i64`, exactly (NaN 0, saturating), without the call to libm's `floor` the
+/// baseline x86-64 target makes for it: the truncation, one less where it rounded up.
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t.saturating_sub(i64::from((t as f64) > x))
 }
 
 /// A peak of the accumulator.
@@ -407,5 +415,39 @@ pub(crate) fn vote_candidates(points: &[Point3<f64>], s: &VoteSettings) -> Votes
         candidates: out,
         noise_floor: floor,
         thinned: th.points,
+    }
+}
+
+#[cfg(test)]
+mod floor_tests {
+    use super::floor_i64;
+
+    #[test]
+    fn floor_i64_is_floor_then_cast() {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.0 - f64::EPSILON,
+            1.0 - f64::EPSILON / 2.0,
+            -((1u64 << 52) as f64) - 0.5,
+            (1u64 << 53) as f64,
+            9.3e18,
+            -9.3e18,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        xs.extend((-2000..2000).map(|k| k as f64 * 0.37));
+        for x in xs {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
     }
 }

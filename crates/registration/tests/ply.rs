@@ -342,6 +342,50 @@ fn non_finite_vertices_are_dropped_and_counted() {
     }
 }
 
+#[test]
+fn non_finite_vertices_among_many_are_dropped_where_they_are() {
+    // (the fast path decodes 64 records at a time: bad ones first, last, at a chunk's ends,
+    // two in one chunk, none in others; 200 records, not a multiple of 64)
+    let bad = [0, 63, 64, 100, 101, 199];
+    let rows: Vec<Vec<f64>> = (0..200)
+        .map(|k| {
+            let v = k as f64;
+            match bad.iter().position(|&b| b == k) {
+                Some(i) => {
+                    let mut r = vec![v, v + 0.5, v + 0.25];
+                    r[i % 3] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][i % 3];
+                    r
+                }
+                None => vec![v, v + 0.5, v + 0.25],
+            }
+        })
+        .collect();
+    let want: Vec<Point3<f64>> = (0..200)
+        .filter(|k| !bad.contains(k))
+        .map(|k| {
+            let v = k as f64;
+            Point3::new(v, v + 0.5, v + 0.25) * 1000.0
+        })
+        .collect();
+    for enc in [Enc::Le, Enc::Be] {
+        for ty in [Ty::Float, Ty::Double] {
+            let bytes = PlyBuilder::new(enc)
+                .element(xyz_element(ty, rows.clone()))
+                .build();
+            for path in [ReadPath::Auto, ReadPath::Library] {
+                let read = read_ply_bytes_with(&bytes, LengthUnit::Metre, path).unwrap();
+                assert_eq!(read.header_vertex_count, 200);
+                assert_eq!(
+                    read.dropped_non_finite,
+                    bad.len(),
+                    "{enc:?} {ty:?} {path:?}"
+                );
+                assert_eq!(read.cloud.points, want, "{enc:?} {ty:?} {path:?}");
+            }
+        }
+    }
+}
+
 fn err_kind(bytes: &[u8]) -> PlyErrorKind {
     match read_ply_bytes(bytes, LengthUnit::Millimetre) {
         Ok(r) => panic!("expected an error, read {} points", r.cloud.points.len()),

@@ -40,6 +40,16 @@ impl Accumulator {
         }
     }
 
+    /// [`push`](Self::push) of points known finite, without normals.
+    #[inline]
+    fn extend_finite(&mut self, xyz: &[[f64; 3]]) {
+        let scale = self.scale;
+        self.points.extend(
+            xyz.iter()
+                .map(|p| Point3::new(p[0] * scale, p[1] * scale, p[2] * scale)),
+        );
+    }
+
     pub(super) fn finish(self, header_vertex_count: usize) -> PlyRead {
         PlyRead {
             cloud: PointCloud {
@@ -162,8 +172,24 @@ pub(super) fn decode_same<const BE: bool, const N: usize, F: Fn([u8; N]) -> f64>
     };
     match &lay.normals {
         None => {
-            for rec in payload.chunks_exact(size).take(count) {
-                acc.push([get(rec, ox), get(rec, oy), get(rec, oz)], None);
+            // (a chunk of records at a time: converted and scaled without a branch, and kept
+            // whole when all are finite, as nearly always; else point by point)
+            const CHUNK: usize = 64;
+            let mut xyz = [[0.0; 3]; CHUNK];
+            let records = payload.get(..count * size).unwrap_or(payload);
+            for recs in records.chunks(CHUNK * size) {
+                let n = recs.len() / size;
+                for (p, rec) in xyz.iter_mut().zip(recs.chunks_exact(size)) {
+                    *p = [get(rec, ox), get(rec, oy), get(rec, oz)];
+                }
+                let xyz = &xyz[..n];
+                if xyz.iter().flatten().all(|v| v.is_finite()) {
+                    acc.extend_finite(xyz);
+                } else {
+                    for p in xyz {
+                        acc.push(*p, None);
+                    }
+                }
             }
         }
         Some([(a, ta), (b, tb), (c, tc)]) => {

@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix3, Point3, Vector3};
 
-use super::lsq::{median, COST_RTOL};
+use super::lsq::{median, CHUNK, COST_RTOL};
 
 /// What the points of a fit are: the scan's own points (their noise along their rays) or
 /// voxel centroids of them (the coarse check).
@@ -85,6 +85,53 @@ pub(super) fn sight_residual_and_cos(
     let cos = cos2.sqrt();
     // the near intersection of the ray with the sphere
     Some((t_mid - r * cos - s, cos))
+}
+
+/// [`sight_residual_and_cos`] of every point, `(NaN, NaN)` where it is None: the same
+/// numbers, the scan's own points computed a chunk at a time without a branch.
+pub(super) fn sight_residuals_and_cos(
+    pts: &[Point3<f64>],
+    c: &Point3<f64>,
+    r: f64,
+    o: &Point3<f64>,
+    kind: Points,
+) -> Vec<(f64, f64)> {
+    let none = (f64::NAN, f64::NAN);
+    if kind == Points::Centroids {
+        return pts
+            .iter()
+            .map(|p| sight_residual_and_cos(p, c, r, o, kind).unwrap_or(none))
+            .collect();
+    }
+    let oc = c - o;
+    let (oc2, r2) = (oc.norm_squared(), r * r);
+    let mut out = Vec::with_capacity(pts.len());
+    let mut at = [none; CHUNK];
+    for pts in pts.chunks(CHUNK) {
+        // (the coordinates as columns first, for the steps below to run several points at a
+        // time: the steps of sight_residual_and_cos, each point's None decided at the end)
+        let mut xyz = [[0.0; CHUNK]; 3];
+        for (k, p) in pts.iter().enumerate() {
+            (xyz[0][k], xyz[1][k], xyz[2][k]) = (p.x - o.x, p.y - o.y, p.z - o.z);
+        }
+        for (k, out) in at.iter_mut().enumerate().take(pts.len()) {
+            let ray = Vector3::new(xyz[0][k], xyz[1][k], xyz[2][k]);
+            let s = ray.norm();
+            let u = ray / s;
+            let t_mid = u.dot(&oc);
+            let b2 = (oc2 - t_mid * t_mid).max(0.0);
+            let cos2 = 1.0 - b2 / r2;
+            let cos = cos2.sqrt();
+            let e = (t_mid - r * cos - s, cos);
+            *out = if s == 0.0 || r <= 0.0 || cos2 <= 0.0 {
+                none
+            } else {
+                e
+            };
+        }
+        out.extend_from_slice(&at[..pts.len()]);
+    }
+    out
 }
 
 /// The points within `band` of the sphere (c, r) along the line of sight whose incidence angle
@@ -380,4 +427,58 @@ pub(super) fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
         return 1.0;
     }
     d2 / m as f64 / (2.0 * var)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_residuals_of_many_points_are_those_of_each_point() {
+        let (c, r, o) = (
+            Point3::new(3.0, 4.0, 300.0),
+            12.7,
+            Point3::new(0.0, 0.0, 0.0),
+        );
+        // a grid over the sphere's silhouette and beyond it (rays that hit, graze, miss), on
+        // and around the sphere, with the origin itself; 41 × 5 points: not a multiple of CHUNK
+        let mut pts = Vec::new();
+        for i in 0..41 {
+            for j in 0..5 {
+                let x = -20.0 + i as f64;
+                let y = -6.0 + 3.0 * j as f64;
+                pts.push(Point3::new(
+                    c.x + x,
+                    c.y + y,
+                    c.z - 12.0 + 0.1 * (i % 7) as f64,
+                ));
+            }
+        }
+        pts.push(o);
+        let bits = |(e, cos): (f64, f64)| (e.to_bits(), cos.to_bits());
+        for kind in [Points::Raw, Points::Centroids] {
+            let all = sight_residuals_and_cos(&pts, &c, r, &o, kind);
+            assert_eq!(all.len(), pts.len());
+            let (mut some, mut none) = (0, 0);
+            for (p, got) in pts.iter().zip(&all) {
+                match sight_residual_and_cos(p, &c, r, &o, kind) {
+                    Some(want) => {
+                        some += 1;
+                        assert_eq!(bits(*got), bits(want), "{kind:?} at {p}");
+                    }
+                    None => {
+                        none += 1;
+                        assert!(got.0.is_nan() && got.1.is_nan(), "{kind:?} at {p}: {got:?}");
+                    }
+                }
+            }
+            // (rays that miss: many for the scan's points; for centroids only the points facing
+            // away, here the origin)
+            let misses = if kind == Points::Raw { 50 } else { 1 };
+            assert!(
+                some > 50 && none >= misses,
+                "{kind:?}: {some} hit, {none} not"
+            );
+        }
+    }
 }

@@ -19,28 +19,54 @@ pub(super) enum Residuals<'a> {
     Geometric,
     /// Along each point's ray from the scanner origin ([`sight_residual`]), with the rays
     /// (one per point, [`rays`]).
-    AlongRays(&'a Point3<f64>, &'a [Ray]),
+    AlongRays(&'a Point3<f64>, &'a Rays),
 }
 
-/// A point's ray from the scanner: its unit direction `u` and the point's distance along it
-/// `s = (p − o)·u`, which do not change while a fit moves the sphere.
-#[derive(Clone, Copy)]
-pub(super) struct Ray {
-    u: Vector3<f64>,
-    s: f64,
+/// Each point's ray from the scanner, as columns: its unit direction `u` and the point's
+/// distance along it `s = (p − o)·u`, which do not change while a fit moves the sphere.
+/// (Columns, so that a pass computes the residuals of several points at a time.)
+pub(super) struct Rays {
+    ux: Vec<f64>,
+    uy: Vec<f64>,
+    uz: Vec<f64>,
+    s: Vec<f64>,
 }
 
 /// The ray of each point from `o` (a zero direction for a point at `o`).
-pub(super) fn rays(pts: &[Point3<f64>], o: &Point3<f64>) -> Vec<Ray> {
-    pts.iter()
-        .map(|p| {
-            let u = (p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros);
-            Ray {
-                u,
-                s: (p - o).dot(&u),
-            }
-        })
-        .collect()
+pub(super) fn rays(pts: &[Point3<f64>], o: &Point3<f64>) -> Rays {
+    let n = pts.len();
+    let mut rays = Rays {
+        ux: vec![0.0; n],
+        uy: vec![0.0; n],
+        uz: vec![0.0; n],
+        s: vec![0.0; n],
+    };
+    let columns = rays
+        .ux
+        .chunks_mut(CHUNK)
+        .zip(rays.uy.chunks_mut(CHUNK))
+        .zip(rays.uz.chunks_mut(CHUNK))
+        .zip(rays.s.chunks_mut(CHUNK));
+    for (pts, (((ux, uy), uz), s)) in pts.chunks(CHUNK).zip(columns) {
+        // (the coordinates as columns first, for the steps of `try_normalize` and the dot
+        // product to run several points at a time)
+        let mut d = [[0.0; CHUNK]; 3];
+        for (k, p) in pts.iter().enumerate() {
+            (d[0][k], d[1][k], d[2][k]) = (p.x - o.x, p.y - o.y, p.z - o.z);
+        }
+        for k in 0..ux.len().min(CHUNK) {
+            let v = Vector3::new(d[0][k], d[1][k], d[2][k]);
+            let norm = v.norm();
+            // (try_normalize(0.0): None where the norm is not above 0)
+            let u = if norm <= 0.0 {
+                Vector3::zeros()
+            } else {
+                v / norm
+            };
+            (ux[k], uy[k], uz[k], s[k]) = (u.x, u.y, u.z, v.dot(&u));
+        }
+    }
+    rays
 }
 
 /// The sums of the normal equations, accumulated entry by entry (the upper triangle of the
@@ -56,7 +82,11 @@ struct Sums {
 impl Sums {
     #[inline]
     fn add(&mut self, res: f64, g: &Vector4<f64>, free: bool) {
-        let (a, b, c) = (g.x, g.y, g.z);
+        self.add_parts(res, [g.x, g.y, g.z, g.w], free);
+    }
+
+    #[inline]
+    fn add_parts(&mut self, res: f64, [a, b, c, d]: [f64; 4], free: bool) {
         let m = &mut self.jtj;
         m[0] += a * a;
         m[1] += a * b;
@@ -68,7 +98,6 @@ impl Sums {
         self.jtr[1] += b * res;
         self.jtr[2] += c * res;
         if free {
-            let d = g.w;
             m[6] += a * d;
             m[7] += b * d;
             m[8] += c * d;
@@ -87,6 +116,55 @@ impl Sums {
             m[6], m[7], m[8], m[9],
         );
         (self.f, jtj, Vector4::from(self.jtr))
+    }
+}
+
+/// How many points a pass computes at a time (as columns, without a branch) before it adds
+/// them up or keeps some of them, in their order.
+pub(super) const CHUNK: usize = 64;
+
+/// One chunk's residuals along the rays and their gradients, and each ray's cos² of incidence.
+struct Chunk {
+    res: [f64; CHUNK],
+    g: [[f64; CHUNK]; 4],
+    cos2: [f64; CHUNK],
+}
+
+impl Chunk {
+    /// The residuals of the rays `at` (at most [`CHUNK`] of them) on the sphere (o + `oc`, `r`).
+    /// Every operation is the one the formulas below name, in their order: the same numbers
+    /// as one point at a time, computed several at a time (the loop has no branch).
+    #[inline]
+    fn compute(&mut self, rays: &Rays, at: std::ops::Range<usize>, oc: &Vector3<f64>, r: f64) {
+        let (ux, uy, uz, s) = (
+            &rays.ux[at.clone()],
+            &rays.uy[at.clone()],
+            &rays.uz[at.clone()],
+            &rays.s[at],
+        );
+        let n = ux.len().min(CHUNK);
+        let (ux, uy, uz, s) = (&ux[..n], &uy[..n], &uz[..n], &s[..n]);
+        let r2 = r * r;
+        let [gx, gy, gz, gw] = &mut self.g;
+        for k in 0..n {
+            // t_hit = u·(c − o) − √(r² − b²); ∂/∂c = u + w / (r cos θ), ∂/∂r = −1 / cos θ
+            // with w = (c − o) − (u·(c − o)) u, the ray's closest approach to c
+            let t_mid = ux[k] * oc.x + uy[k] * oc.y + uz[k] * oc.z;
+            let (wx, wy, wz) = (
+                oc.x - ux[k] * t_mid,
+                oc.y - uy[k] * t_mid,
+                oc.z - uz[k] * t_mid,
+            );
+            let cos2 = 1.0 - (wx * wx + wy * wy + wz * wz) / r2;
+            let cos = cos2.sqrt();
+            let rc = r * cos;
+            gx[k] = ux[k] + wx / rc;
+            gy[k] = uy[k] + wy / rc;
+            gz[k] = uz[k] + wz / rc;
+            gw[k] = -1.0 / cos;
+            self.res[k] = t_mid - rc - s[k];
+            self.cos2[k] = cos2;
+        }
     }
 }
 
@@ -136,24 +214,27 @@ pub(super) fn normal_equations(
         }
         Residuals::AlongRays(o, rays) => {
             let oc = c - o;
-            for (p, ray) in pts.iter().zip(rays) {
-                // t_hit = u·(c − o) − √(r² − b²); ∂/∂c = u + w / (r cos θ), ∂/∂r = −1 / cos θ
-                // with w = (c − o) − (u·(c − o)) u, the ray's closest approach to c
-                let u = ray.u;
-                let t_mid = u.dot(&oc);
-                let w = oc - u * t_mid;
-                let cos2 = 1.0 - w.norm_squared() / (r * r);
-                if cos2 < RAY_COS_FLOOR * RAY_COS_FLOOR {
-                    // the ray grazes or misses this trial sphere: the point's distance to it
-                    // (so that a sphere cannot escape its points by letting their rays miss)
-                    if let Some((res, g)) = geometric_residual(p, c, r) {
-                        sums.add(res, &g, free);
+            let floor2 = RAY_COS_FLOOR * RAY_COS_FLOOR;
+            let mut chunk = Chunk {
+                res: [0.0; CHUNK],
+                g: [[0.0; CHUNK]; 4],
+                cos2: [0.0; CHUNK],
+            };
+            for (i, pts) in pts.chunks(CHUNK).enumerate() {
+                let start = i * CHUNK;
+                chunk.compute(rays, start..start + pts.len(), &oc, r);
+                for (k, p) in pts.iter().enumerate() {
+                    if chunk.cos2[k] < floor2 {
+                        // the ray grazes or misses this trial sphere: the point's distance to
+                        // it (so that a sphere cannot escape its points by letting their rays
+                        // miss)
+                        if let Some((res, g)) = geometric_residual(p, c, r) {
+                            sums.add(res, &g, free);
+                        }
+                    } else {
+                        let g = &chunk.g;
+                        sums.add_parts(chunk.res[k], [g[0][k], g[1][k], g[2][k], g[3][k]], free);
                     }
-                } else {
-                    let cos = cos2.sqrt();
-                    let gc = u + w / (r * cos);
-                    let g = Vector4::new(gc.x, gc.y, gc.z, -1.0 / cos);
-                    sums.add(t_mid - r * cos - ray.s, &g, free);
                 }
             }
         }
@@ -245,4 +326,116 @@ pub(super) fn median(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
     let (_, m, _) = v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
     *m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A noisy cap seen from the origin, some points whose rays miss the trial spheres, and a
+    /// point at the origin itself (a zero ray): `n` points, not a multiple of [`CHUNK`].
+    fn scene(n: usize) -> (Vec<Point3<f64>>, Point3<f64>) {
+        let (c, r) = (Point3::new(10.0, -5.0, 400.0), 12.7);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut pts: Vec<Point3<f64>> = (0..n)
+            .map(|k| {
+                if k % 97 == 3 {
+                    // off the sphere, beside it
+                    return c + Vector3::new(
+                        rng.random_range(15.0..40.0),
+                        rng.random_range(-30.0..30.0),
+                        0.0,
+                    );
+                }
+                let d = loop {
+                    let v = Vector3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..0.0),
+                    );
+                    if v.norm() > 0.1 && v.norm() <= 1.0 {
+                        break v.normalize();
+                    }
+                };
+                c + d * (r + rng.random_range(-0.05..0.05))
+            })
+            .collect();
+        pts[17] = Point3::origin();
+        (pts, c)
+    }
+
+    /// The residuals along the rays one point at a time, as the chunked pass replaced them.
+    fn one_at_a_time(
+        pts: &[Point3<f64>],
+        o: &Point3<f64>,
+        c: &Point3<f64>,
+        r: f64,
+        free: bool,
+    ) -> (f64, Matrix4<f64>, Vector4<f64>) {
+        let mut sums = Sums::default();
+        let oc = c - o;
+        for p in pts {
+            let u = (p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros);
+            let s = (p - o).dot(&u);
+            let t_mid = u.dot(&oc);
+            let w = oc - u * t_mid;
+            let cos2 = 1.0 - w.norm_squared() / (r * r);
+            if cos2 < RAY_COS_FLOOR * RAY_COS_FLOOR {
+                if let Some((res, g)) = geometric_residual(p, c, r) {
+                    sums.add(res, &g, free);
+                }
+            } else {
+                let cos = cos2.sqrt();
+                let gc = u + w / (r * cos);
+                let g = Vector4::new(gc.x, gc.y, gc.z, -1.0 / cos);
+                sums.add(t_mid - r * cos - s, &g, free);
+            }
+        }
+        sums.finish()
+    }
+
+    #[test]
+    fn the_chunked_pass_along_the_rays_is_the_one_point_at_a_time_pass_bit_for_bit() {
+        let (pts, c) = scene(1000 + 37);
+        let o = Point3::origin();
+        let rays = rays(&pts, &o);
+        let mut grazing = 0;
+        for (dc, r) in [
+            (Vector3::zeros(), 12.7),
+            (Vector3::new(0.3, -0.2, 0.5), 12.7),
+            (Vector3::new(-2.0, 1.0, -3.0), 13.1),
+        ] {
+            let trial = c + dc;
+            grazing += pts
+                .iter()
+                .filter(|p| {
+                    let u = (*p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros);
+                    let w = (trial - o) - u * u.dot(&(trial - o));
+                    1.0 - w.norm_squared() / (r * r) < RAY_COS_FLOOR * RAY_COS_FLOOR
+                })
+                .count();
+            for free in [false, true] {
+                let got = normal_equations(&pts, &trial, r, free, Residuals::AlongRays(&o, &rays));
+                let want = one_at_a_time(&pts, &o, &trial, r, free);
+                assert_eq!(got.0.to_bits(), want.0.to_bits(), "cost, free {free}");
+                for (a, b) in got.1.iter().zip(want.1.iter()) {
+                    assert_eq!(a.to_bits(), b.to_bits(), "JᵀJ, free {free}");
+                }
+                for (a, b) in got.2.iter().zip(want.2.iter()) {
+                    assert_eq!(a.to_bits(), b.to_bits(), "Jᵀr, free {free}");
+                }
+            }
+        }
+        // (both kinds of point were there: rays that hit and rays that graze or miss)
+        assert!(grazing > 3 * 10, "{grazing}");
+        // the ray of each point: its direction and the distance along it, a zero ray at o
+        for (k, p) in pts.iter().enumerate() {
+            let u = (p - o).try_normalize(0.0).unwrap_or_else(Vector3::zeros);
+            let got = (rays.ux[k], rays.uy[k], rays.uz[k], rays.s[k]);
+            assert_eq!(got, (u.x, u.y, u.z, (p - o).dot(&u)), "ray {k}");
+        }
+        assert_eq!((rays.ux[17], rays.s[17]), (0.0, 0.0));
+    }
 }

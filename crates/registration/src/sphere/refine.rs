@@ -6,11 +6,11 @@ use std::borrow::Cow;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use super::checks::{
-    across, best_cylinder_ss, robust_spread, select, sight_residual, sight_residual_and_cos,
+    across, best_cylinder_ss, robust_spread, select, sight_residual, sight_residuals_and_cos,
     visible_residuals, whiteness, Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO,
     MIN_CAP_ROUNDNESS, MIN_WHITENESS,
 };
-use super::lsq::{lm, lm_known_radius, Solution};
+use super::lsq::{lm, lm_known_radius, Solution, CHUNK};
 use super::{CandidateError, Floor, NoiseRejection, SphereError, SphereFit, SphereOptions};
 
 /// The free-radius fit and the noise test use at most this many of the inliers (a regular
@@ -101,14 +101,7 @@ impl<'a> Fitting<'a> {
     fn gather(&self, c: &Point3<f64>, reach: f64) -> Vec<Point3<f64>> {
         let r = self.r;
         let (lo2, hi2) = ((r - reach).max(0.0).powi(2), (r + reach).powi(2));
-        self.points
-            .iter()
-            .filter(|p| {
-                let d2 = (*p - c).norm_squared();
-                d2 >= lo2 && d2 <= hi2
-            })
-            .copied()
-            .collect()
+        within_shell(self.points, c, lo2, hi2)
     }
 
     /// The final inliers at `outlier_sigma` of the noise, the noise measured at the settled
@@ -127,12 +120,7 @@ impl<'a> Fitting<'a> {
         let r = self.r;
         // (each point's residual and incidence once: the noise and the inliers are two cuts
         // of the same values; NaN where the ray misses the sphere, which no cut keeps)
-        let at: Vec<(f64, f64)> = near
-            .iter()
-            .map(|p| {
-                sight_residual_and_cos(p, c, r, &self.o, self.kind).unwrap_or((f64::NAN, f64::NAN))
-            })
-            .collect();
+        let at = sight_residuals_and_cos(near, c, r, &self.o, self.kind);
         let (wide, cut) = (2.0 * band, self.cos_cut(sigma));
         let mut res: Vec<f64> = at
             .iter()
@@ -286,6 +274,28 @@ impl<'a> Fitting<'a> {
     }
 }
 
+/// The points `p` with `lo2 ≤ |p − c|² ≤ hi2`, in their order. (A chunk at a time: the
+/// distances without a branch, then the points kept copied without one: about a third of a
+/// scan's points are near its marker, in no order a branch could predict.)
+fn within_shell(points: &[Point3<f64>], c: &Point3<f64>, lo2: f64, hi2: f64) -> Vec<Point3<f64>> {
+    let mut out = Vec::new();
+    let mut keep = [false; CHUNK];
+    let mut kept = [Point3::origin(); CHUNK];
+    for chunk in points.chunks(CHUNK) {
+        for (k, p) in keep.iter_mut().zip(chunk) {
+            let d2 = (p - c).norm_squared();
+            *k = d2 >= lo2 && d2 <= hi2;
+        }
+        let mut m = 0;
+        for (p, &k) in chunk.iter().zip(&keep) {
+            kept[m] = *p;
+            m += usize::from(k);
+        }
+        out.extend_from_slice(&kept[..m]);
+    }
+    out
+}
+
 /// The spread of the inliers' directions from the centre across the line of sight: the 2×2
 /// covariance `[[a11, a12], [a12, a22]]` in the basis `e1`, `e2` across `axis` (centre to
 /// scanner), and its eigenvalues `half_tr ± disc`.
@@ -301,19 +311,15 @@ struct Spread {
 }
 
 impl Spread {
-    fn of(inl: &[Point3<f64>], c: &Point3<f64>, axis: Vector3<f64>) -> Spread {
-        let (e1, e2) = across(&axis);
-        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for p in inl {
-            let u = (p - c).normalize();
-            let (x, y) = (u.dot(&e1), u.dot(&e2));
-            sx += x;
-            sy += y;
-            sxx += x * x;
-            sxy += x * y;
-            syy += y * y;
-        }
-        let nf = inl.len() as f64;
+    /// From the sums of the directions' coordinates `x`, `y` in `e1`, `e2` over `n` points:
+    /// `[Σx, Σy, Σx², Σxy, Σy²]`.
+    fn of_sums(
+        axis: Vector3<f64>,
+        (e1, e2): (Vector3<f64>, Vector3<f64>),
+        [sx, sy, sxx, sxy, syy]: [f64; 5],
+        n: usize,
+    ) -> Spread {
+        let nf = n as f64;
         let (mx, my) = (sx / nf, sy / nf);
         let (a11, a12, a22) = (sxx / nf - mx * mx, sxy / nf - mx * my, syy / nf - my * my);
         let half_tr = 0.5 * (a11 + a22);
@@ -390,21 +396,15 @@ pub(super) fn refine(
     // statistics on the final inliers
     let n = inl.len();
     let axis = (o - c).try_normalize(0.0).unwrap_or_else(Vector3::z);
-    let rms = (inl
-        .iter()
-        .map(|p| ((p - c).norm() - r).powi(2))
-        .sum::<f64>()
-        / n as f64)
-        .sqrt();
+    let (rms, mut cosines, spread) = cap_statistics(&inl, &c, r, axis);
     let covariance =
         centre_covariance(&fit, n).ok_or_else(|| f.reject("degenerate point set".into(), n))?;
-    let cap = cap_half_angle(&inl, &c, &axis);
+    let cap = cap_half_angle(&mut cosines);
     if cap < opts.min_cap_half_angle_deg {
         return Err(f.reject(format!("cap half-angle {cap:.1}° too small"), n));
     }
     // the points must cover a cap, not a strip (a stem or an edge seen from a wrong centre):
     // the spread of their directions across the line of sight is not too elongated
-    let spread = Spread::of(&inl, &c, axis);
     let elongation = spread.roundness();
     if elongation < MIN_CAP_ROUNDNESS {
         return Err(f.reject(
@@ -524,17 +524,55 @@ fn centre_covariance(fit: &Solution, n: usize) -> Option<Matrix3<f64>> {
         .map(|m| m * (fit.cost / (n as f64 - 3.0).max(1.0)))
 }
 
-/// The 99th percentile of the inliers' angle from `axis` at the centre (degrees).
-fn cap_half_angle(inl: &[Point3<f64>], c: &Point3<f64>, axis: &Vector3<f64>) -> f64 {
-    let mut cosines: Vec<f64> = inl
-        .iter()
-        .map(|p| {
-            let d = p - c;
-            d.dot(axis) / d.norm()
-        })
-        .collect();
+/// What the acceptance tests measure on every inlier, in one pass: the RMS of the distances
+/// `|p − c| − r`, each inlier's cosine from `axis` at the centre (for [`cap_half_angle`]) and
+/// the spread of the inliers' directions across `axis`. (Each offset and its norm computed
+/// once, a chunk at a time; every sum in the points' order.)
+fn cap_statistics(
+    inl: &[Point3<f64>],
+    c: &Point3<f64>,
+    r: f64,
+    axis: Vector3<f64>,
+) -> (f64, Vec<f64>, Spread) {
+    let (e1, e2) = across(&axis);
+    let mut cosines = Vec::with_capacity(inl.len());
+    let (mut ss, mut sums) = (0.0, [0.0; 5]);
+    let (mut e, mut cos, mut x, mut y) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
+    for pts in inl.chunks(CHUNK) {
+        let mut d = [[0.0; CHUNK]; 3];
+        for (k, p) in pts.iter().enumerate() {
+            (d[0][k], d[1][k], d[2][k]) = (p.x - c.x, p.y - c.y, p.z - c.z);
+        }
+        for k in 0..pts.len() {
+            let d = Vector3::new(d[0][k], d[1][k], d[2][k]);
+            let norm = d.norm();
+            let u = d / norm;
+            (e[k], cos[k]) = (norm - r, d.dot(&axis) / norm);
+            (x[k], y[k]) = (u.dot(&e1), u.dot(&e2));
+        }
+        for k in 0..pts.len() {
+            ss += e[k] * e[k];
+            let [sx, sy, sxx, sxy, syy] = &mut sums;
+            *sx += x[k];
+            *sy += y[k];
+            *sxx += x[k] * x[k];
+            *sxy += x[k] * y[k];
+            *syy += y[k] * y[k];
+        }
+        cosines.extend_from_slice(&cos[..pts.len()]);
+    }
+    let rms = (ss / inl.len() as f64).sqrt();
+    (
+        rms,
+        cosines,
+        Spread::of_sums(axis, (e1, e2), sums, inl.len()),
+    )
+}
+
+/// The 99th percentile of the inliers' angle from the axis (degrees), from their `cosines`.
+fn cap_half_angle(cosines: &mut [f64]) -> f64 {
     // 99th percentile of the angle = 1st percentile of its cosine
-    let kk = ((inl.len() - 1) as f64 * 0.01).round() as usize;
+    let kk = ((cosines.len() - 1) as f64 * 0.01).round() as usize;
     let (_, cos_k, _) = cosines.select_nth_unstable_by(kk, |a, b| a.total_cmp(b));
     cos_k.clamp(-1.0, 1.0).acos().to_degrees()
 }
@@ -586,4 +624,111 @@ fn cylinder_explains(
     (cyl_rms < 1.1 * sphere_rms).then(|| {
         format!("a cylinder fits the points as well (RMS {cyl_rms:.3} mm vs {sphere_rms:.3} mm)")
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn cloud(n: usize) -> Vec<Point3<f64>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(380.0..420.0),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_shell_keeps_the_points_a_filter_keeps_in_their_order() {
+        let pts = cloud(10_000 + 13);
+        let c = Point3::new(1.0, -2.0, 400.0);
+        for (lo, hi) in [(8.0, 14.0), (0.0, 5.0), (30.0, 31.0), (100.0, 200.0)] {
+            let (lo2, hi2) = (lo * lo, hi * hi);
+            let want: Vec<Point3<f64>> = pts
+                .iter()
+                .filter(|p| {
+                    let d2 = (*p - c).norm_squared();
+                    d2 >= lo2 && d2 <= hi2
+                })
+                .copied()
+                .collect();
+            assert_eq!(within_shell(&pts, &c, lo2, hi2), want, "{lo}..{hi}");
+        }
+        assert!(within_shell(&[], &c, 0.0, 1.0).is_empty());
+    }
+
+    #[test]
+    fn the_statistics_of_one_pass_are_those_of_their_own_passes() {
+        let c = Point3::new(1.0, -2.0, 400.0);
+        let r = 12.7;
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let inl: Vec<Point3<f64>> = (0..5000 + 7)
+            .map(|_| {
+                let d = Vector3::new(
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(-0.4..0.4),
+                    -1.0,
+                )
+                .normalize();
+                c + d * (r + rng.random_range(-0.1..0.1))
+            })
+            .collect();
+        let axis = (Point3::origin() - c).normalize();
+        let (rms, mut cosines, spread) = cap_statistics(&inl, &c, r, axis);
+        // the passes it replaced
+        let n = inl.len() as f64;
+        let want_rms = (inl
+            .iter()
+            .map(|p| ((p - c).norm() - r).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        assert_eq!(rms.to_bits(), want_rms.to_bits());
+        let mut want_cos: Vec<f64> = inl
+            .iter()
+            .map(|p| {
+                let d = p - c;
+                d.dot(&axis) / d.norm()
+            })
+            .collect();
+        assert_eq!(cosines, want_cos);
+        assert_eq!(
+            cap_half_angle(&mut cosines).to_bits(),
+            cap_half_angle(&mut want_cos).to_bits()
+        );
+        let (e1, e2) = across(&axis);
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for p in &inl {
+            let u = (p - c).normalize();
+            let (x, y) = (u.dot(&e1), u.dot(&e2));
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+            syy += y * y;
+        }
+        let want = Spread::of_sums(axis, (e1, e2), [sx, sy, sxx, sxy, syy], inl.len());
+        for (a, b) in [
+            (spread.a11, want.a11),
+            (spread.a12, want.a12),
+            (spread.a22, want.a22),
+            (spread.half_tr, want.half_tr),
+            (spread.disc, want.disc),
+        ] {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+        // an elongated cap (0.6 against 0.4 across the axis): round, but not a disc
+        assert!(
+            (0.2..0.8).contains(&spread.roundness()),
+            "{}",
+            spread.roundness()
+        );
+    }
 }
