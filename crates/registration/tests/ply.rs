@@ -312,34 +312,41 @@ fn list_property_inside_the_vertex_element_is_skipped() {
     }
 }
 
-#[test]
-fn non_finite_vertices_are_dropped_and_counted() {
+/// `rows` written as x, y, z in metres, in both byte orders and both float types, read by
+/// both paths: `dropped` of them dropped as non-finite, the others `want` (mm), in order.
+fn assert_non_finite_dropped(rows: &[Vec<f64>], dropped: usize, want: &[Point3<f64>]) {
     for enc in [Enc::Le, Enc::Be] {
-        let rows = vec![
-            vec![1.0, 2.0, 3.0],
-            vec![f64::NAN, 0.0, 0.0],
-            vec![4.0, f64::INFINITY, 5.0],
-            vec![6.0, 7.0, f64::NEG_INFINITY],
-            vec![8.0, 9.0, 10.0],
-        ];
         for ty in [Ty::Float, Ty::Double] {
             let bytes = PlyBuilder::new(enc)
-                .element(xyz_element(ty, rows.clone()))
+                .element(xyz_element(ty, rows.to_vec()))
                 .build();
             for path in [ReadPath::Auto, ReadPath::Library] {
                 let read = read_ply_bytes_with(&bytes, LengthUnit::Metre, path).unwrap();
-                assert_eq!(read.header_vertex_count, 5);
-                assert_eq!(read.dropped_non_finite, 3);
-                assert_eq!(
-                    read.cloud.points,
-                    vec![
-                        Point3::new(1000.0, 2000.0, 3000.0),
-                        Point3::new(8000.0, 9000.0, 10000.0)
-                    ]
-                );
+                assert_eq!(read.header_vertex_count, rows.len());
+                assert_eq!(read.dropped_non_finite, dropped, "{enc:?} {ty:?} {path:?}");
+                assert_eq!(read.cloud.points, want, "{enc:?} {ty:?} {path:?}");
             }
         }
     }
+}
+
+#[test]
+fn non_finite_vertices_are_dropped_and_counted() {
+    let rows = vec![
+        vec![1.0, 2.0, 3.0],
+        vec![f64::NAN, 0.0, 0.0],
+        vec![4.0, f64::INFINITY, 5.0],
+        vec![6.0, 7.0, f64::NEG_INFINITY],
+        vec![8.0, 9.0, 10.0],
+    ];
+    assert_non_finite_dropped(
+        &rows,
+        3,
+        &[
+            Point3::new(1000.0, 2000.0, 3000.0),
+            Point3::new(8000.0, 9000.0, 10000.0),
+        ],
+    );
 }
 
 #[test]
@@ -350,14 +357,11 @@ fn non_finite_vertices_among_many_are_dropped_where_they_are() {
     let rows: Vec<Vec<f64>> = (0..200)
         .map(|k| {
             let v = k as f64;
-            match bad.iter().position(|&b| b == k) {
-                Some(i) => {
-                    let mut r = vec![v, v + 0.5, v + 0.25];
-                    r[i % 3] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][i % 3];
-                    r
-                }
-                None => vec![v, v + 0.5, v + 0.25],
+            let mut r = vec![v, v + 0.5, v + 0.25];
+            if let Some(i) = bad.iter().position(|&b| b == k) {
+                r[i % 3] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][i % 3];
             }
+            r
         })
         .collect();
     let want: Vec<Point3<f64>> = (0..200)
@@ -367,23 +371,7 @@ fn non_finite_vertices_among_many_are_dropped_where_they_are() {
             Point3::new(v, v + 0.5, v + 0.25) * 1000.0
         })
         .collect();
-    for enc in [Enc::Le, Enc::Be] {
-        for ty in [Ty::Float, Ty::Double] {
-            let bytes = PlyBuilder::new(enc)
-                .element(xyz_element(ty, rows.clone()))
-                .build();
-            for path in [ReadPath::Auto, ReadPath::Library] {
-                let read = read_ply_bytes_with(&bytes, LengthUnit::Metre, path).unwrap();
-                assert_eq!(read.header_vertex_count, 200);
-                assert_eq!(
-                    read.dropped_non_finite,
-                    bad.len(),
-                    "{enc:?} {ty:?} {path:?}"
-                );
-                assert_eq!(read.cloud.points, want, "{enc:?} {ty:?} {path:?}");
-            }
-        }
-    }
+    assert_non_finite_dropped(&rows, bad.len(), &want);
 }
 
 fn err_kind(bytes: &[u8]) -> PlyErrorKind {
