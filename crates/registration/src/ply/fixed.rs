@@ -172,11 +172,12 @@ pub(super) fn decode_same<const BE: bool, const N: usize, F: Fn([u8; N]) -> f64>
     };
     match &lay.normals {
         None => {
-            // (a chunk of records at a time: converted and scaled without a branch, and kept
-            // whole when all are finite, as nearly always; else point by point)
+            // (a chunk of records at a time: converted without a branch, then kept whole when
+            // all are finite, as nearly always, else point by point; the records as
+            // `chunks_exact(size).take(count)` takes them)
             const CHUNK: usize = 64;
             let mut xyz = [[0.0; 3]; CHUNK];
-            let records = payload.get(..count * size).unwrap_or(payload);
+            let records = &payload[..count.saturating_mul(size).min(payload.len())];
             for recs in records.chunks(CHUNK * size) {
                 let n = recs.len() / size;
                 for (p, rec) in xyz.iter_mut().zip(recs.chunks_exact(size)) {
