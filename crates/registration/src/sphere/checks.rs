@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix3, Point3, Vector3};
 
-use super::lsq::{median, CHUNK, COST_RTOL};
+use super::lsq::{median, offsets, CHUNK, COST_RTOL};
 
 /// What the points of a fit are: the scan's own points (their noise along their rays) or
 /// voxel centroids of them (the coarse check).
@@ -69,22 +69,28 @@ pub(super) fn sight_residual_and_cos(
         }
         return Some(((n - r) / cos, cos));
     }
-    let ray = p - o;
-    let s = ray.norm();
-    if s == 0.0 || r <= 0.0 {
-        return None;
-    }
-    let u = ray / s;
     let oc = c - o;
-    let t_mid = u.dot(&oc);
-    let b2 = (oc.norm_squared() - t_mid * t_mid).max(0.0);
+    let (e, cos, hit) = along_ray(p - o, &oc, oc.norm_squared(), r);
+    hit.then_some((e, cos))
+}
+
+/// The line-of-sight residual and incidence of the point at `ray` from the scanner on the
+/// sphere (o + `oc`, `r`), `oc2 = |oc|²`, and whether the ray meets it (false: a point at the
+/// origin, r ≤ 0, or a ray that misses). Without a branch: the one-point and the many-point
+/// functions both compute it.
+#[inline]
+fn along_ray(ray: Vector3<f64>, oc: &Vector3<f64>, oc2: f64, r: f64) -> (f64, f64, bool) {
+    let s = ray.norm();
+    let u = ray / s;
+    let t_mid = u.dot(oc);
+    let b2 = (oc2 - t_mid * t_mid).max(0.0);
     let cos2 = 1.0 - b2 / (r * r);
-    if cos2 <= 0.0 {
-        return None;
-    }
     let cos = cos2.sqrt();
     // the near intersection of the ray with the sphere
-    Some((t_mid - r * cos - s, cos))
+    // (a NaN radius or incidence does not count as a miss, as in the tests this replaced:
+    // `s == 0`, `r <= 0`, `cos2 <= 0`)
+    let hit = s != 0.0 && (r > 0.0 || r.is_nan()) && (cos2 > 0.0 || cos2.is_nan());
+    (t_mid - r * cos - s, cos, hit)
 }
 
 /// [`sight_residual_and_cos`] of every point, `(NaN, NaN)` where it is None: the same
@@ -104,30 +110,15 @@ pub(super) fn sight_residuals_and_cos(
             .collect();
     }
     let oc = c - o;
-    let (oc2, r2) = (oc.norm_squared(), r * r);
+    let oc2 = oc.norm_squared();
     let mut out = Vec::with_capacity(pts.len());
     let mut at = [none; CHUNK];
     for pts in pts.chunks(CHUNK) {
-        // (the coordinates as columns first, for the steps below to run several points at a
-        // time: the steps of sight_residual_and_cos, each point's None decided at the end)
-        let mut xyz = [[0.0; CHUNK]; 3];
-        for (k, p) in pts.iter().enumerate() {
-            (xyz[0][k], xyz[1][k], xyz[2][k]) = (p.x - o.x, p.y - o.y, p.z - o.z);
-        }
+        let xyz = offsets(pts, o);
         for (k, out) in at.iter_mut().enumerate().take(pts.len()) {
             let ray = Vector3::new(xyz[0][k], xyz[1][k], xyz[2][k]);
-            let s = ray.norm();
-            let u = ray / s;
-            let t_mid = u.dot(&oc);
-            let b2 = (oc2 - t_mid * t_mid).max(0.0);
-            let cos2 = 1.0 - b2 / r2;
-            let cos = cos2.sqrt();
-            let e = (t_mid - r * cos - s, cos);
-            *out = if s == 0.0 || r <= 0.0 || cos2 <= 0.0 {
-                none
-            } else {
-                e
-            };
+            let (e, cos, hit) = along_ray(ray, &oc, oc2, r);
+            *out = if hit { (e, cos) } else { none };
         }
         out.extend_from_slice(&at[..pts.len()]);
     }
@@ -433,6 +424,31 @@ pub(super) fn whiteness(pts: &[Point3<f64>], c: &Point3<f64>, r: f64) -> f64 {
 mod tests {
     use super::*;
 
+    /// The residual along the ray as it was computed before [`along_ray`], with its tests as
+    /// branches: the reference both functions are held to.
+    fn with_branches(
+        p: &Point3<f64>,
+        c: &Point3<f64>,
+        r: f64,
+        o: &Point3<f64>,
+    ) -> Option<(f64, f64)> {
+        let ray = p - o;
+        let s = ray.norm();
+        if s == 0.0 || r <= 0.0 {
+            return None;
+        }
+        let u = ray / s;
+        let oc = c - o;
+        let t_mid = u.dot(&oc);
+        let b2 = (oc.norm_squared() - t_mid * t_mid).max(0.0);
+        let cos2 = 1.0 - b2 / (r * r);
+        if cos2 <= 0.0 {
+            return None;
+        }
+        let cos = cos2.sqrt();
+        Some((t_mid - r * cos - s, cos))
+    }
+
     #[test]
     fn the_residuals_of_many_points_are_those_of_each_point() {
         let (c, r, o) = (
@@ -461,7 +477,15 @@ mod tests {
             assert_eq!(all.len(), pts.len());
             let (mut some, mut none) = (0, 0);
             for (p, got) in pts.iter().zip(&all) {
-                match sight_residual_and_cos(p, &c, r, &o, kind) {
+                let one = sight_residual_and_cos(p, &c, r, &o, kind);
+                if kind == Points::Raw {
+                    assert_eq!(
+                        one.map(bits),
+                        with_branches(p, &c, r, &o).map(bits),
+                        "at {p}"
+                    );
+                }
+                match one {
                     Some(want) => {
                         some += 1;
                         assert_eq!(bits(*got), bits(want), "{kind:?} at {p}");

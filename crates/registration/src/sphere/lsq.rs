@@ -48,12 +48,9 @@ pub(super) fn rays(pts: &[Point3<f64>], o: &Point3<f64>) -> Rays {
         .zip(rays.uz.chunks_mut(CHUNK))
         .zip(rays.s.chunks_mut(CHUNK));
     for (pts, (((ux, uy), uz), s)) in pts.chunks(CHUNK).zip(columns) {
-        // (the coordinates as columns first, for the steps of `try_normalize` and the dot
-        // product to run several points at a time)
-        let mut d = [[0.0; CHUNK]; 3];
-        for (k, p) in pts.iter().enumerate() {
-            (d[0][k], d[1][k], d[2][k]) = (p.x - o.x, p.y - o.y, p.z - o.z);
-        }
+        // (as columns, for the steps of `try_normalize` and the dot product to run several
+        // points at a time)
+        let d = offsets(pts, o);
         for k in 0..ux.len().min(CHUNK) {
             let v = Vector3::new(d[0][k], d[1][k], d[2][k]);
             let norm = v.norm();
@@ -122,6 +119,17 @@ impl Sums {
 /// How many points a pass computes at a time (as columns, without a branch) before it adds
 /// them up or keeps some of them, in their order.
 pub(super) const CHUNK: usize = 64;
+
+/// `p − o` of each of (at most [`CHUNK`]) points, as three columns: what a pass computing
+/// several points at a time reads.
+#[inline]
+pub(super) fn offsets(pts: &[Point3<f64>], o: &Point3<f64>) -> [[f64; CHUNK]; 3] {
+    let mut d = [[0.0; CHUNK]; 3];
+    for (k, p) in pts.iter().enumerate().take(CHUNK) {
+        (d[0][k], d[1][k], d[2][k]) = (p.x - o.x, p.y - o.y, p.z - o.z);
+    }
+    d
+}
 
 /// One chunk's residuals along the rays and their gradients, and each ray's cos² of incidence.
 struct Chunk {

@@ -10,7 +10,7 @@ use super::checks::{
     visible_residuals, whiteness, Points, Sight, CYLINDER_POINTS, MAX_NOISE_RATIO,
     MIN_CAP_ROUNDNESS, MIN_WHITENESS,
 };
-use super::lsq::{lm, lm_known_radius, Solution, CHUNK};
+use super::lsq::{lm, lm_known_radius, offsets, Solution, CHUNK};
 use super::{CandidateError, Floor, NoiseRejection, SphereError, SphereFit, SphereOptions};
 
 /// The free-radius fit and the noise test use at most this many of the inliers (a regular
@@ -539,10 +539,7 @@ fn cap_statistics(
     let (mut ss, mut sums) = (0.0, [0.0; 5]);
     let (mut e, mut cos, mut x, mut y) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
     for pts in inl.chunks(CHUNK) {
-        let mut d = [[0.0; CHUNK]; 3];
-        for (k, p) in pts.iter().enumerate() {
-            (d[0][k], d[1][k], d[2][k]) = (p.x - c.x, p.y - c.y, p.z - c.z);
-        }
+        let d = offsets(pts, c);
         for k in 0..pts.len() {
             let d = Vector3::new(d[0][k], d[1][k], d[2][k]);
             let norm = d.norm();
