@@ -10,7 +10,9 @@
 //!   [`urdf`]: a URDF chain as a robot, and the calibrated URDF; [`presets`]: built-in robots.
 //! - [`se3`]: hat/vee, exponential, logarithm, adjoint, the rigid motion `Rigid`.
 //! - [`model`]: the adjoint error parameters and the distance-error Jacobian (eq. 6–21).
-//! - [`pairs`]: the paper's measurement methods ([`Method`], [`Pair`]).
+//! - [`pairs`]: the paper's measurement methods ([`Method`], [`Pair`]); [`observation`]: a
+//!   scan's measured centre ([`ScanCentre`]) and the one rule of which centres may be compared
+//!   ([`Comparable`]).
 //! - [`identifiability`]: the rank and null space of the Jacobian ([`analyze`]).
 //! - [`identify`](mod@identify): Gauss–Newton / Levenberg–Marquardt identification ([`identify()`]).
 //! - [`calibrate`](mod@calibrate): identification with cross-validated model choice, a noise model and the
@@ -38,6 +40,7 @@ pub mod identifiability;
 pub mod identify;
 mod linalg;
 pub mod model;
+pub mod observation;
 pub mod offsets;
 pub mod pairs;
 pub mod planning;
@@ -51,7 +54,7 @@ pub mod urdf;
 
 pub use calibrate::{
     calibrate, calibrate_with_progress, Accuracy, CalibrateOptions, Calibration, Family,
-    FamilyScore, NoiseModel, ScanCentre,
+    FamilyScore, NoiseModel,
 };
 pub use compare::{compare, CompareOptions, Comparison};
 pub use identifiability::{analyze, Identifiability};
@@ -59,6 +62,7 @@ pub use identify::{
     identify, predicted_distance, Identification, IdentifyError, IdentifyOptions, IterationStats,
     Measurement, ParameterEstimate,
 };
+pub use observation::{Comparable, ScanCentre};
 pub use pairs::{Method, Pair};
 pub use robot::{Joint, JointKind, Robot, RobotError};
 

@@ -402,7 +402,7 @@ fn repeated_poses_give_repeatability_and_the_same_model() {
             });
         }
     }
-    let groups = repeat_groups(&scans);
+    let groups = repeat_groups(&scans, &calib::Comparable::same_frame());
     assert_eq!(groups.len(), 2, "{groups:?}");
     let n = scans.len();
     let with = calibrate(

@@ -66,8 +66,12 @@ fn rms_on(robot: &Robot, scans: &[ScanCentre]) -> f64 {
     (ss / p.len() as f64).sqrt()
 }
 
-/// Four splits, each hiding every 4th scan (offset 0..4) from the calibration.
+/// Four splits, each hiding every 4th scan (offset 0..4) from the calibration. Over the four,
+/// the self-report (the calibrated model's cross-validated RMS when it is taken, else the
+/// nominal's) is within 1.5× of what the hidden scans show (issue 44): pooled, since a split
+/// hides as few as 6 scans (15 pairs), whose RMS alone scatters by more than that.
 fn hidden_scan_check(name: &str, nominal: &Robot, scans: &[ScanCentre]) {
+    let (mut reported_ss, mut hidden_ss) = (0.0, 0.0);
     for offset in 0..4 {
         let hidden: Vec<ScanCentre> = scans.iter().skip(offset).step_by(4).cloned().collect();
         let seen: Vec<ScanCentre> = scans
@@ -104,7 +108,27 @@ fn hidden_scan_check(name: &str, nominal: &Robot, scans: &[ScanCentre]) {
         if !a.improved {
             assert_eq!(cal.robot.to_toml_string(), nominal.to_toml_string());
         }
+        assert_eq!(
+            a.status,
+            calib::calibrate::Status::Ok,
+            "{name} split {offset}: {a:?}"
+        );
+        let reported = if a.improved {
+            a.calibrated_rms
+        } else {
+            a.nominal_rms
+        };
+        reported_ss += reported * reported;
+        hidden_ss += after * after;
     }
+    let q = (reported_ss / hidden_ss).sqrt();
+    eprintln!(
+        "{name}: the self-report is {q:.2}× what the hidden scans show, over the four splits"
+    );
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&q),
+        "{name}: the self-report is {q:.2}× the hidden scans'"
+    );
 }
 
 #[test]

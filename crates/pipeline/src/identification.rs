@@ -248,6 +248,73 @@ pub struct Identification {
     /// session.toml `date` (YYYY-MM-DD), when given
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub date: Option<String>,
+    /// the groups that may disagree (frames, placements, single-joint sweeps) left out whole:
+    /// whether the chosen family's gain holds there (an older file, or a session without such
+    /// groups, has none)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group_check: Option<GroupCheckInfo>,
+}
+
+/// identification.json `group_check` (issue 44): the geometric family the scan folds chose,
+/// cross-validated on folds that leave out whole groups, against the nominal.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct GroupCheckInfo {
+    /// `frames`, `placements` (of listed pairs) or `sweeps`
+    pub kind: calib::calibrate::GroupKind,
+    pub groups: usize,
+    pub scans: usize,
+    pub folds: usize,
+    pub pairs: usize,
+    /// the family checked (the one the scan folds chose)
+    pub family: calib::Family,
+    /// distance RMS on these folds' left-out pairs, mm
+    pub nominal_rms: f64,
+    pub family_rms: f64,
+    /// the family does better than the nominal there; when not, the nominal is the result
+    pub holds: bool,
+    /// each group whose left-out pairs were scored
+    pub per_group: Vec<GroupInfo>,
+    pub rule: String,
+}
+
+impl GroupCheckInfo {
+    /// The groups the family predicts worse than the nominal, as ` (worse than the nominal on
+    /// the group of frame f from scan 3 (… mm against … mm))`; empty when none.
+    pub fn disagreeing(&self) -> String {
+        let names: Vec<String> = self
+            .per_group
+            .iter()
+            .filter(|p| p.disagrees)
+            .map(|p| {
+                format!(
+                    "frame {} from scan {} ({:.4} mm against {:.4} mm)",
+                    p.frame, p.first_scan, p.family_rms, p.nominal_rms
+                )
+            })
+            .collect();
+        if names.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (worse than the nominal on the group{} of {})",
+                if names.len() == 1 { "" } else { "s" },
+                names.join("; ")
+            )
+        }
+    }
+}
+
+/// One group of `group_check`, named by its first scan and its frame.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct GroupInfo {
+    pub first_scan: String,
+    pub frame: String,
+    pub scans: usize,
+    pub pairs: usize,
+    pub nominal_rms: f64,
+    pub family_rms: f64,
+    /// the family predicts this group worse than the nominal
+    pub disagrees: bool,
 }
 
 /// identification.json `estimate`: with `parameter_list` (names, joints, values: the deviation

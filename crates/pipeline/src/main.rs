@@ -362,6 +362,14 @@ fn run_command(opts: &run::RunOptions, quiet: bool, verbose: bool) -> Result<()>
     if !quiet {
         run::print_summary(&mut std::io::stdout().lock(), &summary, verbose)?;
     }
+    // a self-report that contradicts itself is said on stderr too, even with --quiet
+    if let Some(why) = summary.accuracy.as_ref().and_then(|a| a.defect.as_ref()) {
+        let _ = writeln!(
+            std::io::stderr(),
+            "warning: {}: the accuracy cannot stand ({why}); the nominal robot was kept",
+            summary.out_dir.join("identification.json").display()
+        );
+    }
     Ok(())
 }
 

@@ -339,12 +339,22 @@ fn reach(robot: &Robot, target: &Vector3<f64>, start: &[f64]) -> Option<Vec<f64>
     None
 }
 
-#[test]
-fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument() {
-    // a plate with four sockets 80 mm apart, put down in three places (poses unknown); in each
-    // the robot presses its ball into every socket from three different arm postures
+/// A plate with four sockets 80 mm apart, put down in three places (poses unknown); in each the
+/// robot presses its ball into every socket from three different arm postures. Each pose: its id,
+/// commanded joint values, the ball's true centre in the base frame, its placement and socket.
+struct Fixture {
+    nominal: Robot,
+    truth: Robot,
+    ids: Vec<String>,
+    theta: Vec<Vec<f64>>,
+    reached_centres: Vec<Vector3<f64>>,
+    frames: Vec<usize>,
+    socket: Vec<Vector3<f64>>,
+}
+
+fn socket_fixture(seed: u64) -> Fixture {
     let nominal = presets::youbot();
-    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let truth = perturbed(&mut rng, &nominal, 2e-3, 1.0);
     let sockets = [
         Vector3::new(0.0, 0.0, 0.0),
@@ -353,9 +363,8 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
         Vector3::new(80.0, 80.0, 0.0),
     ];
     let jn = Normal::new(0.0, 0.003f64.to_radians()).unwrap();
-    let (mut ids, mut theta, mut reached_centres, mut frames) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut centres = String::from("scan,frame,x,y,z\n");
+    let (mut ids, mut theta, mut reached_centres, mut frames, mut socket) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut placement = 0;
     while placement < 3 {
         let home = random_config(&mut rng, &nominal);
@@ -386,21 +395,56 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
             continue; // this placement is not reachable three ways: put the plate elsewhere
         }
         for (k, commanded, target) in rows {
-            let id = format!("f{placement}s{k}_{}", ids.len());
-            let _ = writeln!(
-                centres,
-                "{id},plate{placement},{},{},{}",
-                sockets[k].x / 1000.0,
-                sockets[k].y / 1000.0,
-                sockets[k].z / 1000.0
-            );
-            ids.push(id);
+            ids.push(format!("f{placement}s{k}_{}", ids.len()));
             theta.push(commanded);
             reached_centres.push(target);
             frames.push(placement);
+            socket.push(sockets[k]);
         }
         placement += 1;
     }
+    Fixture {
+        nominal,
+        truth,
+        ids,
+        theta,
+        reached_centres,
+        frames,
+        socket,
+    }
+}
+
+impl Fixture {
+    /// centres.csv: the socket positions in metres, each placement its own frame (`frames`) or
+    /// all in one frame
+    fn centres_csv(&self, frames: bool) -> String {
+        let mut centres = String::from("scan,frame,x,y,z\n");
+        for (i, id) in self.ids.iter().enumerate() {
+            let s = self.socket[i] / 1000.0;
+            let frame = if frames {
+                format!("plate{}", self.frames[i])
+            } else {
+                "plate".to_string()
+            };
+            let _ = writeln!(centres, "{id},{frame},{},{},{}", s.x, s.y, s.z);
+        }
+        centres
+    }
+}
+
+#[test]
+fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument() {
+    let fixture = socket_fixture(11);
+    let centres = fixture.centres_csv(true);
+    let Fixture {
+        nominal,
+        truth,
+        ids,
+        theta,
+        reached_centres,
+        frames,
+        ..
+    } = fixture;
     let n = ids.len();
     let tmp = tempfile::tempdir().unwrap();
     let (out, ident) = run_centres(
@@ -442,6 +486,148 @@ fn a_fixture_of_sockets_in_several_placements_calibrates_without_any_instrument(
     let q = acc["predicted_rms"].as_f64().unwrap() / acc["calibrated_rms"].as_f64().unwrap();
     assert!((0.5..=2.0).contains(&q), "{acc}");
     assert!(e_fixture <= 1.2 * e_ref, "{e_fixture} vs reference {e_ref}");
+}
+
+/// Issue 44: the fixture's placements all in the instrument's one frame, with pairs.csv listing
+/// the pairs within each placement. The placements that pairs.csv joins are what may be
+/// compared, so the run scores the same left-out pairs, and reports the same accuracy and the same
+/// model, as the placements given as frames. Before, the folds scored pairs across placements
+/// (distances that mean nothing: 277–447 mm on real sessions).
+#[test]
+fn placements_that_pairs_csv_joins_in_one_frame_calibrate_as_frames_do() {
+    let fx = socket_fixture(12);
+    let tmp = tempfile::tempdir().unwrap();
+    let (out_frames, frames) = run_centres(
+        &tmp.path().join("frames"),
+        &fx.nominal,
+        &fx.ids,
+        &fx.theta,
+        &fx.centres_csv(true),
+    );
+    let dir = tmp.path().join("listed");
+    write_session(
+        &dir,
+        &fx.nominal,
+        &joints_csv(&fx.nominal, &fx.ids, &fx.theta),
+        &fx.centres_csv(false),
+        "[measurement]\npairs = \"pairs.csv\"\n",
+    );
+    let mut pairs = String::from("scan_a,scan_b\n");
+    for a in 0..fx.ids.len() {
+        for b in a + 1..fx.ids.len() {
+            if fx.frames[a] == fx.frames[b] {
+                let _ = writeln!(pairs, "{},{}", fx.ids[a], fx.ids[b]);
+            }
+        }
+    }
+    std::fs::write(dir.join("pairs.csv"), pairs).unwrap();
+    let out = dir.with_extension("out");
+    let said = run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    eprintln!("{said}");
+    let listed = read_json(&out.join("identification.json"));
+    let (a, b) = (&frames["accuracy"], &listed["accuracy"]);
+    for key in ["nominal_rms", "calibrated_rms", "predicted_rms"] {
+        let (x, y) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
+        assert!(
+            (x - y).abs() <= 1e-6 * x.abs().max(1e-9),
+            "{key}: frames {a} against pairs.csv {b}"
+        );
+    }
+    for key in ["pairs", "folds", "improved", "status"] {
+        assert_eq!(a[key], b[key], "{key}: frames {a} against pairs.csv {b}");
+    }
+    assert_eq!(b["status"], "ok");
+    assert_eq!(b["improved"], true);
+    // both leave the placements out whole, and the gain holds there
+    assert_eq!(frames["group_check"]["kind"], "frames");
+    assert_eq!(listed["group_check"]["kind"], "placements");
+    assert_eq!(listed["group_check"]["holds"], true);
+    assert_eq!(listed["group_check"]["groups"], 3);
+    let (e_frames, e_listed) = (
+        held_out_error(&calibrated(&out_frames), &fx.truth, 3),
+        held_out_error(&calibrated(&out), &fx.truth, 3),
+    );
+    assert!(
+        (e_frames - e_listed).abs() <= 1e-6 * e_frames,
+        "held-out {e_frames} against {e_listed}"
+    );
+    assert!(e_listed < held_out_error(&fx.nominal, &fx.truth, 3) / 5.0);
+}
+
+/// Issue 44, the guard: centres written in cm where session.toml says mm. Every distance is a
+/// tenth of what the robot moves, so the nominal errs by nine tenths of every distance, and no
+/// model may be chosen on such numbers. The run marks the accuracy a defect (identification.json,
+/// stdout, stderr even with --quiet, the report), writes the nominal, and exits 0. The same
+/// centres in their own unit calibrate.
+#[test]
+fn centres_in_the_wrong_unit_are_a_defect_that_keeps_the_nominal() {
+    let s = sim(24, 7);
+    let nominal = presets::youbot();
+    let ids: Vec<String> = (0..24).map(|i| format!("p{i}")).collect();
+    let mut centres = String::from("scan,x,y,z\n");
+    for (id, c) in ids.iter().zip(&s.reached_centres) {
+        let _ = writeln!(centres, "{id},{},{},{}", c.x / 10.0, c.y / 10.0, c.z / 10.0);
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let session = |name: &str, unit: &str| {
+        let dir = tmp.path().join(name);
+        write_session(
+            &dir,
+            &nominal,
+            &joints_csv(&nominal, &ids, &s.theta),
+            &centres,
+            "",
+        );
+        let toml = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+        std::fs::write(
+            dir.join("session.toml"),
+            toml.replace(
+                "centres_unit = \"m\"",
+                &format!("centres_unit = \"{unit}\""),
+            ),
+        )
+        .unwrap();
+        let out = dir.with_extension("out");
+        (dir, out)
+    };
+    let (dir, out) = session("wrong", "mm");
+    let run = common::bin()
+        .args([
+            "run",
+            dir.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+        ])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{run:?}");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.starts_with("warning: ") && stderr.contains("the nominal robot was kept"),
+        "{stderr}"
+    );
+    let said = run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(said.contains("DEFECT: "), "{said}");
+    let a = &read_json(&out.join("identification.json"))["accuracy"];
+    assert_eq!(a["status"], "defect", "{a}");
+    assert_eq!(a["improved"], false, "{a}");
+    assert!(
+        a["defect"].as_str().unwrap().contains("of the distance"),
+        "{a}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("calibrated_robot.toml")).unwrap(),
+        nominal.to_toml_string()
+    );
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(report.contains("Defect: the cross-validation contradicts itself"));
+    // the same centres in their own unit: no defect, and calibrated
+    let (dir, out) = session("right", "cm");
+    run_ok(&["run", dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let a = &read_json(&out.join("identification.json"))["accuracy"];
+    assert_eq!(a["status"], "ok", "{a}");
+    assert_eq!(a["improved"], true, "{a}");
 }
 
 #[test]

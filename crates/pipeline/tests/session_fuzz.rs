@@ -115,6 +115,8 @@ const KEY_LINES: &[&str] = &[
 struct Tally {
     cases: usize,
     ok: usize,
+    /// runs that exited 0 saying their accuracy is a defect
+    defects: usize,
     errors: usize,
     by_kind: BTreeMap<String, usize>,
     mutations: BTreeMap<String, usize>,
@@ -598,8 +600,25 @@ fn fuzz(cases: usize, seed: u64) {
                 match o.status.code() {
                     Some(0) => {
                         t.ok += 1;
-                        if !err.trim().is_empty() {
+                        // the one thing a run that succeeds may say on stderr: that its
+                        // accuracy is a defect and the nominal was kept, as identification.json
+                        // says (issue 44)
+                        let defect = || {
+                            let id: serde_json::Value = serde_json::from_str(
+                                &std::fs::read_to_string(out.join("identification.json"))
+                                    .unwrap_or_default(),
+                            )
+                            .unwrap_or_default();
+                            id["accuracy"]["status"] == "defect"
+                        };
+                        let warned = err.trim_end().lines().count() == 1
+                            && err.starts_with("warning: ")
+                            && err.contains("the nominal robot was kept");
+                        if !(err.trim().is_empty() || warned && defect()) {
                             t.failures.push(format!("{what}exit 0 but stderr: {err}"));
+                        }
+                        if warned {
+                            t.defects += 1;
                         }
                         if let Err(e) = check_outputs(&out) {
                             t.failures.push(format!("{what}outputs disagree: {e}"));
@@ -638,6 +657,7 @@ fn fuzz(cases: usize, seed: u64) {
         "cases": t.cases,
         "exit_0": t.ok,
         "exit_1": t.errors,
+        "exit_0_defect": t.defects,
         "failures": t.failures.len(),
         "errors_by_kind": t.by_kind,
         "mutations": t.mutations,

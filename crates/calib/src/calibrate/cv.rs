@@ -270,21 +270,14 @@ pub(super) struct CrossValidation {
 /// `TEST_PARTNERS + 1` left-out scans.
 pub const TEST_PARTNERS: usize = 20;
 
-/// The pairs fold `f` scores: among its left-out scans `left`, within one frame and marker, with
-/// a nominal distance; every pair while few, else a random graph of [`TEST_PARTNERS`] partners
-/// (keys from the scan indices and the fold: deterministic) and the fitted pairs among them.
+/// The pairs fold `f` scores: among its left-out scans `left`, the comparable ones
+/// ([`crate::observation::Comparable`]: one frame, marker and placement) with a nominal
+/// distance; every pair while few, else a random graph of [`TEST_PARTNERS`] partners (keys from
+/// the scan indices and the fold: deterministic) and the fitted pairs among them.
 fn fold_test_pairs(pb: &Problem, left: &[usize], f: usize) -> Vec<(usize, usize)> {
-    let scans = pb.scans;
-    let mut groups: Vec<((usize, usize), Vec<usize>)> = Vec::new();
-    for &i in left {
-        let key = (scans[i].frame, scans[i].marker);
-        match groups.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, g)) => g.push(i),
-            None => groups.push((key, vec![i])),
-        }
-    }
+    let (scans, rule) = (pb.scans, &pb.opts.comparable);
     let mut test = Vec::new();
-    for (_, g) in &groups {
+    for g in &rule.classes(scans, left) {
         if g.len() <= TEST_PARTNERS + 1 {
             for (x, &a) in g.iter().enumerate() {
                 for &b in &g[x + 1..] {
@@ -311,7 +304,7 @@ fn fold_test_pairs(pb: &Problem, left: &[usize], f: usize) -> Vec<(usize, usize)
         );
         test.extend(chosen);
     }
-    test.retain(|&(a, b)| pb.informative(a, b));
+    test.retain(|&(a, b)| rule.allows(scans, a, b) && pb.informative(a, b));
     test
 }
 
@@ -374,20 +367,22 @@ fn run_fold(pb: &Problem, fold_of: &[Option<usize>], taus: &[f64], s2: f64, f: u
 pub(super) fn cross_validate(pb: &Problem, s2: f64) -> CrossValidation {
     let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
     let fold_of = fold_assignment_grouped(&thetas, pb.opts.folds, pb.fold_pairs(), &pb.opts.groups);
-    cross_validate_folds(pb, s2, fold_of)
-}
-
-/// [`cross_validate`] on the folds `fold_of` (each scan's, `None`: never left out).
-pub(super) fn cross_validate_folds(
-    pb: &Problem,
-    s2: f64,
-    fold_of: Vec<Option<usize>>,
-) -> CrossValidation {
-    let folds = fold_of.iter().flatten().max().map_or(0, |f| f + 1);
     let mut taus = pb.opts.tau_grid.clone();
     if taus.is_empty() {
         taus.push(f64::INFINITY);
     }
+    cross_validate_folds(pb, s2, fold_of, taus)
+}
+
+/// [`cross_validate`] of the candidates `taus` (not empty) on the folds `fold_of` (each scan's,
+/// `None`: never left out).
+pub(super) fn cross_validate_folds(
+    pb: &Problem,
+    s2: f64,
+    fold_of: Vec<Option<usize>>,
+    taus: Vec<f64>,
+) -> CrossValidation {
+    let folds = fold_of.iter().flatten().max().map_or(0, |f| f + 1);
     let fold_results: Vec<Fold> = (0..folds)
         .into_par_iter()
         .map(|f| run_fold(pb, &fold_of, &taus, s2, f))

@@ -26,11 +26,13 @@
 mod compliance;
 mod cv;
 mod families;
+mod groups;
+mod guard;
 mod jackknife;
 mod noise;
 mod train;
 
-use nalgebra::{Matrix3, Matrix6, Vector3};
+use nalgebra::{Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
 pub use cv::{
@@ -38,6 +40,8 @@ pub use cv::{
     TEST_PARTNERS,
 };
 pub use families::{Family, FamilyScore, OffsetsFamily};
+pub use groups::{GroupCheck, GroupKind, GroupScore};
+pub use guard::{Status, DEFECT_RATIO, PLAUSIBLE_NOMINAL_ERROR};
 pub use noise::repeat_groups;
 
 use crate::gravity::GravityModel;
@@ -45,6 +49,7 @@ use crate::identify::{
     deviation, Identification, IdentifyError, IdentifyOptions, Measurement, ZERO_DISTANCE,
 };
 use crate::model::{self, DistanceModel};
+pub use crate::observation::{Comparable, ScanCentre};
 use crate::robot::Robot;
 use crate::se3::Rigid;
 use compliance::Loads;
@@ -53,23 +58,6 @@ pub use jackknife::{Jackknife, DEFAULT_GROUPS as JACKKNIFE_GROUPS};
 use noise::{measurements, noise_model, repeat_variance, repeatability, sandwich};
 use std::collections::HashMap;
 use train::{pair_sigmas, TrainData};
-
-/// One scan: the commanded joint angles and the measured marker centre.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ScanCentre {
-    /// joint angles, rad
-    pub theta: Vec<f64>,
-    /// marker centre in the instrument frame, mm
-    pub centre: Vector3<f64>,
-    /// covariance of the centre measurement, mm² (zeros: unknown, the noise model estimates it)
-    pub covariance: Matrix3<f64>,
-    /// the frame the centre is in (an instrument station, a fixture placement; 0 when there is
-    /// one): distances are formed, fitted and scored only between scans of one frame
-    pub frame: usize,
-    /// the marker point measured: 0 the `[tool]` point, then robot.toml's `[[markers]]`; a
-    /// distance joins two positions of one marker
-    pub marker: usize,
-}
 
 /// What the centres are compared as (SESSION_FORMAT.md, "Positions instead of distances").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -130,6 +118,10 @@ pub struct CalibrateOptions {
     /// the scans of a group predict each other (a sweep, a fixture placement), so the
     /// cross-validation leaves them out together ([`fold_assignment_grouped`])
     pub groups: Vec<Option<usize>>,
+    /// which centres may be compared ([`Comparable`]): the frames (the default), or the
+    /// placements that listed pairs (pairs.csv) join. The fitted pairs, the folds' left-out
+    /// pairs, the groups left out whole and the repeated poses all follow it
+    pub comparable: Comparable,
 }
 
 impl Default for CalibrateOptions {
@@ -143,6 +135,7 @@ impl Default for CalibrateOptions {
             gravity: None,
             jackknife_groups: JACKKNIFE_GROUPS,
             groups: Vec::new(),
+            comparable: Comparable::same_frame(),
         }
     }
 }
@@ -249,6 +242,16 @@ pub struct Accuracy {
     pub pairs: usize,
     /// the chosen model beats the nominal on left-out scans
     pub improved: bool,
+    /// whether these numbers can stand ([`Status`]): a defect keeps the nominal
+    #[serde(default)]
+    pub status: Status,
+    /// why they cannot, when `status` is `defect`
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub defect: Option<String>,
+    /// folds that scored nothing: their left-out scans had no comparable pair, or no candidate
+    /// could be fitted without them
+    #[serde(default)]
+    pub unscored_folds: usize,
 }
 
 /// The noise model estimated from the data.
@@ -398,6 +401,10 @@ pub struct Calibration {
     /// the joint-offsets family fitted on every scan (distances; positions fit frames the
     /// offsets do not have)
     pub offsets: Option<OffsetsFamily>,
+    /// when the session has groups that may disagree (frames, placements, sweeps) and
+    /// joints.csv names none: the geometric family the scan folds chose, on folds that leave
+    /// out whole groups. When its gain does not hold there, the nominal stays
+    pub group_check: Option<GroupCheck>,
 }
 
 impl Calibration {
@@ -525,12 +532,13 @@ impl<'a> Problem<'a> {
     }
 }
 
-/// Every scan's joint count, marker and values are usable, and every fitted pair joins scans
-/// of one frame and one marker.
+/// Every scan's joint count, marker and values are usable, and every fitted pair joins two
+/// comparable scans (one frame, one marker, one placement: [`Comparable`]).
 fn check_inputs(
     nominal: &Robot,
     scans: &[ScanCentre],
     fit_pairs: &[(usize, usize)],
+    comparable: &Comparable,
 ) -> Result<(), IdentifyError> {
     for (index, s) in scans.iter().enumerate() {
         let bad = if s.theta.len() != nominal.dof() {
@@ -560,19 +568,18 @@ fn check_inputs(
             return Err(IdentifyError::NotFinite { index, field });
         }
     }
-    if let Some((index, &(a, b))) = fit_pairs
-        .iter()
-        .enumerate()
-        .find(|(_, &(a, b))| scans[a].frame != scans[b].frame)
-    {
-        return Err(IdentifyError::CrossFrame { index, a, b });
-    }
-    if let Some((index, &(a, b))) = fit_pairs
-        .iter()
-        .enumerate()
-        .find(|(_, &(a, b))| scans[a].marker != scans[b].marker)
-    {
-        return Err(IdentifyError::CrossMarker { index, a, b });
+    for (index, &(a, b)) in fit_pairs.iter().enumerate() {
+        // (a scan with itself is a zero distance, set aside with the repeated poses)
+        if a == b || comparable.allows(scans, a, b) {
+            continue;
+        }
+        return Err(if scans[a].frame != scans[b].frame {
+            IdentifyError::CrossFrame { index, a, b }
+        } else if scans[a].marker != scans[b].marker {
+            IdentifyError::CrossMarker { index, a, b }
+        } else {
+            IdentifyError::CrossPlacement { index, a, b }
+        });
     }
     Ok(())
 }
@@ -640,10 +647,10 @@ pub fn calibrate_with_progress(
     opts: &CalibrateOptions,
     report: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Calibration, IdentifyError> {
-    check_inputs(nominal, scans, fit_pairs)?;
+    check_inputs(nominal, scans, fit_pairs, &opts.comparable)?;
     let progress = Progress::new(total_fits(opts), report);
     let pb = Problem::new(nominal, scans, fit_pairs, opts, &progress)?;
-    let repeats: Vec<RepeatGroup> = repeat_groups(scans)
+    let repeats: Vec<RepeatGroup> = repeat_groups(scans, &opts.comparable)
         .iter()
         .map(|g| repeatability(scans, g))
         .collect();
@@ -669,6 +676,26 @@ pub fn calibrate_with_progress(
         &cv.fold_ss[best],
         geometry_beats_nominal,
     );
+    // the groups that may disagree (frames, placements, sweeps), left out whole: a gain must
+    // hold there too (with masses, the weaker strengths too, for the compliance family's check)
+    let loads = Loads::new(nominal, scans, opts.gravity.as_ref());
+    let grouped = groups::session_groups(&pb).map(|(kind, of)| {
+        let taus: Vec<f64> = if loads.is_some() && opts.gravity.is_some() {
+            cv.taus.iter().copied().filter(|&t| t >= tau).collect()
+        } else {
+            vec![tau]
+        };
+        let gcv = groups::grouped_cv(&pb, s2, &of, taus);
+        (kind, of, gcv)
+    });
+    let group_check = grouped
+        .as_ref()
+        .map(|(kind, of, gcv)| groups::check(&pb, (*kind, of), gcv, geometric));
+    let geometric = if group_check.as_ref().is_some_and(|g| !g.holds) {
+        Family::Nominal
+    } else {
+        geometric
+    };
     let geometric_ss: &[f64] = match (geometric, &offsets_cv) {
         (Family::Offsets, Some(o)) => &o.fold_ss,
         (Family::Geometry, _) => &cv.fold_ss[best],
@@ -676,13 +703,20 @@ pub fn calibrate_with_progress(
     };
 
     // the compliance family on the same folds, against the geometric choice
-    let family = match (
-        &opts.gravity,
-        Loads::new(nominal, scans, opts.gravity.as_ref()),
-    ) {
+    let family = match (&opts.gravity, loads) {
         // a family that cannot be fitted on every scan is not a candidate (the run goes on)
         (Some(g), Some(loads)) => {
-            compliance_family(&pb, &cv, best, (geometric, geometric_ss), s2, g, loads).ok()
+            let grouped = grouped.as_ref().map(|(_, of, gcv)| (of.as_slice(), gcv));
+            compliance_family(
+                &pb,
+                &cv,
+                best,
+                (geometric, geometric_ss, grouped),
+                s2,
+                g,
+                loads,
+            )
+            .ok()
         }
         _ => None,
     };
@@ -725,6 +759,9 @@ pub fn calibrate_with_progress(
         folds: cv.folds_scored,
         pairs: cv.scored,
         improved: result_family != Family::Nominal,
+        status: Status::Ok,
+        defect: None,
+        unscored_folds: cv.folds - cv.folds_scored,
     };
     let offsets = offsets_cv.as_ref().map(|o| {
         let f = families::offsets_family(&pb, rms(o.fold_ss.iter().sum()));
@@ -740,6 +777,39 @@ pub fn calibrate_with_progress(
         family_accuracy(cv_rms, predicted, scans, &mut accuracy, &mut held_out);
     }
     let pair_sigma = pair_sigmas(pbf, &pb.pairs, s2f);
+    // the guard: numbers that contradict themselves choose nothing, and the nominal stays
+    let calibrated_distance = |a: usize, b: usize| -> f64 {
+        let (sa, sb) = (&pbf.scans[a], &pbf.scans[b]);
+        let r = match (result_family, &offsets) {
+            (Family::Offsets, Some(o)) => &o.robot,
+            _ => &final_fit.robot,
+        };
+        (r.marker_at(&sb.theta, sb.marker) - r.marker_at(&sa.theta, sa.marker)).norm()
+    };
+    let evidence = guard::Evidence {
+        nominal_fitted: guard::median_relative(pb.pairs.iter().map(|&(a, b)| {
+            let d = (scans[b].centre - scans[a].centre).norm();
+            (d - (pb.points[b] - pb.points[a]).norm(), d)
+        })),
+        nominal_left_out: guard::median_relative(held_out.iter().map(|h| {
+            (
+                h.nominal_residual,
+                (scans[h.b].centre - scans[h.a].centre).norm(),
+            )
+        })),
+        calibrated_fitted_rms: guard::rms_on(&pb, &pb.pairs, calibrated_distance),
+        handed_over: result_family != Family::Nominal,
+    };
+    let floor = 1e-6 * model::characteristic_length(nominal);
+    let result_family = match guard::defect(&accuracy, &evidence, floor) {
+        Some(why) => {
+            accuracy.status = Status::Defect;
+            accuracy.defect = Some(why);
+            accuracy.improved = false;
+            Family::Nominal
+        }
+        None => result_family,
+    };
     let geometry_is_result = matches!(result_family, Family::Geometry | Family::GeometryCompliance);
     let robot = match (result_family, &offsets) {
         (Family::Offsets, Some(o)) => o.robot.clone(),
@@ -758,7 +828,10 @@ pub fn calibrate_with_progress(
         identification: final_fit,
         robot,
         accuracy,
-        compliance: family.map(|(c, ..)| c),
+        compliance: family.map(|(mut c, ..)| {
+            c.chosen &= result_family == Family::GeometryCompliance;
+            c
+        }),
         noise: noise_of(scans, opts, s2f, dof, source),
         tau: chosen_tau,
         candidates,
@@ -775,6 +848,7 @@ pub fn calibrate_with_progress(
         family: result_family,
         families: family_scores,
         offsets,
+        group_check,
     })
 }
 
@@ -811,7 +885,7 @@ fn noise_of(
     dof: f64,
     source: String,
 ) -> NoiseModel {
-    let (repeat_s2, repeat_dof) = repeat_variance(scans);
+    let (repeat_s2, repeat_dof) = repeat_variance(scans, &opts.comparable);
     NoiseModel {
         positioning_sigma: s2.sqrt(),
         measurement_sigma: measurement_sigma(scans),
@@ -873,44 +947,42 @@ fn family_accuracy(
     }
 }
 
-/// The cross-validation on folds that leave out whole single-joint sweeps ([`sweep_groups`]),
-/// when the scans have any: the nominal, the geometric candidate `best`, the geometric choice
-/// `current` (the nominal, the offsets or that candidate) and the compliance family at its
-/// Tikhonov `tau` on the same left-out pairs.
-fn sweep_folds(
+/// The compliance family's check on folds that leave out whole groups (`gcv`, its first
+/// candidate the geometric choice's Tikhonov strength, then the weaker ones): the nominal, that
+/// candidate, the geometric choice `current` and the family at its Tikhonov `tau` on the same
+/// left-out pairs.
+fn group_folds(
     pb: &Problem,
     loads: &Loads,
-    best: usize,
+    (of, gcv): (&[Option<usize>], &cv::CrossValidation),
     current: Family,
     s2: f64,
     tau: f64,
-) -> Option<SweepFolds> {
-    let thetas: Vec<Vec<f64>> = pb.scans.iter().map(|s| s.theta.clone()).collect();
-    let sweeps = sweep_groups(&thetas);
-    let count = sweeps.iter().flatten().max().map(|s| s + 1)?;
-    let fold_of = fold_assignment_grouped(&thetas, pb.opts.folds, pb.fold_pairs(), &sweeps);
-    let cv = cv::cross_validate_folds(pb, s2, fold_of);
-    let n = cv.scored.max(1);
+) -> SweepFolds {
+    let n = gcv.scored.max(1);
     let rms = |v: &[f64]| (v.iter().sum::<f64>() / n as f64).sqrt();
-    let family = compliance::cross_validate(pb, loads, &cv, best, s2).and_then(|f| {
+    let family = compliance::cross_validate(pb, loads, gcv, 0, s2).and_then(|f| {
         let t = f.taus.iter().position(|&t| t == tau)?;
         Some(rms(&f.fold_ss[t]))
     });
-    Some(SweepFolds {
-        sweeps: count,
-        scans: sweeps.iter().flatten().count(),
-        folds: cv.folds_scored,
-        pairs: cv.scored,
-        nominal_rms: rms(&cv.fold_nominal),
-        geometry_rms: rms(&cv.fold_ss[best]),
+    SweepFolds {
+        sweeps: of.iter().flatten().max().map_or(0, |g| g + 1),
+        scans: of.iter().flatten().count(),
+        folds: gcv.folds_scored,
+        pairs: gcv.scored,
+        nominal_rms: rms(&gcv.fold_nominal),
+        geometry_rms: rms(&gcv.fold_ss[0]),
         compared_rms: match current {
-            Family::Geometry => rms(&cv.fold_ss[best]),
-            Family::Offsets => rms(&families::offsets_cv(pb, &cv).fold_ss),
-            _ => rms(&cv.fold_nominal),
+            Family::Geometry => rms(&gcv.fold_ss[0]),
+            Family::Offsets => rms(&families::offsets_cv(pb, gcv).fold_ss),
+            _ => rms(&gcv.fold_nominal),
         },
         family_rms: family,
-    })
+    }
 }
+
+/// Folds that leave out whole groups: each scan's group and the cross-validation on them.
+type Grouped<'a> = Option<(&'a [Option<usize>], &'a cv::CrossValidation)>;
 
 /// What [`compliance_family`] gives: the result, the loads, the coefficients on every scan, each
 /// left-out pair's predicted distance by (fold, a, b), and the cross-validation with the
@@ -933,7 +1005,7 @@ fn compliance_family(
     pb: &Problem,
     cv: &cv::CrossValidation,
     best: usize,
-    (current, geometric): (Family, &[f64]),
+    (current, geometric, grouped): (Family, &[f64], Grouped<'_>),
     s2: f64,
     gravity: &GravityModel,
     loads: Loads,
@@ -974,8 +1046,9 @@ fn compliance_family(
         }
         None => (false, 0.0, None, (HashMap::new(), None), cv.taus[best]),
     };
-    // folds that leave out whole single-joint sweeps: the family must not do worse there
-    let sweep_folds = sweep_folds(pb, &loads, best, current, s2, tau);
+    // folds that leave out whole groups (sweeps, frames, placements): the family must not do
+    // worse there
+    let sweep_folds = grouped.map(|g| group_folds(pb, &loads, g, current, s2, tau));
     let chosen = chosen
         && sweep_folds
             .as_ref()
@@ -1055,7 +1128,7 @@ fn frame_estimates(
 }
 
 /// The chosen unshrunk fit and combinations, and its jackknife.
-type Comparable = (
+type UnshrunkAndJackknife = (
     Option<(Identification, Vec<Combination>)>,
     Option<Jackknife>,
 );
@@ -1069,7 +1142,7 @@ fn comparable(
     s2: f64,
     ridge: f64,
     chosen: &Identification,
-) -> Result<Comparable, IdentifyError> {
+) -> Result<UnshrunkAndJackknife, IdentifyError> {
     let unshrunk = if ridge > 0.0 {
         let (fit, combinations, _) = final_fit(pb, s2, 0.0)?;
         Some((fit, combinations))

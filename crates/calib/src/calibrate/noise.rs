@@ -3,36 +3,22 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Vector3};
 
-use super::{Problem, RepeatGroup, ScanCentre, MIN_NOISE_DOF};
+use super::{Comparable, Problem, RepeatGroup, ScanCentre, MIN_NOISE_DOF};
 use crate::identify::positions::Positions;
 use crate::identify::{Identification, IdentifyError, Measurement, Position};
 use crate::model::{self, DistanceModel};
 use crate::robot::Robot;
 
-/// Scans of one frame whose joint values are the same pose: equal within 1e-9 rad after
-/// wrapping to (−π, π] (the spread of their centres is the robot's repeatability; centres in two
-/// frames are not comparable).
-pub fn repeat_groups(scans: &[ScanCentre]) -> Vec<Vec<usize>> {
+/// Scans of one class ([`Comparable`]: frame, marker, placement) whose joint values are the same
+/// pose: equal within 1e-9 rad after wrapping to (−π, π]. The spread of their centres is the
+/// robot's repeatability; centres that are not comparable say nothing of it.
+pub fn repeat_groups(scans: &[ScanCentre], comparable: &Comparable) -> Vec<Vec<usize>> {
     let thetas: Vec<Vec<f64>> = scans.iter().map(|s| s.theta.clone()).collect();
-    let mut out = Vec::new();
-    for g in repeat_groups_of(&thetas) {
-        let mut frames: Vec<usize> = g.iter().map(|&i| scans[i].frame).collect();
-        frames.sort_unstable();
-        frames.dedup();
-        for f in frames {
-            for m in 0..=g.iter().map(|&i| scans[i].marker).max().unwrap_or(0) {
-                let sub: Vec<usize> = g
-                    .iter()
-                    .copied()
-                    .filter(|&i| scans[i].frame == f && scans[i].marker == m)
-                    .collect();
-                if sub.len() > 1 {
-                    out.push(sub);
-                }
-            }
-        }
-    }
-    out
+    repeat_groups_of(&thetas)
+        .iter()
+        .flat_map(|g| comparable.classes(scans, g))
+        .filter(|sub| sub.len() > 1)
+        .collect()
 }
 
 /// The groups of two or more configurations equal within 1e-9 rad after wrapping to (−π, π],
@@ -568,9 +554,9 @@ pub(super) fn sandwich(h: &DMatrix<f64>, scans: &[ScanCentre], s2: f64) -> DMatr
 
 /// Repeatability from the repeated poses alone (a moment estimate, centre noise removed): the
 /// variance per coordinate, if any pose is repeated, and its degrees of freedom.
-pub(super) fn repeat_variance(scans: &[ScanCentre]) -> (Option<f64>, f64) {
+pub(super) fn repeat_variance(scans: &[ScanCentre], comparable: &Comparable) -> (Option<f64>, f64) {
     let (mut dev2, mut meas, mut repeat_dof) = (0.0, 0.0, 0.0);
-    for g in &repeat_groups(scans) {
+    for g in &repeat_groups(scans, comparable) {
         let k = g.len() as f64;
         let bary = g.iter().map(|&i| scans[i].centre).sum::<Vector3<f64>>() / k;
         for &i in g {

@@ -219,6 +219,17 @@ pub enum IdentifyError {
         /// its second scan
         b: usize,
     },
+    #[error("pair {index} joins scans {a} and {b} of different placements (the listed pairs join neither to the other): their distance means nothing")]
+    /// a pair joins two placements of one frame that the rule of comparable pairs keeps apart
+    /// ([`crate::observation::Comparable`])
+    CrossPlacement {
+        /// the pair, 0-based
+        index: usize,
+        /// its first scan
+        a: usize,
+        /// its second scan
+        b: usize,
+    },
 }
 
 /// Distance between the marker centres at `a` and `b` (mm), exact FK (eq. 3).

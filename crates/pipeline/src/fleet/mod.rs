@@ -118,6 +118,10 @@ pub struct SessionRow {
     pub predicted_rms: Option<f64>,
     pub folds: Option<u32>,
     pub improved: Option<bool>,
+    /// identification.json `accuracy.status`: `ok`, or `defect` (the self-report contradicts
+    /// itself and the nominal was kept; issue 44)
+    #[serde(default)]
+    pub accuracy_status: Option<String>,
     /// the model family chosen (`nominal`, `offsets`, `geometry`, `geometry+compliance`)
     pub family: Option<String>,
     pub scans: Option<u32>,
@@ -146,6 +150,7 @@ impl SessionRow {
             predicted_rms: None,
             folds: None,
             improved: None,
+            accuracy_status: None,
             family: None,
             scans: None,
             scans_used: None,
@@ -377,6 +382,13 @@ pub fn run_entry(listing: &Listing, index: usize, force: bool) -> Result<Session
         row.predicted_rms = Some(a.predicted_rms);
         row.folds = u32::try_from(a.folds).ok();
         row.improved = Some(a.improved);
+        row.accuracy_status = Some(
+            match a.status {
+                calib::calibrate::Status::Ok => "ok",
+                calib::calibrate::Status::Defect => "defect",
+            }
+            .to_string(),
+        );
     }
     row.family = match (&ident.model_family, &ident.compliance) {
         (Some(m), _) => Some(m.chosen.name().to_owned()),

@@ -42,6 +42,7 @@ pub(super) fn sessions_bytes(rows: &[SessionRow]) -> Result<Vec<u8>> {
         col!("predicted_rms", |r| r.predicted_rms),
         Column::new("folds".into(), u32s(rows.iter().map(|r| r.folds))),
         col!("improved", |r| r.improved),
+        col!("accuracy_status", |r| r.accuracy_status.as_deref()),
         col!("family", |r| r.family.as_deref()),
         Column::new("scans".into(), u32s(rows.iter().map(|r| r.scans))),
         Column::new("scans_used".into(), u32s(rows.iter().map(|r| r.scans_used))),

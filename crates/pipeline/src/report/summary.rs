@@ -154,7 +154,13 @@ impl Summary {
         let (scanner_noise_mm, distance_sigma_mm, noise) = noise_levels(inp, &train, &valid);
 
         let (level, verdict) = match &id.accuracy {
-            Some(a) => accuracy_verdict(a, id.noise.as_ref(), &id.weakest_joints(3), id.converged),
+            Some(a) => accuracy_verdict(
+                a,
+                id.noise.as_ref(),
+                &id.weakest_joints(3),
+                id.converged,
+                id.group_check.as_ref(),
+            ),
             None => verdict(training.as_ref(), validation.as_ref(), noise, id.converged),
         };
         let max_of = |f: fn(&super::input::JointChange) -> f64| {
@@ -236,6 +242,78 @@ impl Noise {
     }
 }
 
+/// The verdict when the numbers contradict themselves (issue 44): the accuracy is a defect, or
+/// the chosen family's gain did not hold with whole groups left out. `None` otherwise.
+fn contradiction(
+    a: &calib::Accuracy,
+    groups: Option<&crate::identification::GroupCheckInfo>,
+) -> Option<(Level, String)> {
+    use super::html::mm;
+    if let Some(why) = &a.defect {
+        return Some((
+            Level::Poor,
+            format!(
+                "Defect: the cross-validation contradicts itself ({why}). No model was chosen on \
+                 these numbers, so calibrated_robot.toml is the nominal robot. Check that the \
+                 pairs compared are of one frame and one placement (frames, pairs.csv) and that \
+                 the robot and its units are right."
+            ),
+        ));
+    }
+    if let Some(g) = groups.filter(|g| !g.holds) {
+        return Some((
+            Level::Poor,
+            format!(
+                "Not improved: the {} model beat the nominal on left-out scans ({} mm against \
+                 {} mm), but not with whole {} left out ({} mm against {} mm on {} pairs). The \
+                 session's parts disagree{}, so calibrated_robot.toml is the nominal robot. A \
+                 drift or a setup change between them is the usual cause: repeat the session \
+                 with the parts interleaved.",
+                g.family.name(),
+                mm(a.calibrated_rms),
+                mm(a.nominal_rms),
+                g.kind.name(),
+                mm(g.family_rms),
+                mm(g.nominal_rms),
+                g.pairs,
+                g.disagreeing()
+            ),
+        ));
+    }
+    None
+}
+
+/// What the groups left out whole add to a verdict of improvement, and the folds that scored
+/// nothing; empty when neither.
+fn group_words(
+    a: &calib::Accuracy,
+    groups: Option<&crate::identification::GroupCheckInfo>,
+) -> String {
+    use super::html::mm;
+    let mut text = String::new();
+    if let Some(g) = groups.filter(|g| g.holds && g.pairs > 0) {
+        text.push_str(&format!(
+            " With whole {} left out it is {} mm (nominal {} mm){}.",
+            g.kind.name(),
+            mm(g.family_rms),
+            mm(g.nominal_rms),
+            if g.kind == calib::calibrate::GroupKind::Sweeps {
+                ": poses unlike these single-joint sweeps may see errors up to that"
+            } else {
+                ""
+            }
+        ));
+    }
+    if a.unscored_folds > 0 {
+        text.push_str(&format!(
+            " {} of {} folds scored nothing: their left-out scans had no comparable pair.",
+            a.unscored_folds,
+            a.folds + a.unscored_folds
+        ));
+    }
+    text
+}
+
 /// The verdict from the cross-validated accuracy: the calibrated model against the nominal on
 /// the same left-out pairs, and against what the noise model predicts (like with like: all
 /// three are distance RMS on pairs of scans the fit did not see).
@@ -244,8 +322,12 @@ fn accuracy_verdict(
     noise: Option<&calib::NoiseModel>,
     weakest: &[String],
     converged: Option<bool>,
+    groups: Option<&crate::identification::GroupCheckInfo>,
 ) -> (Level, String) {
     use super::html::{factor, mm, sig};
+    if let Some(verdict) = contradiction(a, groups) {
+        return verdict;
+    }
     if !a.improved {
         let joints = if weakest.is_empty() {
             String::new()
@@ -310,6 +392,7 @@ fn accuracy_verdict(
             sig(n.measurement_sigma)
         ));
     }
+    text.push_str(&group_words(a, groups));
     if converged == Some(false) {
         text.push_str(" The identification did not converge.");
     }

@@ -313,6 +313,10 @@ pub(super) fn identify_stage(
         urdf: None,
         robot_id: None,
         date: None,
+        group_check: cal
+            .group_check
+            .as_ref()
+            .map(|g| group_check_info(g, scans)),
     };
     Ok(StoredIdentification {
         calibrated_toml,
@@ -407,6 +411,38 @@ fn compliance_info(
             .collect(),
         note: "calibrated_robot.toml carries the compliances as [[compliance]] tables; a URDF, DH tables and a controller's kinematics cannot: their geometry is the calibrated one at zero load".into(),
     })
+}
+
+/// identification.json `group_check`: the groups named by their first scan and frame.
+fn group_check_info(
+    g: &calib::calibrate::GroupCheck,
+    scans: &[&UsableScan],
+) -> file::GroupCheckInfo {
+    file::GroupCheckInfo {
+        kind: g.kind,
+        groups: g.groups,
+        scans: g.scans,
+        folds: g.folds,
+        pairs: g.pairs,
+        family: g.family,
+        nominal_rms: g.nominal_rms,
+        family_rms: g.family_rms,
+        holds: g.holds,
+        per_group: g
+            .per_group
+            .iter()
+            .map(|p| file::GroupInfo {
+                first_scan: scans[p.first_scan].scan.clone(),
+                frame: scans[p.first_scan].frame.clone(),
+                scans: p.scans,
+                pairs: p.pairs,
+                nominal_rms: p.nominal_rms,
+                family_rms: p.family_rms,
+                disagrees: p.family_rms > p.nominal_rms,
+            })
+            .collect(),
+        rule: "when the session has groups that may disagree (frames, placements that pairs.csv joins, single-joint sweeps) and joints.csv names none, the family the scan folds chose replaces the nominal only when it also predicts folds that leave out whole groups better than the nominal".into(),
+    }
 }
 
 /// The calibration's scans, and the frame names: frames numbered by order of first appearance.

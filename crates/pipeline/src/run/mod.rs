@@ -93,6 +93,8 @@ pub struct RunSummary {
     pub model_family: Option<crate::identification::ModelFamily>,
     /// positions: each frame's transform
     pub frames: std::collections::BTreeMap<String, crate::identification::FrameInfo>,
+    /// the groups left out whole, when the session has some that may disagree
+    pub group_check: Option<crate::identification::GroupCheckInfo>,
     /// each stage's wall time, seconds, in order
     pub timings: Vec<(&'static str, f64)>,
 }
@@ -255,9 +257,21 @@ pub fn run(opts: &RunOptions, progress: &dyn crate::Progress) -> Result<RunSumma
         &ds.pairs,
     )?;
     timer.lap("identification");
-    let calibrated = apply_calibration(&session, &mut ds.pairs, &stored)?;
-    let train_stats = set_errors(&ds.pairs, Set::Train).expect("training pairs");
-    let validation_stats = set_errors(&ds.pairs, Set::Validation);
+    let mut stored = stored;
+    let mut calibrated = apply_calibration(&session, &mut ds.pairs, &stored)?;
+    let mut train_stats = set_errors(&ds.pairs, Set::Train).expect("training pairs");
+    let mut validation_stats = set_errors(&ds.pairs, Set::Validation);
+    if guard_validation(
+        &session,
+        &mut stored,
+        &train_stats,
+        validation_stats.as_ref(),
+    ) {
+        // the nominal stays: every calibrated column is the nominal's
+        calibrated = apply_calibration(&session, &mut ds.pairs, &stored)?;
+        train_stats = set_errors(&ds.pairs, Set::Train).expect("training pairs");
+        validation_stats = set_errors(&ds.pairs, Set::Validation);
+    }
 
     let mut ident = stored.json.clone();
     let poses = describe_run(
@@ -310,8 +324,55 @@ pub fn run(opts: &RunOptions, progress: &dyn crate::Progress) -> Result<RunSumma
         compliance: stored.json.compliance.clone(),
         model_family: stored.json.model_family.clone(),
         frames: stored.json.frames.clone(),
+        group_check: stored.json.group_check.clone(),
         timings: timer.laps,
     })
+}
+
+/// The guard on the validation scans (issue 44): a calibrated model whose distance RMS on the
+/// validation pairs is more than [`calib::calibrate::DEFECT_RATIO`] times its RMS on the
+/// training pairs has broken. The accuracy is marked a defect and the nominal stays. Returns
+/// whether it fired.
+fn guard_validation(
+    session: &Session,
+    stored: &mut StoredIdentification,
+    train: &(ErrorStats, ErrorStats),
+    validation: Option<&(ErrorStats, ErrorStats)>,
+) -> bool {
+    let Some((_, v)) = validation else {
+        return false;
+    };
+    if !stored.accuracy.as_ref().is_some_and(|a| a.improved) {
+        return false;
+    }
+    // (an RMS below a millionth of the robot's size is round-off, not an error)
+    let bar = train
+        .1
+        .rms
+        .max(1e-6 * calib::model::characteristic_length(&session.robot));
+    if v.rms.is_nan() || v.rms <= calib::calibrate::DEFECT_RATIO * bar {
+        return false;
+    }
+    let why = format!(
+        "the calibrated model's distance RMS on the validation scans, {:.4} mm, is {:.0}× its RMS on the training pairs ({:.4} mm)",
+        v.rms,
+        v.rms / bar,
+        train.1.rms
+    );
+    for a in [stored.accuracy.as_mut(), stored.json.accuracy.as_mut()]
+        .into_iter()
+        .flatten()
+    {
+        a.status = calib::calibrate::Status::Defect;
+        a.defect = Some(why.clone());
+        a.improved = false;
+    }
+    stored.json.improved = Some(false);
+    if let Some(f) = &mut stored.json.model_family {
+        f.chosen = calib::Family::Nominal;
+    }
+    stored.calibrated_toml = session.robot.to_toml_string();
+    true
 }
 
 /// identification.json's sections that come from this run's data rather than the cached
@@ -441,6 +502,11 @@ fn cached_identification(
         gravity: session.gravity.clone(),
         jackknife_groups: session.config.identification.jackknife_groups,
         groups: scan_groups(session, cal_scans),
+        // pairs.csv: the placements its pairs join are what may be compared
+        comparable: match pairing {
+            Pairing::Explicit(_) => calib::Comparable::joined_by(cal_scans.len(), fit_pairs),
+            _ => calib::Comparable::same_frame(),
+        },
         ..calib::CalibrateOptions::default()
     };
     let ident_key = identification_key(session, &cal_opts, pairing, cal_scans, pairs);
@@ -757,9 +823,21 @@ fn report_stage(
 }
 
 /// The headline: the cross-validated accuracy, or that the nominal was kept.
-fn print_accuracy(out: &mut dyn Write, a: &calib::Accuracy) -> std::io::Result<()> {
+fn print_accuracy(
+    out: &mut dyn Write,
+    a: &calib::Accuracy,
+    groups: Option<&crate::identification::GroupCheckInfo>,
+) -> std::io::Result<()> {
     let f = |x: f64| format!("{x:.4}");
-    if a.improved {
+    if let Some(why) = &a.defect {
+        writeln!(out,
+            "DEFECT: the cross-validation contradicts itself: {why}; no model was chosen on it and calibrated_robot.toml is the nominal robot (nominal {} mm, calibrated {} mm cross-validated RMS, {} pairs, {} folds)",
+            f(a.nominal_rms),
+            f(a.calibrated_rms),
+            a.pairs,
+            a.folds
+        )?;
+    } else if a.improved {
         writeln!(out,
             "calibrated: cross-validated distance RMS {} mm (nominal {} mm, {}× better; predicted {} mm) on {} pairs of left-out scans, {} folds",
             f(a.calibrated_rms),
@@ -769,6 +847,18 @@ fn print_accuracy(out: &mut dyn Write, a: &calib::Accuracy) -> std::io::Result<(
             a.pairs,
             a.folds
         )?;
+    } else if let Some(g) = groups.filter(|g| !g.holds) {
+        writeln!(out,
+            "NOT IMPROVED: the {} model beat the nominal on left-out scans ({} mm against {} mm), but not with whole {} left out ({} mm against {} mm on {} pairs): the session's parts disagree{}; calibrated_robot.toml is the nominal robot",
+            g.family.name(),
+            f(a.calibrated_rms),
+            f(a.nominal_rms),
+            g.kind.name(),
+            f(g.family_rms),
+            f(g.nominal_rms),
+            g.pairs,
+            g.disagreeing()
+        )?;
     } else {
         writeln!(out,
             "NOT IMPROVED: on left-out scans no calibrated model beat the nominal (nominal {} mm, best calibrated {} mm cross-validated RMS, {} pairs, {} folds); calibrated_robot.toml is the nominal robot. More scans spread over every joint's range would help (see report.html).",
@@ -776,6 +866,28 @@ fn print_accuracy(out: &mut dyn Write, a: &calib::Accuracy) -> std::io::Result<(
             f(a.calibrated_rms),
             a.pairs,
             a.folds
+        )?;
+    }
+    if let Some(g) = groups.filter(|g| g.holds && a.improved && g.pairs > 0) {
+        writeln!(
+            out,
+            "  with whole {} left out: {} mm (nominal {} mm) on {} pairs{}",
+            g.kind.name(),
+            f(g.family_rms),
+            f(g.nominal_rms),
+            g.pairs,
+            if g.kind == calib::calibrate::GroupKind::Sweeps {
+                "; poses unlike these sweeps may see errors up to this"
+            } else {
+                ""
+            }
+        )?;
+    }
+    if a.unscored_folds > 0 {
+        writeln!(out,
+            "  {} of {} folds scored nothing: their left-out scans have no comparable pair (one frame, marker and placement) or nothing could be fitted without them",
+            a.unscored_folds,
+            a.folds + a.unscored_folds
         )?;
     }
     Ok(())
@@ -902,7 +1014,7 @@ pub fn print_summary(out: &mut dyn Write, s: &RunSummary, verbose: bool) -> std:
         n => n.to_string(),
     };
     if let Some(a) = &s.accuracy {
-        print_accuracy(out, a)?;
+        print_accuracy(out, a, s.group_check.as_ref())?;
     }
     print_observations(out, s)?;
     let poses = if s.poses_used != s.scans_used {
