@@ -92,58 +92,16 @@ fn spectrum_500x27(bencher: divan::Bencher) {
     bencher.bench(|| calib::identifiability::Spectrum::new(divan::black_box(jac.clone())));
 }
 
-/// The whole calibration of a session (issue 9): a UR-like 6R (parallel axes at home), `n` scans
-/// with joint and centre noise, all n(n−1)/2 pairs: the noise model, 5-fold cross-validation of
-/// the 8 Tikhonov candidates grouped by scan, the final fit and its sandwich covariance.
-#[divan::bench(args = [36, 100], sample_count = 5)]
-fn calibrate_session(bencher: divan::Bencher, n: usize) {
-    use calib::calibrate::{calibrate, CalibrateOptions, ScanCentre};
+/// A UR-like 6R (parallel axes at home) 1 mrad / 0.5 mm off, `n` scans with joint and centre
+/// noise, the scans dealt into `frames` frames in order; all pairs within a frame.
+fn ur_session(n: usize, frames: usize) -> (Robot, Vec<calib::ScanCentre>, Vec<(usize, usize)>) {
     use rand_distr::{Distribution, Normal};
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let nominal = calib::presets::ur_like();
     let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
     let jn = Normal::new(0.0, 0.002f64.to_radians()).unwrap();
     let cn = Normal::new(0.0, 0.003).unwrap();
-    let scans: Vec<ScanCentre> = (0..n)
-        .map(|_| {
-            let theta = random_config(&mut rng, &nominal);
-            let reached: Vec<f64> = theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
-            let e = nalgebra::Vector3::new(
-                cn.sample(&mut rng),
-                cn.sample(&mut rng),
-                cn.sample(&mut rng),
-            );
-            ScanCentre {
-                theta,
-                centre: truth.tool_point(&reached) + e,
-                covariance: nalgebra::Matrix3::identity() * 9e-6,
-                frame: 0,
-                marker: 0,
-            }
-        })
-        .collect();
-    let pairs: Vec<(usize, usize)> = (0..n)
-        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
-        .collect();
-    let opts = CalibrateOptions::default();
-    bencher.bench(|| calibrate(&nominal, divan::black_box(&scans), &pairs, &opts).unwrap());
-}
-
-/// The calibration of scans from 3 instrument stations (issue 44): the same kind of session as
-/// [`calibrate_session`], but the scans in 3 frames and the pairs within each. The frames are
-/// groups that may disagree, so a second cross-validation leaves whole frames out (one fit a
-/// fold, at the chosen Tikhonov strength): run it at a commit before that and after to see what
-/// the second cross-validation costs.
-#[divan::bench(args = [36, 99], sample_count = 5)]
-fn calibrate_stations(bencher: divan::Bencher, n: usize) {
-    use calib::calibrate::{calibrate, CalibrateOptions, ScanCentre};
-    use rand_distr::{Distribution, Normal};
-    let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let nominal = calib::presets::ur_like();
-    let truth = perturbed(&mut rng, &nominal, 1e-3, 0.5);
-    let jn = Normal::new(0.0, 0.002f64.to_radians()).unwrap();
-    let cn = Normal::new(0.0, 0.003).unwrap();
-    let scans: Vec<ScanCentre> = (0..n)
+    let scans: Vec<calib::ScanCentre> = (0..n)
         .map(|i| {
             let theta = random_config(&mut rng, &nominal);
             let reached: Vec<f64> = theta.iter().map(|t| t + jn.sample(&mut rng)).collect();
@@ -152,11 +110,11 @@ fn calibrate_stations(bencher: divan::Bencher, n: usize) {
                 cn.sample(&mut rng),
                 cn.sample(&mut rng),
             );
-            ScanCentre {
+            calib::ScanCentre {
                 theta,
                 centre: truth.tool_point(&reached) + e,
                 covariance: nalgebra::Matrix3::identity() * 9e-6,
-                frame: 3 * i / n,
+                frame: frames * i / n,
                 marker: 0,
             }
         })
@@ -165,6 +123,26 @@ fn calibrate_stations(bencher: divan::Bencher, n: usize) {
         .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
         .filter(|&(a, b)| scans[a].frame == scans[b].frame)
         .collect();
-    let opts = CalibrateOptions::default();
-    bencher.bench(|| calibrate(&nominal, divan::black_box(&scans), &pairs, &opts).unwrap());
+    (nominal, scans, pairs)
+}
+
+/// The whole calibration of a session (issue 9): [`ur_session`] in one frame, all n(n−1)/2
+/// pairs: the noise model, 5-fold cross-validation of the 8 Tikhonov candidates grouped by scan,
+/// the final fit and its sandwich covariance.
+#[divan::bench(args = [36, 100], sample_count = 5)]
+fn calibrate_session(bencher: divan::Bencher, n: usize) {
+    let (nominal, scans, pairs) = ur_session(n, 1);
+    let opts = calib::CalibrateOptions::default();
+    bencher.bench(|| calib::calibrate(&nominal, divan::black_box(&scans), &pairs, &opts).unwrap());
+}
+
+/// The calibration of scans from 3 instrument stations (issue 44): [`ur_session`] in 3 frames,
+/// the pairs within each. The frames are groups that may disagree, so a second cross-validation
+/// leaves whole frames out (one fit a fold, at the chosen Tikhonov strength): run it at a commit
+/// before that and after to see what the second cross-validation costs.
+#[divan::bench(args = [36, 99], sample_count = 5)]
+fn calibrate_stations(bencher: divan::Bencher, n: usize) {
+    let (nominal, scans, pairs) = ur_session(n, 3);
+    let opts = calib::CalibrateOptions::default();
+    bencher.bench(|| calib::calibrate(&nominal, divan::black_box(&scans), &pairs, &opts).unwrap());
 }

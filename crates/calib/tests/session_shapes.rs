@@ -34,6 +34,17 @@ struct Sim {
 }
 
 impl Sim {
+    /// A real robot: axes off by up to 1 mrad and 0.5 mm, 0.003° of joint noise, 20 µm of centre
+    /// noise.
+    fn with_real_errors(rng: &mut ChaCha8Rng, nominal: &Robot) -> Sim {
+        Sim {
+            truth: perturbed(rng, nominal, 1e-3, 0.5),
+            joint_sigma: 0.003f64.to_radians(),
+            centre_sigma: 0.02,
+            zero: Vec::new(),
+        }
+    }
+
     fn scan(
         &self,
         rng: &mut ChaCha8Rng,
@@ -159,12 +170,7 @@ fn placements_of_a_fixture_in_one_frame_are_compared_within_each() {
         ("youbot", presets::youbot(), 45),
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let sim = Sim {
-            truth: perturbed(&mut rng, &nominal, 1e-3, 0.5),
-            joint_sigma: 0.003f64.to_radians(),
-            centre_sigma: 0.02,
-            zero: Vec::new(),
-        };
+        let sim = Sim::with_real_errors(&mut rng, &nominal);
         let placements: Vec<_> = (0..4).map(|_| random_placement(&mut rng)).collect();
         let session = |rng: &mut ChaCha8Rng, per: usize| {
             let mut scans = Vec::new();
@@ -227,12 +233,14 @@ fn placements_of_a_fixture_in_one_frame_are_compared_within_each() {
     }
 }
 
-fn all_pairs(scans: &[ScanCentre]) -> Vec<(usize, usize)> {
+/// The calibration on every pair of one frame and marker, with the default options.
+fn calibrate_all_pairs(nominal: &Robot, scans: &[ScanCentre]) -> Calibration {
     let rule = Comparable::same_frame();
-    (0..scans.len())
+    let pairs: Vec<(usize, usize)> = (0..scans.len())
         .flat_map(|a| (a + 1..scans.len()).map(move |b| (a, b)))
         .filter(|&(a, b)| rule.allows(scans, a, b))
-        .collect()
+        .collect();
+    calibrate(nominal, scans, &pairs, &CalibrateOptions::default()).unwrap()
 }
 
 /// Three instrument stations (frames), two markers on the tip: the groups the gain must hold on
@@ -248,12 +256,7 @@ fn stations_and_markers_keep_the_power_to_calibrate() {
             point: nominal.tool + Vector3::new(30.0, -20.0, 10.0),
         });
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let sim = Sim {
-            truth: perturbed(&mut rng, &nominal, 1e-3, 0.5),
-            joint_sigma: 0.003f64.to_radians(),
-            centre_sigma: 0.02,
-            zero: Vec::new(),
-        };
+        let sim = Sim::with_real_errors(&mut rng, &nominal);
         let stations: Vec<_> = (0..3).map(|_| random_placement(&mut rng)).collect();
         let session = |rng: &mut ChaCha8Rng, per: usize| {
             let mut scans = Vec::new();
@@ -271,13 +274,7 @@ fn stations_and_markers_keep_the_power_to_calibrate() {
         };
         let scans = session(&mut rng, 12);
         let fresh = session(&mut rng, 8);
-        let cal = calibrate(
-            &nominal,
-            &scans,
-            &all_pairs(&scans),
-            &CalibrateOptions::default(),
-        )
-        .unwrap();
+        let cal = calibrate_all_pairs(&nominal, &scans);
         let g = cal.group_check.as_ref().expect("three frames are groups");
         assert_eq!((g.kind, g.groups), (GroupKind::Frames, 3), "{name}");
         let (chosen, nominal_fresh) =
@@ -345,13 +342,7 @@ fn sweeps_that_disagree_keep_the_nominal_and_sweeps_that_agree_do_not() {
         };
         let scans = session(&mut rng);
         let fresh = session(&mut rng);
-        let cal = calibrate(
-            &nominal,
-            &scans,
-            &all_pairs(&scans),
-            &CalibrateOptions::default(),
-        )
-        .unwrap();
+        let cal = calibrate_all_pairs(&nominal, &scans);
         let what = format!("{case}, seed {seed}");
         let g = cal.group_check.as_ref().expect("the sweeps are groups");
         assert_eq!((g.kind, g.groups), (GroupKind::Sweeps, 4), "{what}");

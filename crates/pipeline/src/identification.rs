@@ -278,28 +278,44 @@ pub struct GroupCheckInfo {
 }
 
 impl GroupCheckInfo {
+    /// `whole sweeps left out (0.3 mm against 0.2 mm on 180 pairs)`, lengths by `mm`.
+    pub fn left_out_whole(&self, mm: impl Fn(f64) -> String) -> String {
+        format!(
+            "whole {} left out ({} mm against {} mm on {} pairs)",
+            self.kind.name(),
+            mm(self.family_rms),
+            mm(self.nominal_rms),
+            self.pairs
+        )
+    }
+
     /// The groups the family predicts worse than the nominal, as ` (worse than the nominal on
-    /// the group of frame f from scan 3 (… mm against … mm))`; empty when none.
+    /// the sweep from scan 10: 1.1508 mm against 0.0559 mm; …)`; empty when none.
     pub fn disagreeing(&self) -> String {
         let names: Vec<String> = self
             .per_group
             .iter()
             .filter(|p| p.disagrees)
             .map(|p| {
+                let group = match self.kind {
+                    calib::calibrate::GroupKind::Frames => format!("frame {}", p.frame),
+                    calib::calibrate::GroupKind::Placements => {
+                        format!("the placement from scan {}", p.first_scan)
+                    }
+                    calib::calibrate::GroupKind::Sweeps => {
+                        format!("the sweep from scan {}", p.first_scan)
+                    }
+                };
                 format!(
-                    "frame {} from scan {} ({:.4} mm against {:.4} mm)",
-                    p.frame, p.first_scan, p.family_rms, p.nominal_rms
+                    "{group}: {:.4} mm against {:.4} mm",
+                    p.family_rms, p.nominal_rms
                 )
             })
             .collect();
         if names.is_empty() {
             String::new()
         } else {
-            format!(
-                " (worse than the nominal on the group{} of {})",
-                if names.len() == 1 { "" } else { "s" },
-                names.join("; ")
-            )
+            format!(" (worse than the nominal on {})", names.join("; "))
         }
     }
 }

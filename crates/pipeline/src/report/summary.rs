@@ -265,17 +265,13 @@ fn contradiction(
             Level::Poor,
             format!(
                 "Not improved: the {} model beat the nominal on left-out scans ({} mm against \
-                 {} mm), but not with whole {} left out ({} mm against {} mm on {} pairs). The \
-                 session's parts disagree{}, so calibrated_robot.toml is the nominal robot. A \
-                 drift or a setup change between them is the usual cause: repeat the session \
-                 with the parts interleaved.",
+                 {} mm), but not with {}. The session's parts disagree{}, so \
+                 calibrated_robot.toml is the nominal robot. A drift or a setup change between \
+                 them is the usual cause: repeat the session with the parts interleaved.",
                 g.family.name(),
                 mm(a.calibrated_rms),
                 mm(a.nominal_rms),
-                g.kind.name(),
-                mm(g.family_rms),
-                mm(g.nominal_rms),
-                g.pairs,
+                g.left_out_whole(mm),
                 g.disagreeing()
             ),
         ));
@@ -293,10 +289,8 @@ fn group_words(
     let mut text = String::new();
     if let Some(g) = groups.filter(|g| g.holds && g.pairs > 0) {
         text.push_str(&format!(
-            " With whole {} left out it is {} mm (nominal {} mm){}.",
-            g.kind.name(),
-            mm(g.family_rms),
-            mm(g.nominal_rms),
+            " With {}{}.",
+            g.left_out_whole(mm),
             if g.kind == calib::calibrate::GroupKind::Sweeps {
                 ": poses unlike these single-joint sweeps may see errors up to that"
             } else {

@@ -849,14 +849,11 @@ fn print_accuracy(
         )?;
     } else if let Some(g) = groups.filter(|g| !g.holds) {
         writeln!(out,
-            "NOT IMPROVED: the {} model beat the nominal on left-out scans ({} mm against {} mm), but not with whole {} left out ({} mm against {} mm on {} pairs): the session's parts disagree{}; calibrated_robot.toml is the nominal robot",
+            "NOT IMPROVED: the {} model beat the nominal on left-out scans ({} mm against {} mm), but not with {}: the session's parts disagree{}; calibrated_robot.toml is the nominal robot",
             g.family.name(),
             f(a.calibrated_rms),
             f(a.nominal_rms),
-            g.kind.name(),
-            f(g.family_rms),
-            f(g.nominal_rms),
-            g.pairs,
+            g.left_out_whole(f),
             g.disagreeing()
         )?;
     } else {
@@ -871,13 +868,10 @@ fn print_accuracy(
     if let Some(g) = groups.filter(|g| g.holds && a.improved && g.pairs > 0) {
         writeln!(
             out,
-            "  with whole {} left out: {} mm (nominal {} mm) on {} pairs{}",
-            g.kind.name(),
-            f(g.family_rms),
-            f(g.nominal_rms),
-            g.pairs,
+            "  with {}{}",
+            g.left_out_whole(f),
             if g.kind == calib::calibrate::GroupKind::Sweeps {
-                "; poses unlike these sweeps may see errors up to this"
+                ": poses unlike these sweeps may see errors up to this"
             } else {
                 ""
             }

@@ -61,6 +61,7 @@ pub(super) fn accuracy_details(p: &mut Page, inp: &Inputs) -> Result<()> {
     candidates_table(p, id, a.nominal_rms);
     cv_figure(p, id, a.nominal_rms)?;
     families_table(p, id);
+    group_check_table(p, id);
     compliance_tables(p, id);
     observations_note(p, id);
     groups_table(p, inp);
@@ -264,6 +265,49 @@ fn families_table(p: &mut Page, id: &Identification) {
     if let Some(f) = &id.model_family {
         let _ = writeln!(p.html, "<p>Rule: {}.</p>", esc(&f.rule));
     }
+}
+
+/// The groups that may disagree, left out whole (issue 44): each group's pairs under the nominal
+/// and under the family fitted without it, and whether the gain holds.
+fn group_check_table(p: &mut Page, id: &Identification) {
+    let Some(g) = &id.group_check else {
+        return;
+    };
+    let _ = writeln!(
+        p.html,
+        "<p>The session has {} {}: its {} was also cross-validated with {}. {}</p>",
+        g.groups,
+        esc(g.kind.name()),
+        esc(g.family.name()),
+        esc(&g.left_out_whole(mm)),
+        if g.holds {
+            "Its gain holds there."
+        } else {
+            "Its gain does not hold there, so the nominal is the result."
+        }
+    );
+    if g.per_group.is_empty() {
+        return;
+    }
+    let cap = p.table_caption(&format!(
+        "Each group's left-out pairs with the group left out of the fit: distance RMS, mm ({} worse than the nominal marked).",
+        g.family.name()
+    ));
+    let _ = writeln!(p.html, "{cap}<div class=\"scroll\"><table><thead><tr><th>frame</th><th>first scan</th><th class=\"num\">scans</th><th class=\"num\">pairs</th><th class=\"num\">nominal</th><th class=\"num\">{}</th><th>worse</th></tr></thead><tbody>", esc(g.family.name()));
+    for r in &g.per_group {
+        let _ = writeln!(
+            p.html,
+            "<tr><td>{}</td><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
+            esc(&r.frame),
+            esc(&r.first_scan),
+            r.scans,
+            r.pairs,
+            mm(r.nominal_rms),
+            mm(r.family_rms),
+            if r.disagrees { "✗" } else { "" }
+        );
+    }
+    p.push("</tbody></table></div>\n");
 }
 
 /// The compliance family: gravity, masses, the sweeps' folds and each loaded joint's compliance.
