@@ -13,10 +13,10 @@ pub(super) fn screws_section(p: &mut Page, inp: &Inputs) {
     p.push("<section id=\"screws\">\n<h2>Joint screws</h2>\n");
     if id.accuracy.as_ref().is_some_and(|a| !a.improved) {
         p.push(
-            "<p class=\"caveat\"><b>Not applied.</b> No calibrated model beat the nominal on \
-             left-out scans: the identified screws below are the nominal ones, and the parameter \
-             corrections and combinations further down describe the best candidate fit, which was \
-             not used.</p>\n",
+            "<p class=\"caveat\"><b>Not applied.</b> The calibrated model is not the result \
+             (the verdict at the top says why): the identified screws below are the nominal ones, \
+             and the parameter corrections and combinations further down describe the best \
+             candidate fit, which was not used.</p>\n",
         );
     }
     if id
