@@ -267,6 +267,8 @@ pub struct GroupCheckInfo {
     pub pairs: usize,
     /// the family checked (the one the scan folds chose)
     pub family: calib::Family,
+    /// its cross-validated distance RMS on the scan folds, mm
+    pub family_scan_rms: f64,
     /// distance RMS on these folds' left-out pairs, mm
     pub nominal_rms: f64,
     pub family_rms: f64,

@@ -67,6 +67,8 @@ pub struct GroupCheck {
     pub pairs: usize,
     /// the family checked: the one the scan folds chose (the nominal: nothing to check)
     pub family: Family,
+    /// its cross-validated distance RMS on the scan folds (what chose it), mm
+    pub family_scan_rms: f64,
     /// the nominal's cross-validated distance RMS on these folds, mm
     pub nominal_rms: f64,
     /// the family's at the chosen Tikhonov strength, mm
@@ -113,13 +115,14 @@ pub(super) fn grouped_cv(
     cross_validate_folds(pb, s2, fold_of, taus)
 }
 
-/// The geometric choice `family` on the grouped cross-validation `gcv` (its first candidate is
-/// the chosen Tikhonov strength), against the nominal.
+/// The geometric choice `family` (and its RMS on the scan folds) on the grouped
+/// cross-validation `gcv` (its first candidate is the chosen Tikhonov strength), against the
+/// nominal.
 pub(super) fn check(
     pb: &Problem,
     (kind, of): (GroupKind, &[Option<usize>]),
     gcv: &CrossValidation,
-    family: Family,
+    (family, family_scan_rms): (Family, f64),
 ) -> GroupCheck {
     let scans = pb.scans;
     let offsets = (family == Family::Offsets).then(|| families::offsets_cv(pb, gcv));
@@ -180,6 +183,7 @@ pub(super) fn check(
         folds: gcv.folds_scored,
         pairs,
         family,
+        family_scan_rms,
         nominal_rms: rms(nominal_ss, pairs),
         family_rms: rms(family_ss, pairs),
         holds: family == Family::Nominal || pairs == 0 || family_ss < nominal_ss,

@@ -165,8 +165,9 @@ pub struct Compliance {
     /// the family's Tikhonov τ (its own cross-validated choice among the geometric choice's and
     /// weaker ones; `None`: none)
     pub tau: Option<f64>,
-    /// the cross-validation that leaves out whole single-joint sweeps, when the scans have
-    /// any: the family is chosen only if it does no worse there than what it is compared with
+    /// the cross-validation that leaves out whole groups (sweeps, frames, placements), when the
+    /// session has any: the family is chosen only if it does no worse there than what it is
+    /// compared with
     pub sweep_folds: Option<SweepFolds>,
     /// the family is the result: [`Calibration::robot`] is its geometry, and predictions
     /// deflect the joints by the coefficients ([`Compliance::theta`])
@@ -177,11 +178,12 @@ pub struct Compliance {
     pub torque_robot: Robot,
 }
 
-/// Folds that leave out whole single-joint sweeps (scans that predict each other): the same
-/// candidates on them (docs/model.md section 8).
+/// Folds that leave out whole groups that may disagree (single-joint sweeps, frames, placements
+/// that pairs.csv joins: the groups of [`GroupCheck`]): the same candidates on them
+/// (docs/model.md sections 6 and 8). The name is from when the groups were sweeps only.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepFolds {
-    /// the sweeps found ([`sweep_groups`]) and the scans in them
+    /// the groups (sweeps found by [`sweep_groups`], frames or placements) and the scans in them
     pub sweeps: usize,
     /// the scans in them
     pub scans: usize,
@@ -401,9 +403,10 @@ pub struct Calibration {
     /// the joint-offsets family fitted on every scan (distances; positions fit frames the
     /// offsets do not have)
     pub offsets: Option<OffsetsFamily>,
-    /// when the session has groups that may disagree (frames, placements, sweeps) and
-    /// joints.csv names none: the geometric family the scan folds chose, on folds that leave
-    /// out whole groups. When its gain does not hold there, the nominal stays
+    /// when the session has groups that may disagree (frames, placements, sweeps), joints.csv
+    /// names none, and the scan folds chose a model (or the compliance family is a candidate):
+    /// the geometric family the scan folds chose, on folds that leave out whole groups. When its
+    /// gain does not hold there, the nominal stays
     pub group_check: Option<GroupCheck>,
 }
 
@@ -679,18 +682,26 @@ pub fn calibrate_with_progress(
     // the groups that may disagree (frames, placements, sweeps), left out whole: a gain must
     // hold there too (with masses, the weaker strengths too, for the compliance family's check)
     let loads = Loads::new(nominal, scans, opts.gravity.as_ref());
-    let grouped = groups::session_groups(&pb).map(|(kind, of)| {
-        let taus: Vec<f64> = if loads.is_some() && opts.gravity.is_some() {
-            cv.taus.iter().copied().filter(|&t| t >= tau).collect()
-        } else {
-            vec![tau]
-        };
-        let gcv = groups::grouped_cv(&pb, s2, &of, taus);
-        (kind, of, gcv)
-    });
+    // (nothing to check when the nominal stays and no compliance family is to be checked)
+    let to_check = geometric != Family::Nominal || (loads.is_some() && opts.gravity.is_some());
+    let grouped = groups::session_groups(&pb)
+        .filter(|_| to_check)
+        .map(|(kind, of)| {
+            let taus: Vec<f64> = if loads.is_some() && opts.gravity.is_some() {
+                cv.taus.iter().copied().filter(|&t| t >= tau).collect()
+            } else {
+                vec![tau]
+            };
+            let gcv = groups::grouped_cv(&pb, s2, &of, taus);
+            (kind, of, gcv)
+        });
+    let scan_rms = match (geometric, &offsets_cv) {
+        (Family::Offsets, Some(o)) => rms(o.fold_ss.iter().sum()),
+        _ => rms(cv.fold_ss[best].iter().sum()),
+    };
     let group_check = grouped
         .as_ref()
-        .map(|(kind, of, gcv)| groups::check(&pb, (*kind, of), gcv, geometric));
+        .map(|(kind, of, gcv)| groups::check(&pb, (*kind, of), gcv, (geometric, scan_rms)));
     let geometric = if group_check.as_ref().is_some_and(|g| !g.holds) {
         Family::Nominal
     } else {

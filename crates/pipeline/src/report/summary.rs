@@ -269,7 +269,7 @@ fn contradiction(
                  calibrated_robot.toml is the nominal robot. A drift or a setup change between \
                  them is the usual cause: repeat the session with the parts interleaved.",
                 g.family.name(),
-                mm(a.calibrated_rms),
+                mm(g.family_scan_rms),
                 mm(a.nominal_rms),
                 g.left_out_whole(mm),
                 g.disagreeing()

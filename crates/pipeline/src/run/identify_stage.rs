@@ -287,7 +287,7 @@ pub(super) fn identify_stage(
             chosen: cal.family,
             families: cal.families.clone(),
             rule: format!(
-                "the families are nested (nominal, offsets, geometry, geometry+compliance) and scored on the same left-out pairs; the offsets and the geometry replace the nominal only when their cross-validated mean square beats it by more than {0} standard errors (folds as the units), and of the two that do, the smaller mean square is taken (the offsets on a tie); geometry+compliance is taken when it beats that choice and the nominal by {0} standard errors and, when the scans have single-joint sweeps, does no worse on folds that leave out whole sweeps",
+                "the families are nested (nominal, offsets, geometry, geometry+compliance) and scored on the same left-out pairs; the offsets and the geometry replace the nominal only when their cross-validated mean square beats it by more than {0} standard errors (folds as the units), and of the two that do, the smaller mean square is taken (the offsets on a tie); geometry+compliance is taken when it beats that choice and the nominal by {0} standard errors and, when the session has groups that may disagree (frames, placements that pairs.csv joins, single-joint sweeps), does no worse on folds that leave out whole groups; the offsets and the geometry replace the nominal only when they also beat it there (group_check)",
                 calib::calibrate::NOMINAL_MARGIN_SE
             ),
         }),
@@ -385,7 +385,7 @@ fn compliance_info(
             .collect(),
         se_mm2: c.se,
         rule: format!(
-            "geometry+compliance when its cross-validated mean square beats both the geometric choice and the nominal by more than {} standard errors (folds as the units), and, when the scans have single-joint sweeps, it does no worse on folds that leave out whole sweeps",
+            "geometry+compliance when its cross-validated mean square beats both the geometric choice and the nominal by more than {} standard errors (folds as the units), and, when the session has groups that may disagree (frames, placements that pairs.csv joins, single-joint sweeps), it does no worse on folds that leave out whole groups",
             calib::calibrate::NOMINAL_MARGIN_SE
         ),
         tau_mm: c.tau,
@@ -425,6 +425,7 @@ fn group_check_info(
         folds: g.folds,
         pairs: g.pairs,
         family: g.family,
+        family_scan_rms: g.family_scan_rms,
         nominal_rms: g.nominal_rms,
         family_rms: g.family_rms,
         holds: g.holds,

@@ -851,7 +851,7 @@ fn print_accuracy(
         writeln!(out,
             "NOT IMPROVED: the {} model beat the nominal on left-out scans ({} mm against {} mm), but not with {}: the session's parts disagree{}; calibrated_robot.toml is the nominal robot",
             g.family.name(),
-            f(a.calibrated_rms),
+            f(g.family_scan_rms),
             f(a.nominal_rms),
             g.left_out_whole(f),
             g.disagreeing()

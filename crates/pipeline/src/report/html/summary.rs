@@ -310,7 +310,8 @@ fn group_check_table(p: &mut Page, id: &Identification) {
     p.push("</tbody></table></div>\n");
 }
 
-/// The compliance family: gravity, masses, the sweeps' folds and each loaded joint's compliance.
+/// The compliance family: gravity, masses, the folds of whole groups and each loaded joint's
+/// compliance.
 fn compliance_tables(p: &mut Page, id: &Identification) {
     let Some(c) = &id.compliance else {
         return;
@@ -337,7 +338,7 @@ fn compliance_tables(p: &mut Page, id: &Identification) {
     if let Some(sf) = &c.sweep_folds {
         let _ = writeln!(
             p.html,
-            "<p>Folds that leave out whole single-joint sweeps ({} sweeps, {} scans; {} folds, {} left-out pairs): nominal {} mm, geometry {} mm, geometry+compliance {} mm.</p>",
+            "<p>Folds that leave out whole groups (those above; {} groups, {} scans; {} folds, {} left-out pairs): nominal {} mm, geometry {} mm, geometry+compliance {} mm.</p>",
             sf.sweeps,
             sf.scans,
             sf.folds,
