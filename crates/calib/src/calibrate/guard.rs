@@ -16,13 +16,14 @@ use serde::{Deserialize, Serialize};
 
 use super::{Accuracy, Problem};
 
-/// How far above the fitted pairs' error the left-out pairs' error may be (a ratio of RMS)
-/// before the run is a defect. Two sets of comparable pairs of one session differ by a few
-/// times at most; 20× is the "far above".
+/// How far above the fitted pairs' error the left-out pairs' error may be before the run is a
+/// defect: for the nominal, a ratio of median relative errors; for the calibrated model, of
+/// RMS. Two sets of comparable pairs of one session differ by a few times at most; 20× is the
+/// issue's "far above".
 pub const DEFECT_RATIO: f64 = 20.0;
 
-/// The largest relative error (RMS error over RMS distance) of the nominal on the left-out pairs
-/// that a robot's model can have: a tenth of every distance.
+/// The largest relative error of the nominal on the left-out pairs (the median of error over
+/// distance) that a robot's model can have: a tenth of the distance.
 pub const PLAUSIBLE_NOMINAL_ERROR: f64 = 0.1;
 
 /// Whether the accuracy the run reports can stand (identification.json `accuracy.status`).
